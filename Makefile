@@ -1,0 +1,42 @@
+# Two commands: `make run` starts the console on the simulated robot, `make test` runs the tests.
+# Each sets up what it needs first (a virtualenv in .venv, and Debian packages when missing).
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: run test setup setup-test system-deps lint bench clean
+
+$(VENV)/.stamp: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.stamp-test: $(VENV)/.stamp pyproject.toml
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $@
+
+setup: system-deps $(VENV)/.stamp
+setup-test: system-deps $(VENV)/.stamp-test
+
+# Headless rendering needs EGL with Mesa's software driver.
+system-deps:
+	@scripts/system-deps.sh
+
+run: setup
+	$(VENV)/bin/seagrasp serve
+
+test: setup-test
+	$(PY) -m pytest -q
+
+lint: setup-test
+	$(VENV)/bin/ruff check .
+
+bench: setup-test
+	for b in bench/*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) .pytest_cache

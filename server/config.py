@@ -1,0 +1,310 @@
+"""Console configuration: TOML files loaded into frozen, validated dataclasses (one per subsystem).
+
+`config/default.toml` holds every default; a user file passed with `--config` overrides any
+subset of it. Unknown keys and bad values raise `ConfigError` naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin
+
+from server.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_CONFIG_PATH = CONFIG_DIR / "default.toml"
+
+SceneName = Literal["amphora", "urchin"]
+SCENES: tuple[str, ...] = get_args(SceneName)
+
+
+def _check(ok: bool, key: str, allowed: str, value: Any) -> None:
+    if not ok:
+        raise ConfigError(f"config key '{key}' = {value!r} is invalid: allowed {allowed}")
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Network endpoints and storage of the console."""
+
+    host: str = "127.0.0.1"
+    port: int = 8000
+    viser_host: str = "127.0.0.1"
+    viser_port: int = 8080
+    data_dir: str = "data"
+    telemetry_hz: float = 20.0
+
+    def __post_init__(self) -> None:
+        for key in ("port", "viser_port"):
+            value = getattr(self, key)
+            _check(0 <= value <= 65535, f"server.{key}", "0..65535", value)
+        _check(1.0 <= self.telemetry_hz <= 100.0, "server.telemetry_hz", "1..100", self.telemetry_hz)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Pinhole camera, OpenCV convention (integer pixel coordinates are pixel centres)."""
+
+    width: int = 640
+    height: int = 480
+    fps: float = 15.0
+    hfov_deg: float = 60.0
+    # OpenCV's k1 k2 p1 p2 k3; zeros for the simulated camera.
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    jpeg_quality: int = 80
+
+    def __post_init__(self) -> None:
+        _check(16 <= self.width <= 4096, "camera.width", "16..4096", self.width)
+        _check(16 <= self.height <= 4096, "camera.height", "16..4096", self.height)
+        _check(0.5 <= self.fps <= 120.0, "camera.fps", "0.5..120", self.fps)
+        _check(10.0 <= self.hfov_deg <= 150.0, "camera.hfov_deg", "10..150", self.hfov_deg)
+        _check(len(self.distortion) == 5, "camera.distortion", "5 numbers", self.distortion)
+        _check(10 <= self.jpeg_quality <= 100, "camera.jpeg_quality", "10..100", self.jpeg_quality)
+
+    @property
+    def fx(self) -> float:
+        """Focal length in pixels (square pixels: fy == fx)."""
+        return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def fy(self) -> float:
+        return self.fx
+
+    @property
+    def cx(self) -> float:
+        return (self.width - 1) / 2.0
+
+    @property
+    def cy(self) -> float:
+        return (self.height - 1) / 2.0
+
+    @property
+    def fovy_deg(self) -> float:
+        """Vertical field of view, as MuJoCo's camera wants it."""
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fy))
+
+
+@dataclass(frozen=True)
+class LaserConfig:
+    """The stripe emitter on the forearm (a plane of green light)."""
+
+    fan_deg: float = 64.0
+    color_rgb: tuple[int, int, int] = (40, 255, 60)
+    # Gaussian cross-profile of the light sheet: 1-sigma half-thickness at the surface [m].
+    sheet_sigma_m: float = 0.0012
+    # Peak added radiance on a white surface at 1 m, in 8-bit units before water effects.
+    power: float = 220.0
+
+    def __post_init__(self) -> None:
+        _check(1.0 <= self.fan_deg <= 170.0, "laser.fan_deg", "1..170", self.fan_deg)
+        _check(1e-5 <= self.sheet_sigma_m <= 0.02, "laser.sheet_sigma_m", "1e-5..0.02", self.sheet_sigma_m)
+        _check(0.0 <= self.power <= 2000.0, "laser.power", "0..2000", self.power)
+
+
+@dataclass(frozen=True)
+class WaterConfig:
+    """Look of the water in the simulated camera; `enabled = false` turns every effect off."""
+
+    enabled: bool = True
+    # Beam attenuation per channel [1/m] over the camera path (r, g, b).
+    attenuation_per_m: tuple[float, float, float] = (0.55, 0.12, 0.09)
+    # Colour the water veils toward with distance (backscatter), 8-bit (r, g, b).
+    backscatter_rgb: tuple[float, float, float] = (8.0, 45.0, 60.0)
+    # Standard deviation of additive sensor noise, 8-bit units.
+    noise_sigma: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check(all(0.0 <= a <= 10.0 for a in self.attenuation_per_m), "water.attenuation_per_m",
+               "3 numbers in 0..10", self.attenuation_per_m)
+        _check(all(0.0 <= a <= 255.0 for a in self.backscatter_rgb), "water.backscatter_rgb",
+               "3 numbers in 0..255", self.backscatter_rgb)
+        _check(0.0 <= self.noise_sigma <= 50.0, "water.noise_sigma", "0..50", self.noise_sigma)
+
+
+@dataclass(frozen=True)
+class CurrentConfig:
+    """Water current acting on the vehicle and arm: a mean plus slowly varying noise [m/s]."""
+
+    mean_mps: tuple[float, float, float] = (0.05, 0.02, 0.0)
+    noise_mps: float = 0.02
+    # Correlation time of the noise (first-order Gauss-Markov process) [s].
+    noise_tau_s: float = 4.0
+
+    def __post_init__(self) -> None:
+        _check(all(abs(v) <= 2.0 for v in self.mean_mps), "current.mean_mps", "|v| <= 2", self.mean_mps)
+        _check(0.0 <= self.noise_mps <= 1.0, "current.noise_mps", "0..1", self.noise_mps)
+        _check(self.noise_tau_s > 0.0, "current.noise_tau_s", "> 0", self.noise_tau_s)
+
+
+@dataclass(frozen=True)
+class StationKeepingConfig:
+    """PID gains of the vehicle's station-keeping controller (per axis: x, y, z, yaw)."""
+
+    enabled: bool = True
+    kp: tuple[float, float, float, float] = (300.0, 300.0, 400.0, 120.0)
+    ki: tuple[float, float, float, float] = (40.0, 40.0, 60.0, 10.0)
+    kd: tuple[float, float, float, float] = (250.0, 250.0, 300.0, 60.0)
+    # Thruster saturation: force [N] for x, y, z and torque [N m] for yaw.
+    max_effort: tuple[float, float, float, float] = (150.0, 150.0, 150.0, 40.0)
+
+    def __post_init__(self) -> None:
+        for key in ("kp", "ki", "kd", "max_effort"):
+            value = getattr(self, key)
+            _check(len(value) == 4 and all(v >= 0 for v in value), f"station_keeping.{key}",
+                   "4 non-negative numbers (x, y, z, yaw)", value)
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """The navigation estimate the sim reports (exact by default, as the method assumes)."""
+
+    position_noise_m: float = 0.0
+    yaw_noise_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(0.0 <= self.position_noise_m <= 1.0, "navigation.position_noise_m", "0..1", self.position_noise_m)
+        _check(0.0 <= self.yaw_noise_rad <= 1.0, "navigation.yaw_noise_rad", "0..1", self.yaw_noise_rad)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The MuJoCo simulation of vehicle, arm, camera, laser, water and seafloor."""
+
+    scene: SceneName = "amphora"
+    seed: int = 0
+    timestep_s: float = 0.002
+    # Run the physics at wall-clock speed (serve) or as fast as possible (headless tools).
+    realtime: bool = True
+    # Vehicle start pose in the world (z up, yaw from +x about +z) [m, rad].
+    start_pose: tuple[float, float, float, float] = (0.0, 0.0, 1.25, 0.0)
+    current: CurrentConfig = field(default_factory=CurrentConfig)
+    station_keeping: StationKeepingConfig = field(default_factory=StationKeepingConfig)
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    water: WaterConfig = field(default_factory=WaterConfig)
+    laser: LaserConfig = field(default_factory=LaserConfig)
+
+    def __post_init__(self) -> None:
+        _check(self.scene in SCENES, "sim.scene", " | ".join(SCENES), self.scene)
+        _check(1e-4 <= self.timestep_s <= 0.01, "sim.timestep_s", "1e-4..0.01", self.timestep_s)
+        _check(len(self.start_pose) == 4, "sim.start_pose", "[x, y, z, yaw]", self.start_pose)
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Which robot driver the console talks to."""
+
+    type: Literal["sim"] = "sim"
+
+    def __post_init__(self) -> None:
+        _check(self.type in ("sim",), "driver.type", "sim", self.type)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole console configuration."""
+
+    server: ServerConfig = field(default_factory=ServerConfig)
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def replace(self, **changes: Any) -> Config:
+        """A copy with dotted-path overrides, e.g. `replace(**{"camera.width": 160})`."""
+        return from_dict(_merge(dataclasses.asdict(self), _unflatten(changes)))
+
+
+T = TypeVar("T")
+
+
+def _unflatten(flat: dict[str, Any]) -> dict[str, Any]:
+    nested: dict[str, Any] = {}
+    for dotted, value in flat.items():
+        node = nested
+        *parents, leaf = dotted.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return nested
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _coerce(tp: Any, value: Any, key: str) -> Any:
+    origin = get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"config key '{key}' must be a table, got {value!r}")
+        return _build(tp, value, key)
+    if origin is Literal:
+        allowed = get_args(tp)
+        _check(value in allowed, key, " | ".join(map(str, allowed)), value)
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list | tuple) or len(value) != len(args):
+            raise ConfigError(f"config key '{key}' = {value!r} is invalid: allowed a list of {len(args)} numbers")
+        return tuple(_coerce(a, v, key) for a, v in zip(args, value, strict=True))
+    if origin in (types.UnionType, typing.Union):
+        return value
+    if tp is bool:
+        _check(isinstance(value, bool), key, "true | false", value)
+        return value
+    if tp is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), key, "an integer", value)
+        return value
+    if tp is float:
+        _check(isinstance(value, int | float) and not isinstance(value, bool), key, "a number", value)
+        return float(value)
+    if tp is str:
+        _check(isinstance(value, str), key, "a string", value)
+        return value
+    return value
+
+
+def _build(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        where = f"[{prefix}]" if prefix else "the top level"
+        raise ConfigError(f"unknown config key '{prefix + '.' if prefix else ''}{unknown[0]}' in {where}: "
+                          f"allowed {', '.join(sorted(names))}")
+    kwargs = {k: _coerce(hints[k], v, f"{prefix}.{k}" if prefix else k) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Build a validated `Config` from nested dicts (missing keys take their defaults)."""
+    return _build(Config, data)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load `config/default.toml`, then override it with the user's TOML file at `path`."""
+    data = _read_toml(DEFAULT_CONFIG_PATH)
+    if path is not None:
+        data = _merge(data, _read_toml(Path(path)))
+    return from_dict(data)
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file '{path}' does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file '{path}' is not valid TOML: {exc}") from None

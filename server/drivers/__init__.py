@@ -1,0 +1,15 @@
+"""Robot drivers: one interface (`base.RobotDriver`), one folder per backend, imported when chosen."""
+
+from __future__ import annotations
+
+from server.config import Config
+from server.drivers.base import RobotDriver
+
+
+def make_driver(config: Config) -> RobotDriver:
+    """The driver named by `config.driver.type`; backends are imported only when chosen."""
+    if config.driver.type == "sim":
+        from server.drivers.sim import SimDriver
+
+        return SimDriver(config)
+    raise AssertionError(f"unreachable: driver type {config.driver.type!r} passed validation")

@@ -1,0 +1,124 @@
+"""The one robot-driver interface (sim, remote robot, replay) and its time-stamped state types.
+
+All stamps are robot time in seconds (sim time for the sim). Angles in radians, lengths in
+metres; the world frame is z up with yaw measured about +z from +x.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+ARM_JOINTS: tuple[str, ...] = ("Slew", "Shoulder", "Elbow", "JawRotate", "JawOpening")
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """Pinhole intrinsics in pixels (OpenCV convention) plus OpenCV's k1 k2 p1 p2 k3."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def K(self) -> npt.NDArray[np.float64]:  # noqa: N802 - the usual name of the matrix
+        """The 3x3 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def as_dict(self) -> dict[str, object]:
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy, "distortion": list(self.distortion)}
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera image: RGB uint8 (H, W, 3), stamped at exposure in robot time [s]."""
+
+    seq: int
+    stamp_s: float
+    rgb: npt.NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class VehiclePose:
+    """Vehicle pose in the world frame [m, rad] (4 DOF: the platform keeps roll and pitch at 0)."""
+
+    x: float
+    y: float
+    z: float
+    yaw: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"x": self.x, "y": self.y, "z": self.z, "yaw": self.yaw}
+
+    def distance_to(self, other: VehiclePose) -> tuple[float, float]:
+        """(translation distance [m], absolute yaw difference [rad]) to another pose."""
+        d = math.dist((self.x, self.y, self.z), (other.x, other.y, other.z))
+        dyaw = abs((self.yaw - other.yaw + math.pi) % (2 * math.pi) - math.pi)
+        return d, dyaw
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Sensor snapshot of the robot at `stamp_s` [s, robot time].
+
+    `vehicle` is the driver's navigation estimate (world frame), `joints` the arm joint
+    positions [rad] by `ARM_JOINTS` name, `joint_efforts` the actuator efforts [N m or N].
+    """
+
+    stamp_s: float
+    vehicle: VehiclePose
+    joints: Mapping[str, float]
+    joint_velocities: Mapping[str, float] = field(default_factory=dict)
+    joint_efforts: Mapping[str, float] = field(default_factory=dict)
+    altitude_m: float | None = None
+
+
+@runtime_checkable
+class RobotDriver(Protocol):
+    """What the console needs from a robot. Usable as a context manager.
+
+    Thread-safety: every method may be called from any thread.
+    """
+
+    kind: str
+
+    def connect(self) -> None:
+        """Open the link / start the simulation loop."""
+
+    def disconnect(self) -> None:
+        """Stop commanding, close the link, join threads."""
+
+    @property
+    def is_connected(self) -> bool: ...
+
+    @property
+    def camera_info(self) -> CameraInfo: ...
+
+    def read_state(self) -> RobotState:
+        """The latest robot state."""
+
+    def latest_frame(self) -> CameraFrame | None:
+        """The newest camera frame, or None before the first."""
+
+    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
+        """Block until a frame newer than `after_seq` exists (wall-clock timeout) and return it."""
+
+    def send_joint_targets(self, targets: Mapping[str, float]) -> dict[str, float]:
+        """Command arm joint positions [rad]; returns what was sent after clipping to limits."""
+
+    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+        """Command the station-keeping setpoint (world frame); returns what was sent."""
+
+    @property
+    def real_time_factor(self) -> float:
+        """Robot time elapsed per wall time elapsed (1.0 for a real robot)."""

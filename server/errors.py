@@ -1,0 +1,78 @@
+"""One error hierarchy for the whole console; the API maps each class to one HTTP status."""
+
+from __future__ import annotations
+
+
+class SeagraspError(Exception):
+    """Base of every error the console raises on purpose.
+
+    `code` is a stable machine-readable name; the message says what was wrong and what
+    would be right.
+    """
+
+    code = "error"
+    http_status = 400
+
+    def __init__(self, message: str, *, code: str | None = None) -> None:
+        super().__init__(message)
+        if code is not None:
+            self.code = code
+
+    @property
+    def message(self) -> str:
+        return str(self.args[0]) if self.args else self.code
+
+
+class ConfigError(SeagraspError):
+    """A configuration value is missing, of the wrong type or out of range."""
+
+    code = "config_error"
+    http_status = 422
+
+
+class InvalidInputError(SeagraspError):
+    """A request or function argument is invalid (names the field)."""
+
+    code = "invalid_input"
+    http_status = 422
+
+
+class NotFoundError(SeagraspError):
+    """An addressed resource (scan, grasp, ...) does not exist."""
+
+    code = "not_found"
+    http_status = 404
+
+
+class ConflictError(SeagraspError):
+    """The request is valid but not now (a scan is running, the robot is stopped, ...)."""
+
+    code = "conflict"
+    http_status = 409
+
+
+class AuthError(SeagraspError):
+    """Missing or wrong operator token."""
+
+    code = "unauthorized"
+    http_status = 401
+
+
+class DriverError(SeagraspError):
+    """The robot driver failed or lost its link."""
+
+    code = "driver_error"
+    http_status = 503
+
+
+class RenderBackendError(DriverError):
+    """No usable OpenGL backend for headless rendering."""
+
+    code = "render_backend"
+
+
+class PipelineError(SeagraspError):
+    """A perception or planning step could not produce a result (reason in the message)."""
+
+    code = "pipeline_error"
+    http_status = 422
