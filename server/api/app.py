@@ -1,0 +1,86 @@
+"""The app factory: `create_app(config, driver=None, token=None)`, served by uvicorn.
+
+Nothing here lives at module level: the config, driver, token and live stream hang off
+`app.state` and reach the routes through `server.api.deps`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import APIRouter, Depends, FastAPI
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
+
+from server import __version__
+from server.api.auth import resolve_token
+from server.api.deps import require_token
+from server.api.errors import install_error_handlers
+from server.api.routes import camera, health, sim, state, ws
+from server.api.streaming import LiveStream
+from server.config import Config
+from server.drivers import make_driver
+from server.drivers.base import RobotDriver
+
+WEB_DIR = Path(__file__).resolve().parents[2] / "web"
+
+
+def create_app(config: Config, driver: RobotDriver | None = None,
+               token: str | None = None) -> FastAPI:
+    """The console's FastAPI app.
+
+    Args:
+        config: the whole console configuration.
+        driver: the robot; None makes the one `config.driver` names when the app starts.
+            The app connects it if it is not connected yet, and then also disconnects it.
+        token: the operator token; None takes `$SEAGRASP_TOKEN`, else a random one
+            (read it back from `app.state.token`).
+    """
+    # Swagger / ReDoc pages load their scripts from a CDN, which a ship does not have;
+    # the schema itself stays at /openapi.json.
+    app = FastAPI(title="seagrasp", version=__version__, lifespan=_lifespan,
+                  docs_url=None, redoc_url=None)
+    app.state.config = config
+    app.state.driver = driver
+    app.state.token = resolve_token(token)
+    install_error_handlers(app)
+
+    api = APIRouter(prefix="/api")
+    api.include_router(health.router)
+    for area in (state.router, camera.router, sim.router):
+        api.include_router(area, dependencies=[Depends(require_token)])
+    app.include_router(api)
+    app.include_router(ws.router)
+
+    @app.get("/", include_in_schema=False)
+    async def index() -> FileResponse:
+        # The page needs no token to load; it reads ?token= from its own URL.
+        return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-cache"})
+
+    app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
+    return app
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    config: Config = app.state.config
+    driver: RobotDriver = app.state.driver or make_driver(config)
+    app.state.driver = driver
+    # Whoever connects the driver disconnects it (the CLI connects first, to report errors).
+    owns_link = not driver.is_connected
+    if owns_link:
+        await asyncio.to_thread(driver.connect)
+    stream = LiveStream(driver, telemetry_hz=config.server.telemetry_hz,
+                        jpeg_quality=config.camera.jpeg_quality)
+    app.state.stream = stream
+    stream.start(asyncio.get_running_loop())
+    # The 3D viewer (viser on config.server.viser_host:viser_port) starts and stops here too.
+    try:
+        yield
+    finally:
+        await asyncio.to_thread(stream.stop)
+        if owns_link:
+            await asyncio.to_thread(driver.disconnect)

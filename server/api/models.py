@@ -1,0 +1,116 @@
+"""The API's wire types, defined once: request bodies, responses and websocket events.
+
+Pydantic lives here, at the edge; the rest of the console uses frozen dataclasses.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.config import SceneName
+from server.drivers.base import ARM_JOINTS, RobotDriver
+
+# What the console is doing; the scan / grasp state machine of later work adds phases.
+Phase = Literal["idle"]
+
+
+class _Body(BaseModel):
+    """A request body: strict types (no "5" for 5) and no unknown fields (typos are errors)."""
+
+    model_config = ConfigDict(strict=True, extra="forbid")
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class DriverStatus(BaseModel):
+    kind: str
+    connected: bool
+
+
+class Vehicle(BaseModel):
+    """The driver's navigation estimate of the vehicle, world frame [m, rad]."""
+
+    x: float
+    y: float
+    z: float
+    yaw: float
+
+
+class State(BaseModel):
+    """What `GET /api/state` returns and each `telemetry` event carries."""
+
+    phase: Phase
+    driver: DriverStatus
+    vehicle: Vehicle
+    # Arm joint positions [rad] by name, in `ARM_JOINTS` order.
+    joints: dict[str, float]
+    robot_time_s: float
+    real_time_factor: float
+
+    @classmethod
+    def of(cls, driver: RobotDriver, phase: Phase = "idle") -> State:
+        """Snapshot `driver` (blocks briefly on the driver's lock: call it off the event loop)."""
+        state = driver.read_state()
+        return cls(
+            phase=phase,
+            driver=DriverStatus(kind=driver.kind, connected=driver.is_connected),
+            vehicle=Vehicle(**state.vehicle.as_dict()),
+            joints={name: float(state.joints[name]) for name in ARM_JOINTS},
+            robot_time_s=state.stamp_s,
+            real_time_factor=driver.real_time_factor,
+        )
+
+
+class Camera(BaseModel):
+    """Pinhole intrinsics [px] and OpenCV's k1 k2 p1 p2 k3 distortion (zeros for the sim)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, float, float, float, float]
+
+
+class SimReset(_Body):
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)]
+    scene: SceneName
+
+
+# Bounds of a push: a few times the vehicle's own thrust, for at most ten seconds.
+_Force = Annotated[float, Field(ge=-1000.0, le=1000.0, description="[N], world frame")]
+
+
+class SimDisturb(_Body):
+    force_N: tuple[_Force, _Force, _Force]
+    torque_z_Nm: Annotated[float, Field(ge=-500.0, le=500.0)] = 0.0
+    duration_s: Annotated[float, Field(gt=0.0, le=10.0)]
+
+
+class StationKeeping(_Body):
+    enabled: bool
+
+
+class FrameEvent(BaseModel):
+    """Sent as text right before the JPEG (binary message) it describes.
+
+    `stamp_s` is robot time at exposure; `wall_s` is the server's wall clock (Unix time) when
+    the frame became available to the streamer, so `client time - wall_s` is the delivery
+    latency on a machine sharing the clock.
+    """
+
+    type: Literal["frame"] = "frame"
+    seq: int
+    stamp_s: float
+    width: int
+    height: int
+    wall_s: float
+
+
+class TelemetryEvent(State):
+    type: Literal["telemetry"] = "telemetry"
