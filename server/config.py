@@ -132,9 +132,9 @@ class CurrentConfig:
     """Water current acting on the vehicle and arm: a mean plus slowly varying noise [m/s]."""
 
     mean_mps: tuple[float, float, float] = (0.05, 0.02, 0.0)
-    noise_mps: float = 0.02
+    noise_mps: float = 0.03
     # Correlation time of the noise (first-order Gauss-Markov process) [s].
-    noise_tau_s: float = 4.0
+    noise_tau_s: float = 3.0
 
     def __post_init__(self) -> None:
         _check(all(abs(v) <= 2.0 for v in self.mean_mps), "current.mean_mps", "|v| <= 2", self.mean_mps)
@@ -147,9 +147,9 @@ class StationKeepingConfig:
     """PID gains of the vehicle's station-keeping controller (per axis: x, y, z, yaw)."""
 
     enabled: bool = True
-    kp: tuple[float, float, float, float] = (300.0, 300.0, 400.0, 120.0)
-    ki: tuple[float, float, float, float] = (40.0, 40.0, 60.0, 10.0)
-    kd: tuple[float, float, float, float] = (250.0, 250.0, 300.0, 60.0)
+    kp: tuple[float, float, float, float] = (120.0, 120.0, 200.0, 40.0)
+    ki: tuple[float, float, float, float] = (10.0, 10.0, 20.0, 3.0)
+    kd: tuple[float, float, float, float] = (200.0, 200.0, 250.0, 40.0)
     # Thruster saturation: force [N] for x, y, z and torque [N m] for yaw.
     max_effort: tuple[float, float, float, float] = (150.0, 150.0, 150.0, 40.0)
 

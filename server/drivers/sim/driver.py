@@ -1,0 +1,496 @@
+"""The MuJoCo simulation as a robot driver: physics, controllers and camera in one thread.
+
+One thread owns the model, the data and the GL context. It steps the physics at the model's
+timestep, runs the vehicle's station keeping and the arm's joint controllers at `CONTROL_HZ`,
+renders the camera at its frame rate, and publishes frames and state under a lock. With
+`sim.realtime` it paces itself to the wall clock; when the machine cannot keep up the robot
+clock slows (physics is never skipped) and `real_time_factor` drops below 1.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from server.config import SCENES, Config
+from server.drivers.base import ARM_JOINTS, CameraFrame, CameraInfo, RobotState, VehiclePose
+from server.drivers.sim.render import CameraRenderer, RenderedFrame, T_world_camera
+from server.drivers.sim.scene import OBJECT_NAME, BuiltScene, build_scene
+from server.errors import DriverError, InvalidInputError
+
+log = logging.getLogger(__name__)
+
+CONTROL_HZ = 100.0
+VEHICLE_JOINTS = ("vehicle_x", "vehicle_y", "vehicle_z", "vehicle_yaw")
+THRUSTERS = ("surge", "sway", "heave", "yaw")
+# Arm pose at start-up and after a reset: the laser stripe on the floor at the right image edge.
+START_JOINTS_RAD: dict[str, float] = {"Slew": 0.0, "Shoulder": 0.2, "Elbow": 0.95,
+                                      "JawRotate": 0.0, "JawOpening": 0.0}
+# Speed the arm controller moves a joint setpoint at when none is given [rad/s].
+DEFAULT_JOINT_SPEED_RAD_S = 0.3
+# Sim time the object is left to settle on the floor before a scene starts [s].
+SETTLE_S = 1.0
+MAX_DISTURB_FORCE_N = 500.0
+MAX_DISTURB_TORQUE_NM = 200.0
+
+
+@dataclass(frozen=True)
+class ObjectTruth:
+    """Ground truth of one object: pose and visual surface in the world frame [m]."""
+
+    name: str
+    position: tuple[float, float, float]
+    quaternion_wxyz: tuple[float, float, float, float]
+    vertices_world: npt.NDArray[np.float64]  # (N, 3)
+    faces: npt.NDArray[np.int32]  # (M, 3)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"name": self.name, "position": list(self.position),
+                "quaternion_wxyz": list(self.quaternion_wxyz),
+                "mesh": {"vertices": self.vertices_world.tolist(), "faces": self.faces.tolist()}}
+
+
+@dataclass(frozen=True)
+class SimTruth:
+    """What the sim knows and a real robot would not: for tests and benchmarks only."""
+
+    stamp_s: float
+    vehicle: VehiclePose
+    floor_z: float
+    objects: tuple[ObjectTruth, ...]
+    T_world_camera: npt.NDArray[np.float64]  # (4, 4) true camera optical frame (OpenCV)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"stamp_s": self.stamp_s, "vehicle": self.vehicle.as_dict(), "floor_z": self.floor_z,
+                "objects": [o.as_dict() for o in self.objects],
+                "T_world_camera": self.T_world_camera.tolist()}
+
+
+@dataclass
+class _Commands:
+    """Commands from other threads, applied by the sim thread at its next control tick."""
+
+    joint_goal: dict[str, float] = field(default_factory=dict)
+    joint_speed: dict[str, float] = field(default_factory=dict)
+    vehicle_setpoint: VehiclePose | None = None
+    station_keeping: bool = True
+    disturb: tuple[npt.NDArray[np.float64], float] | None = None  # (wrench (6,), duration_s)
+
+
+class _StationKeeping:
+    """PID on the world-frame pose error, output as body-frame thruster efforts."""
+
+    def __init__(self, config: Config) -> None:
+        sk = config.sim.station_keeping
+        self.kp, self.ki, self.kd = (np.asarray(g, dtype=np.float64) for g in (sk.kp, sk.ki, sk.kd))
+        self.max_effort = np.asarray(sk.max_effort, dtype=np.float64)
+        self.integral = np.zeros(4)
+
+    def reset(self) -> None:
+        self.integral[:] = 0.0
+
+    def effort(self, pose: npt.NDArray[np.float64], vel: npt.NDArray[np.float64],
+               goal: npt.NDArray[np.float64], dt: float) -> npt.NDArray[np.float64]:
+        err = goal - pose
+        err[3] = (err[3] + math.pi) % (2 * math.pi) - math.pi
+        self.integral = np.clip(self.integral + err * dt, -self.max_effort / np.maximum(self.ki, 1e-9),
+                                self.max_effort / np.maximum(self.ki, 1e-9))
+        world = self.kp * err + self.ki * self.integral - self.kd * vel
+        c, s = math.cos(pose[3]), math.sin(pose[3])
+        body = np.array([c * world[0] + s * world[1], -s * world[0] + c * world[1], world[2], world[3]])
+        return np.clip(body, -self.max_effort, self.max_effort)
+
+
+class SimDriver:
+    """MuJoCo robot driver (`driver.type = "sim"`), see the module docstring."""
+
+    kind = "sim"
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        cam = config.camera
+        self._camera_info = CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy,
+                                       tuple(cam.distortion))
+        self._lock = threading.Lock()
+        self._frame_cond = threading.Condition(self._lock)
+        self._commands = _Commands()
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._frame: CameraFrame | None = None
+        self._state: RobotState | None = None
+        self._truth: SimTruth | None = None
+        self._rtf = 1.0
+        self._reset_request: tuple[int, str, threading.Event, list[CameraFrame]] | None = None
+        self._frame_listeners: list[Callable[[CameraFrame], None]] = []
+        self._seq = 0
+        self.seed = config.sim.seed
+        self.scene = config.sim.scene
+
+    # -- RobotDriver -----------------------------------------------------------------------
+
+    def __enter__(self) -> SimDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    def connect(self, timeout_s: float = 120.0) -> None:
+        if self._thread is not None:
+            return
+        self._running = True
+        self._thread = threading.Thread(target=self._run, name="sim", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s):
+            raise DriverError(f"simulation did not start within {timeout_s:.0f} s")
+        if self._error is not None:
+            self._thread.join()
+            self._thread = None
+            raise self._error
+
+    def disconnect(self) -> None:
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+            self._thread = None
+        with self._frame_cond:
+            self._frame_cond.notify_all()
+
+    @property
+    def is_connected(self) -> bool:
+        return self._thread is not None and self._thread.is_alive() and self._error is None
+
+    @property
+    def camera_info(self) -> CameraInfo:
+        return self._camera_info
+
+    @property
+    def real_time_factor(self) -> float:
+        return self._rtf
+
+    def read_state(self) -> RobotState:
+        with self._lock:
+            if self._state is None:
+                raise DriverError("the simulation has not started: call connect() first")
+            return self._state
+
+    def latest_frame(self) -> CameraFrame | None:
+        with self._lock:
+            return self._frame
+
+    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
+        deadline = time.monotonic() + timeout_s
+        with self._frame_cond:
+            while self._frame is None or self._frame.seq <= after_seq:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._running:
+                    return None
+                self._frame_cond.wait(remaining)
+            return self._frame
+
+    def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]:
+        """Call `callback(frame)` from the sim thread for every frame (keep it short: enqueue).
+
+        Returns the function that removes the listener.
+        """
+        with self._lock:
+            self._frame_listeners.append(callback)
+
+        def remove() -> None:
+            with self._lock:
+                if callback in self._frame_listeners:
+                    self._frame_listeners.remove(callback)
+
+        return remove
+
+    def send_joint_targets(self, targets: Mapping[str, float],
+                           max_velocity_rad_s: Mapping[str, float] | None = None) -> dict[str, float]:
+        """Move arm joints to `targets` [rad], each at most `max_velocity_rad_s` [rad/s]
+        (the controller ramps its setpoint at constant speed). Returns the clipped targets."""
+        unknown = sorted(set(targets) - set(ARM_JOINTS))
+        if unknown:
+            raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
+        sent = {name: float(np.clip(q, *self.joint_limits[name])) for name, q in targets.items()}
+        with self._lock:
+            self._commands.joint_goal.update(sent)
+            for name in sent:
+                speed = (max_velocity_rad_s or {}).get(name, DEFAULT_JOINT_SPEED_RAD_S)
+                self._commands.joint_speed[name] = float(max(speed, 1e-3))
+        return sent
+
+    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+        with self._lock:
+            self._commands.vehicle_setpoint = pose
+        return pose
+
+    # -- sim-only --------------------------------------------------------------------------
+
+    @property
+    def joint_limits(self) -> dict[str, tuple[float, float]]:
+        return self._joint_limits
+
+    def reset(self, seed: int, scene: str, timeout_s: float = 120.0) -> CameraFrame:
+        """Rebuild the world for (seed, scene) and return its first frame (same seed and scene,
+        same frames, as long as the same commands follow)."""
+        if scene not in SCENES:
+            raise InvalidInputError(f"scene '{scene}' is unknown: allowed {', '.join(SCENES)}")
+        if not self.is_connected:
+            raise DriverError("the simulation is not running: call connect() first")
+        done = threading.Event()
+        out: list[CameraFrame] = []
+        with self._lock:
+            self._reset_request = (int(seed), scene, done, out)
+        if not done.wait(timeout_s):
+            raise DriverError(f"reset did not finish within {timeout_s:.0f} s")
+        if self._error is not None:
+            raise self._error
+        return out[0]
+
+    def truth(self) -> SimTruth:
+        with self._lock:
+            if self._truth is None:
+                raise DriverError("the simulation has not started: call connect() first")
+            return self._truth
+
+    def disturb(self, force_world_N: tuple[float, float, float], torque_z_Nm: float,  # noqa: N803
+                duration_s: float) -> None:
+        """Push the vehicle with a world-frame force [N] and yaw torque [N m] for `duration_s`."""
+        f = np.asarray(force_world_N, dtype=np.float64)
+        if f.shape != (3,) or not np.all(np.isfinite(f)) or np.abs(f).max() > MAX_DISTURB_FORCE_N:
+            raise InvalidInputError(f"force_N must be 3 finite numbers within +/-{MAX_DISTURB_FORCE_N} N")
+        if not math.isfinite(torque_z_Nm) or abs(torque_z_Nm) > MAX_DISTURB_TORQUE_NM:
+            raise InvalidInputError(f"torque_z_Nm must be within +/-{MAX_DISTURB_TORQUE_NM} N m")
+        if not 0.0 < duration_s <= 30.0:
+            raise InvalidInputError("duration_s must be in (0, 30] s")
+        with self._lock:
+            self._commands.disturb = (np.array([*f, 0.0, 0.0, torque_z_Nm]), float(duration_s))
+
+    def set_station_keeping(self, enabled: bool) -> None:
+        with self._lock:
+            self._commands.station_keeping = bool(enabled)
+
+    # -- the sim thread --------------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            self._load(self.seed, self.scene)
+        except BaseException as exc:  # reported to connect() in the caller's thread
+            self._error = exc
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            self._loop()
+        except Exception as exc:
+            log.exception("simulation thread failed")
+            self._error = DriverError(f"simulation failed: {exc}")
+        finally:
+            self._renderer.close()
+            self._running = False
+            with self._frame_cond:
+                self._frame_cond.notify_all()
+
+    def _load(self, seed: int, scene: str) -> None:
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+        self.seed, self.scene = seed, scene
+        built: BuiltScene = build_scene(self.config, seed, scene)
+        m = built.model
+        self._built = built
+        self.model, self.data = m, mujoco.MjData(m)
+        self._renderer = CameraRenderer(m, self.config, seed)
+        self._rng = np.random.default_rng([seed, 0xC0FFEE])
+        self._vehicle_qpos = np.array([m.joint(n).qposadr[0] for n in VEHICLE_JOINTS])
+        self._vehicle_dof = np.array([m.joint(n).dofadr[0] for n in VEHICLE_JOINTS])
+        self._arm_qpos = {n: m.joint(n).qposadr[0] for n in ARM_JOINTS}
+        self._arm_dof = {n: m.joint(n).dofadr[0] for n in ARM_JOINTS}
+        self._thruster_ids = np.array([m.actuator(n).id for n in THRUSTERS])
+        self._arm_act = {n: m.actuator(n).id for n in ARM_JOINTS}
+        self._joint_limits = {n: (float(m.jnt_range[m.joint(n).id][0]), float(m.jnt_range[m.joint(n).id][1]))
+                              for n in ARM_JOINTS}
+        self._vehicle_body = m.body("vehicle").id
+        self._object_body = m.body(OBJECT_NAME).id
+        self._floor_geom = m.geom("floor").id
+        self._station = _StationKeeping(self.config)
+        self._current_noise = np.zeros(3)
+        self._disturb_until = -1.0
+        self._disturb_wrench = np.zeros(6)
+        self._steps_per_control = max(1, round(1.0 / (CONTROL_HZ * m.opt.timestep)))
+        self._frame_period_s = 1.0 / self.config.camera.fps
+        d = self.data
+        # Let the object come to rest on the floor, then start the clock with the robot posed.
+        mujoco.mj_resetData(m, d)
+        self._pose_robot(d)
+        for _ in range(round(SETTLE_S / m.opt.timestep)):
+            mujoco.mj_step(m, d)
+        object_qpos = d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]]:][:7].copy()
+        mujoco.mj_resetData(m, d)
+        d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]]:][:7] = object_qpos
+        self._pose_robot(d)
+        mujoco.mj_forward(m, d)
+        self._setpoint = {n: START_JOINTS_RAD[n] for n in ARM_JOINTS}
+        self._goal = dict(self._setpoint)
+        self._speed = {n: DEFAULT_JOINT_SPEED_RAD_S for n in ARM_JOINTS}
+        self._vehicle_goal = np.array(self.config.sim.start_pose, dtype=np.float64)
+        with self._lock:
+            self._commands = _Commands()
+        self._next_frame_t = 0.0
+
+    def _pose_robot(self, d: mujoco.MjData) -> None:
+        m = self.model
+        d.qpos[self._vehicle_qpos] = self.config.sim.start_pose
+        for name, q in START_JOINTS_RAD.items():
+            d.qpos[self._arm_qpos[name]] = q
+            d.ctrl[self._arm_act[name]] = q
+        d.qpos[m.joint("JawMimic").qposadr[0]] = START_JOINTS_RAD["JawOpening"]
+        # Hold the vehicle still while the object settles.
+        d.qvel[:] = 0.0
+
+    def _loop(self) -> None:
+        m, d = self.model, self.data
+        wall0, sim0 = time.monotonic(), d.time
+        rtf_window: collections.deque[tuple[float, float]] = collections.deque(maxlen=64)
+        while self._running:
+            with self._lock:
+                request, self._reset_request = self._reset_request, None
+            if request is not None:
+                seed, scene, done, out = request
+                self._load(seed, scene)
+                m, d = self.model, self.data
+                self._publish_frame(out)
+                done.set()
+                wall0, sim0 = time.monotonic(), d.time
+                rtf_window.clear()
+                continue
+            if d.time + 1e-9 >= self._next_frame_t:
+                self._publish_frame()
+                now = time.monotonic()
+                rtf_window.append((now, d.time))
+                if len(rtf_window) > 1 and now > rtf_window[0][0]:
+                    self._rtf = (rtf_window[-1][1] - rtf_window[0][1]) / (now - rtf_window[0][0])
+                if self.config.sim.realtime:
+                    ahead = (d.time - sim0) - (now - wall0)
+                    if ahead > 0:
+                        time.sleep(ahead)
+                    elif ahead < -0.25:
+                        # Behind by more than a frame or so: let the robot clock slow down
+                        # instead of racing to catch up.
+                        wall0, sim0 = now, d.time
+            self._control_tick()
+            for _ in range(self._steps_per_control):
+                mujoco.mj_step(m, d)
+
+    def _control_tick(self) -> None:
+        m, d = self.model, self.data
+        dt = self._steps_per_control * m.opt.timestep
+        with self._lock:
+            cmd = self._commands
+            self._goal.update(cmd.joint_goal)
+            self._speed.update(cmd.joint_speed)
+            cmd.joint_goal.clear()
+            cmd.joint_speed.clear()
+            if cmd.vehicle_setpoint is not None:
+                sp = cmd.vehicle_setpoint
+                self._vehicle_goal = np.array([sp.x, sp.y, sp.z, sp.yaw])
+                cmd.vehicle_setpoint = None
+            station_keeping = cmd.station_keeping
+            if cmd.disturb is not None:
+                self._disturb_wrench, duration = cmd.disturb
+                self._disturb_until = d.time + duration
+                cmd.disturb = None
+        # Arm: ramp each setpoint toward its goal at the commanded speed (constant velocity).
+        for name in ARM_JOINTS:
+            step = self._speed[name] * dt
+            delta = self._goal[name] - self._setpoint[name]
+            self._setpoint[name] += float(np.clip(delta, -step, step))
+            d.ctrl[self._arm_act[name]] = self._setpoint[name]
+        # Vehicle: station keeping on the (true) pose, as the vehicle's own controller would on
+        # its navigation.
+        pose = d.qpos[self._vehicle_qpos]
+        vel = d.qvel[self._vehicle_dof]
+        if station_keeping:
+            d.ctrl[self._thruster_ids] = self._station.effort(pose, vel, self._vehicle_goal, dt)
+        else:
+            self._station.reset()
+            d.ctrl[self._thruster_ids] = 0.0
+        # Current: mean plus a first-order Gauss-Markov process per axis.
+        cur = self.config.sim.current
+        a = math.exp(-dt / cur.noise_tau_s)
+        self._current_noise = a * self._current_noise + cur.noise_mps * math.sqrt(1 - a * a) * self._rng.standard_normal(3)
+        m.opt.wind[:] = np.asarray(cur.mean_mps) + self._current_noise
+        d.xfrc_applied[self._vehicle_body] = self._disturb_wrench if d.time < self._disturb_until else 0.0
+        self._update_state()
+
+    def _update_state(self) -> None:
+        m, d = self.model, self.data
+        q = d.qpos[self._vehicle_qpos]
+        nav = self.config.sim.navigation
+        if nav.position_noise_m > 0 or nav.yaw_noise_rad > 0:
+            n = self._rng.standard_normal(4) * [nav.position_noise_m] * 3 + [0]
+            n[3] = self._rng.standard_normal() * nav.yaw_noise_rad
+        else:
+            n = np.zeros(4)
+        vehicle = VehiclePose(*(float(v) for v in q + n))
+        joints = {name: float(d.qpos[self._arm_qpos[name]]) for name in ARM_JOINTS}
+        velocities = {name: float(d.qvel[self._arm_dof[name]]) for name in ARM_JOINTS}
+        efforts = {name: float(d.actuator_force[self._arm_act[name]]) for name in ARM_JOINTS}
+        state = RobotState(stamp_s=float(d.time), vehicle=vehicle, joints=joints,
+                           joint_velocities=velocities, joint_efforts=efforts,
+                           altitude_m=self._altitude())
+        with self._lock:
+            self._state = state
+
+    def _altitude(self) -> float | None:
+        """DVL-like altitude: range from the camera to the floor along its optical axis [m]."""
+        T = T_world_camera(self.model, self.data)
+        geomid = np.zeros(1, dtype=np.int32)
+        dist = mujoco.mj_ray(self.model, self.data, T[:3, 3], T[:3, 2], None, 1, self._vehicle_body, geomid)
+        if dist < 0 or geomid[0] != self._floor_geom:
+            # Something else (the object, the arm) is in the way: fall back to the floor plane
+            # as a DVL's wide beams would still see it.
+            dz = -T[2, 2]
+            return float(T[2, 3] / dz) if dz > 1e-6 else None
+        return float(dist)
+
+    def _publish_frame(self, out: list[CameraFrame] | None = None) -> None:
+        m, d = self.model, self.data
+        mujoco.mj_forward(m, d)
+        rendered: RenderedFrame = self._renderer.render(d)
+        self._seq += 1
+        frame = CameraFrame(seq=self._seq, stamp_s=float(d.time), rgb=rendered.rgb)
+        self._last_render = rendered
+        self._update_state()
+        truth = self._make_truth()
+        with self._frame_cond:
+            self._frame = frame
+            self._truth = truth
+            listeners = list(self._frame_listeners)
+            self._frame_cond.notify_all()
+        for cb in listeners:
+            cb(frame)
+        if out is not None:
+            out.append(frame)
+        self._next_frame_t = d.time + self._frame_period_s - 1e-9
+
+    def _make_truth(self) -> SimTruth:
+        m, d = self.model, self.data
+        b = self._object_body
+        R = d.xmat[b].reshape(3, 3)
+        verts = self._built.asset.visual.vertices @ R.T + d.xpos[b]
+        obj = ObjectTruth(name=self._built.asset.name, position=tuple(float(v) for v in d.xpos[b]),
+                          quaternion_wxyz=tuple(float(v) for v in d.xquat[b]),
+                          vertices_world=verts, faces=self._built.asset.visual.faces)
+        q = d.qpos[self._vehicle_qpos]
+        return SimTruth(stamp_s=float(d.time), vehicle=VehiclePose(*(float(v) for v in q)),
+                        floor_z=0.0, objects=(obj,), T_world_camera=T_world_camera(m, d))
