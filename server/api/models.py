@@ -82,14 +82,12 @@ class SimReset(_Body):
     scene: SceneName
 
 
-# Bounds of a push: a few times the vehicle's own thrust, for at most ten seconds.
-_Force = Annotated[float, Field(ge=-1000.0, le=1000.0, description="[N], world frame")]
-
-
 class SimDisturb(_Body):
-    force_N: tuple[_Force, _Force, _Force]
-    torque_z_Nm: Annotated[float, Field(ge=-500.0, le=500.0)] = 0.0
-    duration_s: Annotated[float, Field(gt=0.0, le=10.0)]
+    """A push on the vehicle; the sim driver bounds the values (422 beyond, naming the field)."""
+
+    force_N: tuple[float, float, float]  # [N], world frame
+    torque_z_Nm: float = 0.0
+    duration_s: float
 
 
 class StationKeeping(_Body):

@@ -99,6 +99,11 @@ class LiveStream:
             self._thread.join(timeout=2 * _WAIT_S + 1.0)
             self._thread = None
 
+    @property
+    def outboxes(self) -> tuple[Outbox, ...]:
+        """The connected clients' outboxes (their `dropped` counts show who is slow)."""
+        return tuple(self._outboxes)
+
     def subscribe(self) -> Outbox:
         outbox = Outbox()
         self._outboxes.add(outbox)
