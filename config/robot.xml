@@ -47,8 +47,10 @@
       <site name="thrusters" pos="0 0 0" size="0.01"/>
       <!-- Downward camera under the hull near the arm base: image right = vehicle +x (forward),
            image down = vehicle -y, so the stripe (along y on the floor) runs across image rows. -->
-      <camera name="down" pos="0.75 0.22 -0.36" xyaxes="1 0 0 0 1 0" fovy="46.83"/>
-      <site name="camera" pos="0.75 0.22 -0.36" size="0.01"/>
+      <camera name="down" pos="0.75 0.15 -0.36" xyaxes="1 0 0 0 1 0" fovy="46.83"/>
+      <!-- The camera's OpenCV optical frame (x right, y down, z along the optical axis): the
+           MuJoCo camera above rotated by pi about x. Pinocchio sees sites as frames. -->
+      <site name="camera_optical" pos="0.75 0.15 -0.36" quat="0 1 0 0" size="0.01"/>
 
       <body name="arm_base" pos="0.7 0 -0.32">
         <geom class="link" type="cylinder" size="0.06 0.03" rgba="0.3 0.3 0.32 1"/>
@@ -65,8 +67,10 @@
               <inertial pos="0.16 0 0.03" mass="2.5" diaginertia="0.004 0.025 0.025"/>
               <geom class="link" fromto="0 0 0 0.32 0 0.077" size="0.03"/>
               <geom class="link" type="box" pos="0.3 0 0.17" size="0.03 0.025 0.04" rgba="0.1 0.1 0.1 1"/>
-              <!-- Laser stripe emitter ("sls"): x axis is the light plane's normal, z the beam centre. -->
-              <site name="laser" pos="0.3 0 0.2" quat="0.7071068 0 0.7071068 0" size="0.01"/>
+              <!-- Laser stripe emitter ("sls"): x axis is the light plane's normal, z the beam centre.
+                   The URDF's mount (pitch pi/2) turned 15 deg about the normal, which keeps the
+                   plane and aims the fan at the camera's side of the arm. -->
+              <site name="laser" pos="0.3 0 0.2" quat="0.701057 -0.092296 0.701057 0.092296" size="0.01"/>
               <body name="part4_base" pos="0.32 0 0.077" quat="0.7071068 0.7071068 0 0">
                 <joint name="JawRotate" type="hinge" axis="1 0 0" range="-3.14 3.14" armature="0.02" damping="1"/>
                 <inertial pos="0.04 0 0" mass="0.8" diaginertia="0.001 0.002 0.002"/>

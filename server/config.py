@@ -97,7 +97,7 @@ class LaserConfig:
     fan_deg: float = 64.0
     color_rgb: tuple[int, int, int] = (40, 255, 60)
     # Gaussian cross-profile of the light sheet: 1-sigma half-thickness at the surface [m].
-    sheet_sigma_m: float = 0.0012
+    sheet_sigma_m: float = 0.0025
     # Peak added radiance on a white surface at 1 m, in 8-bit units before water effects.
     power: float = 220.0
 

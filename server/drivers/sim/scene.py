@@ -23,7 +23,7 @@ ROBOT_MJCF_PATH = CONFIG_DIR / "robot.xml"
 FLOOR_TILE_M = 2.5
 FLOOR_TEXTURE_PX = 2048
 # Where objects are laid, relative to the floor point under the camera at the start pose [m].
-OBJECT_OFFSET_M = (0.05, -0.03)
+OBJECT_OFFSET_M = (0.05, -0.07)
 OBJECT_JITTER_M = 0.04
 OBJECT_NAME = "object"
 
