@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
 
 from server.config import SceneName
 from server.drivers.base import ARM_JOINTS, RobotDriver
@@ -17,9 +17,10 @@ Phase = Literal["idle"]
 
 
 class _Body(BaseModel):
-    """A request body: strict types (no "5" for 5) and no unknown fields (typos are errors)."""
+    """A request body: no unknown fields (typos are errors); its fields take strict types
+    (no "5" for 5, no true for 1.0)."""
 
-    model_config = ConfigDict(strict=True, extra="forbid")
+    model_config = ConfigDict(extra="forbid")
 
 
 class Health(BaseModel):
@@ -78,20 +79,20 @@ class Camera(BaseModel):
 
 
 class SimReset(_Body):
-    seed: Annotated[int, Field(ge=0, le=2**32 - 1)]
+    seed: Annotated[StrictInt, Field(ge=0, le=2**32 - 1)]
     scene: SceneName
 
 
 class SimDisturb(_Body):
     """A push on the vehicle; the sim driver bounds the values (422 beyond, naming the field)."""
 
-    force_N: tuple[float, float, float]  # [N], world frame
-    torque_z_Nm: float = 0.0
-    duration_s: float
+    force_N: tuple[StrictFloat, StrictFloat, StrictFloat]  # [N], world frame
+    torque_z_Nm: StrictFloat = 0.0
+    duration_s: StrictFloat
 
 
 class StationKeeping(_Body):
-    enabled: bool
+    enabled: StrictBool
 
 
 class FrameEvent(BaseModel):

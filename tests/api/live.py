@@ -1,0 +1,61 @@
+"""The helpers the API tests share: a console served by uvicorn in-process, and its token."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import uvicorn
+from fastapi import FastAPI
+
+from server.api import create_app
+from server.config import Config
+from server.drivers.base import RobotDriver
+
+TOKEN = "t"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+@dataclass(frozen=True)
+class Console:
+    app: FastAPI
+    base_url: str  # http://127.0.0.1:<port>
+    ws_url: str  # ws://127.0.0.1:<port>/ws
+
+    @property
+    def driver(self) -> RobotDriver:
+        return self.app.state.driver
+
+
+@contextmanager
+def serve(app: FastAPI, timeout_s: float = 120.0) -> Iterator[str]:
+    """Run `app` with uvicorn in a thread on a free loopback port; yields its base URL."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + timeout_s
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("the console did not start (see the log)")
+        time.sleep(0.05)
+    try:
+        yield f"http://127.0.0.1:{sock.getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+        sock.close()
+
+
+@contextmanager
+def running_console(config: Config) -> Iterator[Console]:
+    """`create_app(config)` with its sim driver, served, and with a first frame rendered."""
+    app = create_app(config, token=TOKEN)
+    with serve(app) as base_url:
+        assert app.state.driver.wait_frame(-1, timeout_s=60.0) is not None, "no first frame"
+        yield Console(app, base_url, base_url.replace("http://", "ws://") + "/ws")
