@@ -32,6 +32,8 @@ _STRIPE_SIGMAS = 4.0
 # Groups of geoms the emitter's rays can hit: visual surfaces, not the invisible convex pieces.
 # Column step of the coarse search for the stripe [px].
 _COARSE_STEP = 8
+# Columns of the stripe that share one shadow ray cast from the emitter [px].
+_SHADOW_BIN_PX = 6
 _RAY_GEOMGROUP = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)
 
 
@@ -180,14 +182,7 @@ class CameraRenderer:
         idx = np.nonzero(in_fan)[0]
         if idx.size == 0:
             return
-        hit = np.full(idx.size, -1.0)
-        geomid = np.zeros(idx.size, dtype=np.int32)
-        mujoco.mj_multiRay(self._model, data, emitter, np.ascontiguousarray(direction[idx]).ravel(),
-                           _RAY_GEOMGROUP, 1, self._laser_body, geomid, hit, None, idx.size, 10.0)
-        # Lit when the first thing the emitter's ray meets is this very surface point.
-        tolerance = 0.004 + 0.01 * r[idx]
-        lit = (hit >= 0) & (hit > r[idx] - tolerance)
-        idx = idx[lit]
+        idx = idx[self._visible_from_emitter(data, emitter, direction, r, rows, cols, idx)]
         if idx.size == 0:
             return
         rr, cc = rows[idx], cols[idx]
@@ -200,6 +195,26 @@ class CameraRenderer:
         albedo = 0.35 + 0.65 * base.mean(axis=1, keepdims=True) / 255.0
         add = (cfg.power * profile * falloff)[:, None] * albedo * self._laser_rgb[None, :]
         rgb[rr, cc] = np.clip(base + add, 0, 255).astype(np.uint8)
+
+    def _visible_from_emitter(self, data: mujoco.MjData, emitter: npt.NDArray[np.float64],
+                              direction: npt.NDArray[np.float64], r: npt.NDArray[np.float64],
+                              rows: npt.NDArray[np.intp], cols: npt.NDArray[np.intp],
+                              idx: npt.NDArray[np.intp]) -> npt.NDArray[np.bool_]:
+        """Which candidates `idx` the emitter sees: the first surface its ray meets is theirs.
+
+        Shadows change slowly along the stripe, so one ray is cast per bin of
+        `_SHADOW_BIN_PX` columns in each row and its answer holds for the whole bin.
+        """
+        key = rows[idx] * (self.width // _SHADOW_BIN_PX + 1) + cols[idx] // _SHADOW_BIN_PX
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        rep = idx[first]
+        hit = np.full(rep.size, -1.0)
+        geomid = np.zeros(rep.size, dtype=np.int32)
+        mujoco.mj_multiRay(self._model, data, emitter, np.ascontiguousarray(direction[rep]).ravel(),
+                           _RAY_GEOMGROUP, 1, self._laser_body, geomid, hit, None, rep.size, 10.0)
+        tolerance = 0.004 + 0.01 * r[rep]
+        lit = (hit >= 0) & (hit > r[rep] - tolerance)
+        return lit[inverse]
 
     def _stripe_candidates(self, depth: npt.NDArray[np.float32], p0: npt.NDArray[np.float64],
                            n: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.float64]]:
