@@ -123,6 +123,7 @@ async function start() {
   }
   if (!accepted) {
     el("auth-error").hidden = false;
+    el("camera-empty").textContent = "no camera without a valid token";
     setLink("bad", "token refused");
     return;
   }
