@@ -196,6 +196,48 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class ScanConfig:
+    """The laser sweep: the elbow moves at constant speed while the stripe crosses the image."""
+
+    elbow_from: float = 0.95
+    elbow_to: float = 2.0
+    speed_rad_s: float = 0.1
+    # The rest of the arm during a sweep [rad].
+    slew: float = 0.0
+    shoulder: float = 0.2
+    jaw_rotate: float = 0.0
+    # Speed of the move to the sweep's start [rad/s].
+    approach_speed_rad_s: float = 0.5
+    # Side of the square floor template at 640 px image width (scaled with the width) [px].
+    template_px: int = 200
+    # Consecutive frames without a converged track before the scan fails.
+    max_lost_frames: int = 3
+    # Wall time without a camera frame before the scan fails for a lost driver [s].
+    frame_timeout_s: float = 2.0
+    # How often a running scan is written to disk [s, wall time].
+    persist_interval_s: float = 1.0
+    # How often the live cloud is pushed to viewers [s, wall time].
+    publish_interval_s: float = 0.25
+
+    def __post_init__(self) -> None:
+        for key in ("elbow_from", "elbow_to"):
+            value = getattr(self, key)
+            _check(0.0 <= value <= 2.153, f"scan.{key}", "0..2.153 rad (the Elbow's range)", value)
+        _check(abs(self.elbow_to - self.elbow_from) >= 0.05, "scan.elbow_to",
+               "at least 0.05 rad away from elbow_from", self.elbow_to)
+        _check(0.005 <= self.speed_rad_s <= 1.0, "scan.speed_rad_s", "0.005..1 rad/s", self.speed_rad_s)
+        _check(0.01 <= self.approach_speed_rad_s <= 2.0, "scan.approach_speed_rad_s", "0.01..2 rad/s",
+               self.approach_speed_rad_s)
+        _check(32 <= self.template_px <= 400, "scan.template_px", "32..400", self.template_px)
+        _check(1 <= self.max_lost_frames <= 100, "scan.max_lost_frames", "1..100", self.max_lost_frames)
+        _check(0.1 <= self.frame_timeout_s <= 60.0, "scan.frame_timeout_s", "0.1..60", self.frame_timeout_s)
+        _check(0.1 <= self.persist_interval_s <= 60.0, "scan.persist_interval_s", "0.1..60",
+               self.persist_interval_s)
+        _check(0.05 <= self.publish_interval_s <= 10.0, "scan.publish_interval_s", "0.05..10",
+               self.publish_interval_s)
+
+
+@dataclass(frozen=True)
 class DriverConfig:
     """Which robot driver the console talks to."""
 
@@ -213,6 +255,7 @@ class Config:
     driver: DriverConfig = field(default_factory=DriverConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    scan: ScanConfig = field(default_factory=ScanConfig)
 
     def replace(self, **changes: Any) -> Config:
         """A copy with dotted-path overrides, e.g. `replace(**{"camera.width": 160})`."""

@@ -107,6 +107,11 @@ class RobotDriver(Protocol):
     def read_state(self) -> RobotState:
         """The latest robot state."""
 
+    def states_between(self, t0_s: float, t1_s: float) -> list[RobotState]:
+        """Recent states with t0_s <= stamp_s <= t1_s, oldest first, plus the last state before
+        t0_s and the first after t1_s when known (so a stamp in range can be interpolated).
+        The driver keeps at least the last 10 s of robot time."""
+
     def latest_frame(self) -> CameraFrame | None:
         """The newest camera frame, or None before the first."""
 

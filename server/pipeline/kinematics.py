@@ -22,6 +22,8 @@ ARM_JOINTS: tuple[str, ...] = ("Slew", "Shoulder", "Elbow", "JawRotate", "JawOpe
 CAMERA_FRAME = "camera_optical"
 LASER_FRAME = "laser"
 HAND_FRAME = "hand"
+# Frames along the forearm and jaw, for where the arm shows in the image.
+LINK_FRAMES = ("part3", "laser", "part4_base", "jaw1", "jaw2", "hand")
 
 
 class RobotKinematics:
@@ -61,6 +63,11 @@ class RobotKinematics:
         """4x4 world poses T_world_<frame> of the camera, laser and hand frames at q."""
         pin.framesForwardKinematics(self.model, self.data, q)
         return {name: self.data.oMf[fid].homogeneous.copy() for name, fid in self.frame_ids.items()}
+
+    def link_points(self, q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """World positions (K, 3) [m] of the forearm and jaw frames at q (`LINK_FRAMES`)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMf[self.model.getFrameId(n)].translation for n in LINK_FRAMES])
 
     def T_camera_laser(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
         """CML = CMB * BMF(q) * FML: the laser frame in the camera's optical frame (eq. in sec. IV)."""

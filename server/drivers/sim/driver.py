@@ -9,6 +9,7 @@ clock slows (physics is never skipped) and `real_time_factor` drops below 1.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import logging
 import math
@@ -37,6 +38,8 @@ START_JOINTS_RAD: dict[str, float] = {"Slew": 0.0, "Shoulder": 0.2, "Elbow": 0.9
                                       "JawRotate": 0.0, "JawOpening": 0.0}
 # Speed the arm controller moves a joint setpoint at when none is given [rad/s].
 DEFAULT_JOINT_SPEED_RAD_S = 0.3
+# Robot time of state history kept for interpolation at frame stamps [s].
+STATE_HISTORY_S = 20.0
 # Sim time the object is left to settle on the floor before a scene starts [s].
 SETTLE_S = 1.0
 MAX_DISTURB_FORCE_N = 500.0
@@ -129,6 +132,8 @@ class SimDriver:
         self._error: BaseException | None = None
         self._frame: CameraFrame | None = None
         self._state: RobotState | None = None
+        self._history: collections.deque[RobotState] = collections.deque(
+            maxlen=int(STATE_HISTORY_S * CONTROL_HZ))
         self._truth: SimTruth | None = None
         self._rtf = 1.0
         self._reset_request: tuple[int, str, threading.Event, list[CameraFrame]] | None = None
@@ -184,6 +189,14 @@ class SimDriver:
             if self._state is None:
                 raise DriverError("the simulation has not started: call connect() first")
             return self._state
+
+    def states_between(self, t0_s: float, t1_s: float) -> list[RobotState]:
+        with self._lock:
+            history = list(self._history)
+        stamps = [s.stamp_s for s in history]
+        lo = max(bisect.bisect_left(stamps, t0_s) - 1, 0)
+        hi = min(bisect.bisect_right(stamps, t1_s) + 1, len(history))
+        return history[lo:hi]
 
     def latest_frame(self) -> CameraFrame | None:
         with self._lock:
@@ -345,6 +358,7 @@ class SimDriver:
         self._vehicle_goal = np.array(self.config.sim.start_pose, dtype=np.float64)
         with self._lock:
             self._commands = _Commands()
+            self._history.clear()
         self._next_frame_t = 0.0
 
     def _pose_robot(self, d: mujoco.MjData) -> None:
@@ -449,6 +463,10 @@ class SimDriver:
                            joint_velocities=velocities, joint_efforts=efforts,
                            altitude_m=self._altitude())
         with self._lock:
+            if self._history and self._history[-1].stamp_s >= state.stamp_s:
+                # The frame's own update repeats the control tick's stamp: keep one per stamp.
+                self._history.pop()
+            self._history.append(state)
             self._state = state
 
     def _altitude(self) -> float | None:

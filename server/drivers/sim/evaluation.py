@@ -1,0 +1,69 @@
+"""Scoring against the sim's ground truth, for tests and benchmarks only (never the pipeline).
+
+Distances from reconstructed points to the true surfaces: the object's visual mesh (sampled
+densely, point-to-plane at the nearest sample) and the floor plane.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+
+from server.drivers.sim.driver import SimTruth
+
+# Spacing of the surface samples [m]; point-to-plane at the nearest sample makes the error
+# second order in it.
+SAMPLE_SPACING_M = 0.0015
+
+
+def _sample_mesh(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int32],
+                 spacing_m: float, rng: np.random.Generator) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    cross = np.cross(b - a, c - a)
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    normals = cross / np.maximum(2 * area, 1e-18)[:, None]
+    counts = np.maximum(1, np.ceil(area / spacing_m**2).astype(int))
+    tri = np.repeat(np.arange(len(faces)), counts)
+    u, v = rng.random(tri.size), rng.random(tri.size)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    pts = a[tri] + u[:, None] * (b - a)[tri] + v[:, None] * (c - a)[tri]
+    return np.concatenate([pts, vertices]), np.concatenate([normals[tri], _vertex_normals(vertices, faces, normals)])
+
+
+def _vertex_normals(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int32],
+                    face_normals: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], face_normals)
+    return n / np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+
+
+class TruthSurfaces:
+    """The true surfaces of a sim scene at one instant."""
+
+    def __init__(self, truth: SimTruth, spacing_m: float = SAMPLE_SPACING_M) -> None:
+        rng = np.random.default_rng(0)
+        self.floor_z = truth.floor_z
+        pts, normals = [], []
+        for obj in truth.objects:
+            p, n = _sample_mesh(obj.vertices_world, obj.faces, spacing_m, rng)
+            pts.append(p)
+            normals.append(n)
+        self._samples = np.concatenate(pts)
+        self._normals = np.concatenate(normals)
+        self._tree = cKDTree(self._samples)
+
+    def object_distance(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """Unsigned distance [m] of each point (N, 3) to the objects' surfaces."""
+        d, i = self._tree.query(points, k=1)
+        plane = np.abs(np.einsum("ij,ij->i", points - self._samples[i], self._normals[i]))
+        # Past an edge or a sample gap the plane distance underestimates: never below the
+        # sample distance minus half the spacing.
+        return np.where(d > 3 * SAMPLE_SPACING_M, d, plane)
+
+    def distance(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """Unsigned distance [m] of each point (N, 3) to the nearest true surface (objects, floor)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return np.minimum(self.object_distance(points), np.abs(points[:, 2] - self.floor_z))

@@ -1,0 +1,166 @@
+"""Per-frame scan reconstruction (paper section II + IV): peaks, floor tracking, camera motion,
+laser plane at the frame's joint angles, triangulation into the scan-start camera frame.
+
+Pure computation on arrays; the orchestration with a robot lives in `server.scans`.
+Frames: `cam0` is the camera's OpenCV optical frame at scan start (the "scan frame"), `camt`
+the camera at frame t, `world` the fixed z-up world.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import InvalidInputError
+from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.laser import detect_peaks, laser_mask
+from server.pipeline.motion import camera_motion
+from server.pipeline.reconstruction import transform_points, triangulate
+from server.pipeline.tracking import TemplateTracker
+
+# How far the stripe may move between two frames [px]: the tracker leaves out the previous
+# frame's stripe widened by this, so that peaks and tracking of one frame can run at once.
+STRIPE_MOTION_PX = 12.0
+
+
+@dataclass(frozen=True)
+class ScanFrameResult:
+    """What one frame adds to a scan."""
+
+    stamp_s: float
+    peaks: npt.NDArray[np.float64]  # (N, 2) [row, col] px
+    converged: bool  # the floor patch is tracked in this frame
+    track_x_px: float
+    track_y_px: float
+    track_theta_rad: float
+    T_cam0_camt: npt.NDArray[np.float64]  # (4, 4) camera at t in the scan frame (0Mt)
+    points_cam0: npt.NDArray[np.float64]  # (N, 3) [m] in the scan frame
+
+
+def interpolate_at(stamps_s: npt.ArrayLike, values: npt.ArrayLike, t_s: float) -> npt.NDArray[np.float64]:
+    """Linear interpolation of time-stamped rows `values` (N, K) at `t_s` (clamped at the ends)."""
+    stamps = np.asarray(stamps_s, dtype=np.float64)
+    vals = np.asarray(values, dtype=np.float64)
+    if stamps.ndim != 1 or stamps.size == 0 or vals.shape[0] != stamps.size:
+        raise InvalidInputError("interpolate_at needs N stamps and N rows of values, N >= 1")
+    return np.array([np.interp(t_s, stamps, vals[:, k]) for k in range(vals.shape[1])])
+
+
+def interpolate_joints(stamps_s: Sequence[float], joints: Sequence[Mapping[str, float]],
+                       t_s: float) -> dict[str, float]:
+    """Joint angles [rad] at `t_s` from time-stamped joint states."""
+    names = list(joints[0])
+    table = [[j[n] for n in names] for j in joints]
+    return dict(zip(names, interpolate_at(stamps_s, table, t_s).tolist(), strict=True))
+
+
+def choose_template_roi(rgb: npt.NDArray[np.uint8], size_px: int,
+                        exclude: npt.NDArray[np.bool_] | None = None) -> tuple[int, int, int, int]:
+    """A well-textured square patch for the floor tracker, (x, y, w, h) [px].
+
+    The operator puts the object near the image centre, and the arm and its shadow must stay
+    out of the patch (`exclude`), so the candidates are the eight border positions (corners and
+    edge centres, inset by a margin); the one with the strongest texture (mean minimum
+    eigenvalue of the structure tensor, as for good features to track) wins.
+    """
+    h, w = rgb.shape[:2]
+    size = int(min(size_px, h - 2, w - 2))
+    if size < 16:
+        raise InvalidInputError(f"image {w}x{h} is too small for a tracking template")
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+    eig = cv2.cornerMinEigenVal(gray, blockSize=5, ksize=3)
+    margin = max(2, (min(h, w) - size) // 16)
+    xs = (margin, (w - size) // 2, w - size - margin)
+    ys = (margin, (h - size) // 2, h - size - margin)
+    best, best_score = None, -1.0
+    for y in ys:
+        for x in xs:
+            if x == xs[1] and y == ys[1]:
+                continue  # the centre is where the object is
+            if exclude is not None and exclude[y:y + size, x:x + size].any():
+                continue
+            score = float(eig[y:y + size, x:x + size].mean())
+            if score > best_score:
+                best, best_score = (int(x), int(y), size, size), score
+    if best is None:
+        raise InvalidInputError("no border patch of the image is free of the arm; give a roi")
+    return best
+
+
+def arm_exclusion_mask(kinematics: RobotKinematics, K: npt.NDArray[np.float64], image_size: tuple[int, int],
+                       joint_sets: Sequence[Mapping[str, float]], margin_px: float) -> npt.NDArray[np.bool_]:
+    """Pixels the forearm and jaw may cover for any of `joint_sets` (bounding box of their
+    frames' projections, grown by `margin_px`), as a bool (H, W) mask."""
+    w, h = image_size
+    mask = np.zeros((h, w), dtype=bool)
+    pts = []
+    for joints in joint_sets:
+        q = kinematics.configuration(np.zeros(4), joints)
+        T_wc = kinematics.frame_poses(q)["camera_optical"]
+        for p_w in kinematics.link_points(q):
+            p_c = np.linalg.solve(T_wc, np.append(p_w, 1.0))[:3]
+            if p_c[2] > 0.05:
+                pts.append((K @ (p_c / p_c[2]))[:2])
+    if pts:
+        uv = np.array(pts)
+        lo = np.floor(uv.min(axis=0) - margin_px).astype(int)
+        hi = np.ceil(uv.max(axis=0) + margin_px).astype(int)
+        x0, y0 = np.clip(lo, 0, [w, h])
+        x1, y1 = np.clip(hi, 0, [w, h])
+        mask[y0:y1, x0:x1] = True
+    return mask
+
+
+def height_colors(z_m: npt.ArrayLike, z_range_m: tuple[float, float] | None = None) -> npt.NDArray[np.uint8]:
+    """RGB uint8 (N, 3) colours of heights [m] on a perceptual colour map (low blue, high red)."""
+    z = np.asarray(z_m, dtype=np.float64).ravel()
+    if z.size == 0:
+        return np.empty((0, 3), dtype=np.uint8)
+    lo, hi = z_range_m if z_range_m is not None else (float(np.percentile(z, 1)), float(np.percentile(z, 99)))
+    t = np.clip((z - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
+    idx = np.round(t * 255).astype(np.uint8).reshape(-1, 1)
+    bgr = cv2.applyColorMap(idx, cv2.COLORMAP_TURBO).reshape(-1, 3)
+    return bgr[:, ::-1].copy()
+
+
+class ScanReconstructor:
+    """Turns the frames of one sweep into points in the scan frame (paper eq. 0P = 0Mt tP).
+
+    Not thread-safe: one scan, one caller. `process` may fan the peaks out to `executor`.
+    """
+
+    def __init__(self, first_rgb: npt.NDArray[np.uint8], K: npt.NDArray[np.float64],
+                 roi: tuple[int, int, int, int], kinematics: RobotKinematics, altitude0_m: float,
+                 *, reference_rgb: tuple[int, int, int] = (0, 255, 0), executor: Executor | None = None) -> None:
+        self.K = np.asarray(K, dtype=np.float64)
+        self.kinematics = kinematics
+        self.altitude0_m = float(altitude0_m)
+        self.reference_rgb = reference_rgb
+        self._executor = executor
+        self.tracker = TemplateTracker(first_rgb, roi=roi)
+        self.track0 = self.tracker.track(first_rgb)
+        self._last_peaks = np.empty((0, 2))
+
+    def process(self, rgb: npt.NDArray[np.uint8], stamp_s: float, joints_rad: Mapping[str, float],
+                altitude_m: float | None = None) -> ScanFrameResult:
+        """Peaks, floor tracking and the frame's points in the scan frame."""
+        if self._executor is not None:
+            peaks_future = self._executor.submit(detect_peaks, rgb, self.reference_rgb)
+        ignore = laser_mask(rgb.shape, self._last_peaks, half_width_px=STRIPE_MOTION_PX)
+        track = self.tracker.track(rgb, ignore=ignore)
+        peaks = peaks_future.result() if self._executor is not None else detect_peaks(rgb, self.reference_rgb)
+        self._last_peaks = peaks
+        if not track.converged:
+            return ScanFrameResult(stamp_s, peaks, False, track.x, track.y, track.theta,
+                                   np.full((4, 4), np.nan), np.empty((0, 3)))
+        T_cam0_camt = camera_motion(self.track0, track, self.K, self.altitude0_m, altitude_m)
+        plane = self.kinematics.laser_plane(joints_rad)
+        points_camt = triangulate(peaks, self.K, plane.point, plane.normal)
+        points_cam0 = transform_points(T_cam0_camt, points_camt)
+        return ScanFrameResult(stamp_s, peaks, True, track.x, track.y, track.theta,
+                               T_cam0_camt, points_cam0)

@@ -1,0 +1,336 @@
+"""One laser scan against a robot driver (paper section II), in its own thread.
+
+The elbow goes to the sweep's start, the first frame becomes the scan's 2D view and the
+floor template, then the elbow sweeps at constant speed while every frame is reconstructed
+(peaks on a worker thread, tracking on this one). The scan ends when the elbow reaches the
+end of the range or the stripe has left the image, and stops early, keeping what it has, on
+loss of track, loss of the driver, abort or e-stop. Whatever ends it, the arm is commanded to
+hold where it is.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from datetime import UTC, datetime
+
+import numpy as np
+import numpy.typing as npt
+
+from server.config import Config, ScanConfig
+from server.drivers.base import CameraFrame, RobotDriver, RobotState
+from server.errors import DriverError, InvalidInputError, SeagraspError
+from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.scan import (
+    ScanFrameResult,
+    ScanReconstructor,
+    arm_exclusion_mask,
+    choose_template_roi,
+    height_colors,
+    interpolate_at,
+    interpolate_joints,
+)
+from server.pipeline.transforms import yaw_from_rotation
+from server.scans.store import ScanRecord, ScanStore, StorageError, new_scan_id
+
+log = logging.getLogger(__name__)
+
+# Frames waiting for the pipeline; beyond this the oldest is dropped (and counted).
+FRAME_QUEUE = 64
+# The stripe has left the image when this many frames in a row have no peaks, past half way.
+NO_STRIPE_FRAMES = 5
+# Joint within this of the sweep start counts as there [rad]; and the wait for it [s, wall].
+AT_START_RAD = 0.004
+START_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True)
+class ScanParams:
+    """Per-scan overrides of the sweep (None: the config's value)."""
+
+    elbow_from: float | None = None
+    elbow_to: float | None = None
+    speed: float | None = None
+    roi: tuple[int, int, int, int] | None = None
+
+    def resolve(self, cfg: ScanConfig, image_size: tuple[int, int]) -> tuple[float, float, float]:
+        a = cfg.elbow_from if self.elbow_from is None else self.elbow_from
+        b = cfg.elbow_to if self.elbow_to is None else self.elbow_to
+        speed = cfg.speed_rad_s if self.speed is None else self.speed
+        for name, v in (("elbow_from", a), ("elbow_to", b)):
+            if not (math.isfinite(v) and 0.0 <= v <= 2.153):
+                raise InvalidInputError(f"{name} = {v} rad is outside the Elbow's range 0..2.153")
+        if abs(b - a) < 0.05:
+            raise InvalidInputError("elbow_to must be at least 0.05 rad away from elbow_from")
+        if not (math.isfinite(speed) and 0.005 <= speed <= 1.0):
+            raise InvalidInputError(f"speed = {speed} rad/s is outside 0.005..1")
+        if self.roi is not None:
+            x, y, w, h = self.roi
+            W, H = image_size
+            if w < 16 or h < 16 or x < 0 or y < 0 or x + w > W or y + h > H:
+                raise InvalidInputError(f"roi {list(self.roi)} must be at least 16x16 px inside the {W}x{H} image")
+        return a, b, speed
+
+
+class _Stop(Exception):
+    """Ends the sweep early with a status and a reason."""
+
+    def __init__(self, status: str, reason: str) -> None:
+        super().__init__(reason)
+        self.status = status
+
+
+class ScanRunner:
+    """Runs one scan in a background thread; its `record` is updated as it goes."""
+
+    def __init__(self, driver: RobotDriver, kinematics: RobotKinematics, config: Config,
+                 store: ScanStore, params: ScanParams | None = None, *,
+                 on_progress: Callable[[ScanRecord], None] | None = None,
+                 on_cloud: Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None] | None = None) -> None:
+        self.driver = driver
+        self.kinematics = kinematics
+        self.config = config
+        self.cfg = config.scan
+        self.store = store
+        info = driver.camera_info
+        self.params = params or ScanParams()
+        self.elbow_from, self.elbow_to, self.speed = self.params.resolve(self.cfg, (info.width, info.height))
+        self.record = ScanRecord(id=new_scan_id(), created_utc=datetime.now(UTC).isoformat(),
+                                 params={"elbow_from": self.elbow_from, "elbow_to": self.elbow_to,
+                                         "speed": self.speed})
+        self._on_progress = on_progress
+        self._on_cloud = on_cloud
+        self._stop_request: tuple[str, str] | None = None
+        self._thread: threading.Thread | None = None
+        self._points: list[npt.NDArray[np.float64]] = []
+        self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=FRAME_QUEUE)
+        self.dropped_frames = 0
+        self.finished = threading.Event()
+
+    # -- control ---------------------------------------------------------------------------
+
+    def start(self) -> ScanRecord:
+        self.store.create(self.record)
+        self._thread = threading.Thread(target=self._run, name=f"scan-{self.record.id}", daemon=True)
+        self._thread.start()
+        return self.record
+
+    def stop(self, status: str = "aborted", reason: str = "aborted by the operator") -> None:
+        """Ask the sweep to end (thread-safe); it keeps what it has."""
+        self._stop_request = (status, reason)
+
+    def join(self, timeout_s: float | None = None) -> bool:
+        return self.finished.wait(timeout_s)
+
+    @property
+    def running(self) -> bool:
+        return not self.finished.is_set()
+
+    def cloud(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8]]:
+        """Points so far (N, 3) in the world [m] and their height colours."""
+        pts = np.concatenate(self._points) if self._points else np.empty((0, 3))
+        return pts, height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
+
+    # -- the sweep -------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        rec = self.record
+        remove_listener = None
+        try:
+            self._move_to_start()
+            frame0, state0 = self._first_frame()
+            remove_listener = self._listen()
+            self._sweep(frame0, state0)
+            rec.status, rec.progress = "done", 1.0
+        except _Stop as stop:
+            rec.status, rec.error = stop.status, str(stop)  # type: ignore[assignment]
+        except SeagraspError as exc:
+            rec.status, rec.error = "failed", exc.message
+        except Exception as exc:  # a bug must not leave the arm moving or the scan "running"
+            log.exception("scan %s failed", rec.id)
+            rec.status, rec.error = "failed", f"internal error: {exc}"
+        finally:
+            if remove_listener is not None:
+                remove_listener()
+            self._hold_arm()
+            self._persist(final=True)
+            self.finished.set()
+            if self._on_progress is not None:
+                self._on_progress(rec)
+
+    def _check_stop(self) -> None:
+        if self._stop_request is not None:
+            raise _Stop(*self._stop_request)
+        if not self.driver.is_connected:
+            raise _Stop("failed", "lost the robot driver")
+
+    def _move_to_start(self) -> None:
+        cfg = self.cfg
+        start = {"Slew": cfg.slew, "Shoulder": cfg.shoulder, "Elbow": self.elbow_from, "JawRotate": cfg.jaw_rotate}
+        speeds = dict.fromkeys(start, cfg.approach_speed_rad_s)
+        sent = self.driver.send_joint_targets(start, speeds)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        frame = self.driver.latest_frame()
+        seq = frame.seq if frame else 0
+        settled = 0
+        while True:
+            self._check_stop()
+            frame = self.driver.wait_frame(seq, self.cfg.frame_timeout_s)
+            if frame is None:
+                raise _Stop("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s")
+            seq = frame.seq
+            state = self.driver.read_state()
+            err = max(abs(state.joints[n] - sent[n]) for n in sent)
+            still = abs(state.joint_velocities.get("Elbow", 0.0)) < 0.01
+            settled = settled + 1 if err < AT_START_RAD and still else 0
+            if settled >= 3:
+                return
+            if time.monotonic() > deadline:
+                raise _Stop("failed", f"the arm did not reach the sweep start (error {err:.3f} rad)")
+
+    def _state_at(self, stamp_s: float) -> tuple[dict[str, float], float | None, npt.NDArray[np.float64]]:
+        """Joints [rad], altitude [m] and vehicle (x, y, z, yaw) at `stamp_s`, interpolated."""
+        states: list[RobotState] = self.driver.states_between(stamp_s - 0.05, stamp_s + 0.05)
+        if not states:
+            state = self.driver.read_state()
+            states = [state]
+        stamps = [s.stamp_s for s in states]
+        joints = interpolate_joints(stamps, [s.joints for s in states], stamp_s)
+        alts = [s.altitude_m for s in states]
+        altitude = (float(interpolate_at(stamps, [[a] for a in alts], stamp_s)[0])
+                    if all(a is not None for a in alts) else None)
+        nav = interpolate_at(stamps, [[s.vehicle.x, s.vehicle.y, s.vehicle.z, s.vehicle.yaw] for s in states], stamp_s)
+        return joints, altitude, nav
+
+    def _first_frame(self) -> tuple[CameraFrame, RobotState]:
+        frame = self.driver.latest_frame()
+        frame = self.driver.wait_frame(frame.seq if frame else 0, self.cfg.frame_timeout_s)
+        if frame is None:
+            raise _Stop("failed", "no camera frame at the sweep start")
+        return frame, self.driver.read_state()
+
+    def _listen(self) -> Callable[[], None]:
+        def on_frame(frame: CameraFrame) -> None:
+            self.record.frames_received += 1
+            try:
+                self._frames.put_nowait(frame)
+            except queue.Full:
+                # Behind the camera: drop the oldest, which the status shows as frames <
+                # frames_received.
+                try:
+                    self._frames.get_nowait()
+                    self.dropped_frames += 1
+                except queue.Empty:
+                    pass
+                self._frames.put_nowait(frame)
+
+        add = getattr(self.driver, "add_frame_listener", None)
+        if add is None:
+            raise DriverError(f"the '{self.driver.kind}' driver cannot stream every frame to a scan")
+        return add(on_frame)
+
+    def _sweep(self, frame0: CameraFrame, state0: RobotState) -> None:
+        rec, cfg, info = self.record, self.cfg, self.driver.camera_info
+        K = info.K
+        joints0, altitude0, nav0 = self._state_at(frame0.stamp_s)
+        if altitude0 is None:
+            raise _Stop("failed", "the robot reports no altitude, which the motion estimate needs")
+        T_world_cam0 = self.kinematics.T_world_camera(nav0, joints0)
+        rec.T_world_camera = T_world_cam0.tolist()
+        rec.started_robot_s = frame0.stamp_s
+        self.store.save_view(rec.id, frame0.rgb)
+        if self.params.roi is not None:
+            roi = self.params.roi
+        else:
+            size = round(cfg.template_px * info.width / 640)
+            sweep_end = dict(joints0, Elbow=self.elbow_to)
+            exclude = arm_exclusion_mask(self.kinematics, K, (info.width, info.height), [joints0, sweep_end],
+                                         margin_px=0.08 * info.width)
+            roi = choose_template_roi(frame0.rgb, size, exclude)
+        rec.roi = list(roi)
+        rec.frames, rec.frames_received = 1, 1
+        rec.trajectory = [{"t": 0.0, "x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0}]
+        self._persist(final=False)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peaks") as pool:
+            recon = ScanReconstructor(frame0.rgb, K, roi, self.kinematics, altitude0,
+                                      reference_rgb=tuple(self._reference_rgb()), executor=pool)
+            self._add(recon.process(frame0.rgb, frame0.stamp_s, joints0, altitude0), T_world_cam0, frame0.stamp_s)
+            self.driver.send_joint_targets({"Elbow": self.elbow_to}, {"Elbow": self.speed})
+            lost, no_stripe = 0, 0
+            last_persist = last_publish = time.monotonic()
+            span = self.elbow_to - self.elbow_from
+            while True:
+                self._check_stop()
+                try:
+                    frame = self._frames.get(timeout=cfg.frame_timeout_s)
+                except queue.Empty:
+                    raise _Stop("failed", f"no camera frame for {cfg.frame_timeout_s:.1f} s: lost the robot") from None
+                joints, altitude, _ = self._state_at(frame.stamp_s)
+                result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
+                rec.frames += 1
+                lost = 0 if result.converged else lost + 1
+                if lost >= cfg.max_lost_frames:
+                    raise _Stop("failed", f"lost track of the floor patch for {lost} frames "
+                                          "(the points so far are kept)")
+                if result.converged:
+                    self._add(result, T_world_cam0, frame.stamp_s)
+                rec.progress = float(np.clip((joints["Elbow"] - self.elbow_from) / span, 0.0, 1.0))
+                no_stripe = no_stripe + 1 if len(result.peaks) == 0 else 0
+                now = time.monotonic()
+                if now - last_publish >= cfg.publish_interval_s:
+                    last_publish = now
+                    self._publish()
+                if now - last_persist >= cfg.persist_interval_s:
+                    last_persist = now
+                    self._persist(final=False)
+                if rec.progress >= 0.999 or (rec.progress > 0.5 and no_stripe >= NO_STRIPE_FRAMES):
+                    return
+
+    def _reference_rgb(self) -> tuple[int, int, int]:
+        sim = getattr(self.config, "sim", None)
+        return tuple(sim.laser.color_rgb) if sim is not None else (0, 255, 0)  # type: ignore[return-value]
+
+    def _add(self, result: ScanFrameResult, T_world_cam0: npt.NDArray[np.float64], stamp_s: float) -> None:
+        rec = self.record
+        if len(result.points_cam0):
+            pts = result.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3]
+            self._points.append(pts)
+            rec.points += len(pts)
+        T = result.T_cam0_camt
+        if stamp_s > (rec.started_robot_s or 0.0) and np.all(np.isfinite(T)):
+            rec.trajectory.append({"t": stamp_s - (rec.started_robot_s or 0.0), "x": float(T[0, 3]),
+                                   "y": float(T[1, 3]), "z": float(T[2, 3]),
+                                   "yaw": float(yaw_from_rotation(T[:3, :3]))})
+
+    def _publish(self) -> None:
+        if self._on_progress is not None:
+            self._on_progress(self.record)
+        if self._on_cloud is not None:
+            pts, colors = self.cloud()
+            self._on_cloud(self.record.id, pts, colors)
+
+    def _persist(self, final: bool) -> None:
+        try:
+            pts, colors = self.cloud()
+            self.store.save_cloud(self.record.id, pts, colors)
+            self.store.save_meta(self.record)
+        except StorageError as exc:
+            # Disk trouble must not stop the sweep or the robot; it is reported in the scan.
+            log.error("scan %s: %s", self.record.id, exc)
+            if final and self.record.error is None:
+                self.record.error = exc.message
+        if final:
+            self._publish()
+
+    def _hold_arm(self) -> None:
+        try:
+            state = self.driver.read_state()
+            self.driver.send_joint_targets({n: state.joints[n] for n in ("Slew", "Shoulder", "Elbow", "JawRotate")})
+        except SeagraspError as exc:
+            log.warning("scan %s: could not command the arm to hold: %s", self.record.id, exc)

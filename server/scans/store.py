@@ -1,0 +1,190 @@
+"""Scans on disk under `<data_dir>/scans/<id>/`: meta.json, cloud.ply, view.jpg.
+
+Every file is written atomically (a temporary file, then `os.replace`), so a crash leaves
+the previous complete version. A scan found `running` at start-up was cut short by a crash or
+a restart: it is listed as `failed` with that reason, and its points are kept.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import secrets
+import tempfile
+import threading
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from plyfile import PlyData, PlyElement
+
+from server.errors import NotFoundError, SeagraspError
+
+log = logging.getLogger(__name__)
+
+ScanStatus = Literal["running", "done", "failed", "aborted"]
+
+
+class StorageError(SeagraspError):
+    """The data directory cannot be written (full disk, permissions)."""
+
+    code = "storage_error"
+    http_status = 507
+
+
+@dataclass
+class ScanRecord:
+    """What the console knows of one scan (the JSON of `GET /api/scans/{id}`)."""
+
+    id: str
+    created_utc: str
+    status: ScanStatus = "running"
+    progress: float = 0.0
+    frames: int = 0
+    frames_received: int = 0
+    points: int = 0
+    error: str | None = None
+    # WMC0: the camera's OpenCV optical frame at scan start, in the world (4x4).
+    T_world_camera: list[list[float]] | None = None
+    # Estimated camera displacement from 0Mt: t [s of robot time since start], x y z [m], yaw [rad].
+    trajectory: list[dict[str, float]] = field(default_factory=list)
+    params: dict[str, Any] = field(default_factory=dict)
+    roi: list[int] | None = None
+    started_robot_s: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def new_scan_id() -> str:
+    """Sortable by creation time, unique across restarts."""
+    return f"{datetime.now(UTC):%Y%m%dT%H%M%S}-{secrets.token_hex(2)}"
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError as exc:
+        raise StorageError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def ply_bytes(points_world: npt.NDArray[np.float64], colors_rgb: npt.NDArray[np.uint8]) -> bytes:
+    """Binary little-endian PLY: x y z float32 [m, world frame] and red green blue uint8."""
+    vertex = np.empty(len(points_world), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                                ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    if len(points_world):
+        vertex["x"], vertex["y"], vertex["z"] = np.asarray(points_world, dtype=np.float32).T
+        vertex["red"], vertex["green"], vertex["blue"] = np.asarray(colors_rgb, dtype=np.uint8).T
+    ply = PlyData([PlyElement.describe(vertex, "vertex")], byte_order="<",
+                  comments=["seagrasp scan cloud, world frame, metres"])
+    buf = io.BytesIO()
+    ply.write(buf)
+    return buf.getvalue()
+
+
+def read_ply(data: bytes | Path) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8]]:
+    """Points (N, 3) [m] and colours (N, 3) of a PLY written by `ply_bytes`."""
+    ply = PlyData.read(io.BytesIO(data) if isinstance(data, bytes) else str(data))
+    v = ply["vertex"].data
+    points = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
+    colors = np.stack([v["red"], v["green"], v["blue"]], axis=1).astype(np.uint8)
+    return points, colors
+
+
+class ScanStore:
+    """All scans of this console, in memory and under `<data_dir>/scans`. Thread-safe."""
+
+    def __init__(self, data_dir: str | Path) -> None:
+        self.root = Path(data_dir) / "scans"
+        self._lock = threading.Lock()
+        self._records: dict[str, ScanRecord] = {}
+        self._load()
+
+    def _load(self) -> None:
+        if not self.root.is_dir():
+            return
+        for meta in sorted(self.root.glob("*/meta.json")):
+            try:
+                data = json.loads(meta.read_text())
+                record = ScanRecord(**data)
+            except (OSError, ValueError, TypeError) as exc:
+                log.warning("skipping unreadable scan %s: %s", meta.parent.name, exc)
+                continue
+            if record.status == "running":
+                record.status = "failed"
+                record.error = "interrupted: the console stopped while this scan ran (points so far kept)"
+                try:
+                    self.save_meta(record)
+                except StorageError as exc:
+                    log.warning("%s", exc)
+            self._records[record.id] = record
+
+    def create(self, record: ScanRecord) -> None:
+        with self._lock:
+            self._records[record.id] = record
+        self.save_meta(record)
+
+    def list(self) -> list[ScanRecord]:
+        with self._lock:
+            return sorted(self._records.values(), key=lambda r: r.id)
+
+    def get(self, scan_id: str) -> ScanRecord:
+        with self._lock:
+            record = self._records.get(scan_id)
+        if record is None:
+            raise NotFoundError(f"no scan '{scan_id}'")
+        return record
+
+    def latest(self) -> ScanRecord | None:
+        records = self.list()
+        return records[-1] if records else None
+
+    def dir(self, scan_id: str) -> Path:
+        return self.root / scan_id
+
+    def save_meta(self, record: ScanRecord) -> None:
+        _atomic_write(self.dir(record.id) / "meta.json", json.dumps(record.as_dict(), indent=1).encode())
+
+    def save_cloud(self, scan_id: str, points_world: npt.NDArray[np.float64], colors: npt.NDArray[np.uint8]) -> None:
+        _atomic_write(self.dir(scan_id) / "cloud.ply", ply_bytes(points_world, colors))
+
+    def save_view(self, scan_id: str, rgb: npt.NDArray[np.uint8]) -> None:
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
+        if not ok:
+            raise StorageError("could not encode the scan's 2D view as JPEG")
+        _atomic_write(self.dir(scan_id) / "view.jpg", buf.tobytes())
+        # The lossless copy the grasp planner's overlays and tests read.
+        ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if ok:
+            _atomic_write(self.dir(scan_id) / "view.png", png.tobytes())
+
+    def cloud_path(self, scan_id: str) -> Path:
+        self.get(scan_id)
+        path = self.dir(scan_id) / "cloud.ply"
+        if not path.exists():
+            raise NotFoundError(f"scan '{scan_id}' has no cloud yet")
+        return path
+
+    def view_path(self, scan_id: str) -> Path:
+        self.get(scan_id)
+        path = self.dir(scan_id) / "view.jpg"
+        if not path.exists():
+            raise NotFoundError(f"scan '{scan_id}' has no 2D view yet")
+        return path
+
+    def load_cloud(self, scan_id: str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8]]:
+        return read_ply(self.cloud_path(scan_id))
