@@ -1,0 +1,98 @@
+"""Scans: start a laser sweep, follow it, download its cloud and 2D view, abort it.
+
+`POST /api/scans` -> 202 `{"id"}` (409 while a scan or an execution runs);
+`GET /api/scans` (oldest first); `GET /api/scans/{id}`; `GET /api/scans/{id}/cloud.ply`;
+`GET /api/scans/{id}/view.jpg`; `POST /api/scans/{id}/abort`. Unknown id: 404.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, status
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, Field, StrictFloat, StrictInt
+
+from server.api.deps import ConsoleDep
+from server.api.models import _Body
+from server.scans import ScanParams
+
+router = APIRouter(prefix="/scans", tags=["scans"])
+
+
+class ScanStart(_Body):
+    """Per-scan overrides of the sweep; any left out takes the config's value."""
+
+    elbow_from: StrictFloat | StrictInt | None = Field(None, description="Elbow angle at the sweep start [rad]")
+    elbow_to: StrictFloat | StrictInt | None = Field(None, description="Elbow angle at the sweep end [rad]")
+    speed: StrictFloat | StrictInt | None = Field(None, description="Elbow speed during the sweep [rad/s]")
+    roi: tuple[StrictInt, StrictInt, StrictInt, StrictInt] | None = Field(
+        None, description="Floor template [x, y, w, h] in pixels (default: chosen automatically)")
+
+
+class ScanCreated(BaseModel):
+    id: str
+
+
+class TrajectoryPoint(BaseModel):
+    t: float = Field(description="Robot time since the scan started [s]")
+    x: float
+    y: float
+    z: float
+    yaw: float
+
+
+class ScanStatus(BaseModel):
+    """A scan. `T_world_camera` is WMC0, the camera's OpenCV optical frame at scan start in the
+    world (a world point projects with K and its inverse); `trajectory` is the estimated
+    camera displacement (0Mt) in the scan frame [m, rad]."""
+
+    id: str
+    created_utc: str
+    status: str = Field(description="running | done | failed | aborted")
+    progress: float
+    frames: int
+    frames_received: int
+    points: int
+    error: str | None
+    T_world_camera: list[list[float]] | None
+    trajectory: list[TrajectoryPoint]
+    params: dict[str, Any]
+    roi: list[int] | None
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED)
+def start_scan(console: ConsoleDep, body: Annotated[ScanStart | None, Body()] = None) -> ScanCreated:
+    body = body or ScanStart()
+    params = ScanParams(elbow_from=body.elbow_from, elbow_to=body.elbow_to, speed=body.speed,
+                        roi=tuple(body.roi) if body.roi is not None else None)
+    return ScanCreated(id=console.start_scan(params).id)
+
+
+@router.get("")
+def list_scans(console: ConsoleDep) -> list[ScanStatus]:
+    return [ScanStatus(**r.as_dict()) for r in console.scans.list()]
+
+
+@router.get("/{scan_id}")
+def read_scan(scan_id: str, console: ConsoleDep) -> ScanStatus:
+    return ScanStatus(**console.scans.get(scan_id).as_dict())
+
+
+@router.get("/{scan_id}/cloud.ply", response_class=FileResponse,
+            responses={200: {"content": {"application/octet-stream": {}}}})
+def scan_cloud(scan_id: str, console: ConsoleDep) -> FileResponse:
+    return FileResponse(console.scans.cloud_path(scan_id), media_type="application/octet-stream",
+                        filename=f"{scan_id}.ply")
+
+
+@router.get("/{scan_id}/view.jpg", response_class=FileResponse, responses={200: {"content": {"image/jpeg": {}}}})
+def scan_view(scan_id: str, console: ConsoleDep) -> FileResponse:
+    return FileResponse(console.scans.view_path(scan_id), media_type="image/jpeg")
+
+
+@router.post("/{scan_id}/abort")
+async def abort_scan(scan_id: str, console: ConsoleDep) -> ScanStatus:
+    record = await asyncio.to_thread(console.abort_scan, scan_id)
+    return ScanStatus(**record.as_dict())
