@@ -1,0 +1,318 @@
+"""Laser peak detection (paper section III): one sub-pixel stripe centre per image row.
+
+The paper thresholds the RGB distance to a reference colour and takes the centroid of the
+segmented pixels of each row. That moves with the background and invents peaks on anything
+greenish. Here each row is searched on a background-free stripe score, the peak is fitted on
+the stripe's own intensity profile, and rows whose evidence is weak or whose light has the
+wrong colour or shape are dropped:
+
+1. score s = laser channel - max(other two channels) (the reference colour's strongest
+   channel is the laser channel; G for a green laser). A blue-green floor scores below 0.
+2. a horizontal morphological top-hat removes everything wider than a stripe (floor
+   texture, lighting, a greenish blob), so the row's strongest narrow run is its argmax.
+3. around that column the signed score profile, minus the lower of its two flank levels, is
+   fitted with a Gaussian (weighted least squares on its logarithm, over the contiguous,
+   unimodal core above `_FIT_FRACTION` of the peak, saturated samples left out); the
+   centroid of the core is the fallback when fewer than three samples remain.
+4. rows are dropped when the top-hat contrast is under `min_contrast`, when the light the
+   stripe adds (peak pixel minus flank pixels) is further than `max_distance` from the
+   reference colour once scaled to its brightness, or when the run is too wide for a stripe.
+   A row whose strongest run fails gets one more look at its next strongest run.
+
+Pixel convention: integer coordinates are pixel centres, as in OpenCV.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import InvalidInputError
+
+__all__ = ["DEFAULT_MAX_DISTANCE", "DEFAULT_MIN_CONTRAST", "detect_peaks", "laser_mask"]
+
+# Largest distance [8-bit RGB units] between the reference colour and the stripe's added light
+# scaled to the reference's brightness. A green laser over blue water, saturated or dim,
+# lands at 70-170 from pure green; white, yellow, cyan or red light lands beyond 190.
+DEFAULT_MAX_DISTANCE = 180.0
+# Smallest top-hat contrast of the stripe score [8-bit units]; sensor noise (sigma 2) and
+# blue-green floor texture stay under about 12.
+DEFAULT_MIN_CONTRAST = 18.0
+
+_HALF_WINDOW = 8  # samples each side of a peak used for its profile [px]
+_SEARCH = 2  # re-centring range around the search column [px]
+_FLANK = 3  # samples at each end of the window that give the background level
+_TOPHAT_WIDTH = _HALF_WINDOW + 1  # [columns of the half-width score]: 18 px and wider is background
+_FIT_FRACTION = 0.2  # fit samples above this fraction of the peak
+_FIT_FRACTION_CLIPPED = 0.05  # ... or of a clipped peak
+_FIT_FLOOR = 20.0  # ... but never below this [8-bit units], where floor texture rivals the stripe
+_CLIPPED_DOMINANCE = 1.5  # a clipped row's added light: laser channel / largest other channel
+_MAX_SIGMA_PX = 6.0  # wider profiles are not a stripe (blobs, glare)
+_TOPHAT_KERNEL = np.ones((1, _TOPHAT_WIDTH), np.uint8)
+# (5, 2hw + 1) powers x^k of the window offsets, for the fit's moment sums.
+_POWERS = (np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1, dtype=np.float32) ** np.arange(5)[:, None]).astype(np.float32)
+
+
+def _check_image(image: npt.NDArray[np.uint8]) -> None:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        shape = getattr(image, "shape", None)
+        dtype = getattr(image, "dtype", None)
+        raise InvalidInputError(f"image must be an RGB uint8 array (H, W, 3), got shape {shape} dtype {dtype}")
+    if image.shape[1] < 2 * (_HALF_WINDOW + _SEARCH) + 1:
+        raise InvalidInputError(f"image must be at least {2 * (_HALF_WINDOW + _SEARCH) + 1} px wide, got {image.shape[1]}")
+
+
+def _laser_channel(reference_rgb: tuple[float, float, float]) -> tuple[int, npt.NDArray[np.float64]]:
+    ref = np.asarray(reference_rgb, dtype=np.float64).reshape(-1)
+    if ref.shape != (3,) or not np.all(np.isfinite(ref)) or ref.max() <= 0.0 or ref.min() < 0.0:
+        raise InvalidInputError(f"reference_rgb must be 3 values in 0..255 with one above 0, got {reference_rgb}")
+    return int(np.argmax(ref)), ref
+
+
+class _Scene(NamedTuple):
+    """Per-image data the row fit reads (all flat views of the interleaved RGB buffer)."""
+
+    rgb: npt.NDArray[np.uint8]  # (H * W * 3,) the image
+    other: npt.NDArray[np.uint8]  # (H * W * 3,) max of the two non-laser channels at 3 * pixel
+    width: int
+    channel: int  # index of the laser channel
+    ref: npt.NDArray[np.float64]  # (3,) reference colour
+    max_distance: float
+
+
+def detect_peaks(
+    image: npt.NDArray[np.uint8],
+    reference_rgb: tuple[float, float, float] = (0, 255, 0),
+    max_distance: float = DEFAULT_MAX_DISTANCE,
+    *,
+    min_contrast: float = DEFAULT_MIN_CONTRAST,
+) -> npt.NDArray[np.float64]:
+    """Sub-pixel centres of a roughly vertical laser stripe, at most one per image row.
+
+    Args:
+        image: RGB uint8 (H, W, 3).
+        reference_rgb: colour of the laser light (0..255 per channel); its strongest channel
+            is the one the stripe is measured on.
+        max_distance: largest Euclidean RGB distance [8-bit units] between `reference_rgb` and
+            the light a row's stripe adds over its local background, scaled so its laser
+            channel equals the reference's; rows beyond it are dropped.
+        min_contrast: smallest stripe score above the local background [8-bit units].
+
+    Returns:
+        float64 (N, 2) of [row, col] [px], sorted by row; rows without a stripe give no entry.
+    """
+    _check_image(image)
+    channel, ref = _laser_channel(reference_rgb)
+    if not max_distance > 0.0:
+        raise InvalidInputError(f"max_distance must be > 0 (8-bit RGB units), got {max_distance}")
+    h, w = image.shape[:2]
+    scene, score = _score(np.ascontiguousarray(image), channel, ref, float(max_distance))
+    # The search runs on pairs of columns (the larger score of each pair): half the work, and
+    # a stripe of any width keeps its peak; the fit re-centres at full resolution.
+    tophat = cv2.morphologyEx(score, cv2.MORPH_TOPHAT, _TOPHAT_KERNEL)
+
+    rows = np.arange(h)
+    pairs = tophat.argmax(axis=1)
+    strong = tophat[rows, pairs] >= min_contrast
+    cols = 2 * pairs
+    rows, cols = rows[strong], cols[strong]
+    if rows.size == 0:
+        return np.empty((0, 2))
+    centre, ok = _fit_rows(rows, cols, scene)
+
+    # One more look at rows whose strongest run failed: their next strongest run.
+    retry = np.flatnonzero(~ok)
+    if retry.size:
+        th = tophat[rows[retry]]  # a copy
+        span = np.clip(cols[retry, None] // 2 + np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1), 0, th.shape[1] - 1)
+        th[np.arange(retry.size)[:, None], span] = 0
+        pairs2 = th.argmax(axis=1)
+        good = th[np.arange(retry.size), pairs2] >= min_contrast
+        if np.any(good):
+            retry = retry[good]
+            centre[retry], ok[retry] = _fit_rows(rows[retry], 2 * pairs2[good], scene)
+    return np.stack((rows[ok].astype(np.float64), centre[ok]), axis=1)
+
+
+def _score(
+    image: npt.NDArray[np.uint8], channel: int, ref: npt.NDArray[np.float64], max_distance: float
+) -> tuple[_Scene, npt.NDArray[np.uint8]]:
+    """Laser channel minus the larger other channel, saturated at 0, max of column pairs.
+
+    Returns the scene for the fit and the (H, ceil(W / 2)) uint8 score of columns (2i, 2i + 1).
+
+    Works on the interleaved buffer (rows of R G B R G B ...): comparing it with itself
+    shifted by a channel offset lines up a pixel's channels, which is about twice as fast
+    as splitting the planes first.
+    """
+    h, w = image.shape[:2]
+    flat = image.reshape(h, 3 * w)
+    lo, hi = (k for k in range(3) if k != channel)
+    n = 3 * w - 2
+    pairs_w = (w + 1) // 2
+    other = np.empty((h, 3 * w), np.uint8)
+    score = np.empty((h, 6 * pairs_w), np.uint8)  # an odd width gets one empty pixel
+    other[:, n:] = 0
+    score[:, n:] = 0
+    cv2.max(flat[:, lo : lo + n], flat[:, hi : hi + n], dst=other[:, :n])  # at 3 * pixel
+    cv2.subtract(flat[:, channel : channel + n], other[:, :n], dst=score[:, :n])
+    scene = _Scene(image.reshape(-1), other.reshape(-1), w, channel, ref, max_distance)
+    pairs = score.reshape(h, pairs_w, 6)
+    return scene, cv2.max(cv2.extractChannel(pairs, 0), cv2.extractChannel(pairs, 3))
+
+
+def _fit_rows(
+    rows: npt.NDArray[np.intp], cols: npt.NDArray[np.intp], scene: _Scene
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """Sub-pixel column and acceptance of one candidate column per row.
+
+    Vectorised over rows with the window offset as the first axis, (2 hw + 1, n), so every
+    step is a short loop of long row-wide operations. Candidates closer than the window's
+    half-width to the left or right image border are not accepted.
+    """
+    n = rows.size
+    hw = _HALF_WINDOW
+    width = scene.width
+    offsets = np.arange(-hw, hw + 1)[:, None]
+    base = rows * width
+    in_frame = (cols >= hw) & (cols < width - hw)
+    cols = np.clip(cols, hw, width - 1 - hw)
+
+    def read(
+        pixels: npt.NDArray[np.intp],
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+        at = 3 * (pixels + offsets)  # (2hw + 1, m) byte offsets of the window's pixels
+        laser = np.take(scene.rgb, at + scene.channel)
+        return laser.astype(np.float32) - np.take(scene.other, at), laser == 255
+
+    s, sat = read(base + cols)  # (2hw + 1, n) score and clipped laser channel
+    # Re-centre on the profile's maximum, or, where the laser channel clips near the centre
+    # (the score dips there), on the middle of the clipped samples; re-read rows that moved.
+    shift = s[hw - _SEARCH : hw + _SEARCH + 1].argmax(axis=0) - _SEARCH
+    row_clipped = sat[hw - _SEARCH - 1 : hw + _SEARCH + 2].any(axis=0)
+    clipped = np.flatnonzero(row_clipped)
+    if clipped.size:
+        run = sat[hw // 2 : hw + hw // 2 + 1, clipped]
+        mid = (run * offsets[hw // 2 : hw + hw // 2 + 1]).sum(axis=0) / run.sum(axis=0)
+        shift[clipped] = np.rint(mid).astype(np.intp)
+    cols = np.clip(cols + shift, hw, width - 1 - hw)
+    moved = np.flatnonzero(shift)
+    if moved.size:
+        s[:, moved], sat[:, moved] = read(base[moved] + cols[moved])
+
+    # Background: the lower flank, so a blob on one side does not lift it.
+    left_level = s[:_FLANK].sum(axis=0)
+    right_level = s[-_FLANK:].sum(axis=0)
+    use_left = left_level <= right_level
+    q = s - np.minimum(left_level, right_level) * np.float32(1.0 / _FLANK)
+    peak = q[hw - 2 : hw + 3].max(axis=0)
+
+    # The contiguous, unimodal core: walk out from the centre on both sides at once while
+    # samples stay above the threshold and do not climb again (a blob, a second line).
+    # Clipped samples belong to the core, and the climb test starts after them. A clipped
+    # stripe keeps few unclipped samples above that threshold, so its fit reaches further
+    # down its flanks, where its high contrast still beats the noise.
+    halves = np.concatenate((q[hw:], q[hw::-1]), axis=1)  # (hw + 1, 2n)
+    halves_sat = np.concatenate((sat[hw:], sat[hw::-1]), axis=1)
+    peak2 = np.concatenate((peak, peak))
+    thr = np.float32(_FIT_FRACTION) * peak2
+    thr_fit = np.where(
+        np.concatenate((row_clipped, row_clipped)),
+        np.maximum(np.float32(_FIT_FRACTION_CLIPPED) * peak2, np.float32(_FIT_FLOOR)),
+        thr,
+    )
+    lowest = np.where(halves_sat, np.float32(np.inf), halves)
+    for i in range(1, hw + 1):
+        np.minimum(lowest[i - 1], lowest[i], out=lowest[i])
+    unimodal = halves_sat | (halves <= lowest + (np.float32(0.1) * peak2 + np.float32(6.0)))
+    core_halves = unimodal & (halves_sat | (halves > thr))
+    fit_halves = unimodal & (halves_sat | (halves > thr_fit))
+    for i in range(1, hw + 1):
+        core_halves[i] &= core_halves[i - 1]
+        fit_halves[i] &= fit_halves[i - 1]
+    too_wide = core_halves[hw, :n] | core_halves[hw, n:]  # the core fills the window on a side
+    core = np.concatenate((core_halves[:0:-1, n:], core_halves[:, :n]))
+    fit = np.concatenate((fit_halves[:0:-1, n:], fit_halves[:, :n])) & ~sat
+
+    # Weighted least squares of ln q = a0 + a1 x + a2 x^2 over the unclipped core (weights
+    # q^2 make it a Gaussian fit under additive noise), and the core's centroid. Weights
+    # are scaled by the peak so float32 sums keep their precision.
+    q_fit = np.maximum(q, np.float32(1e-3))
+    q_rel = q_fit * (np.float32(1.0) / np.maximum(peak, np.float32(1.0)))
+    wgt = q_rel * q_rel * fit
+    s0, s1, s2, s3, s4 = (_POWERS @ wgt).astype(np.float64)
+    t0, t1, t2 = (_POWERS[:3] @ (wgt * np.log(q_rel))).astype(np.float64)
+    c0, c1 = (_POWERS[:2] @ (q_rel * core)).astype(np.float64)
+    # Cramer's rule for the 3x3 normal equations; det cancels in the vertex -a1 / (2 a2).
+    det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s3 * s2) + s2 * (s1 * s3 - s2 * s2)
+    a1n = s0 * (t1 * s4 - s3 * t2) - t0 * (s1 * s4 - s3 * s2) + s2 * (s1 * t2 - t1 * s2)
+    a2n = s0 * (s2 * t2 - t1 * s3) - s1 * (s1 * t2 - t1 * s2) + t0 * (s1 * s3 - s2 * s2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a2 = a2n / det  # = -1 / (2 sigma^2)
+        mu_fit = -0.5 * a1n / a2n
+        mu_cen = c1 / c0
+        sigma = np.sqrt(-0.5 / a2)
+    fit_ok = (fit.sum(axis=0) >= 3) & (a2 < 0.0) & (np.abs(mu_fit - mu_cen) < 1.5)
+    mu = np.where(fit_ok, mu_fit, mu_cen)
+    sigma = np.where(fit_ok, sigma, core.sum(axis=0) / 3.6)  # a core spans about +-1.8 sigma
+
+    # Colour of the added light: centre pixel minus the chosen flank's mean pixel.
+    centre = base + cols
+    flank = np.where(use_left, centre - hw, centre + hw - _FLANK + 1)
+    at = 3 * np.stack((centre, flank, flank + 1, flank + 2))[..., None] + np.arange(3)
+    rgb = np.take(scene.rgb, at).astype(np.float64)  # (1 + FLANK, n, 3)
+    added = rgb[0] - (rgb[1] + rgb[2] + rgb[3]) * (1.0 / 3.0)  # (n, 3)
+    ch, ref = scene.channel, scene.ref
+    lo, hi = (k for k in range(3) if k != ch)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scaled = added * (ref[ch] / added[:, ch])[:, None]
+    distance = np.sqrt(((scaled - ref) ** 2).sum(axis=1))
+    # Where the laser channel clips, the added light's true laser part is unknown (larger
+    # than measured), so the distance overstates; the laser channel must dominate instead.
+    dominant = added[:, ch] >= _CLIPPED_DOMINANCE * np.maximum(added[:, lo], added[:, hi])
+    colour_ok = np.where(row_clipped, dominant, distance <= scene.max_distance)
+
+    ok = (
+        in_frame
+        & (c0 > 0.0)
+        & ~too_wide
+        & (np.abs(mu) <= hw - _FLANK)
+        & (sigma <= _MAX_SIGMA_PX)
+        & (added[:, ch] > 0.0)
+        & colour_ok
+    )
+    return cols + mu, ok
+
+
+def laser_mask(
+    shape: tuple[int, ...], peaks: npt.ArrayLike, half_width_px: float = 6.0
+) -> npt.NDArray[np.bool_]:
+    """Bool mask of the laser pixels around detected peaks (e.g. a tracker's `ignore`).
+
+    Args:
+        shape: image shape (H, W) or (H, W, C).
+        peaks: (N, 2) [row, col] from `detect_peaks`.
+        half_width_px: pixels each side of a peak marked as laser [px]; a stripe of Gaussian
+            sigma s has under 1 % of its peak beyond 3 s.
+
+    Returns:
+        bool (H, W), True on the stripe. Rows next to a detected row are marked too, so a
+        row the detector dropped as weak does not leave a gap.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    rc = np.asarray(peaks, dtype=np.float64).reshape(-1, 2)
+    mask = np.zeros((h, w), np.uint8)
+    if rc.shape[0] == 0:
+        return mask.astype(bool)
+    r = np.clip(np.rint(rc[:, 0]).astype(np.intp), 0, h - 1)
+    lo = np.clip(np.floor(rc[:, 1] - half_width_px).astype(np.intp), 0, w)
+    hi = np.clip(np.ceil(rc[:, 1] + half_width_px).astype(np.intp) + 1, 0, w)
+    span = int(np.max(hi - lo, initial=0))
+    cols = lo[:, None] + np.arange(span)
+    inside = cols < hi[:, None]
+    mask[np.broadcast_to(r[:, None], cols.shape)[inside], cols[inside]] = 1
+    mask = cv2.dilate(mask, np.ones((3, 1), np.uint8))
+    return mask.astype(bool)
