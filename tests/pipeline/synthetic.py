@@ -13,7 +13,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 import numpy.typing as npt
-from scipy import ndimage
+from scipy import ndimage, special
 
 # Colour the simulated laser adds at full strength (RGB, 8-bit units).
 LASER_RGB = np.array([40.0, 255.0, 60.0])
@@ -37,7 +37,7 @@ def underwater_floor(
     *,
     brightness: float = 1.0,
     contrast: float = 0.3,
-    chroma: float = 6.0,
+    chroma: float = 3.0,
 ) -> npt.NDArray[np.float32]:
     """A textured blue-green sand floor with water falloff, (H, W, 3) float32 RGB, 8-bit units.
 
@@ -101,7 +101,7 @@ def add_blob(img: npt.NDArray[np.float32], centre_rc: tuple[float, float], radiu
     h, w = img.shape[:2]
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     d = np.hypot(yy - centre_rc[0], xx - centre_rc[1]) - radius_px
-    alpha = (1.0 / (1.0 + np.exp(d / 1.5)))[..., None]
+    alpha = special.expit(-d / 1.5)[..., None]
     img[...] = img * (1.0 - alpha) + alpha * np.asarray(rgb, np.float32)
 
 
@@ -109,6 +109,52 @@ def to_uint8(img: npt.NDArray[np.float32], rng: np.random.Generator, noise_sigma
     """Add sensor noise [8-bit units], then round and saturate like a camera."""
     noisy = img + rng.normal(0.0, noise_sigma, img.shape).astype(np.float32) if noise_sigma > 0 else img
     return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+
+
+class StripeScene(NamedTuple):
+    """An RGB uint8 image with a laser stripe and its ground truth."""
+
+    image: npt.NDArray[np.uint8]
+    truth: npt.NDArray[np.float64]  # (N, 2) [row, col] stripe centre of every row it spans
+
+
+def stripe_scene(
+    shape: tuple[int, int],
+    seed: int,
+    *,
+    textured: bool = True,
+    sigma_px: float = 1.5,
+    strength: float = 0.7,
+    slope: float = 0.0,
+    curvature_px: float = 0.0,
+    rows: tuple[int, int] | None = None,
+    blob_offset_px: float | None = None,
+    blob_radius_px: float = 20.0,
+    brightness: float = 1.0,
+    noise_sigma: float = 2.0,
+) -> StripeScene:
+    """A stripe (column = c0 + slope (r - rm) + curvature ((r - rm) / rm)^2) on a floor.
+
+    Args:
+        textured: blue-green sand with water falloff when True, else a flat dark floor.
+        slope: column change per row (0.5 is about 27 deg from vertical).
+        curvature_px: extra column offset at the top and bottom rows [px].
+        blob_offset_px: when given, a greenish blob whose centre is this far right of the
+            stripe at the middle row.
+    """
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    img = underwater_floor(shape, rng, brightness=brightness) if textured else dark_floor(shape)
+    mid_row = (h - 1) / 2
+    c0 = rng.uniform(0.4, 0.6) * w
+
+    def centre(r: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        return c0 + slope * (r - mid_row) + curvature_px * ((r - mid_row) / mid_row) ** 2
+
+    truth = add_stripe(img, centre, sigma_px=sigma_px, strength=strength, rows=rows)
+    if blob_offset_px is not None:
+        add_blob(img, (mid_row, c0 + blob_offset_px), blob_radius_px)
+    return StripeScene(to_uint8(img, rng, noise_sigma), truth)
 
 
 class Similarity(NamedTuple):
