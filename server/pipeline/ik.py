@@ -1,0 +1,478 @@
+"""Vehicle-arm inverse kinematics (paper section V-C, eqs. 3-6): put the hand frame H on a grasp frame G.
+
+The chain is the 8-DOF (x, y, z, yaw, Slew, Shoulder, Elbow, JawRotate) part of
+`config/robot.xml`, loaded by pinocchio; JawOpening and its mimic finger do not move H and
+stay out of the task. The solver is the paper's iterative inverse Jacobian on the hand frame
+(eq. 6), with the damped least-squares inverse in place of the plain pseudo-inverse:
+
+    dq = e_j + J_r# (lambda_x e_r - J_r e_j),    J_r# = J_r^T (J_r J_r^T + mu^2 I)^-1
+
+which equals J_r# lambda_x e_r + (I - J_r# J_r) e_j, the null-space projection of eq. 6, in
+one 6x6 Cholesky solve. J_H is pinocchio's LOCAL frame Jacobian of H, which is the paper's
+EW_H^-1 J_E (eq. 5); J_r = Sc J_H keeps the rows of the constrained task DOF; the task
+error e = log6(HMG) is the twist that takes H onto G, in H's axes. The secondary task
+e_j = lambda_j (q_e - q) pulls the arm towards an equilibrium posture and, as the ARM 5E
+controller did, pushes joints out of the outer 10 % of their range.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+from scipy.linalg import lapack
+
+from server.errors import InvalidInputError
+from server.pipeline.kinematics import HAND_FRAME
+
+__all__ = [
+    "IK_ARM_JOINTS",
+    "TASK_DOF",
+    "VEHICLE_DOF_NAMES",
+    "IKConfig",
+    "IKResult",
+    "VehicleArmIK",
+]
+
+# Task components in the hand frame H, in the order of the rows of J_H and log6: translation
+# along x, y, z, then rotation about x, y, z. `IKConfig.free_dof` names the rows Sc removes.
+TASK_DOF: tuple[str, ...] = ("x", "y", "z", "rx", "ry", "rz")
+VEHICLE_DOF_NAMES: tuple[str, ...] = ("x", "y", "z", "yaw")
+IK_ARM_JOINTS: tuple[str, ...] = ("Slew", "Shoulder", "Elbow", "JawRotate")
+_N = len(VEHICLE_DOF_NAMES) + len(IK_ARM_JOINTS)  # 8 task joints, the first 8 of pinocchio's v
+
+# Candidate arm postures for the warm start besides the equilibrium: Slew stays at its
+# equilibrium (its axis is parallel to the vehicle's yaw axis, so the yaw does its work in
+# the start), the rest cover the pitch of the forearm and the roll of the wrist.
+_SEED_SHOULDER_RAD = (0.25, 0.8, 1.35)
+_SEED_ELBOW_RAD = (0.3, 0.8, 1.3, 1.85)
+_SEED_JAW_ROTATE_RAD = (-2.7, -1.35, 0.0, 1.35, 2.7)
+
+
+def _check(ok: bool, name: str, allowed: str, value: object) -> None:
+    if not ok:
+        raise InvalidInputError(f"IKConfig.{name} = {value!r} is invalid: allowed {allowed}")
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Settings of the vehicle-arm IK (will be loaded from the `[ik]` TOML table).
+
+    Sc (`free_dof`): all six DOF of H relative to G are constrained by default. The grasp
+    frame comes from the operator's two clicks, and none of its DOF is free for this jaw:
+    rotation about Z turns the closing direction away from the clicked antipodal points;
+    rotation about Y (the closing axis) tilts the approach in the fingers' plane and rotation
+    about X tilts it sideways, either way the fingertips no longer straddle the object where
+    the operator chose and may dig into the floor; translation along Y puts one finger on the
+    object before the other and pushes it, along X moves the grasp off the clicked slab (an
+    amphora handle or neck is chosen on purpose), and along Z changes the grasp depth that
+    `plan_grasp` checked against the floor. The robot needs no grasp redundancy to reach
+    either: the vehicle's x, y, z reach any position and the 8-DOF chain already has two
+    redundant DOF for the secondary task. Freeing a DOF (e.g. ("ry",) for a cylinder lying
+    along X, or ("y",) for a compliant jaw) is unbounded in the solve; callers check the
+    answer's errors against their own bounds.
+
+    Attributes:
+        free_dof: task DOF removed by Sc, names from TASK_DOF, in the hand frame.
+        equilibrium_rad: q_e of (Slew, Shoulder, Elbow, JawRotate) [rad]. The default points
+            the jaw straight down (Shoulder + Elbow = pi/2 - 0.471, the links' built-in
+            pitch), keeps every joint out of its 10 % limit zones, and holds the hand
+            under the camera's field of view, forward of the camera, with the arm folded.
+        posture_gain: lambda_j of e_j = lambda_j (q_e - q) [1/iteration].
+        limit_zone_fraction: joints within this fraction of their range from a limit are
+            pushed back out (ARM 5E: 0.1).
+        limit_gain: gain of that push [1/iteration].
+        task_gain: lambda_x of the task error [1/iteration]; 1 is a full Newton step.
+        damping: mu_0^2, the damping always added to J J^T [m^2 or rad^2].
+        error_damping: weight w of the error-dependent damping mu^2 = mu_0^2 + w |e|^2
+            (large far from the target, vanishing near it, so convergence stays quadratic).
+        secondary_fade_error: below this task error |e| the secondary task is scaled by
+            |e| / secondary_fade_error. A null-space step of size |dq| moves the task by
+            O(|dq|^2), which would otherwise hold the error near 1e-5 while e_j cannot be
+            met; fading it keeps the final iterations quadratic [m or rad].
+        max_step: largest change of any joint in one iteration [m or rad].
+        min_altitude_m: lowest height of the vehicle origin over the floor [m].
+        max_iterations: iteration budget of one solve, over all warm starts.
+        restart_iterations: iterations from one warm start before trying the next.
+        stall_iterations: ... or after this many iterations in a row that did not halve the
+            squared task error.
+        position_tolerance_m: converged when the constrained position error is below [m].
+        orientation_tolerance_rad: ... and the constrained orientation error below [rad].
+        symmetric_jaw: the two-finger jaw grasps the same way turned by pi about its Z;
+            when a preferred vehicle heading is given, the solver may reach G turned by pi
+            if that keeps the vehicle's heading closer (reported as `IKResult.flipped`).
+    """
+
+    free_dof: tuple[str, ...] = ()
+    equilibrium_rad: tuple[float, float, float, float] = (0.5, 0.8, 0.3, 0.0)
+    posture_gain: float = 0.1
+    limit_zone_fraction: float = 0.1
+    limit_gain: float = 0.5
+    task_gain: float = 1.0
+    damping: float = 1e-9
+    error_damping: float = 1e-2
+    max_step: float = 0.5
+    secondary_fade_error: float = 0.01
+    min_altitude_m: float = 0.6
+    max_iterations: int = 100
+    restart_iterations: int = 20
+    stall_iterations: int = 4
+    position_tolerance_m: float = 1e-5
+    orientation_tolerance_rad: float = 1e-4
+    symmetric_jaw: bool = True
+
+    def __post_init__(self) -> None:
+        free = tuple(self.free_dof)
+        _check(all(d in TASK_DOF for d in free) and len(set(free)) == len(free) and len(free) < 6,
+               "free_dof", f"distinct names from {list(TASK_DOF)}, at most 5", self.free_dof)
+        _check(len(self.equilibrium_rad) == len(IK_ARM_JOINTS)
+               and all(math.isfinite(v) for v in self.equilibrium_rad),
+               "equilibrium_rad", f"{len(IK_ARM_JOINTS)} finite angles {list(IK_ARM_JOINTS)}",
+               self.equilibrium_rad)
+        for name in ("posture_gain", "limit_gain"):
+            value = getattr(self, name)
+            _check(math.isfinite(value) and 0.0 <= value <= 1.0, name, "0..1", value)
+        _check(0.0 <= self.limit_zone_fraction < 0.5, "limit_zone_fraction", "0..0.5 (exclusive)",
+               self.limit_zone_fraction)
+        _check(0.0 < self.task_gain <= 1.0, "task_gain", "0 (exclusive)..1", self.task_gain)
+        _check(0.0 < self.damping <= 1.0, "damping", "0 (exclusive)..1", self.damping)
+        _check(0.0 <= self.error_damping <= 10.0, "error_damping", "0..10", self.error_damping)
+        _check(0.0 < self.secondary_fade_error <= 1.0, "secondary_fade_error", "0 (exclusive)..1",
+               self.secondary_fade_error)
+        _check(0.0 < self.max_step <= 10.0, "max_step", "0 (exclusive)..10", self.max_step)
+        _check(math.isfinite(self.min_altitude_m) and self.min_altitude_m >= 0.0,
+               "min_altitude_m", "a finite height >= 0 [m]", self.min_altitude_m)
+        _check(1 <= self.max_iterations <= 100_000, "max_iterations", "1..100000", self.max_iterations)
+        _check(1 <= self.restart_iterations <= self.max_iterations, "restart_iterations",
+               f"1..max_iterations ({self.max_iterations})", self.restart_iterations)
+        _check(1 <= self.stall_iterations <= self.restart_iterations, "stall_iterations",
+               f"1..restart_iterations ({self.restart_iterations})", self.stall_iterations)
+        _check(0.0 < self.position_tolerance_m <= 0.1, "position_tolerance_m", "0 (exclusive)..0.1",
+               self.position_tolerance_m)
+        _check(0.0 < self.orientation_tolerance_rad <= 0.5, "orientation_tolerance_rad",
+               "0 (exclusive)..0.5", self.orientation_tolerance_rad)
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """One IK answer. Errors are of the whole pose, freed DOF included, at the answer.
+
+    `converged` says the constrained DOF met the tolerances; when False the answer is the
+    closest the solver got (finite, within limits) and must not be executed.
+    """
+
+    q_vehicle: tuple[float, float, float, float]  # x, y, z [m], yaw [rad, (-pi, pi]], world
+    arm_joints: dict[str, float]  # Slew, Shoulder, Elbow, JawRotate [rad]
+    converged: bool
+    position_error_m: float  # |p_G - p_H| [m]
+    orientation_error_rad: float  # angle of R_H^T R_G [rad]
+    iterations: int  # iterations over all warm starts
+    T_world_hand: npt.NDArray[np.float64] = field(repr=False)  # (4, 4) H at the answer
+    flipped: bool = False  # H reached G turned by pi about G's Z (symmetric jaw)
+
+
+class VehicleArmIK:
+    """The IK solver: a fixed pinocchio `model`, its scratch `data` and preallocated arrays.
+
+    Not thread-safe (the scratch data is shared): give each thread its own instance.
+    """
+
+    def __init__(self, model: pin.Model, config: IKConfig | None = None) -> None:
+        self.model = model
+        self.data = model.createData()
+        self.config = config if config is not None else IKConfig()
+        cfg = self.config
+        if not model.existFrame(HAND_FRAME):
+            raise InvalidInputError(f"robot model has no frame '{HAND_FRAME}'")
+        self._fid = model.getFrameId(HAND_FRAME)
+        # The task joints must be the first 8 of q and v (vehicle composite joint, then arm).
+        arm_idx = []
+        for name in IK_ARM_JOINTS:
+            if not model.existJointName(name):
+                raise InvalidInputError(f"robot model has no joint '{name}'")
+            jid = model.getJointId(name)
+            arm_idx.append((model.idx_qs[jid], model.idx_vs[jid]))
+        if arm_idx != [(4 + i, 4 + i) for i in range(len(IK_ARM_JOINTS))]:
+            raise InvalidInputError("robot model must order q as x, y, z, yaw, Slew, Shoulder, "
+                                    f"Elbow, JawRotate; got (q, v) indices {arm_idx}")
+        self._q0 = pin.neutral(model)  # jaw joints stay at 0: they do not move H
+        lo = np.full(_N, -np.inf)
+        hi = np.full(_N, np.inf)
+        lo[4:] = model.lowerPositionLimit[4:_N]
+        hi[4:] = model.upperPositionLimit[4:_N]
+        self._lo_arm, self._hi_arm = lo.copy(), hi.copy()
+        qe = np.zeros(_N)
+        qe[4:] = cfg.equilibrium_rad
+        if np.any(qe[4:] < lo[4:]) or np.any(qe[4:] > hi[4:]):
+            raise InvalidInputError(
+                f"IKConfig.equilibrium_rad = {cfg.equilibrium_rad} is outside the joint limits "
+                f"{list(zip(lo[4:].tolist(), hi[4:].tolist(), strict=True))}")
+        self._qe = qe
+        # e_j acts on the arm only: the vehicle has no preferred pose of its own.
+        self._w_posture = np.zeros(_N)
+        self._w_posture[4:] = cfg.posture_gain
+        zone = cfg.limit_zone_fraction * (hi[4:] - lo[4:])
+        self._zone_lo = np.full(_N, -np.inf)
+        self._zone_hi = np.full(_N, np.inf)
+        self._zone_lo[4:] = lo[4:] + zone
+        self._zone_hi[4:] = hi[4:] - zone
+        self._rows = np.array([i for i, d in enumerate(TASK_DOF) if d not in cfg.free_dof])
+        self._all_rows = len(self._rows) == 6
+        self._eye = np.eye(len(self._rows))
+        self._pos_rows = self._rows[self._rows < 3]
+        self._rot_rows = self._rows[self._rows >= 3]
+        self._tol_p2 = cfg.position_tolerance_m ** 2
+        self._tol_r2 = cfg.orientation_tolerance_rad ** 2
+        self._seeds, self._T_vehicle_hand = self._seed_postures()
+        self._seed_penalty = 0.05 * np.linalg.norm(self._seeds - self._seeds[0], axis=1)
+
+    @classmethod
+    def from_mjcf(cls, path: str | Path, config: IKConfig | None = None) -> VehicleArmIK:
+        return cls(pin.buildModelFromMJCF(str(path)), config)
+
+    def _seed_postures(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Arm postures for warm starts (equilibrium first) and H in the vehicle frame at each."""
+        qe = np.asarray(self.config.equilibrium_rad)
+        postures = [qe]
+        for s in _SEED_SHOULDER_RAD:
+            for e in _SEED_ELBOW_RAD:
+                for r in _SEED_JAW_ROTATE_RAD:
+                    postures.append(np.array([qe[0], s, e, r]))
+        arm = np.clip(np.array(postures), self._lo_arm[4:], self._hi_arm[4:])  # (S, 4)
+        T = np.empty((len(arm), 4, 4))
+        q = self._q0.copy()
+        for i, a in enumerate(arm):
+            q[4:_N] = a
+            pin.framesForwardKinematics(self.model, self.data, q)
+            T[i] = self.data.oMf[self._fid].homogeneous
+        return arm, T
+
+    def _warm_starts(self, R_wg: npt.NDArray[np.float64], p_wg: npt.NDArray[np.float64],
+                     z_min: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Start configurations (S, 8), best first, and their start orientation errors (S,).
+
+        For each seed posture the vehicle yaw that best aligns H with G is
+        atan2(M01 - M10, M00 + M11) with M = R_vh R_wg^T (it maximises trace(Rz(yaw) M)), and
+        the vehicle position then puts H's origin on G's (z kept over the floor).
+        """
+        R_vh = self._T_vehicle_hand[:, :3, :3]  # (S, 3, 3)
+        M = R_vh @ R_wg.T
+        yaw = np.arctan2(M[:, 0, 1] - M[:, 1, 0], M[:, 0, 0] + M[:, 1, 1])
+        c, s = np.cos(yaw), np.sin(yaw)
+        tr = c * (M[:, 0, 0] + M[:, 1, 1]) + s * (M[:, 0, 1] - M[:, 1, 0]) + M[:, 2, 2]
+        angle = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+        z = p_wg[2] - self._T_vehicle_hand[:, 2, 3]
+        # Start error [m + rad]: the orientation left and the height lost to the floor limit;
+        # the equilibrium goes first when it is about as good (the secondary task prefers it).
+        cost = angle + np.maximum(z_min - z, 0.0)
+        order = np.argsort(cost + self._seed_penalty, kind="stable")
+        t_vh = self._T_vehicle_hand[order, :3, 3]
+        c, s = c[order], s[order]
+        q = np.empty((len(order), _N))
+        q[:, 0] = p_wg[0] - (c * t_vh[:, 0] - s * t_vh[:, 1])
+        q[:, 1] = p_wg[1] - (s * t_vh[:, 0] + c * t_vh[:, 1])
+        q[:, 2] = np.maximum(z[order], z_min)
+        q[:, 3] = yaw[order]
+        q[:, 4:] = self._seeds[order]
+        return q, cost[order]
+
+    def solve(
+        self,
+        T_world_target: npt.ArrayLike,
+        floor_z_m: float,
+        *,
+        q_vehicle_seed: npt.ArrayLike | None = None,
+        arm_seed_rad: Mapping[str, float] | None = None,
+    ) -> IKResult:
+        """Vehicle pose and arm joints that put the hand frame H on the target (eq. 6).
+
+        Args:
+            T_world_target: (4, 4) pose of the grasp frame G in the world [m].
+            floor_z_m: floor height under the target [m], world z; the vehicle origin is kept
+                at least `config.min_altitude_m` above it.
+            q_vehicle_seed: (x, y, z [m], yaw [rad]) to start from, e.g. the current vehicle
+                pose when re-solving during an execution; its yaw is also the preferred
+                heading for `config.symmetric_jaw`.
+            arm_seed_rad: arm joints [rad] to start from with `q_vehicle_seed` (default: the
+                equilibrium posture).
+
+        Returns:
+            IKResult; `converged` False (never an exception) when the target is not reached.
+        """
+        T = np.asarray(T_world_target, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InvalidInputError(f"T_world_target must be a finite (4, 4) transform, got shape {T.shape}")
+        R_wg = T[:3, :3]
+        if np.abs(R_wg.T @ R_wg - np.eye(3)).max() > 1e-6 or np.linalg.det(R_wg) < 0.0:
+            raise InvalidInputError("T_world_target's rotation part must be a rotation matrix")
+        if not math.isfinite(floor_z_m):
+            raise InvalidInputError(f"floor_z_m must be finite, got {floor_z_m}")
+        cfg = self.config
+        lo = self._lo_arm.copy()
+        lo[2] = floor_z_m + cfg.min_altitude_m
+        hi = self._hi_arm
+
+        explicit = None
+        if q_vehicle_seed is not None:
+            qv = np.asarray(q_vehicle_seed, dtype=np.float64).reshape(-1)
+            if qv.shape != (4,) or not np.all(np.isfinite(qv)):
+                raise InvalidInputError(f"q_vehicle_seed must be 4 finite numbers (x, y, z, yaw), got {qv.tolist()}")
+            explicit = np.empty(_N)
+            explicit[:4] = qv
+            explicit[4:] = self._qe[4:]
+            for i, name in enumerate(IK_ARM_JOINTS):
+                if arm_seed_rad is not None and name in arm_seed_rad:
+                    explicit[4 + i] = float(arm_seed_rad[name])
+            explicit = np.clip(explicit, lo, hi)
+
+        p_wg = T[:3, 3].copy()
+        flipped = False
+        starts, start_cost = self._warm_starts(R_wg, p_wg, lo[2])
+        if cfg.symmetric_jaw and explicit is not None:
+            R_flip = R_wg * np.array([-1.0, -1.0, 1.0])  # G turned by pi about its own Z
+            starts_f, cost_f = self._warm_starts(R_flip, p_wg, lo[2])
+            heading = explicit[3]
+            if _angle_diff(starts_f[0, 3], heading) < _angle_diff(starts[0, 3], heading):
+                flipped, R_wg, starts, start_cost = True, R_flip, starts_f, cost_f
+        oMG = pin.SE3(R_wg.copy(), p_wg)
+        if explicit is not None:
+            # The given seed goes first when it is closer than the computed one (re-solving
+            # for the same G from the current pose), else second.
+            q = self._q0.copy()
+            q[:_N] = explicit
+            pin.framesForwardKinematics(self.model, self.data, q)
+            e = pin.log6(self.data.oMf[self._fid].actInv(oMG)).vector
+            first = np.linalg.norm(e[:3]) + np.linalg.norm(e[3:]) < start_cost[0]
+            starts = np.insert(starts, 0 if first else 1, explicit, axis=0)
+        return self._iterate(oMG, starts, lo, hi, flipped)
+
+    def _iterate(self, oMG: pin.SE3, starts: npt.NDArray[np.float64], lo: npt.NDArray[np.float64],
+                 hi: npt.NDArray[np.float64], flipped: bool) -> IKResult:
+        cfg = self.config
+        model, data, fid = self.model, self.data, self._fid
+        rows, all_rows, eye = self._rows, self._all_rows, self._eye
+        pos_rows, rot_rows = self._pos_rows, self._rot_rows
+        tol_p2, tol_r2 = self._tol_p2, self._tol_r2
+        fade2 = cfg.secondary_fade_error ** 2
+        stall_iterations = cfg.stall_iterations
+        qe, w_posture = self._qe, self._w_posture
+        zone_lo, zone_hi = self._zone_lo, self._zone_hi
+        gain, mu0, w_err, limit_gain, max_step = (cfg.task_gain, cfg.damping, cfg.error_damping,
+                                                  cfg.limit_gain, cfg.max_step)
+        log6, dposv, LOCAL = pin.log6, lapack.dposv, pin.LOCAL
+        joint_jacobians, frame_placements, frame_jacobian = (
+            pin.computeJointJacobians, pin.updateFramePlacements, pin.getFrameJacobian)
+        oMf = data.oMf
+
+        q = self._q0.copy()
+        q8 = q[:_N]  # view: the task joints
+        best_q, best_cost = None, math.inf
+        iterations = 0
+        converged = False
+        for start in starts:
+            q8[:] = start
+            start_best, stalled = math.inf, 0
+            for _ in range(cfg.restart_iterations):
+                joint_jacobians(model, data, q)  # forward kinematics and all joint Jacobians
+                frame_placements(model, data)
+                J = frame_jacobian(model, data, fid, LOCAL)[:, :_N]  # (6, 8) J_H, H frame (eq. 5)
+                e = log6(oMf[fid].actInv(oMG)).vector  # (6,) twist H -> G, H frame
+                ep2 = float(e[pos_rows] @ e[pos_rows])
+                er2 = float(e[rot_rows] @ e[rot_rows])
+                if ep2 < tol_p2 and er2 < tol_r2:
+                    converged = True
+                    break
+                cost = ep2 + er2
+                if cost < best_cost:
+                    best_cost, best_q = cost, q8.copy()
+                # Newton steps at least halve |e|^2 once they work; a start that has not for a
+                # few iterations is stuck (at limits, in a local minimum): try the next one.
+                if cost < 0.5 * start_best:
+                    start_best, stalled = cost, 0
+                else:
+                    stalled += 1
+                    if stalled > stall_iterations:
+                        break
+                if not all_rows:
+                    J, e = J[rows], e[rows]
+                # e_j: posture towards q_e, plus the push out of the limit zones; it fades out
+                # with the task error (see IKConfig.secondary_fade_error).
+                ej = w_posture * (qe - q8) + limit_gain * (np.minimum(np.maximum(q8, zone_lo), zone_hi) - q8)
+                if cost < fade2:
+                    ej *= math.sqrt(cost / fade2)
+                mu2 = mu0 + w_err * cost
+                dq = _dls_step(J, gain * e, ej, eye, mu2, dposv)
+                q_new = q8 + dq
+                out = (q_new < lo) | (q_new > hi)
+                if out.any():
+                    # Active set: joints that would pass a limit stop on it, and the others
+                    # re-solve the task without them (at most a few passes).
+                    for _pass in range(3):
+                        q_clamped = np.minimum(np.maximum(q_new, lo), hi)
+                        free = ~out
+                        if not free.any():
+                            q_new = q_clamped
+                            break
+                        fixed_dq = q_clamped - q8
+                        fixed_dq[free] = 0.0
+                        Jf = J[:, free]
+                        dq_f = _dls_step(Jf, gain * e - J @ fixed_dq, ej[free], eye, mu2, dposv)
+                        q_new = q8 + fixed_dq
+                        q_new[free] += dq_f
+                        more = ((q_new < lo) | (q_new > hi)) & free
+                        if not more.any():
+                            break
+                        out |= more
+                    q_new = np.minimum(np.maximum(q_new, lo), hi)
+                    dq = q_new - q8
+                step = float(np.abs(dq).max())
+                if step > max_step:
+                    dq *= max_step / step
+                q8 += dq
+                iterations += 1
+                if iterations >= cfg.max_iterations:
+                    break
+            if converged or iterations >= cfg.max_iterations:
+                break
+        if not converged and best_q is not None:
+            q8[:] = best_q
+        return self._result(q, oMG, converged, iterations, flipped)
+
+    def _result(self, q: npt.NDArray[np.float64], oMG: pin.SE3, converged: bool, iterations: int,
+                flipped: bool) -> IKResult:
+        pin.framesForwardKinematics(self.model, self.data, q)
+        oMH = self.data.oMf[self._fid]
+        HMG = oMH.actInv(oMG)
+        yaw = math.remainder(float(q[3]), 2.0 * math.pi)
+        if yaw == -math.pi:
+            yaw = math.pi
+        return IKResult(
+            q_vehicle=(float(q[0]), float(q[1]), float(q[2]), yaw),
+            arm_joints={name: float(q[4 + i]) for i, name in enumerate(IK_ARM_JOINTS)},
+            converged=converged,
+            position_error_m=float(np.linalg.norm(HMG.translation)),
+            orientation_error_rad=float(np.linalg.norm(pin.log3(HMG.rotation))),
+            iterations=iterations,
+            T_world_hand=oMH.homogeneous.copy(),
+            flipped=flipped,
+        )
+
+
+def _dls_step(J: npt.NDArray[np.float64], e: npt.NDArray[np.float64], ej: npt.NDArray[np.float64],
+              eye: npt.NDArray[np.float64], mu2: float, dposv: object) -> npt.NDArray[np.float64]:
+    """dq = e_j + J^T (J J^T + mu^2 I)^-1 (e - J e_j): eq. 6 with a damped inverse, one solve."""
+    A = J @ J.T + mu2 * eye  # (k, k), symmetric positive definite for mu2 > 0
+    _, x, info = dposv(A, e - J @ ej)  # type: ignore[operator]
+    if info != 0:  # not positive definite in floating point: fall back to least squares
+        x = np.linalg.lstsq(A, e - J @ ej, rcond=None)[0]
+    return ej + J.T @ x
+
+
+def _angle_diff(a: float, b: float) -> float:
+    """|a - b| wrapped to [0, pi] [rad]."""
+    return abs(math.remainder(a - b, 2.0 * math.pi))
