@@ -2,26 +2,30 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Protocol
+from typing import Annotated, Protocol
 
 from fastapi import Depends, Request
 from starlette.requests import HTTPConnection
 
 from server.api.auth import bearer_token, check_token
 from server.api.streaming import LiveStream
-from server.config import Config
-from server.drivers.base import RobotDriver
+from server.drivers.base import CameraFrame, RobotDriver
 from server.errors import NotFoundError
+
+
+class SimTruth(Protocol):
+    def as_dict(self) -> dict[str, object]:
+        """Vehicle pose, floor_z and objects with their meshes, as JSON-ready values."""
 
 
 class SimControl(RobotDriver, Protocol):
     """The sim driver's extra controls (structural, so the API never imports the sim backend)."""
 
-    def reset(self, seed: int, scene: str) -> None:
-        """Rebuild the scene deterministically from `seed` (blocks until the first new frame)."""
+    def reset(self, seed: int, scene: str) -> CameraFrame:
+        """Rebuild the scene deterministically from `seed`; blocks, returns its first frame."""
 
-    def truth(self) -> Any:
-        """The true scene; `.as_dict()` gives vehicle, floor_z and objects with meshes."""
+    def truth(self) -> SimTruth:
+        """What the sim knows and a real robot would not (tests and benchmarks only)."""
 
     def disturb(self, force_world_N: tuple[float, float, float], torque_z_Nm: float,
                 duration_s: float) -> None:
@@ -30,18 +34,17 @@ class SimControl(RobotDriver, Protocol):
     def set_station_keeping(self, enabled: bool) -> None: ...
 
 
-def get_config(conn: HTTPConnection) -> Config:
-    return conn.app.state.config
-
-
 def get_driver(conn: HTTPConnection) -> RobotDriver:
     return conn.app.state.driver
 
 
-def get_sim(driver: Annotated[RobotDriver, Depends(get_driver)]) -> SimControl:
-    if getattr(driver, "kind", "") != "sim":
-        raise NotFoundError(f"/api/sim/* needs the sim driver; this console runs the "
-                            f"'{getattr(driver, 'kind', '?')}' driver")
+DriverDep = Annotated[RobotDriver, Depends(get_driver)]
+
+
+def get_sim(driver: DriverDep) -> SimControl:
+    kind = getattr(driver, "kind", "")
+    if kind != "sim":
+        raise NotFoundError(f"/api/sim/* needs the sim driver; this console runs the '{kind}' driver")
     return driver  # type: ignore[return-value]
 
 
@@ -54,7 +57,5 @@ def require_token(request: Request) -> None:
     check_token(bearer_token(request.headers.get("authorization")), request.app.state.token)
 
 
-ConfigDep = Annotated[Config, Depends(get_config)]
-DriverDep = Annotated[RobotDriver, Depends(get_driver)]
 SimDep = Annotated[SimControl, Depends(get_sim)]
 StreamDep = Annotated[LiveStream, Depends(get_stream)]

@@ -42,7 +42,12 @@ def describe_validation_error(exc: RequestValidationError) -> str:
     """'body.seed: Input should be a valid integer; ...' (location dotted, then pydantic's words)."""
     parts = []
     for err in exc.errors():
-        where = ".".join(str(p) for p in err.get("loc", ()))
+        loc = tuple(err.get("loc", ()))
+        if err.get("type") == "json_invalid":  # loc is ("body", character offset)
+            reason = err.get("ctx", {}).get("error", "")
+            parts.append(f"body: invalid JSON at character {loc[-1]}: {reason}")
+            continue
+        where = ".".join(str(p) for p in loc)
         parts.append(f"{where}: {err.get('msg', 'invalid')}" if where else str(err.get("msg")))
     return "; ".join(parts) or "invalid request"
 

@@ -36,7 +36,7 @@ def test_bad_scene_is_422_naming_the_allowed_values(api: httpx.Client) -> None:
 
 def test_malformed_json_is_422(api: httpx.Client) -> None:
     r = api.post("/api/sim/reset", content=b'{"seed": 1,', headers={"Content-Type": "application/json"})
-    assert "JSON" in _error(r, 422)["message"]
+    assert _error(r, 422)["message"].startswith("body: invalid JSON at character 11")
 
 
 @pytest.mark.parametrize(("body", "field"), [

@@ -110,6 +110,10 @@ def test_telemetry_at_10_hz_or_more(console: Console, api: httpx.Client) -> None
     assert times == sorted(times) and times[-1] > times[0]
 
 
+# Messages (frames and telemetry) replaced unsent that show a client is stuck, not just slow once.
+STALLED_DROPS = 10
+
+
 @pytest.fixture(scope="module")
 def busy_console(config: Config) -> Iterator[Console]:
     """A console at 320x240: big enough frames that a stalled client's socket buffers fill up
@@ -123,8 +127,10 @@ def test_a_stalled_client_slows_neither_the_robot_nor_other_clients(busy_console
     with stalled_client(busy_console), httpx.Client(base_url=busy_console.base_url,
                                                     headers=AUTH, timeout=30) as api:
         (stalled,) = stream.outboxes
-        deadline = time.monotonic() + 30.0
-        while stalled.dropped == 0:
+        # Its kernel buffers grow for a while (~10 s here); a stall is drops that keep coming,
+        # not one send that waited once.
+        deadline = time.monotonic() + 40.0
+        while stalled.dropped < STALLED_DROPS:
             assert time.monotonic() < deadline, "the stalled client never stalled: nothing tested"
             time.sleep(0.2)
         dropped_before = stalled.dropped
@@ -133,7 +139,7 @@ def test_a_stalled_client_slows_neither_the_robot_nor_other_clients(busy_console
             got = receive(ws, 3.0)
             robot_s = api.get("/api/state").json()["robot_time_s"] - t0
             wall_s = time.monotonic() - wall0
-        assert stalled.dropped > dropped_before, "the stalled client got unstuck: nothing tested"
+        assert stalled.dropped - dropped_before >= STALLED_DROPS, "the stalled client got unstuck"
     # The sim kept its pace (real time when alone) ...
     assert robot_s > 0.7 * wall_s, f"robot time {robot_s:.2f} s in {wall_s:.2f} s of wall time"
     # ... and the client that reads got the frames it rendered, and telemetry.
