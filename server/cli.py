@@ -114,6 +114,8 @@ def _listen_socket(host: str, port: int) -> socket.socket:
                                 f"stop it or pass --port N", code="port_busy") from None
         raise SeagraspError(f"cannot listen on {host}:{port}: {exc.strerror}",
                             code="bad_address") from None
+    # Listening now: browsers opening the printed URL queue until uvicorn accepts.
+    sock.listen(2048)
     return sock
 
 
