@@ -125,13 +125,16 @@ class LiveStream:
         next_telemetry_s = time.monotonic()
         while not self._stop.is_set():
             try:
-                timeout_s = min(max(next_telemetry_s - time.monotonic(), 0.0), _WAIT_S)
+                waited_s = time.monotonic()
+                timeout_s = min(max(next_telemetry_s - waited_s, 0.0), _WAIT_S)
                 frame = self._driver.wait_frame(last_seq, timeout_s=timeout_s)
+                wall_s = time.time()
                 # Work is skipped, not just unsent, while nobody watches. Reading the set's
                 # size from this thread is safe: it only changes on the loop, atomically.
                 watched = bool(self._outboxes)
-                if frame is not None:
-                    wall_s = time.time()
+                if frame is None:  # a stopped driver returns at once: wait out the timeout
+                    self._stop.wait(max(0.0, waited_s + timeout_s - time.monotonic()))
+                else:
                     last_seq = frame.seq
                     if watched:
                         self._post("frame", self._frame_message(frame, wall_s))
