@@ -181,6 +181,8 @@ class SimConfig:
     timestep_s: float = 0.002
     # Run the physics at wall-clock speed (serve) or as fast as possible (headless tools).
     realtime: bool = True
+    # Hold the vehicle exactly at its setpoint (no drift): for benchmarks of the scan alone.
+    lock_vehicle: bool = False
     # Vehicle start pose in the world (z up, yaw from +x about +z) [m, rad].
     start_pose: tuple[float, float, float, float] = (0.0, 0.0, 1.25, 0.0)
     current: CurrentConfig = field(default_factory=CurrentConfig)
@@ -218,6 +220,9 @@ class ScanConfig:
     persist_interval_s: float = 1.0
     # How often the live cloud is pushed to viewers [s, wall time].
     publish_interval_s: float = 0.25
+    # Transform each frame's points by the estimated camera motion (0Mt). Off only to measure
+    # what the compensation is worth.
+    motion_compensation: bool = True
 
     def __post_init__(self) -> None:
         for key in ("elbow_from", "elbow_to"):

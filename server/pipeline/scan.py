@@ -136,12 +136,14 @@ class ScanReconstructor:
 
     def __init__(self, first_rgb: npt.NDArray[np.uint8], K: npt.NDArray[np.float64],
                  roi: tuple[int, int, int, int], kinematics: RobotKinematics, altitude0_m: float,
-                 *, reference_rgb: tuple[int, int, int] = (0, 255, 0), executor: Executor | None = None) -> None:
+                 *, reference_rgb: tuple[int, int, int] = (0, 255, 0), executor: Executor | None = None,
+                 motion_compensation: bool = True) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.kinematics = kinematics
         self.altitude0_m = float(altitude0_m)
         self.reference_rgb = reference_rgb
         self._executor = executor
+        self.motion_compensation = motion_compensation
         self.tracker = TemplateTracker(first_rgb, roi=roi)
         self.track0 = self.tracker.track(first_rgb)
         self._last_peaks = np.empty((0, 2))
@@ -159,6 +161,8 @@ class ScanReconstructor:
             return ScanFrameResult(stamp_s, peaks, False, track.x, track.y, track.theta,
                                    np.full((4, 4), np.nan), np.empty((0, 3)))
         T_cam0_camt = camera_motion(self.track0, track, self.K, self.altitude0_m, altitude_m)
+        if not self.motion_compensation:
+            T_cam0_camt = np.eye(4)
         plane = self.kinematics.laser_plane(joints_rad)
         points_camt = triangulate(peaks, self.K, plane.point, plane.normal)
         points_cam0 = transform_points(T_cam0_camt, points_camt)

@@ -111,6 +111,8 @@ class ScanRunner:
         self._points: list[npt.NDArray[np.float64]] = []
         self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=FRAME_QUEUE)
         self.dropped_frames = 0
+        # Wall time spent in the per-frame pipeline [s] (for benchmarks).
+        self.pipeline_s = 0.0
         self.finished = threading.Event()
 
     # -- control ---------------------------------------------------------------------------
@@ -259,7 +261,8 @@ class ScanRunner:
         self._persist(final=False)
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peaks") as pool:
             recon = ScanReconstructor(frame0.rgb, K, roi, self.kinematics, altitude0,
-                                      reference_rgb=tuple(self._reference_rgb()), executor=pool)
+                                      reference_rgb=tuple(self._reference_rgb()), executor=pool,
+                                      motion_compensation=cfg.motion_compensation)
             self._add(recon.process(frame0.rgb, frame0.stamp_s, joints0, altitude0), T_world_cam0, frame0.stamp_s)
             self.driver.send_joint_targets({"Elbow": self.elbow_to}, {"Elbow": self.speed})
             lost, no_stripe = 0, 0
@@ -272,7 +275,9 @@ class ScanRunner:
                 except queue.Empty:
                     raise _Stop("failed", f"no camera frame for {cfg.frame_timeout_s:.1f} s: lost the robot") from None
                 joints, altitude, _ = self._state_at(frame.stamp_s)
+                t0 = time.perf_counter()
                 result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
+                self.pipeline_s += time.perf_counter() - t0
                 rec.frames += 1
                 lost = 0 if result.converged else lost + 1
                 if lost >= cfg.max_lost_frames:

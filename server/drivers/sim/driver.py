@@ -404,6 +404,9 @@ class SimDriver:
             self._control_tick()
             for _ in range(self._steps_per_control):
                 mujoco.mj_step(m, d)
+                if self.config.sim.lock_vehicle:
+                    d.qpos[self._vehicle_qpos] = self._vehicle_goal
+                    d.qvel[self._vehicle_dof] = 0.0
 
     def _control_tick(self) -> None:
         m, d = self.model, self.data

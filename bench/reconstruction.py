@@ -1,0 +1,129 @@
+"""Reconstruction accuracy of full 640x480 sim scans against the true surfaces.
+
+Prints, per scene:
+- point-to-true-surface RMS error with the vehicle held still (goal <= 1.5 mm);
+- the same with the default current and arm coupling (goal <= 3 mm), and the same scan
+  without motion compensation, as a ratio (goal: compensation >= 5x better);
+- camera displacement error of the motion estimate against truth (goal <= 2 mm RMS);
+- wall time of a full scan and the share of it spent in the per-frame pipeline;
+and writes bench/out/trajectory_<scene>.png, the estimated and true camera displacement
+over the scan, like the paper's Fig. 8.
+
+Run: `MUJOCO_GL=egl .venv/bin/python bench/reconstruction.py [--seed 3]`
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from server.config import load_config  # noqa: E402
+from server.drivers.sim import SimDriver  # noqa: E402
+from server.drivers.sim.evaluation import TruthSurfaces  # noqa: E402
+from server.pipeline.transforms import yaw_from_rotation  # noqa: E402
+from server.scans.headless import run_sim_scan  # noqa: E402
+from server.scans.store import read_ply  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "out"
+
+
+class _Truth:
+    def __init__(self) -> None:
+        self.stamps: list[float] = []
+        self.poses: list[np.ndarray] = []
+
+    def __call__(self, driver: SimDriver) -> None:
+        t = driver.truth()
+        self.stamps.append(t.stamp_s)
+        self.poses.append(t.T_world_camera)
+
+    def at(self, stamp_s: float) -> np.ndarray:
+        return self.poses[int(np.argmin(np.abs(np.asarray(self.stamps) - stamp_s)))]
+
+
+def scan(scene: str, seed: int, **overrides: object) -> dict[str, object]:
+    config = load_config().replace(**{"sim.realtime": False, **overrides})
+    truth = _Truth()
+    with tempfile.TemporaryDirectory() as tmp, SimDriver(config) as driver:
+        t0 = time.perf_counter()
+        runner = run_sim_scan(config, scene, seed, tmp, driver=driver, on_frame=truth)
+        wall = time.perf_counter() - t0
+        rec = runner.record
+        if rec.status != "done":
+            raise SystemExit(f"{scene}: scan {rec.status}: {rec.error}")
+        points, _ = read_ply(Path(tmp) / "scans" / rec.id / "cloud.ply")
+        surfaces = TruthSurfaces(driver.truth())
+    dist = surfaces.distance(points)
+    T_wc0 = truth.at(rec.started_robot_s)
+    t, est, true = [], [], []
+    for e in rec.trajectory:
+        T = np.linalg.solve(T_wc0, truth.at(rec.started_robot_s + e["t"]))
+        t.append(e["t"])
+        est.append([e["x"], e["y"], e["z"], e["yaw"]])
+        true.append([*T[:3, 3], yaw_from_rotation(T[:3, :3])])
+    est_a, true_a = np.array(est), np.array(true)
+    disp_err = np.linalg.norm(est_a[:, :3] - true_a[:, :3], axis=1)
+    return {"rms_mm": 1e3 * float(np.sqrt(np.mean(dist**2))), "median_mm": 1e3 * float(np.median(dist)),
+            "points": len(points), "frames": rec.frames, "frames_received": rec.frames_received,
+            "disp_rms_mm": 1e3 * float(np.sqrt(np.mean(disp_err**2))),
+            "max_motion_mm": 1e3 * float(np.linalg.norm(true_a[:, :3], axis=1).max()),
+            "wall_s": wall, "pipeline_share": runner.pipeline_s / wall,
+            "t": np.array(t), "est": est_a, "true": true_a}
+
+
+def plot(scene: str, r: dict[str, object]) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    OUT.mkdir(exist_ok=True)
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    t, est, true = r["t"], r["est"], r["true"]
+    for k, (name, colour) in enumerate((("X", "tab:red"), ("Y", "tab:green"), ("Z", "tab:blue"))):
+        axes[0].plot(t, 1e3 * est[:, k], color=colour, label=f"{name} estimated")
+        axes[0].plot(t, 1e3 * true[:, k], color=colour, ls="--", lw=1, label=f"{name} true")
+    axes[0].set_ylabel("displacement [mm]")
+    axes[0].legend(ncol=3, fontsize=7)
+    axes[1].plot(t, np.degrees(est[:, 3]), color="k", label="yaw estimated")
+    axes[1].plot(t, np.degrees(true[:, 3]), color="k", ls="--", lw=1, label="yaw true")
+    axes[1].set_ylabel("yaw [deg]")
+    axes[1].set_xlabel("time since scan start [s]")
+    axes[1].legend(fontsize=7)
+    fig.suptitle(f"Camera displacement during the {scene} scan (scan frame)")
+    path = OUT / f"trajectory_{scene}.png"
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=3)
+    args = parser.parse_args()
+    print(f"machine: {os.cpu_count()} cores; 640x480, default sweep, seed {args.seed}")
+    for scene in ("amphora", "urchin"):
+        still = scan(scene, args.seed, **{"sim.lock_vehicle": True})
+        moving = scan(scene, args.seed)
+        raw = scan(scene, args.seed, **{"scan.motion_compensation": False})
+        print(f"[{scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm (median {still['median_mm']:.2f}) "
+              f"over {still['points']} points (goal <= 1.5 mm)")
+        print(f"[{scene}] current + arm coupling: RMS {moving['rms_mm']:.2f} mm (goal <= 3 mm), "
+              f"vehicle moved up to {moving['max_motion_mm']:.1f} mm")
+        print(f"[{scene}] without motion compensation: RMS {raw['rms_mm']:.2f} mm -> compensation "
+              f"{raw['rms_mm'] / moving['rms_mm']:.1f}x better (goal >= 5x)")
+        print(f"[{scene}] camera displacement error vs truth: RMS {moving['disp_rms_mm']:.2f} mm (goal <= 2 mm)")
+        print(f"[{scene}] full scan: {moving['wall_s']:.1f} s wall, {moving['frames']} frames of "
+              f"{moving['frames_received']} received, pipeline {100 * moving['pipeline_share']:.0f} % of it")
+        print(f"[{scene}] trajectory plot: {plot(scene, moving)}")
+
+
+if __name__ == "__main__":
+    main()
