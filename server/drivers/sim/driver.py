@@ -33,8 +33,8 @@ log = logging.getLogger(__name__)
 CONTROL_HZ = 100.0
 VEHICLE_JOINTS = ("vehicle_x", "vehicle_y", "vehicle_z", "vehicle_yaw")
 THRUSTERS = ("surge", "sway", "heave", "yaw")
-# Arm pose at start-up and after a reset: the laser stripe on the floor at the right image edge.
-START_JOINTS_RAD: dict[str, float] = {"Slew": 0.0, "Shoulder": 0.2, "Elbow": 0.95,
+# Arm pose at start-up and after a reset: the laser stripe on the floor in mid-image.
+START_JOINTS_RAD: dict[str, float] = {"Slew": 0.0, "Shoulder": 0.2, "Elbow": 1.45,
                                       "JawRotate": 0.0, "JawOpening": 0.0}
 # Speed the arm controller moves a joint setpoint at when none is given [rad/s].
 DEFAULT_JOINT_SPEED_RAD_S = 0.3
@@ -134,7 +134,7 @@ class SimDriver:
         self._state: RobotState | None = None
         self._history: collections.deque[RobotState] = collections.deque(
             maxlen=int(STATE_HISTORY_S * CONTROL_HZ))
-        self._truth: SimTruth | None = None
+        self._truth: tuple | None = None
         self._rtf = 1.0
         self._reset_request: tuple[int, str, threading.Event, list[CameraFrame]] | None = None
         self._frame_listeners: list[Callable[[CameraFrame], None]] = []
@@ -271,10 +271,16 @@ class SimDriver:
         return out[0]
 
     def truth(self) -> SimTruth:
+        """The true scene at the latest frame (its mesh is transformed here, on demand)."""
         with self._lock:
-            if self._truth is None:
-                raise DriverError("the simulation has not started: call connect() first")
-            return self._truth
+            raw, asset = self._truth, self._built.asset if self._truth is not None else None
+        if raw is None or asset is None:
+            raise DriverError("the simulation has not started: call connect() first")
+        stamp, vehicle, pos, R, quat, T_wc = raw
+        obj = ObjectTruth(name=asset.name, position=tuple(float(v) for v in pos),
+                          quaternion_wxyz=tuple(float(v) for v in quat),
+                          vertices_world=asset.visual.vertices @ R.T + pos, faces=asset.visual.faces)
+        return SimTruth(stamp_s=stamp, vehicle=vehicle, floor_z=0.0, objects=(obj,), T_world_camera=T_wc)
 
     def disturb(self, force_world_N: tuple[float, float, float], torque_z_Nm: float,  # noqa: N803
                 duration_s: float) -> None:
@@ -504,14 +510,11 @@ class SimDriver:
             out.append(frame)
         self._next_frame_t = d.time + self._frame_period_s - 1e-9
 
-    def _make_truth(self) -> SimTruth:
+    def _make_truth(self) -> tuple[float, VehiclePose, npt.NDArray[np.float64], npt.NDArray[np.float64],
+                                   npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """The raw truth of this instant; `truth()` builds the rest only when asked."""
         m, d = self.model, self.data
         b = self._object_body
-        R = d.xmat[b].reshape(3, 3)
-        verts = self._built.asset.visual.vertices @ R.T + d.xpos[b]
-        obj = ObjectTruth(name=self._built.asset.name, position=tuple(float(v) for v in d.xpos[b]),
-                          quaternion_wxyz=tuple(float(v) for v in d.xquat[b]),
-                          vertices_world=verts, faces=self._built.asset.visual.faces)
         q = d.qpos[self._vehicle_qpos]
-        return SimTruth(stamp_s=float(d.time), vehicle=VehiclePose(*(float(v) for v in q)),
-                        floor_z=0.0, objects=(obj,), T_world_camera=T_world_camera(m, d))
+        return (float(d.time), VehiclePose(*(float(v) for v in q)), d.xpos[b].copy(),
+                d.xmat[b].reshape(3, 3).copy(), d.xquat[b].copy(), T_world_camera(m, d))
