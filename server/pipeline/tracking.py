@@ -1,0 +1,529 @@
+"""Floor-patch template tracking (paper section II): ESM on the similarity group, coarse to fine.
+
+Efficient Second-order Minimization (Benhimane & Malis 2004) estimates the warp of a fixed
+template taken from the first frame. The warp is a 2D similarity (x, y, theta, scale): a
+group, so each step is composed on the right, H <- H exp(sum_k x_k A_k), and the ESM Jacobian
+is the mean of the template's and the warped frame's gradients times the constant Jacobian
+of the group at identity. The template's part is computed once per pyramid level.
+
+- Pyramid: each frame is cropped around the predicted template and reduced with pyrDown;
+  levels run coarse to fine, each warm-started by the one before, the first by the previous
+  frame's pose (or a given start).
+- Photometric gain and bias are estimated with the pose, so slow lighting changes do not
+  bias it; a Huber weight per pixel keeps unmasked glints and stripe light from pulling it.
+- `ignore` (for example the laser pixels from `laser_mask`) is warped with the pose and left
+  out of the error and of the gradients next to it.
+- Loss of track: the result is `converged=False` (and the tracker keeps its last good pose)
+  when the final correlation of frame and template drops under `min_correlation`, when too
+  little of the template is visible, or when the scale leaves its range.
+
+Pixel convention: integer coordinates are pixel centres (OpenCV). Template coordinates are
+centred on the template: p = (u - (w - 1) / 2, v - (h - 1) / 2) for template pixel (u, v).
+A pose maps p to the frame pixel q = scale * R(theta) p + (x, y).
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import InvalidInputError
+
+__all__ = ["TemplateTracker", "TrackResult"]
+
+_SENTINEL = -1.0e6  # value of warped pixels that fall outside the frame crop
+# Warped values below this touched the sentinel: bilinear weights are multiples of 1/1024,
+# so even the smallest share of it leaves a value under -900, while gray levels are >= 0.
+_OUTSIDE = -0.5
+_HUBER_K = 2.0  # Huber threshold in robust standard deviations of the residual (coarse levels)
+_TUKEY_C = 4.685  # Tukey biweight cut-off in robust standard deviations (finest level)
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+_SCALE_SUBSAMPLE = 5  # every 5th residual gives the median for the robust scale
+_MAX_SAMPLES = 12000  # levels with more interior pixels sample every second row and column
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """Pose of the template in one frame.
+
+    Attributes:
+        x, y: template centroid in the frame [px, pixel centres as in OpenCV].
+        theta: angle of the template's x axis from the image +x axis toward +y [rad].
+        scale: template size in the frame / template size in the first frame (the ratio
+            Z0 / Zt of camera-to-floor distances for a camera looking down at a flat floor).
+        converged: True when the pose is locked; False reports loss of track (the pose is
+            then the tracker's last good one).
+        iterations: ESM iterations spent, all pyramid levels together.
+        rms: robust residual of the finest level [gray levels], after gain and bias.
+        correlation: zero-mean normalised cross-correlation of template and warped frame.
+        visible: fraction of template pixels used at the finest level (inside the frame and
+            not ignored).
+        gain, bias: photometric model frame ~ gain * template + bias.
+    """
+
+    x: float
+    y: float
+    theta: float
+    scale: float
+    converged: bool
+    iterations: int
+    rms: float
+    correlation: float
+    visible: float
+    gain: float = 1.0
+    bias: float = 0.0
+
+    def matrix(self) -> npt.NDArray[np.float64]:
+        """(3, 3) map from template-centred coordinates to frame pixels."""
+        c = self.scale * math.cos(self.theta)
+        s = self.scale * math.sin(self.theta)
+        return np.array([[c, -s, self.x], [s, c, self.y], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class _Level:
+    """One pyramid level of the template and its precomputed ESM data."""
+
+    factor: int  # level pixel = factor * full-resolution pixel
+    size: tuple[int, int]  # (w, h) of the template at this level [level px]
+    centre: tuple[float, float]  # template-centred origin in template pixels [level px]
+    stride: int  # the error uses every stride-th interior pixel in u and v
+    template: npt.NDArray[np.float32]  # (h, w)
+    template_range: tuple[float, float]  # (min, max) of the template [gray levels]
+    interior: npt.NDArray[np.float32]  # (n,) template values of the sampled interior pixels
+    half_grad_template: npt.NDArray[np.float32]  # (2, n) half of d/du, d/dv at the sampled pixels
+    px: npt.NDArray[np.float32]  # (n,) template-centred x of the sampled pixels [level px]
+    py: npt.NDArray[np.float32]  # (n,) template-centred y
+    radius: float  # half-diagonal [level px], to express angle steps as pixel motion
+    max_iterations: int
+    tolerance_px: float  # stop when the update moves no template corner further [level px]
+
+
+def _to_gray(frame: npt.NDArray[np.generic], name: str = "frame") -> npt.NDArray[np.generic]:
+    if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
+        raise InvalidInputError(f"{name} must be RGB (H, W, 3) or gray (H, W), got shape {getattr(frame, 'shape', None)}")
+    if frame.dtype not in (np.uint8, np.float32):
+        raise InvalidInputError(f"{name} must be uint8 or float32, got {frame.dtype}")
+    return frame
+
+
+class TemplateTracker:
+    """Track a rectangular floor patch from the first frame through later frames.
+
+    Args:
+        first_frame: RGB uint8 (H, W, 3) or gray (H, W) (uint8 or float32).
+        roi: (x, y, w, h) template rectangle in the first frame: top-left pixel and size [px].
+        levels: pyramid levels; by default as many as keep the coarsest template >= 16 px
+            (4 for 200 x 200).
+        min_correlation: loss-of-track threshold on the final normalised cross-correlation.
+        min_visible: loss-of-track threshold on the fraction of template pixels used.
+        scale_range: (min, max) accepted scale; outside it the track is reported lost.
+        search_px: margin [px] of frame around the predicted template read on each frame;
+            the basin of convergence cannot exceed it.
+    """
+
+    def __init__(
+        self,
+        first_frame: npt.NDArray[np.generic],
+        roi: tuple[int, int, int, int],
+        *,
+        levels: int | None = None,
+        min_correlation: float = 0.6,
+        min_visible: float = 0.4,
+        scale_range: tuple[float, float] = (0.5, 2.0),
+        search_px: int = 64,
+    ) -> None:
+        frame = _to_gray(first_frame, "first_frame")
+        fh, fw = frame.shape[:2]
+        try:
+            x, y, w, h = (int(v) for v in roi)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"roi must be (x, y, w, h) integers, got {roi!r}") from exc
+        if w < 8 or h < 8 or x < 0 or y < 0 or x + w > fw or y + h > fh:
+            raise InvalidInputError(
+                f"roi (x, y, w, h) = {roi} must be at least 8 x 8 and inside the {fw} x {fh} frame"
+            )
+        if levels is None:
+            levels = max(1, 1 + int(math.floor(math.log2(min(w, h) / 16.0))))
+        if not 1 <= levels <= 6 or min(w, h) >> (levels - 1) < 8:
+            raise InvalidInputError(f"levels must be 1..6 and leave the coarsest template >= 8 px, got {levels}")
+        self._min_correlation = float(min_correlation)
+        self._min_visible = float(min_visible)
+        self._scale_range = (float(scale_range[0]), float(scale_range[1]))
+        self._search_px = int(search_px)
+        self._size = (w, h)
+        self._pose = (x + (w - 1) / 2.0, y + (h - 1) / 2.0, 0.0, 1.0)  # last good pose
+        self._photometric = (1.0, 0.0)
+
+        pyramid, origin = self._pyramid(frame, self._pose, levels)
+        self._levels: list[_Level] = []
+        for lvl in range(levels):
+            factor = 1 << lvl
+            lw, lh = max(w >> lvl, 2), max(h >> lvl, 2)
+            centre = ((lw - 1) / 2.0, (lh - 1) / 2.0)
+            template = self._warp(pyramid[lvl], self._affine(self._pose, factor, centre, origin), (lw, lh))
+            # Above about 100 x 100 pixels every second row and column carry the error: a
+            # quarter of the work for the finest level, and its noise is still far below 0.01 px.
+            stride = 2 if (lw - 2) * (lh - 2) > _MAX_SAMPLES else 1
+            du, dv = _differences(template, stride)
+            vv, uu = np.mgrid[1 : lh - 1 : stride, 1 : lw - 1 : stride].astype(np.float32)
+            self._levels.append(
+                _Level(
+                    factor=factor,
+                    size=(lw, lh),
+                    centre=centre,
+                    stride=stride,
+                    template=template,
+                    template_range=(float(template.min()), float(template.max())),
+                    interior=np.ascontiguousarray(template[1 : lh - 1 : stride, 1 : lw - 1 : stride]).ravel(),
+                    half_grad_template=0.25 * np.stack((du, dv)),
+                    px=(uu - np.float32(centre[0])).ravel(),
+                    py=(vv - np.float32(centre[1])).ravel(),
+                    radius=math.hypot(centre[0], centre[1]),
+                    max_iterations=10 if lvl == 0 else 15,
+                    tolerance_px=0.005 if lvl == 0 else 0.1,
+                )
+            )
+        if float(np.std(self._levels[0].interior)) < 1.0:
+            raise InvalidInputError(f"roi {roi} has no texture to track (intensity std < 1 gray level)")
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """Template (w, h) [px]."""
+        return self._size
+
+    def track(
+        self,
+        frame: npt.NDArray[np.generic],
+        ignore: npt.NDArray[np.bool_] | None = None,
+        *,
+        start: tuple[float, float, float, float] | None = None,
+    ) -> TrackResult:
+        """Find the template in `frame`, starting from the last good pose.
+
+        Args:
+            frame: RGB uint8 (H, W, 3) or gray (H, W), the same camera as the first frame.
+            ignore: optional bool (H, W), True on pixels to leave out (e.g. laser light).
+            start: optional (x [px], y [px], theta [rad], scale) to start from instead.
+
+        Returns:
+            TrackResult; when `converged` is False the pose is the last good one.
+        """
+        gray = _to_gray(frame)
+        if ignore is not None and (ignore.shape != gray.shape[:2]):
+            raise InvalidInputError(f"ignore must be a bool mask of shape {gray.shape[:2]}, got {ignore.shape}")
+        pose = self._pose if start is None else tuple(float(v) for v in start)
+        if len(pose) != 4 or not all(math.isfinite(v) for v in pose) or pose[3] <= 0:
+            raise InvalidInputError(f"start must be finite (x, y, theta, scale > 0), got {start}")
+        gain, bias = self._photometric if start is None else (1.0, 0.0)
+        pyramid, origin = self._pyramid(gray, pose, len(self._levels))
+        masks = self._mask_pyramid(ignore, origin, [p.shape for p in pyramid]) if ignore is not None else None
+
+        iterations = 0
+        rms = correlation = visible = 0.0
+        converged = False
+        x, y, theta, scale = pose
+        top = len(self._levels) - 1
+        for lvl in range(top, -1, -1):
+            level = self._levels[lvl]
+            mask = None if masks is None else masks[lvl]
+            fit = self._solve_level(level, pyramid[lvl], mask, origin, (x, y, theta, scale), gain, bias)
+            if lvl == top and not (fit[7] and fit[9] >= self._min_correlation):
+                # The warm start is out of the coarsest level's basin: search exhaustively
+                # and refit from the best match, keeping whichever correlates better.
+                found = self._coarse_search(pyramid[lvl], mask, origin, (x, y, theta, scale))
+                if found != (x, y, theta, scale):
+                    iterations += fit[6]
+                    refit = self._solve_level(level, pyramid[lvl], mask, origin, found, gain, bias)
+                    fit = refit if refit[9] > fit[9] else fit
+            (x, y, theta, scale, gain, bias, n_iter, converged, rms, correlation, visible) = fit
+            iterations += n_iter
+            if not (self._scale_range[0] <= scale <= self._scale_range[1]) or visible < self._min_visible:
+                converged = False
+                break
+        locked = (
+            converged
+            and correlation >= self._min_correlation
+            and visible >= self._min_visible
+            and self._scale_range[0] <= scale <= self._scale_range[1]
+        )
+        if locked:
+            self._pose = (x, y, theta, scale)
+            self._photometric = (gain, bias)
+            return TrackResult(x, y, theta, scale, True, iterations, rms, correlation, visible, gain, bias)
+        lx, ly, lt, ls = self._pose
+        g0, b0 = self._photometric
+        return TrackResult(lx, ly, lt, ls, False, iterations, rms, correlation, visible, g0, b0)
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _pyramid(
+        self, frame: npt.NDArray[np.generic], pose: tuple[float, float, float, float], levels: int
+    ) -> tuple[list[npt.NDArray[np.float32]], tuple[int, int]]:
+        """Gray float32 pyramid of the frame around the template at `pose`, and its origin."""
+        fh, fw = frame.shape[:2]
+        x, y, theta, scale = pose
+        w, h = self._size
+        half = 0.5 * scale * (abs(math.cos(theta)) * w + abs(math.sin(theta)) * h)
+        half_y = 0.5 * scale * (abs(math.sin(theta)) * w + abs(math.cos(theta)) * h)
+        margin = self._search_px + 4
+        align = 1 << (levels - 1)  # an aligned origin keeps level pixels on frame pixels
+        x0 = int(max(0, math.floor(x - half - margin))) // align * align
+        y0 = int(max(0, math.floor(y - half_y - margin))) // align * align
+        x1 = int(min(fw, math.ceil(x + half + margin)))
+        y1 = int(min(fh, math.ceil(y + half_y + margin)))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            x0, y0, x1, y1 = 0, 0, fw, fh
+        crop = frame[y0:y1, x0:x1]
+        if crop.ndim == 3:
+            crop = cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
+        base = crop.astype(np.float32) if crop.dtype != np.float32 else np.ascontiguousarray(crop)
+        pyramid = [base]
+        for _ in range(levels - 1):
+            pyramid.append(cv2.pyrDown(pyramid[-1]))
+        # pyrDown reflects the image at its border, so the outer two pixels of each reduced
+        # level hold made-up values: mark them outside (they matter where the crop meets the
+        # frame's edge).
+        for level in pyramid[1:]:
+            level[:2] = level[-2:] = _SENTINEL
+            level[:, :2] = level[:, -2:] = _SENTINEL
+        return pyramid, (x0, y0)
+
+    def _coarse_search(
+        self,
+        image: npt.NDArray[np.float32],
+        mask: npt.NDArray[np.uint8] | None,
+        origin: tuple[int, int],
+        pose: tuple[float, float, float, float],
+    ) -> tuple[float, float, float, float]:
+        """Shift `pose` to the best normalised correlation of the coarsest template.
+
+        An exhaustive search over +-search_px (at the pose's rotation and scale) gives ESM a
+        start within a coarse pixel, so the basin is the search window rather than the
+        few coarse pixels a gradient method reaches on its own.
+        """
+        level = self._levels[-1]
+        margin = max(1, math.ceil(self._search_px / level.factor))
+        lw, lh = level.size
+        centre = (level.centre[0] + margin, level.centre[1] + margin)
+        affine = self._affine(pose, level.factor, centre, origin)
+        size = (lw + 2 * margin, lh + 2 * margin)
+        window = self._warp(image, affine, size)
+        # Light brighter or darker than anything in the template (laser, glints) is clipped
+        # to the template's range so it cannot dominate the correlation.
+        blank = window < _OUTSIDE
+        np.clip(window, level.template_range[0], level.template_range[1], out=window)
+        if mask is not None:
+            blank |= cv2.warpAffine(mask, affine, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP) > 0
+        if blank.any():
+            score = _masked_correlation(window, ~blank, level.template)
+        else:
+            score = cv2.matchTemplate(window, level.template, cv2.TM_CCOEFF_NORMED)
+        _, _, _, (iu, iv) = cv2.minMaxLoc(score)
+        x, y, theta, scale = pose
+        shift = cmath.rect(scale, theta) * complex(iu - margin, iv - margin) * level.factor
+        return x + shift.real, y + shift.imag, theta, scale
+
+    @staticmethod
+    def _mask_pyramid(
+        ignore: npt.NDArray[np.bool_], origin: tuple[int, int], shapes: list[tuple[int, ...]]
+    ) -> list[npt.NDArray[np.uint8]]:
+        """Ignore masks per level (255 = ignored), grown by what pyrDown and gradients spread."""
+        x0, y0 = origin
+        h0, w0 = shapes[0][:2]
+        mask = np.ascontiguousarray(ignore[y0 : y0 + h0, x0 : x0 + w0]).view(np.uint8) * np.uint8(255)
+        out = [cv2.dilate(mask, np.ones((3, 3), np.uint8))]
+        for shape in shapes[1:]:
+            # A level pixel i blurs full pixels 2i - 2 .. 2i + 2 of the level below.
+            mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))[::2, ::2]
+            mask = np.ascontiguousarray(mask[: shape[0], : shape[1]])
+            out.append(cv2.dilate(mask, np.ones((3, 3), np.uint8)))
+        return out
+
+    @staticmethod
+    def _affine(
+        pose: tuple[float, float, float, float], factor: int, centre: tuple[float, float], origin: tuple[int, int]
+    ) -> npt.NDArray[np.float64]:
+        """2x3 map from template pixels of a level to pixels of that level's frame crop."""
+        x, y, theta, scale = pose
+        c, s = scale * math.cos(theta), scale * math.sin(theta)
+        tx = (x - origin[0]) / factor
+        ty = (y - origin[1]) / factor
+        return np.array(
+            [[c, -s, tx - c * centre[0] + s * centre[1]], [s, c, ty - s * centre[0] - c * centre[1]]]
+        )
+
+    @staticmethod
+    def _warp(image: npt.NDArray[np.float32], affine: npt.NDArray[np.float64], size: tuple[int, int]) -> npt.NDArray[np.float32]:
+        return cv2.warpAffine(
+            image,
+            affine,
+            size,
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=_SENTINEL,
+        )
+
+    def _solve_level(
+        self,
+        level: _Level,
+        image: npt.NDArray[np.float32],
+        mask: npt.NDArray[np.uint8] | None,
+        origin: tuple[int, int],
+        pose: tuple[float, float, float, float],
+        gain: float,
+        bias: float,
+    ) -> tuple[float, float, float, float, float, float, int, bool, float, float, float]:
+        """ESM iterations at one level; returns the pose, photometry and fit statistics."""
+        x, y, theta, scale = pose
+        lw, lh = level.size
+        st = level.stride
+        n = level.interior.size
+        half_grad_t = level.half_grad_template
+        px, py = level.px, level.py
+        rows, cols = slice(1, lh - 1, st), slice(1, lw - 1, st)
+        jac = np.empty((6, n), np.float32)  # d residual / d (tx, ty, rot, log-scale, gain, bias)
+        jac[5] = 1.0
+        # Gain and bias only at the two finest levels: far from the solution a coarse level
+        # could otherwise lower the residual by dropping the contrast instead of aligning.
+        n_params = 6 if level.factor <= 2 else 4
+        converged = False
+        visible = 0.0
+        weight = values = residual = None
+        iterations = 0
+        for iterations in range(1, level.max_iterations + 1):  # noqa: B007 - count is returned
+            affine = self._affine((x, y, theta, scale), level.factor, level.centre, origin)
+            warped = self._warp(image, affine, (lw, lh))
+            # A pixel is usable when it and its four gradient neighbours are inside the crop
+            # and not ignored.
+            valid = None
+            if warped.min() < _OUTSIDE:
+                inside = (warped > _OUTSIDE).view(np.uint8)
+                valid = cv2.erode(inside, _CROSS)[rows, cols] > 0
+            if mask is not None:
+                warped_mask = cv2.warpAffine(mask, affine, (lw, lh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+                free = warped_mask[rows, cols] == 0
+                valid = free if valid is None else valid & free
+            values = warped[rows, cols].ravel()
+            du, dv = _differences(warped, st)  # twice the gradients
+            if valid is None:
+                weight = np.ones(n, np.float32)
+                visible = 1.0
+            else:
+                weight = valid.ravel().astype(np.float32)
+                visible = float(weight.sum()) / n
+                if visible < self._min_visible:
+                    break
+                # Sentinel values must not reach the sums, even with weight 0.
+                values *= weight
+                du *= weight
+                dv *= weight
+            residual = np.float32(gain) * values + np.float32(bias) - level.interior
+            abs_res = np.abs(residual)
+            # Robust scale from the median of a subsample: light the model cannot explain
+            # (an unmasked stripe, glints) must not inflate it.
+            sample = abs_res[:: _SCALE_SUBSAMPLE] if valid is None else abs_res[weight > 0][:: _SCALE_SUBSAMPLE]
+            sigma = 1.4826 * float(np.median(sample)) + 1e-3 if sample.size else 1.0
+            if level.factor == 1:
+                # Tukey's biweight at the finest level: gross outliers (an unmasked stripe)
+                # get no weight at all, so they cannot pull the photometric bias either.
+                tukey = np.maximum(np.float32(0.0), np.float32(1.0) - (abs_res * np.float32(1.0 / (_TUKEY_C * sigma))) ** 2)
+                weight *= tukey * tukey
+            else:
+                weight *= np.minimum(np.float32(1.0), np.float32(_HUBER_K * sigma) / np.maximum(abs_res, np.float32(1e-6)))
+            # ESM: mean of the current and template gradients times the group Jacobian at the
+            # identity, J = [du, dv, -py du + px dv, px du + py dv] for (tx, ty, rot, log-scale).
+            g_u = np.multiply(du, np.float32(0.25 * gain), out=jac[0])
+            g_u += half_grad_t[0]
+            g_v = np.multiply(dv, np.float32(0.25 * gain), out=jac[1])
+            g_v += half_grad_t[1]
+            np.subtract(px * g_v, py * g_u, out=jac[2])
+            np.add(px * g_u, py * g_v, out=jac[3])
+            jac[4] = values
+            jw = jac[:n_params] * weight
+            hessian = (jw @ jac[:n_params].T).astype(np.float64)
+            rhs = (jw @ residual).astype(np.float64)
+            hessian[np.diag_indices(n_params)] *= 1.0 + 1e-9
+            try:
+                step = -np.linalg.solve(hessian, rhs)
+            except np.linalg.LinAlgError:
+                break
+            if not np.all(np.isfinite(step)):
+                break
+            tx, ty, rot, log_scale = (float(v) for v in step[:4])
+            d_gain, d_bias = (float(step[4]), float(step[5])) if n_params == 6 else (0.0, 0.0)
+            # Compose H <- H exp(step): the sim(2) exponential, as complex numbers.
+            a = complex(log_scale, rot)
+            v = (cmath.exp(a) - 1.0) / a if abs(a) > 1e-9 else 1.0 + 0.5 * a
+            move = cmath.rect(scale, theta) * v * complex(tx, ty) * level.factor
+            x += move.real
+            y += move.imag
+            theta += rot
+            scale *= math.exp(log_scale)
+            gain += d_gain
+            bias += d_bias
+            corner_motion = math.hypot(tx, ty) + level.radius * math.hypot(rot, log_scale)
+            if corner_motion < level.tolerance_px:
+                converged = True
+                break
+        rms = correlation = 0.0
+        if weight is not None and residual is not None and values is not None and visible >= self._min_visible:
+            # Statistics of the inliers (residual under twice the Huber threshold), so light
+            # the fit rightly ignored does not read as loss of track.
+            inliers = weight >= 0.5
+            rms = math.sqrt(float(np.dot(weight, residual * residual)) / max(float(weight.sum()), 1.0))
+            correlation = _correlation(values, level.interior, inliers)
+        return x, y, theta, scale, gain, bias, iterations, converged, rms, correlation, visible
+
+
+def _masked_correlation(
+    image: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], template: npt.NDArray[np.float32]
+) -> npt.NDArray[np.float32]:
+    """Zero-mean normalised correlation of `template` at every offset in `image`, over valid pixels.
+
+    Built from plain correlations of the masked image, so pixels outside the frame or
+    ignored count for no offset (filling them would penalise the offsets they overlap).
+    """
+    m = valid.astype(np.float32)
+    im = np.where(valid, image, np.float32(0.0))
+    ones = np.ones_like(template)
+
+    def corr(a: npt.NDArray[np.float32], t: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        return cv2.matchTemplate(a, t, cv2.TM_CCORR)
+
+    count = corr(m, ones)
+    s_t, s_tt = corr(m, template), corr(m, template * template)
+    s_i, s_ii = corr(im, ones), corr(im * im, ones)
+    s_ti = corr(im, template)
+    safe = np.maximum(count, np.float32(1.0))
+    cov = s_ti - s_t * s_i / safe
+    var = np.maximum(s_tt - s_t * s_t / safe, 0.0) * np.maximum(s_ii - s_i * s_i / safe, 0.0)
+    score = cov / np.sqrt(np.maximum(var, np.float32(1e-12)))
+    score[count < 0.5 * template.size] = -1.0  # too little overlap to judge
+    return score
+
+
+def _differences(image: npt.NDArray[np.float32], stride: int) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """Central differences (twice the gradients d/du, d/dv) at pixels (1 + stride i, 1 + stride j), flat."""
+    h, w = image.shape
+    rows, cols = slice(1, h - 1, stride), slice(1, w - 1, stride)
+    du = image[rows, 2:w:stride] - image[rows, 0 : w - 2 : stride]
+    dv = image[2:h:stride, cols] - image[0 : h - 2 : stride, cols]
+    return du.ravel(), dv.ravel()
+
+
+def _correlation(a: npt.NDArray[np.float32], b: npt.NDArray[np.float32], use: npt.NDArray[np.bool_]) -> float:
+    """Zero-mean normalised cross-correlation of a and b over `use`."""
+    a = a[use].astype(np.float64)
+    b = b[use].astype(np.float64)
+    if a.size < max(16, use.size // 4):  # too few inliers to call it a match
+        return 0.0
+    a -= a.mean()
+    b -= b.mean()
+    denom = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
+    return float((a * b).sum()) / denom if denom > 0 else 0.0
