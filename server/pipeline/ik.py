@@ -18,9 +18,10 @@ controller did, pushes joints out of the outer 10 % of their range.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -52,6 +53,12 @@ _N = len(VEHICLE_DOF_NAMES) + len(IK_ARM_JOINTS)  # 8 task joints, the first 8 o
 _SEED_SHOULDER_RAD = (0.25, 0.8, 1.35)
 _SEED_ELBOW_RAD = (0.3, 0.8, 1.3, 1.85)
 _SEED_JAW_ROTATE_RAD = (-2.7, -1.35, 0.0, 1.35, 2.7)
+
+
+class _SeedRanking(NamedTuple):
+    order: list[int]  # seed indices, best warm start first
+    cost: list[float]  # their start errors [m + rad]
+    yaw: list[float]  # their aligned vehicle yaws [rad]
 
 
 def _check(ok: bool, name: str, allowed: str, value: object) -> None:
@@ -119,7 +126,7 @@ class IKConfig:
     max_step: float = 0.5
     secondary_fade_error: float = 0.01
     min_altitude_m: float = 0.6
-    max_iterations: int = 100
+    max_iterations: int = 60
     restart_iterations: int = 20
     stall_iterations: int = 4
     position_tolerance_m: float = 1e-5
@@ -214,8 +221,15 @@ class VehicleArmIK:
                 f"{list(zip(lo[4:].tolist(), hi[4:].tolist(), strict=True))}")
         self._qe = qe
         # e_j acts on the arm only: the vehicle has no preferred pose of its own.
-        self._w_posture = np.zeros(_N)
-        self._w_posture[4:] = cfg.posture_gain
+        # e_j = w (q_e - q) + limit_gain (clip(q, zone) - q), regrouped to save array operations
+        # as posture_target + limit_weight clip(q, zone) - ej_gain q. The vehicle has neither a
+        # posture nor limit zones: its weights are 0.
+        w_posture = np.zeros(_N)
+        w_posture[4:] = cfg.posture_gain
+        self._limit_weight = np.zeros(_N)
+        self._limit_weight[4:] = cfg.limit_gain
+        self._posture_target = w_posture * qe
+        self._ej_gain = w_posture + self._limit_weight
         zone = cfg.limit_zone_fraction * (hi[4:] - lo[4:])
         self._zone_lo = np.full(_N, -np.inf)
         self._zone_hi = np.full(_N, np.inf)
@@ -224,12 +238,17 @@ class VehicleArmIK:
         self._rows = np.array([i for i, d in enumerate(TASK_DOF) if d not in cfg.free_dof])
         self._all_rows = len(self._rows) == 6
         self._eye = np.eye(len(self._rows))
-        self._pos_rows = self._rows[self._rows < 3]
-        self._rot_rows = self._rows[self._rows >= 3]
+        # (6, 2): squared task errors -> constrained position and rotation parts.
+        self._split = np.zeros((6, 2))
+        self._split[self._rows[self._rows < 3], 0] = 1.0
+        self._split[self._rows[self._rows >= 3], 1] = 1.0
         self._tol_p2 = cfg.position_tolerance_m ** 2
         self._tol_r2 = cfg.orientation_tolerance_rad ** 2
-        self._seeds, self._T_vehicle_hand = self._seed_postures()
-        self._seed_penalty = 0.05 * np.linalg.norm(self._seeds - self._seeds[0], axis=1)
+        self._seeds, T_vehicle_hand = self._seed_postures()
+        self._R_vehicle_hand = np.ascontiguousarray(T_vehicle_hand[:, :3, :3])  # (S, 3, 3)
+        self._t_vehicle_hand = T_vehicle_hand[:, :3, 3].tolist()  # S x (x, y, z) [m]
+        self._z_vehicle_hand = T_vehicle_hand[:, 2, 3].copy()  # (S,)
+        self._seed_penalty = 0.05 * np.linalg.norm(self._seeds - self._seeds[0], axis=1)  # (S,)
 
     @classmethod
     def from_mjcf(cls, path: str | Path, config: IKConfig | None = None) -> VehicleArmIK:
@@ -252,34 +271,37 @@ class VehicleArmIK:
             T[i] = self.data.oMf[self._fid].homogeneous
         return arm, T
 
-    def _warm_starts(self, R_wg: npt.NDArray[np.float64], p_wg: npt.NDArray[np.float64],
-                     z_min: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        """Start configurations (S, 8), best first, and their start orientation errors (S,).
+    def _rank_seeds(self, R_wg: npt.NDArray[np.float64], p_wg: npt.NDArray[np.float64],
+                    z_min: float) -> _SeedRanking:
+        """The seed postures ranked by how close their warm start puts H to G, best first.
 
-        For each seed posture the vehicle yaw that best aligns H with G is
-        atan2(M01 - M10, M00 + M11) with M = R_vh R_wg^T (it maximises trace(Rz(yaw) M)), and
-        the vehicle position then puts H's origin on G's (z kept over the floor).
+        For a seed posture the vehicle yaw that best aligns H with G is atan2(b, a), with
+        a = M00 + M11, b = M01 - M10 and M = R_vh R_wg^T, since trace(Rz(yaw) M) =
+        a cos(yaw) + b sin(yaw) + M22; the angle left is arccos((hypot(a, b) + M22 - 1) / 2).
         """
-        R_vh = self._T_vehicle_hand[:, :3, :3]  # (S, 3, 3)
-        M = R_vh @ R_wg.T
-        yaw = np.arctan2(M[:, 0, 1] - M[:, 1, 0], M[:, 0, 0] + M[:, 1, 1])
-        c, s = np.cos(yaw), np.sin(yaw)
-        tr = c * (M[:, 0, 0] + M[:, 1, 1]) + s * (M[:, 0, 1] - M[:, 1, 0]) + M[:, 2, 2]
-        angle = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-        z = p_wg[2] - self._T_vehicle_hand[:, 2, 3]
+        M = self._R_vehicle_hand @ R_wg.T  # (S, 3, 3)
+        a = M[:, 0, 0] + M[:, 1, 1]
+        b = M[:, 0, 1] - M[:, 1, 0]
+        angle = np.arccos(np.clip((np.hypot(a, b) + M[:, 2, 2] - 1.0) * 0.5, -1.0, 1.0))
         # Start error [m + rad]: the orientation left and the height lost to the floor limit;
         # the equilibrium goes first when it is about as good (the secondary task prefers it).
-        cost = angle + np.maximum(z_min - z, 0.0)
+        cost = angle + np.maximum(z_min - (p_wg[2] - self._z_vehicle_hand), 0.0)
         order = np.argsort(cost + self._seed_penalty, kind="stable")
-        t_vh = self._T_vehicle_hand[order, :3, 3]
-        c, s = c[order], s[order]
-        q = np.empty((len(order), _N))
-        q[:, 0] = p_wg[0] - (c * t_vh[:, 0] - s * t_vh[:, 1])
-        q[:, 1] = p_wg[1] - (s * t_vh[:, 0] + c * t_vh[:, 1])
-        q[:, 2] = np.maximum(z[order], z_min)
-        q[:, 3] = yaw[order]
-        q[:, 4:] = self._seeds[order]
-        return q, cost[order]
+        return _SeedRanking(order.tolist(), cost[order].tolist(), np.arctan2(b, a)[order].tolist())
+
+    def _warm_start(self, ranking: _SeedRanking, k: int, p_wg: npt.NDArray[np.float64],
+                    z_min: float) -> npt.NDArray[np.float64]:
+        """(8,) start configuration of the k-th ranked seed: its yaw, H's origin on G's."""
+        i, yaw = ranking.order[k], ranking.yaw[k]
+        c, s = math.cos(yaw), math.sin(yaw)
+        tx, ty, tz = self._t_vehicle_hand[i]
+        q = np.empty(_N)
+        q[0] = p_wg[0] - (c * tx - s * ty)
+        q[1] = p_wg[1] - (s * tx + c * ty)
+        q[2] = max(p_wg[2] - tz, z_min)
+        q[3] = yaw
+        q[4:] = self._seeds[i]
+        return q
 
     def solve(
         self,
@@ -331,15 +353,17 @@ class VehicleArmIK:
             explicit = np.clip(explicit, lo, hi)
 
         p_wg = T[:3, 3].copy()
+        z_min = float(lo[2])
         flipped = False
-        starts, start_cost = self._warm_starts(R_wg, p_wg, lo[2])
+        ranking = self._rank_seeds(R_wg, p_wg, z_min)
         if cfg.symmetric_jaw and explicit is not None:
             R_flip = R_wg * np.array([-1.0, -1.0, 1.0])  # G turned by pi about its own Z
-            starts_f, cost_f = self._warm_starts(R_flip, p_wg, lo[2])
-            heading = explicit[3]
-            if _angle_diff(starts_f[0, 3], heading) < _angle_diff(starts[0, 3], heading):
-                flipped, R_wg, starts, start_cost = True, R_flip, starts_f, cost_f
+            ranking_f = self._rank_seeds(R_flip, p_wg, z_min)
+            heading = float(explicit[3])
+            if _angle_diff(ranking_f.yaw[0], heading) < _angle_diff(ranking.yaw[0], heading):
+                flipped, R_wg, ranking = True, R_flip, ranking_f
         oMG = pin.SE3(R_wg.copy(), p_wg)
+        explicit_first = False
         if explicit is not None:
             # The given seed goes first when it is closer than the computed one (re-solving
             # for the same G from the current pose), else second.
@@ -347,23 +371,30 @@ class VehicleArmIK:
             q[:_N] = explicit
             pin.framesForwardKinematics(self.model, self.data, q)
             e = pin.log6(self.data.oMf[self._fid].actInv(oMG)).vector
-            first = np.linalg.norm(e[:3]) + np.linalg.norm(e[3:]) < start_cost[0]
-            starts = np.insert(starts, 0 if first else 1, explicit, axis=0)
-        return self._iterate(oMG, starts, lo, hi, flipped)
+            explicit_first = float(np.linalg.norm(e[:3]) + np.linalg.norm(e[3:])) < ranking.cost[0]
 
-    def _iterate(self, oMG: pin.SE3, starts: npt.NDArray[np.float64], lo: npt.NDArray[np.float64],
+        def starts() -> Iterator[npt.NDArray[np.float64]]:
+            if explicit is not None and explicit_first:
+                yield explicit
+            for k in range(len(ranking.order)):
+                yield self._warm_start(ranking, k, p_wg, z_min)
+                if k == 0 and explicit is not None and not explicit_first:
+                    yield explicit
+
+        return self._iterate(oMG, starts(), lo, hi, flipped)
+
+    def _iterate(self, oMG: pin.SE3, starts: Iterator[npt.NDArray[np.float64]], lo: npt.NDArray[np.float64],
                  hi: npt.NDArray[np.float64], flipped: bool) -> IKResult:
         cfg = self.config
         model, data, fid = self.model, self.data, self._fid
         rows, all_rows, eye = self._rows, self._all_rows, self._eye
-        pos_rows, rot_rows = self._pos_rows, self._rot_rows
+        split = self._split
         tol_p2, tol_r2 = self._tol_p2, self._tol_r2
         fade2 = cfg.secondary_fade_error ** 2
         stall_iterations = cfg.stall_iterations
-        qe, w_posture = self._qe, self._w_posture
         zone_lo, zone_hi = self._zone_lo, self._zone_hi
-        gain, mu0, w_err, limit_gain, max_step = (cfg.task_gain, cfg.damping, cfg.error_damping,
-                                                  cfg.limit_gain, cfg.max_step)
+        gain, mu0, w_err, max_step = cfg.task_gain, cfg.damping, cfg.error_damping, cfg.max_step
+        posture_target, limit_weight, ej_gain = self._posture_target, self._limit_weight, self._ej_gain
         log6, dposv, LOCAL = pin.log6, lapack.dposv, pin.LOCAL
         joint_jacobians, frame_placements, frame_jacobian = (
             pin.computeJointJacobians, pin.updateFramePlacements, pin.getFrameJacobian)
@@ -382,8 +413,7 @@ class VehicleArmIK:
                 frame_placements(model, data)
                 J = frame_jacobian(model, data, fid, LOCAL)[:, :_N]  # (6, 8) J_H, H frame (eq. 5)
                 e = log6(oMf[fid].actInv(oMG)).vector  # (6,) twist H -> G, H frame
-                ep2 = float(e[pos_rows] @ e[pos_rows])
-                er2 = float(e[rot_rows] @ e[rot_rows])
+                ep2, er2 = ((e * e) @ split).tolist()  # constrained |position|^2, |rotation|^2
                 if ep2 < tol_p2 and er2 < tol_r2:
                     converged = True
                     break
@@ -402,7 +432,7 @@ class VehicleArmIK:
                     J, e = J[rows], e[rows]
                 # e_j: posture towards q_e, plus the push out of the limit zones; it fades out
                 # with the task error (see IKConfig.secondary_fade_error).
-                ej = w_posture * (qe - q8) + limit_gain * (np.minimum(np.maximum(q8, zone_lo), zone_hi) - q8)
+                ej = posture_target + limit_weight * q8.clip(zone_lo, zone_hi) - ej_gain * q8
                 if cost < fade2:
                     ej *= math.sqrt(cost / fade2)
                 mu2 = mu0 + w_err * cost
@@ -467,9 +497,10 @@ def _dls_step(J: npt.NDArray[np.float64], e: npt.NDArray[np.float64], ej: npt.ND
               eye: npt.NDArray[np.float64], mu2: float, dposv: object) -> npt.NDArray[np.float64]:
     """dq = e_j + J^T (J J^T + mu^2 I)^-1 (e - J e_j): eq. 6 with a damped inverse, one solve."""
     A = J @ J.T + mu2 * eye  # (k, k), symmetric positive definite for mu2 > 0
-    _, x, info = dposv(A, e - J @ ej)  # type: ignore[operator]
+    b = e - J @ ej
+    _, x, info = dposv(A, b, overwrite_a=1, overwrite_b=0)  # type: ignore[operator]
     if info != 0:  # not positive definite in floating point: fall back to least squares
-        x = np.linalg.lstsq(A, e - J @ ej, rcond=None)[0]
+        x = np.linalg.lstsq(J @ J.T + mu2 * eye, b, rcond=None)[0]
     return ej + J.T @ x
 
 
