@@ -1,0 +1,116 @@
+"""Camera motion since the scan start from the tracked floor patch (paper section II, made exact).
+
+Model: the camera looks straight down at a flat floor (its optical axis is the floor
+normal, as on the 4-DOF vehicle that keeps roll and pitch at 0), and between the scan start
+and time t it turns by psi about its optical axis and translates by T. Frames are OpenCV
+optical frames: x right, y down, z along the optical axis toward the floor.
+
+A floor point P_0 = Z0 m_0 seen at normalised image point m_0 = K^-1 (u_0, v_0, 1) at the
+start is P_t = Zt m_t in the camera at t, and P_0 = Rz(psi) P_t + T. The tracked template
+centroid is one such floor point, and the template's image rotation is -psi, so
+
+    psi = -(theta_t - theta_0)            (angles measured in normalised coordinates)
+    T_xy = Z0 m_0 - Zt Rz(psi) m_t        (rotation about the optical centre, not the patch)
+    T_z  = Z0 - Zt                        (the change of altitude, not the altitude)
+
+with Zt = Z0 * scale_0 / scale_t when no altitude is measured at t. For fx = fy, small
+motions and the template at the principal point this reduces to the paper's
+X = (x0 - xt) Z / px, Y = (y0 - yt) Z / py, theta = theta0 - theta_t.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import InvalidInputError, PipelineError
+
+__all__ = ["TemplatePose", "altitude_from_scale", "camera_motion"]
+
+
+class TemplatePose(Protocol):
+    """What motion needs from a tracking result (`TrackResult` has it)."""
+
+    @property
+    def x(self) -> float: ...  # template centroid column [px]
+
+    @property
+    def y(self) -> float: ...  # template centroid row [px]
+
+    @property
+    def theta(self) -> float: ...  # template x axis from image +x toward +y [rad]
+
+    @property
+    def scale(self) -> float: ...  # template size relative to the first frame
+
+
+def _check_camera_matrix(K: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        raise InvalidInputError(f"camera_matrix must be an OpenCV K [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+    return K
+
+
+def _check_track(track: TemplatePose, name: str) -> None:
+    if not getattr(track, "converged", True):
+        raise PipelineError(f"{name} is a lost track (converged=False); its pose cannot give the camera motion")
+    values = (track.x, track.y, track.theta, track.scale)
+    if not all(math.isfinite(v) for v in values) or track.scale <= 0:
+        raise InvalidInputError(f"{name} must have finite x, y, theta and scale > 0, got {values}")
+
+
+def altitude_from_scale(track0: TemplatePose, trackt: TemplatePose, altitude0_m: float) -> float:
+    """Camera-to-floor distance at t [m] from the template's change of scale: Zt = Z0 s0 / st."""
+    _check_track(track0, "track0")
+    _check_track(trackt, "trackt")
+    return float(altitude0_m) * track0.scale / trackt.scale
+
+
+def camera_motion(
+    track0: TemplatePose,
+    trackt: TemplatePose,
+    camera_matrix: npt.ArrayLike,
+    altitude0_m: float,
+    altitude_t_m: float | None = None,
+) -> npt.NDArray[np.float64]:
+    """T_cam0_camt (the paper's 0Mt): the camera at time t in the scan-start camera frame.
+
+    Args:
+        track0: template pose in the scan's first frame (x, y [px], theta [rad], scale).
+        trackt: template pose at time t, from the same tracker.
+        camera_matrix: (3, 3) K, OpenCV convention, of undistorted images.
+        altitude0_m: distance camera -> floor along the optical axis at the start [m].
+        altitude_t_m: the same at time t [m] (DVL, laser); None takes it from the template
+            scale, Zt = altitude0_m * scale0 / scale_t.
+
+    Returns:
+        (4, 4) float64 T_cam0_camt = [Rz(psi) T; 0 1] [m], so p_cam0 = T_cam0_camt @ p_camt.
+
+    Raises:
+        PipelineError: a track is lost (converged False).
+        InvalidInputError: bad K, non-positive altitudes or non-finite poses.
+    """
+    K = _check_camera_matrix(camera_matrix)
+    _check_track(track0, "track0")
+    _check_track(trackt, "trackt")
+    z0 = float(altitude0_m)
+    zt = altitude_from_scale(track0, trackt, z0) if altitude_t_m is None else float(altitude_t_m)
+    if not (math.isfinite(z0) and z0 > 0 and math.isfinite(zt) and zt > 0):
+        raise InvalidInputError(f"altitudes must be finite and > 0 m, got altitude0_m={altitude0_m}, altitude_t_m={zt}")
+
+    K_inv = np.linalg.inv(K)
+    m0 = K_inv @ (track0.x, track0.y, 1.0)
+    mt = K_inv @ (trackt.x, trackt.y, 1.0)
+    # Rotation in normalised coordinates, where it is the camera's (pixels may not be square).
+    d0 = K_inv[:2, :2] @ (math.cos(track0.theta), math.sin(track0.theta))
+    dt = K_inv[:2, :2] @ (math.cos(trackt.theta), math.sin(trackt.theta))
+    psi = math.atan2(d0[0] * dt[1] - d0[1] * dt[0], d0 @ dt) * -1.0  # -(theta_t - theta_0)
+    c, s = math.cos(psi), math.sin(psi)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = z0 * m0 - zt * (R @ mt)  # z: Z0 - Zt, since m0_z = mt_z = 1
+    return T
