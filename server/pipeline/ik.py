@@ -12,7 +12,12 @@ one 6x6 Cholesky solve. J_H is pinocchio's LOCAL frame Jacobian of H, which is t
 EW_H^-1 J_E (eq. 5); J_r = Sc J_H keeps the rows of the constrained task DOF; the task
 error e = log6(HMG) is the twist that takes H onto G, in H's axes. The secondary task
 e_j = lambda_j (q_e - q) pulls the arm towards an equilibrium posture and, as the ARM 5E
-controller did, pushes joints out of the outer 10 % of their range.
+controller did, pushes joints out of the outer 10 % of their range; it fades out near the
+solution so the last steps stay Newton steps. Joint limits hold in every iterate (a joint
+that would pass one stops on it and the others re-solve the task), the vehicle origin stays
+`min_altitude_m` over the floor, and the iteration starts from the best of a few warm starts
+(the vehicle yawed and placed so that H sits on G with the arm in a seed posture, the
+equilibrium first), moving to the next when it stalls.
 """
 
 from __future__ import annotations
@@ -212,7 +217,7 @@ class VehicleArmIK:
         hi = np.full(_N, np.inf)
         lo[4:] = model.lowerPositionLimit[4:_N]
         hi[4:] = model.upperPositionLimit[4:_N]
-        self._lo_arm, self._hi_arm = lo.copy(), hi.copy()
+        self._lower, self._upper = lo.copy(), hi.copy()
         qe = np.zeros(_N)
         qe[4:] = cfg.equilibrium_rad
         if np.any(qe[4:] < lo[4:]) or np.any(qe[4:] > hi[4:]):
@@ -220,10 +225,9 @@ class VehicleArmIK:
                 f"IKConfig.equilibrium_rad = {cfg.equilibrium_rad} is outside the joint limits "
                 f"{list(zip(lo[4:].tolist(), hi[4:].tolist(), strict=True))}")
         self._qe = qe
-        # e_j acts on the arm only: the vehicle has no preferred pose of its own.
         # e_j = w (q_e - q) + limit_gain (clip(q, zone) - q), regrouped to save array operations
-        # as posture_target + limit_weight clip(q, zone) - ej_gain q. The vehicle has neither a
-        # posture nor limit zones: its weights are 0.
+        # as posture_target + limit_weight clip(q, zone) - ej_gain q. It acts on the arm only:
+        # the vehicle has neither a preferred pose nor limit zones, its weights are 0.
         w_posture = np.zeros(_N)
         w_posture[4:] = cfg.posture_gain
         self._limit_weight = np.zeros(_N)
@@ -262,7 +266,7 @@ class VehicleArmIK:
             for e in _SEED_ELBOW_RAD:
                 for r in _SEED_JAW_ROTATE_RAD:
                     postures.append(np.array([qe[0], s, e, r]))
-        arm = np.clip(np.array(postures), self._lo_arm[4:], self._hi_arm[4:])  # (S, 4)
+        arm = np.clip(np.array(postures), self._lower[4:], self._upper[4:])  # (S, 4)
         T = np.empty((len(arm), 4, 4))
         q = self._q0.copy()
         for i, a in enumerate(arm):
@@ -335,9 +339,9 @@ class VehicleArmIK:
         if not math.isfinite(floor_z_m):
             raise InvalidInputError(f"floor_z_m must be finite, got {floor_z_m}")
         cfg = self.config
-        lo = self._lo_arm.copy()
+        lo = self._lower.copy()
         lo[2] = floor_z_m + cfg.min_altitude_m
-        hi = self._hi_arm
+        hi = self._upper
 
         explicit = None
         if q_vehicle_seed is not None:
