@@ -51,13 +51,15 @@ TASK_DOF: tuple[str, ...] = ("x", "y", "z", "rx", "ry", "rz")
 VEHICLE_DOF_NAMES: tuple[str, ...] = ("x", "y", "z", "yaw")
 IK_ARM_JOINTS: tuple[str, ...] = ("Slew", "Shoulder", "Elbow", "JawRotate")
 _N = len(VEHICLE_DOF_NAMES) + len(IK_ARM_JOINTS)  # 8 task joints, the first 8 of pinocchio's v
+_ALL = slice(0, _N)  # the joints that move in `solve`
+_ARM = slice(len(VEHICLE_DOF_NAMES), _N)  # ... in `solve_arm`
 
 # Candidate arm postures for the warm start besides the equilibrium: Slew stays at its
 # equilibrium (its axis is parallel to the vehicle's yaw axis, so the yaw does its work in
 # the start), the rest cover the pitch of the forearm and the roll of the wrist.
 _SEED_SHOULDER_RAD = (0.25, 0.8, 1.35)
 _SEED_ELBOW_RAD = (0.3, 0.8, 1.3, 1.85)
-_SEED_JAW_ROTATE_RAD = (-2.7, -1.35, 0.0, 1.35, 2.7)
+_SEED_JAW_ROTATE_RAD = (-2.95, -1.95, -1.0, 0.0, 1.0, 1.95, 2.95)
 
 
 class _SeedRanking(NamedTuple):
@@ -330,12 +332,8 @@ class VehicleArmIK:
         Returns:
             IKResult; `converged` False (never an exception) when the target is not reached.
         """
-        T = np.asarray(T_world_target, dtype=np.float64)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise InvalidInputError(f"T_world_target must be a finite (4, 4) transform, got shape {T.shape}")
+        T = self._target(T_world_target)
         R_wg = T[:3, :3]
-        if np.abs(R_wg.T @ R_wg - np.eye(3)).max() > 1e-6 or np.linalg.det(R_wg) < 0.0:
-            raise InvalidInputError("T_world_target's rotation part must be a rotation matrix")
         if not math.isfinite(floor_z_m):
             raise InvalidInputError(f"floor_z_m must be finite, got {floor_z_m}")
         cfg = self.config
@@ -387,8 +385,72 @@ class VehicleArmIK:
 
         return self._iterate(oMG, starts(), lo, hi, flipped)
 
+    def solve_arm(
+        self,
+        T_world_target: npt.ArrayLike,
+        q_vehicle: npt.ArrayLike,
+        *,
+        arm_seed_rad: Mapping[str, float] | None = None,
+    ) -> IKResult:
+        """Arm joints that put H on the target with the vehicle held at `q_vehicle`.
+
+        The same iteration as `solve` on the four arm joints only (e.g. for waypoints while
+        the vehicle keeps station). Four joints do not cover six task DOF: with the jaw's
+        pitch fixed, Shoulder and Elbow move the hand on an arc, so most poses, a straight
+        vertical line among them, are out of reach for a fixed vehicle; those come back
+        with `converged` False and the least-squares best the arm can do.
+
+        Args:
+            T_world_target: (4, 4) pose of G in the world [m].
+            q_vehicle: (x, y, z [m], yaw [rad]) of the vehicle, held.
+            arm_seed_rad: arm joints [rad] to start from (default: the equilibrium).
+
+        Returns:
+            IKResult with `q_vehicle` as given (yaw wrapped).
+        """
+        T = self._target(T_world_target)
+        qv = np.asarray(q_vehicle, dtype=np.float64).reshape(-1)
+        if qv.shape != (4,) or not np.all(np.isfinite(qv)):
+            raise InvalidInputError(f"q_vehicle must be 4 finite numbers (x, y, z, yaw), got {qv.tolist()}")
+        lo, hi = self._lower, self._upper
+        oMG = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        seed = self._qe.copy()
+        seed[:4] = qv
+        first = seed.copy()
+        if arm_seed_rad is not None:
+            for i, name in enumerate(IK_ARM_JOINTS):
+                if name in arm_seed_rad:
+                    first[4 + i] = float(arm_seed_rad[name])
+            first[4:] = np.clip(first[4:], lo[4:], hi[4:])
+        # Then the seed postures, nearest first by the pose they give H with this vehicle pose.
+        c, s = math.cos(qv[3]), math.sin(qv[3])
+        R_wv = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        M = (R_wv @ self._R_vehicle_hand) @ T[:3, :3].T  # (S, 3, 3)
+        angle = np.arccos(np.clip((np.trace(M, axis1=1, axis2=2) - 1.0) * 0.5, -1.0, 1.0))
+        p_h = np.asarray(self._t_vehicle_hand) @ R_wv.T + qv[:3]
+        order = np.argsort(angle + np.linalg.norm(p_h - T[:3, 3], axis=1), kind="stable")
+
+        def starts() -> Iterator[npt.NDArray[np.float64]]:
+            yield first
+            for i in order.tolist():
+                start = seed.copy()
+                start[4:] = self._seeds[i]
+                yield start
+
+        return self._iterate(oMG, starts(), lo, hi, False, _ARM)
+
+    def _target(self, T_world_target: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        T = np.asarray(T_world_target, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InvalidInputError(f"T_world_target must be a finite (4, 4) transform, got shape {T.shape}")
+        R = T[:3, :3]
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0.0:
+            raise InvalidInputError("T_world_target's rotation part must be a rotation matrix")
+        return T
+
     def _iterate(self, oMG: pin.SE3, starts: Iterator[npt.NDArray[np.float64]], lo: npt.NDArray[np.float64],
-                 hi: npt.NDArray[np.float64], flipped: bool) -> IKResult:
+                 hi: npt.NDArray[np.float64], flipped: bool, cols: slice = _ALL) -> IKResult:
+        """Eq. 6 from each start in turn until converged; `cols` are the joints that move."""
         cfg = self.config
         model, data, fid = self.model, self.data, self._fid
         rows, all_rows, eye = self._rows, self._all_rows, self._eye
@@ -396,16 +458,19 @@ class VehicleArmIK:
         tol_p2, tol_r2 = self._tol_p2, self._tol_r2
         fade2 = cfg.secondary_fade_error ** 2
         stall_iterations = cfg.stall_iterations
-        zone_lo, zone_hi = self._zone_lo, self._zone_hi
+        zone_lo, zone_hi = self._zone_lo[cols], self._zone_hi[cols]
         gain, mu0, w_err, max_step = cfg.task_gain, cfg.damping, cfg.error_damping, cfg.max_step
-        posture_target, limit_weight, ej_gain = self._posture_target, self._limit_weight, self._ej_gain
+        posture_target, limit_weight, ej_gain = (self._posture_target[cols], self._limit_weight[cols],
+                                                 self._ej_gain[cols])
+        lo, hi = lo[cols], hi[cols]
         log6, dposv, LOCAL = pin.log6, lapack.dposv, pin.LOCAL
         joint_jacobians, frame_placements, frame_jacobian = (
             pin.computeJointJacobians, pin.updateFramePlacements, pin.getFrameJacobian)
         oMf = data.oMf
 
         q = self._q0.copy()
-        q8 = q[:_N]  # view: the task joints
+        q8 = q[:_N]  # view: the 8 task joints
+        qc = q8[cols]  # view: those that move
         best_q, best_cost = None, math.inf
         iterations = 0
         converged = False
@@ -415,7 +480,7 @@ class VehicleArmIK:
             for _ in range(cfg.restart_iterations):
                 joint_jacobians(model, data, q)  # forward kinematics and all joint Jacobians
                 frame_placements(model, data)
-                J = frame_jacobian(model, data, fid, LOCAL)[:, :_N]  # (6, 8) J_H, H frame (eq. 5)
+                J = frame_jacobian(model, data, fid, LOCAL)[:, cols]  # (6, n) J_H, H frame (eq. 5)
                 e = log6(oMf[fid].actInv(oMG)).vector  # (6,) twist H -> G, H frame
                 ep2, er2 = ((e * e) @ split).tolist()  # constrained |position|^2, |rotation|^2
                 if ep2 < tol_p2 and er2 < tol_r2:
@@ -436,12 +501,12 @@ class VehicleArmIK:
                     J, e = J[rows], e[rows]
                 # e_j: posture towards q_e, plus the push out of the limit zones; it fades out
                 # with the task error (see IKConfig.secondary_fade_error).
-                ej = posture_target + limit_weight * q8.clip(zone_lo, zone_hi) - ej_gain * q8
+                ej = posture_target + limit_weight * qc.clip(zone_lo, zone_hi) - ej_gain * qc
                 if cost < fade2:
                     ej *= math.sqrt(cost / fade2)
                 mu2 = mu0 + w_err * cost
                 dq = _dls_step(J, gain * e, ej, eye, mu2, dposv)
-                q_new = q8 + dq
+                q_new = qc + dq
                 out = (q_new < lo) | (q_new > hi)
                 if out.any():
                     # Active set: joints that would pass a limit stop on it, and the others
@@ -452,22 +517,22 @@ class VehicleArmIK:
                         if not free.any():
                             q_new = q_clamped
                             break
-                        fixed_dq = q_clamped - q8
+                        fixed_dq = q_clamped - qc
                         fixed_dq[free] = 0.0
                         Jf = J[:, free]
                         dq_f = _dls_step(Jf, gain * e - J @ fixed_dq, ej[free], eye, mu2, dposv)
-                        q_new = q8 + fixed_dq
+                        q_new = qc + fixed_dq
                         q_new[free] += dq_f
                         more = ((q_new < lo) | (q_new > hi)) & free
                         if not more.any():
                             break
                         out |= more
                     q_new = np.minimum(np.maximum(q_new, lo), hi)
-                    dq = q_new - q8
+                    dq = q_new - qc
                 step = float(np.abs(dq).max())
                 if step > max_step:
                     dq *= max_step / step
-                q8 += dq
+                qc += dq
                 iterations += 1
                 if iterations >= cfg.max_iterations:
                     break
@@ -499,7 +564,19 @@ class VehicleArmIK:
 
 def _dls_step(J: npt.NDArray[np.float64], e: npt.NDArray[np.float64], ej: npt.NDArray[np.float64],
               eye: npt.NDArray[np.float64], mu2: float, dposv: object) -> npt.NDArray[np.float64]:
-    """dq = e_j + J^T (J J^T + mu^2 I)^-1 (e - J e_j): eq. 6 with a damped inverse, one solve."""
+    """dq = e_j + J^T (J J^T + mu^2 I)^-1 (e - J e_j): eq. 6 with a damped inverse, one solve.
+
+    With fewer joints n than task rows k (the arm alone) the same step is solved as the
+    n x n system (J^T J + mu^2 I) dq = J^T e + mu^2 e_j, which is better conditioned there.
+    """
+    k, n = J.shape
+    if n < k:
+        A = J.T @ J  # (n, n)
+        A.flat[:: n + 1] += mu2
+        _, dq, info = dposv(A, J.T @ e + mu2 * ej, overwrite_a=1)  # type: ignore[operator]
+        if info != 0:
+            dq = np.linalg.lstsq(J, e, rcond=None)[0]
+        return dq
     A = J @ J.T + mu2 * eye  # (k, k), symmetric positive definite for mu2 > 0
     b = e - J @ ej
     _, x, info = dposv(A, b, overwrite_a=1, overwrite_b=0)  # type: ignore[operator]

@@ -257,6 +257,42 @@ def test_vehicle_stays_over_the_floor_it_is_given(fk: MujocoFK, ik: VehicleArmIK
     assert ik.solve(deep, floor_z_m=-1.0).converged
 
 
+def test_solve_arm_reaches_poses_of_the_held_vehicle(fk: MujocoFK, ik: VehicleArmIK) -> None:
+    rng = np.random.default_rng(21)
+    reached = 0
+    for _ in range(100):
+        q_vehicle = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.6), rng.uniform(-3.1, 3.1))
+        arm = {name: rng.uniform(*fk.range[name]) for name in IK_ARM_JOINTS}
+        fk.set(q_vehicle, arm)
+        T = fk.site("hand")
+        result = ik.solve_arm(T, q_vehicle)
+        np.testing.assert_allclose(result.q_vehicle, q_vehicle, atol=1e-12)
+        _assert_within_limits(fk, result, dataclasses.replace(ik.config, min_altitude_m=0.0))
+        if result.converged:
+            reached += 1
+            dp, dr = _pose_error(fk.hand_of(result), T)
+            assert dp < 1e-4 and dr < 1e-3
+    # Four joints for six DOF: a few starts end on the wrong side of JawRotate's +/-3.14.
+    assert reached >= 97
+
+
+def test_a_straight_approach_moves_the_vehicle_not_the_arm(fk: MujocoFK, ik: VehicleArmIK) -> None:
+    G = make_transform(rot_z(0.3) @ R_DOWN, [0.8, 0.1, 0.1])
+    grasp = ik.solve(G, FLOOR_Z_M)
+    pre = G @ make_transform(translation=[0.0, 0.0, -0.1])  # 0.1 m back along G's Z
+    # With the vehicle held, Shoulder and Elbow move the downward jaw on an arc, not a line.
+    held = ik.solve_arm(pre, grasp.q_vehicle, arm_seed_rad=grasp.arm_joints)
+    assert not held.converged and held.position_error_m > 0.01
+    assert all(math.isfinite(v) for v in held.arm_joints.values())
+    # Re-solved from the grasp, the vehicle rises by 0.1 m and the arm keeps its posture.
+    moved = ik.solve(pre, FLOOR_Z_M, q_vehicle_seed=grasp.q_vehicle, arm_seed_rad=grasp.arm_joints)
+    assert moved.converged and moved.iterations <= 1
+    np.testing.assert_allclose(np.subtract(moved.q_vehicle, grasp.q_vehicle), [0, 0, 0.1, 0], atol=1e-6)
+    for name in IK_ARM_JOINTS:
+        assert moved.arm_joints[name] == pytest.approx(grasp.arm_joints[name], abs=1e-6)
+    assert _pose_error(fk.hand_of(moved), pre)[0] < 1e-4
+
+
 @pytest.mark.parametrize("field, value", [
     ("free_dof", ("yaw",)),
     ("free_dof", ("x", "x")),
@@ -288,3 +324,7 @@ def test_equilibrium_outside_the_limits_and_bad_targets_are_refused(ik: VehicleA
         ik.solve(np.eye(4), math.nan)
     with pytest.raises(InvalidInputError, match="q_vehicle_seed"):
         ik.solve(np.eye(4), FLOOR_Z_M, q_vehicle_seed=(0.0, 0.0, 1.0))
+    with pytest.raises(InvalidInputError, match="q_vehicle"):
+        ik.solve_arm(np.eye(4), (0.0, 0.0, math.inf, 0.0))
+    with pytest.raises(InvalidInputError, match="T_world_target"):
+        ik.solve_arm(np.zeros((4, 4)), (0.0, 0.0, 1.0, 0.0))
