@@ -43,6 +43,8 @@ _OUTSIDE = -0.5
 _HUBER_K = 2.0  # Huber threshold in robust standard deviations of the residual (coarse levels)
 _TUKEY_C = 4.685  # Tukey biweight cut-off in robust standard deviations (finest level)
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+_SQUARE3 = np.ones((3, 3), np.uint8)
+_BLUR_SIGMA_PX = 0.7
 _SCALE_SUBSAMPLE = 5  # every 5th residual gives the median for the robust scale
 _MAX_SAMPLES = 12000  # levels with more interior pixels sample every second row and column
 
@@ -232,7 +234,9 @@ class TemplateTracker:
         for lvl in range(top, -1, -1):
             level = self._levels[lvl]
             mask = None if masks is None else masks[lvl]
-            fit = self._solve_level(level, pyramid[lvl], mask, origin, (x, y, theta, scale), gain, bias)
+            fit = self._solve_level(
+                level, pyramid[lvl], mask, origin, (x, y, theta, scale), gain, bias, lvl in (0, top)
+            )
             if lvl == top and not (fit[7] and fit[9] >= self._min_correlation):
                 # The warm start is out of the coarsest level's basin: search exhaustively
                 # and refit from the best match, keeping whichever correlates better.
@@ -283,15 +287,25 @@ class TemplateTracker:
         if crop.ndim == 3:
             crop = cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
         base = crop.astype(np.float32) if crop.dtype != np.float32 else np.ascontiguousarray(crop)
-        pyramid = [base]
+        # A light blur (sigma 0.7 px) before any warp: bilinear interpolation then smooths
+        # the template and the frame alike whatever the sub-pixel phase, and half the noise goes.
+        pyramid = [cv2.GaussianBlur(base, (3, 3), _BLUR_SIGMA_PX)]
         for _ in range(levels - 1):
             pyramid.append(cv2.pyrDown(pyramid[-1]))
-        # pyrDown reflects the image at its border, so the outer two pixels of each reduced
-        # level hold made-up values: mark them outside (they matter where the crop meets the
-        # frame's edge).
-        for level in pyramid[1:]:
-            level[:2] = level[-2:] = _SENTINEL
-            level[:, :2] = level[:, -2:] = _SENTINEL
+        # Filters reflect the image at its border, so the outer pixels hold made-up values
+        # where the crop meets the frame's edge: mark them outside (the two outer pixels of
+        # a reduced level).
+        clipped = (x0 == 0, y0 == 0, x1 == fw, y1 == fh)
+        for level in pyramid:
+            b = 1 if level is pyramid[0] else 2
+            if clipped[0]:
+                level[:, :b] = _SENTINEL
+            if clipped[1]:
+                level[:b] = _SENTINEL
+            if clipped[2]:
+                level[:, -b:] = _SENTINEL
+            if clipped[3]:
+                level[-b:] = _SENTINEL
         return pyramid, (x0, y0)
 
     def _coarse_search(
@@ -337,13 +351,15 @@ class TemplateTracker:
         x0, y0 = origin
         h0, w0 = shapes[0][:2]
         mask = np.ascontiguousarray(ignore[y0 : y0 + h0, x0 : x0 + w0]).view(np.uint8) * np.uint8(255)
-        out = [cv2.dilate(mask, np.ones((3, 3), np.uint8))]
-        for shape in shapes[1:]:
-            # A level pixel i blurs full pixels 2i - 2 .. 2i + 2 of the level below.
-            mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))[::2, ::2]
-            mask = np.ascontiguousarray(mask[: shape[0], : shape[1]])
-            out.append(cv2.dilate(mask, np.ones((3, 3), np.uint8)))
-        return out
+        mask = cv2.dilate(mask, _SQUARE3)  # the blur's 3 x 3 footprint
+        out = [mask]
+        for _ in shapes[1:]:
+            # pyrDown's 5 x 5 kernel has no zero weight, so a level pixel is non-zero exactly
+            # when any pixel it blurs is: the reduced mask is that of the reduced image.
+            mask = cv2.pyrDown(mask)
+            out.append(mask)
+        # Central differences reach one pixel further.
+        return [cv2.dilate(m, _SQUARE3) for m in out]
 
     @staticmethod
     def _affine(
@@ -378,8 +394,13 @@ class TemplateTracker:
         pose: tuple[float, float, float, float],
         gain: float,
         bias: float,
+        statistics: bool = True,
     ) -> tuple[float, float, float, float, float, float, int, bool, float, float, float]:
-        """ESM iterations at one level; returns the pose, photometry and fit statistics."""
+        """ESM iterations at one level; returns the pose, photometry and fit statistics.
+
+        The statistics (rms, correlation) are 0 unless `statistics`: only the coarsest level
+        (to decide on a search) and the finest (to report) need them.
+        """
         x, y, theta, scale = pose
         lw, lh = level.size
         st = level.stride
@@ -395,6 +416,8 @@ class TemplateTracker:
         converged = False
         visible = 0.0
         weight = values = residual = None
+        free: npt.NDArray[np.bool_] | None = None
+        mask_at = (0.0, 0.0)
         iterations = 0
         for iterations in range(1, level.max_iterations + 1):  # noqa: B007 - count is returned
             affine = self._affine((x, y, theta, scale), level.factor, level.centre, origin)
@@ -406,8 +429,12 @@ class TemplateTracker:
                 inside = (warped > _OUTSIDE).view(np.uint8)
                 valid = cv2.erode(inside, _CROSS)[rows, cols] > 0
             if mask is not None:
-                warped_mask = cv2.warpAffine(mask, affine, (lw, lh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-                free = warped_mask[rows, cols] == 0
+                # The mask is dilated beyond its light, so it is re-warped only once the pose
+                # has moved half a level pixel since it last was.
+                if free is None or abs(affine[0, 2] - mask_at[0]) + abs(affine[1, 2] - mask_at[1]) > 0.5:
+                    warped_mask = cv2.warpAffine(mask, affine, (lw, lh), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+                    free = warped_mask[rows, cols] == 0
+                    mask_at = (affine[0, 2], affine[1, 2])
                 valid = free if valid is None else valid & free
             values = warped[rows, cols].ravel()
             du, dv = _differences(warped, st)  # twice the gradients
@@ -428,7 +455,7 @@ class TemplateTracker:
             # Robust scale from the median of a subsample: light the model cannot explain
             # (an unmasked stripe, glints) must not inflate it.
             sample = abs_res[:: _SCALE_SUBSAMPLE] if valid is None else abs_res[weight > 0][:: _SCALE_SUBSAMPLE]
-            sigma = 1.4826 * float(np.median(sample)) + 1e-3 if sample.size else 1.0
+            sigma = 1.4826 * float(np.partition(sample, sample.size // 2)[sample.size // 2]) + 1e-3 if sample.size else 1.0
             if level.factor == 1:
                 # Tukey's biweight at the finest level: gross outliers (an unmasked stripe)
                 # get no weight at all, so they cannot pull the photometric bias either.
@@ -472,7 +499,7 @@ class TemplateTracker:
                 converged = True
                 break
         rms = correlation = 0.0
-        if weight is not None and residual is not None and values is not None and visible >= self._min_visible:
+        if statistics and weight is not None and residual is not None and values is not None and visible >= self._min_visible:
             # Statistics of the inliers (residual under twice the Huber threshold), so light
             # the fit rightly ignored does not read as loss of track.
             inliers = weight >= 0.5
