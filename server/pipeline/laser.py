@@ -52,6 +52,7 @@ _FIT_FLOOR = 20.0  # ... but never below this [8-bit units], where floor texture
 _CLIPPED_DOMINANCE = 1.5  # a clipped row's added light: laser channel / largest other channel
 _MAX_SIGMA_PX = 6.0  # wider profiles are not a stripe (blobs, glare)
 _TOPHAT_KERNEL = np.ones((1, _TOPHAT_WIDTH), np.uint8)
+_ROW_NEIGHBOURS = np.ones((3, 1), np.uint8)
 # (5, 2hw + 1) powers x^k of the window offsets, for the fit's moment sums.
 _POWERS = (np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1, dtype=np.float32) ** np.arange(5)[:, None]).astype(np.float32)
 
@@ -306,13 +307,12 @@ def laser_mask(
     rc = np.asarray(peaks, dtype=np.float64).reshape(-1, 2)
     mask = np.zeros((h, w), np.uint8)
     if rc.shape[0] == 0:
-        return mask.astype(bool)
+        return mask.view(bool)
     r = np.clip(np.rint(rc[:, 0]).astype(np.intp), 0, h - 1)
     lo = np.clip(np.floor(rc[:, 1] - half_width_px).astype(np.intp), 0, w)
     hi = np.clip(np.ceil(rc[:, 1] + half_width_px).astype(np.intp) + 1, 0, w)
     span = int(np.max(hi - lo, initial=0))
     cols = lo[:, None] + np.arange(span)
     inside = cols < hi[:, None]
-    mask[np.broadcast_to(r[:, None], cols.shape)[inside], cols[inside]] = 1
-    mask = cv2.dilate(mask, np.ones((3, 1), np.uint8))
-    return mask.astype(bool)
+    mask.reshape(-1)[(r[:, None] * w + cols)[inside]] = 1
+    return cv2.dilate(mask, _ROW_NEIGHBOURS).view(bool)
