@@ -78,6 +78,7 @@ class _Scene(NamedTuple):
 
     rgb: npt.NDArray[np.uint8]  # (H * W * 3,) the image
     other: npt.NDArray[np.uint8]  # (H * W * 3,) max of the two non-laser channels at 3 * pixel
+    score: npt.NDArray[np.uint8]  # (H * 6 * ceil(W / 2),) saturated score at 3 * pixel
     width: int
     channel: int  # index of the laser channel
     ref: npt.NDArray[np.float64]  # (3,) reference colour
@@ -118,7 +119,7 @@ def detect_peaks(
     rows = np.arange(h)
     pairs = tophat.argmax(axis=1)
     strong = tophat[rows, pairs] >= min_contrast
-    cols = 2 * pairs
+    cols = _better_of_pair(rows, pairs, scene)
     rows, cols = rows[strong], cols[strong]
     if rows.size == 0:
         return np.empty((0, 2))
@@ -134,7 +135,7 @@ def detect_peaks(
         good = th[np.arange(retry.size), pairs2] >= min_contrast
         if np.any(good):
             retry = retry[good]
-            centre[retry], ok[retry] = _fit_rows(rows[retry], 2 * pairs2[good], scene)
+            centre[retry], ok[retry] = _fit_rows(rows[retry], _better_of_pair(rows[retry], pairs2[good], scene), scene)
     return np.stack((rows[ok].astype(np.float64), centre[ok]), axis=1)
 
 
@@ -160,9 +161,15 @@ def _score(
     score[:, n:] = 0
     cv2.max(flat[:, lo : lo + n], flat[:, hi : hi + n], dst=other[:, :n])  # at 3 * pixel
     cv2.subtract(flat[:, channel : channel + n], other[:, :n], dst=score[:, :n])
-    scene = _Scene(image.reshape(-1), other.reshape(-1), w, channel, ref, max_distance)
+    scene = _Scene(image.reshape(-1), other.reshape(-1), score.reshape(-1), w, channel, ref, max_distance)
     pairs = score.reshape(h, pairs_w, 6)
     return scene, cv2.max(cv2.extractChannel(pairs, 0), cv2.extractChannel(pairs, 3))
+
+
+def _better_of_pair(rows: npt.NDArray[np.intp], pairs: npt.NDArray[np.intp], scene: _Scene) -> npt.NDArray[np.intp]:
+    """The column of each column pair (2i, 2i + 1) whose score is larger."""
+    at = 3 * (rows * (6 * ((scene.width + 1) // 2) // 3) + 2 * pairs)
+    return 2 * pairs + (np.take(scene.score, at + 3) > np.take(scene.score, at))
 
 
 def _fit_rows(
