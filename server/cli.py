@@ -1,4 +1,4 @@
-"""The `seagrasp` command (also `python -m server`): one subcommand per task, `serve` for now.
+"""The `seagrasp` command (also `python -m server`): one subcommand per task (`serve`, `scan`).
 
 Every expected failure (busy port, bad config, no GL backend, ...) ends with one line on
 stderr and exit code 2, never a traceback.
@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from server import __version__
-from server.config import Config, load_config
+from server.config import SCENES, Config, load_config
 from server.errors import SeagraspError
 
 EXIT_ERROR = 2
@@ -51,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
 def _add_config_options(cmd: argparse.ArgumentParser) -> None:
     cmd.add_argument("--config", metavar="FILE",
                      help="TOML file overriding config/default.toml (any subset of its keys)")
-    cmd.add_argument("--driver", help="robot driver: sim (default: the config's driver.type)")
+    cmd.add_argument("--driver", help="robot driver: sim | zenoh (default: the config's driver.type)")
     cmd.add_argument("--data-dir", metavar="DIR", help="where scans are stored (default: data)")
 
 
@@ -71,6 +71,9 @@ def _add_serve(commands: Any) -> None:
     cmd.add_argument("--host", help="address to listen on (default: 127.0.0.1, this machine only)")
     cmd.add_argument("--port", type=int, help="HTTP port (default: 8000; 0 picks a free one)")
     cmd.add_argument("--viser-port", type=int, help="3D viewer port (default: 8080)")
+    cmd.add_argument("--connect", action="append", metavar="ENDPOINT",
+                     help="with --driver zenoh: the robot's Zenoh endpoint, e.g. tcp/10.0.0.2:7447 "
+                          "(repeatable; default: zenoh.connect)")
     cmd.set_defaults(run=_serve)
 
 
@@ -81,7 +84,8 @@ def _serve(args: argparse.Namespace) -> int:
     from server.drivers import make_driver
 
     config = _config_from(args, {"host": "server.host", "port": "server.port",
-                                 "viser_port": "server.viser_port"})
+                                 "viser_port": "server.viser_port",
+                                 "connect": "zenoh.connect"})
     with contextlib.closing(_listen_socket(config.server.host, config.server.port)) as sock:
         driver = make_driver(config)
         try:
@@ -125,4 +129,89 @@ def _url(host: str, port: int) -> str:
     return f"http://[{host}]:{port}" if ":" in host else f"http://{host}:{port}"
 
 
-_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_serve,)
+# --- seagrasp scan --------------------------------------------------------------------------
+
+def _add_scan(commands: Any) -> None:
+    cmd = commands.add_parser(
+        "scan", help="run one laser scan on the sim without the server and write its cloud",
+        description="Reset the sim to a scene, sweep the laser over it, write the cloud as PLY.")
+    _add_config_options(cmd)
+    cmd.add_argument("--scene", choices=("amphora", "urchin"), default="amphora")
+    cmd.add_argument("--seed", type=int, default=0)
+    cmd.add_argument("--out", metavar="FILE.ply", required=True, help="where to write the cloud")
+    cmd.add_argument("--elbow-from", type=float, help="Elbow angle at the sweep start [rad]")
+    cmd.add_argument("--elbow-to", type=float, help="Elbow angle at the sweep end [rad]")
+    cmd.add_argument("--speed", type=float, help="Elbow speed [rad/s]")
+    cmd.set_defaults(run=_scan)
+
+
+def _scan(args: argparse.Namespace) -> int:
+    import shutil
+    import tempfile
+
+    from tqdm import tqdm
+
+    from server.scans import ScanParams
+    from server.scans.headless import run_sim_scan
+
+    config = _config_from(args, {}).replace(**{"sim.realtime": False, "driver.type": "sim"})
+    params = ScanParams(elbow_from=args.elbow_from, elbow_to=args.elbow_to, speed=args.speed)
+    data_dir = args.data_dir or tempfile.mkdtemp(prefix="seagrasp-scan-")
+    with tqdm(total=100, unit="%", desc=f"scan {args.scene} seed {args.seed}", file=sys.stderr) as bar:
+        def progress(record: Any) -> None:
+            bar.n = round(100 * record.progress)
+            bar.set_postfix(frames=record.frames, points=record.points, refresh=False)
+            bar.refresh()
+
+        runner = run_sim_scan(config, args.scene, args.seed, data_dir, params, progress=progress)
+    rec = runner.record
+    shutil.copyfile(runner.store.dir(rec.id) / "cloud.ply", args.out)
+    if args.data_dir is None:
+        shutil.rmtree(data_dir, ignore_errors=True)
+    print(f"seagrasp: scan {rec.status}: {rec.points} points from {rec.frames} frames -> {args.out}")
+    if rec.status != "done":
+        raise SeagraspError(f"the scan {rec.status}: {rec.error}")
+    return 0
+
+
+# --- seagrasp robot-sim ---------------------------------------------------------------------
+
+def _add_robot_sim(commands: Any) -> None:
+    cmd = commands.add_parser(
+        "robot-sim", help="run the MuJoCo sim as a remote robot: ROS 2 messages over Zenoh",
+        description="Run the simulated robot as its own process speaking the robot side of the "
+                    "Zenoh link (the topics in [zenoh.topics]); `serve --driver zenoh` connects to it.")
+    cmd.add_argument("--config", metavar="FILE",
+                     help="TOML file overriding config/default.toml (the console's file: same topics)")
+    cmd.add_argument("--listen", action="append", metavar="ENDPOINT",
+                     help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; "
+                          "default: zenoh.listen, else tcp/127.0.0.1:7447)")
+    cmd.add_argument("--connect", action="append", metavar="ENDPOINT",
+                     help="Zenoh endpoint to connect to as well, e.g. a router (repeatable)")
+    cmd.add_argument("--scene", choices=SCENES, help="scene to build (default: sim.scene)")
+    cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
+    cmd.set_defaults(run=_robot_sim)
+
+
+def _robot_sim(args: argparse.Namespace) -> int:
+    import logging
+    import signal
+    import threading
+
+    from server.drivers.sim import SimDriver
+    from server.drivers.zenoh.robot_sim import RobotSimNode
+
+    flags = {"sim.scene": args.scene, "sim.seed": args.seed, "zenoh.listen": args.listen}
+    config = load_config(args.config).replace(**{k: v for k, v in flags.items() if v is not None})
+    listen = config.zenoh.listen or ("tcp/127.0.0.1:7447",)
+    logging.basicConfig(level=logging.INFO, format="seagrasp robot-sim: %(levelname)s %(message)s")
+    # SIGTERM ends it as Ctrl-C does: the session closes and the port is free again.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    with SimDriver(config) as sim, RobotSimNode(sim, config, listen=listen, connect=args.connect or ()):
+        print(f"seagrasp: robot-sim ({config.sim.scene}, seed {config.sim.seed}) listening on "
+              f"{', '.join(listen)}", flush=True)
+        threading.Event().wait()
+    return 0
+
+
+_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_serve, _add_scan, _add_robot_sim)

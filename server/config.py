@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -15,13 +16,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
-from server.errors import ConfigError
+from server.errors import ConfigError, InvalidInputError
+from server.pipeline.grasp import GraspConfig
+from server.pipeline.ik import IKConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG_PATH = CONFIG_DIR / "default.toml"
 
 SceneName = Literal["amphora", "urchin"]
 SCENES: tuple[str, ...] = get_args(SceneName)
+DriverType = Literal["sim", "zenoh"]
+DRIVER_TYPES: tuple[str, ...] = get_args(DriverType)
+ZenohMode = Literal["peer", "client"]
+ZENOH_MODES: tuple[str, ...] = get_args(ZenohMode)
+FrameConvention = Literal["enu", "ned"]
+FRAME_CONVENTIONS: tuple[str, ...] = get_args(FrameConvention)
 
 
 def _check(ok: bool, key: str, allowed: str, value: Any) -> None:
@@ -58,6 +67,11 @@ class CameraConfig:
     # OpenCV's k1 k2 p1 p2 k3; zeros for the simulated camera.
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     jpeg_quality: int = 80
+    # Where a remote robot's frames come from: "" for its camera topic, else an OpenCV source
+    # read on the console (RTSP/HTTP URL, GStreamer pipeline, V4L2 device or video file).
+    source: str = ""
+    # Exposure-to-arrival delay of a `source` stream, taken off its arrival stamps [s].
+    source_latency_s: float = 0.0
 
     def __post_init__(self) -> None:
         _check(16 <= self.width <= 4096, "camera.width", "16..4096", self.width)
@@ -66,6 +80,7 @@ class CameraConfig:
         _check(10.0 <= self.hfov_deg <= 150.0, "camera.hfov_deg", "10..150", self.hfov_deg)
         _check(len(self.distortion) == 5, "camera.distortion", "5 numbers", self.distortion)
         _check(10 <= self.jpeg_quality <= 100, "camera.jpeg_quality", "10..100", self.jpeg_quality)
+        _check(0.0 <= self.source_latency_s <= 10.0, "camera.source_latency_s", "0..10", self.source_latency_s)
 
     @property
     def fx(self) -> float:
@@ -243,13 +258,152 @@ class ScanConfig:
 
 
 @dataclass(frozen=True)
+class ExecutionConfig:
+    """Executing an approved grasp: vehicle move, pre-grasp, approach along G's Z, close, lift."""
+
+    # The vehicle counts as at the planned pose within these, held for `settle_s` [m, rad, s].
+    vehicle_tolerance_m: float = 0.01
+    vehicle_yaw_tolerance_rad: float = 0.02
+    settle_s: float = 1.0
+    # Longest wait for the vehicle or the arm to get somewhere [s, wall time].
+    move_timeout_s: float = 120.0
+    # Pre-grasp: this far back from G along its Z (above the object) [m].
+    pregrasp_offset_m: float = 0.12
+    # Approach waypoints from pre-grasp to G, each re-solved for the vehicle's drift.
+    approach_steps: int = 8
+    arm_speed_rad_s: float = 0.3
+    # Drift of the vehicle from the planned pose beyond which the execution stops [m, rad].
+    correction_tolerance_m: float = 0.05
+    correction_tolerance_rad: float = 0.1
+    # The jaw: opening for the approach beyond the object's width, closed command, and the
+    # grip-force limit at the fingertips (for fragile finds) [m, rad, N].
+    jaw_margin_m: float = 0.05
+    jaw_closed_rad: float = -0.35
+    grip_force_N: float = 40.0
+    # Lever of the fingers from their hinge to where they touch [m] (grip torque = F * lever).
+    finger_lever_m: float = 0.08
+    # A held object stops the fingers short of closed by at least this [rad].
+    holding_margin_rad: float = 0.05
+    # Lift after closing, along -G's Z [m].
+    lift_m: float = 0.15
+    # A plan is stale when the vehicle moved this far since planning [m, rad].
+    stale_m: float = 0.05
+    stale_rad: float = 0.1
+    # Arm link radius for the approach path check against the cloud [m].
+    link_clearance_m: float = 0.015
+
+    def __post_init__(self) -> None:
+        for key in ("vehicle_tolerance_m", "pregrasp_offset_m", "correction_tolerance_m", "jaw_margin_m",
+                    "grip_force_N", "finger_lever_m", "lift_m", "stale_m", "link_clearance_m", "settle_s",
+                    "vehicle_yaw_tolerance_rad", "correction_tolerance_rad", "stale_rad", "holding_margin_rad",
+                    "arm_speed_rad_s", "move_timeout_s"):
+            value = getattr(self, key)
+            _check(math.isfinite(value) and value > 0, f"execution.{key}", "a positive number", value)
+        _check(1 <= self.approach_steps <= 100, "execution.approach_steps", "1..100", self.approach_steps)
+        _check(-0.35 <= self.jaw_closed_rad <= 0.0, "execution.jaw_closed_rad", "-0.35..0", self.jaw_closed_rad)
+
+
+@dataclass(frozen=True)
 class DriverConfig:
     """Which robot driver the console talks to."""
 
-    type: Literal["sim"] = "sim"
+    type: DriverType = "sim"
 
     def __post_init__(self) -> None:
-        _check(self.type in ("sim",), "driver.type", "sim", self.type)
+        _check(self.type in DRIVER_TYPES, "driver.type", " | ".join(DRIVER_TYPES), self.type)
+
+
+# A ROS 2 topic name: absolute or relative, '/'-separated tokens of [A-Za-z0-9_].
+_ROS_TOPIC = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
+# A Zenoh endpoint as the CLI takes it: <protocol>/<address>[#<config>].
+_ZENOH_ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
+
+
+@dataclass(frozen=True)
+class ZenohTopicsConfig:
+    """ROS 2 topics of the robot link (empty `altitude`: the robot reports none).
+
+    Each maps to a Zenoh key as zenoh-bridge-ros2dds maps it: the leading '/' dropped and
+    `zenoh.namespace` in front (`/robot/joint_states` -> `robot/joint_states`).
+    """
+
+    # Robot -> console.
+    camera: str = "/robot/camera/image_raw/compressed"  # sensor_msgs/msg/CompressedImage (JPEG)
+    camera_info: str = "/robot/camera/camera_info"  # sensor_msgs/msg/CameraInfo
+    joint_states: str = "/robot/joint_states"  # sensor_msgs/msg/JointState
+    odometry: str = "/robot/odometry"  # nav_msgs/msg/Odometry
+    altitude: str = "/robot/altitude"  # sensor_msgs/msg/Range
+    # Console -> robot.
+    joint_commands: str = "/robot/joint_commands"  # sensor_msgs/msg/JointState
+    pose_setpoint: str = "/robot/pose_setpoint"  # geometry_msgs/msg/PoseStamped
+    heartbeat: str = "/seagrasp/heartbeat"  # std_msgs/msg/Header
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "altitude" and value == "":
+                continue
+            _check(bool(_ROS_TOPIC.match(value)), f"zenoh.topics.{f.name}",
+                   "a ROS 2 topic name like /robot/joint_states", value)
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """The remote robot link (`driver.type = "zenoh"`) and `seagrasp robot-sim`'s side of it."""
+
+    # Zenoh session: `peer` talks to a zenoh-bridge-ros2dds, rmw_zenoh router or robot-sim
+    # directly; `client` goes through a Zenoh router.
+    mode: ZenohMode = "peer"
+    # Endpoints of the robot (its bridge or router) the console connects to.
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    # Endpoints this side listens on (robot-sim: where the console connects).
+    listen: tuple[str, ...] = ()
+    # UDP multicast discovery of other Zenoh nodes; off so that only `connect` is used.
+    multicast_scouting: bool = False
+    # zenoh-bridge-ros2dds's `namespace` on the robot, prefixed to every key ("" for none).
+    namespace: str = ""
+    # World and body frames on the wire: "enu" (REP 103: ENU world, FLU body) or "ned"
+    # (NED world, FRD body, as marine vehicles often report). The console itself is ENU/FLU.
+    frames: FrameConvention = "enu"
+    world_frame_id: str = "world"
+    body_frame_id: str = "base_link"
+    camera_frame_id: str = "camera_optical_frame"
+    # The robot's names for the arm joints Slew, Shoulder, Elbow, JawRotate, JawOpening.
+    joint_names: tuple[str, str, str, str, str] = ("Slew", "Shoulder", "Elbow", "JawRotate", "JawOpening")
+    # Send each commanded joint's speed limit in JointState.velocity (false: positions only).
+    command_velocities: bool = True
+    # Speed sent for a commanded joint that was given none while others were [rad/s].
+    default_joint_speed_rad_s: float = 0.3
+    # The link is lost when no joint state arrived for this long [s, wall time].
+    link_timeout_s: float = 1.0
+    # The console's heartbeat rate, sent while the link is alive [Hz].
+    heartbeat_hz: float = 10.0
+    # robot-sim holds the robot still when no heartbeat arrived for this long [s, wall time].
+    deadman_timeout_s: float = 1.0
+    # Longest wait at start-up for the robot's first joint state, odometry and camera info [s].
+    connect_timeout_s: float = 20.0
+    topics: ZenohTopicsConfig = field(default_factory=ZenohTopicsConfig)
+
+    def __post_init__(self) -> None:
+        _check(self.mode in ZENOH_MODES, "zenoh.mode", " | ".join(ZENOH_MODES), self.mode)
+        _check(self.frames in FRAME_CONVENTIONS, "zenoh.frames", " | ".join(FRAME_CONVENTIONS), self.frames)
+        for key in ("connect", "listen"):
+            for endpoint in getattr(self, key):
+                _check(bool(_ZENOH_ENDPOINT.match(endpoint)), f"zenoh.{key}",
+                       "endpoints like tcp/192.168.1.2:7447", endpoint)
+        _check(self.namespace == "" or bool(_ROS_TOPIC.match(self.namespace)), "zenoh.namespace",
+               '"" or a ROS 2 namespace like /bot1', self.namespace)
+        _check(len(set(self.joint_names)) == 5 and all(self.joint_names), "zenoh.joint_names",
+               "5 distinct names (Slew, Shoulder, Elbow, JawRotate, JawOpening on the robot)",
+               self.joint_names)
+        _check(0.01 <= self.default_joint_speed_rad_s <= 5.0, "zenoh.default_joint_speed_rad_s", "0.01..5",
+               self.default_joint_speed_rad_s)
+        _check(0.05 <= self.link_timeout_s <= 60.0, "zenoh.link_timeout_s", "0.05..60", self.link_timeout_s)
+        _check(0.5 <= self.heartbeat_hz <= 100.0, "zenoh.heartbeat_hz", "0.5..100", self.heartbeat_hz)
+        _check(0.05 <= self.deadman_timeout_s <= 60.0, "zenoh.deadman_timeout_s", "0.05..60",
+               self.deadman_timeout_s)
+        _check(0.5 <= self.connect_timeout_s <= 600.0, "zenoh.connect_timeout_s", "0.5..600",
+               self.connect_timeout_s)
 
 
 @dataclass(frozen=True)
@@ -261,6 +415,10 @@ class Config:
     camera: CameraConfig = field(default_factory=CameraConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     scan: ScanConfig = field(default_factory=ScanConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)
 
     def replace(self, **changes: Any) -> Config:
         """A copy with dotted-path overrides, e.g. `replace(**{"camera.width": 160})`."""
@@ -301,6 +459,11 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
         allowed = get_args(tp)
         _check(value in allowed, key, " | ".join(map(str, allowed)), value)
         return value
+    if origin is tuple and len(get_args(tp)) == 2 and get_args(tp)[1] is Ellipsis:
+        item = get_args(tp)[0]
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"config key '{key}' = {value!r} is invalid: allowed a list")
+        return tuple(_coerce(item, v, key) for v in value)
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, list | tuple) or len(value) != len(args):
@@ -332,7 +495,10 @@ def _build(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
         raise ConfigError(f"unknown config key '{prefix + '.' if prefix else ''}{unknown[0]}' in {where}: "
                           f"allowed {', '.join(sorted(names))}")
     kwargs = {k: _coerce(hints[k], v, f"{prefix}.{k}" if prefix else k) for k, v in data.items()}
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except InvalidInputError as exc:  # the pipeline's own configs validate with this class
+        raise ConfigError(f"[{prefix}] {exc.message}") from None
 
 
 def from_dict(data: dict[str, Any]) -> Config:

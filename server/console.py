@@ -14,10 +14,16 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from datetime import UTC, datetime
+
 from server.config import CONFIG_DIR, Config
-from server.drivers.base import RobotDriver
-from server.errors import ConflictError
+from server.drivers.base import ARM_JOINTS, RobotDriver, VehiclePose
+from server.errors import ConflictError, InvalidInputError, PipelineError
+from server.grasps.executor import ExecutionRunner, grip_effort_Nm
+from server.grasps.planner import GraspPlanner, ik_summary
+from server.grasps.store import AuditLog, GraspRecord, GraspStore
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.transforms import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from server.scans import ScanParams, ScanRecord, ScanRunner, ScanStore
 
 log = logging.getLogger(__name__)
@@ -27,6 +33,11 @@ Phase = Literal["idle", "scanning", "scanned", "planned", "executing", "succeede
 PHASES: tuple[str, ...] = ("idle", "scanning", "scanned", "planned", "executing", "succeeded",
                            "failed", "aborted", "stopped")
 _SCAN_OUTCOME: dict[str, Phase] = {"done": "scanned", "failed": "failed", "aborted": "aborted"}
+# Where `POST /api/arm/stow` puts the arm [rad]: folded up under the vehicle.
+STOW_JOINTS_RAD = {"Slew": 0.0, "Shoulder": 0.1, "Elbow": 2.1, "JawRotate": 0.0}
+# Largest single jog step [rad].
+MAX_JOG_RAD = 0.2
+JAW_OPEN_RAD = 0.6
 
 EventSink = Callable[[dict[str, Any]], None]
 CloudSink = Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None]
@@ -41,6 +52,13 @@ class Console:
         self.driver = driver
         self.kinematics = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
         self.scans = ScanStore(config.server.data_dir)
+        self.grasps = GraspStore(config.server.data_dir)
+        self.audit = AuditLog(config.server.data_dir)
+        self._planner = GraspPlanner(RobotKinematics(self.kinematics.model), config)
+        self._plan_lock = threading.Lock()
+        self._execution: ExecutionRunner | None = None
+        # Plans made before the last e-stop must be made again.
+        self._stop_epoch_utc = ""
         self._events = events
         self._cloud = cloud
         self._lock = threading.Lock()
@@ -56,10 +74,15 @@ class Console:
 
     # -- scans -----------------------------------------------------------------------------
 
+    def _refuse_if_busy(self, what: str, *, stopped_too: bool = True) -> None:
+        busy = ("scanning", "executing", "stopped") if stopped_too else ("scanning", "executing")
+        if self._phase in busy:
+            hint = " (clear the stop first)" if self._phase == "stopped" else ""
+            raise ConflictError(f"cannot {what} while the console is {self._phase}{hint}")
+
     def start_scan(self, params: ScanParams) -> ScanRecord:
         with self._lock:
-            if self._phase in ("scanning", "executing", "stopped"):
-                raise ConflictError(f"cannot start a scan while the console is {self._phase}")
+            self._refuse_if_busy("start a scan")
             # Kinematics is not thread-safe: each scan gets its own scratch data.
             runner = ScanRunner(self.driver, RobotKinematics(self.kinematics.model), self.config,
                                 self.scans, params, on_progress=self._scan_progress, on_cloud=self._cloud)
@@ -82,10 +105,170 @@ class Console:
 
     def stop_all(self, reason: str) -> None:
         """End whatever moves the robot (e-stop, link loss, shutdown)."""
+        status = "aborted" if reason.startswith("aborted") else "failed"
         runner = self.running_scan()
         if runner is not None:
-            runner.stop("aborted" if reason.startswith("aborted") else "failed", reason)
+            runner.stop(status, reason)
             runner.join(10.0)
+        execution = self._execution
+        if execution is not None and execution.running:
+            execution.stop(status, reason)
+            execution.join(10.0)
+
+    # -- grasps ----------------------------------------------------------------------------
+
+    def plan_grasp(self, scan_id: str, p1: list[float], p2: list[float], width_m: float | None) -> GraspRecord:
+        """Plan on a finished scan's cloud (nothing moves). Raises 404 / 409 / 422."""
+        scan = self.scans.get(scan_id)
+        with self._lock:
+            self._refuse_if_busy("plan a grasp", stopped_too=False)
+        if scan.status == "running":
+            raise ConflictError(f"scan '{scan_id}' is still running")
+        if scan.T_world_camera is None or scan.points == 0:
+            raise PipelineError(f"scan '{scan_id}' has no points to plan on")
+        points, _ = self.scans.load_cloud(scan_id)
+        info = self.driver.camera_info
+        nav = self.driver.read_state().vehicle
+        with self._plan_lock:
+            planned = self._planner.plan(points, np.array(scan.T_world_camera), info.K, (info.width, info.height),
+                                         p1, p2, width_m, (nav.x, nav.y, nav.z, nav.yaw))
+        plan, ik, T_G = planned.plan, planned.ik, planned.T_world_grasp
+        record = GraspRecord(
+            id=self.grasps.new_id(), scan_id=scan_id, created_utc=datetime.now(UTC).isoformat(),
+            p1=[float(v) for v in p1], p2=[float(v) for v in p2],
+            width_m=float(width_m if width_m is not None else self.config.grasp.slab_width_m),
+            grasp={"position": T_G[:3, 3].tolist(), "quaternion_wxyz": matrix_to_quat_wxyz(T_G[:3, :3]).tolist()},
+            depth_m=plan.depth_m, points_used=plan.points_used, object_width_m=plan.width_m,
+            vehicle_pose=dict(zip(("x", "y", "z", "yaw"), map(float, ik.q_vehicle), strict=True)),
+            arm_joints={n: float(v) for n, v in ik.arm_joints.items()},
+            ik=ik_summary(ik), jaw_open_rad=planned.jaw_open_rad,
+            pregrasp_vehicle_pose=dict(zip(("x", "y", "z", "yaw"), planned.pregrasp_vehicle, strict=True)),
+            floor_z_m=plan.floor_z_m, planned_from_vehicle=nav.as_dict(),
+            cropped_points=plan.points_world.tolist())
+        self.grasps.add(record)
+        with self._lock:
+            if self._phase not in ("scanning", "executing", "stopped"):
+                self._phase = "planned"
+        return record
+
+    def approve(self, grasp_id: str, client: str | None) -> GraspRecord:
+        record = self.grasps.get(grasp_id)
+        try:
+            with self._lock:
+                self._refuse_if_busy("execute a grasp")
+                if record.status != "planned":
+                    raise ConflictError(f"grasp '{grasp_id}' is {record.status}, not planned: plan again")
+                if record.created_utc < self._stop_epoch_utc:
+                    raise ConflictError(f"grasp '{grasp_id}' was planned before the last stop: plan again")
+                latest = self.scans.latest()
+                if latest is not None and latest.id != record.scan_id:
+                    raise ConflictError(f"grasp '{grasp_id}' is stale: scan '{latest.id}' is newer; plan on it")
+                nav = self.driver.read_state().vehicle
+                d, dyaw = nav.distance_to(VehiclePose(**record.planned_from_vehicle))
+                if d > self.config.execution.stale_m or dyaw > self.config.execution.stale_rad:
+                    raise ConflictError(f"grasp '{grasp_id}' is stale: the vehicle moved {1e3 * d:.0f} mm since "
+                                        "planning; plan again")
+                q = record.grasp["quaternion_wxyz"]
+                T_G = np.eye(4)
+                T_G[:3, :3] = quat_wxyz_to_matrix(q)
+                T_G[:3, 3] = record.grasp["position"]
+                runner = ExecutionRunner(self.driver, self._planner, self.config, self.grasps, record, T_G,
+                                         on_update=self._grasp_update)
+                self._execution = runner
+                self._phase = "executing"
+                runner.start()
+        except ConflictError as exc:
+            self.audit.append(client, "approve", f"refused: {exc.message}", grasp_id=grasp_id)
+            raise
+        self.audit.append(client, "approve", "executing", grasp_id=grasp_id)
+        return record
+
+    def abort_grasp(self, grasp_id: str, client: str | None) -> GraspRecord:
+        record = self.grasps.get(grasp_id)
+        runner = self._execution
+        if runner is None or runner.record.id != grasp_id or not runner.running:
+            self.audit.append(client, "abort", "refused: not executing", grasp_id=grasp_id)
+            raise ConflictError(f"grasp '{grasp_id}' is not executing (status {record.status})")
+        runner.stop("aborted", "aborted by the operator")
+        runner.join(10.0)
+        self.audit.append(client, "abort", runner.record.status, grasp_id=grasp_id)
+        return runner.record
+
+    def _grasp_update(self, record: GraspRecord) -> None:
+        if record.status != "executing":
+            with self._lock:
+                if self._phase == "executing":
+                    self._phase = record.status  # type: ignore[assignment]
+        if self._events is not None:
+            self._events({"type": "grasp_progress", "id": record.id, "status": record.status,
+                          "step": record.step, "error": record.error})
+
+    # -- e-stop and manual control -----------------------------------------------------------
+
+    def stop(self, client: str | None) -> None:
+        """E-stop: end scans and executions, hold arm and vehicle where they are (station
+        keeping stays on, the jaw keeps its grip); `stopped` until `clear_stop`."""
+        with self._lock:
+            self._phase = "stopped"
+            self._stop_epoch_utc = datetime.now(UTC).isoformat()
+        self.stop_all("aborted: emergency stop")
+        self._hold()
+        with self._lock:
+            self._phase = "stopped"
+        self.audit.append(client, "stop", "stopped")
+        if self._events is not None:
+            self._events({"type": "stop", "stopped": True})
+
+    def clear_stop(self, client: str | None) -> None:
+        with self._lock:
+            if self._phase != "stopped":
+                self.audit.append(client, "stop_clear", f"refused: {self._phase}")
+                raise ConflictError(f"the console is not stopped (phase {self._phase})")
+            self._phase = "idle"
+        self.audit.append(client, "stop_clear", "idle")
+        if self._events is not None:
+            self._events({"type": "stop", "stopped": False})
+
+    def _hold(self) -> None:
+        state = self.driver.read_state()
+        self.driver.send_joint_targets({n: state.joints[n] for n in ARM_JOINTS if n != "JawOpening"})
+        self.driver.send_vehicle_setpoint(state.vehicle)
+
+    def _manual(self, client: str | None, command: str, targets: dict[str, float],
+                speeds: dict[str, float] | None = None) -> dict[str, float]:
+        try:
+            with self._lock:
+                self._refuse_if_busy(f"run '{command}'")
+        except ConflictError as exc:
+            self.audit.append(client, command, f"refused: {exc.message}")
+            raise
+        sent = self.driver.send_joint_targets(targets, speeds)
+        self.audit.append(client, command, "sent", targets=sent)
+        return sent
+
+    def jaw(self, open_: bool, client: str | None) -> dict[str, float]:
+        target = JAW_OPEN_RAD if open_ else self.config.execution.jaw_closed_rad
+        effort = None if open_ else {"JawOpening": grip_effort_Nm(self.config.execution)}
+        try:
+            with self._lock:
+                self._refuse_if_busy("move the jaw")
+        except ConflictError as exc:
+            self.audit.append(client, "jaw", f"refused: {exc.message}")
+            raise
+        sent = self.driver.send_joint_targets({"JawOpening": target}, None, effort)
+        self.audit.append(client, "jaw", "sent", targets=sent)
+        return sent
+
+    def stow(self, client: str | None) -> dict[str, float]:
+        return self._manual(client, "stow", dict(STOW_JOINTS_RAD))
+
+    def jog(self, joint: str, delta_rad: float, client: str | None) -> dict[str, float]:
+        if joint not in ARM_JOINTS:
+            raise InvalidInputError(f"joint '{joint}' is unknown: allowed {', '.join(ARM_JOINTS)}")
+        if not (abs(delta_rad) <= MAX_JOG_RAD):
+            raise InvalidInputError(f"delta_rad must be within +/-{MAX_JOG_RAD} rad, got {delta_rad}")
+        current = self.driver.read_state().joints[joint]
+        return self._manual(client, "jog", {joint: current + delta_rad})
 
     def _scan_progress(self, record: ScanRecord) -> None:
         if not self._scan or record.id != self._scan.record.id:

@@ -19,9 +19,11 @@ from server import __version__
 from server.api.auth import resolve_token
 from server.api.deps import require_token
 from server.api.errors import install_error_handlers
-from server.api.routes import camera, health, sim, state, ws
+from server.api.routes import camera, control, grasps, health, scans, sim, state, ws
 from server.api.streaming import LiveStream
 from server.config import Config
+from server.console import Console
+from server.viewer import SceneViewer
 from server.drivers import make_driver
 from server.drivers.base import RobotDriver
 
@@ -50,7 +52,7 @@ def create_app(config: Config, driver: RobotDriver | None = None,
 
     api = APIRouter(prefix="/api")
     api.include_router(health.router)
-    for area in (state.router, camera.router, sim.router):
+    for area in (state.router, camera.router, scans.router, grasps.router, control.router, sim.router):
         api.include_router(area, dependencies=[Depends(require_token)])
     app.include_router(api)
     app.include_router(ws.router)
@@ -73,14 +75,20 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     owns_link = not driver.is_connected
     if owns_link:
         await asyncio.to_thread(driver.connect)
+    console = Console(config, driver)
+    app.state.console = console
     stream = LiveStream(driver, telemetry_hz=config.server.telemetry_hz,
-                        jpeg_quality=config.camera.jpeg_quality)
+                        jpeg_quality=config.camera.jpeg_quality, phase=lambda: console.phase)
     app.state.stream = stream
+    viewer = await asyncio.to_thread(SceneViewer, config.server.viser_host, config.server.viser_port)
+    app.state.viewer = viewer
+    console.set_sinks(stream.publish_event, viewer.set_cloud)
     stream.start(asyncio.get_running_loop())
-    # The 3D viewer (viser on config.server.viser_host:viser_port) starts and stops here too.
     try:
         yield
     finally:
+        await asyncio.to_thread(console.stop_all, "aborted: the console is shutting down")
         await asyncio.to_thread(stream.stop)
+        await asyncio.to_thread(viewer.close)
         if owns_link:
             await asyncio.to_thread(driver.disconnect)

@@ -9,6 +9,7 @@ from starlette.requests import HTTPConnection
 
 from server.api.auth import bearer_token, check_token
 from server.api.streaming import LiveStream
+from server.console import Console
 from server.drivers.base import CameraFrame, RobotDriver
 from server.errors import NotFoundError
 
@@ -48,6 +49,15 @@ def get_sim(driver: DriverDep) -> SimControl:
     return driver  # type: ignore[return-value]
 
 
+def get_console(conn: HTTPConnection) -> Console:
+    return conn.app.state.console
+
+
+def get_client(request: Request) -> str | None:
+    """The page's random client id (`X-Seagrasp-Client`), None for scripts that send none."""
+    return request.headers.get("x-seagrasp-client")
+
+
 def get_stream(conn: HTTPConnection) -> LiveStream:
     return conn.app.state.stream
 
@@ -59,3 +69,5 @@ def require_token(request: Request) -> None:
 
 SimDep = Annotated[SimControl, Depends(get_sim)]
 StreamDep = Annotated[LiveStream, Depends(get_stream)]
+ConsoleDep = Annotated[Console, Depends(get_console)]
+ClientDep = Annotated[str | None, Depends(get_client)]

@@ -12,11 +12,12 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from server.config import SceneName
 from server.drivers.base import ARM_JOINTS, RobotDriver
 
-# What the console is doing; the scan / grasp state machine of later work adds phases.
-Phase = Literal["idle"]
+# What the console is doing (server.console.Console.phase).
+Phase = Literal["idle", "scanning", "scanned", "planned", "executing", "succeeded", "failed",
+                "aborted", "stopped"]
 
 
-class _Body(BaseModel):
+class Body(BaseModel):
     """A request body: no unknown fields (typos are errors); its fields take strict types
     (no "5" for 5, no true for 1.0)."""
 
@@ -30,6 +31,16 @@ class Health(BaseModel):
 class DriverStatus(BaseModel):
     kind: str
     connected: bool
+
+
+class Link(BaseModel):
+    """A remote robot's link: alive while its joint states arrive; per-stream message rates
+    [Hz] and ages [s, wall time] (null before a stream's first message)."""
+
+    alive: bool
+    last_message_age_s: float | None
+    rates_hz: dict[str, float]
+    ages_s: dict[str, float | None]
 
 
 class Vehicle(BaseModel):
@@ -51,6 +62,8 @@ class State(BaseModel):
     joints: dict[str, float]
     robot_time_s: float
     real_time_factor: float
+    # The robot link of a remote driver (null for the sim, which has none).
+    link: Link | None = None
 
     @classmethod
     def of(cls, driver: RobotDriver, phase: Phase = "idle") -> State:
@@ -63,7 +76,16 @@ class State(BaseModel):
             joints={name: float(state.joints[name]) for name in ARM_JOINTS},
             robot_time_s=state.stamp_s,
             real_time_factor=driver.real_time_factor,
+            link=_link(driver),
         )
+
+
+def _link(driver: RobotDriver) -> Link | None:
+    status = getattr(driver, "link_status", None)  # remote drivers only (a LinkStatus)
+    if status is None:
+        return None
+    return Link(alive=status.alive, last_message_age_s=status.last_message_age_s,
+                rates_hz=dict(status.rates_hz), ages_s=dict(status.ages_s))
 
 
 class Camera(BaseModel):
@@ -78,12 +100,12 @@ class Camera(BaseModel):
     distortion: tuple[float, float, float, float, float]
 
 
-class SimReset(_Body):
+class SimReset(Body):
     seed: Annotated[StrictInt, Field(ge=0, le=2**32 - 1)]
     scene: SceneName
 
 
-class SimDisturb(_Body):
+class SimDisturb(Body):
     """A push on the vehicle; the sim driver bounds the values (422 beyond, naming the field)."""
 
     force_N: tuple[StrictFloat, StrictFloat, StrictFloat]  # [N], world frame
@@ -91,7 +113,7 @@ class SimDisturb(_Body):
     duration_s: StrictFloat
 
 
-class StationKeeping(_Body):
+class StationKeeping(Body):
     enabled: StrictBool
 
 

@@ -9,13 +9,16 @@ stalled client loses old frames instead of holding up the robot, the thread or o
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import cv2
 
-from server.api.models import FrameEvent, TelemetryEvent
+from server.api.models import FrameEvent, Phase, TelemetryEvent
 from server.drivers.base import CameraFrame, RobotDriver
 from server.errors import DriverError
 
@@ -76,8 +79,10 @@ class JpegEncoder:
 class LiveStream:
     """The streamer thread plus the set of client outboxes it feeds."""
 
-    def __init__(self, driver: RobotDriver, *, telemetry_hz: float, jpeg_quality: int) -> None:
+    def __init__(self, driver: RobotDriver, *, telemetry_hz: float, jpeg_quality: int,
+                 phase: Callable[[], Phase] = lambda: "idle") -> None:
         self._driver = driver
+        self._phase = phase
         self._telemetry_period_s = 1.0 / telemetry_hz
         self.jpeg = JpegEncoder(jpeg_quality)
         self._outboxes: set[Outbox] = set()
@@ -112,6 +117,12 @@ class LiveStream:
     def unsubscribe(self, outbox: Outbox) -> None:
         self._outboxes.discard(outbox)
 
+    def publish_event(self, event: dict[str, Any]) -> None:
+        """Send a JSON event (with a `type`) to every client, from any thread. Like frames,
+        only the newest event of each type waits for a slow client."""
+        if self._loop is not None and not self._loop.is_closed():
+            self._post(str(event["type"]), (json.dumps(event), None))
+
     def _publish(self, kind: str, message: Message) -> None:
         for outbox in self._outboxes:
             outbox.put(kind, message)
@@ -144,7 +155,7 @@ class LiveStream:
                     if next_telemetry_s < now_s:  # fell behind: no burst to catch up
                         next_telemetry_s = now_s + self._telemetry_period_s
                     if watched:
-                        self._post("telemetry", (TelemetryEvent.of(self._driver).model_dump_json(), None))
+                        self._post("telemetry", (TelemetryEvent.of(self._driver, self._phase()).model_dump_json(), None))
             except Exception:  # a driver hiccup must not end the stream for good
                 logger.exception("live stream: driver read failed; retrying")
                 self._stop.wait(_WAIT_S)

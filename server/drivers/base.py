@@ -83,6 +83,21 @@ class RobotState:
     altitude_m: float | None = None
 
 
+@dataclass(frozen=True)
+class LinkStatus:
+    """Health of a remote robot's link, on the console's wall clock.
+
+    `alive` while joint states keep arriving; `last_message_age_s` is the time since the
+    last one [s] (None before the first); `rates_hz` and `ages_s` are per stream (camera,
+    camera_info, joint_states, odometry, altitude) [Hz, s].
+    """
+
+    alive: bool
+    last_message_age_s: float | None
+    rates_hz: Mapping[str, float]
+    ages_s: Mapping[str, float | None]
+
+
 @runtime_checkable
 class RobotDriver(Protocol):
     """What the console needs from a robot. Usable as a context manager.
@@ -118,8 +133,12 @@ class RobotDriver(Protocol):
     def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
         """Block until a frame newer than `after_seq` exists (wall-clock timeout) and return it."""
 
-    def send_joint_targets(self, targets: Mapping[str, float]) -> dict[str, float]:
-        """Command arm joint positions [rad]; returns what was sent after clipping to limits."""
+    def send_joint_targets(self, targets: Mapping[str, float],
+                           max_velocity_rad_s: Mapping[str, float] | None = None,
+                           max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
+        """Command arm joint positions [rad], reached at most at `max_velocity_rad_s` [rad/s]
+        and with at most `max_effort` [N m] (e.g. the jaw's grip); returns what was sent after
+        clipping to limits."""
 
     def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
         """Command the station-keeping setpoint (world frame); returns what was sent."""

@@ -64,6 +64,11 @@ class RobotKinematics:
         pin.framesForwardKinematics(self.model, self.data, q)
         return {name: self.data.oMf[fid].homogeneous.copy() for name, fid in self.frame_ids.items()}
 
+    def named_poses(self, q: npt.NDArray[np.float64], names: tuple[str, ...]) -> dict[str, npt.NDArray[np.float64]]:
+        """4x4 world poses of the named frames at q."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return {n: self.data.oMf[self.model.getFrameId(n)].homogeneous.copy() for n in names}
+
     def link_points(self, q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """World positions (K, 3) [m] of the forearm and jaw frames at q (`LINK_FRAMES`)."""
         pin.framesForwardKinematics(self.model, self.data, q)

@@ -23,6 +23,14 @@ from server.pipeline.motion import camera_motion
 from server.pipeline.reconstruction import transform_points, triangulate
 from server.pipeline.tracking import TemplateTracker
 
+# A stripe peak needs a neighbour within this many rows and columns [px]: a lone peak is
+# noise or a highlight, and its ray meets the plane anywhere (often metres away).
+NEIGHBOUR_ROWS = 2
+NEIGHBOUR_COLS = 3.0
+# Triangulated depths beyond the floor by more than this fraction of the altitude are
+# impossible for a camera looking down (nothing is seen through the seafloor).
+MAX_DEPTH_OVER_ALTITUDE = 0.25
+MIN_DEPTH_M = 0.1
 # How far the stripe may move between two frames [px]: the tracker leaves out the previous
 # frame's stripe widened by this, so that peaks and tracking of one frame can run at once.
 STRIPE_MOTION_PX = 12.0
@@ -40,6 +48,24 @@ class ScanFrameResult:
     track_theta_rad: float
     T_cam0_camt: npt.NDArray[np.float64]  # (4, 4) camera at t in the scan frame (0Mt)
     points_cam0: npt.NDArray[np.float64]  # (N, 3) [m] in the scan frame
+
+
+def reject_isolated_peaks(peaks: npt.NDArray[np.float64], max_rows: int = NEIGHBOUR_ROWS,
+                          max_cols: float = NEIGHBOUR_COLS) -> npt.NDArray[np.float64]:
+    """Keep the peaks (N, 2) [row, col], sorted by row, that have a neighbour on the stripe."""
+    n = len(peaks)
+    if n < 2:
+        return peaks[:0]
+    keep = np.zeros(n, dtype=bool)
+    rows, cols = peaks[:, 0], peaks[:, 1]
+    for k in range(1, max_rows + 1):
+        if n <= k:
+            break
+        # At most one peak per row, so the k-th next peak is at least k rows away.
+        near = (rows[k:] - rows[:-k] <= max_rows) & (np.abs(cols[k:] - cols[:-k]) <= max_cols)
+        keep[k:] |= near
+        keep[:-k] |= near
+    return peaks[keep]
 
 
 def interpolate_at(stamps_s: npt.ArrayLike, values: npt.ArrayLike, t_s: float) -> npt.NDArray[np.float64]:
@@ -164,7 +190,11 @@ class ScanReconstructor:
         if not self.motion_compensation:
             T_cam0_camt = np.eye(4)
         plane = self.kinematics.laser_plane(joints_rad)
+        peaks = reject_isolated_peaks(peaks)
         points_camt = triangulate(peaks, self.K, plane.point, plane.normal)
+        altitude = altitude_m if altitude_m is not None else self.altitude0_m
+        z = points_camt[:, 2]
+        points_camt = points_camt[(z >= MIN_DEPTH_M) & (z <= altitude * (1.0 + MAX_DEPTH_OVER_ALTITUDE))]
         points_cam0 = transform_points(T_cam0_camt, points_camt)
         return ScanFrameResult(stamp_s, peaks, True, track.x, track.y, track.theta,
                                T_cam0_camt, points_cam0)

@@ -147,6 +147,7 @@ class ScanRunner:
         try:
             self._move_to_start()
             frame0, state0 = self._first_frame()
+            rec.frames_received = 1
             remove_listener = self._listen()
             self._sweep(frame0, state0)
             rec.status, rec.progress = "done", 1.0
@@ -256,7 +257,7 @@ class ScanRunner:
                                          margin_px=0.08 * info.width)
             roi = choose_template_roi(frame0.rgb, size, exclude)
         rec.roi = list(roi)
-        rec.frames, rec.frames_received = 1, 1
+        rec.frames = 1
         rec.trajectory = [{"t": 0.0, "x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0}]
         self._persist(final=False)
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peaks") as pool:

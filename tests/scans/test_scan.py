@@ -69,7 +69,8 @@ def test_full_scan_lies_on_the_true_surfaces_and_tracks_the_vehicle(scene, confi
     assert np.median(dist) < 0.0015
     assert np.percentile(dist, 95) < 0.005
     on_object = surfaces.object_distance(points) < 0.004
-    assert on_object.sum() > 200  # the stripe really crossed the object
+    # The stripe really crossed the object (the small urchin takes few stripes at 320x240).
+    assert on_object.sum() > {"amphora": 300, "urchin": 25}[scene]
     # The estimated camera motion (0Mt) against the true one.
     T_wc0_est = np.array(rec.T_world_camera)
     T_wc0 = truth.at(rec.started_robot_s)

@@ -15,13 +15,13 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field, StrictFloat, StrictInt
 
 from server.api.deps import ConsoleDep
-from server.api.models import _Body
+from server.api.models import Body as _StrictBody
 from server.scans import ScanParams
 
 router = APIRouter(prefix="/scans", tags=["scans"])
 
 
-class ScanStart(_Body):
+class ScanStart(_StrictBody):
     """Per-scan overrides of the sweep; any left out takes the config's value."""
 
     elbow_from: StrictFloat | StrictInt | None = Field(None, description="Elbow angle at the sweep start [rad]")

@@ -84,6 +84,7 @@ class _Commands:
 
     joint_goal: dict[str, float] = field(default_factory=dict)
     joint_speed: dict[str, float] = field(default_factory=dict)
+    joint_effort: dict[str, float] = field(default_factory=dict)
     vehicle_setpoint: VehiclePose | None = None
     station_keeping: bool = True
     disturb: tuple[npt.NDArray[np.float64], float] | None = None  # (wrench (6,), duration_s)
@@ -228,9 +229,12 @@ class SimDriver:
         return remove
 
     def send_joint_targets(self, targets: Mapping[str, float],
-                           max_velocity_rad_s: Mapping[str, float] | None = None) -> dict[str, float]:
+                           max_velocity_rad_s: Mapping[str, float] | None = None,
+                           max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
         """Move arm joints to `targets` [rad], each at most `max_velocity_rad_s` [rad/s]
-        (the controller ramps its setpoint at constant speed). Returns the clipped targets."""
+        (the controller ramps its setpoint at constant speed), with the actuator effort
+        limited to `max_effort` [N m] where given (the jaw's grip-force limit). Returns the
+        clipped targets."""
         unknown = sorted(set(targets) - set(ARM_JOINTS))
         if unknown:
             raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
@@ -240,6 +244,9 @@ class SimDriver:
             for name in sent:
                 speed = (max_velocity_rad_s or {}).get(name, DEFAULT_JOINT_SPEED_RAD_S)
                 self._commands.joint_speed[name] = float(max(speed, 1e-3))
+            for name, effort in (max_effort or {}).items():
+                if name in sent:
+                    self._commands.joint_effort[name] = float(max(effort, 0.0))
         return sent
 
     def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
@@ -338,6 +345,8 @@ class SimDriver:
         self._arm_act = {n: m.actuator(n).id for n in ARM_JOINTS}
         self._joint_limits = {n: (float(m.jnt_range[m.joint(n).id][0]), float(m.jnt_range[m.joint(n).id][1]))
                               for n in ARM_JOINTS}
+        # The model's actuator force ranges are the hardware's; commands may only lower them.
+        self._effort_limits = {n: float(m.actuator_forcerange[self._arm_act[n]][1]) for n in ARM_JOINTS}
         self._vehicle_body = m.body("vehicle").id
         self._object_body = m.body(OBJECT_NAME).id
         self._floor_geom = m.geom("floor").id
@@ -421,8 +430,10 @@ class SimDriver:
             cmd = self._commands
             self._goal.update(cmd.joint_goal)
             self._speed.update(cmd.joint_speed)
+            efforts = dict(cmd.joint_effort)
             cmd.joint_goal.clear()
             cmd.joint_speed.clear()
+            cmd.joint_effort.clear()
             if cmd.vehicle_setpoint is not None:
                 sp = cmd.vehicle_setpoint
                 self._vehicle_goal = np.array([sp.x, sp.y, sp.z, sp.yaw])
@@ -432,6 +443,10 @@ class SimDriver:
                 self._disturb_wrench, duration = cmd.disturb
                 self._disturb_until = d.time + duration
                 cmd.disturb = None
+        for name, effort in efforts.items():
+            act = self._arm_act[name]
+            limit = min(effort, self._effort_limits[name])
+            m.actuator_forcerange[act] = (-limit, limit)
         # Arm: ramp each setpoint toward its goal at the commanded speed (constant velocity).
         for name in ARM_JOINTS:
             step = self._speed[name] * dt

@@ -76,11 +76,11 @@ class CameraRenderer:
         try:
             self._gl = mujoco.GLContext(max(self.width, 640), max(self.height, 480))
             self._gl.make_current()
+            self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         except Exception as exc:  # the GL bindings raise several types for a missing backend
             raise RenderBackendError(
                 f"no OpenGL backend for headless rendering ({exc}); install Mesa's EGL "
                 "(Debian: libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl") from None
-        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         self._scn = mujoco.MjvScene(model, maxgeom=2000)
         self._opt = mujoco.MjvOption()

@@ -26,6 +26,10 @@ FLOOR_TEXTURE_PX = 2048
 OBJECT_OFFSET_M = (0.05, -0.07)
 OBJECT_JITTER_M = 0.04
 OBJECT_NAME = "object"
+# Fraction of an object's closed volume that is material: an amphora is a ceramic shell whose
+# inside floods, so it weighs its shell (about 6 kg for this size, not the 15 kg of a solid
+# one) and is buoyed by the shell's volume only. Others are solid.
+MATERIAL_FRACTION = {"amphora": 0.4}
 
 
 @dataclass(frozen=True)
@@ -107,7 +111,8 @@ def build_scene(config: Config, seed: int, scene: str) -> BuiltScene:
         mesh.userface = [int(k) for k in piece.faces.ravel()]
         body.add_geom(name=f"{asset.name}_col{i}", type=mujoco.mjtGeom.mjGEOM_MESH,
                       meshname=f"{asset.name}_col{i}", group=3, rgba=[0.5, 0.5, 0.5, 0.0],
-                      density=asset.density_kg_m3, friction=[1.2, 0.02, 0.002], condim=4)
+                      density=asset.density_kg_m3 * MATERIAL_FRACTION.get(asset.name, 1.0),
+                      friction=[1.2, 0.02, 0.002], condim=4)
     # MuJoCo's fluid model gives drag but no buoyancy, so buoyancy enters as gravity
     # compensation: the robot is trimmed neutral (as a real vehicle and arm are, with foam) and
     # an object is pushed up by the weight of the water it displaces.

@@ -1,0 +1,63 @@
+"""E-stop and manual commands.
+
+`POST /api/stop` is accepted from every authenticated client in every phase: motion stops,
+thrusters hold station, the jaw keeps its grip, and the phase is `stopped` until
+`POST /api/stop/clear`. Manual: `POST /api/jaw {"open"}`, `POST /api/arm/stow`,
+`POST /api/arm/jog {"joint", "delta_rad"}`, each 409 while a scan or an execution runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from fastapi import APIRouter
+from pydantic import BaseModel, Field, StrictBool, StrictFloat, StrictInt
+
+from server.api.deps import ClientDep, ConsoleDep
+from server.api.models import Body
+
+router = APIRouter(tags=["control"])
+
+
+class StopState(BaseModel):
+    phase: str
+
+
+class JawCommand(Body):
+    open: StrictBool = Field(description="true opens (releases), false closes with the grip-force limit")
+
+
+class JogCommand(Body):
+    joint: str = Field(description="Slew | Shoulder | Elbow | JawRotate | JawOpening")
+    delta_rad: StrictFloat | StrictInt = Field(description="Step [rad], at most 0.2 in size")
+
+
+class Sent(BaseModel):
+    sent: dict[str, float] = Field(description="Joint targets sent after clipping to limits [rad]")
+
+
+@router.post("/stop")
+async def stop(console: ConsoleDep, client: ClientDep) -> StopState:
+    await asyncio.to_thread(console.stop, client)
+    return StopState(phase=console.phase)
+
+
+@router.post("/stop/clear")
+async def clear_stop(console: ConsoleDep, client: ClientDep) -> StopState:
+    await asyncio.to_thread(console.clear_stop, client)
+    return StopState(phase=console.phase)
+
+
+@router.post("/jaw")
+async def jaw(body: JawCommand, console: ConsoleDep, client: ClientDep) -> Sent:
+    return Sent(sent=await asyncio.to_thread(console.jaw, body.open, client))
+
+
+@router.post("/arm/stow")
+async def stow(console: ConsoleDep, client: ClientDep) -> Sent:
+    return Sent(sent=await asyncio.to_thread(console.stow, client))
+
+
+@router.post("/arm/jog")
+async def jog(body: JogCommand, console: ConsoleDep, client: ClientDep) -> Sent:
+    return Sent(sent=await asyncio.to_thread(console.jog, body.joint, float(body.delta_rad), client))
