@@ -6,16 +6,21 @@ group, so each step is composed on the right, H <- H exp(sum_k x_k A_k), and the
 is the mean of the template's and the warped frame's gradients times the constant Jacobian
 of the group at identity. The template's part is computed once per pyramid level.
 
-- Pyramid: each frame is cropped around the predicted template and reduced with pyrDown;
-  levels run coarse to fine, each warm-started by the one before, the first by the previous
-  frame's pose (or a given start).
-- Photometric gain and bias are estimated with the pose, so slow lighting changes do not
-  bias it; a Huber weight per pixel keeps unmasked glints and stripe light from pulling it.
+- Pyramid: each frame is cropped around the predicted template, lightly blurred and reduced
+  with pyrDown; levels run coarse to fine, each warm-started by the one before, the first by
+  the previous frame's pose (or a given start). The finest level of a large template uses
+  every second row and column.
+- Basin: when the coarsest level does not lock from the warm start, a masked normalised
+  correlation search over +-search_px at that level restarts it from the best match.
+- Photometric gain and bias are estimated with the pose at the two finest levels, so slow
+  lighting changes do not bias it. Per-pixel robust weights (Huber on coarse levels,
+  Tukey's biweight on the finest) keep unmasked glints and stripe light from pulling it.
 - `ignore` (for example the laser pixels from `laser_mask`) is warped with the pose and left
   out of the error and of the gradients next to it.
 - Loss of track: the result is `converged=False` (and the tracker keeps its last good pose)
-  when the final correlation of frame and template drops under `min_correlation`, when too
-  little of the template is visible, or when the scale leaves its range.
+  when the finest level does not converge, its correlation with the template (over inliers)
+  drops under `min_correlation`, too little of the template is visible, or the scale leaves
+  its range.
 
 Pixel convention: integer coordinates are pixel centres (OpenCV). Template coordinates are
 centred on the template: p = (u - (w - 1) / 2, v - (h - 1) / 2) for template pixel (u, v).
@@ -106,7 +111,7 @@ class _Level:
     tolerance_px: float  # stop when the update moves no template corner further [level px]
 
 
-def _to_gray(frame: npt.NDArray[np.generic], name: str = "frame") -> npt.NDArray[np.generic]:
+def _check_frame(frame: npt.NDArray[np.generic], name: str = "frame") -> npt.NDArray[np.generic]:
     if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
         raise InvalidInputError(f"{name} must be RGB (H, W, 3) or gray (H, W), got shape {getattr(frame, 'shape', None)}")
     if frame.dtype not in (np.uint8, np.float32):
@@ -118,7 +123,7 @@ class TemplateTracker:
     """Track a rectangular floor patch from the first frame through later frames.
 
     Args:
-        first_frame: RGB uint8 (H, W, 3) or gray (H, W) (uint8 or float32).
+        first_frame: RGB uint8 (H, W, 3) or gray (H, W) (uint8, or float32 gray levels >= 0).
         roi: (x, y, w, h) template rectangle in the first frame: top-left pixel and size [px].
         levels: pyramid levels; by default as many as keep the coarsest template >= 16 px
             (4 for 200 x 200).
@@ -140,7 +145,7 @@ class TemplateTracker:
         scale_range: tuple[float, float] = (0.5, 2.0),
         search_px: int = 64,
     ) -> None:
-        frame = _to_gray(first_frame, "first_frame")
+        frame = _check_frame(first_frame, "first_frame")
         fh, fw = frame.shape[:2]
         try:
             x, y, w, h = (int(v) for v in roi)
@@ -162,7 +167,9 @@ class TemplateTracker:
         self._pose = (x + (w - 1) / 2.0, y + (h - 1) / 2.0, 0.0, 1.0)  # last good pose
         self._photometric = (1.0, 0.0)
 
-        pyramid, origin = self._pyramid(frame, self._pose, levels)
+        # The template keeps made-up border values where the roi touches the frame's edge
+        # rather than outside markers.
+        pyramid, origin = self._pyramid(frame, self._pose, levels, mark_outside=False)
         self._levels: list[_Level] = []
         for lvl in range(levels):
             factor = 1 << lvl
@@ -216,7 +223,7 @@ class TemplateTracker:
         Returns:
             TrackResult; when `converged` is False the pose is the last good one.
         """
-        gray = _to_gray(frame)
+        gray = _check_frame(frame)
         if ignore is not None and (ignore.shape != gray.shape[:2]):
             raise InvalidInputError(f"ignore must be a bool mask of shape {gray.shape[:2]}, got {ignore.shape}")
         pose = self._pose if start is None else tuple(float(v) for v in start)
@@ -267,7 +274,11 @@ class TemplateTracker:
     # -- internals -------------------------------------------------------------------------
 
     def _pyramid(
-        self, frame: npt.NDArray[np.generic], pose: tuple[float, float, float, float], levels: int
+        self,
+        frame: npt.NDArray[np.generic],
+        pose: tuple[float, float, float, float],
+        levels: int,
+        mark_outside: bool = True,
     ) -> tuple[list[npt.NDArray[np.float32]], tuple[int, int]]:
         """Gray float32 pyramid of the frame around the template at `pose`, and its origin."""
         fh, fw = frame.shape[:2]
@@ -286,7 +297,12 @@ class TemplateTracker:
         crop = frame[y0:y1, x0:x1]
         if crop.ndim == 3:
             crop = cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
-        base = crop.astype(np.float32) if crop.dtype != np.float32 else np.ascontiguousarray(crop)
+        if crop.dtype == np.float32:
+            if crop.size and float(crop.min()) < 0.0:
+                raise InvalidInputError("float32 frames must hold gray levels >= 0")
+            base = np.ascontiguousarray(crop)
+        else:
+            base = crop.astype(np.float32)
         # A light blur (sigma 0.7 px) before any warp: bilinear interpolation then smooths
         # the template and the frame alike whatever the sub-pixel phase, and half the noise goes.
         pyramid = [cv2.GaussianBlur(base, (3, 3), _BLUR_SIGMA_PX)]
@@ -295,7 +311,7 @@ class TemplateTracker:
         # Filters reflect the image at its border, so the outer pixels hold made-up values
         # where the crop meets the frame's edge: mark them outside (the two outer pixels of
         # a reduced level).
-        clipped = (x0 == 0, y0 == 0, x1 == fw, y1 == fh)
+        clipped = (x0 == 0, y0 == 0, x1 == fw, y1 == fh) if mark_outside else (False,) * 4
         for level in pyramid:
             b = 1 if level is pyramid[0] else 2
             if clipped[0]:

@@ -160,3 +160,14 @@ def test_bad_arguments_are_rejected(scene: FloorScene) -> None:
         tracker.track(frame, np.zeros((10, 10), bool))
     with pytest.raises(InvalidInputError):
         tracker.track(frame, start=(0.0, 0.0, 0.0, -1.0))
+
+
+def test_roi_on_the_frame_edge(scene: FloorScene) -> None:
+    roi = (0, 0, 96, 96)
+    tracker = TemplateTracker(_frame(scene, CAMERA0, 19), roi)
+    pose = Similarity(163.0, 122.0, 0.01, 1.0)  # the patch moves into the frame
+    m = pose.matrix() @ np.linalg.inv(CAMERA0.matrix())
+    x, y, _ = m @ [47.5, 47.5, 1.0]
+    result = tracker.track(_frame(scene, pose, 20))
+    assert result.converged
+    assert (result.x, result.y, result.theta) == pytest.approx((x, y, 0.01), abs=0.02)
