@@ -12,4 +12,8 @@ def make_driver(config: Config) -> RobotDriver:
         from server.drivers.sim import SimDriver
 
         return SimDriver(config)
+    if config.driver.type == "zenoh":
+        from server.drivers.zenoh import ZenohDriver
+
+        return ZenohDriver(config)
     raise AssertionError(f"unreachable: driver type {config.driver.type!r} passed validation")
