@@ -10,16 +10,24 @@ wrong colour or shape are dropped:
    channel is the laser channel; G for a green laser). A blue-green floor scores below 0.
 2. a horizontal morphological top-hat removes everything wider than a stripe (floor
    texture, lighting, a greenish blob), so the row's strongest narrow run is its argmax.
+   This search runs on column pairs (the larger score of each), half the work; the fit
+   below starts at the better column of the pair and re-centres at full resolution.
 3. around that column the signed score profile, minus the lower of its two flank levels, is
    fitted with a Gaussian (weighted least squares on its logarithm, over the contiguous,
    unimodal core above `_FIT_FRACTION` of the peak, saturated samples left out); the
    centroid of the core is the fallback when fewer than three samples remain.
 4. rows are dropped when the top-hat contrast is under `min_contrast`, when the light the
    stripe adds (peak pixel minus flank pixels) is further than `max_distance` from the
-   reference colour once scaled to its brightness, or when the run is too wide for a stripe.
-   A row whose strongest run fails gets one more look at its next strongest run.
+   reference colour once scaled to its brightness (where the laser channel clips, the
+   laser channel must instead dominate the added light), or when the run is too wide for a
+   stripe. A row whose strongest run fails gets one more look at its next strongest run.
 
-Pixel convention: integer coordinates are pixel centres, as in OpenCV.
+The colour distance is taken on the added light rather than on raw pixels, as the paper
+does, because over a blue-green floor a dim stripe and a clipped one are both far from pure
+green while the floor itself is not much further.
+
+Pixel convention: integer coordinates are pixel centres, as in OpenCV. Peaks closer than
+`_HALF_WINDOW` (8) pixels to the left or right image border are not reported.
 """
 
 from __future__ import annotations
@@ -39,7 +47,7 @@ __all__ = ["DEFAULT_MAX_DISTANCE", "DEFAULT_MIN_CONTRAST", "detect_peaks", "lase
 # lands at 70-170 from pure green; white, yellow, cyan or red light lands beyond 190.
 DEFAULT_MAX_DISTANCE = 180.0
 # Smallest top-hat contrast of the stripe score [8-bit units]; sensor noise (sigma 2) and
-# blue-green floor texture stay under about 12.
+# the textured blue-green floors of the tests and benchmarks stay under it.
 DEFAULT_MIN_CONTRAST = 18.0
 
 _HALF_WINDOW = 8  # samples each side of a peak used for its profile [px]
@@ -110,19 +118,17 @@ def detect_peaks(
     channel, ref = _laser_channel(reference_rgb)
     if not max_distance > 0.0:
         raise InvalidInputError(f"max_distance must be > 0 (8-bit RGB units), got {max_distance}")
-    h, w = image.shape[:2]
+    h = image.shape[0]
     scene, score = _score(np.ascontiguousarray(image), channel, ref, float(max_distance))
-    # The search runs on pairs of columns (the larger score of each pair): half the work, and
-    # a stripe of any width keeps its peak; the fit re-centres at full resolution.
     tophat = cv2.morphologyEx(score, cv2.MORPH_TOPHAT, _TOPHAT_KERNEL)
 
     rows = np.arange(h)
     pairs = tophat.argmax(axis=1)
     strong = tophat[rows, pairs] >= min_contrast
-    cols = _better_of_pair(rows, pairs, scene)
-    rows, cols = rows[strong], cols[strong]
+    rows, pairs = rows[strong], pairs[strong]
     if rows.size == 0:
         return np.empty((0, 2))
+    cols = _better_of_pair(rows, pairs, scene)
     centre, ok = _fit_rows(rows, cols, scene)
 
     # One more look at rows whose strongest run failed: their next strongest run.
