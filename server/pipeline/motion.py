@@ -107,7 +107,7 @@ def camera_motion(
     # Rotation in normalised coordinates, where it is the camera's (pixels may not be square).
     d0 = K_inv[:2, :2] @ (math.cos(track0.theta), math.sin(track0.theta))
     dt = K_inv[:2, :2] @ (math.cos(trackt.theta), math.sin(trackt.theta))
-    psi = math.atan2(d0[0] * dt[1] - d0[1] * dt[0], d0 @ dt) * -1.0  # -(theta_t - theta_0)
+    psi = -math.atan2(d0[0] * dt[1] - d0[1] * dt[0], d0 @ dt)  # -(theta_t - theta_0)
     c, s = math.cos(psi), math.sin(psi)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     T = np.eye(4)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -128,8 +129,6 @@ def test_reports_loss_on_garbage_and_keeps_the_last_good_pose(scene: FloorScene)
 
 
 def test_gray_frames_match_rgb_frames(scene: FloorScene) -> None:
-    import cv2
-
     first = _frame(scene, CAMERA0, 14)
     pose = Similarity(157.0, 123.0, -0.03, 1.0)
     frame = _frame(scene, pose, 15)
