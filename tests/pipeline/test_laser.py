@@ -8,7 +8,7 @@ import pytest
 from server.errors import InvalidInputError
 from server.pipeline.laser import detect_peaks, laser_mask
 
-from .synthetic import LASER_RGB, add_stripe, dark_floor, stripe_scene, to_uint8, underwater_floor
+from .synthetic import add_stripe, dark_floor, stripe_scene, to_uint8, underwater_floor
 
 SHAPE = (120, 200)
 
@@ -167,4 +167,3 @@ def test_bad_inputs_are_rejected() -> None:
         detect_peaks(good, reference_rgb=(0, 0, 0))
     with pytest.raises(InvalidInputError):
         detect_peaks(good, max_distance=0.0)
-    assert LASER_RGB[1] == 255.0  # the synthetic laser is green
