@@ -179,10 +179,12 @@ class FloorScene:
     """
 
     def __init__(self, floor: npt.NDArray[np.float32]) -> None:
+        """floor: (H, W, C) or (H, W) texture; its spline coefficients are computed once."""
+        planes = floor.reshape(*floor.shape[:2], -1)
         self._coeffs = [
-            ndimage.spline_filter(np.ascontiguousarray(floor[..., k], np.float64), order=3, mode="mirror")
-            for k in range(floor.shape[2])
-        ] if floor.ndim == 3 else [ndimage.spline_filter(floor.astype(np.float64), order=3, mode="mirror")]
+            ndimage.spline_filter(planes[..., k].astype(np.float64), order=3, mode="mirror")
+            for k in range(planes.shape[2])
+        ]
         self.shape = floor.shape[:2]
 
     def render(self, pose: Similarity, shape: tuple[int, int]) -> npt.NDArray[np.float32]:
