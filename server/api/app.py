@@ -19,13 +19,14 @@ from server import __version__
 from server.api.auth import resolve_token
 from server.api.deps import require_token
 from server.api.errors import install_error_handlers
-from server.api.routes import camera, control, grasps, health, scans, sim, state, ws
+from server.api.lease import ControlLease
+from server.api.routes import camera, control, grasps, health, lease, scans, sim, state, ui, ws
 from server.api.streaming import LiveStream
 from server.config import Config
 from server.console import Console
-from server.viewer import SceneViewer
 from server.drivers import make_driver
 from server.drivers.base import RobotDriver
+from server.viewer import SceneViewer
 
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 
@@ -48,11 +49,13 @@ def create_app(config: Config, driver: RobotDriver | None = None,
     app.state.config = config
     app.state.driver = driver
     app.state.token = resolve_token(token)
+    app.state.lease = ControlLease()
     install_error_handlers(app)
 
     api = APIRouter(prefix="/api")
     api.include_router(health.router)
-    for area in (state.router, camera.router, scans.router, grasps.router, control.router, sim.router):
+    for area in (state.router, camera.router, scans.router, grasps.router, control.router, lease.router,
+                 sim.router, ui.router):
         api.include_router(area, dependencies=[Depends(require_token)])
     app.include_router(api)
     app.include_router(ws.router)
@@ -78,8 +81,10 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     console = Console(config, driver)
     app.state.console = console
     stream = LiveStream(driver, telemetry_hz=config.server.telemetry_hz,
-                        jpeg_quality=config.camera.jpeg_quality, phase=lambda: console.phase)
+                        jpeg_quality=config.camera.jpeg_quality, phase=lambda: console.phase,
+                        holder=lambda: app.state.lease.holder)
     app.state.stream = stream
+    app.state.lease.on_change = lambda holder: stream.publish_event({"type": "control", "holder": holder})
     viewer = await asyncio.to_thread(SceneViewer, config.server.viser_host, config.server.viser_port)
     app.state.viewer = viewer
     console.set_sinks(stream.publish_event, viewer.set_cloud)

@@ -8,6 +8,7 @@ from fastapi import Depends, Request
 from starlette.requests import HTTPConnection
 
 from server.api.auth import bearer_token, check_token
+from server.api.lease import ControlLease
 from server.api.streaming import LiveStream
 from server.console import Console
 from server.drivers.base import CameraFrame, RobotDriver
@@ -58,6 +59,15 @@ def get_client(request: Request) -> str | None:
     return request.headers.get("x-seagrasp-client")
 
 
+def get_lease(conn: HTTPConnection) -> ControlLease:
+    return conn.app.state.lease
+
+
+def require_control(request: Request) -> None:
+    """Refuse (409, naming the holder) a robot command while another client holds control."""
+    request.app.state.lease.check(get_client(request))
+
+
 def get_stream(conn: HTTPConnection) -> LiveStream:
     return conn.app.state.stream
 
@@ -71,3 +81,6 @@ SimDep = Annotated[SimControl, Depends(get_sim)]
 StreamDep = Annotated[LiveStream, Depends(get_stream)]
 ConsoleDep = Annotated[Console, Depends(get_console)]
 ClientDep = Annotated[str | None, Depends(get_client)]
+LeaseDep = Annotated[ControlLease, Depends(get_lease)]
+# For the `dependencies=[...]` of every route that commands the robot (never of stop).
+CONTROL = Depends(require_control)

@@ -52,6 +52,12 @@ class Vehicle(BaseModel):
     yaw: float
 
 
+class Control(BaseModel):
+    """The control lease: the client id that holds control, null when nobody does."""
+
+    holder: str | None = None
+
+
 class State(BaseModel):
     """What `GET /api/state` returns and each `telemetry` event carries."""
 
@@ -64,9 +70,10 @@ class State(BaseModel):
     real_time_factor: float
     # The robot link of a remote driver (null for the sim, which has none).
     link: Link | None = None
+    control: Control = Field(default_factory=Control)
 
     @classmethod
-    def of(cls, driver: RobotDriver, phase: Phase = "idle") -> State:
+    def of(cls, driver: RobotDriver, phase: Phase = "idle", holder: str | None = None) -> State:
         """Snapshot `driver` (blocks briefly on the driver's lock: call it off the event loop)."""
         state = driver.read_state()
         return cls(
@@ -77,6 +84,7 @@ class State(BaseModel):
             robot_time_s=state.stamp_s,
             real_time_factor=driver.real_time_factor,
             link=_link(driver),
+            control=Control(holder=holder),
         )
 
 

@@ -80,9 +80,11 @@ class LiveStream:
     """The streamer thread plus the set of client outboxes it feeds."""
 
     def __init__(self, driver: RobotDriver, *, telemetry_hz: float, jpeg_quality: int,
-                 phase: Callable[[], Phase] = lambda: "idle") -> None:
+                 phase: Callable[[], Phase] = lambda: "idle",
+                 holder: Callable[[], str | None] = lambda: None) -> None:
         self._driver = driver
         self._phase = phase
+        self._holder = holder
         self._telemetry_period_s = 1.0 / telemetry_hz
         self.jpeg = JpegEncoder(jpeg_quality)
         self._outboxes: set[Outbox] = set()
@@ -155,7 +157,7 @@ class LiveStream:
                     if next_telemetry_s < now_s:  # fell behind: no burst to catch up
                         next_telemetry_s = now_s + self._telemetry_period_s
                     if watched:
-                        self._post("telemetry", (TelemetryEvent.of(self._driver, self._phase()).model_dump_json(), None))
+                        self._post("telemetry", (TelemetryEvent.of(self._driver, self._phase(), self._holder()).model_dump_json(), None))
             except Exception:  # a driver hiccup must not end the stream for good
                 logger.exception("live stream: driver read failed; retrying")
                 self._stop.wait(_WAIT_S)

@@ -1,9 +1,11 @@
 """E-stop and manual commands.
 
-`POST /api/stop` is accepted from every authenticated client in every phase: motion stops,
-thrusters hold station, the jaw keeps its grip, and the phase is `stopped` until
-`POST /api/stop/clear`. Manual: `POST /api/jaw {"open"}`, `POST /api/arm/stow`,
-`POST /api/arm/jog {"joint", "delta_rad"}`, each 409 while a scan or an execution runs.
+`POST /api/stop` is accepted from every authenticated client in every phase, whoever holds
+control (server.api.lease): motion stops, thrusters hold station, the jaw keeps its grip, and
+the phase is `stopped` until `POST /api/stop/clear`. Manual: `POST /api/jaw {"open"}`,
+`POST /api/arm/stow`, `POST /api/arm/jog {"joint", "delta_rad"}`, each 409 while a scan or an
+execution runs. Clear and the manual commands are 409 for everyone but the holder while a
+client holds control.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import asyncio
 from fastapi import APIRouter
 from pydantic import BaseModel, Field, StrictBool, StrictFloat, StrictInt
 
-from server.api.deps import ClientDep, ConsoleDep
+from server.api.deps import CONTROL, ClientDep, ConsoleDep
 from server.api.models import Body
 
 router = APIRouter(tags=["control"])
@@ -42,22 +44,22 @@ async def stop(console: ConsoleDep, client: ClientDep) -> StopState:
     return StopState(phase=console.phase)
 
 
-@router.post("/stop/clear")
+@router.post("/stop/clear", dependencies=[CONTROL])
 async def clear_stop(console: ConsoleDep, client: ClientDep) -> StopState:
     await asyncio.to_thread(console.clear_stop, client)
     return StopState(phase=console.phase)
 
 
-@router.post("/jaw")
+@router.post("/jaw", dependencies=[CONTROL])
 async def jaw(body: JawCommand, console: ConsoleDep, client: ClientDep) -> Sent:
     return Sent(sent=await asyncio.to_thread(console.jaw, body.open, client))
 
 
-@router.post("/arm/stow")
+@router.post("/arm/stow", dependencies=[CONTROL])
 async def stow(console: ConsoleDep, client: ClientDep) -> Sent:
     return Sent(sent=await asyncio.to_thread(console.stow, client))
 
 
-@router.post("/arm/jog")
+@router.post("/arm/jog", dependencies=[CONTROL])
 async def jog(body: JogCommand, console: ConsoleDep, client: ClientDep) -> Sent:
     return Sent(sent=await asyncio.to_thread(console.jog, body.joint, float(body.delta_rad), client))

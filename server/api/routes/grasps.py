@@ -13,7 +13,7 @@ from typing import Any
 from fastapi import APIRouter, status
 from pydantic import BaseModel, Field, StrictFloat, StrictInt
 
-from server.api.deps import ClientDep, ConsoleDep
+from server.api.deps import CONTROL, ClientDep, ConsoleDep
 from server.api.models import Body
 from server.grasps.store import GraspRecord
 
@@ -68,7 +68,7 @@ class GraspStatus(BaseModel):
         return cls(**record.as_dict())
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
+@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[CONTROL])
 async def plan(body: GraspRequest, console: ConsoleDep) -> GraspStatus:
     width = float(body.width_m) if body.width_m is not None else None
     record = await asyncio.to_thread(console.plan_grasp, body.scan_id, [float(v) for v in body.p1],
@@ -86,11 +86,11 @@ def read_grasp(grasp_id: str, console: ConsoleDep) -> GraspStatus:
     return GraspStatus.of(console.grasps.get(grasp_id))
 
 
-@router.post("/{grasp_id}/approve", status_code=status.HTTP_202_ACCEPTED)
+@router.post("/{grasp_id}/approve", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
 async def approve(grasp_id: str, console: ConsoleDep, client: ClientDep) -> GraspStatus:
     return GraspStatus.of(await asyncio.to_thread(console.approve, grasp_id, client))
 
 
-@router.post("/{grasp_id}/abort")
+@router.post("/{grasp_id}/abort", dependencies=[CONTROL])
 async def abort(grasp_id: str, console: ConsoleDep, client: ClientDep) -> GraspStatus:
     return GraspStatus.of(await asyncio.to_thread(console.abort_grasp, grasp_id, client))

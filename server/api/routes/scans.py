@@ -14,7 +14,7 @@ from fastapi import APIRouter, Body, status
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field, StrictFloat, StrictInt
 
-from server.api.deps import ConsoleDep
+from server.api.deps import CONTROL, ConsoleDep
 from server.api.models import Body as _StrictBody
 from server.scans import ScanParams
 
@@ -62,7 +62,7 @@ class ScanStatus(BaseModel):
     roi: list[int] | None
 
 
-@router.post("", status_code=status.HTTP_202_ACCEPTED)
+@router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
 def start_scan(console: ConsoleDep, body: Annotated[ScanStart | None, Body()] = None) -> ScanCreated:
     body = body or ScanStart()
     params = ScanParams(elbow_from=body.elbow_from, elbow_to=body.elbow_to, speed=body.speed,
@@ -92,7 +92,7 @@ def scan_view(scan_id: str, console: ConsoleDep) -> FileResponse:
     return FileResponse(console.scans.view_path(scan_id), media_type="image/jpeg")
 
 
-@router.post("/{scan_id}/abort")
+@router.post("/{scan_id}/abort", dependencies=[CONTROL])
 async def abort_scan(scan_id: str, console: ConsoleDep) -> ScanStatus:
     record = await asyncio.to_thread(console.abort_scan, scan_id)
     return ScanStatus(**record.as_dict())

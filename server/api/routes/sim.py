@@ -9,13 +9,13 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
-from server.api.deps import SimDep
+from server.api.deps import CONTROL, SimDep
 from server.api.models import SimDisturb, SimReset, StationKeeping
 
 router = APIRouter(prefix="/sim", tags=["sim"])
 
 
-@router.post("/reset")
+@router.post("/reset", dependencies=[CONTROL])
 def reset(body: SimReset, sim: SimDep) -> SimReset:
     """Rebuild the scene from `seed`: the same seed and scene give the same frames."""
     sim.reset(body.seed, body.scene)
@@ -29,14 +29,14 @@ def truth(sim: SimDep) -> JSONResponse:
     return JSONResponse(sim.truth().as_dict())
 
 
-@router.post("/disturb")
+@router.post("/disturb", dependencies=[CONTROL])
 def disturb(body: SimDisturb, sim: SimDep) -> SimDisturb:
     """Push the vehicle with a world-frame force [N] and a yaw torque [N m] for `duration_s`."""
     sim.disturb(body.force_N, body.torque_z_Nm, body.duration_s)
     return body
 
 
-@router.post("/station_keeping")
+@router.post("/station_keeping", dependencies=[CONTROL])
 def station_keeping(body: StationKeeping, sim: SimDep) -> StationKeeping:
     """Turn the vehicle's station-keeping controller on or off."""
     sim.set_station_keeping(body.enabled)

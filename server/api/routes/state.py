@@ -1,16 +1,16 @@
-"""`GET /api/state`: phase, driver link, vehicle pose, arm joints and the robot's clock."""
+"""`GET /api/state`: phase, driver link, vehicle pose, arm joints, the robot's clock and who has control."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server.api.deps import ConsoleDep, DriverDep
+from server.api.deps import ConsoleDep, DriverDep, LeaseDep
 from server.api.models import State
 
 router = APIRouter(prefix="/state", tags=["state"])
 
 
 @router.get("")
-def read_state(driver: DriverDep, console: ConsoleDep) -> State:
+def read_state(driver: DriverDep, console: ConsoleDep, lease: LeaseDep) -> State:
     # A plain `def`: FastAPI runs it in its thread pool, off the event loop.
-    return State.of(driver, console.phase)
+    return State.of(driver, console.phase, lease.holder)

@@ -1,4 +1,4 @@
-"""`WS /ws?token=...`: the live camera (JPEG binary messages, each after its `frame` event) and
+"""`WS /ws?token=...[&client=<id>]`: the live camera (JPEG binary messages, each after its `frame` event) and
 JSON events (`telemetry` at `server.telemetry_hz`).
 
 A wrong or missing token is refused before the upgrade with the same HTTP 401 and JSON
@@ -12,7 +12,7 @@ import asyncio
 from fastapi import APIRouter, WebSocket
 
 from server.api.auth import check_token
-from server.api.deps import StreamDep
+from server.api.deps import LeaseDep, StreamDep
 from server.api.errors import seagrasp_error_response
 from server.api.streaming import Outbox
 from server.errors import AuthError
@@ -21,18 +21,22 @@ router = APIRouter(tags=["stream"])
 
 
 @router.websocket("/ws")
-async def stream(websocket: WebSocket, live: StreamDep) -> None:
+async def stream(websocket: WebSocket, live: StreamDep, lease: LeaseDep) -> None:
     try:
         check_token(websocket.query_params.get("token"), websocket.app.state.token)
     except AuthError as exc:
         await websocket.send_denial_response(seagrasp_error_response(exc))
         return
     await websocket.accept()
+    # A page's client id: while its socket is open, its control lease (if any) holds.
+    client = websocket.query_params.get("client") or None
+    lease.connected(client)
     outbox = live.subscribe()
     tasks = [asyncio.create_task(_send(websocket, outbox)), asyncio.create_task(_drain(websocket))]
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
+        lease.disconnected(client)
         live.unsubscribe(outbox)
         for task in tasks:
             task.cancel()
