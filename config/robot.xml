@@ -14,7 +14,7 @@
 -->
 <mujoco model="seagrasp_robot">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" density="1000" viscosity="0.0011" integrator="implicitfast"/>
+  <option timestep="0.002" density="1000" viscosity="0.0011" integrator="implicitfast" noslip_iterations="4"/>
 
   <default>
     <default class="link">

@@ -25,6 +25,9 @@ EXIT_ERROR = 2
 def main(argv: Sequence[str] | None = None) -> int:
     # Headless rendering by default; must be set before anything imports mujoco.
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # The pipeline's many small matrix products run slower, not faster, with BLAS threads
+    # competing with the sim, vision and server threads for a few cores.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = _parser()
     args = parser.parse_args(argv)
     try:

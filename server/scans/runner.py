@@ -219,10 +219,17 @@ class ScanRunner:
         return frame, self.driver.read_state()
 
     def _listen(self) -> Callable[[], None]:
+        # A sim that is not paced to the wall clock waits for the pipeline (no frame is lost and
+        # its clock just runs slower); a real robot, or a paced sim, never waits for us.
+        lockstep = getattr(self.driver, "kind", "") == "sim" and not self.config.sim.realtime
+
         def on_frame(frame: CameraFrame) -> None:
             self.record.frames_received += 1
             try:
-                self._frames.put_nowait(frame)
+                if lockstep:
+                    self._frames.put(frame, timeout=1.0)
+                else:
+                    self._frames.put_nowait(frame)
             except queue.Full:
                 # Behind the camera: drop the oldest, which the status shows as frames <
                 # frames_received.

@@ -67,3 +67,49 @@ class TruthSurfaces:
         """Unsigned distance [m] of each point (N, 3) to the nearest true surface (objects, floor)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         return np.minimum(self.object_distance(points), np.abs(points[:, 2] - self.floor_z))
+
+
+# Where an operator would grasp each scene's object, best first, in its object frame [m], with
+# the half-width of the two clicks across it: the amphora by the lip band or the neck (the jaw
+# cannot span the belly and the foot lies in the laser's shadow; the handles, rolled by the
+# seed, may be in the way of one of them), the urchin across its body.
+GRASP_PARTS: dict[str, tuple[tuple[tuple[float, float, float], float], ...]] = {
+    "amphora": (((0.222, 0.0, 0.11), 0.05), ((0.215, 0.0, 0.11), 0.045), ((0.19, 0.0, 0.11), 0.045),
+                ((0.17, 0.0, 0.11), 0.05)),
+    "urchin": (((0.0, 0.0, 0.045), 0.05), ((0.0, 0.0, 0.045), 0.06)),
+}
+
+
+def clicks_from_truth(truth: SimTruth, T_world_camera: npt.NDArray[np.float64], K: npt.NDArray[np.float64],
+                      noise_px: float = 0.0, rng: np.random.Generator | None = None,
+                      part: int = 0) -> tuple[list[float], list[float]]:
+    """The two antipodal clicks [u, v] an operator would make on the scan's 2D view, from the
+    true object pose (tests and benchmarks stand in for the operator with this). `part`
+    indexes `GRASP_PARTS` (an operator whose plan is refused clicks another part)."""
+    from server.pipeline.transforms import quat_wxyz_to_matrix
+
+    obj = truth.objects[0]
+    centre_obj, half = GRASP_PARTS[obj.name][part]
+    R = quat_wxyz_to_matrix(obj.quaternion_wxyz)
+    p = np.asarray(obj.position)
+    centre = p + R @ np.asarray(centre_obj)
+    out = []
+    for sign in (1.0, -1.0):
+        w = centre + sign * half * R[:, 1]
+        pc = np.linalg.solve(T_world_camera, np.append(w, 1.0))[:3]
+        uv = (K @ (pc / pc[2]))[:2]
+        if noise_px and rng is not None:
+            uv = uv + rng.uniform(-noise_px, noise_px, size=2)
+        out.append([float(uv[0]), float(uv[1])])
+    return out[0], out[1]
+
+
+def grasped_point_rise(before: SimTruth, after: SimTruth, part: int = 0) -> float:
+    """How far the grasped part of the object rose between two instants [m]."""
+    from server.pipeline.transforms import quat_wxyz_to_matrix
+
+    o0, o1 = before.objects[0], after.objects[0]
+    part = np.asarray(GRASP_PARTS[o0.name][part][0])
+    z0 = (np.asarray(o0.position) + quat_wxyz_to_matrix(o0.quaternion_wxyz) @ part)[2]
+    z1 = (np.asarray(o1.position) + quat_wxyz_to_matrix(o1.quaternion_wxyz) @ part)[2]
+    return float(z1 - z0)

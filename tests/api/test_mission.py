@@ -1,0 +1,185 @@
+"""Scans, grasps, e-stop and manual commands through the REST API, on a served console with
+the real sim (320x240, unpaced): a full mission lifts each scene's object."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import httpx
+import numpy as np
+import pytest
+
+from server.config import Config
+from server.drivers.sim.driver import ObjectTruth, SimTruth
+from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth
+from server.pipeline.transforms import quat_wxyz_to_matrix
+
+from .live import AUTH, Console, running_console
+
+
+@pytest.fixture(scope="module")
+def mission_console(config: Config, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
+    cfg = config.replace(**{"camera.width": 320, "camera.height": 240, "sim.realtime": False,
+                            "server.data_dir": str(tmp_path_factory.mktemp("mission"))})
+    with running_console(cfg) as console:
+        yield console
+
+
+@pytest.fixture
+def client(mission_console: Console) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=mission_console.base_url, headers=AUTH, timeout=60.0) as c:
+        yield c
+
+
+def _truth(client: httpx.Client) -> SimTruth:
+    t = client.get("/api/sim/truth").json()
+    objs = tuple(ObjectTruth(o["name"], tuple(o["position"]), tuple(o["quaternion_wxyz"]),
+                             np.array(o["mesh"]["vertices"]), np.array(o["mesh"]["faces"])) for o in t["objects"])
+    from server.drivers.base import VehiclePose
+
+    return SimTruth(t["stamp_s"], VehiclePose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
+
+
+def _wait(client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: float = 300.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        body = client.get(path).json()
+        if body["status"] in until:
+            return body
+        assert time.monotonic() < deadline, f"{path} still {body['status']}"
+        time.sleep(0.2)
+
+
+def _scan(client: httpx.Client, **body: object) -> dict:
+    r = client.post("/api/scans", json=body)
+    assert r.status_code == 202, r.text
+    return _wait(client, f"/api/scans/{r.json()['id']}", ("done", "failed", "aborted"))
+
+
+def _clicks(client: httpx.Client, scan: dict, part: int = 0) -> tuple[list[float], list[float]]:
+    cam = client.get("/api/camera").json()
+    K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
+    return clicks_from_truth(_truth(client), np.array(scan["T_world_camera"]), K, part=part)
+
+
+def _plan(client: httpx.Client, scan: dict, scene: str) -> tuple[dict, int]:
+    """Click the object's parts in turn, as an operator would after a refusal, until one plans."""
+    reasons = []
+    for part in range(len(GRASP_PARTS[scene])):
+        p1, p2 = _clicks(client, scan, part)
+        r = client.post("/api/grasps", json={"scan_id": scan["id"], "p1": p1, "p2": p2})
+        if r.status_code == 201:
+            return r.json(), part
+        assert r.status_code == 422, r.text
+        reasons.append(r.json()["error"]["message"])
+    raise AssertionError(f"no part of the {scene} could be planned: {reasons}")
+
+
+@pytest.mark.parametrize("scene", ["amphora", "urchin"])
+def test_full_mission_lifts_the_object(scene: str, client: httpx.Client) -> None:
+    assert client.post("/api/sim/reset", json={"seed": 5, "scene": scene}).status_code == 200
+    scan = _scan(client, speed=0.1)
+    assert scan["status"] == "done", scan["error"]
+    assert client.get("/api/state").json()["phase"] == "scanned"
+    view = client.get(f"/api/scans/{scan['id']}/view.jpg")
+    assert view.status_code == 200 and view.headers["content-type"] == "image/jpeg"
+    before = _truth(client)
+    plan, part = _plan(client, scan, scene)
+    assert plan["status"] == "planned" and plan["ik"]["converged"]
+    assert plan["ik"]["position_error_m"] < 1e-4 and plan["points_used"] >= 20
+    assert client.get("/api/state").json()["phase"] == "planned"
+    # The grasp frame sits between the two clicked points, over the floor, Z pointing down.
+    R = quat_wxyz_to_matrix(plan["grasp"]["quaternion_wxyz"])
+    assert R[2, 2] < -0.95
+    assert 0.02 < plan["grasp"]["position"][2] < 0.25
+    r = client.post(f"/api/grasps/{plan['id']}/approve", headers={"X-Seagrasp-Client": "operator-1"})
+    assert r.status_code == 202, r.text
+    done = _wait(client, f"/api/grasps/{plan['id']}", ("succeeded", "failed", "aborted"))
+    assert done["status"] == "succeeded", done["error"]
+    assert client.get("/api/state").json()["phase"] == "succeeded"
+    assert [s["step"] for s in done["steps"]][:4] == ["start", "pre_grasp", "approach", "correction"] or \
+        [s["step"] for s in done["steps"]][:3] == ["start", "pre_grasp", "approach"]
+    after = _truth(client)
+    from server.drivers.sim.evaluation import grasped_point_rise
+
+    assert grasped_point_rise(before, after, part) > 0.10
+    # The audit log has the approval.
+    audit = (client.get("/api/grasps").json(), None)
+    assert audit[0][-1]["id"] == plan["id"]
+
+
+def test_stale_plans_are_refused(client: httpx.Client) -> None:
+    client.post("/api/sim/reset", json={"seed": 6, "scene": "urchin"})
+    scan = _scan(client, speed=0.15)
+    p1, p2 = _clicks(client, scan)
+    plan = client.post("/api/grasps", json={"scan_id": scan["id"], "p1": p1, "p2": p2}).json()
+    # A newer scan makes the plan stale.
+    newer = _scan(client, speed=0.4, elbow_from=1.2, elbow_to=1.6)
+    r = client.post(f"/api/grasps/{plan['id']}/approve")
+    assert r.status_code == 409 and newer["id"] in r.json()["error"]["message"]
+    # So does the vehicle drifting away after planning.
+    plan2 = client.post("/api/grasps", json={"scan_id": newer["id"], "p1": p1, "p2": p2})
+    if plan2.status_code == 201:
+        client.post("/api/sim/station_keeping", json={"enabled": False})
+        client.post("/api/sim/disturb", json={"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 2.0})
+        time.sleep(2.0)
+        r = client.post(f"/api/grasps/{plan2.json()['id']}/approve")
+        client.post("/api/sim/station_keeping", json={"enabled": True})
+        assert r.status_code == 409 and "moved" in r.json()["error"]["message"]
+
+
+def test_bad_grasp_requests_get_clear_errors(client: httpx.Client) -> None:
+    r = client.post("/api/grasps", json={"scan_id": "nope", "p1": [10, 10], "p2": [20, 20]})
+    assert r.status_code == 404 and "nope" in r.json()["error"]["message"]
+    scans = client.get("/api/scans").json()
+    sid = scans[-1]["id"]
+    r = client.post("/api/grasps", json={"scan_id": sid, "p1": [100, 100], "p2": [100, 100]})
+    assert r.status_code == 422 and "p1" in r.json()["error"]["message"]
+    r = client.post("/api/grasps", json={"scan_id": sid, "p1": [100, 100], "p2": [5000, 100]})
+    assert r.status_code == 422 and "p2" in r.json()["error"]["message"]
+    r = client.post("/api/grasps", json={"scan_id": sid, "p1": [100, 100]})
+    assert r.status_code == 422 and "p2" in r.json()["error"]["message"]
+    r = client.post("/api/scans", json={"speed": -1})
+    assert r.status_code == 422 and "speed" in r.json()["error"]["message"]
+    assert client.get("/api/grasps/nope").status_code == 404
+    assert client.get("/api/scans/nope/cloud.ply").status_code == 404
+
+
+def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, mission_console: Console) -> None:
+    client.post("/api/sim/reset", json={"seed": 2, "scene": "amphora"})
+    r = client.post("/api/scans", json={"speed": 0.1})
+    sid = r.json()["id"]
+    assert client.post("/api/scans", json={}).status_code == 409  # one scan at a time
+    deadline = time.monotonic() + 60
+    while client.get(f"/api/scans/{sid}").json()["frames"] < 10:
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    # Stop needs no control and works whoever asks.
+    r = httpx.post(f"{mission_console.base_url}/api/stop", headers=AUTH)
+    assert r.status_code == 200 and r.json()["phase"] == "stopped"
+    scan = client.get(f"/api/scans/{sid}").json()
+    assert scan["status"] == "aborted" and scan["points"] > 0
+    assert client.get("/api/state").json()["phase"] == "stopped"
+    elbow = client.get("/api/state").json()["joints"]["Elbow"]
+    time.sleep(1.0)
+    assert abs(client.get("/api/state").json()["joints"]["Elbow"] - elbow) < 0.01  # not moving
+    for path, body in (("/api/scans", {}), ("/api/jaw", {"open": True}), ("/api/arm/stow", None),
+                       ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05})):
+        r = client.post(path, json=body)
+        assert r.status_code == 409 and "stopped" in r.json()["error"]["message"], path
+    assert client.post("/api/stop").status_code == 200  # stop again: still fine
+    assert client.post("/api/stop/clear").json()["phase"] == "idle"
+    assert client.post("/api/stop/clear").status_code == 409
+    # Manual commands work again, within limits.
+    r = client.post("/api/arm/jog", json={"joint": "Elbow", "delta_rad": 0.05})
+    assert r.status_code == 200 and abs(r.json()["sent"]["Elbow"] - (elbow + 0.05)) < 0.02
+    assert client.post("/api/arm/jog", json={"joint": "Wrist", "delta_rad": 0.05}).status_code == 422
+    assert client.post("/api/arm/jog", json={"joint": "Elbow", "delta_rad": 1.0}).status_code == 422
+    assert client.post("/api/jaw", json={"open": True}).status_code == 200
+    assert client.post("/api/arm/stow").status_code == 200
+    # Every one of those is in the audit log.
+    audit = mission_console.app.state.console.audit.entries()
+    commands = [e["command"] for e in audit]
+    for c in ("stop", "stop_clear", "jog", "jaw", "stow"):
+        assert c in commands
