@@ -1,4 +1,5 @@
-"""The `seagrasp` command (also `python -m server`): one subcommand per task (`serve`, `scan`).
+"""The `seagrasp` command (also `python -m server`): one subcommand per task
+(`serve`, `scan`, `robot-sim`).
 
 Every expected failure (busy port, bad config, no GL backend, ...) ends with one line on
 stderr and exit code 2, never a traceback.
