@@ -88,6 +88,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     viewer = await asyncio.to_thread(SceneViewer, config.server.viser_host, config.server.viser_port)
     app.state.viewer = viewer
     console.set_sinks(stream.publish_event, viewer.set_cloud)
+    viewer.follow(console, driver, stream.publish_event)
     stream.start(asyncio.get_running_loop())
     try:
         yield

@@ -1,0 +1,246 @@
+"""The 3D view, checked through viser's server API: the nodes exist, sit where the robot's
+kinematics puts them, and follow the robot, the scan and the plan."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from server.config import CONFIG_DIR
+from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState, VehiclePose
+from server.grasps.store import GraspRecord
+from server.pipeline.grasp import crop_slab
+from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.transforms import quat_wxyz_to_matrix
+from server.scans.store import ScanRecord
+from server.viewer import (
+    CLOUD_NODE,
+    GHOST_PREFIX,
+    GRASP_FRAME_NODE,
+    GRASP_POINTS_NODE,
+    LASER_NODE,
+    LIVE_CAMERA_NODE,
+    SCAN_CAMERA_NODE,
+    SLAB_NODE,
+    RobotPoser,
+    SceneViewer,
+    laser_fan,
+    project,
+    slab_mesh,
+)
+
+CAMERA = CameraInfo(width=320, height=240, fx=277.0, fy=277.0, cx=159.5, cy=119.5)
+JOINTS = {"Slew": 0.3, "Shoulder": 0.7, "Elbow": 1.2, "JawRotate": -0.4, "JawOpening": 0.2}
+VEHICLE = (0.1, -0.2, 1.3, 0.25)
+
+
+@pytest.fixture(scope="module")
+def viewer() -> Iterator[SceneViewer]:
+    v = SceneViewer("127.0.0.1", 0)
+    yield v
+    v.close()
+
+
+def _node(viewer: SceneViewer, name: str):
+    handle = viewer.server.scene.get_handle_by_name(name)
+    assert handle is not None, f"no node {name}"
+    return handle
+
+
+def _state(vehicle=VEHICLE, joints=JOINTS) -> RobotState:
+    return RobotState(stamp_s=1.0, vehicle=VehiclePose(*vehicle), joints=dict(joints))
+
+
+class FakeDriver:
+    camera_info = CAMERA
+
+    def __init__(self) -> None:
+        self.state = _state()
+
+    def read_state(self) -> RobotState:
+        return self.state
+
+
+class Store:
+    def __init__(self) -> None:
+        self.records: list = []
+
+    def latest(self):
+        return self.records[-1] if self.records else None
+
+    def list(self):
+        return list(self.records)
+
+    def load_cloud(self, scan_id: str):
+        return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+
+
+def test_mujoco_and_pinocchio_agree_on_the_robot_pose() -> None:
+    # The viewer poses the MJCF with MuJoCo; the console's kinematics is pinocchio's reading of
+    # the same file: both must put the hand and camera in the same place.
+    poser = RobotPoser()
+    kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
+    poser.pose(VEHICLE, JOINTS)
+    frames = kin.frame_poses(kin.configuration(VEHICLE, JOINTS))
+    for site, frame in (("hand", "hand"), ("camera_optical", "camera_optical"), ("laser", "laser")):
+        np.testing.assert_allclose(poser.site_T(site), frames[frame], atol=1e-9)
+
+
+def test_every_robot_geom_is_a_node_posed_by_the_joint_states(viewer: SceneViewer) -> None:
+    assert viewer.set_robot(VEHICLE, JOINTS)
+    poser = RobotPoser()
+    poser.pose(VEHICLE, JOINTS)
+    assert {"hull_port", "hull_stbd", "finger1", "finger2"} <= set(poser.geom_names)
+    for g, name in enumerate(poser.geom_names):
+        pos, wxyz = viewer.robot_geom_pose(name)
+        np.testing.assert_allclose(pos, poser.data.geom_xpos[g], atol=1e-6)
+        np.testing.assert_allclose(quat_wxyz_to_matrix(wxyz), poser.data.geom_xmat[g].reshape(3, 3), atol=1e-6)
+        assert _node(viewer, f"{GHOST_PREFIX}/{name}") is not None
+    # Nodes follow: the fingers move with the elbow, the hull with the vehicle only.
+    finger, hull = viewer.robot_geom_pose("finger1")[0], viewer.robot_geom_pose("hull_port")[0]
+    assert viewer.set_robot(VEHICLE, {**JOINTS, "Elbow": 0.6})
+    assert np.linalg.norm(viewer.robot_geom_pose("finger1")[0] - finger) > 0.05
+    np.testing.assert_allclose(viewer.robot_geom_pose("hull_port")[0], hull, atol=1e-9)
+    moved = (VEHICLE[0] + 0.5, *VEHICLE[1:])
+    assert viewer.set_robot(moved, {**JOINTS, "Elbow": 0.6})
+    np.testing.assert_allclose(viewer.robot_geom_pose("hull_port")[0], hull + [0.5, 0, 0], atol=1e-9)
+    assert not viewer.set_robot(moved, {**JOINTS, "Elbow": 0.6})  # unchanged: nothing sent
+
+
+def test_laser_fan_starts_at_the_emitter_and_ends_on_the_floor(viewer: SceneViewer) -> None:
+    poser = RobotPoser()
+    poser.pose((0.0, 0.0, 1.35, 0.0), {"Shoulder": 0.2, "Elbow": 1.4})
+    T = poser.site_T("laser")
+    verts, faces = laser_fan(T, 64.0)
+    np.testing.assert_allclose(verts[0], T[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(verts[1:, 2], 0.0, atol=1e-5)  # looking down: every ray meets the floor
+    # The fan lies in the laser plane (normal = the laser frame's x) and spans 64 degrees.
+    np.testing.assert_allclose((verts[1:] - T[:3, 3]) @ T[:3, 0], 0.0, atol=1e-5)
+    d = verts[[1, -1]] - T[:3, 3]
+    angle = math.degrees(math.acos(d[0] @ d[1] / np.linalg.norm(d[0]) / np.linalg.norm(d[1])))
+    assert angle == pytest.approx(64.0, abs=0.01)
+    assert len(faces) == len(verts) - 2
+    viewer.set_robot((0.0, 0.0, 1.35, 0.0), {"Shoulder": 0.2, "Elbow": 1.4})
+    np.testing.assert_allclose(_node(viewer, LASER_NODE).vertices, verts, atol=1e-6)
+
+
+def test_slab_is_the_one_the_planner_crops() -> None:
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down from 1 m
+    T[:3, 3] = (0.0, 0.0, 1.0)
+    K = CAMERA.K
+    p1, p2 = (120.0, 100.0), (200.0, 140.0)
+    verts, faces = slab_mesh(T, K, p1, p2, 0.03, floor_z=0.0)
+    # Mid-points of the two side pairs are on the click rays; the far ends on the floor.
+    rays = len(verts) // 4
+    mid_p1 = 0.5 * (verts[rays] + verts[3 * rays])  # far ends of ray 0, both sides
+    np.testing.assert_allclose(project(mid_p1[None].astype(float), T, K)[0], p1, atol=1e-3)
+    np.testing.assert_allclose(verts[rays:2 * rays, 2], 0.0, atol=1e-4)
+    # Points inside the drawn slab are those the planner keeps; a point just outside is not.
+    inside = (0.25 * (verts[rays + 4] + verts[3 * rays + 4] + verts[4] + verts[2 * rays + 4])).astype(float)
+    normal = verts[2 * rays] - verts[0]
+    outside = inside + 0.6 * normal
+    kept = crop_slab(np.array([inside, outside]), T, K, (CAMERA.width, CAMERA.height), p1, p2, 0.03)
+    assert kept.tolist() == [0]
+    assert faces.max() < len(verts)
+
+
+def _scan(scan_id: str, T: np.ndarray) -> ScanRecord:
+    return ScanRecord(id=scan_id, created_utc="", status="done", points=100, T_world_camera=T.tolist())
+
+
+def _plan(scan_id: str, status: str = "planned") -> GraspRecord:
+    return GraspRecord(
+        id=f"g{scan_id}", scan_id=scan_id, created_utc="", p1=[120.0, 100.0], p2=[200.0, 140.0], width_m=0.03,
+        status=status, grasp={"position": [0.8, 0.05, 0.1], "quaternion_wxyz": [0.0, 1.0, 0.0, 0.0]},
+        vehicle_pose={"x": 0.2, "y": 0.4, "z": 1.3, "yaw": -0.5}, arm_joints={"Slew": 0.5, "Shoulder": 0.8,
+                                                                           "Elbow": 0.3, "JawRotate": 0.0},
+        jaw_open_rad=0.5, cropped_points=[[0.8, 0.0, 0.1], [0.8, 0.1, 0.1]])
+
+
+def test_following_the_console_shows_scan_plan_and_ghost(viewer: SceneViewer) -> None:
+    console = SimpleNamespace(phase="idle", scans=Store(), grasps=Store())
+    driver = FakeDriver()
+    viewer._camera = CAMERA
+    viewer.update(console, driver.state)  # nothing scanned: no plan
+    assert not _node(viewer, GRASP_FRAME_NODE).visible
+    T = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml").T_world_camera((0.0, 0.0, 1.35, 0.0))
+    console.scans.records.append(_scan("s1", T))
+    plan = _plan("s1")
+    console.grasps.records.append(plan)
+    viewer.update(console, driver.state)
+    cam = _node(viewer, SCAN_CAMERA_NODE)
+    np.testing.assert_allclose(cam.position, T[:3, 3], atol=1e-6)
+    frame = _node(viewer, GRASP_FRAME_NODE)
+    assert frame.visible
+    np.testing.assert_allclose(frame.position, plan.grasp["position"])
+    np.testing.assert_allclose(frame.wxyz, plan.grasp["quaternion_wxyz"])
+    assert _node(viewer, SLAB_NODE).visible and _node(viewer, GRASP_POINTS_NODE).visible
+    assert len(_node(viewer, GRASP_POINTS_NODE).points) == 2
+    # The ghost is the robot at the planned pose (vehicle and arm), not where it is now.
+    poser = RobotPoser()
+    vp = plan.vehicle_pose
+    poser.pose((vp["x"], vp["y"], vp["z"], vp["yaw"]), {**plan.arm_joints, "JawOpening": 0.5})
+    g = poser.geom_names.index("finger1")
+    ghost = _node(viewer, f"{GHOST_PREFIX}/finger1")
+    assert ghost.visible
+    np.testing.assert_allclose(ghost.position, poser.data.geom_xpos[g], atol=1e-6)
+    # Executed: the ghost goes, the plan stays; a new scan hides the old plan.
+    plan.status = "succeeded"
+    viewer.update(console, driver.state)
+    assert not ghost.visible and frame.visible
+    console.scans.records.append(_scan("s2", T))
+    viewer.update(console, driver.state)
+    assert not frame.visible and not _node(viewer, SLAB_NODE).visible
+
+
+def test_the_cloud_node_holds_the_newest_points(viewer: SceneViewer) -> None:
+    pts = np.random.default_rng(0).uniform(-0.2, 0.2, (500, 3))
+    viewer.set_cloud("s1", pts, np.full((500, 3), 200, np.uint8))
+    assert len(_node(viewer, CLOUD_NODE).points) == 500
+    viewer.set_cloud("s1", np.vstack([pts, pts]), np.full((1000, 3), 200, np.uint8))
+    assert len(_node(viewer, CLOUD_NODE).points) == 1000 and viewer.cloud_points == 1000
+
+
+def test_picking_two_cloud_points_in_3d_sends_their_pixels_to_the_pages(viewer: SceneViewer) -> None:
+    T = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml").T_world_camera((0.0, 0.0, 1.35, 0.0))
+    targets = np.array([[0.8, 0.1, 0.1], [0.8, -0.1, 0.1]])
+    cloud = np.vstack([targets, np.random.default_rng(1).uniform([0.5, -0.3, 0.0], [1.1, 0.3, 0.0], (2000, 3))])
+    viewer.set_cloud("s1", cloud, np.zeros((len(cloud), 3), np.uint8))
+    viewer._scan_T, viewer.scan_camera_id, viewer._camera = T, "s1", CAMERA
+    events: list[dict] = []
+    viewer._events = events.append
+    viewer.start_picking()
+    eye = np.array([0.0, 0.0, 2.0])
+    for target in targets:
+        # A ray from somewhere else than the scan camera, passing 3 mm from the point.
+        d = target + [0.003, 0.0, 0.0] - eye
+        viewer._on_click(SimpleNamespace(ray_origin=tuple(eye), ray_direction=tuple(d / np.linalg.norm(d))))
+    assert len(events) == 1 and events[0]["type"] == "pick_3d" and events[0]["scan_id"] == "s1"
+    expected = project(targets, T, CAMERA.K)
+    np.testing.assert_allclose([events[0]["p1"], events[0]["p2"]], expected, atol=0.05)
+    assert viewer.pick(eye, (0.0, 0.0, 1.0)) is None  # pointing away: nothing
+
+
+def test_live_camera_follows_the_robot(viewer: SceneViewer) -> None:
+    console = SimpleNamespace(phase="idle", scans=Store(), grasps=Store())
+    driver = FakeDriver()
+    viewer.follow(console, driver, rate_hz=50.0)
+    try:
+        poser = RobotPoser()
+        for vehicle in ((0.0, 0.0, 1.3, 0.0), (0.3, 0.1, 1.2, 0.4)):
+            driver.state = _state(vehicle, {n: 0.1 for n in ARM_JOINTS})
+            poser.pose(vehicle, {n: 0.1 for n in ARM_JOINTS})
+            want = poser.site_T("camera_optical")[:3, 3]
+            for _ in range(100):
+                if np.allclose(_node(viewer, LIVE_CAMERA_NODE).position, want, atol=1e-6):
+                    break
+                viewer._stop.wait(0.02)
+            np.testing.assert_allclose(_node(viewer, LIVE_CAMERA_NODE).position, want, atol=1e-6)
+    finally:
+        viewer._stop.set()
+        viewer._thread.join()
