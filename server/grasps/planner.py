@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from server.config import Config
 from server.errors import PipelineError
-from server.pipeline.grasp import GraspPlan, crop_slab, plan_grasp
+from server.pipeline.grasp import GraspPlan, crop_slab, plan_grasp, remove_outliers
 from server.pipeline.ik import IK_ARM_JOINTS, IKResult, VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 
@@ -128,7 +128,12 @@ class GraspPlanner:
         others[slab] = False
         # The floor is checked by height; the cloud check covers everything standing on it.
         others &= points_world[:, 2] > plan.floor_z_m + self.config.grasp.floor_clearance_m
-        tree = cKDTree(points_world[others]) if others.any() else None
+        obstacles = points_world[others]
+        if len(obstacles):
+            # Lone points (noise, a stray reflection) are no obstacle, as for the slab itself.
+            g = self.config.grasp
+            obstacles = obstacles[remove_outliers(obstacles, g.outlier_radius_m, g.outlier_min_neighbours)]
+        tree = cKDTree(obstacles) if len(obstacles) else None
         for k, q_vehicle in enumerate(path):
             pts, names = self._link_points(q_vehicle, arm, jaw_open)
             low = pts[:, 2].min() - plan.floor_z_m

@@ -183,3 +183,21 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
     commands = [e["command"] for e in audit]
     for c in ("stop", "stop_clear", "jog", "jaw", "stow"):
         assert c in commands
+
+
+def test_the_mission_example_runs_end_to_end(client: httpx.Client, mission_console: Console) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    client.post("/api/sim/reset", json={"seed": 8, "scene": "urchin"})
+    script = Path(__file__).resolve().parents[2] / "examples" / "mission.py"
+    out = subprocess.run([sys.executable, str(script), "--url", mission_console.base_url, "--token", "t",
+                          "--sim-demo", "--speed", "0.1"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr + out.stdout
+    assert "the object is held and lifted" in out.stdout
+    # A refusal is one clear line, not a traceback.
+    bad = subprocess.run([sys.executable, str(script), "--url", mission_console.base_url, "--token", "wrong",
+                          "--p1", "1", "1", "--p2", "2", "2"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 1 and "Traceback" not in bad.stderr
+    assert "401" in bad.stderr
