@@ -17,12 +17,13 @@ import numpy.typing as npt
 from datetime import UTC, datetime
 
 from server.config import CONFIG_DIR, Config
-from server.drivers.base import ARM_JOINTS, RobotDriver, VehiclePose
+from server.drivers.base import ARM_JOINTS, CameraFrame, RobotDriver, VehiclePose
 from server.errors import ConflictError, InvalidInputError, PipelineError
 from server.grasps.executor import ExecutionRunner, grip_effort_Nm
 from server.grasps.planner import GraspPlanner, ik_summary
 from server.grasps.store import AuditLog, GraspRecord, GraspStore
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.scan import ScanFrameResult
 from server.pipeline.transforms import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from server.scans import ScanParams, ScanRecord, ScanRunner, ScanStore
 
@@ -38,6 +39,8 @@ STOW_JOINTS_RAD = {"Slew": 0.0, "Shoulder": 0.1, "Elbow": 2.1, "JawRotate": 0.0}
 # Largest single jog step [rad].
 MAX_JOG_RAD = 0.2
 JAW_OPEN_RAD = 0.6
+# Most stripe peaks sent per frame in a `scan_frame` event.
+OVERLAY_PEAKS = 240
 
 EventSink = Callable[[dict[str, Any]], None]
 CloudSink = Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None]
@@ -85,7 +88,8 @@ class Console:
             self._refuse_if_busy("start a scan")
             # Kinematics is not thread-safe: each scan gets its own scratch data.
             runner = ScanRunner(self.driver, RobotKinematics(self.kinematics.model), self.config,
-                                self.scans, params, on_progress=self._scan_progress, on_cloud=self._cloud)
+                                self.scans, params, on_progress=self._scan_progress, on_cloud=self._cloud,
+                                on_frame=self._scan_frame)
             self._scan = runner
             self._phase = "scanning"
         return runner.start()
@@ -269,6 +273,19 @@ class Console:
             raise InvalidInputError(f"delta_rad must be within +/-{MAX_JOG_RAD} rad, got {delta_rad}")
         current = self.driver.read_state().joints[joint]
         return self._manual(client, "jog", {joint: current + delta_rad})
+
+    def _scan_frame(self, record: ScanRecord, frame: CameraFrame, result: ScanFrameResult) -> None:
+        """Per-frame overlay for the pages: the stripe's peaks [u, v] (at most
+        `OVERLAY_PEAKS`) and the tracked floor patch (centre [px], angle [rad], size [px])."""
+        if self._events is None:
+            return
+        step = max(1, (len(result.peaks) + OVERLAY_PEAKS - 1) // OVERLAY_PEAKS)
+        peaks = result.peaks[::step, ::-1]  # [row, col] -> [u, v]
+        roi = record.roi or [0, 0, 0, 0]
+        self._events({"type": "scan_frame", "id": record.id, "seq": frame.seq, "stamp_s": frame.stamp_s,
+                      "converged": result.converged, "peaks": np.round(peaks, 1).tolist(),
+                      "template": {"x": result.track_x_px, "y": result.track_y_px,
+                                   "theta": result.track_theta_rad, "w": roi[2], "h": roi[3]}})
 
     def _scan_progress(self, record: ScanRecord) -> None:
         if not self._scan or record.id != self._scan.record.id:

@@ -92,7 +92,8 @@ class ScanRunner:
     def __init__(self, driver: RobotDriver, kinematics: RobotKinematics, config: Config,
                  store: ScanStore, params: ScanParams | None = None, *,
                  on_progress: Callable[[ScanRecord], None] | None = None,
-                 on_cloud: Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None] | None = None) -> None:
+                 on_cloud: Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None] | None = None,
+                 on_frame: Callable[[ScanRecord, CameraFrame, ScanFrameResult], None] | None = None) -> None:
         self.driver = driver
         self.kinematics = kinematics
         self.config = config
@@ -106,6 +107,8 @@ class ScanRunner:
                                          "speed": self.speed})
         self._on_progress = on_progress
         self._on_cloud = on_cloud
+        # Each swept frame's result, for live overlays (called on the scan thread: keep it short).
+        self._on_frame = on_frame
         self._stop_request: tuple[str, str] | None = None
         self._thread: threading.Thread | None = None
         self._points: list[npt.NDArray[np.float64]] = []
@@ -287,6 +290,8 @@ class ScanRunner:
                 result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
                 self.pipeline_s += time.perf_counter() - t0
                 rec.frames += 1
+                if self._on_frame is not None:
+                    self._on_frame(rec, frame, result)
                 lost = 0 if result.converged else lost + 1
                 if lost >= cfg.max_lost_frames:
                     raise _Stop("failed", f"lost track of the floor patch for {lost} frames "

@@ -60,6 +60,8 @@ class ScanStatus(BaseModel):
     trajectory: list[TrajectoryPoint]
     params: dict[str, Any]
     roi: list[int] | None
+    started_robot_s: float | None = Field(None, description="Robot time of the scan's first frame [s] "
+                                          "(trajectory t counts from it)")
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
