@@ -31,8 +31,9 @@ NEIGHBOUR_COLS = 3.0
 # impossible for a camera looking down (nothing is seen through the seafloor).
 MAX_DEPTH_OVER_ALTITUDE = 0.25
 MIN_DEPTH_M = 0.1
-# How far the stripe may move between two frames [px]: the tracker leaves out the previous
-# frame's stripe widened by this, so that peaks and tracking of one frame can run at once.
+# How far the stripe may move between two frames, at 640 px image width [px]: the tracker
+# leaves out the previous frame's stripe widened by this (scaled with the width), so that
+# peaks and tracking of one frame can run at once.
 STRIPE_MOTION_PX = 12.0
 
 
@@ -179,7 +180,7 @@ class ScanReconstructor:
         """Peaks, floor tracking and the frame's points in the scan frame."""
         if self._executor is not None:
             peaks_future = self._executor.submit(detect_peaks, rgb, self.reference_rgb)
-        ignore = laser_mask(rgb.shape, self._last_peaks, half_width_px=STRIPE_MOTION_PX)
+        ignore = laser_mask(rgb.shape, self._last_peaks, half_width_px=STRIPE_MOTION_PX * rgb.shape[1] / 640)
         track = self.tracker.track(rgb, ignore=ignore)
         peaks = peaks_future.result() if self._executor is not None else detect_peaks(rgb, self.reference_rgb)
         self._last_peaks = peaks

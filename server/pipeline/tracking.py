@@ -252,6 +252,12 @@ class TemplateTracker:
                     iterations += fit[6]
                     refit = self._solve_level(level, pyramid[lvl], mask, origin, found, gain, bias)
                     fit = refit if refit[9] > fit[9] else fit
+            if lvl > 0 and fit[10] < self._min_visible:
+                # Masks spread as levels shrink, so a band the finest level sees around can
+                # cover most of a coarse template: keep the pose for the finer levels, whose
+                # visibility is what decides loss of track.
+                iterations += fit[6]
+                continue
             (x, y, theta, scale, gain, bias, n_iter, converged, rms, correlation, visible) = fit
             iterations += n_iter
             if not (self._scale_range[0] <= scale <= self._scale_range[1]) or visible < self._min_visible:
