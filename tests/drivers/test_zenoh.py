@@ -228,7 +228,7 @@ def test_state_camera_and_link_arrive_from_robot_sim(driver: ZenohDriver, config
 
 def test_messages_on_the_wire_are_the_named_ros2_types(driver: ZenohDriver, tap: Tap) -> None:
     time.sleep(1.0)
-    driver.send_joint_targets({"JawRotate": 0.1}, {"JawRotate": 0.5})
+    driver.send_joint_targets({"JawRotate": 0.1, "JawOpening": 0.2}, {"JawRotate": 0.5}, {"JawOpening": 1.5})
     driver.send_vehicle_setpoint(driver.read_state().vehicle)
     time.sleep(0.5)
     js = ROS.deserialize_cdr(tap.take("joint_states")[-1][1], "sensor_msgs/msg/JointState")
@@ -248,7 +248,11 @@ def test_messages_on_the_wire_are_the_named_ros2_types(driver: ZenohDriver, tap:
                - (js.header.stamp.sec + js.header.stamp.nanosec * 1e-9)) < 1.0
     # What the console sent.
     cmd = ROS.deserialize_cdr(tap.take("joint_commands")[-1][1], "sensor_msgs/msg/JointState")
-    assert cmd.name == ["JawRotate"] and list(cmd.position) == [0.1] and list(cmd.velocity) == [0.5]
+    assert cmd.name == ["JawRotate", "JawOpening"] and list(cmd.position) == [0.1, 0.2]
+    # Speed limits per joint (the configured default where none was given), effort limits
+    # where given (NaN: none).
+    assert list(cmd.velocity) == [0.5, 0.3]
+    assert math.isnan(cmd.effort[0]) and cmd.effort[1] == 1.5
     sp = ROS.deserialize_cdr(tap.take("pose_setpoint")[-1][1], "geometry_msgs/msg/PoseStamped")
     assert sp.header.frame_id == "world"
     beats = tap.take("heartbeat")
@@ -342,6 +346,37 @@ def test_deadman_holds_the_robot_when_the_console_goes_silent(config: Config, ro
     finally:
         tap.close()
         driver.connect()
+
+
+def test_ned_switch_end_to_end(config_path: Path, tmp_path: Path) -> None:
+    # Both sides set to NED: the wire carries NED / FRD, the console still works in ENU.
+    ned_path = tmp_path / "ned.toml"
+    ned_path.write_text(CONFIG_TOML + 'frames = "ned"\n')
+    endpoint = f"tcp/127.0.0.1:{launch.free_port()}"
+    proc = launch.robot_sim(ned_path, endpoint, log_path=tmp_path / "robot-sim.log")
+    proc.start()
+    try:
+        cfg = load_config(ned_path).replace(**{"zenoh.connect": [endpoint]})
+        with ZenohDriver(cfg) as ned:
+            tap = Tap(endpoint, {"odometry": ned.keys["odometry"]})
+            try:
+                time.sleep(0.5)
+                v0 = ned.read_state().vehicle
+                odo = ROS.deserialize_cdr(tap.take("odometry")[-1][1], "nav_msgs/msg/Odometry")
+                p, o = odo.pose.pose.position, odo.pose.pose.orientation
+                assert v0.z > 0.5 and p.z == pytest.approx(-v0.z, abs=0.01)  # down is +z on the wire
+                assert (p.x, p.y) == pytest.approx((v0.y, v0.x), abs=0.01)  # north, east
+                yaw_ned = 2 * math.atan2(o.z, o.w)  # the FRD body, level
+                assert yaw_ned == pytest.approx(math.pi / 2 - v0.yaw, abs=0.02)
+            finally:
+                tap.close()
+            # An ENU setpoint 0.15 m east moves the vehicle east.
+            ned.send_vehicle_setpoint(VehiclePose(v0.x + 0.15, v0.y, v0.z, v0.yaw))
+            time.sleep(4.0)
+            v1 = ned.read_state().vehicle
+            assert v1.x - v0.x > 0.06 and abs(v1.z - v0.z) < 0.05
+    finally:
+        proc.stop()
 
 
 def test_no_robot_is_a_clear_error(config: Config) -> None:

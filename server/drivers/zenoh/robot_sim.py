@@ -18,7 +18,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import cv2
@@ -248,14 +248,7 @@ class RobotSimNode:
             if len(msg.effort) == len(msg.names) and math.isfinite(msg.effort[i]) and msg.effort[i] >= 0:
                 efforts[name] = msg.effort[i]
         if targets:
-            self._send_joints(targets, speeds or None, efforts or None)
-
-    def _send_joints(self, targets: Mapping[str, float], speeds: Mapping[str, float] | None,
-                     efforts: Mapping[str, float] | None) -> None:
-        if efforts:
-            self.sim.send_joint_targets(targets, speeds, efforts)  # type: ignore[call-arg]
-        else:
-            self.sim.send_joint_targets(targets, speeds)  # type: ignore[call-arg]
+            self.sim.send_joint_targets(targets, speeds or None, efforts or None)
 
     def _on_pose_setpoint(self, sample: zenoh.Sample) -> None:
         _, frame_id, pose = codec.decode_pose_stamped(sample.payload.to_bytes(), self.cfg.frames)
