@@ -12,13 +12,14 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import APIRouter, Depends, FastAPI
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import __version__
 from server.api.auth import resolve_token
 from server.api.deps import require_token
 from server.api.errors import install_error_handlers
+from server.api.models import ERROR_RESPONSES
 from server.api.lease import ControlLease
 from server.api.routes import camera, control, grasps, health, lease, scans, sim, state, ui, ws
 from server.api.streaming import LiveStream
@@ -42,8 +43,7 @@ def create_app(config: Config, driver: RobotDriver | None = None,
         token: the operator token; None takes `$SEAGRASP_TOKEN`, else a random one
             (read it back from `app.state.token`).
     """
-    # Swagger / ReDoc pages load their scripts from a CDN, which a ship does not have;
-    # the schema itself stays at /openapi.json.
+    # FastAPI's own docs pages load their scripts from a CDN; `_add_docs` serves them locally.
     app = FastAPI(title="seagrasp", version=__version__, lifespan=_lifespan,
                   docs_url=None, redoc_url=None)
     app.state.config = config
@@ -52,7 +52,7 @@ def create_app(config: Config, driver: RobotDriver | None = None,
     app.state.lease = ControlLease()
     install_error_handlers(app)
 
-    api = APIRouter(prefix="/api")
+    api = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
     api.include_router(health.router)
     for area in (state.router, camera.router, scans.router, grasps.router, control.router, lease.router,
                  sim.router, ui.router):
@@ -66,7 +66,24 @@ def create_app(config: Config, driver: RobotDriver | None = None,
         return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-cache"})
 
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
+    _add_docs(app)
     return app
+
+
+def _add_docs(app: FastAPI) -> None:
+    """`/docs`: the OpenAPI page, its scripts served from the installed swagger-ui-bundle
+    (a ship has no CDN)."""
+    import swagger_ui_bundle
+    from fastapi.openapi.docs import get_swagger_ui_html
+
+    app.mount("/docs-assets", StaticFiles(directory=swagger_ui_bundle.swagger_ui_path), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url="/openapi.json", title="seagrasp API",
+                                   swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+                                   swagger_css_url="/docs-assets/swagger-ui.css",
+                                   swagger_favicon_url="/docs-assets/favicon-32x32.png")
 
 
 @asynccontextmanager

@@ -24,6 +24,25 @@ class Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class ErrorDetail(BaseModel):
+    code: str = Field(description="Stable machine-readable name, e.g. invalid_input, conflict")
+    message: str = Field(description="What was wrong and what would be right")
+
+
+class Error(BaseModel):
+    """Every error response: 4xx for the client's mistakes, never a traceback."""
+
+    error: ErrorDetail
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, object]] = {
+    401: {"model": Error, "description": "Missing or wrong operator token"},
+    404: {"model": Error, "description": "Unknown scan, grasp or route"},
+    409: {"model": Error, "description": "Not now: busy, stopped, stale plan, or another client holds control"},
+    422: {"model": Error, "description": "Invalid input (the message names the field) or no valid grasp"},
+}
+
+
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
 
