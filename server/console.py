@@ -9,12 +9,11 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
+from datetime import UTC, datetime
 from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-
-from datetime import UTC, datetime
 
 from server.config import CONFIG_DIR, Config
 from server.drivers.base import ARM_JOINTS, CameraFrame, RobotDriver, VehiclePose

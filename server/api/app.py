@@ -19,8 +19,8 @@ from server import __version__
 from server.api.auth import resolve_token
 from server.api.deps import require_token
 from server.api.errors import install_error_handlers
-from server.api.models import ERROR_RESPONSES
 from server.api.lease import ControlLease
+from server.api.models import ERROR_RESPONSES
 from server.api.routes import camera, control, grasps, health, lease, scans, sim, state, ui, ws
 from server.api.streaming import LiveStream
 from server.config import Config

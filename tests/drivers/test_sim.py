@@ -9,13 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from server.config import load_config
+from server.config import CONFIG_DIR, load_config
 from server.drivers.base import VehiclePose
 from server.drivers.sim import SimDriver
 from server.drivers.sim.render import CameraRenderer, T_world_camera, T_world_laser
 from server.drivers.sim.scene import build_scene
 from server.pipeline.kinematics import CAMERA_FRAME, HAND_FRAME, LASER_FRAME, RobotKinematics
-from server.config import CONFIG_DIR
 
 SMALL = {"camera.width": 320, "camera.height": 240, "sim.realtime": False}
 

@@ -471,14 +471,11 @@ class SimDriver:
         self._update_state()
 
     def _update_state(self) -> None:
-        m, d = self.model, self.data
+        d = self.data
         q = d.qpos[self._vehicle_qpos]
         nav = self.config.sim.navigation
-        if nav.position_noise_m > 0 or nav.yaw_noise_rad > 0:
-            n = self._rng.standard_normal(4) * [nav.position_noise_m] * 3 + [0]
-            n[3] = self._rng.standard_normal() * nav.yaw_noise_rad
-        else:
-            n = np.zeros(4)
+        sigma = np.array([nav.position_noise_m] * 3 + [nav.yaw_noise_rad])
+        n = self._rng.standard_normal(4) * sigma if sigma.any() else np.zeros(4)
         vehicle = VehiclePose(*(float(v) for v in q + n))
         joints = {name: float(d.qpos[self._arm_qpos[name]]) for name in ARM_JOINTS}
         velocities = {name: float(d.qvel[self._arm_dof[name]]) for name in ARM_JOINTS}
