@@ -139,6 +139,44 @@ def test_a_malformed_message_is_a_driver_error() -> None:
         codec.decode_joint_state(b"\x00\x01\x00\x00\x05")
 
 
+class _Sample:
+    """What the driver's callbacks read of a Zenoh sample."""
+
+    def __init__(self, data: bytes) -> None:
+        self.payload = self
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+def test_states_from_split_publishers_and_a_restarted_clock() -> None:
+    # No session: the callbacks are fed directly, as Zenoh would call them.
+    drv = ZenohDriver(Config())
+    arm, jaw = list(ARM_JOINTS[:4]), ["JawOpening"]
+
+    def feed(t: float, elbow: float) -> None:
+        drv._on_odometry(_Sample(codec.encode_odometry(t, VehiclePose(0, 0, 1, 0), [0, 0, 0], [0, 0, 0],
+                                                       "enu", "world", "base_link")))
+        drv._on_joint_states(_Sample(codec.encode_joint_state(t, arm, [0.0, 0.2, elbow, 0.0])))
+        # The jaw's driver stamps a little earlier and arrives later: out of order.
+        drv._on_joint_states(_Sample(codec.encode_joint_state(t - 0.004, jaw, [0.1])))
+
+    for i in range(50):
+        feed(10.0 + 0.01 * i, 1.0 + 0.01 * i)
+    states = drv.states_between(10.1, 10.2)
+    stamps = [s.stamp_s for s in states]
+    assert stamps == sorted(stamps) and len(stamps) >= 10
+    assert all(set(s.joints) == set(ARM_JOINTS) and s.joints["JawOpening"] == 0.1 for s in states)
+    assert drv.read_state().joints["Elbow"] == pytest.approx(1.49)
+    # A restarted robot: its clock starts again, and so does the history.
+    feed(0.5, 0.9)
+    feed(0.51, 0.91)
+    stamps = [s.stamp_s for s in drv.states_between(0.0, 1e9)]
+    assert stamps and max(stamps) == 0.51 and min(stamps) > 0.4
+    assert drv.read_state().joints["Elbow"] == pytest.approx(0.91)
+
+
 # --- against robot-sim ----------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,8 @@ robot's own dead-man holds it still even if only the robot-to-console direction 
 Everything resumes when joint states come back.
 
 Clocks: robot stamps are used as they are. A robot state pairs each joint state with the
-odometry and altitude interpolated at its stamp. A robot whose clock goes back (a restart)
-starts a fresh history.
+odometry and altitude interpolated at its stamp. A robot whose clock goes back by more than
+`CLOCK_BACK_S` (a restart) starts a fresh history.
 """
 
 from __future__ import annotations
@@ -59,6 +59,9 @@ FRAME_QUEUE = 8
 STREAMS = ("camera", "camera_info", "joint_states", "odometry", "altitude")
 # How often the link's state is checked for the heartbeat and the log [s].
 _WATCH_PERIOD_S = 0.02
+# A stamp this far behind the last one means the robot's clock restarted [s]; less is a
+# message out of order (e.g. arm and jaw from two publishers), kept out of the history.
+CLOCK_BACK_S = 1.0
 # The heartbeat's frame_id: who is commanding.
 HEARTBEAT_SENDER = "seagrasp"
 
@@ -437,7 +440,7 @@ class ZenohDriver:
         return callback
 
     def _check_clock_locked(self, stamp_s: float, last_s: float | None) -> None:
-        if last_s is not None and stamp_s < last_s - 1e-6:
+        if last_s is not None and stamp_s < last_s - CLOCK_BACK_S:
             log.warning("robot clock went back by %.3f s (a restarted robot?): history cleared", last_s - stamp_s)
             self._reset_robot_data()
 
@@ -460,7 +463,9 @@ class ZenohDriver:
                     self._joint_velocities[name] = msg.velocity[i]
                 if len(msg.effort) == len(msg.names):
                     self._joint_efforts[name] = msg.effort[i]
-            self._last_joint_wall, self._last_joint_stamp = now, msg.stamp_s
+            last = self._last_joint_stamp
+            self._last_joint_wall = now
+            self._last_joint_stamp = msg.stamp_s if last is None else max(last, msg.stamp_s)
             self._meters["joint_states"].tick(now)
             self._update_rtf_locked(now, msg.stamp_s)
             if len(self._joints) < len(ARM_JOINTS) or not self._odometry:
@@ -469,7 +474,9 @@ class ZenohDriver:
                                joints=dict(self._joints), joint_velocities=dict(self._joint_velocities),
                                joint_efforts=dict(self._joint_efforts),
                                altitude_m=self._altitude_at_locked(msg.stamp_s))
-            if self._history and self._history[-1].stamp_s >= state.stamp_s:
+            if self._history and state.stamp_s < self._history[-1].stamp_s:
+                return  # out of order: its joints go into the next state
+            if self._history and self._history[-1].stamp_s == state.stamp_s:
                 self._history.pop()  # one state per stamp (a robot sending arm and jaw apart)
             self._history.append(state)
             self._state = state
@@ -513,16 +520,20 @@ class ZenohDriver:
         now = time.monotonic()
         with self._lock:
             self._check_clock_locked(stamp_s, self._odometry[-1][0] if self._odometry else None)
-            self._odometry.append((stamp_s, pose))
             self._meters["odometry"].tick(now)
+            if self._odometry and stamp_s < self._odometry[-1][0]:
+                return  # out of order
+            self._odometry.append((stamp_s, pose))
 
     def _on_altitude(self, sample: zenoh.Sample) -> None:
         stamp_s, _, range_m = codec.decode_range(sample.payload.to_bytes())
         now = time.monotonic()
         with self._lock:
             self._check_clock_locked(stamp_s, self._altitude[-1][0] if self._altitude else None)
-            self._altitude.append((stamp_s, range_m))
             self._meters["altitude"].tick(now)
+            if self._altitude and stamp_s < self._altitude[-1][0]:
+                return  # out of order
+            self._altitude.append((stamp_s, range_m))
 
     def _on_camera_info(self, sample: zenoh.Sample) -> None:
         _, _, info = codec.decode_camera_info(sample.payload.to_bytes())
