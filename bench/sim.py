@@ -12,9 +12,13 @@ Run: `MUJOCO_GL=egl .venv/bin/python bench/sim.py`
 
 from __future__ import annotations
 
+import datetime
 import os
+import re
 import statistics
+import subprocess
 import time
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -70,15 +74,38 @@ def bench_loop(seconds: float = 10.0) -> tuple[float, float]:
         return fps, (frame.stamp_s - first.stamp_s) / wall
 
 
+SECTION = "## Simulation (bench/sim.py)"
+RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
+
+
+def _machine() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
+        model = next((ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")), "?")
+    except OSError:
+        model = "?"
+    return f"{model}, {os.cpu_count()} cores"
+
+
 def main() -> None:
-    print(f"machine: {os.cpu_count()} cores")
+    lines = [SECTION, "", f"Machine: {_machine()}. Date: {datetime.date.today()}. 640x480, MuJoCo "
+             f"{mujoco.__version__} on Mesa's software EGL (llvmpipe); medians, bare and full frames "
+             "interleaved on the same scene.", ""]
     for scene in ("amphora", "urchin"):
         bare, full = bench_effects(scene)
-        print(f"[{scene}] bare render {bare:.2f} ms, full frame {full:.2f} ms, "
-              f"effects ratio {full / bare:.2f}x (goal <= 1.3x)")
+        lines.append(f"- [{scene}] bare render {bare:.2f} ms, full frame (RGB + depth pass, laser, water, "
+                     f"noise) {full:.2f} ms: effects ratio {full / bare:.2f}x (goal <= 1.3x: "
+                     f"{'met' if full / bare <= 1.3 else 'NOT met'})")
+        print(lines[-1], flush=True)
     fps, rtf = bench_loop()
-    print(f"sim loop at 640x480: {fps:.1f} camera fps (goal >= 15), real-time factor {rtf:.2f} "
-          f"when unpaced")
+    lines.append(f"- sim loop (physics 500 Hz, controllers 100 Hz, one render per frame): {fps:.1f} camera "
+                 f"fps unpaced (goal >= 15: {'met' if fps >= 15 else 'NOT met'}), real-time factor {rtf:.2f}")
+    print(lines[-1])
+    text = "\n".join(lines)
+    old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
+    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
+    new = pattern.sub(lambda _: text + "\n\n", old, count=1) if pattern.search(old) else old.rstrip("\n") + "\n\n" + text
+    RESULTS.write_text(new.rstrip("\n") + "\n")
 
 
 if __name__ == "__main__":

@@ -280,11 +280,7 @@ class ScanRunner:
             last_persist = last_publish = time.monotonic()
             span = self.elbow_to - self.elbow_from
             while True:
-                self._check_stop()
-                try:
-                    frame = self._frames.get(timeout=cfg.frame_timeout_s)
-                except queue.Empty:
-                    raise _Stop("failed", f"no camera frame for {cfg.frame_timeout_s:.1f} s: lost the robot") from None
+                frame = self._next_frame()
                 joints, altitude, _ = self._state_at(frame.stamp_s)
                 t0 = time.perf_counter()
                 result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
@@ -309,6 +305,18 @@ class ScanRunner:
                     self._persist(final=False)
                 if rec.progress >= 0.999 or (rec.progress > 0.5 and no_stripe >= NO_STRIPE_FRAMES):
                     return
+
+    def _next_frame(self) -> CameraFrame:
+        """The next frame, checking for stop and link loss at least four times a second."""
+        deadline = time.monotonic() + self.cfg.frame_timeout_s
+        while True:
+            self._check_stop()
+            try:
+                return self._frames.get(timeout=0.25)
+            except queue.Empty:
+                if time.monotonic() > deadline:
+                    raise _Stop("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: "
+                                          "lost the robot") from None
 
     def _reference_rgb(self) -> tuple[int, int, int]:
         sim = getattr(self.config, "sim", None)
