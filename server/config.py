@@ -25,12 +25,16 @@ DEFAULT_CONFIG_PATH = CONFIG_DIR / "default.toml"
 
 SceneName = Literal["amphora", "urchin"]
 SCENES: tuple[str, ...] = get_args(SceneName)
-DriverType = Literal["sim", "zenoh"]
+DriverType = Literal["sim", "zenoh", "replay"]
 DRIVER_TYPES: tuple[str, ...] = get_args(DriverType)
 ZenohMode = Literal["peer", "client"]
 ZENOH_MODES: tuple[str, ...] = get_args(ZenohMode)
 FrameConvention = Literal["enu", "ned"]
 FRAME_CONVENTIONS: tuple[str, ...] = get_args(FrameConvention)
+ChunkCompression = Literal["zstd", "lz4", "none"]
+CHUNK_COMPRESSIONS: tuple[str, ...] = get_args(ChunkCompression)
+ImageFormat = Literal["png", "jpeg"]
+IMAGE_FORMATS: tuple[str, ...] = get_args(ImageFormat)
 
 
 def _check(ok: bool, key: str, allowed: str, value: Any) -> None:
@@ -277,7 +281,7 @@ class ExecutionConfig:
     correction_tolerance_rad: float = 0.1
     # The jaw: opening for the approach beyond the object's width, closed command, and the
     # grip-force limit at the fingertips (for fragile finds) [m, rad, N].
-    jaw_margin_m: float = 0.05
+    jaw_margin_m: float = 0.08
     jaw_closed_rad: float = -0.35
     grip_force_N: float = 40.0
     # Lever of the fingers from their hinge to where they touch [m] (grip torque = F * lever).
@@ -291,6 +295,10 @@ class ExecutionConfig:
     stale_rad: float = 0.1
     # Arm link radius for the approach path check against the cloud [m].
     link_clearance_m: float = 0.015
+    # Cloud points count as an obstacle to the approach where they form a surface: at least
+    # `obstacle_min_neighbours` others within `obstacle_radius_m` [m].
+    obstacle_radius_m: float = 0.01
+    obstacle_min_neighbours: int = 10
 
     def __post_init__(self) -> None:
         for key in ("vehicle_tolerance_m", "pregrasp_offset_m", "correction_tolerance_m", "jaw_margin_m",
@@ -300,7 +308,72 @@ class ExecutionConfig:
             value = getattr(self, key)
             _check(math.isfinite(value) and value > 0, f"execution.{key}", "a positive number", value)
         _check(1 <= self.approach_steps <= 100, "execution.approach_steps", "1..100", self.approach_steps)
+        _check(0 < self.obstacle_radius_m <= 0.1, "execution.obstacle_radius_m", "0 (exclusive)..0.1",
+               self.obstacle_radius_m)
+        _check(0 <= self.obstacle_min_neighbours <= 1000, "execution.obstacle_min_neighbours", "0..1000",
+               self.obstacle_min_neighbours)
         _check(-0.35 <= self.jaw_closed_rad <= 0.0, "execution.jaw_closed_rad", "-0.35..0", self.jaw_closed_rad)
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """MCAP recordings of every scan and grasp execution (`<data_dir>/scans/<id>/recording.mcap`,
+    `<data_dir>/grasps/<id>/recording.mcap`), written incrementally by their own thread."""
+
+    enabled: bool = True
+    # zlib level of the PNG each raw camera frame is stored as (lossless; 1 is fast).
+    png_compression: int = 1
+    # MCAP chunks close at this size, or at each flush, whichever comes first [KiB].
+    chunk_size_kib: int = 1024
+    chunk_compression: ChunkCompression = "zstd"
+    # Everything queued is on disk at most this long after it was recorded [s, wall time]:
+    # a crash (kill -9) loses at most this much.
+    flush_interval_s: float = 0.5
+    # fsync after each flush, so that a power cut loses no more than a crash does.
+    fsync: bool = True
+    # Frames waiting for the writer; when the disk cannot keep up the newest are dropped
+    # (and counted) rather than holding up the robot loop.
+    queue_frames: int = 16
+    # The growing cloud is written this often during a scan [s, wall time] (and at its end).
+    cloud_interval_s: float = 1.0
+    # Camera frames during a grasp execution (no pipeline reads them): JPEG at
+    # camera.jpeg_quality, or lossless PNG.
+    execution_image_format: ImageFormat = "jpeg"
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.png_compression <= 9, "recording.png_compression", "0..9", self.png_compression)
+        _check(64 <= self.chunk_size_kib <= 65536, "recording.chunk_size_kib", "64..65536",
+               self.chunk_size_kib)
+        _check(self.chunk_compression in CHUNK_COMPRESSIONS, "recording.chunk_compression",
+               " | ".join(CHUNK_COMPRESSIONS), self.chunk_compression)
+        _check(0.05 <= self.flush_interval_s <= 1.0, "recording.flush_interval_s", "0.05..1 s",
+               self.flush_interval_s)
+        _check(2 <= self.queue_frames <= 1000, "recording.queue_frames", "2..1000", self.queue_frames)
+        _check(0.1 <= self.cloud_interval_s <= 60.0, "recording.cloud_interval_s", "0.1..60",
+               self.cloud_interval_s)
+        _check(self.execution_image_format in IMAGE_FORMATS, "recording.execution_image_format",
+               " | ".join(IMAGE_FORMATS), self.execution_image_format)
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Playing a recording back as the robot (`driver.type = "replay"`)."""
+
+    # The MCAP file to play (`serve --recording FILE.mcap`).
+    recording: str = ""
+    # Robot time played per wall time: a number (1.0: as recorded), or "max" (as fast as
+    # the pipeline takes the frames).
+    speed: float | str = 1.0
+
+    def __post_init__(self) -> None:
+        ok = self.speed == "max" or (isinstance(self.speed, int | float) and not isinstance(self.speed, bool)
+                                     and 0.01 <= self.speed <= 1000.0)
+        _check(ok, "replay.speed", '0.01..1000 or "max"', self.speed)
+
+    @property
+    def speed_factor(self) -> float | None:
+        """Robot seconds per wall second, None for as fast as possible."""
+        return None if self.speed == "max" else float(self.speed)
 
 
 @dataclass(frozen=True)
@@ -419,6 +492,8 @@ class Config:
     grasp: GraspConfig = field(default_factory=GraspConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
 
     def replace(self, **changes: Any) -> Config:
         """A copy with dotted-path overrides, e.g. `replace(**{"camera.width": 160})`."""

@@ -130,9 +130,9 @@ class GraspPlanner:
         others &= points_world[:, 2] > plan.floor_z_m + self.config.grasp.floor_clearance_m
         obstacles = points_world[others]
         if len(obstacles):
-            # Lone points (noise, a stray reflection) are no obstacle, as for the slab itself.
-            g = self.config.grasp
-            obstacles = obstacles[remove_outliers(obstacles, g.outlier_radius_m, g.outlier_min_neighbours)]
+            # An obstacle is a surface: lone points (noise, a glint) and thin sparse ones (an
+            # urchin's spines, weed), which the fingers push aside, are not.
+            obstacles = obstacles[remove_outliers(obstacles, exe.obstacle_radius_m, exe.obstacle_min_neighbours)]
         tree = cKDTree(obstacles) if len(obstacles) else None
         for k, q_vehicle in enumerate(path):
             pts, names = self._link_points(q_vehicle, arm, jaw_open)

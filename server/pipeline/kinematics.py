@@ -74,6 +74,24 @@ class RobotKinematics:
         pin.framesForwardKinematics(self.model, self.data, q)
         return np.array([self.data.oMf[self.model.getFrameId(n)].translation for n in LINK_FRAMES])
 
+    def link_segments_camera(self, joints_rad: Mapping[str, float]) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]]:
+        """The forearm, wrist and fingers as capsules (a (3,), b (3,), radius [m]) in the camera's
+        optical frame at these joints: what of the robot itself the camera and laser may see."""
+        q = self.configuration(np.zeros(VEHICLE_DOF), joints_rad)
+        names = (CAMERA_FRAME, "part3", "part4_base", "jaw1", "jaw2", HAND_FRAME)
+        poses = self.named_poses(q, names)
+        T_cw = np.linalg.inv(poses[CAMERA_FRAME])
+
+        def cam(p: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+            return T_cw[:3, :3] @ p + T_cw[:3, 3]
+
+        segs = [(cam(poses["part3"][:3, 3]), cam(poses["part4_base"][:3, 3]), 0.05),
+                (cam(poses["part4_base"][:3, 3]), cam(poses[HAND_FRAME][:3, 3]), 0.055)]
+        for jaw in ("jaw1", "jaw2"):
+            T = poses[jaw]
+            segs.append((cam(T[:3, 3]), cam(T[:3, 3] + 0.11 * T[:3, 0]), 0.035))
+        return segs
+
     def T_camera_laser(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
         """CML = CMB * BMF(q) * FML: the laser frame in the camera's optical frame (eq. in sec. IV)."""
         poses = self.frame_poses(self.configuration(np.zeros(VEHICLE_DOF), joints_rad))

@@ -69,6 +69,19 @@ def reject_isolated_peaks(peaks: npt.NDArray[np.float64], max_rows: int = NEIGHB
     return peaks[keep]
 
 
+def remove_self_points(points: npt.NDArray[np.float64],
+                       segments: Sequence[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]]) -> npt.NDArray[np.float64]:
+    """Drop the points (N, 3) inside any capsule (a, b, radius) of the robot's own links: the
+    stripe falls on the forearm and the jaw too, and they are not part of the scene."""
+    keep = np.ones(len(points), dtype=bool)
+    for a, b, r in segments:
+        ab = b - a
+        t = np.clip((points - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d2 = np.sum((points - (a + t[:, None] * ab)) ** 2, axis=1)
+        keep &= d2 > r * r
+    return points[keep]
+
+
 def interpolate_at(stamps_s: npt.ArrayLike, values: npt.ArrayLike, t_s: float) -> npt.NDArray[np.float64]:
     """Linear interpolation of time-stamped rows `values` (N, K) at `t_s` (clamped at the ends)."""
     stamps = np.asarray(stamps_s, dtype=np.float64)
@@ -196,6 +209,7 @@ class ScanReconstructor:
         altitude = altitude_m if altitude_m is not None else self.altitude0_m
         z = points_camt[:, 2]
         points_camt = points_camt[(z >= MIN_DEPTH_M) & (z <= altitude * (1.0 + MAX_DEPTH_OVER_ALTITUDE))]
+        points_camt = remove_self_points(points_camt, self.kinematics.link_segments_camera(joints_rad))
         points_cam0 = transform_points(T_cam0_camt, points_camt)
         return ScanFrameResult(stamp_s, peaks, True, track.x, track.y, track.theta,
                                T_cam0_camt, points_cam0)
