@@ -1,5 +1,5 @@
 """The `seagrasp` command (also `python -m server`): one subcommand per task
-(`serve`, `scan`, `robot-sim`).
+(`serve`, `scan`, `robot-sim`, `reprocess`).
 
 Every expected failure (busy port, bad config, no GL backend, ...) ends with one line on
 stderr and exit code 2, never a traceback.
@@ -55,7 +55,7 @@ def _parser() -> argparse.ArgumentParser:
 def _add_config_options(cmd: argparse.ArgumentParser) -> None:
     cmd.add_argument("--config", metavar="FILE",
                      help="TOML file overriding config/default.toml (any subset of its keys)")
-    cmd.add_argument("--driver", help="robot driver: sim | zenoh (default: the config's driver.type)")
+    cmd.add_argument("--driver", help="robot driver: sim | zenoh | replay (default: the config's driver.type)")
     cmd.add_argument("--data-dir", metavar="DIR", help="where scans are stored (default: data)")
 
 
@@ -78,7 +78,20 @@ def _add_serve(commands: Any) -> None:
     cmd.add_argument("--connect", action="append", metavar="ENDPOINT",
                      help="with --driver zenoh: the robot's Zenoh endpoint, e.g. tcp/10.0.0.2:7447 "
                           "(repeatable; default: zenoh.connect)")
+    cmd.add_argument("--recording", metavar="FILE.mcap",
+                     help="with --driver replay (implied): the recording to play back")
+    cmd.add_argument("--speed", type=_replay_speed, metavar="1.0|max",
+                     help="with --driver replay: robot time per wall time, or max (default: replay.speed)")
     cmd.set_defaults(run=_serve)
+
+
+def _replay_speed(text: str) -> float | str:
+    if text == "max":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number or max") from None
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -87,9 +100,14 @@ def _serve(args: argparse.Namespace) -> int:
     from server.api import create_app
     from server.drivers import make_driver
 
+    if args.recording is not None and args.driver is None:
+        args.driver = "replay"
     config = _config_from(args, {"host": "server.host", "port": "server.port",
                                  "viser_port": "server.viser_port",
-                                 "connect": "zenoh.connect"})
+                                 "connect": "zenoh.connect", "recording": "replay.recording",
+                                 "speed": "replay.speed"})
+    if config.driver.type == "replay" and not config.replay.recording:
+        raise SeagraspError("--driver replay needs --recording FILE.mcap (or replay.recording)")
     with contextlib.closing(_listen_socket(config.server.host, config.server.port)) as sock:
         driver = make_driver(config)
         try:
@@ -218,4 +236,46 @@ def _robot_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_serve, _add_scan, _add_robot_sim)
+# --- seagrasp reprocess ---------------------------------------------------------------------
+
+def _add_reprocess(commands: Any) -> None:
+    cmd = commands.add_parser(
+        "reprocess", help="run tracking, peaks and reconstruction again on a scan recording",
+        description="Reprocess a scan's recording.mcap offline and write the cloud as PLY. Without "
+                    "--config the recording's own config is used (which gives the live cloud back); "
+                    "a --config file overrides any subset of it ([scan] template_px, max_lost_frames, "
+                    "motion_compensation; [sim.laser] color_rgb).")
+    cmd.add_argument("recording", metavar="FILE.mcap", help="a scan recording")
+    cmd.add_argument("--config", metavar="FILE", help="TOML file overriding the recording's config")
+    cmd.add_argument("--out", metavar="FILE.ply", required=True, help="where to write the cloud")
+    cmd.set_defaults(run=_reprocess)
+
+
+def _reprocess(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from server.recording.reprocess import read_meta, reprocess, scan_config
+    from server.scans.store import StorageError, ply_bytes
+
+    config = scan_config(read_meta(args.recording), args.config)
+    with tqdm(unit="frame", desc=f"reprocess {os.path.basename(args.recording)}", file=sys.stderr) as bar:
+        def progress(done: int, total: int | None) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        result = reprocess(args.recording, config, progress=progress)
+    try:
+        with open(args.out, "wb") as fh:
+            fh.write(ply_bytes(result.points_world, result.colors))
+    except OSError as exc:
+        raise StorageError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    cut = " (the recording was cut short)" if result.truncated else ""
+    print(f"seagrasp: reprocess {result.status}: {len(result.points_world)} points from {result.frames} of "
+          f"{result.recorded_frames} frames{cut}, {result.frames / max(result.wall_s, 1e-9):.1f} frames/s "
+          f"-> {args.out}")
+    if result.status != "done":
+        raise SeagraspError(f"the reprocessed scan {result.status}: {result.error}")
+    return 0
+
+
+_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_serve, _add_scan, _add_robot_sim, _add_reprocess)

@@ -24,6 +24,7 @@ from server.grasps.store import AuditLog, GraspRecord, GraspStore
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.scan import ScanFrameResult
 from server.pipeline.transforms import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from server.recording import RECORDING_FILE, ExecutionRecorder, ScanRecorder, is_complete, repair
 from server.scans import ScanParams, ScanRecord, ScanRunner, ScanStore
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,17 @@ class Console:
         self._lock = threading.Lock()
         self._phase: Phase = "idle"
         self._scan: ScanRunner | None = None
+        self._repair_recordings()
+        # A replay runs each recorded scan it reaches as a new scan entry.
+        set_scan_handler, play = getattr(driver, "set_scan_handler", None), getattr(driver, "play", None)
+        if callable(set_scan_handler) and callable(play):
+            set_scan_handler(self._replayed_scan)
+            play()
+
+    @property
+    def replaying(self) -> bool:
+        """The driver plays a recording back: there is no robot to command."""
+        return getattr(self.driver, "kind", "") == "replay"
 
     @property
     def phase(self) -> Phase:
@@ -82,16 +94,65 @@ class Console:
             hint = " (clear the stop first)" if self._phase == "stopped" else ""
             raise ConflictError(f"cannot {what} while the console is {self._phase}{hint}")
 
+    def _refuse_on_replay(self, what: str) -> None:
+        if self.replaying:
+            raise ConflictError(f"cannot {what}: the console is replaying a recording (its scans start "
+                                "when playback reaches them; serve with --driver sim or zenoh to drive a robot)")
+
     def start_scan(self, params: ScanParams) -> ScanRecord:
+        self._refuse_on_replay("start a scan")
         with self._lock:
             self._refuse_if_busy("start a scan")
-            # Kinematics is not thread-safe: each scan gets its own scratch data.
-            runner = ScanRunner(self.driver, RobotKinematics(self.kinematics.model), self.config,
-                                self.scans, params, on_progress=self._scan_progress, on_cloud=self._cloud,
-                                on_frame=self._scan_frame)
+            runner = self._new_scan(params)
             self._scan = runner
             self._phase = "scanning"
         return runner.start()
+
+    def _new_scan(self, params: ScanParams, replay: bool = False) -> ScanRunner:
+        # Kinematics is not thread-safe: each scan gets its own scratch data.
+        runner = ScanRunner(self.driver, RobotKinematics(self.kinematics.model), self.config,
+                            self.scans, params, on_progress=self._scan_progress, on_cloud=self._cloud,
+                            on_frame=self._scan_frame, replay=replay)
+        if self.config.recording.enabled:
+            runner.recorder = ScanRecorder(self.scans.dir(runner.record.id) / RECORDING_FILE, self.config,
+                                           self.driver)
+        return runner
+
+    def _replayed_scan(self, meta: dict[str, Any]) -> bool:
+        """Playback reached a recorded scan (`meta`: its /seagrasp/scan/meta): run it as a new
+        scan entry on the replayed frames, with the recorded sweep and floor template. False
+        (the frames just play) while the console is busy or stopped."""
+        p, roi = meta.get("params", {}), meta.get("roi")
+        params = ScanParams(elbow_from=p.get("elbow_from"), elbow_to=p.get("elbow_to"), speed=p.get("speed"),
+                            roi=tuple(roi) if roi else None)
+        with self._lock:
+            if self._phase in ("scanning", "executing", "stopped"):
+                log.warning("replay: recorded scan %s not run: the console is %s", meta.get("scan_id"), self._phase)
+                return False
+            runner = self._new_scan(params, replay=True)
+            self._scan = runner
+            self._phase = "scanning"
+        runner.start()
+        log.info("replay: recorded scan %s runs as scan %s", meta.get("scan_id"), runner.record.id)
+        return True
+
+    def _repair_recordings(self) -> None:
+        """Recordings cut short by a crash are rewritten whole (in the background: a big one
+        takes a while; until then they read as they are)."""
+        root = self.scans.root.parent
+        broken = [p for p in (*root.glob(f"scans/*/{RECORDING_FILE}"), *root.glob(f"grasps/*/{RECORDING_FILE}"))
+                  if not is_complete(p)]
+
+        def run() -> None:
+            for path in broken:
+                try:
+                    kept = repair(path)
+                    log.info("recording %s was cut short: rewritten with its %s messages", path, kept)
+                except Exception:  # one bad file must not keep the others broken
+                    log.exception("could not repair recording %s", path)
+
+        if broken:
+            threading.Thread(target=run, name="recording-repair", daemon=True).start()
 
     def abort_scan(self, scan_id: str) -> ScanRecord:
         record = self.scans.get(scan_id)
@@ -157,6 +218,7 @@ class Console:
     def approve(self, grasp_id: str, client: str | None) -> GraspRecord:
         record = self.grasps.get(grasp_id)
         try:
+            self._refuse_on_replay("execute a grasp")
             with self._lock:
                 self._refuse_if_busy("execute a grasp")
                 if record.status != "planned":
@@ -175,8 +237,10 @@ class Console:
                 T_G = np.eye(4)
                 T_G[:3, :3] = quat_wxyz_to_matrix(q)
                 T_G[:3, 3] = record.grasp["position"]
+                recorder = (ExecutionRecorder(self.grasps.root / record.id / RECORDING_FILE, self.config,
+                                              self.driver) if self.config.recording.enabled else None)
                 runner = ExecutionRunner(self.driver, self._planner, self.config, self.grasps, record, T_G,
-                                         on_update=self._grasp_update)
+                                         on_update=self._grasp_update, recorder=recorder)
                 self._execution = runner
                 self._phase = "executing"
                 runner.start()
@@ -228,11 +292,18 @@ class Console:
                 self.audit.append(client, "stop_clear", f"refused: {self._phase}")
                 raise ConflictError(f"the console is not stopped (phase {self._phase})")
             self._phase = "idle"
+        resume = getattr(self.driver, "resume", None)
+        if self.replaying and callable(resume):
+            resume()
         self.audit.append(client, "stop_clear", "idle")
         if self._events is not None:
             self._events({"type": "stop", "stopped": False})
 
     def _hold(self) -> None:
+        pause = getattr(self.driver, "pause", None)
+        if self.replaying and callable(pause):
+            pause()  # a replay's stop pauses playback: there is no robot to hold
+            return
         state = self.driver.read_state()
         self.driver.send_joint_targets({n: state.joints[n] for n in ARM_JOINTS if n != "JawOpening"})
         self.driver.send_vehicle_setpoint(state.vehicle)
@@ -240,6 +311,7 @@ class Console:
     def _manual(self, client: str | None, command: str, targets: dict[str, float],
                 speeds: dict[str, float] | None = None) -> dict[str, float]:
         try:
+            self._refuse_on_replay(f"run '{command}'")
             with self._lock:
                 self._refuse_if_busy(f"run '{command}'")
         except ConflictError as exc:
@@ -253,6 +325,7 @@ class Console:
         target = JAW_OPEN_RAD if open_ else self.config.execution.jaw_closed_rad
         effort = None if open_ else {"JawOpening": grip_effort_Nm(self.config.execution)}
         try:
+            self._refuse_on_replay("move the jaw")
             with self._lock:
                 self._refuse_if_busy("move the jaw")
         except ConflictError as exc:

@@ -16,4 +16,8 @@ def make_driver(config: Config) -> RobotDriver:
         from server.drivers.zenoh import ZenohDriver
 
         return ZenohDriver(config)
+    if config.driver.type == "replay":
+        from server.drivers.replay import ReplayDriver
+
+        return ReplayDriver(config)
     raise AssertionError(f"unreachable: driver type {config.driver.type!r} passed validation")

@@ -17,6 +17,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from server.errors import SeagraspError
 from server.grasps.planner import GraspPlanner
 from server.grasps.store import GraspRecord, GraspStore
 from server.pipeline.ik import IK_ARM_JOINTS
+
+if TYPE_CHECKING:
+    from server.recording import ExecutionRecorder
 
 log = logging.getLogger(__name__)
 
@@ -46,12 +50,15 @@ class _Stop(Exception):
 
 
 class ExecutionRunner:
-    """Runs one approved plan; `record.step` and `record.status` follow it."""
+    """Runs one approved plan; `record.step` and `record.status` follow it. `recorder`
+    (optional) gets the plan, each step and the outcome."""
 
     def __init__(self, driver: RobotDriver, planner: GraspPlanner, config: Config, store: GraspStore,
                  record: GraspRecord, T_world_grasp: np.ndarray,
-                 on_update: Callable[[GraspRecord], None] | None = None) -> None:
+                 on_update: Callable[[GraspRecord], None] | None = None,
+                 recorder: ExecutionRecorder | None = None) -> None:
         self.driver = driver
+        self.recorder = recorder
         self.planner = planner
         self.cfg = config.execution
         self.store = store
@@ -64,6 +71,8 @@ class ExecutionRunner:
 
     def start(self) -> None:
         self.record.status, self.record.error = "executing", None
+        if self.recorder is not None:
+            self.recorder.begin(self.record.as_dict())
         self._step("start")
         self._thread = threading.Thread(target=self._run, name=f"grasp-{self.record.id}", daemon=True)
         self._thread.start()
@@ -97,6 +106,7 @@ class ExecutionRunner:
             rec.status, rec.error = "failed", f"internal error: {exc}"
         finally:
             self._hold()
+            self._finish_recording()
             self._step(rec.step or "end", final=True)
             self.finished.set()
 
@@ -105,9 +115,21 @@ class ExecutionRunner:
         if not final:
             rec.step = name
             rec.steps.append({"step": name, "robot_time_s": self._robot_time(), **details})
+            if self.recorder is not None:
+                self.recorder.step(rec.steps[-1])
         self.store.save(rec)
         if self._on_update is not None:
             self._on_update(rec)
+
+    def _finish_recording(self) -> None:
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.finish(self.record.as_dict())
+        except Exception:  # a recording must never keep an execution from ending
+            log.exception("grasp %s: could not finish its recording", self.record.id)
+        if self.recorder.error is not None and self.record.error is None:
+            self.record.error = self.recorder.error
 
     def _robot_time(self) -> float | None:
         try:

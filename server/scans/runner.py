@@ -19,6 +19,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -38,6 +39,9 @@ from server.pipeline.scan import (
 )
 from server.pipeline.transforms import yaw_from_rotation
 from server.scans.store import ScanRecord, ScanStore, StorageError, new_scan_id
+
+if TYPE_CHECKING:
+    from server.recording import ScanRecorder
 
 log = logging.getLogger(__name__)
 
@@ -87,14 +91,23 @@ class _Stop(Exception):
 
 
 class ScanRunner:
-    """Runs one scan in a background thread; its `record` is updated as it goes."""
+    """Runs one scan in a background thread; its `record` is updated as it goes.
+
+    `recorder` (optional) gets the scan's set-up, every processed frame with the joints and
+    altitude it was processed with, and the end. `replay`: the driver plays a recorded scan
+    back, so there is no move to the sweep start (the recording begins there) and the first
+    frame, like every other, comes through the frame listener, which the driver waits for.
+    """
 
     def __init__(self, driver: RobotDriver, kinematics: RobotKinematics, config: Config,
                  store: ScanStore, params: ScanParams | None = None, *,
                  on_progress: Callable[[ScanRecord], None] | None = None,
                  on_cloud: Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None] | None = None,
-                 on_frame: Callable[[ScanRecord, CameraFrame, ScanFrameResult], None] | None = None) -> None:
+                 on_frame: Callable[[ScanRecord, CameraFrame, ScanFrameResult], None] | None = None,
+                 recorder: ScanRecorder | None = None, replay: bool = False) -> None:
         self.driver = driver
+        self.recorder = recorder
+        self.replay = replay
         self.kinematics = kinematics
         self.config = config
         self.cfg = config.scan
@@ -148,10 +161,15 @@ class ScanRunner:
         rec = self.record
         remove_listener = None
         try:
-            self._move_to_start()
-            frame0, state0 = self._first_frame()
-            rec.frames_received = 1
-            remove_listener = self._listen()
+            if self.replay:
+                remove_listener = self._listen()
+                frame0 = self._next_frame()
+                state0 = self.driver.read_state()
+            else:
+                self._move_to_start()
+                frame0, state0 = self._first_frame()
+                rec.frames_received = 1
+                remove_listener = self._listen()
             self._sweep(frame0, state0)
             rec.status, rec.progress = "done", 1.0
         except _Stop as stop:
@@ -165,6 +183,7 @@ class ScanRunner:
             if remove_listener is not None:
                 remove_listener()
             self._hold_arm()
+            self._finish_recording()
             self._persist(final=True)
             self.finished.set()
             if self._on_progress is not None:
@@ -224,7 +243,8 @@ class ScanRunner:
     def _listen(self) -> Callable[[], None]:
         # A sim that is not paced to the wall clock waits for the pipeline (no frame is lost and
         # its clock just runs slower); a real robot, or a paced sim, never waits for us.
-        lockstep = getattr(self.driver, "kind", "") == "sim" and not self.config.sim.realtime
+        # A replay, like an unpaced sim, waits for the pipeline.
+        lockstep = self.replay or (getattr(self.driver, "kind", "") == "sim" and not self.config.sim.realtime)
 
         def on_frame(frame: CameraFrame) -> None:
             self.record.frames_received += 1
@@ -274,7 +294,14 @@ class ScanRunner:
             recon = ScanReconstructor(frame0.rgb, K, roi, self.kinematics, altitude0,
                                       reference_rgb=tuple(self._reference_rgb()), executor=pool,
                                       motion_compensation=cfg.motion_compensation)
-            self._add(recon.process(frame0.rgb, frame0.stamp_s, joints0, altitude0), T_world_cam0, frame0.stamp_s)
+            result0 = recon.process(frame0.rgb, frame0.stamp_s, joints0, altitude0)
+            self._add(result0, T_world_cam0, frame0.stamp_s)
+            if self.recorder is not None:
+                self.recorder.begin(scan_id=rec.id, created_utc=rec.created_utc, params=rec.params, roi=roi,
+                                    roi_given=self.params.roi is not None, frame0=frame0, joints0=joints0,
+                                    altitude0_m=altitude0, vehicle0=nav0, T_world_cam0=T_world_cam0,
+                                    reference_rgb=recon.reference_rgb, motion_compensation=cfg.motion_compensation)
+                self.recorder.frame(frame0, joints0, altitude0, result0)
             self.driver.send_joint_targets({"Elbow": self.elbow_to}, {"Elbow": self.speed})
             lost, no_stripe = 0, 0
             last_persist = last_publish = time.monotonic()
@@ -285,6 +312,8 @@ class ScanRunner:
                 t0 = time.perf_counter()
                 result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
                 self.pipeline_s += time.perf_counter() - t0
+                if self.recorder is not None:
+                    self.recorder.frame(frame, joints, altitude, result)
                 rec.frames += 1
                 if self._on_frame is not None:
                     self._on_frame(rec, frame, result)
@@ -353,6 +382,17 @@ class ScanRunner:
                 self.record.error = exc.message
         if final:
             self._publish()
+
+    def _finish_recording(self) -> None:
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.finish(self.record.as_dict())
+        except Exception:  # a recording must never keep a scan from ending
+            log.exception("scan %s: could not finish its recording", self.record.id)
+        # A recording that failed is reported like a storage error: the scan itself stands.
+        if self.recorder.error is not None and self.record.error is None:
+            self.record.error = self.recorder.error
 
     def _hold_arm(self) -> None:
         try:

@@ -2,7 +2,8 @@
 
 `POST /api/scans` -> 202 `{"id"}` (409 while a scan or an execution runs);
 `GET /api/scans` (oldest first); `GET /api/scans/{id}`; `GET /api/scans/{id}/cloud.ply`;
-`GET /api/scans/{id}/view.jpg`; `POST /api/scans/{id}/abort`. Unknown id: 404.
+`GET /api/scans/{id}/view.jpg`; `GET /api/scans/{id}/recording.mcap` (the scan recorded as
+MCAP with ROS 2 messages); `POST /api/scans/{id}/abort`. Unknown id: 404.
 """
 
 from __future__ import annotations
@@ -16,7 +17,10 @@ from pydantic import BaseModel, Field, StrictFloat, StrictInt
 
 from server.api.deps import CONTROL, ConsoleDep
 from server.api.models import Body as _StrictBody
-from server.scans import ScanParams
+from server.console import Console
+from server.errors import NotFoundError
+from server.recording import RECORDING_FILE
+from server.scans import ScanParams, ScanRecord
 
 router = APIRouter(prefix="/scans", tags=["scans"])
 
@@ -62,6 +66,13 @@ class ScanStatus(BaseModel):
     roi: list[int] | None
     started_robot_s: float | None = Field(None, description="Robot time of the scan's first frame [s] "
                                           "(trajectory t counts from it)")
+    recording: str | None = Field(None, description="Path of the scan's MCAP recording under /api, "
+                                  "null when it has none")
+
+
+def _status(console: Console, record: ScanRecord) -> ScanStatus:
+    has = (console.scans.dir(record.id) / RECORDING_FILE).is_file()
+    return ScanStatus(**record.as_dict(), recording=f"/api/scans/{record.id}/recording.mcap" if has else None)
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
@@ -74,12 +85,12 @@ def start_scan(console: ConsoleDep, body: Annotated[ScanStart | None, Body()] = 
 
 @router.get("")
 def list_scans(console: ConsoleDep) -> list[ScanStatus]:
-    return [ScanStatus(**r.as_dict()) for r in console.scans.list()]
+    return [_status(console, r) for r in console.scans.list()]
 
 
 @router.get("/{scan_id}")
 def read_scan(scan_id: str, console: ConsoleDep) -> ScanStatus:
-    return ScanStatus(**console.scans.get(scan_id).as_dict())
+    return _status(console, console.scans.get(scan_id))
 
 
 @router.get("/{scan_id}/cloud.ply", response_class=FileResponse,
@@ -94,7 +105,21 @@ def scan_view(scan_id: str, console: ConsoleDep) -> FileResponse:
     return FileResponse(console.scans.view_path(scan_id), media_type="image/jpeg")
 
 
+@router.get("/{scan_id}/recording.mcap", response_class=FileResponse,
+            responses={200: {"content": {"application/octet-stream": {}}}})
+def scan_recording(scan_id: str, console: ConsoleDep) -> FileResponse:
+    """The scan as recorded (camera, joints, navigation, tracking, peaks, cloud; ROS 2 CDR),
+    for Foxglove, `seagrasp reprocess` and `seagrasp serve --driver replay`. Complete once the
+    scan has ended; a running scan's file reads up to its last flush."""
+    record = console.scans.get(scan_id)
+    path = console.scans.dir(scan_id) / RECORDING_FILE
+    if not path.is_file():
+        raise NotFoundError(f"scan '{scan_id}' has no recording (recording.enabled was off"
+                            + (f", or: {record.error}" if record.error else "") + ")")
+    return FileResponse(path, media_type="application/octet-stream", filename=f"{scan_id}.mcap")
+
+
 @router.post("/{scan_id}/abort", dependencies=[CONTROL])
 async def abort_scan(scan_id: str, console: ConsoleDep) -> ScanStatus:
     record = await asyncio.to_thread(console.abort_scan, scan_id)
-    return ScanStatus(**record.as_dict())
+    return _status(console, record)

@@ -1,0 +1,407 @@
+"""A recording played back as the robot (`driver.type = "replay"`).
+
+One thread reads the MCAP file in order and publishes its camera frames and driver states
+as a live driver would, paced by their stamps at `replay.speed` (robot seconds per wall
+second; "max" for no pacing). When the robot clock falls behind (the pipeline is slower)
+it slows down instead of rushing to catch up, as the sim does.
+
+Recorded scans. When playback reaches a scan's meta message it calls the scan handler (the
+console), which starts a scan entry on the replayed frames. While it runs, each frame waits
+for the scan's frame listener to take it (the pipeline sets the pace, nothing is dropped);
+the first frame is the recorded scan's first frame, which the scan takes through the
+listener too (`ScanRunner(replay=True)` skips the move to the sweep start: the recording
+begins there). The scan's own joint commands (sweep, hold) are accepted and ignored while
+playback is inside a recorded scan; the recorded arm is what moves.
+
+Everything else that would move a robot raises ConflictError. Playback starts at `play()`
+(the console calls it once it listens for scans); `pause` / `resume` hold and continue it
+(the console's stop and clear-stop).
+"""
+
+from __future__ import annotations
+
+import bisect
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.config import CONFIG_DIR, Config
+from server.drivers.base import ARM_JOINTS, CameraFrame, CameraInfo, RobotState, VehiclePose
+from server.errors import ConflictError, DriverError, InvalidInputError
+from server.recording import _messages as msg
+from server.recording.reader import RecordedMessage, Recording
+
+log = logging.getLogger(__name__)
+
+# Robot time of state history kept for interpolation at frame stamps [s].
+STATE_HISTORY_S = 20.0
+# How long a recorded scan's first frame waits for the scan to listen [s, wall time].
+LISTENER_WAIT_S = 10.0
+# Compressed bytes kept for the newest frames (for `encoded_frame`).
+ENCODED_FRAMES_KEPT = 256
+# Behind the recorded clock by more than this, the replay slows down instead [s, wall].
+MAX_LAG_S = 0.25
+
+ScanHandler = Callable[[dict[str, Any]], bool]
+
+
+def _joint_limits() -> dict[str, tuple[float, float]]:
+    from server.drivers.zenoh.driver import joint_limits_from_mjcf
+
+    return joint_limits_from_mjcf(CONFIG_DIR / "robot.xml")
+
+
+class ReplayDriver:
+    """Plays `path` (default `config.replay.recording`) back; see the module docstring.
+
+    Args:
+        config: the console's config ([replay] speed, [camera] as a fallback).
+        path: the MCAP recording to play.
+        speed: robot seconds per wall second, None for as fast as possible (default:
+            `config.replay.speed`).
+    """
+
+    kind = "replay"
+
+    def __init__(self, config: Config, path: str | Path | None = None, *,
+                 speed: float | None | str = "config") -> None:
+        self.config = config
+        recording = path if path is not None else config.replay.recording
+        if not recording:
+            raise DriverError("the replay driver needs a recording: pass --recording FILE.mcap")
+        self.path = Path(recording)
+        self.speed: float | None = config.replay.speed_factor if speed == "config" else speed  # type: ignore[assignment]
+        if self.speed is not None and not self.speed > 0:
+            raise InvalidInputError(f"replay speed must be > 0 or None (as fast as possible), got {self.speed}")
+        self._lock = threading.Lock()
+        self._frame_cond = threading.Condition(self._lock)
+        self._pause_cond = threading.Condition(threading.Lock())
+        self._paused = False
+        self._go = threading.Event()
+        self._running = False
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self.finished = threading.Event()
+        self._frame: CameraFrame | None = None
+        self._state: RobotState | None = None
+        self._history: collections.deque[RobotState] = collections.deque()
+        self._camera_info: CameraInfo | None = None
+        self._encoded: collections.OrderedDict[int, tuple[str, bytes]] = collections.OrderedDict()
+        self._frame_listeners: list[Callable[[CameraFrame], None]] = []
+        self._scan_handler: ScanHandler | None = None
+        self._in_scan = False
+        self._scan_consumed = False
+        self._listener_seen = False
+        self._seq = 0
+        self._rtf = 1.0 if self.speed is None else self.speed
+        self.frames_played = 0
+        self.scans_played = 0
+        self.joint_limits = _joint_limits()
+
+    # -- RobotDriver -----------------------------------------------------------------------
+
+    def __enter__(self) -> ReplayDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    def connect(self) -> None:
+        """Open the recording and read its first state and intrinsics; `play()` starts it."""
+        if self._thread is not None:
+            return
+        recording = Recording(self.path)
+        self._prime(recording)
+        self._running = True
+        self._thread = threading.Thread(target=self._play, args=(recording,), name="replay", daemon=True)
+        self._thread.start()
+
+    def disconnect(self) -> None:
+        self._running = False
+        self._go.set()
+        with self._pause_cond:
+            self._pause_cond.notify_all()
+        with self._frame_cond:
+            self._frame_cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+            self._thread = None
+
+    @property
+    def is_connected(self) -> bool:
+        return self._running and self._error is None
+
+    @property
+    def camera_info(self) -> CameraInfo:
+        if self._camera_info is None:
+            cam = self.config.camera
+            return CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, tuple(cam.distortion))
+        return self._camera_info
+
+    @property
+    def real_time_factor(self) -> float:
+        return self._rtf
+
+    def read_state(self) -> RobotState:
+        with self._lock:
+            if self._state is None:
+                raise DriverError("the replay has not started: call connect() first")
+            return self._state
+
+    def states_between(self, t0_s: float, t1_s: float) -> list[RobotState]:
+        with self._lock:
+            history = list(self._history)
+        stamps = [s.stamp_s for s in history]
+        lo = max(bisect.bisect_left(stamps, t0_s) - 1, 0)
+        hi = min(bisect.bisect_right(stamps, t1_s) + 1, len(history))
+        return history[lo:hi]
+
+    def latest_frame(self) -> CameraFrame | None:
+        with self._lock:
+            return self._frame
+
+    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
+        deadline = time.monotonic() + timeout_s
+        with self._frame_cond:
+            while self._frame is None or self._frame.seq <= after_seq:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._running:
+                    return None
+                self._frame_cond.wait(remaining)
+            return self._frame
+
+    def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]:
+        """Call `callback(frame)` from the replay thread for every frame; inside a recorded
+        scan that the console runs, playback waits for it. Returns the remover."""
+        with self._frame_cond:
+            self._frame_listeners.append(callback)
+            self._frame_cond.notify_all()
+
+        def remove() -> None:
+            with self._frame_cond:
+                if callback in self._frame_listeners:
+                    self._frame_listeners.remove(callback)
+                self._frame_cond.notify_all()
+
+        return remove
+
+    def send_joint_targets(self, targets: Mapping[str, float],
+                           max_velocity_rad_s: Mapping[str, float] | None = None,
+                           max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
+        """Inside a recorded scan: accepted and ignored (the recorded arm moves); returns the
+        targets clipped to the joint limits. Elsewhere: ConflictError."""
+        unknown = sorted(set(targets) - set(ARM_JOINTS))
+        if unknown:
+            raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
+        if not self._in_scan:
+            raise self._refusal("move the arm")
+        return {n: float(np.clip(q, *self.joint_limits[n])) for n, q in targets.items()}
+
+    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+        raise self._refusal("move the vehicle")
+
+    def _refusal(self, what: str) -> ConflictError:
+        return ConflictError(f"cannot {what}: the console is replaying the recording '{self.path.name}', "
+                             "there is no robot to command (serve with --driver sim or zenoh to drive one)")
+
+    # -- replay-only -----------------------------------------------------------------------
+
+    def set_scan_handler(self, handler: ScanHandler | None) -> None:
+        """`handler(meta)` is called from the replay thread when playback reaches a recorded
+        scan (`meta`: its /seagrasp/scan/meta document); it returns True when it runs a scan
+        on the frames that follow (they then wait for its frame listener)."""
+        self._scan_handler = handler
+
+    def encoded_frame(self, seq: int) -> tuple[str, bytes] | None:
+        """(format, bytes) of the recorded CompressedImage frame `seq` was decoded from."""
+        with self._lock:
+            return self._encoded.get(seq)
+
+    def play(self) -> None:
+        """Start playback (once; later calls do nothing)."""
+        self._go.set()
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    def pause(self) -> None:
+        with self._pause_cond:
+            self._paused = True
+
+    def resume(self) -> None:
+        with self._pause_cond:
+            self._paused = False
+            self._pause_cond.notify_all()
+
+    @property
+    def in_scan(self) -> bool:
+        """Playback is inside a recorded scan."""
+        return self._in_scan
+
+    # -- the replay thread -----------------------------------------------------------------
+
+    def _prime(self, recording: Recording) -> None:
+        """The first state and intrinsics, read before playback so that the console can start."""
+        odom: dict[int, VehiclePose] = {}
+        alt: dict[int, float | None] = {}
+        for m in recording.messages(["/camera/camera_info", "/odometry", "/altitude", "/joint_states",
+                                     "/camera/image_raw/compressed"]):
+            if m.topic == "/camera/camera_info" and self._camera_info is None:
+                self._camera_info = msg.decode_camera_info(m.data)
+            elif m.topic == "/camera/image_raw/compressed":
+                break
+            elif self._state is None:
+                state = self._state_from(m, odom, alt)
+                if state is not None:
+                    self._state = state
+            if self._state is not None and self._camera_info is not None:
+                break
+        if self._state is None:
+            raise DriverError(f"recording '{self.path}' holds no robot state before its first frame: "
+                              "it is not a seagrasp scan or grasp recording")
+
+    def _state_from(self, m: RecordedMessage, odom: dict[int, VehiclePose],
+                    alt: dict[int, float | None]) -> RobotState | None:
+        """Odometry and altitude wait for the JointState of the same stamp, which completes them."""
+        if m.topic == "/odometry":
+            odom.clear()
+            odom[m.log_time_ns] = msg.decode_odometry(m.data).value
+        elif m.topic == "/altitude":
+            alt.clear()
+            alt[m.log_time_ns] = msg.decode_range(m.data).value
+        elif m.topic == "/joint_states":
+            js = msg.decode_joint_state(m.data)
+            vehicle = odom.get(m.log_time_ns) or (next(iter(odom.values())) if odom else None)
+            if vehicle is None:
+                return None
+            return RobotState(
+                stamp_s=js.stamp_s, vehicle=vehicle, joints=dict(zip(js.names, js.position, strict=True)),
+                joint_velocities=dict(zip(js.names, js.velocity, strict=False)) if js.velocity else {},
+                joint_efforts=dict(zip(js.names, js.effort, strict=False)) if js.effort else {},
+                altitude_m=alt.get(m.log_time_ns))
+        return None
+
+    def _play(self, recording: Recording) -> None:
+        odom: dict[int, VehiclePose] = {}
+        alt: dict[int, float | None] = {}
+        clock: tuple[float, float] | None = None  # (robot stamp, wall time) it is due at
+        window: collections.deque[tuple[float, float]] = collections.deque(maxlen=32)
+        self._go.wait()
+        try:
+            for m in recording.messages():
+                if not self._wait_unpaused():
+                    return
+                if self.speed is not None:
+                    clock = self._pace(m.stamp_s, clock)
+                if m.topic == "/camera/image_raw/compressed":
+                    self._play_frame(m)
+                    window.append((time.monotonic(), m.stamp_s))
+                    if len(window) > 1 and window[-1][0] > window[0][0]:
+                        self._rtf = (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
+                elif m.topic == "/camera/camera_info":
+                    self._camera_info = msg.decode_camera_info(m.data)
+                elif m.topic == "/seagrasp/scan/meta":
+                    self._begin_scan(msg.decode_json(m.data))
+                elif m.topic == "/seagrasp/scan/status":
+                    self._in_scan = self._scan_consumed = False
+                else:
+                    state = self._state_from(m, odom, alt)
+                    if state is not None:
+                        self._add_state(state)
+            log.info("replay of %s finished: %d frames, %d scans", self.path.name, self.frames_played,
+                     self.scans_played)
+        except Exception as exc:  # reported through is_connected, as a lost link would be
+            log.exception("replay of %s failed", self.path)
+            self._error = DriverError(f"replay of '{self.path.name}' failed: {exc}")
+        finally:
+            self._in_scan = self._scan_consumed = False
+            self.finished.set()
+            with self._frame_cond:
+                self._frame_cond.notify_all()
+
+    def _wait_unpaused(self) -> bool:
+        with self._pause_cond:
+            while self._paused and self._running:
+                self._pause_cond.wait(0.25)
+        return self._running
+
+    def _pace(self, stamp_s: float, clock: tuple[float, float] | None) -> tuple[float, float]:
+        """Sleep until `stamp_s` is due; returns the (stamp, wall) the next one is timed from."""
+        assert self.speed is not None
+        now = time.monotonic()
+        if clock is None:
+            return stamp_s, now
+        t_ref, wall_ref = clock
+        due = wall_ref + (stamp_s - t_ref) / self.speed
+        if due > now:
+            while self._running and not self._paused and time.monotonic() < due:
+                time.sleep(min(due - time.monotonic(), 0.05))
+            if self._paused:  # paused mid-wait: this message is due when playback resumes
+                self._wait_unpaused()
+                return stamp_s, time.monotonic()
+            return clock
+        if now - due > MAX_LAG_S:
+            return stamp_s, now  # behind (or after a pause): the robot clock slows down instead of rushing
+        return clock
+
+    def _add_state(self, state: RobotState) -> None:
+        with self._lock:
+            if self._history and state.stamp_s < self._history[-1].stamp_s:
+                return  # out of order by a hair (writer order): the history stays sorted
+            self._history.append(state)
+            while self._history and self._history[0].stamp_s < state.stamp_s - STATE_HISTORY_S:
+                self._history.popleft()
+            self._state = state
+
+    def _begin_scan(self, meta: dict[str, Any]) -> None:
+        self._in_scan = True
+        self._listener_seen = False
+        self.scans_played += 1
+        handler = self._scan_handler
+        accepted = False
+        if handler is not None:
+            try:
+                accepted = bool(handler(meta))
+            except Exception:  # the console's trouble must not end the replay
+                log.exception("replay: the scan handler failed on scan %s", meta.get("scan_id"))
+        self._scan_consumed = accepted
+
+    def _play_frame(self, m: RecordedMessage) -> None:
+        stamp_s, fmt, raw, rgb = msg.decode_image(m.data)
+        with self._frame_cond:
+            self._seq += 1
+            frame = CameraFrame(seq=self._seq, stamp_s=stamp_s, rgb=rgb)
+            self._encoded[frame.seq] = (fmt, raw)
+            while len(self._encoded) > ENCODED_FRAMES_KEPT:
+                self._encoded.popitem(last=False)
+            if self._scan_consumed:
+                self._await_listener_locked()
+            self._frame = frame
+            listeners = list(self._frame_listeners)
+            self._frame_cond.notify_all()
+        self.frames_played += 1
+        for cb in listeners:
+            cb(frame)
+
+    def _await_listener_locked(self) -> None:
+        """A scan the console runs takes every frame: wait for its listener, unless it has
+        come and gone (the scan ended early) or never comes."""
+        deadline = time.monotonic() + LISTENER_WAIT_S
+        while self._running:
+            if self._frame_listeners:
+                self._listener_seen = True
+                return
+            if self._listener_seen or time.monotonic() > deadline:
+                if not self._listener_seen:
+                    log.warning("replay: no scan took the recorded scan's frames; playing on")
+                self._scan_consumed = False
+                return
+            self._frame_cond.wait(0.1)

@@ -1,0 +1,12 @@
+"""Recordings of scans and grasp executions: MCAP files with ROS 2 messages (CDR), written
+while the robot works, read back by the replay driver and by offline reprocessing.
+
+Topics and types are listed in `TOPICS` (and in each scan recording's meta message).
+"""
+
+from server.recording._messages import TOPICS, Topic
+from server.recording.reader import RecordedMessage, Recording, is_complete, repair
+from server.recording.recorder import RECORDING_FILE, ExecutionRecorder, ScanRecorder
+
+__all__ = ["RECORDING_FILE", "TOPICS", "ExecutionRecorder", "RecordedMessage", "Recording", "ScanRecorder",
+           "Topic", "is_complete", "repair"]

@@ -1,0 +1,256 @@
+"""Offline reprocessing of a scan recording: tracking, peaks and reconstruction again, on the
+recorded frames, with the recording's own config or another one.
+
+The frames go through `ScanReconstructor.process`, the code a live scan runs, with the
+joints and altitude the live scan used at each frame (recorded on /seagrasp/scan/joints and
+/seagrasp/scan/altitude), and with the live scan's stop rules (lost track, end of sweep, the
+stripe gone). Deterministic: the same recording and config give the same cloud; with the
+recording's own config it is the live cloud. Images are read and decoded one frame ahead
+on a second thread.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import tomllib
+from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from mcap.reader import make_reader
+
+from server.config import CONFIG_DIR, Config, from_dict
+from server.drivers.base import CameraInfo
+from server.errors import ConfigError, InvalidInputError
+from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.scan import (
+    ScanReconstructor,
+    arm_exclusion_mask,
+    choose_template_roi,
+    height_colors,
+)
+from server.recording import _messages as msg
+from server.recording.reader import Recording
+
+# Decoded frames waiting for the pipeline.
+PREFETCH_FRAMES = 8
+# The same as a live scan's (server.scans.runner): the stripe has left the image when this
+# many frames in a row have no peaks, past half way.
+NO_STRIPE_FRAMES = 5
+_FRAME_TOPICS = ("/seagrasp/scan/meta", "/camera/image_raw/compressed", "/seagrasp/scan/joints",
+                 "/seagrasp/scan/altitude")
+
+
+@dataclass(frozen=True)
+class RecordedFrame:
+    """One processed frame of a recorded scan, as the live pipeline had it."""
+
+    stamp_s: float
+    rgb: npt.NDArray[np.uint8]
+    joints: dict[str, float]
+    altitude_m: float | None
+
+
+@dataclass(frozen=True)
+class ReprocessResult:
+    """The cloud of a reprocessed scan and how it went.
+
+    `status` is "done" or "failed" (with `error`: lost track, as a live scan would fail);
+    `frames`: frames processed; `converged`: frames whose track converged; `recorded_frames`:
+    frames in the recording; `wall_s`: time taken [s]; `truncated`: the file was cut short.
+    """
+
+    points_world: npt.NDArray[np.float64]  # (N, 3) [m]
+    colors: npt.NDArray[np.uint8]  # (N, 3) height colours
+    status: str
+    error: str | None
+    frames: int
+    converged: int
+    recorded_frames: int
+    roi: tuple[int, int, int, int]
+    config: Config
+    wall_s: float
+    truncated: bool
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    """The /seagrasp/scan/meta document of a scan recording (InvalidInputError if none)."""
+    for m in Recording(path).messages(["/seagrasp/scan/meta"]):
+        return msg.decode_json(m.data)
+    raise InvalidInputError(f"'{path}' is not a scan recording: it has no /seagrasp/scan/meta message "
+                            "(a grasp execution's recording has no frames to reprocess)")
+
+
+def scan_config(meta: Mapping[str, Any], overrides_toml: str | Path | None = None) -> Config:
+    """The config the scan was recorded with, with the keys of a TOML file on top (any subset)."""
+    config = from_dict(meta["config"])
+    if overrides_toml is None:
+        return config
+    try:
+        with open(overrides_toml, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file '{overrides_toml}' does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file '{overrides_toml}' is not valid TOML: {exc}") from None
+    return config.replace(**_flatten(data))
+
+
+def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat |= _flatten(value, dotted + ".")
+        else:
+            flat[dotted] = value
+    return flat
+
+
+def recorded_frame_count(path: str | Path) -> int | None:
+    """Processed frames in a complete recording (from its summary), None if cut short."""
+    recording = Recording(path)
+    if not recording.complete:
+        return None
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    if summary is None or summary.statistics is None:
+        return None
+    ids = [c.id for c in summary.channels.values() if c.topic == "/seagrasp/scan/joints"]
+    return sum(summary.statistics.channel_message_counts.get(i, 0) for i in ids)
+
+
+def recorded_frames(path: str | Path) -> Iterator[RecordedFrame]:
+    """The processed frames of a scan recording, in order (decoded here: run it on a thread)."""
+    recording = Recording(path)
+    parts: dict[int, dict[str, Any]] = {}
+    for m in recording.messages(_FRAME_TOPICS):
+        if m.topic == "/seagrasp/scan/meta":
+            continue
+        part = parts.setdefault(m.log_time_ns, {})
+        if m.topic == "/camera/image_raw/compressed":
+            part["rgb"] = msg.decode_image(m.data)[3]
+        elif m.topic == "/seagrasp/scan/joints":
+            js = msg.decode_joint_state(m.data)
+            part["joints"] = dict(zip(js.names, js.position, strict=True))
+        else:
+            part["altitude"] = msg.decode_range(m.data).value
+        if len(part) == 3:
+            del parts[m.log_time_ns]
+            yield RecordedFrame(m.stamp_s, part["rgb"], part["joints"], part["altitude"])
+        # Images of frames the pipeline never processed have no joints: forget them.
+        for stale in [t for t in parts if t < m.log_time_ns - 1_000_000_000]:
+            del parts[stale]
+
+
+def _prefetched(frames: Iterator[RecordedFrame]) -> Iterator[RecordedFrame]:
+    """`frames`, read and decoded on a thread, PREFETCH_FRAMES ahead."""
+    q: queue.Queue[RecordedFrame | BaseException | None] = queue.Queue(maxsize=PREFETCH_FRAMES)
+    stop = threading.Event()
+
+    def read() -> None:
+        try:
+            for f in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(f, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(None)
+        except BaseException as exc:  # handed to the consumer, which raises it
+            q.put(exc)
+
+    thread = threading.Thread(target=read, name="reprocess-read", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join(5.0)
+
+
+def reprocess(path: str | Path, config: Config | None = None, *,
+              progress: Callable[[int, int | None], None] | None = None) -> ReprocessResult:
+    """Run the scan pipeline again on a recording.
+
+    Args:
+        path: a scan's recording.mcap (complete or cut short).
+        config: None for the recording's own; else the pipeline settings to use ([scan]
+            template_px, max_lost_frames, motion_compensation; [sim.laser] color_rgb).
+        progress: called after each frame with (frames done, frames in the recording or None).
+    """
+    t_start = time.perf_counter()
+    meta = read_meta(path)
+    cfg = config if config is not None else scan_config(meta)
+    recorded_cfg = scan_config(meta)
+    total = recorded_frame_count(path)
+    info = CameraInfo(**{k: (tuple(v) if k == "distortion" else v) for k, v in meta["camera"].items()})
+    K = info.K
+    T_world_cam0 = np.asarray(meta["T_world_camera"], dtype=np.float64)
+    elbow_from, elbow_to = meta["params"]["elbow_from"], meta["params"]["elbow_to"]
+    kinematics = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
+    frames = _prefetched(recorded_frames(path))
+    frame0 = next(frames, None)
+    if frame0 is None:
+        raise InvalidInputError(f"recording '{path}' holds no processed frame")
+    roi = tuple(meta["roi"])
+    if not meta["roi_given"] and cfg.scan.template_px != recorded_cfg.scan.template_px:
+        size = round(cfg.scan.template_px * info.width / 640)
+        exclude = arm_exclusion_mask(kinematics, K, (info.width, info.height),
+                                     [frame0.joints, dict(frame0.joints, Elbow=elbow_to)], margin_px=0.08 * info.width)
+        roi = choose_template_roi(frame0.rgb, size, exclude)
+    points: list[npt.NDArray[np.float64]] = []
+    status, error = "done", None
+    done = converged = 0
+    span = elbow_to - elbow_from
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peaks") as pool:
+        recon = ScanReconstructor(frame0.rgb, K, roi, kinematics, meta["altitude0_m"],  # type: ignore[arg-type]
+                                  reference_rgb=tuple(cfg.sim.laser.color_rgb), executor=pool,
+                                  motion_compensation=cfg.scan.motion_compensation)
+        lost = no_stripe = 0
+        for i, frame in enumerate(_chain(frame0, frames)):
+            result = recon.process(frame.rgb, frame.stamp_s, frame.joints, frame.altitude_m)
+            done += 1
+            if progress is not None:
+                progress(done, total)
+            if result.converged:
+                converged += 1
+                if len(result.points_cam0):
+                    points.append(result.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3])
+            if i == 0:
+                continue
+            lost = 0 if result.converged else lost + 1
+            if lost >= cfg.scan.max_lost_frames:
+                status, error = "failed", f"lost track of the floor patch for {lost} frames (the points so far are kept)"
+                break
+            swept = float(np.clip((frame.joints["Elbow"] - elbow_from) / span, 0.0, 1.0))
+            no_stripe = no_stripe + 1 if len(result.peaks) == 0 else 0
+            if swept >= 0.999 or (swept > 0.5 and no_stripe >= NO_STRIPE_FRAMES):
+                break
+    frames.close()
+    pts = np.concatenate(points) if points else np.empty((0, 3))
+    colors = height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
+    return ReprocessResult(points_world=pts, colors=colors, status=status, error=error, frames=done,
+                           converged=converged, recorded_frames=total if total is not None else done,
+                           roi=roi, config=cfg, wall_s=time.perf_counter() - t_start,  # type: ignore[arg-type]
+                           truncated=total is None)
+
+
+def _chain(first: RecordedFrame, rest: Iterator[RecordedFrame]) -> Iterator[RecordedFrame]:
+    yield first
+    yield from rest
