@@ -1,0 +1,179 @@
+"""A whole mission by clicking, and the e-stop from every phase, in real Chromium."""
+
+from __future__ import annotations
+
+import re
+import time
+
+import httpx
+import numpy as np
+from playwright.sync_api import Page, expect
+
+from .conftest import (
+    MISSION_TIMEOUT_MS,
+    click_on_image,
+    click_points_from_truth,
+    expect_phase,
+    reset_sim,
+    shot,
+    watch_clicks,
+)
+
+IMAGE = (320, 240)
+PICKABLE = re.compile(r"\bpickable\b")
+
+
+def _scan(page: Page, speed: float | None = None) -> None:
+    if speed is not None:
+        page.get_by_label("Sweep speed (rad/s)").fill(str(speed))
+    page.get_by_role("button", name="Scan", exact=True).click()
+    expect_phase(page, "scanning")
+
+
+def _latest_scan(api: httpx.Client) -> dict:
+    return api.get("/api/scans").json()[-1]
+
+
+def _pick_and_plan(page: Page, api: httpx.Client) -> dict:
+    scan = _latest_scan(api)
+    p1, p2 = click_points_from_truth(api, scan["id"])
+    expect(page.get_by_label("Grasp view")).to_have_class(PICKABLE)
+    click_on_image(page, "Grasp view", p1, IMAGE)
+    click_on_image(page, "Grasp view", p2, IMAGE)
+    page.get_by_role("button", name="Plan grasp").click()
+    expect_phase(page, "planned", 30_000)
+    grasp = api.get("/api/grasps").json()[-1]
+    # The page sent what was clicked, to within the rounding of a CSS pixel.
+    np.testing.assert_allclose(grasp["p1"], p1, atol=1.0)
+    np.testing.assert_allclose(grasp["p2"], p2, atol=1.0)
+    return grasp
+
+
+def test_a_full_mission_by_clicking(open_page, api, console) -> None:
+    reset_sim(api, "amphora", seed=0)
+    page = open_page()
+    page.get_by_role("button", name="Take control").click()
+    expect(page.get_by_text("You have control")).to_be_visible()
+    shot(page, "01-idle")
+
+    # Scan, slowly enough for a dense cloud at 320x240.
+    _scan(page, speed=0.1)
+    viewer = console.app.state.viewer
+    time.sleep(2.0)
+    shot(page, "02-scanning")
+    growing = viewer.cloud_points
+    expect_phase(page, "scanned")
+    expect(page.locator("#scan-msg")).to_contain_text("Done:")
+    assert viewer.cloud_points > growing > 0, "the 3D cloud did not grow during the scan"
+    shot(page, "03-scanned")
+
+    # Two clicks across the amphora's lip band, then plan.
+    grasp = _pick_and_plan(page, api)
+    assert grasp["status"] == "planned" and grasp["ik"]["converged"]
+    expect(page.locator("#plan-summary")).to_contain_text("converged")
+    ghost = viewer.server.scene.get_handle_by_name("/grasp/ghost/finger1")
+    deadline = time.monotonic() + 5
+    while not ghost.visible and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert ghost.visible, "the 3D view does not preview the planned pose"
+    np.testing.assert_allclose(viewer.server.scene.get_handle_by_name("/grasp/frame").position,
+                               grasp["grasp"]["position"], atol=1e-6)
+    shot(page, "04-planned")
+
+    # Approve opens the summary; Confirm executes.
+    page.get_by_role("button", name="Approve").click()
+    dialog = page.get_by_role("dialog")
+    expect(dialog).to_be_visible()
+    expect(dialog).to_contain_text("vehicle move")
+    expect(dialog).to_contain_text("IK")
+    shot(page, "05-confirm")
+    page.get_by_role("button", name="Confirm").click()
+    expect_phase(page, "executing", 15_000)
+    time.sleep(1.5)
+    shot(page, "06-executing")
+    expect_phase(page, "succeeded", MISSION_TIMEOUT_MS)
+    expect(page.locator("#exec-msg")).to_have_text(re.compile("Grasp succeeded"))
+    shot(page, "07-succeeded")
+    assert api.get(f"/api/grasps/{grasp['id']}").json()["status"] == "succeeded"
+
+
+def _stop_and_clear(page: Page, api: httpx.Client, name: str, key_on: str | None = None) -> None:
+    """Stop with the Stop button, or with Space while the button `key_on` has the focus (which
+    it must not press); then Clear."""
+    page.evaluate("window.buttonClicks = []")
+    if key_on is None:
+        page.get_by_role("button", name="Stop", exact=True).click()
+    else:
+        focused = page.get_by_role("button", name=key_on, exact=True)
+        expect(focused).to_be_enabled()
+        focused.focus()
+        page.keyboard.press("Space")
+    expect_phase(page, "stopped", 15_000)
+    expect(page.get_by_label("Robot stop state")).to_be_visible()
+    assert api.get("/api/state").json()["phase"] == "stopped"  # the robot's state, not the button's
+    if key_on is not None:
+        assert page.evaluate("window.buttonClicks") == [], f"Space also pressed {key_on}"
+    shot(page, f"stopped-{name}")
+    page.get_by_role("button", name="Clear", exact=True).click()
+    expect_phase(page, "idle", 15_000)
+    expect(page.get_by_label("Robot stop state")).to_be_hidden()
+
+
+def test_stop_works_from_every_phase_and_clear_returns_to_idle(open_page, api) -> None:
+    reset_sim(api, "amphora", seed=1)
+    page = open_page()
+    watch_clicks(page)
+    page.get_by_role("button", name="Take control").click()
+    # Stop is enabled whatever the page may do; it is the one button never disabled.
+    expect(page.get_by_role("button", name="Stop", exact=True)).to_be_enabled()
+
+    _stop_and_clear(page, api, "idle")
+
+    _scan(page)
+    _stop_and_clear(page, api, "scanning", key_on="Abort")  # stopped, not aborted by the key
+    assert _latest_scan(api)["status"] == "aborted"
+
+    _scan(page, speed=0.1)
+    expect_phase(page, "scanned")
+    _pick_and_plan(page, api)
+    # A focused Approve is not pressed by Space: no confirmation opens, the robot stops.
+    _stop_and_clear(page, api, "planned", key_on="Approve")
+    expect(page.get_by_role("dialog")).to_be_hidden()
+    # A plan made before the stop is not approvable: the page asks for a new one.
+    expect(page.get_by_role("button", name="Approve")).to_be_disabled()
+
+    page.get_by_role("button", name="Plan grasp").click()
+    expect_phase(page, "planned", 30_000)
+    page.get_by_role("button", name="Approve").click()
+    expect(page.get_by_role("dialog")).to_be_visible()
+    # Nor is a focused Confirm: the plan is never executed.
+    _stop_and_clear(page, api, "confirming", key_on="Confirm")
+    expect(page.get_by_role("dialog")).to_be_hidden()
+    assert api.get("/api/grasps").json()[-1]["status"] == "planned"
+
+    page.get_by_role("button", name="Plan grasp").click()
+    expect_phase(page, "planned", 30_000)
+    page.get_by_role("button", name="Approve").click()
+    page.get_by_role("button", name="Confirm").click()
+    expect_phase(page, "executing", 15_000)
+    _stop_and_clear(page, api, "executing")
+    assert api.get("/api/grasps").json()[-1]["status"] == "aborted"
+
+
+def test_a_refused_plan_says_why_in_words(open_page, api) -> None:
+    # Two clicks on bare floor far from the object: the planner finds no object to grasp.
+    page = open_page()
+    page.get_by_role("button", name="Take control").click()
+    scans = api.get("/api/scans").json()
+    if not scans or scans[-1]["status"] != "done":
+        _scan(page)
+        expect_phase(page, "scanned")
+    expect(page.get_by_label("Grasp view")).to_have_class(PICKABLE)
+    click_on_image(page, "Grasp view", np.array([20.0, 20.0]), IMAGE)
+    click_on_image(page, "Grasp view", np.array([40.0, 22.0]), IMAGE)
+    page.get_by_role("button", name="Plan grasp").click()
+    message = page.locator("#plan-msg")
+    expect(message).to_contain_text("No plan:")
+    assert len(message.inner_text()) > 30
+    expect(page.get_by_role("button", name="Approve")).to_be_disabled()
+    shot(page, "refused-plan")

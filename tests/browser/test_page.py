@@ -1,0 +1,140 @@
+"""The page itself: token, live camera, control lease between two pages, the Space e-stop,
+and layouts at 1280x720 and 1920x1080."""
+
+from __future__ import annotations
+
+import re
+import time
+
+from playwright.sync_api import Page, expect
+
+from .conftest import expect_phase, shot, watch_clicks
+
+COMMANDS = ("Scan", "Plan grasp", "Approve", "Abort")
+
+
+def _seq(page: Page) -> int:
+    return int(page.get_by_label("Camera view").get_attribute("data-seq") or -1)
+
+
+def test_the_page_loads_with_the_token_and_the_camera_view_updates(open_page) -> None:
+    page = open_page()
+    expect(page.get_by_label("Link state")).to_have_text("live")
+    expect(page.get_by_label("Phase")).to_have_text(re.compile(r"^(idle|scanned|succeeded|failed|aborted)$"))
+    camera = page.get_by_label("Camera view")
+    expect(camera).to_have_attribute("data-seq", re.compile(r"\d+"))
+    first = _seq(page)
+    page.wait_for_function(f"Number(document.getElementById('camera').dataset.seq) > {first + 5}", timeout=10_000)
+    expect(page.locator("#frame-fps")).to_have_text(re.compile(r"^\d+\.\d$"))
+    # The pixels change too, not only the counter.
+    pixels = "(() => { const c = document.getElementById('camera'); return c.toDataURL('image/png').length })()"
+    assert page.evaluate(pixels) > 5000
+    expect(page.get_by_label("Joints")).to_contain_text("Elbow")
+    expect(page.get_by_label("Real-time factor")).to_have_text(re.compile(r"^\d+\.\d\d$"))
+    for name in ("Scan", "Stop"):
+        expect(page.get_by_role("button", name=name, exact=True)).to_be_enabled()
+
+
+def test_a_wrong_token_says_so_clearly(open_page) -> None:
+    page = open_page(token="not-the-token")
+    alert = page.get_by_role("alert")
+    expect(alert).to_be_visible()
+    expect(alert).to_contain_text("Wrong or missing token")
+    expect(alert).to_contain_text("seagrasp serve")
+    expect(page.get_by_label("Link state")).to_have_text("token refused")
+    for name in COMMANDS:
+        expect(page.get_by_role("button", name=name, exact=True)).to_be_disabled()
+    expect(page.get_by_label("Camera view")).not_to_have_attribute("data-seq", re.compile(".+"))
+    shot(page, "wrong-token")
+
+
+def test_a_second_page_is_read_only_while_the_first_holds_control(open_page, console) -> None:
+    a = open_page()
+    a.get_by_role("button", name="Take control").click()
+    expect(a.get_by_text("You have control")).to_be_visible()
+    b = open_page()
+    expect(b.get_by_text(re.compile(r"Watching only"))).to_be_visible()
+    expect(b.get_by_text(re.compile(r"Console [0-9a-f]{8} has control")).first).to_be_visible()
+    expect(b.get_by_role("button", name="Scan", exact=True)).to_be_disabled()
+    expect(b.get_by_role("button", name="Take control")).to_be_disabled()
+    expect(b.get_by_role("button", name="Stop", exact=True)).to_be_enabled()
+    shot(b, "read-only")
+    # The server refuses the second page's commands, naming the holder.
+    holder = console.app.state.lease.holder
+    status, message = b.evaluate("""async () => {
+        const token = new URLSearchParams(location.search).get("token");
+        const r = await fetch("/api/arm/stow", {method: "POST", headers: {
+            Authorization: `Bearer ${token}`, "X-Seagrasp-Client": "someone-else"}});
+        return [r.status, (await r.json()).error.message];
+    }""")
+    assert status == 409 and holder in message
+
+    # Stop from the watching page is accepted; the holder clears it.
+    b.get_by_role("button", name="Stop", exact=True).click()
+    expect_phase(a, "stopped", 10_000)
+    expect(b.get_by_role("button", name="Clear", exact=True)).to_be_disabled()
+    a.get_by_role("button", name="Clear", exact=True).click()
+    expect_phase(b, "idle", 10_000)
+
+    # Released, the second page may take control; then the first one watches.
+    a.get_by_role("button", name="Release control").click()
+    expect(b.get_by_text("Watching only")).to_be_hidden()
+    b.get_by_role("button", name="Take control").click()
+    expect(b.get_by_text("You have control")).to_be_visible()
+    expect(a.get_by_role("button", name="Scan", exact=True)).to_be_disabled()
+    # Closing the holder's page ends its lease 5 s later.
+    b.close()
+    closed = time.monotonic()
+    expect(a.get_by_text("Nobody has control")).to_be_visible(timeout=10_000)
+    assert time.monotonic() - closed > 4.0
+    expect(a.get_by_role("button", name="Scan", exact=True)).to_be_enabled()
+
+
+def test_layouts_at_1280x720_and_1920x1080(open_page) -> None:
+    for width, height in ((1280, 720), (1920, 1080)):
+        page = open_page(width=width, height=height)
+        expect(page.get_by_label("Link state")).to_have_text("live")
+        page.wait_for_timeout(500)
+        # Nothing to scroll: the whole console is in view.
+        size = page.evaluate("[document.documentElement.scrollWidth, document.documentElement.scrollHeight]")
+        assert size[0] <= width and size[1] <= height, size
+        boxes = {}
+        for name in (*COMMANDS, "Stop", "Take control"):
+            boxes[name] = page.get_by_role("button", name=name, exact=True).bounding_box()
+        for label in ("Camera view", "Grasp view", "Phase"):
+            boxes[label] = page.get_by_label(label, exact=True).bounding_box()
+        for name, box in boxes.items():
+            assert box is not None, name
+            assert box["x"] >= 0 and box["y"] >= 0, name
+            assert box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, (name, box)
+        for view in ("Camera view", "Grasp view"):
+            box = boxes[view]
+            assert box["width"] >= 0.3 * width and box["height"] >= 0.4 * height, (view, box)
+            assert abs(box["width"] / box["height"] - 4 / 3) < 0.02, (view, box)
+        cam, grasp = boxes["Camera view"], boxes["Grasp view"]
+        assert cam["x"] + cam["width"] <= grasp["x"], "the views overlap"
+        stop = boxes["Stop"]
+        assert stop["height"] >= 40 and stop["width"] >= 100, "the Stop button is small"
+        shot(page, f"layout-{width}x{height}")
+        page.close()
+
+
+def test_space_stops_even_with_a_focused_button_and_never_presses_it(open_page) -> None:
+    page = open_page()
+    watch_clicks(page)
+    take = page.get_by_role("button", name="Take control")
+    expect(take).to_be_enabled()
+    take.focus()
+    page.keyboard.press("Space")
+    expect_phase(page, "stopped", 10_000)
+    expect(page.get_by_text("Nobody has control")).to_be_visible()  # Take control was not pressed
+    assert page.evaluate("window.buttonClicks") == []
+    # Held down, it stops once and still presses nothing.
+    page.get_by_role("button", name="Stop", exact=True).focus()
+    page.keyboard.down("Space")
+    page.keyboard.down("Space")
+    page.keyboard.up("Space")
+    assert page.evaluate("window.buttonClicks") == []
+    page.get_by_role("button", name="Take control").click()
+    page.get_by_role("button", name="Clear", exact=True).click()
+    expect_phase(page, "idle", 10_000)

@@ -1,0 +1,141 @@
+// Rigid transforms as 4x4 row-major nested arrays (as the API sends them), pinhole projection
+// and the binary PLY clouds of the scans.
+
+export function invertRigid(T) {
+  const R = [0, 1, 2].map((i) => [T[0][i], T[1][i], T[2][i]]); // R^T
+  const t = [0, 1, 2].map((i) => -(R[i][0] * T[0][3] + R[i][1] * T[1][3] + R[i][2] * T[2][3]));
+  return [[...R[0], t[0]], [...R[1], t[1]], [...R[2], t[2]], [0, 0, 0, 1]];
+}
+
+export function multiply(A, B) {
+  return A.map((row) => [0, 1, 2, 3].map((j) => row.reduce((s, a, k) => s + a * B[k][j], 0)));
+}
+
+export function rotZ(yaw) {
+  const c = Math.cos(yaw);
+  const s = Math.sin(yaw);
+  return [[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]];
+}
+
+/** The vehicle pose (x, y, z [m], yaw [rad]) as T_world_vehicle. */
+export function vehicleTransform(v) {
+  const T = rotZ(v.yaw);
+  T[0][3] = v.x;
+  T[1][3] = v.y;
+  T[2][3] = v.z;
+  return T;
+}
+
+export function yawOf(T) {
+  return Math.atan2(T[1][0], T[0][0]);
+}
+
+export function quatToMatrix([w, x, y, z]) {
+  return [
+    [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+    [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+    [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+  ];
+}
+
+/**
+ * A projector for world points into a camera: K (fx, fy, cx, cy) and T_world_camera.
+ * Returns [u, v] in pixels (OpenCV: pixel centres at integers) or null behind the camera.
+ */
+export function projector(cam, T_world_camera) {
+  const M = invertRigid(T_world_camera);
+  const { fx, fy, cx, cy } = cam;
+  return (p) => {
+    const x = M[0][0] * p[0] + M[0][1] * p[1] + M[0][2] * p[2] + M[0][3];
+    const y = M[1][0] * p[0] + M[1][1] * p[1] + M[1][2] * p[2] + M[1][3];
+    const z = M[2][0] * p[0] + M[2][1] * p[1] + M[2][2] * p[2] + M[2][3];
+    if (z <= 1e-6) return null;
+    return [fx * (x / z) + cx, fy * (y / z) + cy];
+  };
+}
+
+/**
+ * Project many points (Float32Array xyz...) at once into `out` (Float32Array uv..., NaN when
+ * behind the camera). Hot path of the overlays: no allocation per point.
+ */
+export function projectAll(cam, T_world_camera, points, out) {
+  const M = invertRigid(T_world_camera);
+  const { fx, fy, cx, cy } = cam;
+  const [a, b, c] = M;
+  for (let i = 0, j = 0; i < points.length; i += 3, j += 2) {
+    const px = points[i];
+    const py = points[i + 1];
+    const pz = points[i + 2];
+    const z = c[0] * px + c[1] * py + c[2] * pz + c[3];
+    if (z <= 1e-6) {
+      out[j] = NaN;
+      out[j + 1] = NaN;
+      continue;
+    }
+    out[j] = (fx * (a[0] * px + a[1] * py + a[2] * pz + a[3])) / z + cx;
+    out[j + 1] = (fy * (b[0] * px + b[1] * py + b[2] * pz + b[3])) / z + cy;
+  }
+  return out;
+}
+
+/** A binary little-endian PLY of vertices (x y z float, red green blue uchar) as typed arrays. */
+export function parsePly(buffer) {
+  const bytes = new Uint8Array(buffer);
+  const marker = "end_header\n";
+  let headerEnd = -1;
+  for (let i = 0; i < Math.min(bytes.length, 4096); i += 1) {
+    if (bytes[i] === 0x65 && new TextDecoder().decode(bytes.subarray(i, i + marker.length)) === marker) {
+      headerEnd = i + marker.length;
+      break;
+    }
+  }
+  if (headerEnd < 0) throw new Error("not a PLY file");
+  const header = new TextDecoder().decode(bytes.subarray(0, headerEnd)).split("\n");
+  if (!header.some((l) => l.startsWith("format binary_little_endian"))) throw new Error("PLY is not binary little-endian");
+  let count = 0;
+  const props = [];
+  const sizes = { float: 4, float32: 4, double: 8, float64: 8, uchar: 1, uint8: 1 };
+  for (const line of header) {
+    const w = line.trim().split(/\s+/);
+    if (w[0] === "element" && w[1] === "vertex") count = Number(w[2]);
+    else if (w[0] === "property") props.push({ type: w[1], name: w[2] });
+  }
+  let stride = 0;
+  const offset = {};
+  for (const p of props) {
+    offset[p.name] = { at: stride, type: p.type };
+    stride += sizes[p.type] ?? 4;
+  }
+  const view = new DataView(buffer, headerEnd);
+  const points = new Float32Array(count * 3);
+  const colors = new Uint8Array(count * 3);
+  const read = (o, base) => (o.type.startsWith("double") || o.type === "float64"
+    ? view.getFloat64(base + o.at, true) : view.getFloat32(base + o.at, true));
+  const hasColor = offset.red && offset.green && offset.blue;
+  for (let i = 0; i < count; i += 1) {
+    const base = i * stride;
+    points[3 * i] = read(offset.x, base);
+    points[3 * i + 1] = read(offset.y, base);
+    points[3 * i + 2] = read(offset.z, base);
+    if (hasColor) {
+      colors[3 * i] = view.getUint8(base + offset.red.at);
+      colors[3 * i + 1] = view.getUint8(base + offset.green.at);
+      colors[3 * i + 2] = view.getUint8(base + offset.blue.at);
+    }
+  }
+  return { points, colors, count };
+}
+
+/** A uniform subset of at most `max` points (and their colours). */
+export function subsample(cloud, max) {
+  if (cloud.count <= max) return cloud;
+  const step = cloud.count / max;
+  const points = new Float32Array(max * 3);
+  const colors = new Uint8Array(max * 3);
+  for (let k = 0; k < max; k += 1) {
+    const i = Math.floor(k * step);
+    points.set(cloud.points.subarray(3 * i, 3 * i + 3), 3 * k);
+    colors.set(cloud.colors.subarray(3 * i, 3 * i + 3), 3 * k);
+  }
+  return { points, colors, count: max };
+}
