@@ -268,11 +268,17 @@ class SceneViewer:
         self.host, self.port = host, self.server.get_port()
         self._lock = threading.Lock()
         self.laser_fan_deg = laser_fan_deg
+        # Dark like the page, its few controls small (it is often embedded in a small pane).
+        self.server.gui.configure_theme(control_width="small", dark_mode=True, show_logo=False,
+                                        show_share_button=False, brand_color=(63, 193, 201))
         scene = self.server.scene
         scene.set_up_direction("+z")
+        # Looking at the work area under the arm, from in front, low enough to see under the hull.
+        self.server.initial_camera.position = (2.6, -2.1, 1.2)
+        self.server.initial_camera.look_at = (0.8, 0.0, 0.2)
         scene.add_frame("/world", axes_length=0.3, axes_radius=0.008)
         scene.add_grid("/floor_grid", width=4.0, height=4.0, cell_size=0.1, section_size=1.0,
-                       position=(0.0, 0.0, FLOOR_Z_M))
+                       cell_color=(45, 60, 72), section_color=(90, 115, 135), position=(0.0, 0.0, FLOOR_Z_M))
         self.cloud_points = 0
         self.cloud_scan_id: str | None = None
         self._cloud_world = np.empty((0, 3), np.float32)
@@ -310,7 +316,7 @@ class SceneViewer:
             v, f = mesh
             name = p.geom_names[g]
             self._robot[g] = scene.add_mesh_simple(f"{ROBOT_PREFIX}/{name}", vertices=v, faces=f,
-                                                   color=p.colors[g], flat_shading=False)
+                                                   color=p.colors[g], cast_shadow=False, receive_shadow=False)
             self._ghost[g] = scene.add_mesh_simple(f"{GHOST_PREFIX}/{name}", vertices=v, faces=f,
                                                    color=(90, 220, 255), opacity=0.35, visible=False,
                                                    cast_shadow=False, receive_shadow=False)

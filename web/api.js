@@ -63,6 +63,7 @@ export async function fetchBinary(path, as = "blob") {
 
 export function socketUrl() {
   const scheme = window.location.protocol === "https:" ? "wss" : "ws";
-  const q = new URLSearchParams({ token, client: clientId });
+  // ack=1: the console sends the next frame once this page has drawn the last one.
+  const q = new URLSearchParams({ token, client: clientId, ack: "1" });
   return `${scheme}://${window.location.host}/ws?${q}`;
 }

@@ -15,6 +15,7 @@ const MAX_VIEW_POINTS = 40000; // cloud points drawn in the 2D views
 const CLOUD_REFRESH_MS = 1500; // re-read the growing cloud this often while scanning
 const EXEC_STEPS = [["pre_grasp", "Pre-grasp"], ["approach", "Approach"], ["close", "Close jaw"], ["lift", "Lift"]];
 const MAX_ALERTS = 6;
+const LATE_FRAME_MS = 500; // a frame older than this when drawn is flagged
 
 const s = {
   authed: false,
@@ -124,7 +125,7 @@ function renderNow() {
   enable("release", !s.pending.has("release"));
   show("readonly", s.authed && other);
   setText(el("readonly-text"), other
-    ? `Console ${s.holder.slice(0, 8)} has control of the robot; commands from this page are refused until it releases control or its page has been closed for 5 s.`
+    ? `console ${s.holder.slice(0, 8)} has control; this page can take it once released (or 5 s after that page closes). Stop works from here.`
     : "");
 
   const may = mayCommand();
@@ -186,7 +187,7 @@ function renderScanMessage(scan) {
   } else if (scan.status === "done") {
     setMsg("scan-msg", `Done: ${scan.points} points from ${scan.frames} frames.`, "ok");
   } else {
-    setMsg("scan-msg", `Scan ${scan.status}: ${scan.error ?? "no reason given"}`, scan.status === "failed" ? "bad" : "warn");
+    setMsg("scan-msg", `Scan ${scan.status}: ${reason(scan)}`, scan.status === "failed" ? "bad" : "warn");
   }
 }
 
@@ -224,7 +225,13 @@ function renderExecution(g) {
   if (list.innerHTML !== html) list.innerHTML = html;
   if (g.status === "executing") setMsg("exec-msg", `Executing: ${(EXEC_STEPS[at] ?? [g.step, g.step ?? "starting"])[1]}…`);
   else if (g.status === "succeeded") setMsg("exec-msg", "Grasp succeeded: the object is held.", "ok");
-  else setMsg("exec-msg", `Grasp ${g.status}: ${g.error ?? "no reason given"}`, g.status === "failed" ? "bad" : "warn");
+  else setMsg("exec-msg", `Grasp ${g.status}: ${reason(g)}`, g.status === "failed" ? "bad" : "warn");
+}
+
+/** A record's error without a leading repeat of its status ("aborted: emergency stop"). */
+function reason(r) {
+  const text = r.error ?? "no reason given";
+  return text.startsWith(`${r.status}: `) ? text.slice(r.status.length + 2) : text;
 }
 
 function renderPlanSummary() {
@@ -399,7 +406,7 @@ function onScanProgress(e) {
   } else {
     camera.scanFrame = null; // the sweep's overlays end with it
     loadScan(e.id);
-    if (e.status === "failed") alertMsg("bad", `Scan failed: ${e.error ?? "no reason given"}`);
+    if (e.status === "failed") alertMsg("bad", `Scan failed: ${reason(e)}`);
   }
   render();
 }
@@ -436,8 +443,8 @@ function onGraspProgress(e) {
 }
 
 function graspOutcome(g) {
-  if (g.status === "failed") alertMsg("bad", `Grasp failed: ${g.error ?? "no reason given"}`);
-  else if (g.status === "aborted") alertMsg("warn", `Grasp aborted: ${g.error ?? "no reason given"}`);
+  if (g.status === "failed") alertMsg("bad", `Grasp failed: ${reason(g)}`);
+  else if (g.status === "aborted") alertMsg("warn", `Grasp aborted: ${reason(g)}`);
   else if (g.status === "succeeded") alertMsg("ok", "Grasp succeeded: the object is held.");
 }
 
@@ -570,6 +577,8 @@ function showTab(which) {
   show("grasp-frame", !three);
   show("viewer-frame", three);
   if (!three) {
+    // Unloaded when hidden: a 3D view drawing in software takes the CPU from the camera.
+    if (el("viewer").src !== "about:blank") el("viewer").src = "about:blank";
     grasp.view.layout();
     return;
   }
@@ -585,7 +594,13 @@ function showTab(which) {
     show("viewer-note", true);
     return;
   }
-  if (!el("viewer").src) el("viewer").src = url;
+  // Embedded under the other loopback name, the 3D view is another site to the browser, so
+  // it gets a renderer process of its own: its drawing (in software on a console without a
+  // GPU) then cannot hold up this page's camera and telemetry.
+  const page = window.location.hostname;
+  const other = { "127.0.0.1": "localhost", localhost: "127.0.0.1" }[page];
+  const embedded = loopback(v.host) && other ? `http://${other}:${v.port}/` : url;
+  if (el("viewer").src !== embedded) el("viewer").src = embedded;
 }
 
 // --- the websocket -----------------------------------------------------------------------
@@ -595,9 +610,11 @@ let decoding = false;
 let waiting = null;
 const shownAt = [];
 
-function showFrame(blob, meta) {
+// One frame decodes at a time and only the newest waits; each drawn frame is acknowledged,
+// which lets the console send the next (so a busy page gets fewer frames, never old ones).
+function showFrame(blob, meta, ws) {
   if (decoding) {
-    waiting = { blob, meta };
+    waiting = { blob, meta, ws };
     return;
   }
   decoding = true;
@@ -610,10 +627,11 @@ function showFrame(blob, meta) {
     .catch(() => {}) // a corrupt frame: the next one replaces it
     .finally(() => {
       decoding = false;
+      if (ws.readyState === WebSocket.OPEN) ws.send("ack");
       if (waiting) {
         const next = waiting;
         waiting = null;
-        showFrame(next.blob, next.meta);
+        showFrame(next.blob, next.meta, next.ws);
       }
     });
 }
@@ -628,6 +646,12 @@ function frameStats(meta) {
   setText(el("frame-seq"), String(meta.seq));
   setText(el("frame-stamp"), fixed(meta.stamp_s, 2));
   setText(el("frame-age"), fixed(age, 0));
+  // A delayed picture is said so: the operator must not take an old view for the present.
+  const late = age > LATE_FRAME_MS;
+  if (el("frame-age").classList.contains("bad") !== late) {
+    el("frame-age").classList.toggle("bad", late);
+    if (late) alertMsg("warn", `The camera picture is ${(age / 1000).toFixed(1)} s old (slow link or busy machine).`);
+  }
   el("camera").dataset.seq = String(meta.seq);
   document.dispatchEvent(new CustomEvent("seagrasp:frame", { detail: { seq: meta.seq, ageMs: age } }));
 }
@@ -650,7 +674,7 @@ function openSocket() {
   };
   ws.onmessage = (event) => {
     if (typeof event.data !== "string") {
-      showFrame(event.data, frameMeta);
+      showFrame(event.data, frameMeta, ws);
       frameMeta = null;
       return;
     }
@@ -772,6 +796,8 @@ for (const [id, key] of [["ov-peaks", "peaks"], ["ov-template", "template"], ["o
 }
 el("ov-grasp-cloud").addEventListener("change", (e) => { grasp.showCloud = e.target.checked; grasp.draw(); });
 el("stop").dataset.fixedTitle = "1";
+// A tall console has room for the manual commands; a small one keeps them folded away.
+if (window.innerHeight >= 900) el("manual").open = true;
 
 // Space is the e-stop from anywhere on the page, and never also presses the focused control
 // (a focused Approve or Confirm must not be activated by it): the key is swallowed on its
