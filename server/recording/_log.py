@@ -2,10 +2,11 @@
 
 The caller (a scan or execution thread) only queues small closures; encoding (PNG, CDR) and
 writing happen here. At least every `flush_interval_s` the open chunk is closed and the
-file flushed (and fsync'ed), so a crash leaves every chunk but the last second's, and a
-truncated MCAP that `server.recording.reader` reads up to the tear. A full queue drops the
-newest item (counted) instead of blocking; a failed write (full disk) stops the recording,
-never the caller.
+file flushed to the kernel, so a crash of the process leaves every chunk but the last
+second's, and a truncated MCAP that `server.recording.reader` reads up to the tear; a third
+thread then fsyncs it (for power cuts), so the writer never waits for the disk. A full queue
+drops the newest item (counted) unless the caller said it may wait; a failed write (full
+disk) stops the recording, never the caller.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ Item = Callable[[], Encoded]
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 # The longest wait to queue an item that must not be dropped (plan, steps, status) [s].
 ESSENTIAL_WAIT_S = 2.0
+# How often the fsync thread looks for a flush to sync [s].
+_SYNC_POLL_S = 0.25
 # The longest wait for the writer to drain at close [s].
 CLOSE_TIMEOUT_S = 60.0
 _CLOSE = object()
@@ -63,6 +66,9 @@ class McapLog:
         self._channels: dict[str, int] = {}
         self._thread: threading.Thread | None = None
         self._closed = False
+        # Flushed data waiting for fsync; the lock keeps the file open while it syncs.
+        self._sync_due = threading.Event()
+        self._sync_lock = threading.Lock()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._stream = open(self.path, "wb")  # closed by the writer thread
@@ -83,20 +89,22 @@ class McapLog:
             return
         self._thread = threading.Thread(target=self._run, name=f"recording-{self.path.parent.name}", daemon=True)
         self._thread.start()
+        if cfg.fsync:
+            threading.Thread(target=self._sync, name=f"recording-sync-{self.path.parent.name}", daemon=True).start()
 
     @property
     def ok(self) -> bool:
         return self.error is None
 
-    def submit(self, item: Item, *, essential: bool = False) -> bool:
-        """Queue `item` for the writer; False when it was dropped. Never blocks, except for
-        an `essential` item, which waits up to `ESSENTIAL_WAIT_S` for room."""
+    def submit(self, item: Item, *, wait_s: float = 0.0) -> bool:
+        """Queue `item` for the writer; False when it was dropped. Waits up to `wait_s` [s]
+        for room (0: never blocks)."""
         if self._closed or self.error is not None:
             self.dropped += 1
             return False
         try:
-            if essential:
-                self._queue.put(item, timeout=ESSENTIAL_WAIT_S)
+            if wait_s > 0:
+                self._queue.put(item, timeout=wait_s)
             else:
                 self._queue.put_nowait(item)
         except queue.Full:
@@ -125,12 +133,13 @@ class McapLog:
         if self.error is None:
             self.error = message
             log.error("%s", message)
-        stream, self._stream, self._writer = self._stream, None, None
-        if stream is not None:
-            try:
-                stream.close()
-            except OSError:
-                pass  # the same full disk: the error above says it
+        with self._sync_lock:
+            stream, self._stream, self._writer = self._stream, None, None
+            if stream is not None:
+                try:
+                    stream.close()
+                except OSError:
+                    pass  # the same full disk: the error above says it
 
     def _run(self) -> None:
         period = self.cfg.flush_interval_s
@@ -169,14 +178,30 @@ class McapLog:
         return True
 
     def _flush(self) -> None:
-        assert self._writer is not None and self._stream is not None
+        assert self._writer is not None
         try:
             self._writer.flush()
-            if self.cfg.fsync:
-                os.fsync(self._stream.fileno())
         except OSError as exc:
             self._fail(f"recording stopped: cannot write {self.path}: {_describe(exc)} "
                        "(the robot carries on; free space on the data disk)")
+            return
+        self._sync_due.set()
+
+    def _sync(self) -> None:
+        """fsync what the writer flushed, on this thread, until the file is closed."""
+        while True:
+            self._sync_due.wait(_SYNC_POLL_S)
+            with self._sync_lock:
+                stream = self._stream
+                if stream is None:
+                    return
+                if not self._sync_due.is_set():
+                    continue
+                self._sync_due.clear()
+                try:
+                    os.fsync(stream.fileno())
+                except OSError as exc:
+                    log.warning("recording %s: fsync failed: %s", self.path, _describe(exc))
 
     def _finish(self) -> None:
         if self._writer is None or self._stream is None:
@@ -184,9 +209,10 @@ class McapLog:
         try:
             self._writer.finish()
             self._stream.flush()
-            if self.cfg.fsync:
-                os.fsync(self._stream.fileno())
-            self._stream.close()
+            with self._sync_lock:
+                if self.cfg.fsync:
+                    os.fsync(self._stream.fileno())
+                self._stream.close()
+                self._stream, self._writer = None, None
         except OSError as exc:
             self._fail(f"recording incomplete: cannot finish {self.path}: {_describe(exc)}")
-        self._stream, self._writer = None, None

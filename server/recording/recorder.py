@@ -23,7 +23,7 @@ from server.drivers.base import CameraFrame, RobotDriver, RobotState
 from server.errors import SeagraspError
 from server.pipeline.scan import ScanFrameResult, height_colors
 from server.recording import _messages as msg
-from server.recording._log import Encoded, McapLog
+from server.recording._log import ESSENTIAL_WAIT_S, Encoded, McapLog
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +117,7 @@ class ScanRecorder:
         self._T_world_cam0 = np.eye(4)
         self._points: list[npt.NDArray[np.float64]] = []
         self._last_cloud = 0.0
+        self._frame_wait_s = 0.0
         self.frames = 0
 
     @property
@@ -130,13 +131,16 @@ class ScanRecorder:
     def begin(self, *, scan_id: str, created_utc: str, params: Mapping[str, Any], roi: tuple[int, int, int, int],
               roi_given: bool, frame0: CameraFrame, joints0: Mapping[str, float], altitude0_m: float,
               vehicle0: npt.ArrayLike, T_world_cam0: npt.NDArray[np.float64],  # noqa: N803
-              reference_rgb: tuple[int, int, int], motion_compensation: bool) -> None:
+              reference_rgb: tuple[int, int, int], motion_compensation: bool, may_wait: bool = False) -> None:
         """The scan's set-up, at its first frame (before `frame` is called with that frame).
 
         Args:
             vehicle0: navigation (x, y, z, yaw) [m, rad] at the first frame's stamp.
             T_world_cam0: WMC0, the camera's optical frame at the first frame, in the world.
+            may_wait: the robot waits for the pipeline (an unpaced sim, a replay), so `frame`
+                may wait for the writer rather than drop a frame when the disk is behind.
         """
+        self._frame_wait_s = ESSENTIAL_WAIT_S if may_wait else 0.0
         self._T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
         info = self._sensors.info
         meta = {
@@ -155,7 +159,7 @@ class ScanRecorder:
             return [("/seagrasp/scan/meta", t0, msg.json_string(meta)),
                     ("/tf_static", t0, msg.static_transform(t0, msg.WORLD_FRAME, msg.SCAN_FRAME, T))]
 
-        self._log.submit(item, essential=True)
+        self._log.submit(item, wait_s=ESSENTIAL_WAIT_S)
         self._last_cloud = time.monotonic()
 
     def frame(self, frame: CameraFrame, joints: Mapping[str, float], altitude_m: float | None,
@@ -188,15 +192,15 @@ class ScanRecorder:
                     t, msg.WORLD_FRAME, {"x": points_world[:, 0], "y": points_world[:, 1], "z": points_world[:, 2]})))
             return out
 
-        self._log.submit(item)
+        self._log.submit(item, wait_s=self._frame_wait_s)
         self.frames += 1
         now = time.monotonic()
         if now - self._last_cloud >= self.config.recording.cloud_interval_s:
             self._last_cloud = now
             self._log.submit(self._cloud_item(t))
 
-    def _cloud_item(self, stamp_s: float) -> Callable[[], Encoded]:
-        parts = tuple(self._points)
+    def _cloud_item(self, stamp_s: float, points_world: npt.NDArray[np.float64] | None = None) -> Callable[[], Encoded]:
+        parts = tuple(self._points) if points_world is None else (points_world,)
 
         def item() -> Encoded:
             pts = np.concatenate(parts) if parts else np.empty((0, 3))
@@ -207,19 +211,21 @@ class ScanRecorder:
 
         return item
 
-    def finish(self, record: Mapping[str, Any], end_stamp_s: float | None = None) -> None:
-        """The scan ended (`record`: its final JSON): the last states, the whole cloud, the
-        status; then the file is finished and closed (blocks until written)."""
+    def finish(self, record: Mapping[str, Any], points_world: npt.NDArray[np.float64] | None = None,
+               end_stamp_s: float | None = None) -> None:
+        """The scan ended (`record`: its final JSON; `points_world`: its final cloud (N, 3),
+        default the frames' points): the last states, the cloud, the status; then the file is
+        finished and closed (blocks until written)."""
         try:
             t = end_stamp_s if end_stamp_s is not None else self._sensors.driver.read_state().stamp_s
         except SeagraspError:
             t = self._sensors.last_state_s if np.isfinite(self._sensors.last_state_s) else 0.0
         states = self._sensors.states_until(t)
         if states:
-            self._log.submit(_states_item(states), essential=True)
-        self._log.submit(self._cloud_item(t), essential=True)
+            self._log.submit(_states_item(states), wait_s=ESSENTIAL_WAIT_S)
+        self._log.submit(self._cloud_item(t, points_world), wait_s=ESSENTIAL_WAIT_S)
         status = {**record, "recording": {"frames": self.frames, "dropped_messages": self._log.dropped}}
-        self._log.submit(lambda: [("/seagrasp/scan/status", t, msg.json_string(status))], essential=True)
+        self._log.submit(lambda: [("/seagrasp/scan/status", t, msg.json_string(status))], wait_s=ESSENTIAL_WAIT_S)
         self._log.close()
 
 
@@ -250,7 +256,7 @@ class ExecutionRecorder:
         """The execution starts on `plan` (the grasp record's JSON)."""
         t = self._now()
         plan = dict(plan)
-        self._log.submit(lambda: [("/seagrasp/grasp/plan", t, msg.json_string(plan))], essential=True)
+        self._log.submit(lambda: [("/seagrasp/grasp/plan", t, msg.json_string(plan))], wait_s=ESSENTIAL_WAIT_S)
         add = getattr(self.driver, "add_frame_listener", None)
         if callable(add) and self._log.ok:
             self._remove_listener = add(self._on_frame)
@@ -267,7 +273,7 @@ class ExecutionRecorder:
     def step(self, step: Mapping[str, Any]) -> None:
         t = step.get("robot_time_s") or self._now()
         step = dict(step)
-        self._log.submit(lambda: [("/seagrasp/grasp/step", t, msg.json_string(step))], essential=True)
+        self._log.submit(lambda: [("/seagrasp/grasp/step", t, msg.json_string(step))], wait_s=ESSENTIAL_WAIT_S)
 
     def finish(self, record: Mapping[str, Any]) -> None:
         """The execution ended (`record`: the grasp's final JSON); finishes the file."""
@@ -276,7 +282,7 @@ class ExecutionRecorder:
             self._remove_listener = None
         t = self._now()
         s = self._sensors
-        self._log.submit(lambda: _states_item(s.states_until(t))(), essential=True)
+        self._log.submit(lambda: _states_item(s.states_until(t))(), wait_s=ESSENTIAL_WAIT_S)
         status = dict(record)
-        self._log.submit(lambda: [("/seagrasp/grasp/status", t, msg.json_string(status))], essential=True)
+        self._log.submit(lambda: [("/seagrasp/grasp/status", t, msg.json_string(status))], wait_s=ESSENTIAL_WAIT_S)
         self._log.close()

@@ -95,8 +95,9 @@ class ScanRunner:
 
     `recorder` (optional) gets the scan's set-up, every processed frame with the joints and
     altitude it was processed with, and the end. `replay`: the driver plays a recorded scan
-    back, so there is no move to the sweep start (the recording begins there) and the first
-    frame, like every other, comes through the frame listener, which the driver waits for.
+    back, so nothing is commanded (the recorded arm moves: no move to the sweep start, where
+    the recording begins, no sweep, no hold) and the first frame, like every other, comes
+    through the frame listener, which the driver waits for.
     """
 
     def __init__(self, driver: RobotDriver, kinematics: RobotKinematics, config: Config,
@@ -182,9 +183,10 @@ class ScanRunner:
         finally:
             if remove_listener is not None:
                 remove_listener()
-            self._hold_arm()
-            self._finish_recording()
+            if not self.replay:
+                self._hold_arm()
             self._persist(final=True)
+            self._finish_recording()
             self.finished.set()
             if self._on_progress is not None:
                 self._on_progress(rec)
@@ -241,10 +243,7 @@ class ScanRunner:
         return frame, self.driver.read_state()
 
     def _listen(self) -> Callable[[], None]:
-        # A sim that is not paced to the wall clock waits for the pipeline (no frame is lost and
-        # its clock just runs slower); a real robot, or a paced sim, never waits for us.
-        # A replay, like an unpaced sim, waits for the pipeline.
-        lockstep = self.replay or (getattr(self.driver, "kind", "") == "sim" and not self.config.sim.realtime)
+        lockstep = self.lockstep
 
         def on_frame(frame: CameraFrame) -> None:
             self.record.frames_received += 1
@@ -267,6 +266,12 @@ class ScanRunner:
         if add is None:
             raise DriverError(f"the '{self.driver.kind}' driver cannot stream every frame to a scan")
         return add(on_frame)
+
+    @property
+    def lockstep(self) -> bool:
+        """The robot waits for the pipeline: a sim not paced to the wall clock (no frame is lost
+        and its clock just runs slower) or a replay. A real robot, or a paced sim, never waits."""
+        return self.replay or (getattr(self.driver, "kind", "") == "sim" and not self.config.sim.realtime)
 
     def _sweep(self, frame0: CameraFrame, state0: RobotState) -> None:
         rec, cfg, info = self.record, self.cfg, self.driver.camera_info
@@ -300,9 +305,11 @@ class ScanRunner:
                 self.recorder.begin(scan_id=rec.id, created_utc=rec.created_utc, params=rec.params, roi=roi,
                                     roi_given=self.params.roi is not None, frame0=frame0, joints0=joints0,
                                     altitude0_m=altitude0, vehicle0=nav0, T_world_cam0=T_world_cam0,
-                                    reference_rgb=recon.reference_rgb, motion_compensation=cfg.motion_compensation)
+                                    reference_rgb=recon.reference_rgb, motion_compensation=cfg.motion_compensation,
+                                    may_wait=self.lockstep)
                 self.recorder.frame(frame0, joints0, altitude0, result0)
-            self.driver.send_joint_targets({"Elbow": self.elbow_to}, {"Elbow": self.speed})
+            if not self.replay:
+                self.driver.send_joint_targets({"Elbow": self.elbow_to}, {"Elbow": self.speed})
             lost, no_stripe = 0, 0
             last_persist = last_publish = time.monotonic()
             span = self.elbow_to - self.elbow_from
@@ -387,12 +394,16 @@ class ScanRunner:
         if self.recorder is None:
             return
         try:
-            self.recorder.finish(self.record.as_dict())
+            self.recorder.finish(self.record.as_dict(), points_world=self.cloud()[0])
         except Exception:  # a recording must never keep a scan from ending
             log.exception("scan %s: could not finish its recording", self.record.id)
         # A recording that failed is reported like a storage error: the scan itself stands.
         if self.recorder.error is not None and self.record.error is None:
             self.record.error = self.recorder.error
+            try:
+                self.store.save_meta(self.record)
+            except StorageError as exc:
+                log.error("scan %s: %s", self.record.id, exc)
 
     def _hold_arm(self) -> None:
         try:

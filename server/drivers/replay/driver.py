@@ -9,11 +9,11 @@ Recorded scans. When playback reaches a scan's meta message it calls the scan ha
 console), which starts a scan entry on the replayed frames. While it runs, each frame waits
 for the scan's frame listener to take it (the pipeline sets the pace, nothing is dropped);
 the first frame is the recorded scan's first frame, which the scan takes through the
-listener too (`ScanRunner(replay=True)` skips the move to the sweep start: the recording
-begins there). The scan's own joint commands (sweep, hold) are accepted and ignored while
-playback is inside a recorded scan; the recorded arm is what moves.
+listener too. Such a scan (`ScanRunner(replay=True)`) commands nothing: the recorded arm is
+what moves, so there is no move to the sweep start (the recording begins there), no sweep
+command and no hold.
 
-Everything else that would move a robot raises ConflictError. Playback starts at `play()`
+Every command that would move a robot raises ConflictError. Playback starts at `play()`
 (the console calls it once it listens for scans); `pause` / `resume` hold and continue it
 (the console's stop and clear-stop).
 """
@@ -29,9 +29,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from server.config import CONFIG_DIR, Config
+from server.config import Config
 from server.drivers.base import ARM_JOINTS, CameraFrame, CameraInfo, RobotState, VehiclePose
 from server.errors import ConflictError, DriverError, InvalidInputError
 from server.recording import _messages as msg
@@ -49,12 +47,6 @@ ENCODED_FRAMES_KEPT = 256
 MAX_LAG_S = 0.25
 
 ScanHandler = Callable[[dict[str, Any]], bool]
-
-
-def _joint_limits() -> dict[str, tuple[float, float]]:
-    from server.drivers.zenoh.driver import joint_limits_from_mjcf
-
-    return joint_limits_from_mjcf(CONFIG_DIR / "robot.xml")
 
 
 class ReplayDriver:
@@ -100,9 +92,10 @@ class ReplayDriver:
         self._listener_seen = False
         self._seq = 0
         self._rtf = 1.0 if self.speed is None else self.speed
+        # (wall, robot) times of the latest frames, for the real-time factor.
+        self._rtf_window: collections.deque[tuple[float, float]] = collections.deque(maxlen=32)
         self.frames_played = 0
         self.scans_played = 0
-        self.joint_limits = _joint_limits()
 
     # -- RobotDriver -----------------------------------------------------------------------
 
@@ -147,7 +140,8 @@ class ReplayDriver:
 
     @property
     def real_time_factor(self) -> float:
-        return self._rtf
+        """Robot time played per wall time (0 while paused), over the last frames."""
+        return 0.0 if self._paused else self._rtf
 
     def read_state(self) -> RobotState:
         with self._lock:
@@ -195,14 +189,11 @@ class ReplayDriver:
     def send_joint_targets(self, targets: Mapping[str, float],
                            max_velocity_rad_s: Mapping[str, float] | None = None,
                            max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
-        """Inside a recorded scan: accepted and ignored (the recorded arm moves); returns the
-        targets clipped to the joint limits. Elsewhere: ConflictError."""
+        """Refused (ConflictError): a recording has no robot to move."""
         unknown = sorted(set(targets) - set(ARM_JOINTS))
         if unknown:
             raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
-        if not self._in_scan:
-            raise self._refusal("move the arm")
-        return {n: float(np.clip(q, *self.joint_limits[n])) for n, q in targets.items()}
+        raise self._refusal("move the arm")
 
     def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
         raise self._refusal("move the vehicle")
@@ -239,6 +230,7 @@ class ReplayDriver:
     def resume(self) -> None:
         with self._pause_cond:
             self._paused = False
+            self._rtf_window.clear()
             self._pause_cond.notify_all()
 
     @property
@@ -293,7 +285,7 @@ class ReplayDriver:
         odom: dict[int, VehiclePose] = {}
         alt: dict[int, float | None] = {}
         clock: tuple[float, float] | None = None  # (robot stamp, wall time) it is due at
-        window: collections.deque[tuple[float, float]] = collections.deque(maxlen=32)
+        window = self._rtf_window
         self._go.wait()
         try:
             for m in recording.messages():

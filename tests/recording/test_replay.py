@@ -1,0 +1,123 @@
+"""Playing a recorded sim scan back: the replay driver gives the recorded frames and states,
+refuses commands and pauses; through the server, playback runs the recorded scan as a new
+scan entry on the same frames, which gives the live cloud again."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from server.api import create_app
+from server.drivers.base import ARM_JOINTS, VehiclePose
+from server.drivers.replay import ReplayDriver
+from server.errors import ConflictError
+from server.recording import Recording
+from server.recording import _messages as msg
+from server.scans.store import read_ply
+from tests.api.live import AUTH, TOKEN, serve
+
+
+def _recorded_images(path):
+    return [msg.decode_image(m.data) for m in Recording(path).messages(["/camera/image_raw/compressed"])]
+
+
+def test_the_driver_plays_the_recorded_frames_and_states(recorded) -> None:
+    frames = []
+    with ReplayDriver(recorded.config, recorded.path, speed=None) as drv:
+        assert drv.is_connected and drv.kind == "replay"
+        assert (drv.camera_info.width, drv.camera_info.height) == (320, 240)
+        first = drv.read_state()  # known before playback starts
+        assert set(first.joints) == set(ARM_JOINTS) and first.altitude_m is not None
+        drv.add_frame_listener(frames.append)
+        drv.play()
+        assert drv.finished.wait(60)
+        with pytest.raises(ConflictError, match="replaying the recording"):
+            drv.send_joint_targets({"Elbow": 1.0})
+        with pytest.raises(ConflictError, match="no robot to command"):
+            drv.send_vehicle_setpoint(VehiclePose(0, 0, 1, 0))
+        last = drv.read_state()
+        # The encoded bytes of each frame are kept, so a re-recording stores them unchanged.
+        assert drv.encoded_frame(frames[-1].seq)[0] == msg.PNG_FORMAT
+    recorded_images = _recorded_images(recorded.path)
+    assert len(frames) == len(recorded_images) == recorded.record.frames
+    for frame, (stamp, _, _, rgb) in zip(frames, recorded_images, strict=True):
+        assert frame.stamp_s == stamp
+        np.testing.assert_array_equal(frame.rgb, rgb)
+    assert [f.seq for f in frames] == list(range(1, len(frames) + 1))
+    # States: the recorded ones, at 100 Hz, up to the end of the scan.
+    js = [msg.decode_joint_state(m.data) for m in Recording(recorded.path).messages(["/joint_states"])]
+    assert last.stamp_s == js[-1].stamp_s and last.joints == dict(zip(js[-1].names, js[-1].position, strict=True))
+
+
+def test_pause_holds_playback_and_resume_continues_it(recorded) -> None:
+    with ReplayDriver(recorded.config, recorded.path, speed=1.0) as drv:
+        drv.play()
+        assert drv.wait_frame(3, 10) is not None
+        drv.pause()
+        time.sleep(0.2)
+        seq = drv.latest_frame().seq
+        time.sleep(0.6)
+        assert drv.latest_frame().seq == seq and drv.paused
+        drv.resume()
+        assert drv.wait_frame(seq, 2.0) is not None
+        assert 0.5 < drv.real_time_factor < 1.5
+
+
+def _replay_config(recorded, tmp_path, speed):
+    return recorded.config.replace(**{"driver.type": "replay", "replay.recording": str(recorded.path),
+                                      "replay.speed": speed, "server.data_dir": str(tmp_path / "data")})
+
+
+def _wait(predicate, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
+
+
+def test_through_the_server_a_recorded_scan_runs_again_on_its_frames(recorded, tmp_path) -> None:
+    app = create_app(_replay_config(recorded, tmp_path, "max"), token=TOKEN)
+    with serve(app) as url, httpx.Client(base_url=url, headers=AUTH, timeout=30) as api:
+        assert api.get("/api/state").json()["driver"] == {"kind": "replay", "connected": True}
+        _wait(lambda: api.get("/api/scans").json() and api.get("/api/scans").json()[-1]["status"] != "running", 120)
+        (scan,) = api.get("/api/scans").json()
+        assert scan["status"] == "done" and scan["error"] is None, scan["error"]
+        assert scan["frames"] == scan["frames_received"] == recorded.record.frames
+        assert scan["roi"] == recorded.record.roi and scan["params"] == recorded.record.params
+        np.testing.assert_allclose(scan["T_world_camera"], recorded.record.T_world_camera, atol=1e-9)
+        # The same frames through the same pipeline: the live cloud, to float tolerance.
+        points, _ = read_ply(api.get(f"/api/scans/{scan['id']}/cloud.ply").content)
+        np.testing.assert_allclose(points, recorded.points_world, atol=1e-5)
+        # The replayed scan is recorded too, with the very bytes of the recorded frames.
+        assert scan["recording"] == f"/api/scans/{scan['id']}/recording.mcap"
+        r = api.get(scan["recording"])
+        assert r.status_code == 200 and r.content[:8] == b"\x89MCAP0\r\n"
+        copy = tmp_path / "copy.mcap"
+        copy.write_bytes(r.content)
+        assert [raw for _, _, raw, _ in _recorded_images(copy)] == [raw for _, _, raw, _ in
+                                                                     _recorded_images(recorded.path)]
+        # Nothing that would move a robot is accepted.
+        for path, body in (("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.1}), ("/api/scans", {}),
+                           ("/api/arm/stow", None)):
+            r = api.post(path, json=body)
+            assert r.status_code == 409 and "replaying a recording" in r.json()["error"]["message"], r.text
+
+
+def test_stop_pauses_playback_and_clearing_it_resumes(recorded, tmp_path) -> None:
+    app = create_app(_replay_config(recorded, tmp_path, 0.5), token=TOKEN)
+    with serve(app) as url, httpx.Client(base_url=url, headers=AUTH, timeout=30) as api:
+        drv = app.state.driver
+        assert drv.wait_frame(2, 30) is not None
+        assert api.post("/api/stop").status_code == 200
+        assert drv.paused and api.get("/api/state").json()["phase"] == "stopped"
+        seq = drv.latest_frame().seq
+        time.sleep(0.8)
+        assert drv.latest_frame().seq == seq
+        # The replayed scan that was running is aborted, as a stop aborts a live one.
+        scans = api.get("/api/scans").json()
+        assert scans and scans[-1]["status"] == "aborted"
+        assert api.post("/api/stop/clear").status_code == 200
+        assert not drv.paused and drv.wait_frame(seq, 5.0) is not None

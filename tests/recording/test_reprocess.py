@@ -1,0 +1,67 @@
+"""Offline reprocessing of a recorded sim scan: the recording's own config gives the live cloud
+back, runs are deterministic, other parameters give another cloud, a file cut short still
+reprocesses, and `seagrasp reprocess` writes the PLY."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from server.cli import main
+from server.recording.reprocess import read_meta, reprocess, scan_config
+from server.scans.store import read_ply
+
+
+@pytest.fixture(scope="module")
+def again(recorded):
+    return reprocess(recorded.path)
+
+
+def test_the_recordings_own_config_gives_the_live_cloud_back(recorded, again) -> None:
+    assert again.status == "done" and again.error is None and not again.truncated
+    assert again.frames == again.recorded_frames == recorded.record.frames
+    assert list(again.roi) == recorded.record.roi
+    assert again.points_world.shape == recorded.points_world.shape
+    # Altitude is a float32 in sensor_msgs/Range: the only rounding between live and offline.
+    np.testing.assert_allclose(again.points_world, recorded.points_world, rtol=0, atol=1e-6)
+
+
+def test_reprocessing_is_deterministic(recorded, again) -> None:
+    once_more = reprocess(recorded.path)
+    np.testing.assert_array_equal(once_more.points_world, again.points_world)
+    np.testing.assert_array_equal(once_more.colors, again.colors)
+
+
+def test_other_parameters_give_another_cloud(recorded, again, tmp_path) -> None:
+    toml = tmp_path / "other.toml"
+    toml.write_text("[scan]\nmotion_compensation = false\ntemplate_px = 160\n")
+    config = scan_config(read_meta(recorded.path), toml)
+    assert config.scan.template_px == 160 and not config.scan.motion_compensation
+    assert config.camera.width == 320  # the rest is the recording's own
+    other = reprocess(recorded.path, config)
+    assert other.status == "done" and other.frames == again.frames
+    assert other.roi[2] == round(160 * 320 / 640) != again.roi[2]
+    n = min(len(other.points_world), len(again.points_world))
+    assert n > 1000
+    assert len(other.points_world) != len(again.points_world) or not np.allclose(
+        other.points_world[:n], again.points_world[:n], atol=1e-4)
+
+
+def test_a_recording_cut_short_reprocesses_what_it_holds(recorded, again, tmp_path) -> None:
+    data = recorded.path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    part = reprocess(cut)
+    assert part.truncated and 5 < part.frames < again.frames
+    # The same frames give the same points: a prefix of the whole cloud.
+    np.testing.assert_array_equal(part.points_world, again.points_world[: len(part.points_world)])
+
+
+def test_the_command_writes_the_cloud(recorded, again, tmp_path, capsys) -> None:
+    out = tmp_path / "cloud.ply"
+    assert main(["reprocess", str(recorded.path), "--out", str(out)]) == 0
+    points, _ = read_ply(out)
+    np.testing.assert_allclose(points, again.points_world, atol=1e-6)  # PLY holds float32
+    assert f"{len(again.points_world)} points from {again.frames} of {again.frames} frames" in capsys.readouterr().out
+    assert main(["reprocess", str(tmp_path / "none.mcap"), "--out", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err
