@@ -42,14 +42,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
                 item.add_marker(skip)
 
 
-@pytest.fixture(scope="session")
+# Package scope: the unpaced sim takes a whole core, so it stops once these tests are done.
+@pytest.fixture(scope="package")
 def browser_config(tmp_path_factory: pytest.TempPathFactory) -> Config:
     return load_config().replace(**{
         "camera.width": 320, "camera.height": 240, "sim.realtime": False, "scan.speed_rad_s": 0.3,
         "server.viser_port": 0, "server.data_dir": str(tmp_path_factory.mktemp("browser-data"))})
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def console(browser_config: Config) -> Iterator[Console]:
     with running_console(browser_config) as console:
         yield console
@@ -62,7 +63,7 @@ def api(console: Console) -> Iterator[httpx.Client]:
         yield client
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[Browser]:
     with sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)

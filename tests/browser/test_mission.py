@@ -160,7 +160,7 @@ def test_stop_works_from_every_phase_and_clear_returns_to_idle(open_page, api) -
     assert api.get("/api/grasps").json()[-1]["status"] == "aborted"
 
 
-def test_a_refused_plan_says_why_in_words(open_page, api) -> None:
+def test_a_refused_plan_says_why_in_words_and_points_can_be_adjusted(open_page, api, console) -> None:
     # Two clicks on bare floor far from the object: the planner finds no object to grasp.
     page = open_page()
     page.get_by_role("button", name="Take control").click()
@@ -177,3 +177,20 @@ def test_a_refused_plan_says_why_in_words(open_page, api) -> None:
     assert len(message.inner_text()) > 30
     expect(page.get_by_role("button", name="Approve")).to_be_disabled()
     shot(page, "refused-plan")
+
+    # The points are draggable: p2 follows the mouse.
+    box = page.get_by_label("Grasp view").bounding_box()
+    sx, sy = box["width"] / IMAGE[0], box["height"] / IMAGE[1]
+    page.mouse.move(box["x"] + 40.5 * sx, box["y"] + 22.5 * sy)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 60.5 * sx, box["y"] + 52.5 * sy, steps=5)
+    page.mouse.up()
+    expect(page.locator("#p2")).to_have_text("60, 52")
+    expect(page.locator("#p1")).to_have_text("20, 20")
+
+    # Two points picked in the 3D view arrive as p1 and p2 on the grasp view.
+    scan_id = api.get("/api/scans").json()[-1]["id"]
+    console.app.state.stream.publish_event({"type": "pick_3d", "scan_id": scan_id, "p1": [100.0, 80.0],
+                                            "p2": [130.0, 90.0]})
+    expect(page.locator("#p1")).to_have_text("100, 80")
+    expect(page.locator("#p2")).to_have_text("130, 90")

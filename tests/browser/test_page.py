@@ -138,3 +138,25 @@ def test_space_stops_even_with_a_focused_button_and_never_presses_it(open_page) 
     page.get_by_role("button", name="Take control").click()
     page.get_by_role("button", name="Clear", exact=True).click()
     expect_phase(page, "idle", 10_000)
+
+
+def test_manual_commands_move_the_arm(open_page, api, console) -> None:
+    page = open_page()
+    page.get_by_role("button", name="Take control").click()
+    if page.locator("#manual").get_attribute("open") is None:
+        page.get_by_text("Manual", exact=True).click()
+    page.get_by_label("Joint to jog").select_option("Slew")
+    page.get_by_label("Jog step (rad)").fill("0.1")
+    before = api.get("/api/state").json()["joints"]["Slew"]
+    page.get_by_role("button", name="Jog plus").click()
+    deadline = time.monotonic() + 10
+    while abs(api.get("/api/state").json()["joints"]["Slew"] - (before + 0.1)) > 0.01:
+        assert time.monotonic() < deadline, "the jog did not move Slew by 0.1 rad"
+        time.sleep(0.1)
+    for name in ("Jog minus", "Open jaw", "Stow arm"):
+        page.get_by_role("button", name=name).click()
+        expect(page.get_by_role("button", name=name)).to_be_enabled()  # the command came back
+    expect(page.locator("#manual-msg")).to_be_hidden()  # no refusal shown
+    entries = console.app.state.console.audit.entries()
+    assert [e["command"] for e in entries[-4:]] == ["jog", "jog", "jaw", "stow"]
+    assert {e["result"] for e in entries[-4:]} == {"sent"}
