@@ -81,6 +81,17 @@ class Console:
 
     @property
     def phase(self) -> Phase:
+        with self._lock:
+            return self._phase_locked()
+
+    def _phase_locked(self) -> Phase:
+        # A scan or an execution that has just ended decides the phase even before its own
+        # callback reaches the console.
+        scan, execution = self._scan, self._execution
+        if self._phase == "scanning" and scan is not None and scan.record.status != "running":
+            self._phase = _SCAN_OUTCOME[scan.record.status]
+        if self._phase == "executing" and execution is not None and execution.record.status != "executing":
+            self._phase = execution.record.status  # type: ignore[assignment]
         return self._phase
 
     def set_sinks(self, events: EventSink | None, cloud: CloudSink | None) -> None:
@@ -90,7 +101,7 @@ class Console:
 
     def _refuse_if_busy(self, what: str, *, stopped_too: bool = True) -> None:
         busy = ("scanning", "executing", "stopped") if stopped_too else ("scanning", "executing")
-        if self._phase in busy:
+        if self._phase_locked() in busy:
             hint = " (clear the stop first)" if self._phase == "stopped" else ""
             raise ConflictError(f"cannot {what} while the console is {self._phase}{hint}")
 

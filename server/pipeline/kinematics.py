@@ -78,18 +78,23 @@ class RobotKinematics:
         """The forearm, wrist and fingers as capsules (a (3,), b (3,), radius [m]) in the camera's
         optical frame at these joints: what of the robot itself the camera and laser may see."""
         q = self.configuration(np.zeros(VEHICLE_DOF), joints_rad)
-        names = (CAMERA_FRAME, "part3", "part4_base", "jaw1", "jaw2", HAND_FRAME)
+        names = (CAMERA_FRAME, "part3", "part4_base", "jaw1", "jaw2", HAND_FRAME, LASER_FRAME)
         poses = self.named_poses(q, names)
         T_cw = np.linalg.inv(poses[CAMERA_FRAME])
 
         def cam(p: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
             return T_cw[:3, :3] @ p + T_cw[:3, 3]
 
-        segs = [(cam(poses["part3"][:3, 3]), cam(poses["part4_base"][:3, 3]), 0.05),
-                (cam(poses["part4_base"][:3, 3]), cam(poses[HAND_FRAME][:3, 3]), 0.055)]
+        # Radii: the links' own plus a margin for the stripe's spread at their silhouettes.
+        segs = [(cam(poses["part3"][:3, 3]), cam(poses["part4_base"][:3, 3]), 0.06),
+                (cam(poses["part4_base"][:3, 3]), cam(poses[HAND_FRAME][:3, 3]), 0.07)]
         for jaw in ("jaw1", "jaw2"):
             T = poses[jaw]
-            segs.append((cam(T[:3, 3]), cam(T[:3, 3] + 0.11 * T[:3, 0]), 0.035))
+            segs.append((cam(T[:3, 3]), cam(T[:3, 3] + 0.11 * T[:3, 0]), 0.045))
+        # The emitter's housing, which the edge of its own light plane grazes.
+        laser = poses[LASER_FRAME][:3, 3]
+        along = poses["part3"][:3, 0]
+        segs.append((cam(laser - 0.05 * along), cam(laser + 0.05 * along), 0.07))
         return segs
 
     def T_camera_laser(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:

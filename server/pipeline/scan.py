@@ -27,10 +27,19 @@ from server.pipeline.tracking import TemplateTracker
 # noise or a highlight, and its ray meets the plane anywhere (often metres away).
 NEIGHBOUR_ROWS = 2
 NEIGHBOUR_COLS = 3.0
-# Triangulated depths beyond the floor by more than this fraction of the altitude are
-# impossible for a camera looking down (nothing is seen through the seafloor).
-MAX_DEPTH_OVER_ALTITUDE = 0.25
+# Triangulated depths beyond the floor by more than this are impossible for a camera looking
+# down at a seabed (nothing is seen through it); the margin allows for a sloping or uneven
+# floor around the altitude's point [m].
+FLOOR_MARGIN_M = 0.05
 MIN_DEPTH_M = 0.1
+# A finished cloud keeps the points whose neighbours within the radius [m] number more than
+# this fraction of the cloud's median.
+CLOUD_RADIUS_M = 0.01
+CLOUD_DENSITY_FRACTION = 0.15
+# Rows either side a stripe peak is smoothed over, and the column step that breaks the
+# stripe into separate runs (a depth edge) [px].
+STRIPE_SMOOTH_ROWS = 2
+STRIPE_CONTINUITY_PX = 1.5
 # How far the stripe may move between two frames, at 640 px image width [px]: the tracker
 # leaves out the previous frame's stripe widened by this (scaled with the width), so that
 # peaks and tracking of one frame can run at once.
@@ -67,6 +76,40 @@ def reject_isolated_peaks(peaks: npt.NDArray[np.float64], max_rows: int = NEIGHB
         keep[k:] |= near
         keep[:-k] |= near
     return peaks[keep]
+
+
+def smooth_stripe(peaks: npt.NDArray[np.float64], half_window: int = STRIPE_SMOOTH_ROWS,
+                  max_step_px: float = STRIPE_CONTINUITY_PX) -> npt.NDArray[np.float64]:
+    """Median of each peak's column over its neighbours along the stripe (+-`half_window`
+    rows), within continuous runs only (consecutive rows, column steps under `max_step_px`), so
+    surface texture under the light is averaged out while depth edges stay sharp."""
+    n = len(peaks)
+    if n < 3:
+        return peaks
+    rows, cols = peaks[:, 0], peaks[:, 1]
+    breaks = (np.diff(rows) != 1) | (np.abs(np.diff(cols)) > max_step_px)
+    run = np.concatenate([[0], np.cumsum(breaks)])
+    k = 2 * half_window + 1
+    idx = np.clip(np.arange(n)[:, None] + np.arange(-half_window, half_window + 1)[None, :], 0, n - 1)
+    window = cols[idx]
+    same = run[idx] == run[:, None]
+    window = np.where(same, window, np.nan)
+    smoothed = np.nanmedian(window, axis=1) if k > 1 else cols
+    return np.stack([rows, smoothed], axis=1)
+
+
+def clean_cloud(points: npt.NDArray[np.float64], radius_m: float = CLOUD_RADIUS_M,
+                fraction: float = CLOUD_DENSITY_FRACTION) -> npt.NDArray[np.bool_]:
+    """Which points (N, 3) of a finished scan lie on a surface: one the stripe swept has many
+    points within `radius_m` (how many depends on the resolution and the sweep speed), a
+    stray run of wrong peaks a handful. Kept: points with more neighbours than `fraction` of
+    the cloud's median count (and at least 2)."""
+    from scipy.spatial import cKDTree
+
+    if len(points) == 0:
+        return np.zeros(0, dtype=bool)
+    counts = cKDTree(points).query_ball_point(points, radius_m, return_length=True)
+    return counts > max(2.0, fraction * float(np.median(counts)))
 
 
 def remove_self_points(points: npt.NDArray[np.float64],
@@ -204,11 +247,11 @@ class ScanReconstructor:
         if not self.motion_compensation:
             T_cam0_camt = np.eye(4)
         plane = self.kinematics.laser_plane(joints_rad)
-        peaks = reject_isolated_peaks(peaks)
+        peaks = smooth_stripe(reject_isolated_peaks(peaks))
         points_camt = triangulate(peaks, self.K, plane.point, plane.normal)
         altitude = altitude_m if altitude_m is not None else self.altitude0_m
         z = points_camt[:, 2]
-        points_camt = points_camt[(z >= MIN_DEPTH_M) & (z <= altitude * (1.0 + MAX_DEPTH_OVER_ALTITUDE))]
+        points_camt = points_camt[(z >= MIN_DEPTH_M) & (z <= altitude + FLOOR_MARGIN_M)]
         points_camt = remove_self_points(points_camt, self.kinematics.link_segments_camera(joints_rad))
         points_cam0 = transform_points(T_cam0_camt, points_camt)
         return ScanFrameResult(stamp_s, peaks, True, track.x, track.y, track.theta,

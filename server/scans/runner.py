@@ -32,6 +32,7 @@ from server.pipeline.scan import (
     ScanFrameResult,
     ScanReconstructor,
     arm_exclusion_mask,
+    clean_cloud,
     choose_template_roi,
     height_colors,
     interpolate_at,
@@ -128,6 +129,7 @@ class ScanRunner:
         self._points: list[npt.NDArray[np.float64]] = []
         self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=FRAME_QUEUE)
         self.dropped_frames = 0
+        self._sweep_over = False
         # Wall time spent in the per-frame pipeline [s] (for benchmarks).
         self.pipeline_s = 0.0
         self.finished = threading.Event()
@@ -172,19 +174,26 @@ class ScanRunner:
                 rec.frames_received = 1
                 remove_listener = self._listen()
             self._sweep(frame0, state0)
-            rec.status, rec.progress = "done", 1.0
+            status, error = "done", None
         except _Stop as stop:
-            rec.status, rec.error = stop.status, str(stop)  # type: ignore[assignment]
+            status, error = stop.status, str(stop)
         except SeagraspError as exc:
-            rec.status, rec.error = "failed", exc.message
+            status, error = "failed", exc.message
         except Exception as exc:  # a bug must not leave the arm moving or the scan "running"
             log.exception("scan %s failed", rec.id)
-            rec.status, rec.error = "failed", f"internal error: {exc}"
+            status, error = "failed", f"internal error: {exc}"
         finally:
             if remove_listener is not None:
                 remove_listener()
             if not self.replay:
                 self._hold_arm()
+            # The cloud is final and on disk before the status says so: whoever sees "done"
+            # gets the finished cloud.
+            self._clean_cloud()
+            self._persist(final=False)
+            rec.status, rec.error = status, error  # type: ignore[assignment]
+            if status == "done":
+                rec.progress = 1.0
             self._persist(final=True)
             self._finish_recording()
             self.finished.set()
@@ -246,6 +255,8 @@ class ScanRunner:
         lockstep = self.lockstep
 
         def on_frame(frame: CameraFrame) -> None:
+            if self._sweep_over:
+                return  # frames after the sweep's end are not the scan's
             self.record.frames_received += 1
             try:
                 if lockstep:
@@ -340,6 +351,7 @@ class ScanRunner:
                     last_persist = now
                     self._persist(final=False)
                 if rec.progress >= 0.999 or (rec.progress > 0.5 and no_stripe >= NO_STRIPE_FRAMES):
+                    self._sweep_over = True
                     return
 
     def _next_frame(self) -> CameraFrame:
@@ -376,6 +388,13 @@ class ScanRunner:
         if self._on_cloud is not None:
             pts, colors = self.cloud()
             self._on_cloud(self.record.id, pts, colors)
+
+    def _clean_cloud(self) -> None:
+        """The finished cloud keeps what lies on surfaces (see `clean_cloud`)."""
+        if self._points:
+            pts = np.concatenate(self._points)
+            self._points = [pts[clean_cloud(pts)]]
+            self.record.points = len(self._points[0])
 
     def _persist(self, final: bool) -> None:
         try:
