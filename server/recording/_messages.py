@@ -36,6 +36,7 @@ SCAN_FRAME = "scan_camera0"
 # The image plane in pixels (x right, y down, OpenCV pixel centres).
 IMAGE_FRAME = "camera_image"
 
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", None)
 # The format strings image_transport's compressed plugin writes for an rgb8 image.
 PNG_FORMAT = "rgb8; png compressed bgr8"
 JPEG_FORMAT = codec.JPEG_FORMAT
@@ -135,10 +136,14 @@ def decode_image(data: bytes | memoryview) -> tuple[float, str, bytes, npt.NDArr
     """(stamp [s], format, compressed bytes, RGB uint8 (H, W, 3)) of a CompressedImage."""
     msg = decode(data, codec.COMPRESSED_IMAGE)
     raw = msg.data.tobytes()
-    bgr = cv2.imdecode(msg.data, cv2.IMREAD_COLOR)
-    if bgr is None:
+    if _IMREAD_RGB is not None:  # OpenCV >= 4.10 decodes to RGB directly
+        rgb = cv2.imdecode(msg.data, _IMREAD_RGB)
+    else:
+        bgr = cv2.imdecode(msg.data, cv2.IMREAD_COLOR)
+        rgb = None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    if rgb is None:
         raise InvalidInputError(f"a recorded camera frame ({msg.format}) does not decode")
-    return stamp_of(msg.header), msg.format, raw, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return stamp_of(msg.header), msg.format, raw, rgb
 
 
 def camera_info(stamp_s: float, info: CameraInfo) -> bytes:

@@ -197,7 +197,7 @@ class ScanRecorder:
         now = time.monotonic()
         if now - self._last_cloud >= self.config.recording.cloud_interval_s:
             self._last_cloud = now
-            self._log.submit(self._cloud_item(t))
+            self._log.submit(self._cloud_item(t), wait_s=self._frame_wait_s)
 
     def _cloud_item(self, stamp_s: float, points_world: npt.NDArray[np.float64] | None = None) -> Callable[[], Encoded]:
         parts = tuple(self._points) if points_world is None else (points_world,)

@@ -3,8 +3,8 @@ recorded frames, with the recording's own config or another one.
 
 The frames go through `ScanReconstructor.process`, the code a live scan runs, with the
 joints and altitude the live scan used at each frame (recorded on /seagrasp/scan/joints and
-/seagrasp/scan/altitude), and with the live scan's stop rules (lost track, end of sweep, the
-stripe gone). Deterministic: the same recording and config give the same cloud; with the
+/seagrasp/scan/altitude), with the live scan's stop rules (lost track, end of sweep, the
+stripe gone) and its cleaning of the finished cloud (`clean_cloud`). Deterministic: the same recording and config give the same cloud; with the
 recording's own config it is the live cloud. Images are read and decoded one frame ahead
 on a second thread.
 """
@@ -16,10 +16,10 @@ import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterator, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -33,13 +33,15 @@ from server.pipeline.scan import (
     ScanReconstructor,
     arm_exclusion_mask,
     choose_template_roi,
+    clean_cloud,
     height_colors,
 )
 from server.recording import _messages as msg
 from server.recording.reader import Recording
 
-# Decoded frames waiting for the pipeline.
+# Frames read ahead of the pipeline, and the threads decoding their images.
 PREFETCH_FRAMES = 8
+DECODE_THREADS = 2
 # The same as a live scan's (server.scans.runner): the stripe has left the image when this
 # many frames in a row have no peaks, past half way.
 NO_STRIPE_FRAMES = 5
@@ -126,16 +128,20 @@ def recorded_frame_count(path: str | Path) -> int | None:
     return sum(summary.statistics.channel_message_counts.get(i, 0) for i in ids)
 
 
-def recorded_frames(path: str | Path) -> Iterator[RecordedFrame]:
-    """The processed frames of a scan recording, in order (decoded here: run it on a thread)."""
-    recording = Recording(path)
+class _RawFrame(NamedTuple):
+    stamp_s: float
+    image: bytes  # the CompressedImage message (CDR)
+    joints: dict[str, float]
+    altitude_m: float | None
+
+
+def _raw_frames(path: str | Path) -> Iterator[_RawFrame]:
+    """The processed frames of a scan recording, in order, images still compressed."""
     parts: dict[int, dict[str, Any]] = {}
-    for m in recording.messages(_FRAME_TOPICS):
-        if m.topic == "/seagrasp/scan/meta":
-            continue
+    for m in Recording(path).messages(_FRAME_TOPICS[1:]):
         part = parts.setdefault(m.log_time_ns, {})
         if m.topic == "/camera/image_raw/compressed":
-            part["rgb"] = msg.decode_image(m.data)[3]
+            part["image"] = m.data
         elif m.topic == "/seagrasp/scan/joints":
             js = msg.decode_joint_state(m.data)
             part["joints"] = dict(zip(js.names, js.position, strict=True))
@@ -143,31 +149,46 @@ def recorded_frames(path: str | Path) -> Iterator[RecordedFrame]:
             part["altitude"] = msg.decode_range(m.data).value
         if len(part) == 3:
             del parts[m.log_time_ns]
-            yield RecordedFrame(m.stamp_s, part["rgb"], part["joints"], part["altitude"])
+            yield _RawFrame(m.stamp_s, part["image"], part["joints"], part["altitude"])
         # Images of frames the pipeline never processed have no joints: forget them.
         for stale in [t for t in parts if t < m.log_time_ns - 1_000_000_000]:
             del parts[stale]
 
 
-def _prefetched(frames: Iterator[RecordedFrame]) -> Iterator[RecordedFrame]:
-    """`frames`, read and decoded on a thread, PREFETCH_FRAMES ahead."""
-    q: queue.Queue[RecordedFrame | BaseException | None] = queue.Queue(maxsize=PREFETCH_FRAMES)
+def _decoded(raw: _RawFrame) -> RecordedFrame:
+    return RecordedFrame(raw.stamp_s, msg.decode_image(raw.image)[3], raw.joints, raw.altitude_m)
+
+
+def recorded_frames(path: str | Path) -> Iterator[RecordedFrame]:
+    """The processed frames of a scan recording, in order, decoded on this thread."""
+    for raw in _raw_frames(path):
+        yield _decoded(raw)
+
+
+def _prefetched(path: str | Path) -> Iterator[RecordedFrame]:
+    """`recorded_frames(path)`, read on a thread and decoded on `DECODE_THREADS` more (PNG
+    decoding releases the GIL), in order, at most PREFETCH_FRAMES ahead."""
+    q: queue.Queue[Future[RecordedFrame] | BaseException | None] = queue.Queue(maxsize=PREFETCH_FRAMES)
     stop = threading.Event()
+    pool = ThreadPoolExecutor(max_workers=DECODE_THREADS, thread_name_prefix="reprocess-decode")
+
+    def put(item: Future[RecordedFrame] | BaseException | None) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
 
     def read() -> None:
         try:
-            for f in frames:
-                while not stop.is_set():
-                    try:
-                        q.put(f, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
+            for raw in _raw_frames(path):
+                if not put(pool.submit(_decoded, raw)):
                     return
-            q.put(None)
+            put(None)
         except BaseException as exc:  # handed to the consumer, which raises it
-            q.put(exc)
+            put(exc)
 
     thread = threading.Thread(target=read, name="reprocess-read", daemon=True)
     thread.start()
@@ -178,10 +199,11 @@ def _prefetched(frames: Iterator[RecordedFrame]) -> Iterator[RecordedFrame]:
                 return
             if isinstance(item, BaseException):
                 raise item
-            yield item
+            yield item.result()
     finally:
         stop.set()
         thread.join(5.0)
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def reprocess(path: str | Path, config: Config | None = None, *,
@@ -204,7 +226,7 @@ def reprocess(path: str | Path, config: Config | None = None, *,
     T_world_cam0 = np.asarray(meta["T_world_camera"], dtype=np.float64)
     elbow_from, elbow_to = meta["params"]["elbow_from"], meta["params"]["elbow_to"]
     kinematics = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
-    frames = _prefetched(recorded_frames(path))
+    frames = _prefetched(path)
     frame0 = next(frames, None)
     if frame0 is None:
         raise InvalidInputError(f"recording '{path}' holds no processed frame")
@@ -244,6 +266,7 @@ def reprocess(path: str | Path, config: Config | None = None, *,
                 break
     frames.close()
     pts = np.concatenate(points) if points else np.empty((0, 3))
+    pts = pts[clean_cloud(pts)]  # as a live scan's finished cloud
     colors = height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
     return ReprocessResult(points_world=pts, colors=colors, status=status, error=error, frames=done,
                            converged=converged, recorded_frames=total if total is not None else done,

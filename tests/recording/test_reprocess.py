@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from server.cli import main
+from server.pipeline.scan import clean_cloud
+from server.recording import Recording
+from server.recording import _messages as msg
 from server.recording.reprocess import read_meta, reprocess, scan_config
 from server.scans.store import read_ply
 
@@ -53,8 +56,12 @@ def test_a_recording_cut_short_reprocesses_what_it_holds(recorded, again, tmp_pa
     cut.write_bytes(data[: len(data) // 2])
     part = reprocess(cut)
     assert part.truncated and 5 < part.frames < again.frames
-    # The same frames give the same points: a prefix of the whole cloud.
-    np.testing.assert_array_equal(part.points_world, again.points_world[: len(part.points_world)])
+    # The same frames give the same points: the live scan's own points of those frames, with
+    # the finished cloud's cleaning.
+    live = [msg.decode_point_cloud(m.data) for m in Recording(recorded.path).messages(["/seagrasp/scan/points"])]
+    stamps = [m.stamp_s for m in Recording(cut).messages(["/seagrasp/scan/joints"])][: part.frames]
+    first = np.concatenate([np.stack([c["x"], c["y"], c["z"]], axis=1) for t, _, c in live if t <= stamps[-1]])
+    np.testing.assert_allclose(part.points_world, first[clean_cloud(first)], atol=1e-6)
 
 
 def test_the_command_writes_the_cloud(recorded, again, tmp_path, capsys) -> None:
