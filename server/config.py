@@ -171,9 +171,12 @@ class StationKeepingConfig:
     kd: tuple[float, float, float, float] = (200.0, 200.0, 250.0, 40.0)
     # Thruster saturation: force [N] for x, y, z and torque [N m] for yaw.
     max_effort: tuple[float, float, float, float] = (150.0, 150.0, 150.0, 40.0)
+    # The setpoint the PID follows moves toward the commanded one at most this fast (the
+    # vehicle's trajectory generator): x, y, z [m/s] and yaw [rad/s].
+    max_speed: tuple[float, float, float, float] = (0.1, 0.1, 0.1, 0.15)
 
     def __post_init__(self) -> None:
-        for key in ("kp", "ki", "kd", "max_effort"):
+        for key in ("kp", "ki", "kd", "max_effort", "max_speed"):
             value = getattr(self, key)
             _check(len(value) == 4 and all(v >= 0 for v in value), f"station_keeping.{key}",
                    "4 non-negative numbers (x, y, z, yaw)", value)

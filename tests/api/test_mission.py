@@ -104,6 +104,16 @@ def test_full_mission_lifts_the_object(scene: str, client: httpx.Client) -> None
     from server.drivers.sim.evaluation import grasped_point_rise
 
     assert grasped_point_rise(before, after, part) > 0.10
+    # An e-stop now keeps the find: the jaw keeps its grip and the vehicle holds station.
+    jaw = client.get("/api/state").json()["joints"]["JawOpening"]
+    assert client.post("/api/stop").json()["phase"] == "stopped"
+    time.sleep(1.5)
+    assert abs(client.get("/api/state").json()["joints"]["JawOpening"] - jaw) < 0.02
+    assert grasped_point_rise(before, _truth(client), part) > 0.10
+    assert client.post("/api/stop/clear").json()["phase"] == "idle"
+    # A plan made before the stop must be made again.
+    r = client.post(f"/api/grasps/{plan['id']}/approve")
+    assert r.status_code == 409
     # The audit log has the approval.
     audit = (client.get("/api/grasps").json(), None)
     assert audit[0][-1]["id"] == plan["id"]
@@ -201,3 +211,31 @@ def test_the_mission_example_runs_end_to_end(client: httpx.Client, mission_conso
                           "--p1", "1", "1", "--p2", "2", "2"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 1 and "Traceback" not in bad.stderr
     assert "401" in bad.stderr
+
+
+def test_abort_during_an_execution_stops_the_robot(client: httpx.Client) -> None:
+    client.post("/api/sim/reset", json={"seed": 9, "scene": "urchin"})
+    scan = _scan(client, speed=0.15)
+    plan, _ = _plan(client, scan, "urchin")
+    assert client.post(f"/api/grasps/{plan['id']}/approve").status_code == 202
+    # A second approval while it runs is refused.
+    assert client.post(f"/api/grasps/{plan['id']}/approve").status_code == 409
+    deadline = time.monotonic() + 120
+    while client.get(f"/api/grasps/{plan['id']}").json()["step"] != "pre_grasp":
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    time.sleep(1.0)
+    r = client.post(f"/api/grasps/{plan['id']}/abort")
+    assert r.status_code == 200 and r.json()["status"] == "aborted"
+    assert client.get("/api/state").json()["phase"] == "aborted"
+    s0 = client.get("/api/state").json()
+    time.sleep(2.0)
+    s1 = client.get("/api/state").json()
+    for name in ("Slew", "Shoulder", "Elbow", "JawRotate"):
+        assert abs(s1["joints"][name] - s0["joints"][name]) < 0.02, name
+    # Station keeping holds the vehicle about where the abort found it.
+    time.sleep(2.0)
+    s2 = client.get("/api/state").json()
+    moved = np.hypot(s2["vehicle"]["x"] - s1["vehicle"]["x"], s2["vehicle"]["y"] - s1["vehicle"]["y"])
+    assert moved < 0.02
+    assert client.post(f"/api/grasps/{plan['id']}/abort").status_code == 409

@@ -103,12 +103,15 @@ class _StationKeeping:
         self.integral[:] = 0.0
 
     def effort(self, pose: npt.NDArray[np.float64], vel: npt.NDArray[np.float64],
-               goal: npt.NDArray[np.float64], dt: float) -> npt.NDArray[np.float64]:
+               goal: npt.NDArray[np.float64], dt: float,
+               goal_vel: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float64]:
+        """Thruster efforts toward `goal`, which moves at `goal_vel` (world, per axis)."""
         err = goal - pose
         err[3] = (err[3] + math.pi) % (2 * math.pi) - math.pi
         self.integral = np.clip(self.integral + err * dt, -self.max_effort / np.maximum(self.ki, 1e-9),
                                 self.max_effort / np.maximum(self.ki, 1e-9))
-        world = self.kp * err + self.ki * self.integral - self.kd * vel
+        ref_vel = np.zeros(4) if goal_vel is None else goal_vel
+        world = self.kp * err + self.ki * self.integral + self.kd * (ref_vel - vel)
         c, s = math.cos(pose[3]), math.sin(pose[3])
         body = np.array([c * world[0] + s * world[1], -s * world[0] + c * world[1], world[2], world[3]])
         return np.clip(body, -self.max_effort, self.max_effort)
@@ -250,6 +253,8 @@ class SimDriver:
         return sent
 
     def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+        """Move the station-keeping setpoint to `pose` (world), reached at the trajectory
+        generator's speeds."""
         with self._lock:
             self._commands.vehicle_setpoint = pose
         return pose
@@ -371,6 +376,8 @@ class SimDriver:
         self._goal = dict(self._setpoint)
         self._speed = {n: DEFAULT_JOINT_SPEED_RAD_S for n in ARM_JOINTS}
         self._vehicle_goal = np.array(self.config.sim.start_pose, dtype=np.float64)
+        # What the PID follows: ramps toward `_vehicle_goal` at the configured speeds.
+        self._vehicle_ref = self._vehicle_goal.copy()
         with self._lock:
             self._commands = _Commands()
             self._history.clear()
@@ -420,7 +427,7 @@ class SimDriver:
             for _ in range(self._steps_per_control):
                 mujoco.mj_step(m, d)
                 if self.config.sim.lock_vehicle:
-                    d.qpos[self._vehicle_qpos] = self._vehicle_goal
+                    d.qpos[self._vehicle_qpos] = self._vehicle_ref
                     d.qvel[self._vehicle_dof] = 0.0
 
     def _control_tick(self) -> None:
@@ -458,7 +465,12 @@ class SimDriver:
         pose = d.qpos[self._vehicle_qpos]
         vel = d.qvel[self._vehicle_dof]
         if station_keeping:
-            d.ctrl[self._thruster_ids] = self._station.effort(pose, vel, self._vehicle_goal, dt)
+            step = np.asarray(self.config.sim.station_keeping.max_speed) * dt
+            delta = self._vehicle_goal - self._vehicle_ref
+            delta[3] = (delta[3] + math.pi) % (2 * math.pi) - math.pi
+            move = np.clip(delta, -step, step)
+            self._vehicle_ref = self._vehicle_ref + move
+            d.ctrl[self._thruster_ids] = self._station.effort(pose, vel, self._vehicle_ref, dt, move / dt)
         else:
             self._station.reset()
             d.ctrl[self._thruster_ids] = 0.0
