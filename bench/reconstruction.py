@@ -15,7 +15,9 @@ Run: `MUJOCO_GL=egl .venv/bin/python bench/reconstruction.py [--seed 3]`
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -104,25 +106,48 @@ def plot(scene: str, r: dict[str, object]) -> Path:
     return path
 
 
+SECTION = "## Reconstruction (bench/reconstruction.py)"
+RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    print(f"machine: {os.cpu_count()} cores; 640x480, default sweep, seed {args.seed}")
+    lines = [SECTION, "", f"Machine: {os.cpu_count()} cores (model in the sections above). Date: "
+             f"{datetime.date.today()}. Full 640x480 sim scans, default sweep (elbow 0.95 -> 2.0 rad at "
+             f"0.1 rad/s), seed {args.seed}, sim unpaced (it waits for the pipeline: no frame dropped). "
+             "Error: distance of each cloud point to the true surfaces (the object's visual mesh, the floor).", ""]
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+        lines.append(line)
+
     for scene in ("amphora", "urchin"):
         still = scan(scene, args.seed, **{"sim.lock_vehicle": True})
         moving = scan(scene, args.seed)
         raw = scan(scene, args.seed, **{"scan.motion_compensation": False})
-        print(f"[{scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm (median {still['median_mm']:.2f}) "
-              f"over {still['points']} points (goal <= 1.5 mm)")
-        print(f"[{scene}] current + arm coupling: RMS {moving['rms_mm']:.2f} mm (goal <= 3 mm), "
-              f"vehicle moved up to {moving['max_motion_mm']:.1f} mm")
-        print(f"[{scene}] without motion compensation: RMS {raw['rms_mm']:.2f} mm -> compensation "
-              f"{raw['rms_mm'] / moving['rms_mm']:.1f}x better (goal >= 5x)")
-        print(f"[{scene}] camera displacement error vs truth: RMS {moving['disp_rms_mm']:.2f} mm (goal <= 2 mm)")
-        print(f"[{scene}] full scan: {moving['wall_s']:.1f} s wall, {moving['frames']} frames of "
-              f"{moving['frames_received']} received, pipeline {100 * moving['pipeline_share']:.0f} % of it")
-        print(f"[{scene}] trajectory plot: {plot(scene, moving)}")
+        say(f"- [{scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm, median {still['median_mm']:.2f} mm, "
+            f"{still['points']} points (goal RMS <= 1.5 mm)")
+        say(f"- [{scene}] default current and arm coupling: RMS {moving['rms_mm']:.2f} mm, median "
+            f"{moving['median_mm']:.2f} mm (goal <= 3 mm); the vehicle moved up to {moving['max_motion_mm']:.1f} mm")
+        say(f"- [{scene}] the same scan without motion compensation: RMS {raw['rms_mm']:.2f} mm, median "
+            f"{raw['median_mm']:.2f} mm: compensation {raw['rms_mm'] / moving['rms_mm']:.1f}x better in RMS, "
+            f"{raw['median_mm'] / moving['median_mm']:.1f}x in median (goal >= 5x)")
+        say(f"- [{scene}] camera displacement error of the motion estimate vs truth: RMS "
+            f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm)")
+        say(f"- [{scene}] wall time of the full scan {moving['wall_s']:.1f} s ({moving['frames']} frames, "
+            f"{moving['frames_received']} received), {100 * moving['pipeline_share']:.0f} % of it in the "
+            f"per-frame pipeline; trajectory plot bench/out/trajectory_{scene}.png")
+        plot(scene, moving)
+    if not args.no_write:
+        text = "\n".join(lines)
+        old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
+        pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
+        new = (pattern.sub(lambda _: text + "\n\n", old, count=1) if pattern.search(old)
+               else old.rstrip("\n") + "\n\n" + text)
+        RESULTS.write_text(new.rstrip("\n") + "\n")
 
 
 if __name__ == "__main__":
