@@ -319,8 +319,10 @@ function renderJoints(joints) {
 }
 
 function onPhase(phase) {
+  // A plan made by another console shows here too.
+  if (phase === "planned" && (!s.grasp || s.grasp.status !== "planned")) loadLatestGrasp();
   if (phase === "stopped") {
-    el("confirm").close();
+    closeApproval();
     alertMsg("bad", "Robot stopped (e-stop): motion halted, the jaw keeps its grip.");
   }
   if (s.grasp && ["succeeded", "failed", "aborted", "stopped", "idle"].includes(phase)) refreshGrasp(s.grasp.id);
@@ -433,6 +435,21 @@ async function refreshGrasp(id) {
   }
 }
 
+async function loadLatestGrasp() {
+  try {
+    const plan = (await get("/api/grasps")).filter((g) => s.scan && g.scan_id === s.scan.id).at(-1);
+    if (plan && (!s.grasp || s.grasp.id !== plan.id)) {
+      s.grasp = plan;
+      s.planError = "";
+      grasp.setPlan(plan);
+      renderPlanSummary();
+      render();
+    }
+  } catch (err) {
+    alertMsg("warn", `Could not read the plans: ${describe(err)}`);
+  }
+}
+
 function onGraspProgress(e) {
   if (s.grasp && s.grasp.id === e.id) {
     if (s.grasp.status !== e.status) graspOutcome(e);
@@ -478,7 +495,7 @@ async function command(name, msgId, fn) {
 }
 
 async function emergencyStop() {
-  el("confirm").close();
+  closeApproval();
   try {
     const r = await post("/api/stop");
     s.phase = r.phase;
@@ -545,12 +562,20 @@ function openApproval() {
     row.append(th);
     row.insertCell().textContent = v;
   }
-  el("confirm").showModal();
+  // Not modal: the top bar (Stop, Abort) stays live above the backdrop while it is open.
+  el("confirm-backdrop").hidden = false;
+  el("confirm").show();
+  el("confirm-cancel").focus();
+}
+
+function closeApproval() {
+  el("confirm-backdrop").hidden = true;
+  if (el("confirm").open) el("confirm").close();
 }
 
 async function confirmApproval() {
   const g = s.grasp;
-  el("confirm").close();
+  closeApproval();
   if (!g) return;
   const r = await command("approve", "exec-msg", () => post(`/api/grasps/${g.id}/approve`));
   if (r) {
@@ -783,7 +808,9 @@ el("plan").addEventListener("click", planGrasp);
 el("clear-points").addEventListener("click", () => grasp.setPoints(null, null));
 el("approve").addEventListener("click", openApproval);
 el("confirm-ok").addEventListener("click", confirmApproval);
-el("confirm-cancel").addEventListener("click", () => el("confirm").close());
+el("confirm-cancel").addEventListener("click", closeApproval);
+el("confirm-backdrop").addEventListener("click", closeApproval);
+el("confirm").addEventListener("keydown", (e) => { if (e.key === "Escape") closeApproval(); });
 el("jaw-open").addEventListener("click", () => manual("jaw-open", "/api/jaw", { open: true }));
 el("jaw-close").addEventListener("click", () => manual("jaw-close", "/api/jaw", { open: false }));
 el("stow").addEventListener("click", () => manual("stow", "/api/arm/stow"));

@@ -151,6 +151,14 @@ def test_stop_works_from_every_phase_and_clear_returns_to_idle(open_page, api) -
     expect(page.get_by_role("dialog")).to_be_hidden()
     assert api.get("/api/grasps").json()[-1]["status"] == "planned"
 
+    # The confirmation leaves the Stop button live (it is not modal over the top bar).
+    page.get_by_role("button", name="Plan grasp").click()
+    expect_phase(page, "planned", 30_000)
+    page.get_by_role("button", name="Approve").click()
+    expect(page.get_by_role("dialog")).to_be_visible()
+    _stop_and_clear(page, api, "confirming-click")
+    expect(page.get_by_role("dialog")).to_be_hidden()
+
     page.get_by_role("button", name="Plan grasp").click()
     expect_phase(page, "planned", 30_000)
     page.get_by_role("button", name="Approve").click()
