@@ -330,7 +330,28 @@ function onPhase(phase) {
 
 // --- scans -------------------------------------------------------------------------------
 
+// Progress events come faster than reads: one read at a time per scan, and one more after
+// it when an event asked meanwhile (so the last read is never older than the last event).
+let scanLoading = null;
+let scanAgain = false;
+
 async function loadScan(id) {
+  if (scanLoading === id) {
+    scanAgain = true;
+    return;
+  }
+  scanLoading = id;
+  try {
+    do {
+      scanAgain = false;
+      await readScan(id);
+    } while (scanAgain);
+  } finally {
+    scanLoading = null;
+  }
+}
+
+async function readScan(id) {
   let scan;
   try {
     scan = await get(`/api/scans/${id}`);

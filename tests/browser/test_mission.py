@@ -59,7 +59,7 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     # Scan, slowly enough for a dense cloud at 320x240.
     _scan(page, speed=0.1)
     viewer = console.app.state.viewer
-    time.sleep(2.0)
+    time.sleep(5.0)  # half way through the sweep
     shot(page, "02-scanning")
     growing = viewer.cloud_points
     expect_phase(page, "scanned")
