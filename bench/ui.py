@@ -66,6 +66,11 @@ class Run:
         return len(self.ages_ms) / self.seconds
 
     @property
+    def rendered_fps(self) -> float:
+        """The camera's own rate in the span: frames the sim rendered per second."""
+        return (self.seqs[-1] - self.seqs[0] + 1) / self.seconds if self.seqs else 0.0
+
+    @property
     def shown(self) -> float:
         """Frames drawn / frames the sim rendered in the same span."""
         return len(self.seqs) / max(1, self.seqs[-1] - self.seqs[0] + 1) if self.seqs else 0.0
@@ -155,7 +160,7 @@ def chromium_version() -> str:
         return "chromium"
 
 
-def report(runs: list[Run], seconds: float) -> str:
+def report(runs: list[Run], seconds: float, load: float) -> str:
     lines = [
         SECTION, "",
         f"Machine: {machine()}. Date: {datetime.date.today().isoformat()}. Browser: {chromium_version()}, "
@@ -165,12 +170,13 @@ def report(runs: list[Run], seconds: float) -> str:
         "Age: from the frame being ready on the server (the streamer's `wall_s`, before JPEG encoding) to "
         "the page having drawn it on the canvas (decoded, overlays included); the peer's age is a bare "
         "Python websocket client's, on arrival, in the same seconds.", "",
-        "| case | frames drawn | fps drawn | drawn / rendered | p50 age [ms] | p95 age [ms] | max [ms] "
-        "| peer p50 [ms] | peer p95 [ms] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| case | frames drawn | fps drawn | camera fps (rendered) | drawn / rendered | p50 age [ms] "
+        "| p95 age [ms] | max [ms] | peer p50 [ms] | peer p95 [ms] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
-        lines.append(f"| {r.name} | {len(r.ages_ms)} | {r.fps:.1f} | {r.shown:.3f} | {r.pct(r.ages_ms, 50):.0f} | "
+        lines.append(f"| {r.name} | {len(r.ages_ms)} | {r.fps:.1f} | {r.rendered_fps:.1f} | {r.shown:.3f} | "
+                     f"{r.pct(r.ages_ms, 50):.0f} | "
                      f"{r.pct(r.ages_ms, 95):.0f} | {max(r.ages_ms, default=float('nan')):.0f} | "
                      f"{r.pct(r.peer_ages_ms, 50):.1f} | {r.pct(r.peer_ages_ms, 95):.1f} |")
     base = runs[0]
@@ -179,8 +185,10 @@ def report(runs: list[Run], seconds: float) -> str:
         "",
         f"Goal (page alone): >= {GOAL_FPS:.0f} fps and p95 age <= {GOAL_P95_MS:.0f} ms: "
         f"{'met' if met else 'NOT met'} ({base.fps:.1f} fps, p95 {base.pct(base.ages_ms, 95):.0f} ms). "
-        "The camera itself renders at the sim's pace, so 'drawn / rendered' says how many of its "
-        "frames the page showed.",
+        f"The page cannot draw more frames than the camera renders ({base.rendered_fps:.1f} fps here: the sim "
+        "renders 640x480 in software on the same 2 cores); 'drawn / rendered' says how many of them it showed. "
+        "The peer runs in the benchmark's own process, beside Playwright, so its figures are an upper bound "
+        f"of the network's share. Load average at the start: {load:.2f}.",
     ]
     return "\n".join(lines) + "\n"
 
@@ -202,6 +210,7 @@ def main() -> int:
     parser.add_argument("--no-write", action="store_true", help="do not update bench/RESULTS.md")
     args = parser.parse_args()
 
+    load = os.getloadavg()[0]
     token = secrets.token_urlsafe(16)
     runs: list[Run] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -230,7 +239,7 @@ def main() -> int:
             peer.close()
             proc.terminate()
             proc.wait(timeout=30)
-    text = report(runs, args.seconds)
+    text = report(runs, args.seconds, load)
     print(text)
     if not args.no_write:
         write_section(text)
