@@ -22,7 +22,7 @@ from playwright.sync_api import Browser, Page, expect, sync_playwright
 
 from server.config import Config, load_config
 from server.pipeline.transforms import quat_wxyz_to_matrix
-from api.live import AUTH, TOKEN, Console, running_console
+from tests.api.live import AUTH, TOKEN, Console, running_console
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
