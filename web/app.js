@@ -366,6 +366,8 @@ async function readScan(id) {
     s.planError = "";
     s.lostFrames = 0;
     camera.scanFrame = null;
+    camera.cloud = null; // a new scan: the old cloud is no longer what the camera sees
+    s.cloudFor = null;
     renderPlanSummary();
   }
   grasp.setScan(scan);
