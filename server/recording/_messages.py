@@ -37,6 +37,7 @@ SCAN_FRAME = "scan_camera0"
 IMAGE_FRAME = "camera_image"
 
 _IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", None)
+_PNG_SUB = ((cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB) if hasattr(cv2, "IMWRITE_PNG_FILTER") else ())
 # The format strings image_transport's compressed plugin writes for an rgb8 image.
 PNG_FORMAT = "rgb8; png compressed bgr8"
 JPEG_FORMAT = codec.JPEG_FORMAT
@@ -113,8 +114,9 @@ def _header(stamp_s: float, frame_id: str) -> Any:
 # --- images ---------------------------------------------------------------------------------
 
 def encode_png(rgb: npt.NDArray[np.uint8], level: int) -> bytes:
-    """Lossless PNG of an RGB uint8 (H, W, 3) image."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, level])
+    """Lossless PNG of an RGB uint8 (H, W, 3) image, zlib `level` 0..9, every row filtered
+    with "sub" (on camera frames as small as the adaptive choice, and faster both ways)."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, level, *_PNG_SUB])
     if not ok:
         raise InvalidInputError("could not encode a camera frame as PNG")
     return buf.tobytes()
