@@ -33,7 +33,7 @@ from server.pipeline.transforms import yaw_from_rotation  # noqa: E402
 from server.scans.headless import run_sim_scan  # noqa: E402
 from server.scans.store import read_ply  # noqa: E402
 
-OUT = Path(__file__).resolve().parent / "out"
+OUT = Path(__file__).resolve().parent / "figures"
 
 
 class _Truth:
@@ -139,7 +139,7 @@ def main() -> None:
             f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm)")
         say(f"- [{scene}] wall time of the full scan {moving['wall_s']:.1f} s ({moving['frames']} frames, "
             f"{moving['frames_received']} received), {100 * moving['pipeline_share']:.0f} % of it in the "
-            f"per-frame pipeline; trajectory plot bench/out/trajectory_{scene}.png")
+            f"per-frame pipeline; trajectory plot bench/figures/trajectory_{scene}.png")
         plot(scene, moving)
     if not args.no_write:
         text = "\n".join(lines)
