@@ -6,7 +6,7 @@ Prints, per scene:
   without motion compensation, as a ratio (goal: compensation >= 5x better);
 - camera displacement error of the motion estimate against truth (goal <= 2 mm RMS);
 - wall time of a full scan and the share of it spent in the per-frame pipeline;
-and writes bench/out/trajectory_<scene>.png, the estimated and true camera displacement
+and writes bench/figures/trajectory_<scene>.png, the estimated and true camera displacement
 over the scan, like the paper's Fig. 8.
 
 Run: `MUJOCO_GL=egl .venv/bin/python bench/reconstruction.py [--seed 3]`
