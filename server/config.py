@@ -324,8 +324,10 @@ class RecordingConfig:
     `<data_dir>/grasps/<id>/recording.mcap`), written incrementally by their own thread."""
 
     enabled: bool = True
-    # zlib level of the PNG each raw camera frame is stored as (lossless; 1 is fast).
-    png_compression: int = 1
+    # zlib level of the PNG each raw camera frame is stored as (lossless). 0 stores the rows
+    # as they are and leaves the compression to the chunk's zstd: as small a file as level 1
+    # on its own, at a tenth of the encoding and a third of the decoding time (bench/reprocess.py).
+    png_compression: int = 0
     # MCAP chunks close at this size, or at each flush, whichever comes first [KiB].
     chunk_size_kib: int = 1024
     chunk_compression: ChunkCompression = "zstd"

@@ -4,9 +4,13 @@ recorded frames, with the recording's own config or another one.
 The frames go through `ScanReconstructor.process`, the code a live scan runs, with the
 joints and altitude the live scan used at each frame (recorded on /seagrasp/scan/joints and
 /seagrasp/scan/altitude), with the live scan's stop rules (lost track, end of sweep, the
-stripe gone) and its cleaning of the finished cloud (`clean_cloud`). Deterministic: the same recording and config give the same cloud; with the
-recording's own config it is the live cloud. Images are read and decoded one frame ahead
-on a second thread.
+stripe gone) and its cleaning of the finished cloud (`clean_cloud`). With the recording's own
+config it is the live cloud (to the float32 rounding of the recorded altitude).
+
+Deterministic, bit for bit: the same recording and config give the same cloud. For that,
+OpenCV runs on one thread meanwhile (its parallel reductions add up in an order that varies
+from run to run, moving a tracked pose by ~1e-10 px); the work is spread over frames
+instead: images are read and decoded ahead of the pipeline on threads of their own.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 from mcap.reader import make_reader
@@ -216,6 +221,16 @@ def reprocess(path: str | Path, config: Config | None = None, *,
             template_px, max_lost_frames, motion_compensation; [sim.laser] color_rgb).
         progress: called after each frame with (frames done, frames in the recording or None).
     """
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # process-wide: see the module docstring
+    try:
+        return _reprocess(path, config, progress)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _reprocess(path: str | Path, config: Config | None,
+               progress: Callable[[int, int | None], None] | None) -> ReprocessResult:
     t_start = time.perf_counter()
     meta = read_meta(path)
     cfg = config if config is not None else scan_config(meta)
