@@ -53,13 +53,15 @@ function setText(node, text) {
 
 function enable(id, on, why = "") {
   const b = el(id);
-  if (b.disabled === on) b.disabled = !on;
+  const disabled = !on;
+  if (b.disabled !== disabled) b.disabled = disabled;
   if (b.title !== why && !b.dataset.fixedTitle) b.title = why;
 }
 
 function show(id, on) {
   const node = el(id);
-  if (node.hidden === on) node.hidden = !on;
+  const hidden = !on;
+  if (node.hidden !== hidden) node.hidden = hidden;
 }
 
 function setMsg(id, text, level = "") {

@@ -202,3 +202,7 @@ def test_a_refused_plan_says_why_in_words_and_points_can_be_adjusted(open_page, 
                                             "p2": [130.0, 90.0]})
     expect(page.locator("#p1")).to_have_text("100, 80")
     expect(page.locator("#p2")).to_have_text("130, 90")
+    expect(page.get_by_role("button", name="Plan grasp")).to_be_enabled()
+    page.get_by_role("button", name="Reset points").click()
+    expect(page.locator("#p1")).to_have_text("–")
+    expect(page.get_by_role("button", name="Plan grasp")).to_be_disabled()
