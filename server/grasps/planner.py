@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from server.config import Config
 from server.errors import PipelineError
 from server.pipeline.grasp import GraspPlan, crop_slab, plan_grasp, remove_outliers
-from server.pipeline.ik import IK_ARM_JOINTS, IKResult, VehicleArmIK
+from server.pipeline.ik import IKResult, VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 
 # Geometry of the two-finger jaw (config/robot.xml): fingers 0.11 m long, hinged 0.035 m
@@ -26,12 +26,6 @@ PARALLEL_GAP_M = 0.074
 JAW_OPEN_MAX_RAD = 0.75
 # Points along the forearm and jaw checked on the approach, per metre of link.
 _LINK_SAMPLES_PER_M = 100
-
-
-def T_translate(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> npt.NDArray[np.float64]:
-    T = np.eye(4)
-    T[:3, 3] = (x, y, z)
-    return T
 
 
 def jaw_opening_for(width_m: float, margin_m: float) -> float:
@@ -151,6 +145,3 @@ class GraspPlanner:
                         f"{100 * k // max(len(path) - 1, 1)} % of the way down (another part of the object "
                         "or a rock): choose another part or widen the slab")
 
-
-def arm_joint_names() -> tuple[str, ...]:
-    return IK_ARM_JOINTS

@@ -119,11 +119,6 @@ def build_scene(config: Config, seed: int, scene: str) -> BuiltScene:
     for b in spec.bodies:
         if b.name not in ("world", OBJECT_NAME):
             b.gravcomp = 1.0
-    body.gravcomp = float(config_water_density(spec) / asset.density_kg_m3)
+    body.gravcomp = float(spec.option.density / asset.density_kg_m3)
     model = spec.compile()
     return BuiltScene(model=model, asset=asset, object_pos_world=pos, object_yaw_rad=yaw)
-
-
-def config_water_density(spec: mujoco.MjSpec) -> float:
-    """Density of the water the model's fluid forces use [kg/m^3]."""
-    return float(spec.option.density)
