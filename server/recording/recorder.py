@@ -126,7 +126,8 @@ class ScanRecorder:
 
     def _dropped_error(self) -> str | None:
         n = self._log.dropped
-        return f"recording incomplete: {n} messages dropped (the data disk is too slow)" if n else None
+        return (f"recording incomplete: the writer fell behind and left out {n} frames or clouds (the data "
+                "disk is too slow)") if n else None
 
     def begin(self, *, scan_id: str, created_utc: str, params: Mapping[str, Any], roi: tuple[int, int, int, int],
               roi_given: bool, frame0: CameraFrame, joints0: Mapping[str, float], altitude0_m: float,
