@@ -6,8 +6,12 @@ metres; the world frame is z up with yaw measured about +z from +x.
 
 from __future__ import annotations
 
+import bisect
+import collections
 import math
-from collections.abc import Mapping
+import threading
+import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -146,3 +150,55 @@ class RobotDriver(Protocol):
     @property
     def real_time_factor(self) -> float:
         """Robot time elapsed per wall time elapsed (1.0 for a real robot)."""
+
+
+class BufferedReads:
+    """The read side every driver shares: newest frame, state history, frame listeners.
+
+    A driver that mixes this in keeps, under `self._lock` (a `threading.Lock`):
+    `_frame` (newest `CameraFrame` or None), `_frame_cond` (a `threading.Condition` on that
+    lock, notified for each new frame), `_history` (a deque of `RobotState`, oldest first),
+    `_frame_listeners` (callables), and `_running` (False once it stops producing).
+    """
+
+    _lock: threading.Lock
+    _frame_cond: threading.Condition
+    _frame: CameraFrame | None
+    _history: collections.deque[RobotState]
+    _frame_listeners: list[Callable[[CameraFrame], None]]
+    _running: bool
+
+    def states_between(self, t0_s: float, t1_s: float) -> list[RobotState]:
+        with self._lock:
+            history = list(self._history)
+        stamps = [s.stamp_s for s in history]
+        lo = max(bisect.bisect_left(stamps, t0_s) - 1, 0)
+        hi = min(bisect.bisect_right(stamps, t1_s) + 1, len(history))
+        return history[lo:hi]
+
+    def latest_frame(self) -> CameraFrame | None:
+        with self._lock:
+            return self._frame
+
+    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
+        deadline = time.monotonic() + timeout_s
+        with self._frame_cond:
+            while self._frame is None or self._frame.seq <= after_seq:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._running:
+                    return None
+                self._frame_cond.wait(remaining)
+            return self._frame
+
+    def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]:
+        """Call `callback(frame)` for every frame, from the driver's producing thread (keep it
+        short: enqueue). Returns the function that removes the listener."""
+        with self._lock:
+            self._frame_listeners.append(callback)
+
+        def remove() -> None:
+            with self._lock:
+                if callback in self._frame_listeners:
+                    self._frame_listeners.remove(callback)
+
+        return remove

@@ -9,7 +9,6 @@ clock slows (physics is never skipped) and `real_time_factor` drops below 1.
 
 from __future__ import annotations
 
-import bisect
 import collections
 import logging
 import math
@@ -23,7 +22,14 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import SCENES, Config
-from server.drivers.base import ARM_JOINTS, CameraFrame, CameraInfo, RobotState, VehiclePose
+from server.drivers.base import (
+    ARM_JOINTS,
+    BufferedReads,
+    CameraFrame,
+    CameraInfo,
+    RobotState,
+    VehiclePose,
+)
 from server.drivers.sim.render import CameraRenderer, RenderedFrame, T_world_camera
 from server.drivers.sim.scene import OBJECT_NAME, BuiltScene, build_scene
 from server.errors import DriverError, InvalidInputError
@@ -117,7 +123,7 @@ class _StationKeeping:
         return np.clip(body, -self.max_effort, self.max_effort)
 
 
-class SimDriver:
+class SimDriver(BufferedReads):
     """MuJoCo robot driver (`driver.type = "sim"`), see the module docstring."""
 
     kind = "sim"
@@ -193,43 +199,6 @@ class SimDriver:
             if self._state is None:
                 raise DriverError("the simulation has not started: call connect() first")
             return self._state
-
-    def states_between(self, t0_s: float, t1_s: float) -> list[RobotState]:
-        with self._lock:
-            history = list(self._history)
-        stamps = [s.stamp_s for s in history]
-        lo = max(bisect.bisect_left(stamps, t0_s) - 1, 0)
-        hi = min(bisect.bisect_right(stamps, t1_s) + 1, len(history))
-        return history[lo:hi]
-
-    def latest_frame(self) -> CameraFrame | None:
-        with self._lock:
-            return self._frame
-
-    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
-        deadline = time.monotonic() + timeout_s
-        with self._frame_cond:
-            while self._frame is None or self._frame.seq <= after_seq:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._running:
-                    return None
-                self._frame_cond.wait(remaining)
-            return self._frame
-
-    def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]:
-        """Call `callback(frame)` from the sim thread for every frame (keep it short: enqueue).
-
-        Returns the function that removes the listener.
-        """
-        with self._lock:
-            self._frame_listeners.append(callback)
-
-        def remove() -> None:
-            with self._lock:
-                if callback in self._frame_listeners:
-                    self._frame_listeners.remove(callback)
-
-        return remove
 
     def send_joint_targets(self, targets: Mapping[str, float],
                            max_velocity_rad_s: Mapping[str, float] | None = None,

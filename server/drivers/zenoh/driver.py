@@ -35,6 +35,7 @@ import zenoh
 from server.config import CONFIG_DIR, Config
 from server.drivers.base import (
     ARM_JOINTS,
+    BufferedReads,
     CameraFrame,
     CameraInfo,
     LinkStatus,
@@ -111,7 +112,7 @@ def _interpolate_pose(a: tuple[float, VehiclePose], b: tuple[float, VehiclePose]
                        (pa.yaw + s * dyaw + math.pi) % (2 * math.pi) - math.pi)
 
 
-class ZenohDriver:
+class ZenohDriver(BufferedReads):
     """A remote robot over Zenoh with ROS 2 messages; see the module docstring."""
 
     kind = "zenoh"
@@ -293,43 +294,6 @@ class ZenohDriver:
             if self._state is None:
                 raise DriverError("no state from the robot yet: call connect() first")
             return self._state
-
-    def states_between(self, t0_s: float, t1_s: float) -> list[RobotState]:
-        with self._lock:
-            history = list(self._history)
-        stamps = [s.stamp_s for s in history]
-        lo = max(bisect.bisect_left(stamps, t0_s) - 1, 0)
-        hi = min(bisect.bisect_right(stamps, t1_s) + 1, len(history))
-        return history[lo:hi]
-
-    def latest_frame(self) -> CameraFrame | None:
-        with self._lock:
-            return self._frame
-
-    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
-        deadline = time.monotonic() + timeout_s
-        with self._frame_cond:
-            while self._frame is None or self._frame.seq <= after_seq:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._running:
-                    return None
-                self._frame_cond.wait(remaining)
-            return self._frame
-
-    def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]:
-        """Call `callback(frame)` for every frame, from the decoder thread (keep it short).
-
-        Returns the function that removes the listener.
-        """
-        with self._lock:
-            self._frame_listeners.append(callback)
-
-        def remove() -> None:
-            with self._lock:
-                if callback in self._frame_listeners:
-                    self._frame_listeners.remove(callback)
-
-        return remove
 
     def send_joint_targets(self, targets: Mapping[str, float],
                            max_velocity_rad_s: Mapping[str, float] | None = None,
