@@ -27,9 +27,6 @@ import datetime
 import gc
 import math
 import os
-import platform
-import re
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -42,6 +39,8 @@ import pinocchio as pin
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
 from server.config import CONFIG_DIR  # noqa: E402
 from server.pipeline.ik import IK_ARM_JOINTS, IKResult, VehicleArmIK  # noqa: E402
@@ -218,14 +217,6 @@ def peer_iteration_us(ik: VehicleArmIK, targets: list[npt.NDArray[np.float64]], 
     return 1e6 * total / count
 
 
-def machine() -> str:
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        model = re.search(r"Model name:\s*(.+)", lscpu)
-        cpu = model.group(1).strip() if model else platform.processor()
-    except (OSError, subprocess.CalledProcessError):
-        cpu = platform.processor() or "unknown CPU"
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 @dataclass(frozen=True)
@@ -305,15 +296,6 @@ def report(bench: IKBench) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_section(text: str) -> None:
-    """Replace (or append) this benchmark's section of bench/RESULTS.md, leaving the others."""
-    old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _: text + "\n", old, count=1)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(new.rstrip("\n") + "\n")
 
 
 def main() -> int:
@@ -325,7 +307,7 @@ def main() -> int:
     text = report(bench_ik(args.targets, args.seed))
     print(text)
     if not args.no_write:
-        write_section(text)  # re-reads the file right before writing: other sections stay as they are
+        write_section(SECTION, text)  # re-reads the file right before writing: other sections stay as they are
         print(f"written to {RESULTS.relative_to(ROOT)}")
     return 0
 

@@ -22,8 +22,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
-import re
 import signal
 import statistics
 import subprocess
@@ -35,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "RESULTS.md"
@@ -158,14 +157,6 @@ def over_link(config: Any, trials: int, seconds: float, tmp: Path) -> dict[str, 
 
 # --- report --------------------------------------------------------------------------------
 
-def machine() -> str:
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        model = re.search(r"Model name:\s*(.+)", lscpu)
-        cpu = model.group(1).strip() if model else platform.processor()
-    except (OSError, subprocess.CalledProcessError):
-        cpu = platform.processor() or "unknown CPU"
-    return f"{cpu} (`lscpu` model name), {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def _p(values: list[float], q: float) -> float:
@@ -207,15 +198,6 @@ def report(sim: dict[str, Any], link: dict[str, Any], width: int, height: int, t
     return "\n".join(lines) + "\n"
 
 
-def write_section(text: str) -> None:
-    """Replace (or append) this benchmark's section of bench/RESULTS.md, leaving the others."""
-    old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _: text + "\n", old, count=1)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(new.rstrip("\n") + "\n")
 
 
 def main() -> int:
@@ -238,7 +220,7 @@ def main() -> int:
     text = report(sim, link, args.width, args.height, args.trials, args.seconds)
     print(text)
     if not args.no_write:
-        write_section(text)
+        write_section(SECTION, text)
         print(f"written to {RESULTS.relative_to(ROOT)}")
     return 0
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
-import re
 import statistics
 import tempfile
 import time
@@ -28,6 +27,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
 from server.config import load_config  # noqa: E402
 from server.console import Console  # noqa: E402
@@ -37,7 +37,6 @@ from server.errors import SeagraspError  # noqa: E402
 from server.scans import ScanParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "bench" / "RESULTS.md"
 SECTION = "## Grasp missions (bench/missions.py)"
 
 
@@ -84,7 +83,7 @@ def main() -> int:
     parser.add_argument("--width", type=int, default=640, help="camera width (height = 3/4 of it)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    lines = [SECTION, "", f"Machine: {os.cpu_count()} cores (see the other sections for the model). "
+    lines = [SECTION, "", f"Machine: {machine()}. "
              f"Date: {datetime.date.today()}. Camera {args.width}x{args.width * 3 // 4}, default sweep "
              "(0.1 rad/s), sim unpaced; clicks from truth +/-3 px; random mean current up to 0.08 m/s per axis.", "",
              "| scene | trials | succeeded (console) | lifted >= 10 cm (truth) | plans needing a re-click | median wall per mission [s] | failures |",
@@ -110,10 +109,7 @@ def main() -> int:
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
-        old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-        pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-        new = pattern.sub(lambda _: text + "\n\n", old, count=1) if pattern.search(old) else old.rstrip("\n") + "\n\n" + text
-        RESULTS.write_text(new.rstrip("\n") + "\n")
+        write_section(SECTION, text)
     return 0
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
-import re
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
 from server.config import load_config  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
@@ -107,7 +107,6 @@ def plot(scene: str, r: dict[str, object]) -> Path:
 
 
 SECTION = "## Reconstruction (bench/reconstruction.py)"
-RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 
 
 def main() -> None:
@@ -115,7 +114,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    lines = [SECTION, "", f"Machine: {os.cpu_count()} cores (model in the sections above). Date: "
+    lines = [SECTION, "", f"Machine: {machine()}. Date: "
              f"{datetime.date.today()}. Full 640x480 sim scans, default sweep (elbow 0.95 -> 2.0 rad at "
              f"0.1 rad/s), seed {args.seed}, sim unpaced (it waits for the pipeline: no frame dropped). "
              "Error: distance of each cloud point to the true surfaces (the object's visual mesh, the floor).", ""]
@@ -143,11 +142,7 @@ def main() -> None:
         plot(scene, moving)
     if not args.no_write:
         text = "\n".join(lines)
-        old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-        pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-        new = (pattern.sub(lambda _: text + "\n\n", old, count=1) if pattern.search(old)
-               else old.rstrip("\n") + "\n\n" + text)
-        RESULTS.write_text(new.rstrip("\n") + "\n")
+        write_section(SECTION, text)
 
 
 if __name__ == "__main__":

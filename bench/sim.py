@@ -14,15 +14,13 @@ from __future__ import annotations
 
 import datetime
 import os
-import re
 import statistics
-import subprocess
 import time
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
 from server.config import load_config  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
@@ -75,20 +73,12 @@ def bench_loop(seconds: float = 10.0) -> tuple[float, float]:
 
 
 SECTION = "## Simulation (bench/sim.py)"
-RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 
 
-def _machine() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-        model = next((ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")), "?")
-    except OSError:
-        model = "?"
-    return f"{model}, {os.cpu_count()} cores"
 
 
 def main() -> None:
-    lines = [SECTION, "", f"Machine: {_machine()}. Date: {datetime.date.today()}. 640x480, MuJoCo "
+    lines = [SECTION, "", f"Machine: {machine()}. Date: {datetime.date.today()}. 640x480, MuJoCo "
              f"{mujoco.__version__} on Mesa's software EGL (llvmpipe); medians, bare and full frames "
              "interleaved on the same scene.", ""]
     for scene in ("amphora", "urchin"):
@@ -102,10 +92,7 @@ def main() -> None:
                  f"fps unpaced (goal >= 15: {'met' if fps >= 15 else 'NOT met'}), real-time factor {rtf:.2f}")
     print(lines[-1])
     text = "\n".join(lines)
-    old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    new = pattern.sub(lambda _: text + "\n\n", old, count=1) if pattern.search(old) else old.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(new.rstrip("\n") + "\n")
+    write_section(SECTION, text)
 
 
 if __name__ == "__main__":

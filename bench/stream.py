@@ -20,7 +20,6 @@ import base64
 import datetime
 import json
 import os
-import platform
 import re
 import secrets
 import socket
@@ -35,6 +34,7 @@ from pathlib import Path
 import cv2
 import httpx
 import numpy as np
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 from websockets.sync.client import connect
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -153,14 +153,6 @@ def encode_ms(base: str, token: str, quality: int, repeats: int = 50) -> float:
     return statistics.median(times)
 
 
-def machine() -> str:
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        model = re.search(r"Model name:\s*(.+)", lscpu)
-        cpu = model.group(1).strip() if model else platform.processor()
-    except (OSError, subprocess.CalledProcessError):
-        cpu = platform.processor() or "unknown CPU"
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def report(alone: Run, stalled: Run, enc_ms: float, width: int, height: int, seconds: float) -> str:
@@ -190,15 +182,6 @@ def report(alone: Run, stalled: Run, enc_ms: float, width: int, height: int, sec
     return "\n".join(lines) + "\n"
 
 
-def write_section(text: str) -> None:
-    """Replace (or append) this benchmark's section of bench/RESULTS.md, leaving the others."""
-    old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _: text + "\n", old, count=1)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(new.rstrip("\n") + "\n")
 
 
 def main() -> int:
@@ -230,7 +213,7 @@ def main() -> int:
     text = report(alone, stalled, enc_ms, config.camera.width, config.camera.height, args.seconds)
     print(text)
     if not args.no_write:
-        write_section(text)
+        write_section(SECTION, text)
         print(f"written to {RESULTS.relative_to(ROOT)}")
     return 0
 
