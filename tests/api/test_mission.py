@@ -51,6 +51,19 @@ def _wait(client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: fl
         time.sleep(0.2)
 
 
+def _after_robot_time(client: httpx.Client, seconds: float) -> dict:
+    """The state once the robot's clock has run `seconds` on (the unpaced sim's clock runs
+    at whatever speed the machine allows)."""
+    start = client.get("/api/state").json()["robot_time_s"]
+    deadline = time.monotonic() + 120
+    while True:
+        state = client.get("/api/state").json()
+        if state["robot_time_s"] >= start + seconds:
+            return state
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+
+
 def _scan(client: httpx.Client, **body: object) -> dict:
     r = client.post("/api/scans", json=body)
     assert r.status_code == 202, r.text
@@ -107,8 +120,7 @@ def test_full_mission_lifts_the_object(scene: str, client: httpx.Client) -> None
     # An e-stop now keeps the find: the jaw keeps its grip and the vehicle holds station.
     jaw = client.get("/api/state").json()["joints"]["JawOpening"]
     assert client.post("/api/stop").json()["phase"] == "stopped"
-    time.sleep(1.5)
-    assert abs(client.get("/api/state").json()["joints"]["JawOpening"] - jaw) < 0.02
+    assert abs(_after_robot_time(client, 1.5)["joints"]["JawOpening"] - jaw) < 0.02
     assert grasped_point_rise(before, _truth(client), part) > 0.10
     assert client.post("/api/stop/clear").json()["phase"] == "idle"
     # A plan made before the stop must be made again.
@@ -122,21 +134,22 @@ def test_full_mission_lifts_the_object(scene: str, client: httpx.Client) -> None
 def test_stale_plans_are_refused(client: httpx.Client) -> None:
     client.post("/api/sim/reset", json={"seed": 6, "scene": "urchin"})
     scan = _scan(client, speed=0.15)
-    p1, p2 = _clicks(client, scan)
-    plan = client.post("/api/grasps", json={"scan_id": scan["id"], "p1": p1, "p2": p2}).json()
-    # A newer scan makes the plan stale.
-    newer = _scan(client, speed=0.4, elbow_from=1.2, elbow_to=1.6)
+    plan, part = _plan(client, scan, "urchin")
+    # The vehicle drifting away after planning makes the plan stale.
+    client.post("/api/sim/station_keeping", json={"enabled": False})
+    client.post("/api/sim/disturb", json={"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 2.0})
+    _after_robot_time(client, 2.5)
     r = client.post(f"/api/grasps/{plan['id']}/approve")
+    client.post("/api/sim/station_keeping", json={"enabled": True})
+    assert r.status_code == 409 and "moved" in r.json()["error"]["message"]
+    assert client.get(f"/api/grasps/{plan['id']}").json()["status"] == "planned"  # nothing ran
+    # A newer scan makes a plan on an older one stale.
+    p1, p2 = _clicks(client, scan, part)
+    fresh = client.post("/api/grasps", json={"scan_id": scan["id"], "p1": p1, "p2": p2})
+    assert fresh.status_code == 201, fresh.text
+    newer = _scan(client, speed=0.4, elbow_from=1.2, elbow_to=1.6)
+    r = client.post(f"/api/grasps/{fresh.json()['id']}/approve")
     assert r.status_code == 409 and newer["id"] in r.json()["error"]["message"]
-    # So does the vehicle drifting away after planning.
-    plan2 = client.post("/api/grasps", json={"scan_id": newer["id"], "p1": p1, "p2": p2})
-    if plan2.status_code == 201:
-        client.post("/api/sim/station_keeping", json={"enabled": False})
-        client.post("/api/sim/disturb", json={"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 2.0})
-        time.sleep(2.0)
-        r = client.post(f"/api/grasps/{plan2.json()['id']}/approve")
-        client.post("/api/sim/station_keeping", json={"enabled": True})
-        assert r.status_code == 409 and "moved" in r.json()["error"]["message"]
 
 
 def test_bad_grasp_requests_get_clear_errors(client: httpx.Client) -> None:
@@ -172,8 +185,7 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
     assert scan["status"] == "aborted" and scan["points"] > 0
     assert client.get("/api/state").json()["phase"] == "stopped"
     elbow = client.get("/api/state").json()["joints"]["Elbow"]
-    time.sleep(1.0)
-    assert abs(client.get("/api/state").json()["joints"]["Elbow"] - elbow) < 0.01  # not moving
+    assert abs(_after_robot_time(client, 1.0)["joints"]["Elbow"] - elbow) < 0.01  # not moving
     for path, body in (("/api/scans", {}), ("/api/jaw", {"open": True}), ("/api/arm/stow", None),
                        ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05})):
         r = client.post(path, json=body)
@@ -224,18 +236,16 @@ def test_abort_during_an_execution_stops_the_robot(client: httpx.Client) -> None
     while client.get(f"/api/grasps/{plan['id']}").json()["step"] != "pre_grasp":
         assert time.monotonic() < deadline
         time.sleep(0.1)
-    time.sleep(1.0)
+    _after_robot_time(client, 1.0)
     r = client.post(f"/api/grasps/{plan['id']}/abort")
     assert r.status_code == 200 and r.json()["status"] == "aborted"
     assert client.get("/api/state").json()["phase"] == "aborted"
     s0 = client.get("/api/state").json()
-    time.sleep(2.0)
-    s1 = client.get("/api/state").json()
+    s1 = _after_robot_time(client, 2.0)
     for name in ("Slew", "Shoulder", "Elbow", "JawRotate"):
         assert abs(s1["joints"][name] - s0["joints"][name]) < 0.02, name
     # Station keeping holds the vehicle about where the abort found it.
-    time.sleep(2.0)
-    s2 = client.get("/api/state").json()
+    s2 = _after_robot_time(client, 3.0)
     moved = np.hypot(s2["vehicle"]["x"] - s1["vehicle"]["x"], s2["vehicle"]["y"] - s1["vehicle"]["y"])
     assert moved < 0.02
     assert client.post(f"/api/grasps/{plan['id']}/abort").status_code == 409
