@@ -20,7 +20,6 @@ Every command that would move a robot raises ConflictError. Playback starts at `
 
 from __future__ import annotations
 
-import bisect
 import collections
 import logging
 import threading
@@ -30,7 +29,14 @@ from pathlib import Path
 from typing import Any
 
 from server.config import Config
-from server.drivers.base import ARM_JOINTS, CameraFrame, CameraInfo, RobotState, VehiclePose
+from server.drivers.base import (
+    ARM_JOINTS,
+    BufferedReads,
+    CameraFrame,
+    CameraInfo,
+    RobotState,
+    VehiclePose,
+)
 from server.errors import ConflictError, DriverError, InvalidInputError
 from server.recording import _messages as msg
 from server.recording.reader import RecordedMessage, Recording
@@ -49,7 +55,7 @@ MAX_LAG_S = 0.25
 ScanHandler = Callable[[dict[str, Any]], bool]
 
 
-class ReplayDriver:
+class ReplayDriver(BufferedReads):
     """Plays `path` (default `config.replay.recording`) back; see the module docstring.
 
     Args:
@@ -149,31 +155,10 @@ class ReplayDriver:
                 raise DriverError("the replay has not started: call connect() first")
             return self._state
 
-    def states_between(self, t0_s: float, t1_s: float) -> list[RobotState]:
-        with self._lock:
-            history = list(self._history)
-        stamps = [s.stamp_s for s in history]
-        lo = max(bisect.bisect_left(stamps, t0_s) - 1, 0)
-        hi = min(bisect.bisect_right(stamps, t1_s) + 1, len(history))
-        return history[lo:hi]
-
-    def latest_frame(self) -> CameraFrame | None:
-        with self._lock:
-            return self._frame
-
-    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
-        deadline = time.monotonic() + timeout_s
-        with self._frame_cond:
-            while self._frame is None or self._frame.seq <= after_seq:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._running:
-                    return None
-                self._frame_cond.wait(remaining)
-            return self._frame
-
     def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]:
         """Call `callback(frame)` from the replay thread for every frame; inside a recorded
-        scan that the console runs, playback waits for it. Returns the remover."""
+        scan that the console runs, playback waits for it (so adding or removing one wakes
+        the playback thread, unlike the shared `BufferedReads` version). Returns the remover."""
         with self._frame_cond:
             self._frame_listeners.append(callback)
             self._frame_cond.notify_all()
