@@ -84,10 +84,22 @@ def shot(page: Page, name: str) -> Path:
     return path
 
 
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    report = yield
+    if report.when == "call":
+        item.stash[FAILED] = report.failed
+    return report
+
+
+FAILED = pytest.StashKey[bool]()
+
+
 @pytest.fixture
-def open_page(browser: Browser, console: Console) -> Iterator[Callable[..., Page]]:
+def open_page(browser: Browser, console: Console, request: pytest.FixtureRequest) -> Iterator[Callable[..., Page]]:
     """Open the console page (token in the URL) in a fresh browser context; page errors fail
-    the test. Everything the pages left is tidied up afterwards: stop cleared, control free."""
+    the test. A failed test leaves screenshots of its open pages. Everything the pages left is
+    tidied up afterwards: stop cleared, control free."""
     contexts = []
     errors: list[str] = []
 
@@ -100,6 +112,10 @@ def open_page(browser: Browser, console: Console) -> Iterator[Callable[..., Page
         return page
 
     yield _open
+    if request.node.stash.get(FAILED, False):
+        pages = [p for c in contexts for p in c.pages if not p.is_closed()]
+        for i, page in enumerate(pages):
+            shot(page, f"failed-{request.node.name}-{i}")
     for context in contexts:
         context.close()
     tidy(console)
