@@ -244,7 +244,9 @@ def test_abort_during_an_execution_stops_the_robot(client: httpx.Client) -> None
     s1 = _after_robot_time(client, 2.0)
     for name in ("Slew", "Shoulder", "Elbow", "JawRotate"):
         assert abs(s1["joints"][name] - s0["joints"][name]) < 0.02, name
-    # Station keeping holds the vehicle about where the abort found it.
+    # Station keeping holds the vehicle about where the abort found it: once the soft
+    # controller has braked (a 150 kg vehicle at up to 0.1 m/s), it stays put.
+    s1 = _after_robot_time(client, 3.0)
     s2 = _after_robot_time(client, 3.0)
     moved = np.hypot(s2["vehicle"]["x"] - s1["vehicle"]["x"], s2["vehicle"]["y"] - s1["vehicle"]["y"])
     assert moved < 0.02

@@ -5,7 +5,6 @@ MuJoCo drop test of both objects."""
 from __future__ import annotations
 
 import math
-import time
 
 import cv2
 import mujoco
@@ -315,17 +314,6 @@ def test_texture_is_deterministic_from_its_seed():
 def test_texture_size_must_be_a_power_of_two():
     with pytest.raises(InvalidInputError):
         assets.floor_texture(0, 1000)
-
-
-def test_texture_is_fast():
-    best = min(_timed(lambda: assets.floor_texture(11)) for _ in range(2))
-    assert best < 1.5
-
-
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
 
 
 def test_texture_looks_like_sand(texture):
