@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from server.scans.store import read_ply
 
 
@@ -19,7 +21,8 @@ def test_scan_command_writes_a_cloud(tmp_path: Path) -> None:
     assert "scan done" in run.stdout
     points, colors = read_ply(out.read_bytes())
     assert len(points) > 3000 and colors.shape == points.shape
-    assert -0.01 < float(points[:, 2].min()) and float(points[:, 2].max()) < 0.3  # floor to amphora top
+    # From the floor to the amphora's top (a few noisy points aside).
+    assert -0.005 < float(np.percentile(points[:, 2], 0.5)) and float(np.percentile(points[:, 2], 99.5)) < 0.25
 
 
 def test_scan_command_reports_a_bad_config_in_one_line(tmp_path: Path) -> None:

@@ -175,7 +175,7 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
     sid = r.json()["id"]
     assert client.post("/api/scans", json={}).status_code == 409  # one scan at a time
     deadline = time.monotonic() + 60
-    while client.get(f"/api/scans/{sid}").json()["frames"] < 10:
+    while client.get(f"/api/scans/{sid}").json()["points"] < 300:
         assert time.monotonic() < deadline
         time.sleep(0.1)
     # Stop needs no control and works whoever asks.
