@@ -13,6 +13,7 @@ look along -z with y up, so R_world_cv = R_world_mjcam @ diag(1, -1, -1).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -30,6 +31,10 @@ R_MJCAM_CV = np.diag([1.0, -1.0, -1.0])
 # Pixels within this many sheet sigmas of the plane are candidates for the stripe.
 _STRIPE_SIGMAS = 4.0
 # Groups of geoms the emitter's rays can hit: visual surfaces, not the invisible convex pieces.
+# Every GL call of every renderer in this process goes through this lock: tests and tools run
+# two sims side by side, and the software GL stack is not safe with contexts in two threads
+# at once.
+_GL_LOCK = threading.RLock()
 # Column step of the coarse search for the stripe [px].
 _COARSE_STEP = 8
 # Columns of the stripe that share one shadow ray cast from the emitter [px].
@@ -74,14 +79,15 @@ class CameraRenderer:
         self._water: WaterConfig = config.sim.water
         self._model = model
         try:
-            self._gl = mujoco.GLContext(max(self.width, 640), max(self.height, 480))
-            self._gl.make_current()
-            self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+            with _GL_LOCK:
+                self._gl = mujoco.GLContext(max(self.width, 640), max(self.height, 480))
+                self._gl.make_current()
+                self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+                mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         except Exception as exc:  # the GL bindings raise several types for a missing backend
             raise RenderBackendError(
                 f"no OpenGL backend for headless rendering ({exc}); install Mesa's EGL "
                 "(Debian: libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl") from None
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         self._scn = mujoco.MjvScene(model, maxgeom=2000)
         self._opt = mujoco.MjvOption()
         self._cam = mujoco.MjvCamera()
@@ -116,26 +122,30 @@ class CameraRenderer:
         self._noise_neg = np.clip(-noise, 0, 255).astype(np.uint8)
 
     def close(self) -> None:
-        self._con.free()
-        self._gl.free()
+        with _GL_LOCK:
+            self._gl.make_current()
+            self._con.free()
+            self._gl.free()
 
     # -- passes ---------------------------------------------------------------------------
 
-    def _draw(self, data: mujoco.MjData) -> None:
+    def _draw(self, data: mujoco.MjData, depth: bool) -> None:
+        """Render and read back RGB (and depth) into the buffers, holding the GL lock."""
         mujoco.mjv_updateScene(self._model, data, self._opt, None, self._cam,
                                mujoco.mjtCatBit.mjCAT_ALL, self._scn)
-        mujoco.mjr_render(self._viewport, self._scn, self._con)
+        with _GL_LOCK:
+            self._gl.make_current()
+            mujoco.mjr_render(self._viewport, self._scn, self._con)
+            mujoco.mjr_readPixels(self._rgb_buf, self._depth_buf if depth else None, self._viewport, self._con)
 
     def render_bare(self, data: mujoco.MjData) -> npt.NDArray[np.uint8]:
         """RGB only: no depth read, no laser, no water (the benchmark's reference)."""
-        self._draw(data)
-        mujoco.mjr_readPixels(self._rgb_buf, None, self._viewport, self._con)
+        self._draw(data, depth=False)
         return cv2.flip(self._rgb_buf, 0)
 
     def render(self, data: mujoco.MjData) -> RenderedFrame:
         """The camera image with stripe, water and noise; `data` must be after mj_forward."""
-        self._draw(data)
-        mujoco.mjr_readPixels(self._rgb_buf, self._depth_buf, self._viewport, self._con)
+        self._draw(data, depth=True)
         rgb = cv2.flip(self._rgb_buf, 0)
         zbuf = cv2.flip(self._depth_buf, 0)
         # OpenGL's non-linear depth buffer to metres along the optical axis.
