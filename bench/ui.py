@@ -20,7 +20,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import re
 import secrets
 import subprocess
@@ -34,6 +33,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 from playwright.sync_api import Page, sync_playwright
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 from websockets.sync.client import connect
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -143,14 +143,6 @@ def measure(page: Page, peer: PeerClient, name: str, seconds: float) -> Run:
     return Run(name, elapsed, [f[2] for f in frames], [f[1] for f in frames], list(peer.ages_ms))
 
 
-def machine() -> str:
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        model = re.search(r"Model name:\s*(.+)", lscpu)
-        cpu = model.group(1).strip() if model else platform.processor()
-    except (OSError, subprocess.CalledProcessError):
-        cpu = platform.processor() or "unknown CPU"
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def chromium_version() -> str:
@@ -193,15 +185,6 @@ def report(runs: list[Run], seconds: float, load: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_section(text: str) -> None:
-    """Replace (or append) this benchmark's section of bench/RESULTS.md, leaving the others."""
-    old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(old):
-        new = pattern.sub(lambda _: text + "\n", old, count=1)
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(new.rstrip("\n") + "\n")
 
 
 def main() -> int:
@@ -242,7 +225,7 @@ def main() -> int:
     text = report(runs, args.seconds, load)
     print(text)
     if not args.no_write:
-        write_section(text)
+        write_section(SECTION, text)
         print(f"written to {RESULTS.relative_to(ROOT)}")
     return 0
 
