@@ -4,8 +4,9 @@ It talks to a running console over its REST API with the operator token, the way
 planner on the support vessel would. Every refusal comes back as JSON
 `{"error": {"code", "message"}}` with a 4xx status; the script prints the message and stops.
 
-    seagrasp serve &                                   # prints the URL with the token
-    SEAGRASP_TOKEN=... python examples/mission.py --p1 320 180 --p2 320 300
+    make run                                           # prints the URL with the token
+    SEAGRASP_TOKEN=... .venv/bin/python examples/mission.py --sim-demo
+    SEAGRASP_TOKEN=... .venv/bin/python examples/mission.py --p1 U V --p2 U V
 
 `--p1/--p2` are the two antipodal points [u v] in pixels on the scan's 2D view (u = column,
 v = row). Open `GET /api/scans/{id}/view.jpg` to choose them, or pass `--sim-demo` on the
@@ -16,32 +17,58 @@ operator, for demonstrations only).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
-
-import httpx
+import urllib.error
+import urllib.request
+from typing import Any
 
 
 class MissionError(Exception):
     """A step the console refused, or one that did not end well."""
 
 
-def _check(response: httpx.Response, what: str) -> dict:
-    if response.status_code >= 400:
+class ConsoleClient:
+    """The console's REST API over the standard library alone (a plain install has no HTTP
+    client package): JSON in and out, every 4xx/5xx a `MissionError` with the console's message."""
+
+    def __init__(self, url: str, token: str, client_id: str = "mission-script", timeout_s: float = 60.0) -> None:
+        self.url = url.rstrip("/")
+        self.headers = {"Authorization": f"Bearer {token}", "X-Seagrasp-Client": client_id}
+        self.timeout_s = timeout_s
+
+    def get(self, path: str, what: str) -> Any:
+        return self._call("GET", path, None, what)
+
+    def post(self, path: str, what: str, body: dict[str, Any] | None = None) -> Any:
+        return self._call("POST", path, body, what)
+
+    def _call(self, method: str, path: str, body: dict[str, Any] | None, what: str) -> Any:
+        data = None if body is None else json.dumps(body).encode()
+        headers = self.headers | ({"Content-Type": "application/json"} if data is not None else {})
+        request = urllib.request.Request(self.url + path, data=data, headers=headers, method=method)
         try:
-            message = response.json()["error"]["message"]
-        except (ValueError, KeyError):
-            message = response.text
-        raise MissionError(f"{what} refused ({response.status_code}): {message}")
-    return response.json()
+            with urllib.request.urlopen(request, timeout=self.timeout_s) as response:
+                return json.loads(response.read() or b"null")
+        except urllib.error.HTTPError as exc:
+            text = exc.read().decode(errors="replace")
+            try:
+                message = json.loads(text)["error"]["message"]
+            except (ValueError, KeyError, TypeError):
+                message = text
+            raise MissionError(f"{what} refused ({exc.code}): {message}") from None
+        except (urllib.error.URLError, OSError) as exc:
+            reason = getattr(exc, "reason", exc)
+            raise MissionError(f"cannot reach the console at {self.url}: {reason}") from None
 
 
-def _wait(client: httpx.Client, path: str, final: tuple[str, ...], timeout_s: float, label: str) -> dict:
+def _wait(client: ConsoleClient, path: str, final: tuple[str, ...], timeout_s: float, label: str) -> dict:
     deadline = time.monotonic() + timeout_s
     last = None
     while True:
-        body = _check(client.get(path), f"reading {path}")
+        body = client.get(path, f"reading {path}")
         line = f"{label}: {body['status']}" + (f" ({body.get('step')})" if body.get("step") else "")
         if "progress" in body:
             line += f" {100 * body['progress']:.0f} %, {body['frames']} frames, {body['points']} points"
@@ -55,7 +82,7 @@ def _wait(client: httpx.Client, path: str, final: tuple[str, ...], timeout_s: fl
         time.sleep(0.5)
 
 
-def sim_demo_clicks(client: httpx.Client, scan: dict) -> tuple[list[float], list[float]]:
+def sim_demo_clicks(client: ConsoleClient, scan: dict) -> tuple[list[float], list[float]]:
     """The clicks an operator would make, from the sim's ground truth (sim only)."""
     import numpy as np
 
@@ -63,47 +90,46 @@ def sim_demo_clicks(client: httpx.Client, scan: dict) -> tuple[list[float], list
     from server.drivers.sim.driver import ObjectTruth, SimTruth
     from server.drivers.sim.evaluation import clicks_from_truth
 
-    t = _check(client.get("/api/sim/truth"), "reading the sim's truth")
+    t = client.get("/api/sim/truth", "reading the sim's truth")
     objs = tuple(ObjectTruth(o["name"], tuple(o["position"]), tuple(o["quaternion_wxyz"]),
                              np.array(o["mesh"]["vertices"]), np.array(o["mesh"]["faces"]))
                  for o in t["objects"])
     truth = SimTruth(t["stamp_s"], VehiclePose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
-    cam = _check(client.get("/api/camera"), "reading the camera")
+    cam = client.get("/api/camera", "reading the camera")
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
     return clicks_from_truth(truth, np.array(scan["T_world_camera"]), K)
 
 
 def run(url: str, token: str, p1: list[float] | None, p2: list[float] | None, sim_demo: bool,
         speed: float | None) -> int:
-    headers = {"Authorization": f"Bearer {token}", "X-Seagrasp-Client": "mission-script"}
-    with httpx.Client(base_url=url, headers=headers, timeout=60.0) as client:
-        _check(client.get("/api/health"), "health check")
-        state = _check(client.get("/api/state"), "reading the state")
-        print(f"console: phase {state['phase']}, driver {state['driver']['kind']}")
+    client = ConsoleClient(url, token)
+    client.get("/api/health", "health check")
+    state = client.get("/api/state", "reading the state")
+    print(f"console: phase {state['phase']}, driver {state['driver']['kind']}")
 
-        body = {"speed": speed} if speed is not None else {}
-        scan_id = _check(client.post("/api/scans", json=body), "starting the scan")["id"]
-        scan = _wait(client, f"/api/scans/{scan_id}", ("done", "failed", "aborted"), 600, f"scan {scan_id}")
-        if scan["status"] != "done":
-            raise MissionError(f"the scan {scan['status']}: {scan['error']}")
+    body = {"speed": speed} if speed is not None else {}
+    scan_id = client.post("/api/scans", "starting the scan", body)["id"]
+    scan = _wait(client, f"/api/scans/{scan_id}", ("done", "failed", "aborted"), 600, f"scan {scan_id}")
+    if scan["status"] != "done":
+        raise MissionError(f"the scan {scan['status']}: {scan['error']}")
 
-        if sim_demo:
-            p1, p2 = sim_demo_clicks(client, scan)
-        if p1 is None or p2 is None:
-            raise MissionError("give --p1 U V and --p2 U V (or --sim-demo on the simulated robot)")
-        print(f"grasp between p1 {p1[0]:.1f},{p1[1]:.1f} and p2 {p2[0]:.1f},{p2[1]:.1f}")
-        plan = _check(client.post("/api/grasps", json={"scan_id": scan_id, "p1": p1, "p2": p2}), "planning")
-        g, ik = plan["grasp"]["position"], plan["ik"]
-        print(f"plan {plan['id']}: grasp at ({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}) m, depth {plan['depth_m']:.3f} m, "
-              f"{plan['points_used']} points; IK {'converged' if ik['converged'] else 'NOT converged'} "
-              f"({1e3 * ik['position_error_m']:.3f} mm, {ik['iterations']} iterations)")
+    if sim_demo:
+        p1, p2 = sim_demo_clicks(client, scan)
+    if p1 is None or p2 is None:
+        raise MissionError("give --p1 U V and --p2 U V (or --sim-demo on the simulated robot)")
+    print(f"grasp between p1 {p1[0]:.1f},{p1[1]:.1f} and p2 {p2[0]:.1f},{p2[1]:.1f}")
+    plan = client.post("/api/grasps", "planning", {"scan_id": scan_id, "p1": list(p1), "p2": list(p2)})
+    g, ik = plan["grasp"]["position"], plan["ik"]
+    print(f"plan {plan['id']}: grasp at ({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}) m, depth {plan['depth_m']:.3f} m, "
+          f"{plan['points_used']} points; IK {'converged' if ik['converged'] else 'NOT converged'} "
+          f"({1e3 * ik['position_error_m']:.3f} mm, {ik['iterations']} iterations)")
 
-        _check(client.post(f"/api/grasps/{plan['id']}/approve"), "approving")
-        done = _wait(client, f"/api/grasps/{plan['id']}", ("succeeded", "failed", "aborted"), 900,
-                     f"grasp {plan['id']}")
-        if done["status"] != "succeeded":
-            raise MissionError(f"the grasp {done['status']}: {done['error']}")
-        print("the object is held and lifted")
+    client.post(f"/api/grasps/{plan['id']}/approve", "approving")
+    done = _wait(client, f"/api/grasps/{plan['id']}", ("succeeded", "failed", "aborted"), 900,
+                 f"grasp {plan['id']}")
+    if done["status"] != "succeeded":
+        raise MissionError(f"the grasp {done['status']}: {done['error']}")
+    print("the object is held and lifted")
     return 0
 
 
@@ -124,9 +150,6 @@ def main() -> int:
         return run(args.url, args.token, args.p1, args.p2, args.sim_demo, args.speed)
     except MissionError as exc:
         print(f"mission stopped: {exc}", file=sys.stderr)
-        return 1
-    except httpx.HTTPError as exc:
-        print(f"mission stopped: cannot reach the console at {args.url}: {exc}", file=sys.stderr)
         return 1
 
 

@@ -12,8 +12,9 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import APIRouter, Depends, FastAPI
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 
 from server import __version__
 from server.api.auth import resolve_token
@@ -43,9 +44,11 @@ def create_app(config: Config, driver: RobotDriver | None = None,
         token: the operator token; None takes `$SEAGRASP_TOKEN`, else a random one
             (read it back from `app.state.token`).
     """
-    # FastAPI's own docs pages load their scripts from a CDN; `_add_docs` serves them locally.
-    app = FastAPI(title="seagrasp", version=__version__, lifespan=_lifespan,
-                  docs_url=None, redoc_url=None)
+    # FastAPI's own /docs loads Swagger UI from a CDN, and a ship has none. FastAPIOffline is
+    # a plain FastAPI whose /docs serves the Swagger UI 5 files its package ships (Swagger UI 4
+    # cannot read the OpenAPI 3.1 schema FastAPI writes).
+    app = FastAPIOffline(title="seagrasp", version=__version__, lifespan=_lifespan,
+                         docs_url="/docs", redoc_url=None, static_url="/docs-assets")
     app.state.config = config
     app.state.driver = driver
     app.state.token = resolve_token(token)
@@ -66,24 +69,7 @@ def create_app(config: Config, driver: RobotDriver | None = None,
         return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-cache"})
 
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
-    _add_docs(app)
     return app
-
-
-def _add_docs(app: FastAPI) -> None:
-    """`/docs`: the OpenAPI page, its scripts served from the installed swagger-ui-bundle
-    (a ship has no CDN)."""
-    import swagger_ui_bundle
-    from fastapi.openapi.docs import get_swagger_ui_html
-
-    app.mount("/docs-assets", StaticFiles(directory=swagger_ui_bundle.swagger_ui_path), name="docs-assets")
-
-    @app.get("/docs", include_in_schema=False)
-    async def docs() -> HTMLResponse:
-        return get_swagger_ui_html(openapi_url="/openapi.json", title="seagrasp API",
-                                   swagger_js_url="/docs-assets/swagger-ui-bundle.js",
-                                   swagger_css_url="/docs-assets/swagger-ui.css",
-                                   swagger_favicon_url="/docs-assets/favicon-32x32.png")
 
 
 @asynccontextmanager

@@ -23,11 +23,3 @@ def check_token(presented: str | None, expected: str) -> None:
     if not secrets.compare_digest(presented.encode(), expected.encode()):
         raise AuthError("wrong operator token: use the one `seagrasp serve` printed "
                         f"(or ${TOKEN_ENV} if set)")
-
-
-def bearer_token(authorization: str | None) -> str | None:
-    """The token of an `Authorization: Bearer <token>` header value, or None if it has none."""
-    scheme, _, value = (authorization or "").partition(" ")
-    if scheme.lower() != "bearer":
-        return None
-    return value.strip() or None

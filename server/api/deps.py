@@ -5,9 +5,10 @@ from __future__ import annotations
 from typing import Annotated, Protocol
 
 from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
-from server.api.auth import bearer_token, check_token
+from server.api.auth import check_token
 from server.api.lease import ControlLease
 from server.api.streaming import LiveStream
 from server.console import Console
@@ -72,9 +73,18 @@ def get_stream(conn: HTTPConnection) -> LiveStream:
     return conn.app.state.stream
 
 
-def require_token(request: Request) -> None:
+# Declared as a dependency so that the OpenAPI schema has the scheme and each protected
+# operation lists it (the /docs page's Authorize then sends the token). It only parses the
+# header: without `auto_error` a missing or non-Bearer one is None, which `check_token` refuses
+# with the console's own 401.
+BEARER = HTTPBearer(scheme_name="OperatorToken", auto_error=False,
+                    description="The operator token that `seagrasp serve` prints (or $SEAGRASP_TOKEN).")
+
+
+def require_token(request: Request,
+                  bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
     """Refuse (401) a request without `Authorization: Bearer <the operator token>`."""
-    check_token(bearer_token(request.headers.get("authorization")), request.app.state.token)
+    check_token(bearer.credentials if bearer else None, request.app.state.token)
 
 
 SimDep = Annotated[SimControl, Depends(get_sim)]

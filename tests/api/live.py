@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+import httpx
 import uvicorn
 from fastapi import FastAPI
 
@@ -59,3 +60,16 @@ def running_console(config: Config) -> Iterator[Console]:
     with serve(app) as base_url:
         assert app.state.driver.wait_frame(-1, timeout_s=60.0) is not None, "no first frame"
         yield Console(app, base_url, base_url.replace("http://", "ws://") + "/ws")
+
+
+def after_robot_time(client: httpx.Client, seconds: float, timeout_s: float = 120.0) -> dict:
+    """`GET /api/state` once the robot's clock has run `seconds` on (an unpaced sim's clock
+    runs at whatever speed the machine allows, a paced one at real time or slower)."""
+    start = client.get("/api/state").json()["robot_time_s"]
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = client.get("/api/state").json()
+        if state["robot_time_s"] >= start + seconds:
+            return state
+        assert time.monotonic() < deadline, f"the robot's clock did not run {seconds} s on"
+        time.sleep(0.05)

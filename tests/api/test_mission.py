@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -207,22 +208,31 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
         assert c in commands
 
 
-def test_the_mission_example_runs_end_to_end(client: httpx.Client, mission_console: Console) -> None:
+def test_the_mission_example_runs_end_to_end(client: httpx.Client, mission_console: Console,
+                                             tmp_path: Path) -> None:
+    import os
     import subprocess
     import sys
-    from pathlib import Path
 
     client.post("/api/sim/reset", json={"seed": 8, "scene": "urchin"})
     script = Path(__file__).resolve().parents[2] / "examples" / "mission.py"
+    # As on a plain install, which has no test extras: importing httpx fails.
+    (tmp_path / "httpx.py").write_text("raise ImportError('httpx is a test extra')\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
     out = subprocess.run([sys.executable, str(script), "--url", mission_console.base_url, "--token", "t",
-                          "--sim-demo", "--speed", "0.1"], capture_output=True, text=True, timeout=600)
+                          "--sim-demo", "--speed", "0.1"], capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr + out.stdout
     assert "the object is held and lifted" in out.stdout
     # A refusal is one clear line, not a traceback.
     bad = subprocess.run([sys.executable, str(script), "--url", mission_console.base_url, "--token", "wrong",
-                          "--p1", "1", "1", "--p2", "2", "2"], capture_output=True, text=True, timeout=60)
+                          "--p1", "1", "1", "--p2", "2", "2"], capture_output=True, text=True, timeout=60, env=env)
     assert bad.returncode == 1 and "Traceback" not in bad.stderr
     assert "401" in bad.stderr
+    # A console that is not there is one line too.
+    gone = subprocess.run([sys.executable, str(script), "--url", "http://127.0.0.1:9", "--token", "t",
+                           "--sim-demo"], capture_output=True, text=True, timeout=60, env=env)
+    assert gone.returncode == 1 and "Traceback" not in gone.stderr
+    assert "cannot reach the console" in gone.stderr
 
 
 def test_abort_during_an_execution_stops_the_robot(client: httpx.Client) -> None:

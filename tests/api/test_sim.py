@@ -6,15 +6,19 @@ import time
 
 import httpx
 
+from .live import after_robot_time
 
-def frames_after_reset(api: httpx.Client, seed: int, scene: str, window_s: float = 1.0) -> dict[float, bytes]:
-    """JPEG by robot time [s] of the frames seen in `window_s` after a reset, via frame.jpg."""
+
+def frames_after_reset(api: httpx.Client, seed: int, scene: str, window_s: float = 2.0) -> dict[float, bytes]:
+    """JPEG by robot time [s] of the frames seen in the first `window_s` of robot time after a
+    reset, via frame.jpg."""
     r = api.post("/api/sim/reset", json={"seed": seed, "scene": scene})
     assert r.status_code == 200, r.text
     assert r.json() == {"seed": seed, "scene": scene}
     frames: dict[float, bytes] = {}
-    deadline = time.monotonic() + window_s
-    while time.monotonic() < deadline:
+    deadline = time.monotonic() + 60.0
+    while not frames or max(frames) < window_s:
+        assert time.monotonic() < deadline, "the sim's clock did not run after the reset"
         f = api.get("/api/camera/frame.jpg")
         frames[float(f.headers["x-frame-stamp-s"])] = f.content
         time.sleep(0.01)
@@ -52,7 +56,7 @@ def test_disturb_pushes_the_vehicle(api: httpx.Client) -> None:
     x0 = api.get("/api/sim/truth").json()["vehicle"]["x"]
     body = {"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 1.0}
     assert api.post("/api/sim/disturb", json=body).json() == body
-    time.sleep(1.5)
+    after_robot_time(api, 1.5)
     x1 = api.get("/api/sim/truth").json()["vehicle"]["x"]
     assert api.post("/api/sim/station_keeping", json={"enabled": True}).json() == {"enabled": True}
     assert x1 - x0 > 0.02, f"a 200 N push along +x moved the vehicle {x1 - x0:+.3f} m"

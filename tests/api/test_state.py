@@ -25,8 +25,10 @@ def test_state_has_the_contract_fields(api: httpx.Client) -> None:
 
 def test_robot_time_advances(api: httpx.Client) -> None:
     t0 = api.get("/api/state").json()["robot_time_s"]
-    time.sleep(0.5)
-    assert api.get("/api/state").json()["robot_time_s"] > t0
+    deadline = time.monotonic() + 30.0
+    while api.get("/api/state").json()["robot_time_s"] <= t0:
+        assert time.monotonic() < deadline, "the robot's clock stands still"
+        time.sleep(0.05)
 
 
 def test_camera_intrinsics_match_the_config(api: httpx.Client, config: Config) -> None:

@@ -34,6 +34,21 @@ def _latest_scan(api: httpx.Client) -> dict:
     return api.get("/api/scans").json()[-1]
 
 
+def _cloud_part_way(api: httpx.Client, viewer: object, progress: float = 0.3) -> int:
+    """The 3D view's point count once the running scan is `progress` of the way through its
+    sweep (by the scan's own progress, whatever pace the unpaced sim keeps)."""
+    scan_id = _latest_scan(api)["id"]
+    deadline = time.monotonic() + MISSION_TIMEOUT_MS / 1e3
+    while time.monotonic() < deadline:
+        points = viewer.cloud_points  # read first: the scan is still running after it
+        scan = api.get(f"/api/scans/{scan_id}").json()
+        assert scan["status"] == "running", f"the scan ended ({scan['status']}) before it was watched"
+        if scan["progress"] >= progress and points > 0:
+            return points
+        time.sleep(0.05)
+    raise AssertionError(f"the scan never reached {progress:.0%} with points in the 3D view")
+
+
 def _pick_and_plan(page: Page, api: httpx.Client) -> dict:
     scan = _latest_scan(api)
     p1, p2 = click_points_from_truth(api, scan["id"])
@@ -59,9 +74,8 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     # Scan, slowly enough for a dense cloud at 320x240.
     _scan(page, speed=0.1)
     viewer = console.app.state.viewer
-    time.sleep(5.0)  # half way through the sweep
+    growing = _cloud_part_way(api, viewer)
     shot(page, "02-scanning")
-    growing = viewer.cloud_points
     expect_phase(page, "scanned")
     expect(page.locator("#scan-msg")).to_contain_text("Done:")
     assert viewer.cloud_points > growing > 0, "the 3D cloud did not grow during the scan"
@@ -89,7 +103,7 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     shot(page, "05-confirm")
     page.get_by_role("button", name="Confirm").click()
     expect_phase(page, "executing", 15_000)
-    time.sleep(1.5)
+    expect(page.locator("#exec-msg")).to_have_text(re.compile("Executing|Grasp succeeded"))
     shot(page, "06-executing")
     expect_phase(page, "succeeded", MISSION_TIMEOUT_MS)
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Grasp succeeded"))

@@ -17,7 +17,7 @@ import zenoh
 from rosbags.typesys import Stores, get_typestore
 
 from server.config import Config, load_config
-from server.drivers.base import ARM_JOINTS, CameraInfo, VehiclePose
+from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState, VehiclePose
 from server.drivers.zenoh import ZenohDriver, launch
 from server.drivers.zenoh import _codec as codec
 from server.drivers.zenoh._frames import (
@@ -320,12 +320,21 @@ def test_joint_command_is_followed_at_its_speed_limit(driver: ZenohDriver) -> No
     driver.send_joint_targets({"Slew": start}, {"Slew": 1.0})
 
 
+def _after_robot_time(driver: ZenohDriver, seconds: float, timeout_s: float = 60.0) -> RobotState:
+    """The driver's state once the robot's own clock (its stamps) has run `seconds` on."""
+    start = driver.read_state().stamp_s
+    deadline = time.monotonic() + timeout_s
+    while (state := driver.read_state()).stamp_s < start + seconds:
+        assert time.monotonic() < deadline, f"the robot's clock did not run {seconds} s on"
+        time.sleep(0.05)
+    return state
+
+
 def test_vehicle_setpoint_moves_the_vehicle(driver: ZenohDriver) -> None:
     v0 = driver.read_state().vehicle
     goal = VehiclePose(v0.x + 0.15, v0.y, v0.z, v0.yaw)
     assert driver.send_vehicle_setpoint(goal) == goal
-    time.sleep(4.0)
-    v1 = driver.read_state().vehicle
+    v1 = _after_robot_time(driver, 4.0).vehicle
     assert v1.x - v0.x > 0.06, "the vehicle did not move toward the setpoint"
     driver.send_vehicle_setpoint(v0)
 
@@ -410,8 +419,7 @@ def test_ned_switch_end_to_end(config_path: Path, tmp_path: Path) -> None:
                 tap.close()
             # An ENU setpoint 0.15 m east moves the vehicle east.
             ned.send_vehicle_setpoint(VehiclePose(v0.x + 0.15, v0.y, v0.z, v0.yaw))
-            time.sleep(4.0)
-            v1 = ned.read_state().vehicle
+            v1 = _after_robot_time(ned, 4.0).vehicle
             assert v1.x - v0.x > 0.06 and abs(v1.z - v0.z) < 0.05
     finally:
         proc.stop()
