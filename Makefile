@@ -1,9 +1,11 @@
 # Two commands: `make run` starts the console on the simulated robot, `make test` runs the tests.
 # Each sets up what it needs first (a virtualenv in .venv, and Debian packages when missing).
+# `make run ARGS="--port 8001 --viser-port 0"` passes flags to `seagrasp serve`.
 
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
+ARGS ?=
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
@@ -27,7 +29,7 @@ system-deps:
 	@scripts/system-deps.sh
 
 run: setup
-	$(VENV)/bin/seagrasp serve
+	$(VENV)/bin/seagrasp serve $(ARGS)
 
 test: setup-test
 	$(PY) -m pytest -q

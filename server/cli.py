@@ -14,13 +14,15 @@ import os
 import socket
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from server import __version__
 from server.config import SCENES, Config, load_config
-from server.errors import SeagraspError
+from server.errors import PortBusyError, SeagraspError
 
 EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -37,7 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"seagrasp: error: {exc.message}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,16 +54,19 @@ def _parser() -> argparse.ArgumentParser:
 
 # --- shared options -----------------------------------------------------------------------
 
-def _add_config_options(cmd: argparse.ArgumentParser) -> None:
+def _add_config_options(cmd: argparse.ArgumentParser, *, driver: bool = True) -> None:
     cmd.add_argument("--config", metavar="FILE",
                      help="TOML file overriding config/default.toml (any subset of its keys)")
-    cmd.add_argument("--driver", help="robot driver: sim | zenoh | replay (default: the config's driver.type)")
-    cmd.add_argument("--data-dir", metavar="DIR", help="where scans are stored (default: data)")
+    if driver:
+        cmd.add_argument("--driver", help="robot driver: sim | zenoh | replay (default: the config's driver.type)")
+    cmd.add_argument("--data-dir", metavar="DIR",
+                     help="where scans (and their recordings) are stored (default: the config's "
+                          "server.data_dir, data)")
 
 
 def _config_from(args: argparse.Namespace, flag_keys: dict[str, str]) -> Config:
     """The config file's values, then every flag the user gave (`flag_keys`: attr -> key)."""
-    overrides: dict[str, Any] = {"driver.type": args.driver, "server.data_dir": args.data_dir}
+    overrides: dict[str, Any] = {"driver.type": getattr(args, "driver", None), "server.data_dir": args.data_dir}
     overrides |= {key: getattr(args, attr) for attr, key in flag_keys.items()}
     return load_config(args.config).replace(**{k: v for k, v in overrides.items() if v is not None})
 
@@ -74,7 +79,7 @@ def _add_serve(commands: Any) -> None:
     _add_config_options(cmd)
     cmd.add_argument("--host", help="address to listen on (default: 127.0.0.1, this machine only)")
     cmd.add_argument("--port", type=int, help="HTTP port (default: 8000; 0 picks a free one)")
-    cmd.add_argument("--viser-port", type=int, help="3D viewer port (default: 8080)")
+    cmd.add_argument("--viser-port", type=int, help="3D view port (default: 8080; 0 picks a free one)")
     cmd.add_argument("--connect", action="append", metavar="ENDPOINT",
                      help="with --driver zenoh: the robot's Zenoh endpoint, e.g. tcp/10.0.0.2:7447 "
                           "(repeatable; default: zenoh.connect)")
@@ -108,9 +113,14 @@ def _serve(args: argparse.Namespace) -> int:
                                  "speed": "replay.speed"})
     if config.driver.type == "replay" and not config.replay.recording:
         raise SeagraspError("--driver replay needs --recording FILE.mcap (or replay.recording)")
-    with contextlib.closing(_listen_socket(config.server.host, config.server.port)) as sock:
+    srv = config.server
+    with contextlib.closing(_listen_socket(srv.host, srv.port)) as sock:
+        # The 3D view starts later, in the app; its port is checked now, with the console's.
+        _check_viser_port(srv.viser_host, srv.viser_port, console=(srv.host, sock.getsockname()[1]))
         driver = make_driver(config)
         try:
+            if config.driver.type == "zenoh":
+                _say_connecting(config)
             driver.connect()  # here, not in the app, so a missing GL backend is one line
             app = create_app(config, driver=driver)
             port = sock.getsockname()[1]
@@ -125,6 +135,15 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _say_connecting(config: Config) -> None:
+    """What a remote robot's connect waits for, and how long: it is silent until it fails."""
+    z = config.zenoh
+    # As ZenohDriver.connect: camera info comes with the camera topic, not with a stream read here.
+    wanted = "joint states and odometry" if config.camera.source else "joint states, odometry and camera info"
+    print(f"seagrasp: connecting to the robot at {', '.join(z.connect) or '(no zenoh.connect endpoint)'} "
+          f"(waiting up to {z.connect_timeout_s:g} s for its {wanted})...", file=sys.stderr, flush=True)
+
+
 def _listen_socket(host: str, port: int) -> socket.socket:
     """A socket bound to host:port, made here so a busy port is reported before anything starts."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
@@ -136,13 +155,49 @@ def _listen_socket(host: str, port: int) -> socket.socket:
     except OSError as exc:
         sock.close()
         if exc.errno == errno.EADDRINUSE:
-            raise SeagraspError(f"port {port} on {host} is busy (another console?): "
-                                f"stop it or pass --port N", code="port_busy") from None
+            raise PortBusyError(host, port, flag="--port") from None
         raise SeagraspError(f"cannot listen on {host}:{port}: {exc.strerror}",
                             code="bad_address") from None
     # Listening now: browsers opening the printed URL queue until uvicorn accepts.
     sock.listen(2048)
     return sock
+
+
+def _check_viser_port(host: str, port: int, console: tuple[str, int]) -> None:
+    """PortBusyError now if the 3D view could not listen on host:port (0: any free port).
+
+    viser itself would move on to the next free port without a word. Probed as it binds
+    (asyncio's SO_REUSEADDR): only a port with a listener, or bound without that, is busy.
+    """
+    if port == 0:
+        return
+    wildcard = {"0.0.0.0", "::", ""}
+    if port == console[1] and (host == console[0] or host in wildcard or console[0] in wildcard):
+        raise SeagraspError(f"the console and the 3D view would both listen on port {port}: "
+                            "pass --viser-port N with another port (0 picks a free one)", code="port_busy")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise PortBusyError(host, port, flag="--viser-port", what=" (the 3D view)") from None
+            raise SeagraspError(f"the 3D view cannot listen on {host}:{port} (server.viser_host, --viser-port): "
+                                f"{exc.strerror}", code="bad_address") from None
+
+
+def _check_output(path: str, flag: str = "--out") -> None:
+    """SeagraspError now, before a long run, if `path` could not be written as a file."""
+    out = Path(path)
+    folder = out.parent
+    if out.is_dir():
+        raise SeagraspError(f"{flag} {path} is a folder: give a file name, e.g. {out / 'cloud.ply'}",
+                            code="bad_output")
+    if not folder.is_dir():
+        raise SeagraspError(f"cannot write {flag} {path}: the folder {folder} does not exist", code="bad_output")
+    if not os.access(folder, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise SeagraspError(f"cannot write {flag} {path}: permission denied", code="bad_output")
 
 
 def _url(host: str, port: int) -> str:
@@ -156,10 +211,12 @@ def _url(host: str, port: int) -> str:
 def _add_scan(commands: Any) -> None:
     cmd = commands.add_parser(
         "scan", help="run one laser scan on the sim without the server and write its cloud",
-        description="Reset the sim to a scene, sweep the laser over it, write the cloud as PLY.")
-    _add_config_options(cmd)
-    cmd.add_argument("--scene", choices=("amphora", "urchin"), default="amphora")
-    cmd.add_argument("--seed", type=int, default=0)
+        description="Reset the sim to a scene, sweep the laser over it, write the cloud as PLY. The scan "
+                    "is kept in the data dir with its recording.mcap, as the console keeps it (`seagrasp "
+                    "reprocess` takes the recording). The same config, scene and seed give the same cloud.")
+    _add_config_options(cmd, driver=False)  # the sim only: no --driver
+    cmd.add_argument("--scene", choices=SCENES, help="scene to build (default: sim.scene)")
+    cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
     cmd.add_argument("--out", metavar="FILE.ply", required=True, help="where to write the cloud")
     cmd.add_argument("--elbow-from", type=float, help="Elbow angle at the sweep start [rad]")
     cmd.add_argument("--elbow-to", type=float, help="Elbow angle at the sweep end [rad]")
@@ -169,31 +226,67 @@ def _add_scan(commands: Any) -> None:
 
 def _scan(args: argparse.Namespace) -> int:
     import shutil
-    import tempfile
 
     from tqdm import tqdm
 
     from server.scans import ScanParams
-    from server.scans.headless import run_sim_scan
+    from server.scans.headless import ScanInterrupted, run_sim_scan
+    from server.scans.store import StorageError
 
-    config = _config_from(args, {}).replace(**{"sim.realtime": False, "driver.type": "sim"})
+    config = _config_from(args, {"scene": "sim.scene", "seed": "sim.seed"}).replace(
+        **{"sim.realtime": False, "driver.type": "sim"})
+    scene, seed = config.sim.scene, config.sim.seed
     params = ScanParams(elbow_from=args.elbow_from, elbow_to=args.elbow_to, speed=args.speed)
-    data_dir = args.data_dir or tempfile.mkdtemp(prefix="seagrasp-scan-")
-    with tqdm(total=100, unit="%", desc=f"scan {args.scene} seed {args.seed}", file=sys.stderr) as bar:
-        def progress(record: Any) -> None:
-            bar.n = round(100 * record.progress)
-            bar.set_postfix(frames=record.frames, points=record.points, refresh=False)
-            bar.refresh()
+    _check_output(args.out)
+    data_dir = Path(config.server.data_dir)
+    try:
+        data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StorageError(f"cannot use the data dir {data_dir} (--data-dir, server.data_dir): "
+                           f"{exc.strerror or exc}") from None
+    if not os.access(data_dir, os.W_OK):
+        raise StorageError(f"cannot write to the data dir {data_dir} (--data-dir, server.data_dir): permission denied")
+    try:
+        with tqdm(total=100, unit="%", desc=f"scan {scene} seed {seed}", file=sys.stderr) as bar:
+            def progress(record: Any) -> None:
+                bar.n = round(100 * record.progress)
+                bar.set_postfix(frames=record.frames, points=record.points, refresh=False)
+                bar.refresh()
 
-        runner = run_sim_scan(config, args.scene, args.seed, data_dir, params, progress=progress)
+            runner = run_sim_scan(config, scene, seed, data_dir, params, progress=progress,
+                                  record=config.recording.enabled)
+    except ScanInterrupted as stop:
+        rec = stop.runner.record
+        print(f"seagrasp: interrupted: scan {rec.id} {rec.status} after {rec.frames} frames, the sim stopped; "
+              f"kept in {stop.runner.store.dir(rec.id)} with its {rec.points} points so far"
+              f"{_recording_note(stop.runner)}; nothing written to {args.out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        print(f"seagrasp: interrupted before the scan started, the sim stopped; nothing written "
+              f"(to {args.out} or {data_dir})", file=sys.stderr)
+        return EXIT_INTERRUPTED
     rec = runner.record
-    shutil.copyfile(runner.store.dir(rec.id) / "cloud.ply", args.out)
-    if args.data_dir is None:
-        shutil.rmtree(data_dir, ignore_errors=True)
+    scan_dir = runner.store.dir(rec.id)
+    try:
+        shutil.copyfile(scan_dir / "cloud.ply", args.out)
+    except OSError as exc:
+        raise StorageError(f"cannot write --out {args.out}: {exc.strerror or exc} (the scan is kept in "
+                           f"{scan_dir})") from None
     print(f"seagrasp: scan {rec.status}: {rec.points} points from {rec.frames} frames -> {args.out}")
+    print(f"seagrasp: scan {rec.id} kept in {scan_dir}{_recording_note(runner)}", flush=True)
     if rec.status != "done":
         raise SeagraspError(f"the scan {rec.status}: {rec.error}")
+    if rec.error:  # done, but its recording or storage had trouble
+        print(f"seagrasp: warning: {rec.error}", file=sys.stderr)
     return 0
+
+
+def _recording_note(runner: Any) -> str:
+    """Where a headless scan's recording is, for the lines that report the scan."""
+    recorder = runner.recorder
+    if recorder is None:
+        return " (not recorded: recording.enabled is false)"
+    return f" (recording: {recorder.path})"
 
 
 # --- seagrasp robot-sim ---------------------------------------------------------------------
@@ -257,6 +350,7 @@ def _reprocess(args: argparse.Namespace) -> int:
     from server.recording.reprocess import read_meta, reprocess, scan_config
     from server.scans.store import StorageError, ply_bytes
 
+    _check_output(args.out)
     config = scan_config(read_meta(args.recording), args.config)
     with tqdm(unit="frame", desc=f"reprocess {os.path.basename(args.recording)}", file=sys.stderr) as bar:
         def progress(done: int, total: int | None) -> None:

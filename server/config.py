@@ -291,8 +291,11 @@ class ExecutionConfig:
     finger_lever_m: float = 0.08
     # A held object stops the fingers short of closed by at least this [rad].
     holding_margin_rad: float = 0.05
-    # Lift after closing, along -G's Z [m].
+    # Lift after closing, along -G's Z [m]. A lift still short of it after `lift_timeout_s`
+    # [s, robot time] (a heavy load) ends there, held, if the hand rose at least `min_lift_m`.
     lift_m: float = 0.15
+    lift_timeout_s: float = 30.0
+    min_lift_m: float = 0.02
     # A plan is stale when the vehicle moved this far since planning [m, rad].
     stale_m: float = 0.05
     stale_rad: float = 0.1
@@ -307,7 +310,7 @@ class ExecutionConfig:
         for key in ("vehicle_tolerance_m", "pregrasp_offset_m", "correction_tolerance_m", "jaw_margin_m",
                     "grip_force_N", "finger_lever_m", "lift_m", "stale_m", "link_clearance_m", "settle_s",
                     "vehicle_yaw_tolerance_rad", "correction_tolerance_rad", "stale_rad", "holding_margin_rad",
-                    "arm_speed_rad_s", "move_timeout_s"):
+                    "arm_speed_rad_s", "move_timeout_s", "lift_timeout_s", "min_lift_m"):
             value = getattr(self, key)
             _check(math.isfinite(value) and value > 0, f"execution.{key}", "a positive number", value)
         _check(1 <= self.approach_steps <= 100, "execution.approach_steps", "1..100", self.approach_steps)
@@ -316,6 +319,8 @@ class ExecutionConfig:
         _check(0 <= self.obstacle_min_neighbours <= 1000, "execution.obstacle_min_neighbours", "0..1000",
                self.obstacle_min_neighbours)
         _check(-0.35 <= self.jaw_closed_rad <= 0.0, "execution.jaw_closed_rad", "-0.35..0", self.jaw_closed_rad)
+        _check(self.min_lift_m <= self.lift_m, "execution.min_lift_m", f"at most lift_m ({self.lift_m})",
+               self.min_lift_m)
 
 
 @dataclass(frozen=True)
@@ -344,8 +349,19 @@ class RecordingConfig:
     # Camera frames during a grasp execution (no pipeline reads them): JPEG at
     # camera.jpeg_quality, or lossless PNG.
     execution_image_format: ImageFormat = "jpeg"
+    # Retention (server.recording.disk): all recordings together are kept within this many MB
+    # (10^6 bytes), the oldest removed first; 0: no budget.
+    max_total_mb: float = 20000.0
+    # Recordings last written longer ago than this are removed [days]; 0: kept forever.
+    max_age_days: float = 0.0
+    # Free-space floor of the data disk [MB]: below it no recording starts and a running one
+    # stops (the scan or grasp carries on without), and the page warns.
+    min_free_mb: float = 1000.0
 
     def __post_init__(self) -> None:
+        for key in ("max_total_mb", "max_age_days", "min_free_mb"):
+            value = getattr(self, key)
+            _check(math.isfinite(value) and value >= 0, f"recording.{key}", "a number >= 0 (0: off)", value)
         _check(0 <= self.png_compression <= 9, "recording.png_compression", "0..9", self.png_compression)
         _check(64 <= self.chunk_size_kib <= 65536, "recording.chunk_size_kib", "64..65536",
                self.chunk_size_kib)

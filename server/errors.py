@@ -71,6 +71,17 @@ class RenderBackendError(DriverError):
     code = "render_backend"
 
 
+class PortBusyError(SeagraspError):
+    """A port the console would listen on is taken; the message names the flag that moves it."""
+
+    code = "port_busy"
+    http_status = 503
+
+    def __init__(self, host: str, port: int, *, flag: str, what: str = "") -> None:
+        super().__init__(f"port {port} on {host}{what} is busy (another console?): stop it or pass "
+                         f"{flag} N (0 picks a free one; make run ARGS='{flag} N')")
+
+
 class PipelineError(SeagraspError):
     """A perception or planning step could not produce a result (reason in the message)."""
 

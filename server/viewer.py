@@ -36,6 +36,7 @@ import viser
 
 from server.config import CONFIG_DIR
 from server.drivers.base import ARM_JOINTS, CameraInfo, RobotDriver, RobotState
+from server.errors import PortBusyError
 from server.pipeline.transforms import matrix_to_quat_wxyz
 
 log = logging.getLogger(__name__)
@@ -73,6 +74,9 @@ class ConsoleView(Protocol):
 
     scans: Any
     grasps: Any
+
+    def current_scan(self) -> Any | None:
+        """The newest scan of the scene as it is now (None after a sim reset)."""
 
 
 # -- primitive meshes (geom frame: MuJoCo's, z along a capsule's or cylinder's axis) ---------
@@ -266,6 +270,12 @@ class SceneViewer:
                  laser_fan_deg: float = 64.0) -> None:
         self.server = viser.ViserServer(host=host, port=port, label="seagrasp", verbose=False)
         self.host, self.port = host, self.server.get_port()
+        if port and self.port != port:
+            # viser moves on to the next free port by itself; the address the page embeds and
+            # the operator was told would then be wrong, so a busy port is an error, as for the
+            # console's own port.
+            self.server.stop()
+            raise PortBusyError(host, port, flag="--viser-port", what=" (the 3D view)")
         self._lock = threading.Lock()
         self.laser_fan_deg = laser_fan_deg
         # Dark like the page, its few controls small (it is often embedded in a small pane).
@@ -359,6 +369,17 @@ class SceneViewer:
             self.server.scene.add_camera_frustum(
                 SCAN_CAMERA_NODE, fov=fov, aspect=width / height, scale=0.15, color=(240, 200, 40),
                 wxyz=matrix_to_quat_wxyz(T_world_camera[:3, :3]), position=T_world_camera[:3, 3])
+
+    def clear_scan(self) -> None:
+        """Remove the scan's cloud, camera and plan from the view (a reset scene has none)."""
+        self.set_plan(None)
+        with self._lock:
+            for name in (CLOUD_NODE, SCAN_CAMERA_NODE):
+                handle = self.server.scene.get_handle_by_name(name)
+                if handle is not None:
+                    handle.remove()
+            self.cloud_points, self.cloud_scan_id, self._cloud_world = 0, None, np.empty((0, 3), np.float32)
+            self.scan_camera_id, self._scan_T = None, None
 
     # -- the robot -------------------------------------------------------------------------
 
@@ -509,10 +530,12 @@ class SceneViewer:
         """One refresh: robot pose, scan camera (and cloud after a restart), plan."""
         v = state.vehicle
         self.set_robot((v.x, v.y, v.z, v.yaw), state.joints)
-        scan = console.scans.latest()
+        scan = console.current_scan()
         info = self._camera
         if info is None:
             return
+        if scan is None and self.scan_camera_id is not None:
+            self.clear_scan()  # the scene was reset: its old cloud and plan are not there
         if scan is not None and scan.T_world_camera is not None and scan.id != self.scan_camera_id:
             self._scan_T = np.asarray(scan.T_world_camera, float)
             self.scan_camera_id = scan.id

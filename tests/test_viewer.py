@@ -79,6 +79,20 @@ class Store:
         return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
 
 
+class FakeConsole:
+    """What the viewer reads from the console; `reset()` is a sim reset (no current scan)."""
+
+    def __init__(self) -> None:
+        self.phase, self.scans, self.grasps = "idle", Store(), Store()
+        self._reset_at = 0  # scans before this index are from before the last reset
+
+    def current_scan(self):
+        return self.scans.latest() if len(self.scans.records) > self._reset_at else None
+
+    def reset(self) -> None:
+        self._reset_at = len(self.scans.records)
+
+
 def test_mujoco_and_pinocchio_agree_on_the_robot_pose() -> None:
     # The viewer poses the MJCF with MuJoCo; the console's kinematics is pinocchio's reading of
     # the same file: both must put the hand and camera in the same place.
@@ -163,7 +177,7 @@ def _plan(scan_id: str, status: str = "planned") -> GraspRecord:
 
 
 def test_following_the_console_shows_scan_plan_and_ghost(viewer: SceneViewer) -> None:
-    console = SimpleNamespace(phase="idle", scans=Store(), grasps=Store())
+    console = FakeConsole()
     driver = FakeDriver()
     viewer._camera = CAMERA
     viewer.update(console, driver.state)  # nothing scanned: no plan
@@ -196,6 +210,16 @@ def test_following_the_console_shows_scan_plan_and_ghost(viewer: SceneViewer) ->
     console.scans.records.append(_scan("s2", T))
     viewer.update(console, driver.state)
     assert not frame.visible and not _node(viewer, SLAB_NODE).visible
+    # A plan on the new scan shows; a sim reset takes scan camera, cloud and plan away.
+    console.grasps.records.append(_plan("s2"))
+    viewer.set_cloud("s2", np.zeros((10, 3)), np.zeros((10, 3), np.uint8))
+    viewer.update(console, driver.state)
+    assert frame.visible
+    console.reset()
+    viewer.update(console, driver.state)
+    assert not frame.visible and not _node(viewer, SLAB_NODE).visible and not ghost.visible
+    assert viewer.server.scene.get_handle_by_name(SCAN_CAMERA_NODE) is None
+    assert viewer.server.scene.get_handle_by_name(CLOUD_NODE) is None and viewer.cloud_points == 0
 
 
 def test_the_cloud_node_holds_the_newest_points(viewer: SceneViewer) -> None:
@@ -227,7 +251,7 @@ def test_picking_two_cloud_points_in_3d_sends_their_pixels_to_the_pages(viewer: 
 
 
 def test_live_camera_follows_the_robot(viewer: SceneViewer) -> None:
-    console = SimpleNamespace(phase="idle", scans=Store(), grasps=Store())
+    console = FakeConsole()
     driver = FakeDriver()
     viewer.follow(console, driver, rate_hz=50.0)
     try:

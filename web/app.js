@@ -14,6 +14,12 @@ const BUSY = new Set(["scanning", "executing"]);
 const MAX_VIEW_POINTS = 40000; // cloud points drawn in the 2D views
 const CLOUD_REFRESH_MS = 1500; // re-read the growing cloud this often while scanning
 const EXEC_STEPS = [["pre_grasp", "Pre-grasp"], ["approach", "Approach"], ["close", "Close jaw"], ["lift", "Lift"]];
+// A put-down's steps, by its mode (POST /api/grasps/{id}/place).
+const PUT_DOWN_STEPS = {
+  place: [["lower", "Lower"], ["open", "Open jaw"], ["rise", "Rise"], ["stow", "Stow arm"]],
+  release: [["open", "Open jaw"], ["stow", "Stow arm"]],
+};
+const HOLDING_WHY = "the jaw holds an object: put it down first (Place back or Release here) or open the jaw";
 const MAX_ALERTS = 6;
 const LATE_FRAME_MS = 500; // a frame older than this when drawn is flagged
 
@@ -35,6 +41,7 @@ const s = {
   planError: "",
   pending: new Set(), // commands in flight
   lostFrames: 0,
+  diskLow: false, // the data disk was below its free-space floor at the last telemetry
 };
 
 const camera = new CameraView(el("camera"));
@@ -135,10 +142,23 @@ function renderNow() {
   const scan = s.scan;
   const scanRunning = scan?.status === "running";
   const scanUsable = scan && !scanRunning && scan.points > 0 && scan.T_world_camera && s.viewFor === scan.id;
+  // A replay has no robot to command: the console refuses scans, approvals and manual moves.
+  const replaying = Boolean(s.telemetry?.replay);
+  const noRobot = "replaying a recording: there is no robot to command";
+  renderReplay();
+
+  // The sim's scene (sim only)
+  show("sim-scene", s.telemetry?.driver.kind === "sim" && Boolean(s.ui?.sim));
+  enable("reset-scene", may && !busy && !stopped && !s.pending.has("reset-scene"),
+    why || (busy ? `the robot is ${phase}: abort it first` : stopped ? "clear the stop first"
+      : "rebuild the scene: the robot starts over and the console is idle again"));
 
   // 1 Scan
-  enable("scan", may && !busy && !stopped && !s.pending.has("scan"),
-    why || (busy ? `the robot is ${phase}` : stopped ? "clear the stop first" : ""));
+  // What the jaw holds hides the floor the scan tracks: it is put down first.
+  const holding = Boolean(s.telemetry?.holding);
+  enable("scan", may && !busy && !stopped && !replaying && !holding && !s.pending.has("scan"),
+    why || (replaying ? `${noRobot}; the recorded scans run by themselves when playback reaches them`
+      : busy ? `the robot is ${phase}` : stopped ? "clear the stop first" : holding ? HOLDING_WHY : ""));
   enable("abort", may && busy && !s.pending.has("abort"), why || (busy ? "" : "nothing is running"));
   enable("clear", may && stopped && !s.pending.has("clear"), why);
   el("speed").disabled = !may || busy;
@@ -150,6 +170,7 @@ function renderNow() {
   setText(el("scan-track"), !scanRunning ? "–" : s.lostFrames ? `LOST ${s.lostFrames}` : "locked");
   el("scan-track").className = s.lostFrames && scanRunning ? "bad" : "";
   renderScanMessage(scan);
+  if (holding && !busy) setMsg("scan-msg", `Scan is off: ${HOLDING_WHY}.`, "warn");
 
   // 2 Grasp points and plan
   grasp.setEnabled(Boolean(may && scanUsable && !busy));
@@ -165,15 +186,52 @@ function renderNow() {
   // 3 Execute
   const g = s.grasp;
   const approvable = g && g.status === "planned" && phase === "planned";
-  enable("approve", may && approvable && !s.pending.has("approve"),
-    why || (!g ? "plan a grasp first" : g.status !== "planned" ? `the plan is ${g.status}` : phase !== "planned" ? `the robot is ${phase}` : ""));
+  enable("approve", may && approvable && !replaying && !s.pending.has("approve"),
+    why || (replaying ? `${noRobot}: plans can be made, not executed` : !g ? "plan a grasp first" : g.status !== "planned" ? `the plan is ${g.status}` : phase !== "planned" ? `the robot is ${phase}` : ""));
   renderExecution(g);
 
   // Manual
-  const manualOk = may && !busy && !stopped;
+  const manualOk = may && !busy && !stopped && !replaying;
   for (const id of ["jaw-open", "jaw-close", "stow", "jog-minus", "jog-plus"]) {
-    enable(id, manualOk && !s.pending.has(id), why || (busy ? `the robot is ${phase}` : stopped ? "clear the stop first" : ""));
+    enable(id, manualOk && !s.pending.has(id),
+      why || (replaying ? noRobot : busy ? `the robot is ${phase}` : stopped ? "clear the stop first" : ""));
   }
+
+  // After a grasp: put the object down (place back, release), or stow with it.
+  const pd = putDownOf(g);
+  show("put-down", Boolean(g && g.status !== "planned"
+    && (holding || (g.status === "succeeded" && !pd) || (pd && g.status === "executing"))));
+  const putWhy = why || (replaying ? noRobot : busy ? `the robot is ${phase}` : stopped ? "clear the stop first"
+    : !holding ? "the jaw holds nothing" : "");
+  enable("place-back", !putWhy && !s.pending.has("place-back"),
+    putWhy || "lower it back to where it was grasped, open the jaw, rise and stow the arm");
+  enable("release-here", !putWhy && !s.pending.has("release-here"), putWhy || "open the jaw here, above the floor, and stow the arm");
+  enable("exec-stow", manualOk && !s.pending.has("exec-stow"),
+    why || (replaying ? noRobot : busy ? `the robot is ${phase}` : stopped ? "clear the stop first" : "fold the arm up, holding the object"));
+}
+
+/** A replay says so (banner, camera title, link) and, once it has ended, what can be done. */
+function renderReplay() {
+  const r = s.telemetry?.replay ?? null;
+  show("replay", Boolean(r));
+  show("scan-note", Boolean(r));
+  setText(el("camera-mode"), !r ? "live" : r.ended ? "replay ended" : "replay");
+  if (!r) return;
+  const name = r.recording;
+  const of = Number.isFinite(r.duration_s) ? ` / ${fixed(r.duration_s, 1)}` : "";
+  if (r.ended) {
+    setText(el("replay-title"), "Replay ended:");
+    setText(el("replay-text"), `${name} has played to its end (${fixed(r.position_s, 1)} s); no more frames will come. `
+      + "Its scan stays: browse it here and in the 3D tab, and plan on it (nothing executes on a replay). "
+      + `To play it again, restart the console with --driver replay --recording …/${name}.`);
+    if (!camera.bitmap) setText(el("camera-empty"), "The replay has ended: no more frames will come.");
+  } else {
+    setText(el("replay-title"), r.paused ? "Replay paused:" : "Replay:");
+    setText(el("replay-text"), `${name}, ${fixed(r.position_s, 1)}${of} s of robot time. `
+      + (r.paused ? "The stop paused playback; Clear resumes it." : "The recorded scans run again by themselves when playback reaches them."));
+  }
+  setText(el("scan-note"), r.ended ? "The replay has ended: nothing more will run."
+    : "Replay: Scan is off (there is no robot to command); the recorded scans start by themselves.");
 }
 
 function renderScanMessage(scan) {
@@ -187,7 +245,9 @@ function renderScanMessage(scan) {
     else if (behind > 5) setMsg("scan-msg", `Processing is ${behind} frames behind the camera.`, "warn");
     else setMsg("scan-msg", scan.progress > 0 ? "Sweeping…" : "Moving the arm to the sweep start…");
   } else if (scan.status === "done") {
-    setMsg("scan-msg", `Done: ${scan.points} points from ${scan.frames} frames.`, "ok");
+    // A finished scan's error is what went wrong beside it (its recording: off, stopped, incomplete).
+    setMsg("scan-msg", `Done: ${scan.points} points from ${scan.frames} frames.${scan.error ? ` ${scan.error}` : ""}`,
+      scan.error ? "warn" : "ok");
   } else {
     setMsg("scan-msg", `Scan ${scan.status}: ${reason(scan)}`, scan.status === "failed" ? "bad" : "warn");
   }
@@ -217,17 +277,34 @@ function renderExecution(g) {
     if (!s.pending.has("approve")) setMsg("exec-msg", g?.status === "planned" ? "Plan ready: approve to execute." : "");
     return;
   }
-  const at = EXEC_STEPS.findIndex(([key]) => key === g.step);
-  const html = EXEC_STEPS.map(([key, label], i) => {
+  const pd = putDownOf(g);
+  const steps = pd ? PUT_DOWN_STEPS[pd.mode] ?? PUT_DOWN_STEPS.place : EXEC_STEPS;
+  const at = steps.findIndex(([key]) => key === g.step);
+  const html = steps.map(([key, label], i) => {
     let st = "todo";
     if (g.status === "succeeded" || i < at) st = "done";
     else if (i === at) st = g.status === "executing" ? "now" : "halted";
     return `<li class="${st}" data-step="${key}">${label}</li>`;
   }).join("");
   if (list.innerHTML !== html) list.innerHTML = html;
-  if (g.status === "executing") setMsg("exec-msg", `Executing: ${(EXEC_STEPS[at] ?? [g.step, g.step ?? "starting"])[1]}…`);
-  else if (g.status === "succeeded") setMsg("exec-msg", "Grasp succeeded: the object is held.", "ok");
-  else setMsg("exec-msg", `Grasp ${g.status}: ${reason(g)}`, g.status === "failed" ? "bad" : "warn");
+  if (g.status === "executing") {
+    setMsg("exec-msg", `${pd ? "Putting down" : "Executing"}: ${(steps[at] ?? [g.step, g.step ?? "starting"])[1]}…`);
+  } else if (g.status === "succeeded") setMsg("exec-msg", outcomeText(g, pd), "ok");
+  else setMsg("exec-msg", `${pd ? "Put-down" : "Grasp"} ${g.status}: ${reason(g)}`, g.status === "failed" ? "bad" : "warn");
+}
+
+/** The last put-down in a grasp's steps ({mode}), or null before any. */
+function putDownOf(g) {
+  const start = g?.steps?.findLast?.((st) => st.step === "put_down");
+  return start ? { mode: start.mode ?? "place" } : null;
+}
+
+function outcomeText(g, pd) {
+  if (pd) {
+    return `${g.step === "released" ? "Released" : "Placed back"}: the jaw is open and the arm stowed; scan again when ready.`;
+  }
+  // A lift that a heavy load slowed says how far it got.
+  return g.step && g.step !== "done" ? `Grasp succeeded: the object is held (${g.step}).` : "Grasp succeeded: the object is held.";
 }
 
 /** A record's error without a leading repeat of its status ("aborted: emergency stop"). */
@@ -285,7 +362,9 @@ function planFacts(g, full) {
 
 function onTelemetry(t) {
   s.lastTelemetryMs = performance.now();
+  const replayEnds = t.replay?.ended && s.telemetry?.replay?.ended === false;
   s.telemetry = t;
+  if (replayEnds) onReplayEnded();
   const phaseChanged = t.phase !== s.phase;
   s.phase = t.phase;
   s.holder = t.control?.holder ?? null;
@@ -298,10 +377,37 @@ function onTelemetry(t) {
   setText(el("driver"), `${t.driver.kind} · ${t.driver.connected ? "connected" : "disconnected"}${link}`);
   el("driver").classList.toggle("bad", !t.driver.connected || (t.link && !t.link.alive));
   renderJoints(t.joints);
+  renderDisk(t.disk);
   chart.addNav(t.robot_time_s, t.vehicle);
   if (s.ui) camera.T_world_camera = multiply(vehicleTransform(t.vehicle), s.ui.T_vehicle_camera);
   if (phaseChanged) onPhase(t.phase);
   render();
+}
+
+/** Bytes as disks count them (and recording.*_mb: 10^6 bytes a MB). */
+function size(n) {
+  if (!Number.isFinite(n)) return "–";
+  return n >= 1e9 ? `${(n / 1e9).toFixed(1)} GB` : `${(n / 1e6).toFixed(0)} MB`;
+}
+
+// The data folder and the room left on its disk; an alert when free space falls below the
+// floor (recording.min_free_mb), where the console records nothing more.
+function renderDisk(d) {
+  if (!d) return;
+  const free = d.free_bytes ?? NaN;
+  const budget = d.budget_bytes ? `, budget ${size(d.budget_bytes)}` : "";
+  setText(el("disk-used"), size(d.used_bytes));
+  el("disk-used").title = `${d.data_dir}: ${size(d.recordings_bytes)} of it recordings${budget}`;
+  setText(el("disk-free"), d.low ? `${size(free)} · LOW` : size(free));
+  el("disk-free").title = `recording stops below ${size(d.min_free_bytes)} free (recording.min_free_mb)`;
+  el("disk-free").classList.toggle("bad", d.low);
+  el("disk-free").classList.toggle("warn", !d.low && free < 2 * d.min_free_bytes);
+  if (d.low && s.diskLow === false) {
+    alertMsg("bad", `Data disk nearly full: ${size(free)} free, below the ${size(d.min_free_bytes)} floor. Scans and grasps run without recordings; free space in ${d.data_dir}.`);
+  } else if (!d.low && s.diskLow) {
+    alertMsg("ok", `Data disk: ${size(free)} free again; the next scan is recorded.`);
+  }
+  s.diskLow = d.low;
 }
 
 function renderJoints(joints) {
@@ -444,6 +550,44 @@ function onScanFrame(e) {
   camera.scanFrame = e;
 }
 
+/** The scene was rebuilt: the last scan, its overlays, cloud, grasp points and plan saw
+ * another scene, so they go (the scans stay on the console). */
+function forgetScan() {
+  s.scan = null;
+  s.grasp = null;
+  s.planError = "";
+  s.lostFrames = 0;
+  s.viewFor = null;
+  s.cloudFor = null;
+  camera.scanFrame = null;
+  camera.cloud = null;
+  grasp.setScan(null, null);
+  chart.setScan(null, []);
+  setMsg("exec-msg", "");
+  renderPlanSummary();
+  render();
+}
+
+function onSimReset(e) {
+  forgetScan();
+  s.phase = e.phase;
+  el("scene").value = e.scene;
+  el("seed").value = String(e.seed);
+  alertMsg("ok", `Scene reset: ${e.scene}, seed ${e.seed}; the robot starts over.`);
+  render();
+}
+
+// --- the replay ----------------------------------------------------------------------------
+
+let replayEndSeen = false;
+
+function onReplayEnded() {
+  if (replayEndSeen) return;
+  replayEndSeen = true;
+  alertMsg("warn", "The replay has ended: its scan stays browsable; restart with --driver replay to play it again.");
+  render();
+}
+
 // --- grasps ------------------------------------------------------------------------------
 
 async function refreshGrasp(id) {
@@ -487,7 +631,9 @@ function onGraspProgress(e) {
 function graspOutcome(g) {
   if (g.status === "failed") alertMsg("bad", `Grasp failed: ${reason(g)}`);
   else if (g.status === "aborted") alertMsg("warn", `Grasp aborted: ${reason(g)}`);
-  else if (g.status === "succeeded") alertMsg("ok", "Grasp succeeded: the object is held.");
+  else if (g.status === "succeeded" && ["placed back", "released"].includes(g.step)) {
+    alertMsg("ok", `Object ${g.step === "released" ? "released" : "placed back"}: the jaw is open.`);
+  } else if (g.status === "succeeded") alertMsg("ok", "Grasp succeeded: the object is held.");
 }
 
 // --- commands ----------------------------------------------------------------------------
@@ -613,6 +759,31 @@ function manual(name, path, body) {
   return command(name, "manual-msg", () => post(path, body));
 }
 
+async function resetScene() {
+  const seed = Number(el("seed").value);
+  if (!Number.isInteger(seed) || seed < 0) {
+    setMsg("scene-msg", "The seed must be a whole number, 0 or more.", "bad");
+    return;
+  }
+  const scene = el("scene").value;
+  const r = await command("reset-scene", "scene-msg", () => post("/api/sim/reset", { seed, scene }));
+  if (r) {
+    // The console's `sim_reset` event does the same for every page; this one need not wait for it.
+    forgetScan();
+    setMsg("scene-msg", `Reset: ${r.scene}, seed ${r.seed}.`, "ok");
+  }
+}
+
+async function putDown(name, mode) {
+  const g = s.grasp;
+  if (!g) return;
+  const r = await command(name, "exec-msg", () => post(`/api/grasps/${g.id}/place`, { mode }));
+  if (r) {
+    s.grasp = r;
+    render();
+  }
+}
+
 function jog(sign) {
   const step = Math.min(Math.abs(Number(el("jog-step").value) || 0.05), s.ui?.max_jog_rad ?? 0.2);
   manual(sign > 0 ? "jog-plus" : "jog-minus", "/api/arm/jog", { joint: el("jog-joint").value, delta_rad: sign * step });
@@ -720,7 +891,7 @@ function openSocket() {
   ws.onopen = () => {
     attempt = 0;
     s.socketOpen = true;
-    setLink("ok", "live");
+    setLink(...liveLink());
   };
   ws.onmessage = (event) => {
     if (typeof event.data !== "string") {
@@ -736,6 +907,11 @@ function openSocket() {
       case "scan_progress": onScanProgress(m); break;
       case "scan_frame": onScanFrame(m); break;
       case "grasp_progress": onGraspProgress(m); break;
+      case "sim_reset": onSimReset(m); break;
+      case "replay_ended":
+        if (s.telemetry?.replay) Object.assign(s.telemetry.replay, { ended: true, position_s: m.position_s });
+        onReplayEnded();
+        break;
       case "stop": s.phase = m.stopped ? "stopped" : "idle"; render(); break;
       case "pick_3d":
         if (s.scan && m.scan_id === s.scan.id && mayCommand()) {
@@ -767,9 +943,16 @@ window.setInterval(() => {
   if (performance.now() - s.lastTelemetryMs > STALE_MS) setLink("warn", "stalled");
   else if (s.telemetry && !s.telemetry.driver.connected) setLink("bad", "robot disconnected");
   else if (s.telemetry?.link && !s.telemetry.link.alive) setLink("bad", "robot link lost");
-  else setLink("ok", "live");
+  else setLink(...liveLink());
   chart.draw();
 }, 250);
+
+/** The link pill of a working stream: live from a robot, or a replay of a recording. */
+function liveLink() {
+  const r = s.telemetry?.replay;
+  if (!r) return ["ok", "live"];
+  return r.ended ? ["warn", "replay ended"] : ["ok", "replay"];
+}
 
 // --- start -------------------------------------------------------------------------------
 
@@ -806,6 +989,11 @@ async function setUp() {
   el("slab").value = String(Math.round(ui.slab_width_m * 1000));
   el("jog-step").max = String(ui.max_jog_rad);
   el("jog-joint").replaceChildren(...ui.joints.map((name) => new Option(name, name)));
+  if (ui.sim) {
+    el("scene").replaceChildren(...ui.sim.scenes.map((name) => new Option(name, name)));
+    el("scene").value = ui.sim.scene;
+    el("seed").value = String(ui.sim.seed);
+  }
   const last = scans.at(-1);
   if (last) {
     await loadScan(last.id);
@@ -839,8 +1027,12 @@ el("confirm").addEventListener("keydown", (e) => { if (e.key === "Escape") close
 el("jaw-open").addEventListener("click", () => manual("jaw-open", "/api/jaw", { open: true }));
 el("jaw-close").addEventListener("click", () => manual("jaw-close", "/api/jaw", { open: false }));
 el("stow").addEventListener("click", () => manual("stow", "/api/arm/stow"));
+el("place-back").addEventListener("click", () => putDown("place-back", "place"));
+el("release-here").addEventListener("click", () => putDown("release-here", "release"));
+el("exec-stow").addEventListener("click", () => command("exec-stow", "exec-msg", () => post("/api/arm/stow")));
 el("jog-minus").addEventListener("click", () => jog(-1));
 el("jog-plus").addEventListener("click", () => jog(1));
+el("reset-scene").addEventListener("click", resetScene);
 el("tab-2d").addEventListener("click", () => showTab("2d"));
 el("tab-3d").addEventListener("click", () => showTab("3d"));
 for (const [id, key] of [["ov-peaks", "peaks"], ["ov-template", "template"], ["ov-cloud", "cloud"]]) {

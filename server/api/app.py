@@ -85,7 +85,8 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.console = console
     stream = LiveStream(driver, telemetry_hz=config.server.telemetry_hz,
                         jpeg_quality=config.camera.jpeg_quality, phase=lambda: console.phase,
-                        holder=lambda: app.state.lease.holder)
+                        holder=lambda: app.state.lease.holder, disk=console.disk.usage,
+                        holding=lambda: console.holding)
     app.state.stream = stream
     app.state.lease.on_change = lambda holder: stream.publish_event({"type": "control", "holder": holder})
     viewer = await asyncio.to_thread(SceneViewer, config.server.viser_host, config.server.viser_port)

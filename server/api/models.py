@@ -5,12 +5,15 @@ Pydantic lives here, at the edge; the rest of the console uses frozen dataclasse
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
 
 from server.config import SceneName
 from server.drivers.base import ARM_JOINTS, RobotDriver
+
+if TYPE_CHECKING:
+    from server.recording.disk import DiskUsage
 
 # What the console is doing (server.console.Console.phase).
 Phase = Literal["idle", "scanning", "scanned", "planned", "executing", "succeeded", "failed",
@@ -77,6 +80,31 @@ class Control(BaseModel):
     holder: str | None = None
 
 
+class Replay(BaseModel):
+    """Playback of a recording (`--driver replay`): where it is [s of robot time from the
+    recording's first message] of how long (null for a file cut short), paused by a stop, and
+    `ended` once it has played to the end (the replayed scans stay; nothing more comes)."""
+
+    recording: str = Field(description="The recording's file name")
+    ended: bool
+    paused: bool
+    position_s: float
+    duration_s: float | None
+
+
+class Disk(BaseModel):
+    """The data dir and its filesystem [bytes] (`server.recording.disk.DiskUsage`), measured at
+    most a few seconds ago."""
+
+    data_dir: str
+    used_bytes: int = Field(description="Every file under the data dir, recordings included")
+    recordings_bytes: int = Field(description="The MCAP recordings among them")
+    free_bytes: int | None = Field(description="Free on the data dir's filesystem (null: unreadable)")
+    budget_bytes: int | None = Field(description="recording.max_total_mb, null without a budget")
+    min_free_bytes: int = Field(description="recording.min_free_mb: the free-space floor")
+    low: bool = Field(description="Free space is below the floor: nothing is being recorded")
+
+
 class State(BaseModel):
     """What `GET /api/state` returns and each `telemetry` event carries."""
 
@@ -90,10 +118,19 @@ class State(BaseModel):
     # The robot link of a remote driver (null for the sim, which has none).
     link: Link | None = None
     control: Control = Field(default_factory=Control)
+    # Playback of a recording (null for any driver but replay).
+    replay: Replay | None = None
+    # The data dir's size and the free space left (null outside a console).
+    disk: Disk | None = None
+    # The jaw holds an object, by the console's own sensing (fingers stopped short of
+    # closed, pressing): a scan is refused until it is put down.
+    holding: bool = False
 
     @classmethod
-    def of(cls, driver: RobotDriver, phase: Phase = "idle", holder: str | None = None) -> State:
-        """Snapshot `driver` (blocks briefly on the driver's lock: call it off the event loop)."""
+    def of(cls, driver: RobotDriver, phase: Phase = "idle", holder: str | None = None,
+           disk: DiskUsage | None = None, *, holding: bool = False) -> State:
+        """Snapshot `driver` (blocks briefly on the driver's lock: call it off the event loop);
+        `disk`: the console's cached data-disk figures."""
         state = driver.read_state()
         return cls(
             phase=phase,
@@ -103,7 +140,10 @@ class State(BaseModel):
             robot_time_s=state.stamp_s,
             real_time_factor=driver.real_time_factor,
             link=_link(driver),
+            replay=_replay(driver),
             control=Control(holder=holder),
+            disk=Disk(**disk.as_dict()) if disk is not None else None,
+            holding=holding,
         )
 
 
@@ -113,6 +153,14 @@ def _link(driver: RobotDriver) -> Link | None:
         return None
     return Link(alive=status.alive, last_message_age_s=status.last_message_age_s,
                 rates_hz=dict(status.rates_hz), ages_s=dict(status.ages_s))
+
+
+def _replay(driver: RobotDriver) -> Replay | None:
+    playback = getattr(driver, "playback", None)  # the replay driver only (a Playback)
+    if playback is None:
+        return None
+    return Replay(recording=playback.recording, ended=playback.ended, paused=playback.paused,
+                  position_s=playback.position_s, duration_s=playback.duration_s)
 
 
 class Camera(BaseModel):

@@ -14,13 +14,16 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 
 from server.api.models import FrameEvent, Phase, TelemetryEvent
 from server.drivers.base import CameraFrame, RobotDriver
 from server.errors import DriverError
+
+if TYPE_CHECKING:
+    from server.recording.disk import DiskUsage
 
 logger = logging.getLogger(__name__)
 
@@ -81,10 +84,15 @@ class LiveStream:
 
     def __init__(self, driver: RobotDriver, *, telemetry_hz: float, jpeg_quality: int,
                  phase: Callable[[], Phase] = lambda: "idle",
-                 holder: Callable[[], str | None] = lambda: None) -> None:
+                 holder: Callable[[], str | None] = lambda: None,
+                 disk: Callable[[], DiskUsage | None] = lambda: None,
+                 holding: Callable[[], bool] = lambda: False) -> None:
         self._driver = driver
         self._phase = phase
         self._holder = holder
+        # The data disk's cached figures (`DataDisk.usage`: never a directory walk per tick).
+        self._disk = disk
+        self._holding = holding
         self._telemetry_period_s = 1.0 / telemetry_hz
         self.jpeg = JpegEncoder(jpeg_quality)
         self._outboxes: set[Outbox] = set()
@@ -157,7 +165,9 @@ class LiveStream:
                     if next_telemetry_s < now_s:  # fell behind: no burst to catch up
                         next_telemetry_s = now_s + self._telemetry_period_s
                     if watched:
-                        self._post("telemetry", (TelemetryEvent.of(self._driver, self._phase(), self._holder()).model_dump_json(), None))
+                        event = TelemetryEvent.of(self._driver, self._phase(), self._holder(), self._disk(),
+                                                  holding=self._holding())
+                        self._post("telemetry", (event.model_dump_json(), None))
             except Exception:  # a driver hiccup must not end the stream for good
                 logger.exception("live stream: driver read failed; retrying")
                 self._stop.wait(_WAIT_S)

@@ -5,9 +5,12 @@ while the arm takes its planned grasp posture with the jaw open; the vehicle hea
 Z to the planned pose (the arm alone would move the hand on an arc), and the arm re-solves the
 IK for the same G from where the vehicle really is (drift correction); the jaw closes under
 the grip-force limit; the vehicle rises with the object (recovery). The outcome comes from
-the console's own sensing (jaw angle and effort, joint states), never from sim truth.
+the console's own sensing (jaw angle and effort, joint states, the hand's rise through the
+forward kinematics), never from sim truth: a lift that a heavy load slows is held, not failed.
 A drift beyond tolerance, a lost driver, an abort or an e-stop end the execution; whatever
 ends it, the arm is commanded to hold where it is and the jaw keeps its grip.
+
+`PutDownRunner` runs the put-down of what a grasp holds the same way, in the same record.
 """
 
 from __future__ import annotations
@@ -17,16 +20,18 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from server.config import Config, ExecutionConfig
-from server.drivers.base import RobotDriver, VehiclePose
+from server.drivers.base import RobotDriver, RobotState, VehiclePose
 from server.errors import SeagraspError
 from server.grasps.planner import GraspPlanner
 from server.grasps.store import GraspRecord, GraspStore
 from server.pipeline.ik import IK_ARM_JOINTS
+from server.pipeline.kinematics import HAND_FRAME, RobotKinematics
 
 if TYPE_CHECKING:
     from server.recording import ExecutionRecorder
@@ -35,12 +40,39 @@ log = logging.getLogger(__name__)
 
 # Joints within this of their targets count as arrived [rad].
 ARRIVED_RAD = 0.01
+# A placed object is let go this far above where it was grasped [m]: one that settled a little
+# higher meanwhile is set down, not pressed into the floor by the vehicle.
+PLACE_CLEARANCE_M = 0.005
+# Placing back goes at most this far sideways [m]: farther, it would be a transit with the
+# object hanging, not a put-down (release it, or move back by hand first).
+PLACE_MAX_OFFSET_M = 0.2
+# The jaw counts as open within this of its opening target [rad].
+JAW_OPEN_TOLERANCE_RAD = 0.05
+
+PutDownMode = Literal["place", "release"]
+PUT_DOWN_MODES: tuple[str, ...] = ("place", "release")
 
 
 def grip_effort_Nm(cfg: ExecutionConfig) -> float:  # noqa: N802
     """Jaw actuator torque [N m] for the grip-force limit: one actuator drives both fingers
     (the second mirrors the first), each pressing `grip_force_N` at `finger_lever_m`."""
     return 2.0 * cfg.grip_force_N * cfg.finger_lever_m
+
+
+def jaw_holds(state: RobotState, cfg: ExecutionConfig) -> bool:
+    """The jaw holds an object: its fingers stand off fully closed by `holding_margin_rad`
+    and press with at least a fifth of the grip torque (the console's own sensing)."""
+    q = state.joints["JawOpening"]
+    effort = abs(state.joint_efforts.get("JawOpening", 0.0))
+    return q >= cfg.jaw_closed_rad + cfg.holding_margin_rad and effort >= 0.2 * grip_effort_Nm(cfg)
+
+
+def hand_in_world(kinematics: RobotKinematics, state: RobotState) -> npt.NDArray[np.float64]:
+    """Where the hand frame H is, world [m] (3,): the navigation estimate and the joint
+    states through the forward kinematics (the console's own sensing)."""
+    v = state.vehicle
+    q = kinematics.configuration((v.x, v.y, v.z, v.yaw), state.joints)
+    return kinematics.named_poses(q, (HAND_FRAME,))[HAND_FRAME][:3, 3]
 
 
 class _Stop(Exception):
@@ -51,7 +83,11 @@ class _Stop(Exception):
 
 class ExecutionRunner:
     """Runs one approved plan; `record.step` and `record.status` follow it. `recorder`
-    (optional) gets the plan, each step and the outcome."""
+    (optional) gets the plan, each step and the outcome. Subclasses run other robot tasks on
+    a grasp's record by overriding `_task` (and `start_step`, `outcome_phase`)."""
+
+    # The first step of the record's `steps` for this task.
+    start_step = "start"
 
     def __init__(self, driver: RobotDriver, planner: GraspPlanner, config: Config, store: GraspStore,
                  record: GraspRecord, T_world_grasp: np.ndarray,
@@ -68,12 +104,20 @@ class ExecutionRunner:
         self._stop_request: tuple[str, str] | None = None
         self.finished = threading.Event()
         self._thread: threading.Thread | None = None
+        # Its own scratch data: kinematics is not thread-safe.
+        self._kinematics = RobotKinematics(planner.kinematics.model)
+        self._start_details: dict[str, object] = {}
+
+    @property
+    def outcome_phase(self) -> str:
+        """The console's phase once this task has ended: the grasp's outcome."""
+        return self.record.status
 
     def start(self) -> None:
         self.record.status, self.record.error = "executing", None
         if self.recorder is not None:
             self.recorder.begin(self.record.as_dict())
-        self._step("start")
+        self._step(self.start_step, **self._start_details)
         self._thread = threading.Thread(target=self._run, name=f"grasp-{self.record.id}", daemon=True)
         self._thread.start()
 
@@ -89,14 +133,18 @@ class ExecutionRunner:
 
     # -- the steps -------------------------------------------------------------------------
 
+    def _task(self) -> str:
+        """The steps; returns the record's final `step` on success."""
+        self._to_pregrasp()
+        self._approach()
+        self._close()
+        return self._lift()
+
     def _run(self) -> None:
         rec = self.record
         try:
-            self._to_pregrasp()
-            self._approach()
-            self._close()
-            self._lift()
-            rec.status, rec.step = "succeeded", "done"
+            final = self._task()
+            rec.status, rec.step = "succeeded", final
         except _Stop as stop:
             rec.status, rec.error = stop.status, str(stop)  # type: ignore[assignment]
         except SeagraspError as exc:
@@ -121,6 +169,12 @@ class ExecutionRunner:
         if self._on_update is not None:
             self._on_update(rec)
 
+    def _note(self, name: str, **details: object) -> None:
+        """A fact within the current step (in `steps`, not `step`)."""
+        self.record.steps.append({"step": name, "robot_time_s": self._robot_time(), **details})
+        if self.recorder is not None:
+            self.recorder.step(self.record.steps[-1])
+
     def _finish_recording(self) -> None:
         if self.recorder is None:
             return
@@ -143,13 +197,17 @@ class ExecutionRunner:
         if not self.driver.is_connected:
             raise _Stop("failed", "lost the robot driver")
 
-    def _wait(self, done: Callable[[], bool], what: str, settle_s: float | None = None) -> None:
-        """Wait, frame by frame, until `done()` holds for `settle_s` of robot time."""
+    def _wait(self, done: Callable[[], bool], what: str, settle_s: float | None = None,
+              within_s: float | None = None) -> bool:
+        """Wait, frame by frame, until `done()` holds for `settle_s` of robot time (True).
+        Past `move_timeout_s` [s, wall] the task fails; with `within_s` [s, robot time], a
+        wait that runs out of either returns False instead (a slow move that is no failure)."""
         settle = self.cfg.settle_s if settle_s is None else settle_s
         deadline = time.monotonic() + self.cfg.move_timeout_s
         since: float | None = None
         frame = self.driver.latest_frame()
         seq = frame.seq if frame else 0
+        t0 = self.driver.read_state().stamp_s
         while True:
             self._check()
             frame = self.driver.wait_frame(seq, 2.0)
@@ -160,16 +218,20 @@ class ExecutionRunner:
             if done():
                 since = now if since is None else since
                 if now - since >= settle:
-                    return
+                    return True
             else:
                 since = None
+            if within_s is not None and (now - t0 >= within_s or time.monotonic() > deadline):
+                return False
             if time.monotonic() > deadline:
                 raise _Stop("failed", f"timed out waiting for {what}")
 
     def _vehicle_error(self, goal: VehiclePose) -> tuple[float, float]:
         return self.driver.read_state().vehicle.distance_to(goal)
 
-    def _vehicle_to(self, goal: VehiclePose, what: str, settle: bool = True) -> None:
+    def _vehicle_to(self, goal: VehiclePose, what: str, settle: bool = True,
+                    within_s: float | None = None) -> bool:
+        """Station keeping to `goal`; see `_wait` for `within_s` and the result."""
         self.driver.send_vehicle_setpoint(goal)
         tol = self.cfg.vehicle_tolerance_m if settle else 3 * self.cfg.vehicle_tolerance_m
 
@@ -177,7 +239,10 @@ class ExecutionRunner:
             d, dyaw = self._vehicle_error(goal)
             return d < tol and dyaw < self.cfg.vehicle_yaw_tolerance_rad
 
-        self._wait(there, what, settle_s=self.cfg.settle_s if settle else 0.0)
+        return self._wait(there, what, settle_s=self.cfg.settle_s if settle else 0.0, within_s=within_s)
+
+    def _hand_world(self) -> npt.NDArray[np.float64]:
+        return hand_in_world(self._kinematics, self.driver.read_state())
 
     def _arm_targets(self, joints: Mapping[str, float], jaw: float | None = None) -> dict[str, float]:
         targets = {n: float(joints[n]) for n in IK_ARM_JOINTS}
@@ -248,24 +313,41 @@ class ExecutionRunner:
         self._wait(still, "the jaw to close")
         self._check_holding("the jaw closed on nothing")
 
-    def _lift(self) -> None:
-        """Recovery: the vehicle rises along -G's Z with the arm and jaw held."""
-        self._step("lift")
+    def _lift(self) -> str:
+        """Recovery: the vehicle rises along -G's Z with the arm and jaw held. A load that
+        keeps the lift short of `lift_m` for `lift_timeout_s` of robot time ends it where it
+        got: held, if the hand rose `min_lift_m`. Returns the final step ("done", or how far
+        a slow lift got)."""
         planned = VehiclePose(**self.record.vehicle_pose)
-        up = -self.cfg.lift_m * self.T_G[:3, 2]
+        lift_dir = -self.T_G[:3, 2]
+        # H where the jaw closed: a put-down brings the object back to it.
+        hand_0 = self._hand_world()
+        self._step("lift", hand_world_m=[float(c) for c in hand_0])
+        up = self.cfg.lift_m * lift_dir
         v = self.driver.read_state().vehicle
-        self._vehicle_to(VehiclePose(v.x + up[0], v.y + up[1], v.z + up[2], planned.yaw), "the lift")
+        arrived = self._vehicle_to(VehiclePose(v.x + up[0], v.y + up[1], v.z + up[2], planned.yaw), "the lift",
+                                   within_s=self.cfg.lift_timeout_s)
         self._check_holding("the object slipped out of the jaw during the lift")
+        rise = float((self._hand_world() - hand_0) @ lift_dir)
+        if rise < self.cfg.min_lift_m:
+            raise _Stop("failed", f"the lift raised the hand {rise:.2f} m of {self.cfg.lift_m:.2f} m in "
+                                  f"{self.cfg.lift_timeout_s:.0f} s: the jaw holds the object but it does not come "
+                                  "up (caught, or too heavy)")
         # Hold it up a moment: a grip that only just holds lets go now rather than later.
         self._wait(lambda: True, "the lifted object to settle", settle_s=2.0)
         self._check_holding("the object slipped out of the jaw after the lift")
+        rise = float((self._hand_world() - hand_0) @ lift_dir)
+        # Out of time but up by now (still settling, or past it) is no slow lift.
+        slow = not arrived and rise < self.cfg.lift_m - self.cfg.vehicle_tolerance_m
+        self._note("lifted", rise_m=rise, slow=slow)
+        return f"lifted {rise:.2f} m of {self.cfg.lift_m:.2f} m (slow: heavy load)" if slow else "done"
 
     def _check_holding(self, reason: str) -> None:
         """Held when the fingers stand off fully closed, pressing (the console's own sensing)."""
         state = self.driver.read_state()
-        q = state.joints["JawOpening"]
-        effort = abs(state.joint_efforts.get("JawOpening", 0.0))
-        if q < self.cfg.jaw_closed_rad + self.cfg.holding_margin_rad or effort < 0.2 * grip_effort_Nm(self.cfg):
+        if not jaw_holds(state, self.cfg):
+            q = state.joints["JawOpening"]
+            effort = abs(state.joint_efforts.get("JawOpening", 0.0))
             raise _Stop("failed", f"{reason} (jaw at {q:.2f} rad, effort {effort:.2f} N m)")
 
     def _hold(self) -> None:
@@ -278,3 +360,81 @@ class ExecutionRunner:
                 self.driver.send_vehicle_setpoint(state.vehicle)
         except SeagraspError as exc:
             log.warning("grasp %s: could not command the robot to hold: %s", self.record.id, exc)
+
+
+class PutDownRunner(ExecutionRunner):
+    """Puts down what a grasp holds, as a task on that grasp's record (its `step`, `steps`,
+    recording and stop rules are the execution's).
+
+    `place` lowers the object back to where it was grasped (the vehicle heaves down by the
+    lift the hand made since the jaw closed, `hand_at_grasp_world` [m]), opens the jaw, rises
+    back and stows the arm; `release` opens the jaw where the object hangs, above the floor,
+    and stows. Success leaves the console `idle`; the record's status is `succeeded` again with
+    `step` "placed back" or "released".
+    """
+
+    start_step = "put_down"
+
+    def __init__(self, driver: RobotDriver, planner: GraspPlanner, config: Config, store: GraspStore,
+                 record: GraspRecord, T_world_grasp: np.ndarray, *, mode: PutDownMode,
+                 hand_at_grasp_world: npt.ArrayLike, stow_joints_rad: Mapping[str, float],
+                 on_update: Callable[[GraspRecord], None] | None = None,
+                 recorder: ExecutionRecorder | None = None) -> None:
+        super().__init__(driver, planner, config, store, record, T_world_grasp, on_update=on_update,
+                         recorder=recorder)
+        self.mode = mode
+        self.hand_at_grasp = np.asarray(hand_at_grasp_world, dtype=np.float64)
+        self.stow_joints = dict(stow_joints_rad)
+        self._start_details = {"mode": mode}
+
+    @property
+    def outcome_phase(self) -> str:
+        return "idle" if self.record.status == "succeeded" else self.record.status
+
+    def _task(self) -> str:
+        if self.mode == "place":
+            above = self._lower()
+            self._open()
+            self._step("rise")
+            # Unloaded, the vehicle gets there; a slow rise is no reason to keep the arm out.
+            self._vehicle_to(above, "the vehicle to rise back", settle=False, within_s=self.cfg.lift_timeout_s)
+        else:
+            self._open()
+        self._stow()
+        return "placed back" if self.mode == "place" else "released"
+
+    def _lower(self) -> VehiclePose:
+        """The vehicle brings the hand back over where it closed (a heavy load drags the
+        vehicle a few cm off while it hangs), then heaves down by the hand's rise since the
+        grasp, so the object is back at its grasp height (`PLACE_CLEARANCE_M` above) and comes
+        down vertically. Returns the pose over the spot (to rise back to, straight up)."""
+        self._step("lower")
+        v = self.driver.read_state().vehicle
+        back = self.hand_at_grasp - self._hand_world()
+        above = VehiclePose(v.x + back[0], v.y + back[1], v.z, v.yaw)
+        self._vehicle_to(above, "the vehicle over the grasp spot", settle=False, within_s=self.cfg.lift_timeout_s)
+        over = self.driver.read_state().vehicle
+        drop_m = float(self.hand_at_grasp[2] + PLACE_CLEARANCE_M - self._hand_world()[2])
+        arrived = self._vehicle_to(VehiclePose(above.x, above.y, over.z + drop_m, v.yaw),
+                                   "the vehicle to lower the object", within_s=self.cfg.lift_timeout_s)
+        # Short of it, the object met the floor early (it settled higher): it is down either way.
+        self._note("lowered", lowered_m=float(over.z - self.driver.read_state().vehicle.z), of_m=-drop_m,
+                   arrived=arrived)
+        return above
+
+    def _open(self) -> None:
+        self._step("open")
+        target = self.driver.send_joint_targets({"JawOpening": self.record.jaw_open_rad},
+                                                {"JawOpening": 0.5})["JawOpening"]
+
+        def opened() -> bool:
+            return abs(self.driver.read_state().joints["JawOpening"] - target) < JAW_OPEN_TOLERANCE_RAD
+
+        self._wait(opened, "the jaw to open", settle_s=0.3)
+        if jaw_holds(self.driver.read_state(), self.cfg):
+            raise _Stop("failed", "the jaw opened but still presses on the object: open it by hand (POST /api/jaw)")
+
+    def _stow(self) -> None:
+        self._step("stow")
+        sent = self._arm_targets(self.stow_joints)
+        self._wait(lambda: self._arm_arrived(sent), "the arm to stow", settle_s=0.3)

@@ -6,7 +6,9 @@ file flushed to the kernel, so a crash of the process leaves every chunk but the
 second's, and a truncated MCAP that `server.recording.reader` reads up to the tear; a third
 thread then fsyncs it (for power cuts), so the writer never waits for the disk. A full queue
 drops the newest item (counted) unless the caller said it may wait; a failed write (full
-disk) stops the recording, never the caller.
+disk) stops the recording, never the caller. A `RecordingWatch` (the data disk's free-space
+floor) may refuse to start a recording, or stop one at a flush: its file is then finished
+whole, readable up to there.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import IO
+from typing import IO, Protocol
 
 from mcap.writer import CompressionType, Writer
 
@@ -42,6 +44,19 @@ CLOSE_TIMEOUT_S = 60.0
 _CLOSE = object()
 
 
+class RecordingWatch(Protocol):
+    """What a recording tells the data disk, and asks it (`server.recording.disk.DataDisk`)."""
+
+    def room(self) -> str | None:
+        """Why no recording may start or go on now (the disk is nearly full), None if one may."""
+
+    def opened(self, path: Path) -> None:
+        """A recording starts at `path` (its file is about to be made)."""
+
+    def closed(self, path: Path) -> None:
+        """The recording at `path` ended (finished, failed or stopped)."""
+
+
 def _describe(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
@@ -50,11 +65,13 @@ class McapLog:
     """An MCAP file (ROS 2 profile, CDR messages) at `path` with `topics` registered.
 
     `error` is None while all is well, else what went wrong in words; `dropped` counts
-    items left out because the writer fell behind or had failed.
+    items left out because the writer fell behind or had failed. `watch` (optional) is asked
+    for room before the file is made and after every flush.
     """
 
     def __init__(self, path: str | Path, cfg: RecordingConfig, topics: Sequence[str],
-                 metadata: Mapping[str, Mapping[str, str]] | None = None) -> None:
+                 metadata: Mapping[str, Mapping[str, str]] | None = None,
+                 watch: RecordingWatch | None = None) -> None:
         self.path = Path(path)
         self.cfg = cfg
         self.error: str | None = None
@@ -69,6 +86,16 @@ class McapLog:
         # Flushed data waiting for fsync; the lock keeps the file open while it syncs.
         self._sync_due = threading.Event()
         self._sync_lock = threading.Lock()
+        self._watch = watch
+        self._watched = False
+        if watch is not None:
+            reason = watch.room()
+            if reason is not None:
+                self.error = f"recording off: {reason}, so this one has none (free space on the data disk)"
+                log.warning("%s: %s", self.path, self.error)
+                return
+            watch.opened(self.path)
+            self._watched = True
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._stream = open(self.path, "wb")  # closed by the writer thread
@@ -119,13 +146,15 @@ class McapLog:
         if self._closed:
             return
         self._closed = True
-        if self._thread is None:
-            return
-        try:
-            self._queue.put(_CLOSE, timeout=CLOSE_TIMEOUT_S)
-        except queue.Full:
-            self._fail(f"recording {self.path}: the writer did not drain in {CLOSE_TIMEOUT_S:.0f} s")
-        self._thread.join(CLOSE_TIMEOUT_S)
+        if self._thread is not None:
+            try:
+                self._queue.put(_CLOSE, timeout=CLOSE_TIMEOUT_S)
+            except queue.Full:
+                self._fail(f"recording {self.path}: the writer did not drain in {CLOSE_TIMEOUT_S:.0f} s")
+            self._thread.join(CLOSE_TIMEOUT_S)
+        if self._watched and self._watch is not None:
+            self._watched = False
+            self._watch.closed(self.path)
 
     # -- the writer thread -----------------------------------------------------------------
 
@@ -158,6 +187,18 @@ class McapLog:
             if dirty and self._writer is not None and time.monotonic() - last_flush >= period:
                 self._flush()
                 last_flush, dirty = time.monotonic(), False
+                self._check_room()
+        self._finish()
+
+    def _check_room(self) -> None:
+        """Below the data disk's floor: finish the file now (whole, readable up to here) and
+        take nothing more."""
+        reason = self._watch.room() if self._watch is not None and self._writer is not None else None
+        if reason is None:
+            return
+        # Set before finishing, so that `submit` refuses (and counts) what comes meanwhile.
+        self.error = f"recording stopped: {reason} (the robot carries on; the recording reads up to here)"
+        log.error("%s: %s", self.path, self.error)
         self._finish()
 
     def _write(self, item: Item) -> bool:

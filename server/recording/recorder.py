@@ -23,7 +23,7 @@ from server.drivers.base import CameraFrame, RobotDriver, RobotState
 from server.errors import SeagraspError
 from server.pipeline.scan import ScanFrameResult, height_colors
 from server.recording import _messages as msg
-from server.recording._log import ESSENTIAL_WAIT_S, Encoded, McapLog
+from server.recording._log import ESSENTIAL_WAIT_S, Encoded, McapLog, RecordingWatch
 
 log = logging.getLogger(__name__)
 
@@ -105,15 +105,17 @@ class ScanRecorder:
 
     Frames are stored as the pipeline got them (lossless PNG, or the driver's own compressed
     bytes); with them, the joints and altitude the pipeline used at each frame stamp, so that
-    `server.recording.reprocess` gets the live cloud back.
+    `server.recording.reprocess` gets the live cloud back. `watch`: the data disk, which may
+    refuse the recording (or stop it) when free space runs low.
     """
 
-    def __init__(self, path: str | Path, config: Config, driver: RobotDriver) -> None:
+    def __init__(self, path: str | Path, config: Config, driver: RobotDriver, *,
+                 watch: RecordingWatch | None = None) -> None:
         self.path = Path(path)
         self.config = config
         self._sensors = _Sensors(driver, config, "png")
         self._log = McapLog(self.path, config.recording, SCAN_TOPICS,
-                            metadata={"seagrasp": {"kind": "scan", "version": __version__}})
+                            metadata={"seagrasp": {"kind": "scan", "version": __version__}}, watch=watch)
         self._T_world_cam0 = np.eye(4)
         self._points: list[npt.NDArray[np.float64]] = []
         self._last_cloud = 0.0
@@ -233,14 +235,16 @@ class ScanRecorder:
 class ExecutionRecorder:
     """Records one grasp execution to `path`: every camera frame (from a frame listener, so
     the execution thread does nothing for them) with the driver states, the plan, each step
-    and the outcome."""
+    and the outcome. `watch`: as for `ScanRecorder`."""
 
-    def __init__(self, path: str | Path, config: Config, driver: RobotDriver) -> None:
+    def __init__(self, path: str | Path, config: Config, driver: RobotDriver, *,
+                 watch: RecordingWatch | None = None) -> None:
         self.path = Path(path)
         self.driver = driver
         self._sensors = _Sensors(driver, config, config.recording.execution_image_format)
         self._log = McapLog(self.path, config.recording, EXECUTION_TOPICS,
-                            metadata={"seagrasp": {"kind": "grasp_execution", "version": __version__}})
+                            metadata={"seagrasp": {"kind": "grasp_execution", "version": __version__}},
+                            watch=watch)
         self._remove_listener: Callable[[], None] | None = None
 
     @property

@@ -1,10 +1,19 @@
-"""One scan on the sim without the server: for `seagrasp scan`, scripts and benchmarks."""
+"""One scan on the sim without the server: for `seagrasp scan`, scripts and benchmarks.
+
+Deterministic: the same config, scene and seed give the same cloud, bit for bit. The sim is
+stepped (it holds after each frame until the scan asks for the next, see `SimDriver`), so
+the scan's commands land at the same robot time whatever the machine's load, and OpenCV runs
+on one thread meanwhile (its parallel sums add up in an order that varies from run to run).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+import cv2
 
 from server.config import CONFIG_DIR, Config
 from server.drivers.sim import SimDriver
@@ -12,41 +21,80 @@ from server.pipeline.kinematics import RobotKinematics
 from server.scans.runner import ScanParams, ScanRunner
 from server.scans.store import ScanRecord, ScanStore
 
+# Longest wait for an interrupted scan to save its cloud and finish its recording [s, wall].
+INTERRUPT_JOIN_S = 60.0
+
+
+class ScanInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a headless scan: the scan was stopped (aborted, keeping its points),
+    saved, and the sim stopped; `runner` holds the scan."""
+
+    def __init__(self, runner: ScanRunner) -> None:
+        super().__init__("interrupted")
+        self.runner = runner
+
 
 def run_sim_scan(config: Config, scene: str, seed: int, data_dir: str | Path,
                  params: ScanParams | None = None, *, driver: SimDriver | None = None,
                  on_frame: Callable[[SimDriver], None] | None = None,
                  progress: Callable[[ScanRecord], None] | None = None,
-                 timeout_s: float = 600.0) -> ScanRunner:
+                 record: bool = False, timeout_s: float = 600.0) -> ScanRunner:
     """Reset the sim to (scene, seed), run one scan to its end and return the finished runner.
+
+    The scan is stored under `<data_dir>/scans/<id>/` (meta.json, cloud.ply, view.jpg, and
+    with `record` its recording.mcap, as the console stores it).
 
     `driver`: an already connected sim to reuse (else one is made and closed here).
     `on_frame(driver)`: called from the sim thread after every frame (tests record truth).
     `progress(record)`: called about ten times a second from this thread.
+    `timeout_s`: wall time after which the scan is stopped as failed.
+
+    Raises:
+        ScanInterrupted: on Ctrl-C once the scan has started (it is aborted and saved first).
     """
     own = driver is None
     drv = driver or SimDriver(config)
-    if own:
-        drv.connect()
+    was_stepped = drv.stepped
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # process-wide: see the module docstring
     remove = None
     try:
+        if own:
+            drv.connect()
+        # Stepped before the reset, so that the new world holds at its first frame.
+        drv.set_stepped(True)
         drv.reset(seed, scene)
         if on_frame is not None:
             remove = drv.add_frame_listener(lambda _frame: on_frame(drv))
         kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
-        runner = ScanRunner(drv, kin, config, ScanStore(data_dir), params)
+        # Only this scan is added: a console may be running a scan in the same folder.
+        store = ScanStore(data_dir, load=False)
+        runner = ScanRunner(drv, kin, config, store, params)
+        if record:
+            from server.recording import RECORDING_FILE, ScanRecorder
+
+            runner.recorder = ScanRecorder(store.dir(runner.record.id) / RECORDING_FILE, config, drv)
         runner.start()
-        deadline = time.monotonic() + timeout_s
-        while not runner.join(0.1):
-            if progress is not None:
-                progress(runner.record)
-            if time.monotonic() > deadline:
-                runner.stop("failed", f"the scan took longer than {timeout_s:.0f} s")
+        try:
+            deadline = time.monotonic() + timeout_s
+            while not runner.join(0.1):
+                if progress is not None:
+                    progress(runner.record)
+                if time.monotonic() > deadline:
+                    runner.stop("failed", f"the scan took longer than {timeout_s:.0f} s")
+        except KeyboardInterrupt:
+            runner.stop("aborted", "interrupted (Ctrl-C)")
+            with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop waiting
+                runner.join(INTERRUPT_JOIN_S)
+            raise ScanInterrupted(runner) from None
         if progress is not None:
             progress(runner.record)
         return runner
     finally:
         if remove is not None:
             remove()
+        cv2.setNumThreads(threads)
         if own:
             drv.disconnect()
+        else:
+            drv.set_stepped(was_stepped)

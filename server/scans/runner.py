@@ -6,6 +6,10 @@ floor template, then the elbow sweeps at constant speed while every frame is rec
 end of the range or the stripe has left the image, and stops early, keeping what it has, on
 loss of track, loss of the driver, abort or e-stop. Whatever ends it, the arm is commanded to
 hold where it is.
+
+On a stepped sim (`SimDriver.set_stepped`, as headless scans use) every frame is asked for
+with `wait_frame` and the sim holds in between, so the scan's commands land at the same robot
+time and the same frames are processed on every run: the same seed gives the same cloud.
 """
 
 from __future__ import annotations
@@ -129,6 +133,9 @@ class ScanRunner:
         self._points: list[npt.NDArray[np.float64]] = []
         self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=FRAME_QUEUE)
         self.dropped_frames = 0
+        # A stepped sim: the next frame is asked for (wait_frame after `_last_seq`), not listened to.
+        self._stepped = bool(getattr(driver, "stepped", False)) and not replay
+        self._last_seq = 0
         self._sweep_over = False
         # Wall time spent in the per-frame pipeline [s] (for benchmarks).
         self.pipeline_s = 0.0
@@ -137,7 +144,18 @@ class ScanRunner:
     # -- control ---------------------------------------------------------------------------
 
     def start(self) -> ScanRecord:
-        self.store.create(self.record)
+        try:
+            self.store.create(self.record)
+        except StorageError as exc:
+            # A disk too full for the scan's record: nothing has moved yet. The scan ends failed
+            # before it begins, its recording closed, so that the console is not left
+            # 'scanning' for good; the caller gets the error (507).
+            self.record.status, self.record.error = "failed", exc.message
+            self._finish_recording()
+            self.finished.set()
+            if self._on_progress is not None:
+                self._on_progress(self.record)
+            raise
         self._thread = threading.Thread(target=self._run, name=f"scan-{self.record.id}", daemon=True)
         self._thread.start()
         return self.record
@@ -172,7 +190,9 @@ class ScanRunner:
                 self._move_to_start()
                 frame0, state0 = self._first_frame()
                 rec.frames_received = 1
-                remove_listener = self._listen()
+                self._last_seq = frame0.seq
+                if not self._stepped:
+                    remove_listener = self._listen()
             self._sweep(frame0, state0)
             status, error = "done", None
         except _Stop as stop:
@@ -282,7 +302,8 @@ class ScanRunner:
     def lockstep(self) -> bool:
         """The robot waits for the pipeline: a sim not paced to the wall clock (no frame is lost
         and its clock just runs slower) or a replay. A real robot, or a paced sim, never waits."""
-        return self.replay or (getattr(self.driver, "kind", "") == "sim" and not self.config.sim.realtime)
+        return self.replay or self._stepped or (getattr(self.driver, "kind", "") == "sim"
+                                                 and not self.config.sim.realtime)
 
     def _sweep(self, frame0: CameraFrame, state0: RobotState) -> None:
         rec, cfg, info = self.record, self.cfg, self.driver.camera_info
@@ -356,6 +377,8 @@ class ScanRunner:
 
     def _next_frame(self) -> CameraFrame:
         """The next frame, checking for stop and link loss at least four times a second."""
+        if self._stepped:
+            return self._step_frame()
         deadline = time.monotonic() + self.cfg.frame_timeout_s
         while True:
             self._check_stop()
@@ -365,6 +388,17 @@ class ScanRunner:
                 if time.monotonic() > deadline:
                     raise _Stop("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: "
                                           "lost the robot") from None
+
+    def _step_frame(self) -> CameraFrame:
+        """A stepped sim's next frame: it steps on to it only now, so none is missed."""
+        self._check_stop()
+        frame = self.driver.wait_frame(self._last_seq, self.cfg.frame_timeout_s)
+        if frame is None:
+            self._check_stop()
+            raise _Stop("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot")
+        self._last_seq = frame.seq
+        self.record.frames_received += 1
+        return frame
 
     def _reference_rgb(self) -> tuple[int, int, int]:
         sim = getattr(self.config, "sim", None)

@@ -108,11 +108,14 @@ def read_ply(data: bytes | Path) -> tuple[npt.NDArray[np.float64], npt.NDArray[n
 class ScanStore:
     """All scans of this console, in memory and under `<data_dir>/scans`. Thread-safe."""
 
-    def __init__(self, data_dir: str | Path) -> None:
+    def __init__(self, data_dir: str | Path, *, load: bool = True) -> None:
+        """`load`: list the scans already there, marking those left running as failed. False
+        for a store that only adds its own scans to a folder a console may be using."""
         self.root = Path(data_dir) / "scans"
         self._lock = threading.Lock()
         self._records: dict[str, ScanRecord] = {}
-        self._load()
+        if load:
+            self._load()
 
     def _load(self) -> None:
         if not self.root.is_dir():

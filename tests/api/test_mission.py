@@ -16,7 +16,7 @@ from server.drivers.sim.driver import ObjectTruth, SimTruth
 from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth
 from server.pipeline.transforms import quat_wxyz_to_matrix
 
-from .live import AUTH, Console, running_console
+from .live import AUTH, Console, after_robot_time, running_console
 
 
 @pytest.fixture(scope="module")
@@ -50,19 +50,6 @@ def _wait(client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: fl
             return body
         assert time.monotonic() < deadline, f"{path} still {body['status']}"
         time.sleep(0.2)
-
-
-def _after_robot_time(client: httpx.Client, seconds: float) -> dict:
-    """The state once the robot's clock has run `seconds` on (the unpaced sim's clock runs
-    at whatever speed the machine allows)."""
-    start = client.get("/api/state").json()["robot_time_s"]
-    deadline = time.monotonic() + 120
-    while True:
-        state = client.get("/api/state").json()
-        if state["robot_time_s"] >= start + seconds:
-            return state
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
 
 
 def _scan(client: httpx.Client, **body: object) -> dict:
@@ -121,7 +108,7 @@ def test_full_mission_lifts_the_object(scene: str, client: httpx.Client) -> None
     # An e-stop now keeps the find: the jaw keeps its grip and the vehicle holds station.
     jaw = client.get("/api/state").json()["joints"]["JawOpening"]
     assert client.post("/api/stop").json()["phase"] == "stopped"
-    assert abs(_after_robot_time(client, 1.5)["joints"]["JawOpening"] - jaw) < 0.02
+    assert abs(after_robot_time(client, 1.5)["joints"]["JawOpening"] - jaw) < 0.02
     assert grasped_point_rise(before, _truth(client), part) > 0.10
     assert client.post("/api/stop/clear").json()["phase"] == "idle"
     # A plan made before the stop must be made again.
@@ -139,7 +126,7 @@ def test_stale_plans_are_refused(client: httpx.Client) -> None:
     # The vehicle drifting away after planning makes the plan stale.
     client.post("/api/sim/station_keeping", json={"enabled": False})
     client.post("/api/sim/disturb", json={"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 2.0})
-    _after_robot_time(client, 2.5)
+    after_robot_time(client, 2.5)
     r = client.post(f"/api/grasps/{plan['id']}/approve")
     client.post("/api/sim/station_keeping", json={"enabled": True})
     assert r.status_code == 409 and "moved" in r.json()["error"]["message"]
@@ -186,7 +173,7 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
     assert scan["status"] == "aborted" and scan["points"] > 0
     assert client.get("/api/state").json()["phase"] == "stopped"
     elbow = client.get("/api/state").json()["joints"]["Elbow"]
-    assert abs(_after_robot_time(client, 1.0)["joints"]["Elbow"] - elbow) < 0.01  # not moving
+    assert abs(after_robot_time(client, 1.0)["joints"]["Elbow"] - elbow) < 0.01  # not moving
     for path, body in (("/api/scans", {}), ("/api/jaw", {"open": True}), ("/api/arm/stow", None),
                        ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05})):
         r = client.post(path, json=body)
@@ -246,18 +233,60 @@ def test_abort_during_an_execution_stops_the_robot(client: httpx.Client) -> None
     while client.get(f"/api/grasps/{plan['id']}").json()["step"] != "pre_grasp":
         assert time.monotonic() < deadline
         time.sleep(0.1)
-    _after_robot_time(client, 1.0)
+    after_robot_time(client, 1.0)
     r = client.post(f"/api/grasps/{plan['id']}/abort")
     assert r.status_code == 200 and r.json()["status"] == "aborted"
     assert client.get("/api/state").json()["phase"] == "aborted"
     s0 = client.get("/api/state").json()
-    s1 = _after_robot_time(client, 2.0)
+    s1 = after_robot_time(client, 2.0)
     for name in ("Slew", "Shoulder", "Elbow", "JawRotate"):
         assert abs(s1["joints"][name] - s0["joints"][name]) < 0.02, name
     # Station keeping holds the vehicle about where the abort found it: once the soft
     # controller has braked (a 150 kg vehicle at up to 0.1 m/s), it stays put.
-    s1 = _after_robot_time(client, 3.0)
-    s2 = _after_robot_time(client, 3.0)
+    s1 = after_robot_time(client, 3.0)
+    s2 = after_robot_time(client, 3.0)
     moved = np.hypot(s2["vehicle"]["x"] - s1["vehicle"]["x"], s2["vehicle"]["y"] - s1["vehicle"]["y"])
     assert moved < 0.02
     assert client.post(f"/api/grasps/{plan['id']}/abort").status_code == 409
+
+
+def test_a_reset_returns_to_idle_and_makes_earlier_plans_stale(client: httpx.Client,
+                                                                mission_console: Console) -> None:
+    assert client.post("/api/sim/reset", json={"seed": 4, "scene": "urchin"}).status_code == 200
+    scan = _scan(client, speed=0.15)
+    assert scan["status"] == "done", scan["error"]
+    plan, _ = _plan(client, scan, "urchin")
+    assert client.get("/api/state").json()["phase"] == "planned"
+    r = client.post("/api/sim/reset", json={"seed": 4, "scene": "urchin"}, headers={"X-Seagrasp-Client": "op-7"})
+    assert r.status_code == 200, r.text
+    assert client.get("/api/state").json()["phase"] == "idle"
+    # The robot starts over holding still: nothing carries on without a command.
+    s0 = client.get("/api/state").json()
+    s1 = after_robot_time(client, 1.0)
+    for name in ("Slew", "Shoulder", "Elbow", "JawRotate", "JawOpening"):
+        assert abs(s1["joints"][name] - s0["joints"][name]) < 0.01, name
+    # A plan from before the reset saw another scene: refused, saying why, and nothing runs.
+    r = client.post(f"/api/grasps/{plan['id']}/approve")
+    assert r.status_code == 409 and "planned before the scene was reset" in r.json()["error"]["message"], r.text
+    assert client.get(f"/api/grasps/{plan['id']}").json()["status"] == "planned"
+    # So is a plan made after it on a scan from before it.
+    again = client.post("/api/grasps", json={"scan_id": scan["id"], "p1": plan["p1"], "p2": plan["p2"]})
+    assert again.status_code == 201, again.text
+    r = client.post(f"/api/grasps/{again.json()['id']}/approve")
+    assert r.status_code == 409 and f"scan '{scan['id']}' was taken before the scene was reset" in \
+        r.json()["error"]["message"], r.text
+    assert client.get("/api/state").json()["phase"] == "planned"
+    # Not while a scan runs (its sweep would carry on in the new scene), nor while stopped.
+    sid = client.post("/api/scans", json={"speed": 0.1}).json()["id"]
+    r = client.post("/api/sim/reset", json={"seed": 5, "scene": "amphora"})
+    assert r.status_code == 409 and "scanning" in r.json()["error"]["message"], r.text
+    assert client.get(f"/api/scans/{sid}").json()["status"] == "running"
+    assert client.post("/api/stop").json()["phase"] == "stopped"
+    r = client.post("/api/sim/reset", json={"seed": 5, "scene": "amphora"})
+    assert r.status_code == 409 and "stopped" in r.json()["error"]["message"], r.text
+    assert client.post("/api/stop/clear").json()["phase"] == "idle"
+    # Each reset, done or refused, is in the audit log.
+    resets = [e for e in mission_console.app.state.console.audit.entries() if e["command"] == "sim_reset"]
+    assert {"client": "op-7", "result": "idle", "seed": 4, "scene": "urchin"}.items() <= resets[-3].items()
+    assert resets[-2]["result"].startswith("refused: ") and "scanning" in resets[-2]["result"]
+    assert resets[-1]["result"].startswith("refused: ") and "stopped" in resets[-1]["result"]

@@ -2,19 +2,27 @@
 `seagrasp serve --driver zenoh`, driven through the REST API (320x240 camera).
 
 Covers state over the link, a full scan, the robot killed mid-scan (link lost within 2 s,
-server healthy, partial scan kept) and the link recovering when the robot comes back.
+server healthy, partial scan kept), the link recovering when the robot comes back, and every
+command that moves the robot refused at once (503) while the link is lost.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
+from server.config import load_config
+from server.drivers.base import VehiclePose
+from server.drivers.sim.driver import ObjectTruth, SimTruth
+from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth
+from server.drivers.sim.scene import build_scene
 from server.drivers.zenoh import launch
 
 TOKEN = "remote-test"
@@ -69,6 +77,36 @@ def remote(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Remote]:
     r.start()
     yield r
     r.stop()
+
+
+def _wait_link(remote: Remote, alive: bool, timeout_s: float) -> dict[str, Any]:
+    """The state once the console sees the link `alive` (or not)."""
+    deadline = time.monotonic() + timeout_s
+    while (state := remote.get("/api/state"))["driver"]["connected"] is not alive:
+        assert time.monotonic() < deadline, f"the link is not {'back' if alive else 'lost'}\n{remote.logs()}"
+        time.sleep(0.05)
+    return state
+
+
+def _plan_over_the_link(remote: Remote, scan: dict[str, Any]) -> dict[str, Any]:
+    """A plan on `scan`, clicked where robot-sim put the amphora: there is no truth over the
+    link, but the same scene and seed build the same layout here."""
+    assert remote.api is not None
+    built = build_scene(load_config(remote.config_path), 0, "amphora")
+    yaw = built.object_yaw_rad
+    obj = ObjectTruth(built.asset.name, tuple(built.object_pos_world), (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)),
+                      built.asset.visual.vertices, built.asset.visual.faces)
+    truth = SimTruth(0.0, VehiclePose(0.0, 0.0, 0.0, 0.0), 0.0, (obj,), np.eye(4))
+    cam = remote.get("/api/camera")
+    K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
+    reasons = []
+    for part in range(len(GRASP_PARTS["amphora"])):
+        p1, p2 = clicks_from_truth(truth, np.array(scan["T_world_camera"]), K, part=part)
+        r = remote.api.post("/api/grasps", json={"scan_id": scan["id"], "p1": p1, "p2": p2})
+        if r.status_code == 201:
+            return r.json()
+        reasons.append(r.json()["error"]["message"])
+    raise AssertionError(f"no part of the amphora could be planned: {reasons}")
 
 
 def _wait_scan(remote: Remote, scan_id: str, until: Any, timeout_s: float) -> dict[str, Any]:
@@ -150,3 +188,35 @@ def test_robot_killed_mid_scan_then_back(remote: Remote) -> None:
     assert state["robot_time_s"] < robot_time_before_s
     print(f"link lost after {lost_s:.2f} s; scan ended: {scan['error']}; back after "
           f"{time.monotonic() - back:.1f} s")
+
+
+def test_commands_are_refused_at_once_while_the_link_is_lost(remote: Remote) -> None:
+    assert remote.api is not None
+    _wait_link(remote, True, 30.0)
+    # Slow enough for a dense slab at 320x240 over the link's JPEG stream.
+    r = remote.api.post("/api/scans", json={"speed": 0.1})
+    assert r.status_code == 202, r.text
+    scan = _wait_scan(remote, r.json()["id"], lambda s: s["status"] != "running", 120.0)
+    assert scan["status"] == "done", f"{scan['status']}: {scan['error']}\n{remote.logs()}"
+    plan = _plan_over_the_link(remote, scan)
+    assert remote.get("/api/state")["phase"] == "planned"
+
+    remote.robot.kill()
+    _wait_link(remote, False, 10.0)
+    scans = len(remote.get("/api/scans"))
+    for path, body in (("/api/scans", {"speed": 0.4}), (f"/api/grasps/{plan['id']}/approve", None),
+                       ("/api/arm/stow", None), ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05}),
+                       ("/api/jaw", {"open": True})):
+        r = remote.api.post(path, json=body)
+        assert r.status_code == 503, f"{path}: {r.status_code} {r.text}"
+        error = r.json()["error"]
+        assert error["code"] == "driver_error" and "link to the robot is lost" in error["message"], path
+    # Nothing was started: no new scan, the plan still waits, the phase is as it was.
+    assert len(remote.get("/api/scans")) == scans
+    assert remote.get(f"/api/grasps/{plan['id']}")["status"] == "planned"
+    assert remote.get("/api/state")["phase"] == "planned"
+
+    remote.robot.start()
+    _wait_link(remote, True, 30.0)
+    r = remote.api.post("/api/arm/stow")
+    assert r.status_code == 200, r.text  # commands go through again

@@ -9,6 +9,8 @@ import httpx
 import numpy as np
 from playwright.sync_api import Page, expect
 
+from server.pipeline.transforms import quat_wxyz_to_matrix
+
 from .conftest import (
     MISSION_TIMEOUT_MS,
     click_on_image,
@@ -21,6 +23,8 @@ from .conftest import (
 
 IMAGE = (320, 240)
 PICKABLE = re.compile(r"\bpickable\b")
+# The amphora's lip band, where the clicks go (object frame, m).
+LIP_BAND = np.array([0.215, 0.0, 0.11])
 
 
 def _scan(page: Page, speed: float | None = None) -> None:
@@ -47,6 +51,12 @@ def _cloud_part_way(api: httpx.Client, viewer: object, progress: float = 0.3) ->
             return points
         time.sleep(0.05)
     raise AssertionError(f"the scan never reached {progress:.0%} with points in the 3D view")
+
+
+def _lip_z(api: httpx.Client) -> float:
+    """The true height of the amphora's lip band [m] (sim truth: tests only)."""
+    obj = api.get("/api/sim/truth").json()["objects"][0]
+    return float((quat_wxyz_to_matrix(obj["quaternion_wxyz"]) @ LIP_BAND + np.asarray(obj["position"]))[2])
 
 
 def _pick_and_plan(page: Page, api: httpx.Client) -> dict:
@@ -101,6 +111,7 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect(dialog).to_contain_text("vehicle move")
     expect(dialog).to_contain_text("IK")
     shot(page, "05-confirm")
+    lip_z = _lip_z(api)
     page.get_by_role("button", name="Confirm").click()
     expect_phase(page, "executing", 15_000)
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Executing|Grasp succeeded"))
@@ -109,6 +120,21 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Grasp succeeded"))
     shot(page, "07-succeeded")
     assert api.get(f"/api/grasps/{grasp['id']}").json()["status"] == "succeeded"
+
+    # The held object hides the floor: Scan waits, saying why; the page offers to put it down.
+    expect(page.get_by_role("button", name="Scan", exact=True)).to_be_disabled()
+    expect(page.locator("#scan-msg")).to_contain_text("the jaw holds an object")
+    expect(page.get_by_role("button", name="Release here")).to_be_enabled()
+    expect(page.get_by_role("button", name="Stow", exact=True)).to_be_enabled()
+    assert _lip_z(api) > lip_z + 0.1
+    page.get_by_role("button", name="Place back").click()
+    expect(page.locator("#exec-msg")).to_contain_text("Placed back", timeout=MISSION_TIMEOUT_MS)
+    expect_phase(page, "idle")
+    expect(page.get_by_role("button", name="Scan", exact=True)).to_be_enabled()
+    expect(page.get_by_role("button", name="Place back")).to_be_hidden()
+    shot(page, "08-placed-back")
+    assert api.get("/api/state").json()["holding"] is False
+    assert abs(_lip_z(api) - lip_z) < 0.02  # back down where it lay
 
 
 def _stop_and_clear(page: Page, api: httpx.Client, name: str, key_on: str | None = None) -> None:

@@ -4,11 +4,13 @@ scan entry on the same frames, which gives the live cloud again."""
 
 from __future__ import annotations
 
+import json
 import time
 
 import httpx
 import numpy as np
 import pytest
+from websockets.sync.client import connect
 
 from server.api import create_app
 from server.drivers.base import ARM_JOINTS, VehiclePose
@@ -66,6 +68,36 @@ def test_pause_holds_playback_and_resume_continues_it(recorded) -> None:
         assert 0.5 < drv.real_time_factor < 1.5
 
 
+def _recorded_span_s(path) -> tuple[float, float]:
+    stamps = [m.stamp_s for m in Recording(path).messages()]
+    return min(stamps), max(stamps)
+
+
+def test_playback_says_where_it_is_and_when_it_has_reached_the_end(recorded) -> None:
+    start_s, end_s = _recorded_span_s(recorded.path)
+    ends = []
+    with ReplayDriver(recorded.config, recorded.path, speed=None) as drv:
+        drv.set_end_handler(ends.append)
+        before = drv.playback
+        assert before.recording == recorded.path.name and not before.ended and before.position_s == 0.0
+        assert before.duration_s == pytest.approx(end_s - start_s, abs=1e-6)
+        drv.play()
+        assert drv.finished.wait(60)
+        _wait(lambda: ends, 10)
+        (end,) = ends
+        assert end.ended and end.position_s == pytest.approx(end_s - start_s, abs=1e-6)
+        assert drv.playback == end
+    # Playback cut off before the end (the console shutting down) has not ended.
+    ends.clear()
+    with ReplayDriver(recorded.config, recorded.path, speed=1.0) as drv:
+        drv.set_end_handler(ends.append)
+        drv.play()
+        assert drv.wait_frame(2, 10) is not None
+        drv.disconnect()
+        assert drv.finished.is_set() and not drv.playback.ended and not ends
+        assert 0.0 < drv.playback.position_s < end_s - start_s
+
+
 def _replay_config(recorded, tmp_path, speed):
     return recorded.config.replace(**{"driver.type": "replay", "replay.recording": str(recorded.path),
                                       "replay.speed": speed, "server.data_dir": str(tmp_path / "data")})
@@ -121,3 +153,31 @@ def test_stop_pauses_playback_and_clearing_it_resumes(recorded, tmp_path) -> Non
         assert scans and scans[-1]["status"] == "aborted"
         assert api.post("/api/stop/clear").status_code == 200
         assert not drv.paused and drv.wait_frame(seq, 5.0) is not None
+
+
+def test_the_end_of_playback_shows_in_the_state_and_as_an_event(recorded, tmp_path) -> None:
+    start_s, end_s = _recorded_span_s(recorded.path)
+    app = create_app(_replay_config(recorded, tmp_path, 1.0), token=TOKEN)
+    with serve(app) as url, httpx.Client(base_url=url, headers=AUTH, timeout=30) as api, \
+            connect(url.replace("http://", "ws://") + f"/ws?token={TOKEN}") as ws:
+        replay = api.get("/api/state").json()["replay"]
+        assert replay["recording"] == recorded.path.name
+        assert replay["duration_s"] == pytest.approx(end_s - start_s, abs=1e-6)
+        # Still playing once the socket is open, so its end event cannot have gone before.
+        assert not replay["ended"], "the replay ended before the test could watch it"
+        deadline = time.monotonic() + 120
+        while True:
+            message = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+            event = json.loads(message) if isinstance(message, str) else {}
+            if event.get("type") == "replay_ended":
+                break
+            assert event.get("type") != "telemetry" or not event["replay"]["ended"], "ended without its event"
+            assert time.monotonic() < deadline, "no replay_ended event"
+        assert event["recording"] == recorded.path.name
+        assert event["position_s"] == pytest.approx(end_s - start_s, abs=1e-6)
+        state = api.get("/api/state").json()
+        assert state["replay"] == {"recording": recorded.path.name, "ended": True, "paused": False,
+                                   "position_s": event["position_s"], "duration_s": replay["duration_s"]}
+        assert state["driver"] == {"kind": "replay", "connected": True}
+        # The replayed scan stays, done, for browsing and planning.
+        assert api.get("/api/scans").json()[-1]["status"] == "done"

@@ -4,7 +4,7 @@
 control (server.api.lease): motion stops, thrusters hold station, the jaw keeps its grip, and
 the phase is `stopped` until `POST /api/stop/clear`. Manual: `POST /api/jaw {"open"}`,
 `POST /api/arm/stow`, `POST /api/arm/jog {"joint", "delta_rad"}`, each 409 while a scan or an
-execution runs. Clear and the manual commands are 409 for everyone but the holder while a
+execution runs, 503 while the robot's link is lost. Clear and the manual commands are 409 for everyone but the holder while a
 client holds control.
 """
 

@@ -2,15 +2,17 @@
 
 `POST /api/grasps` -> 201 with the plan (422 with the reason when no valid grasp exists,
 404 for an unknown scan); `GET /api/grasps` (oldest first); `GET /api/grasps/{id}`;
-`POST /api/grasps/{id}/approve` -> 202 (409 when stale or busy); `POST /api/grasps/{id}/abort`.
+`POST /api/grasps/{id}/approve` -> 202 (409 when stale or busy); `POST /api/grasps/{id}/abort`;
+`POST /api/grasps/{id}/place` -> 202, puts down what the grasp holds (409 when nothing is held).
 """
 
 from __future__ import annotations
 
 import asyncio
-from typing import Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, status
+from fastapi import Body as BodyParam
 from pydantic import BaseModel, Field, StrictFloat, StrictInt
 
 from server.api.deps import CONTROL, ClientDep, ConsoleDep
@@ -27,6 +29,12 @@ class GraspRequest(Body):
     p1: Pixel = Field(description="First antipodal point [u, v] (u = column, v = row) [px]")
     p2: Pixel = Field(description="Second antipodal point [u, v]; the jaw closes along p1 -> p2")
     width_m: StrictFloat | StrictInt | None = Field(None, description="Slab thickness [m] (default: config)")
+
+
+class PutDownRequest(Body):
+    mode: Literal["place", "release"] = Field(
+        "place", description="place: lower it back to where it was grasped, open, rise, stow; "
+                             "release: open the jaw where it is (above the floor), stow")
 
 
 class IKSummary(BaseModel):
@@ -94,3 +102,13 @@ async def approve(grasp_id: str, console: ConsoleDep, client: ClientDep) -> Gras
 @router.post("/{grasp_id}/abort", dependencies=[CONTROL])
 async def abort(grasp_id: str, console: ConsoleDep, client: ClientDep) -> GraspStatus:
     return GraspStatus.of(await asyncio.to_thread(console.abort_grasp, grasp_id, client))
+
+
+@router.post("/{grasp_id}/place", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
+async def place(grasp_id: str, console: ConsoleDep, client: ClientDep,
+                body: Annotated[PutDownRequest | None, BodyParam()] = None) -> GraspStatus:
+    """Put down what the grasp holds, as a robot task reported in its record (`step`, `steps`,
+    `grasp_progress` events; abort and stop end it): phase `executing`, then `idle`. 409 when
+    the jaw holds nothing, or not this grasp's object, or while busy or stopped."""
+    mode = (body or PutDownRequest()).mode
+    return GraspStatus.of(await asyncio.to_thread(console.put_down, grasp_id, mode, client))

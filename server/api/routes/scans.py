@@ -1,6 +1,7 @@
 """Scans: start a laser sweep, follow it, download its cloud and 2D view, abort it.
 
-`POST /api/scans` -> 202 `{"id"}` (409 while a scan or an execution runs);
+`POST /api/scans` -> 202 `{"id"}` (409 while a scan or an execution runs or the jaw holds an
+object, 503 while the robot's link is lost);
 `GET /api/scans` (oldest first); `GET /api/scans/{id}`; `GET /api/scans/{id}/cloud.ply`;
 `GET /api/scans/{id}/view.jpg`; `GET /api/scans/{id}/recording.mcap` (the scan recorded as
 MCAP with ROS 2 messages); `POST /api/scans/{id}/abort`. Unknown id: 404.
@@ -19,7 +20,7 @@ from server.api.deps import CONTROL, ConsoleDep
 from server.api.models import Body as _StrictBody
 from server.console import Console
 from server.errors import NotFoundError
-from server.recording import RECORDING_FILE
+from server.recording import RECORDING_FILE, removal_note
 from server.scans import ScanParams, ScanRecord
 
 router = APIRouter(prefix="/scans", tags=["scans"])
@@ -67,7 +68,7 @@ class ScanStatus(BaseModel):
     started_robot_s: float | None = Field(None, description="Robot time of the scan's first frame [s] "
                                           "(trajectory t counts from it)")
     recording: str | None = Field(None, description="Path of the scan's MCAP recording under /api, "
-                                  "null when it has none")
+                                  "null when it has none (never made, or removed by the retention rule)")
 
 
 def _status(console: Console, record: ScanRecord) -> ScanStatus:
@@ -114,6 +115,11 @@ def scan_recording(scan_id: str, console: ConsoleDep) -> FileResponse:
     record = console.scans.get(scan_id)
     path = console.scans.dir(scan_id) / RECORDING_FILE
     if not path.is_file():
+        removed = removal_note(path)
+        if removed is not None:
+            raise NotFoundError(f"scan '{scan_id}' has no recording any more: it was removed by the retention "
+                                f"rule on {removed.get('removed_utc')} ({removed.get('reason')}); its cloud and "
+                                "view are kept")
         raise NotFoundError(f"scan '{scan_id}' has no recording (recording.enabled was off"
                             + (f", or: {record.error}" if record.error else "") + ")")
     return FileResponse(path, media_type="application/octet-stream", filename=f"{scan_id}.mcap")

@@ -9,16 +9,18 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
-from server.api.deps import CONTROL, SimDep
+from server.api.deps import CONTROL, ClientDep, ConsoleDep, SimDep
 from server.api.models import SimDisturb, SimReset, StationKeeping
 
 router = APIRouter(prefix="/sim", tags=["sim"])
 
 
 @router.post("/reset", dependencies=[CONTROL])
-def reset(body: SimReset, sim: SimDep) -> SimReset:
-    """Rebuild the scene from `seed`: the same seed and scene give the same frames."""
-    sim.reset(body.seed, body.scene)
+def reset(body: SimReset, sim: SimDep, console: ConsoleDep, client: ClientDep) -> SimReset:
+    """Rebuild the scene from `seed`: the same seed and scene give the same frames. The robot
+    starts over, holding still, and the console is `idle` again (409 while a scan or an
+    execution runs, or while stopped); plans made before it can no longer be approved."""
+    console.reset_scene(sim.reset, body.seed, body.scene, client)
     return body
 
 

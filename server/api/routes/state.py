@@ -1,4 +1,5 @@
-"""`GET /api/state`: phase, driver link, vehicle pose, arm joints, the robot's clock and who has control."""
+"""`GET /api/state`: phase, driver link, vehicle pose, arm joints, the robot's clock, who has
+control and the data disk."""
 
 from __future__ import annotations
 
@@ -13,4 +14,4 @@ router = APIRouter(prefix="/state", tags=["state"])
 @router.get("")
 def read_state(driver: DriverDep, console: ConsoleDep, lease: LeaseDep) -> State:
     # A plain `def`: FastAPI runs it in its thread pool, off the event loop.
-    return State.of(driver, console.phase, lease.holder)
+    return State.of(driver, console.phase, lease.holder, console.disk.usage(), holding=console.holding)

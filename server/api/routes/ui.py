@@ -1,5 +1,5 @@
 """`GET /api/ui`: what the operator page needs to set itself up (3D viewer address, defaults,
-the camera's mount on the vehicle)."""
+the camera's mount on the vehicle, the sim's scenes)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from fastapi import APIRouter, Request
 from pydantic import BaseModel, Field
 
 from server.api.deps import ConsoleDep
-from server.console import MAX_JOG_RAD
+from server.config import SCENES
+from server.console import MAX_JOG_RAD, Console
 from server.drivers.base import ARM_JOINTS
 from server.pipeline.kinematics import RobotKinematics
 
@@ -21,6 +22,14 @@ class Viewer(BaseModel):
     port: int
 
 
+class SimScenes(BaseModel):
+    """What `POST /api/sim/reset` takes, and the scene the sim runs now."""
+
+    scenes: list[str]
+    scene: str
+    seed: int
+
+
 class UISettings(BaseModel):
     viewer: Viewer
     scan_speed_rad_s: float = Field(description="The sweep's default Elbow speed [rad/s]")
@@ -29,6 +38,7 @@ class UISettings(BaseModel):
     joints: list[str]
     T_vehicle_camera: list[list[float]] = Field(
         description="The camera's OpenCV optical frame in the vehicle frame (4x4, m)")
+    sim: SimScenes | None = Field(None, description="The sim's scenes (null with any other driver)")
 
 
 def _vehicle_camera(kinematics: RobotKinematics) -> npt.NDArray[np.float64]:
@@ -45,4 +55,13 @@ def ui_settings(request: Request, console: ConsoleDep) -> UISettings:
         viewer=Viewer(host=viewer.host, port=viewer.port),
         scan_speed_rad_s=cfg.scan.speed_rad_s, slab_width_m=cfg.grasp.slab_width_m,
         max_jog_rad=MAX_JOG_RAD, joints=list(ARM_JOINTS),
-        T_vehicle_camera=_vehicle_camera(console.kinematics).tolist())
+        T_vehicle_camera=_vehicle_camera(console.kinematics).tolist(), sim=_sim_scenes(console))
+
+
+def _sim_scenes(console: Console) -> SimScenes | None:
+    driver = console.driver
+    if getattr(driver, "kind", "") != "sim":
+        return None
+    # The sim driver keeps the scene it last built (`reset` changes it).
+    return SimScenes(scenes=list(SCENES), scene=str(getattr(driver, "scene", SCENES[0])),
+                     seed=int(getattr(driver, "seed", 0)))

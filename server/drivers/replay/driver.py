@@ -15,7 +15,8 @@ command and no hold.
 
 Every command that would move a robot raises ConflictError. Playback starts at `play()`
 (the console calls it once it listens for scans); `pause` / `resume` hold and continue it
-(the console's stop and clear-stop).
+(the console's stop and clear-stop). `playback` says where it is and whether it has reached
+the end of the recording; the end handler is called once it has.
 """
 
 from __future__ import annotations
@@ -25,8 +26,12 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
 
 from server.config import Config
 from server.drivers.base import (
@@ -39,7 +44,7 @@ from server.drivers.base import (
 )
 from server.errors import ConflictError, DriverError, InvalidInputError
 from server.recording import _messages as msg
-from server.recording.reader import RecordedMessage, Recording
+from server.recording.reader import RecordedMessage, Recording, is_complete
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +58,19 @@ ENCODED_FRAMES_KEPT = 256
 MAX_LAG_S = 0.25
 
 ScanHandler = Callable[[dict[str, Any]], bool]
+
+
+@dataclass(frozen=True)
+class Playback:
+    """Where a replay is: `position_s` [s of robot time] since the recording's first message,
+    of `duration_s` (None for a file cut short, which has no summary to tell); `ended` once
+    the last message has played (not when playback was stopped or failed before it)."""
+
+    recording: str
+    ended: bool
+    paused: bool
+    position_s: float
+    duration_s: float | None
 
 
 class ReplayDriver(BufferedReads):
@@ -102,6 +120,12 @@ class ReplayDriver(BufferedReads):
         self._rtf_window: collections.deque[tuple[float, float]] = collections.deque(maxlen=32)
         self.frames_played = 0
         self.scans_played = 0
+        self._ended = False
+        self._end_handler: Callable[[Playback], None] | None = None
+        # The recording's first and last message times [ns, robot time], and the latest played.
+        self._span_ns = _recorded_span_ns(self.path)
+        self._first_ns: int | None = None
+        self._position_ns: int | None = None
 
     # -- RobotDriver -----------------------------------------------------------------------
 
@@ -146,8 +170,8 @@ class ReplayDriver(BufferedReads):
 
     @property
     def real_time_factor(self) -> float:
-        """Robot time played per wall time (0 while paused), over the last frames."""
-        return 0.0 if self._paused else self._rtf
+        """Robot time played per wall time (0 while paused or once ended), over the last frames."""
+        return 0.0 if self._paused or self._ended else self._rtf
 
     def read_state(self) -> RobotState:
         with self._lock:
@@ -223,6 +247,21 @@ class ReplayDriver(BufferedReads):
         """Playback is inside a recorded scan."""
         return self._in_scan
 
+    @property
+    def playback(self) -> Playback:
+        """Where playback is in the recording, and whether it has reached its end."""
+        start_ns = self._span_ns[0] if self._span_ns else self._first_ns
+        # At the end, the end: the last message in file order may be stamped a hair early.
+        position_ns = self._span_ns[1] if self._ended and self._span_ns else self._position_ns
+        return Playback(
+            recording=self.path.name, ended=self._ended, paused=self._paused,
+            position_s=0.0 if position_ns is None or start_ns is None else (position_ns - start_ns) * 1e-9,
+            duration_s=(self._span_ns[1] - self._span_ns[0]) * 1e-9 if self._span_ns else None)
+
+    def set_end_handler(self, handler: Callable[[Playback], None] | None) -> None:
+        """`handler(playback)` is called from the replay thread once the last message has played."""
+        self._end_handler = handler
+
     # -- the replay thread -----------------------------------------------------------------
 
     def _prime(self, recording: Recording) -> None:
@@ -293,6 +332,11 @@ class ReplayDriver(BufferedReads):
                     state = self._state_from(m, odom, alt)
                     if state is not None:
                         self._add_state(state)
+                if self._first_ns is None:
+                    self._first_ns = m.log_time_ns
+                self._position_ns = m.log_time_ns
+            # (A disconnect while the last message waited for its time is no end of the recording.)
+            self._ended = self._running
             log.info("replay of %s finished: %d frames, %d scans", self.path.name, self.frames_played,
                      self.scans_played)
         except Exception as exc:  # reported through is_connected, as a lost link would be
@@ -303,6 +347,12 @@ class ReplayDriver(BufferedReads):
             self.finished.set()
             with self._frame_cond:
                 self._frame_cond.notify_all()
+        handler = self._end_handler
+        if self._ended and handler is not None:
+            try:
+                handler(self.playback)
+            except Exception:  # the console's trouble: playback has ended all the same
+                log.exception("replay: the end handler failed")
 
     def _wait_unpaused(self) -> bool:
         with self._pause_cond:
@@ -382,3 +432,19 @@ class ReplayDriver(BufferedReads):
                 self._scan_consumed = False
                 return
             self._frame_cond.wait(0.1)
+
+
+def _recorded_span_ns(path: Path) -> tuple[int, int] | None:
+    """(first, last) message log time [ns, robot time] from a complete recording's summary;
+    None for a file cut short (it has none; the replay then counts from its first message)."""
+    try:
+        if not is_complete(path):
+            return None
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except (OSError, McapError):
+        return None  # a missing or unreadable file is reported by `connect`
+    stats = summary.statistics if summary is not None else None
+    if stats is None or stats.message_count == 0:
+        return None
+    return stats.message_start_time, stats.message_end_time

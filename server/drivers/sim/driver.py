@@ -5,6 +5,11 @@ timestep, runs the vehicle's station keeping and the arm's joint controllers at 
 renders the camera at its frame rate, and publishes frames and state under a lock. With
 `sim.realtime` it paces itself to the wall clock; when the machine cannot keep up the robot
 clock slows (physics is never skipped) and `real_time_factor` drops below 1.
+
+Stepped (`set_stepped(True)`, for headless scans): after each frame the sim holds until a
+caller asks for a newer one (`wait_frame`), so the robot clock only runs while its user waits
+for it. Every command sent in between lands at the same control tick however long the caller
+took, which makes a scan on an unpaced sim the same, bit for bit, on every run.
 """
 
 from __future__ import annotations
@@ -149,6 +154,10 @@ class SimDriver(BufferedReads):
         self._reset_request: tuple[int, str, threading.Event, list[CameraFrame]] | None = None
         self._frame_listeners: list[Callable[[CameraFrame], None]] = []
         self._seq = 0
+        # Stepped: the sim holds after frame `_seq` until a frame numbered `_wanted_seq` > `_seq`
+        # is waited for (both under `_lock`).
+        self._stepped = False
+        self._wanted_seq = 0
         self.seed = config.sim.seed
         self.scene = config.sim.scene
 
@@ -175,7 +184,9 @@ class SimDriver(BufferedReads):
             raise self._error
 
     def disconnect(self) -> None:
-        self._running = False
+        with self._frame_cond:
+            self._running = False
+            self._frame_cond.notify_all()  # a stepped sim holding for its next frame lets go
         if self._thread is not None:
             self._thread.join(timeout=10.0)
             self._thread = None
@@ -199,6 +210,13 @@ class SimDriver(BufferedReads):
             if self._state is None:
                 raise DriverError("the simulation has not started: call connect() first")
             return self._state
+
+    def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
+        with self._frame_cond:
+            if after_seq + 1 > self._wanted_seq:
+                self._wanted_seq = after_seq + 1
+                self._frame_cond.notify_all()  # a stepped sim steps on to it
+        return super().wait_frame(after_seq, timeout_s)
 
     def send_joint_targets(self, targets: Mapping[str, float],
                            max_velocity_rad_s: Mapping[str, float] | None = None,
@@ -234,6 +252,17 @@ class SimDriver(BufferedReads):
     def joint_limits(self) -> dict[str, tuple[float, float]]:
         return self._joint_limits
 
+    @property
+    def stepped(self) -> bool:
+        """The sim holds after each frame until a newer one is waited for (module docstring)."""
+        return self._stepped
+
+    def set_stepped(self, stepped: bool) -> None:
+        """Hold after each frame until `wait_frame` asks for a newer one (True), or run freely."""
+        with self._frame_cond:
+            self._stepped = bool(stepped)
+            self._frame_cond.notify_all()
+
     def reset(self, seed: int, scene: str, timeout_s: float = 120.0) -> CameraFrame:
         """Rebuild the world for (seed, scene) and return its first frame (same seed and scene,
         same frames, as long as the same commands follow)."""
@@ -243,8 +272,9 @@ class SimDriver(BufferedReads):
             raise DriverError("the simulation is not running: call connect() first")
         done = threading.Event()
         out: list[CameraFrame] = []
-        with self._lock:
+        with self._frame_cond:
             self._reset_request = (int(seed), scene, done, out)
+            self._frame_cond.notify_all()  # a stepped sim holding for its next frame
         if not done.wait(timeout_s):
             raise DriverError(f"reset did not finish within {timeout_s:.0f} s")
         if self._error is not None:
@@ -392,12 +422,24 @@ class SimDriver(BufferedReads):
                         # Behind by more than a frame or so: let the robot clock slow down
                         # instead of racing to catch up.
                         wall0, sim0 = now, d.time
+            if self._stepped and not self._hold_for_demand():
+                continue
             self._control_tick()
             for _ in range(self._steps_per_control):
                 mujoco.mj_step(m, d)
                 if self.config.sim.lock_vehicle:
                     d.qpos[self._vehicle_qpos] = self._vehicle_ref
                     d.qvel[self._vehicle_dof] = 0.0
+
+    def _hold_for_demand(self) -> bool:
+        """Stepped: wait until a frame newer than the last one is wanted. True to step on;
+        False when a reset, a stop or the end of stepping came first (the loop looks again)."""
+        with self._frame_cond:
+            while self._wanted_seq <= self._seq:
+                if not (self._stepped and self._running) or self._reset_request is not None:
+                    return False
+                self._frame_cond.wait()
+        return True
 
     def _control_tick(self) -> None:
         m, d = self.model, self.data
