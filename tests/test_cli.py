@@ -97,7 +97,9 @@ def test_a_remote_robot_connect_says_what_it_waits_for(tmp_path: Path) -> None:
 
 
 def test_make_run_passes_args_to_serve() -> None:
-    run = subprocess.run(["make", "-n", "run", "ARGS=--port 8001 --viser-port 0"], capture_output=True, text=True,
-                         cwd=REPO, timeout=60, env={**os.environ, "MAKEFLAGS": ""})
+    # As a user's shell runs it, not as a sub-make of `make test` (which prints directories).
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS")}
+    run = subprocess.run(["make", "-n", "--no-print-directory", "run", "ARGS=--port 8001 --viser-port 0"],
+                         capture_output=True, text=True, cwd=REPO, timeout=60, env=env)
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines()[-1] == ".venv/bin/seagrasp serve --port 8001 --viser-port 0"

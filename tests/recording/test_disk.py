@@ -63,7 +63,7 @@ def test_usage_counts_every_file_and_the_recordings_among_them(tmp_path) -> None
     assert usage.free_bytes == 7_000_000_000
     assert usage.budget_bytes == 500 * MB and usage.min_free_bytes == 1000 * MB and not usage.low
     assert usage.data_dir == str(tmp_path)
-    low = _disk(tmp_path, free=999 * MB, min_free_mb=1000).measure()
+    low = _disk(tmp_path, free=999 * MB, max_total_mb=0, min_free_mb=1000).measure()
     assert low.low and low.budget_bytes is None
 
 
