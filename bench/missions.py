@@ -34,7 +34,7 @@ from server.console import Console  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
 from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth, grasped_point_rise  # noqa: E402
 from server.errors import SeagraspError  # noqa: E402
-from server.scans import ScanParams  # noqa: E402
+from server.tasks import ScanParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Grasp missions (bench/missions.py)"

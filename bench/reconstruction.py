@@ -30,8 +30,8 @@ from server.config import load_config  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
 from server.drivers.sim.evaluation import TruthSurfaces  # noqa: E402
 from server.pipeline.transforms import yaw_from_rotation  # noqa: E402
-from server.scans.headless import run_sim_scan  # noqa: E402
 from server.scans.store import read_ply  # noqa: E402
+from server.tasks.headless import run_sim_scan  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "figures"
 

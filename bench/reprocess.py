@@ -38,7 +38,8 @@ from server.pipeline.kinematics import RobotKinematics  # noqa: E402
 from server.pipeline.scan import ScanReconstructor  # noqa: E402
 from server.recording import RECORDING_FILE, ScanRecorder  # noqa: E402
 from server.recording.reprocess import read_meta, recorded_frames, reprocess  # noqa: E402
-from server.scans import ScanRunner, ScanStore  # noqa: E402
+from server.scans import ScanStore  # noqa: E402
+from server.tasks import ScanTask  # noqa: E402
 
 SECTION = "## Reprocessing (bench/reprocess.py)"
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
@@ -55,7 +56,7 @@ def _machine() -> str:
     return f"{model} (`lscpu` model name), {os.cpu_count()} cores"
 
 
-def record(data_dir: Path, png_level: int) -> tuple[Path, ScanRunner, float]:
+def record(data_dir: Path, png_level: int) -> tuple[Path, ScanTask, float]:
     """One 640x480 scan on the unpaced sim with the recorder; (recording, runner, wall [s])."""
     from server.drivers.sim import SimDriver
 
@@ -63,7 +64,7 @@ def record(data_dir: Path, png_level: int) -> tuple[Path, ScanRunner, float]:
     with SimDriver(config) as driver:
         driver.reset(0, "amphora")
         store = ScanStore(data_dir)
-        runner = ScanRunner(driver, RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml"), config, store)
+        runner = ScanTask(driver, RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml"), config, store)
         runner.recorder = ScanRecorder(store.dir(runner.record.id) / RECORDING_FILE, config, driver)
         t0 = time.perf_counter()
         runner.start()

@@ -86,15 +86,15 @@ def sim_demo_clicks(client: ConsoleClient, scan: dict) -> tuple[list[float], lis
     """The clicks an operator would make, from the sim's ground truth (sim only)."""
     import numpy as np
 
-    from server.drivers.base import VehiclePose
     from server.drivers.sim.driver import ObjectTruth, SimTruth
     from server.drivers.sim.evaluation import clicks_from_truth
+    from server.pipeline.pose import Pose
 
     t = client.get("/api/sim/truth", "reading the sim's truth")
     objs = tuple(ObjectTruth(o["name"], tuple(o["position"]), tuple(o["quaternion_wxyz"]),
                              np.array(o["mesh"]["vertices"]), np.array(o["mesh"]["faces"]))
                  for o in t["objects"])
-    truth = SimTruth(t["stamp_s"], VehiclePose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
+    truth = SimTruth(t["stamp_s"], Pose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
     cam = client.get("/api/camera", "reading the camera")
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
     return clicks_from_truth(truth, np.array(scan["T_world_camera"]), K)

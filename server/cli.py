@@ -229,9 +229,9 @@ def _scan(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from server.scans import ScanParams
-    from server.scans.headless import ScanInterrupted, run_sim_scan
     from server.scans.store import StorageError
+    from server.tasks import ScanParams
+    from server.tasks.headless import ScanInterrupted, run_sim_scan
 
     config = _config_from(args, {"scene": "sim.scene", "seed": "sim.seed"}).replace(
         **{"sim.realtime": False, "driver.type": "sim"})
@@ -337,7 +337,7 @@ def _add_reprocess(commands: Any) -> None:
         description="Reprocess a scan's recording.mcap offline and write the cloud as PLY. Without "
                     "--config the recording's own config is used (which gives the live cloud back); "
                     "a --config file overrides any subset of it ([scan] template_px, max_lost_frames, "
-                    "motion_compensation; [sim.laser] color_rgb).")
+                    "motion_compensation; [laser] color_rgb).")
     cmd.add_argument("recording", metavar="FILE.mcap", help="a scan recording")
     cmd.add_argument("--config", metavar="FILE", help="TOML file overriding the recording's config")
     cmd.add_argument("--out", metavar="FILE.ply", required=True, help="where to write the cloud")

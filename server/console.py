@@ -1,14 +1,19 @@
-"""The console's state machine: what the robot is doing (phase) and the scan that runs.
+"""The console's state machine: what the robot is doing (its phase) and the task that runs.
 
-One `Console` per app. Commands that move the robot go through it, so that a scan cannot
-start while another runs (409) and the phase is always the robot's real state.
+One `Console` per app. Every command that moves the robot goes through it: it is refused
+(409) unless the console's phase may go where the command leads (`TRANSITIONS`, today's
+behaviour written down), while the link is lost (503), while the jaw holds an object where
+that matters, during a replay or a sim reset. The phase changes in one place, `_enter`, which
+also publishes it; a task (`server.tasks`) reports its end through one callback,
+`_task_ended`, which enters the task's outcome phase in the same critical section in which
+the task writes its outcome into its record. No phase is ever inferred from a task's state.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from typing import Any, Literal
 
@@ -24,31 +29,59 @@ from server.errors import (
     PipelineError,
     SeagraspError,
 )
-from server.grasps.executor import (
+from server.events import (
+    Event,
+    GraspProgressEvent,
+    PhaseEvent,
+    ReplayEndedEvent,
+    ScanFrameEvent,
+    ScanProgressEvent,
+    SimResetEvent,
+    StopEvent,
+)
+from server.grasps.store import AuditLog, GraspRecord, GraspStore
+from server.pipeline.ik import VehicleArmIK
+from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.planning import ik_summary, plan_grasp_motion
+from server.pipeline.scan import ScanFrameResult
+from server.pipeline.transforms import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from server.recording import RECORDING_FILE, ExecutionRecorder, ScanRecorder
+from server.recording.disk import DataDisk
+from server.scans.store import ScanRecord, ScanStore
+from server.tasks import (
     PLACE_MAX_OFFSET_M,
     PUT_DOWN_MODES,
-    ExecutionRunner,
+    GraspTask,
     PutDownMode,
-    PutDownRunner,
+    PutDownTask,
+    RobotTask,
+    ScanParams,
+    ScanTask,
+    TaskKind,
     grip_effort_Nm,
     hand_in_world,
     jaw_holds,
 )
-from server.grasps.planner import GraspPlanner, ik_summary
-from server.grasps.store import AuditLog, GraspRecord, GraspStore
-from server.pipeline.kinematics import RobotKinematics
-from server.pipeline.scan import ScanFrameResult
-from server.pipeline.transforms import matrix_to_quat_wxyz, quat_wxyz_to_matrix
-from server.recording import RECORDING_FILE, ExecutionRecorder, ScanRecorder, is_complete, repair
-from server.recording.disk import DataDisk
-from server.scans import ScanParams, ScanRecord, ScanRunner, ScanStore
 
 log = logging.getLogger(__name__)
 
 Phase = Literal["idle", "scanning", "scanned", "planned", "executing", "succeeded", "failed",
                 "aborted", "stopped"]
-PHASES: tuple[str, ...] = ("idle", "scanning", "scanned", "planned", "executing", "succeeded",
-                           "failed", "aborted", "stopped")
+# Where a phase may go. From a settled phase: a scan (`scanning`), a plan on a finished scan
+# (`planned`), a robot task on a grasp (`executing`: approving a plan, which its own checks
+# keep to a fresh one, so in practice from `planned`; or putting down what a grasp holds,
+# from wherever its grasp left the console, a cleared stop's `idle` included), an e-stop, and
+# a sim reset (`idle`). A task ends in its outcome (a put-down that succeeded in `idle`) or,
+# after an e-stop, stays `stopped`; a second e-stop changes nothing; clearing it gives `idle`.
+SETTLED: tuple[Phase, ...] = ("idle", "scanned", "planned", "succeeded", "failed", "aborted")
+TRANSITIONS: Mapping[Phase, frozenset[Phase]] = {
+    **{p: frozenset({"scanning", "planned", "executing", "stopped", "idle"}) for p in SETTLED},
+    "scanning": frozenset({"scanned", "failed", "aborted", "stopped"}),
+    "executing": frozenset({"succeeded", "failed", "aborted", "stopped", "idle"}),
+    "stopped": frozenset({"idle", "stopped"}),
+}
+# The phase a running task of each kind keeps the console in.
+_TASK_PHASE: dict[str, Phase] = {"scan": "scanning", "grasp": "executing"}
 _SCAN_OUTCOME: dict[str, Phase] = {"done": "scanned", "failed": "failed", "aborted": "aborted"}
 # Where `POST /api/arm/stow` puts the arm [rad]: folded up under the vehicle.
 STOW_JOINTS_RAD = {"Slew": 0.0, "Shoulder": 0.1, "Elbow": 2.1, "JawRotate": 0.0}
@@ -60,26 +93,33 @@ PUT_DOWN_RECORDING = "put_down"
 # Most stripe peaks sent per frame in a `scan_frame` event.
 OVERLAY_PEAKS = 240
 
-EventSink = Callable[[dict[str, Any]], None]
+EventSink = Callable[[Event], None]
 CloudSink = Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None]
 
 
 class Console:
-    """Phase, scans and (later) grasps of one robot. Thread-safe."""
+    """Phase, scans and grasps of one robot. Thread-safe."""
 
     def __init__(self, config: Config, driver: RobotDriver, *, events: EventSink | None = None,
                  cloud: CloudSink | None = None) -> None:
         self.config = config
         self.driver = driver
         self.kinematics = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
+        # The camera's OpenCV optical frame in the vehicle frame (4, 4) [m]: it is on the hull,
+        # so its pose for the vehicle at the origin is the mount.
+        self.T_vehicle_camera = RobotKinematics(self.kinematics.model).T_world_camera(np.zeros(4))
         self.scans = ScanStore(config.server.data_dir)
         self.grasps = GraspStore(config.server.data_dir)
         self.audit = AuditLog(config.server.data_dir)
         # The data dir's usage and free-space floor, and the recordings' retention rule.
         self.disk = DataDisk(config.server.data_dir, config.recording)
-        self._planner = GraspPlanner(RobotKinematics(self.kinematics.model), config)
+        # Planning's own solver and scratch data (neither is thread-safe), under `_plan_lock`.
+        self._ik = VehicleArmIK(self.kinematics.model, config.ik)
+        self._plan_kinematics = RobotKinematics(self.kinematics.model)
         self._plan_lock = threading.Lock()
-        self._execution: ExecutionRunner | None = None
+        # The last task of each kind (the execution's record tells what the jaw holds).
+        self._scan: ScanTask | None = None
+        self._execution: GraspTask | None = None
         # Plans made before the last e-stop must be made again.
         self._stop_epoch_utc = ""
         # Plans and scans from before the last sim reset saw another scene.
@@ -88,10 +128,9 @@ class Console:
         self._resetting = False
         self._events = events
         self._cloud = cloud
-        self._lock = threading.Lock()
+        # Reentrant: a task that fails to start reports its end on the caller's thread.
+        self._lock = threading.RLock()
         self._phase: Phase = "idle"
-        self._scan: ScanRunner | None = None
-        self._repair_recordings()
         # A replay runs each recorded scan it reaches as a new scan entry.
         set_scan_handler, play = getattr(driver, "set_scan_handler", None), getattr(driver, "play", None)
         if callable(set_scan_handler) and callable(play):
@@ -101,36 +140,54 @@ class Console:
                 set_end_handler(self._replay_ended)
             play()
 
+    # -- the state machine -----------------------------------------------------------------
+
+    @property
+    def phase(self) -> Phase:
+        with self._lock:
+            return self._phase
+
+    def _enter(self, phase: Phase) -> None:
+        """Go to `phase` (the lock held) and tell the pages; ConflictError if `TRANSITIONS`
+        does not allow it from the current phase."""
+        if phase not in TRANSITIONS[self._phase]:
+            raise ConflictError(f"the console cannot go from {self._phase} to {phase}")
+        self._phase = phase
+        self._publish(PhaseEvent(phase))
+
+    def _task_ended(self, task: RobotTask, status: str, settle: Callable[[], None]) -> None:
+        """A task's end (its `on_end`, on its thread): the console enters the task's outcome,
+        if the task is the one the phase is about (not after an e-stop, which stands), and the
+        task writes its outcome into its record, both under the lock: whoever reads the phase
+        afterwards reads the outcome too, and a record that says it ended comes with its phase."""
+        with self._lock:
+            current = self._scan if task.kind == "scan" else self._execution
+            if task is current and self._phase == _TASK_PHASE[task.kind]:
+                if isinstance(task, GraspTask):
+                    self._enter(task.outcome_phase(status))  # type: ignore[arg-type]
+                else:
+                    self._enter(_SCAN_OUTCOME[status])
+            settle()
+
+    def _publish(self, event: Event) -> None:
+        if self._events is not None:
+            self._events(event)
+
     @property
     def replaying(self) -> bool:
         """The driver plays a recording back: there is no robot to command."""
         return getattr(self.driver, "kind", "") == "replay"
 
-    @property
-    def phase(self) -> Phase:
-        with self._lock:
-            return self._phase_locked()
-
-    def _phase_locked(self) -> Phase:
-        # A scan or an execution that has just ended decides the phase even before its own
-        # callback reaches the console.
-        scan, execution = self._scan, self._execution
-        if self._phase == "scanning" and scan is not None and scan.record.status != "running":
-            self._phase = _SCAN_OUTCOME[scan.record.status]
-        if self._phase == "executing" and execution is not None and execution.record.status != "executing":
-            self._phase = execution.outcome_phase  # type: ignore[assignment]
-        return self._phase
-
     def set_sinks(self, events: EventSink | None, cloud: CloudSink | None) -> None:
         self._events, self._cloud = events, cloud
 
-    # -- scans -----------------------------------------------------------------------------
+    # -- refusals ----------------------------------------------------------------------------
 
     def _refuse_if_busy(self, what: str, *, stopped_too: bool = True) -> None:
         busy = ("scanning", "executing", "stopped") if stopped_too else ("scanning", "executing")
         if self._resetting:
             raise ConflictError(f"cannot {what} while the scene is being reset: try again in a moment")
-        if self._phase_locked() in busy:
+        if self._phase in busy:
             hint = " (clear the stop first)" if self._phase == "stopped" else ""
             raise ConflictError(f"cannot {what} while the console is {self._phase}{hint}")
 
@@ -151,7 +208,7 @@ class Console:
     @property
     def holding(self) -> bool:
         """The jaw holds an object, by the console's own sensing: the test an execution's
-        success uses (`server.grasps.executor.jaw_holds`). False before any robot state."""
+        success uses (`server.tasks.grasp.jaw_holds`). False before any robot state."""
         try:
             return jaw_holds(self.driver.read_state(), self.config.execution)
         except SeagraspError:
@@ -161,12 +218,12 @@ class Console:
         """The grasp whose object the jaw holds, with where its hand closed [m, world]: the
         last task's grasp once its jaw closed on something (its `lift` step), until a
         put-down of it succeeded."""
-        runner = self._execution
-        if runner is None or (isinstance(runner, PutDownRunner) and runner.record.status == "succeeded"):
+        task = self._execution
+        if task is None or (isinstance(task, PutDownTask) and task.record.status == "succeeded"):
             return None
-        hand = next((st["hand_world_m"] for st in reversed(runner.record.steps)
+        hand = next((st["hand_world_m"] for st in reversed(task.record.steps)
                      if st.get("step") == "lift" and "hand_world_m" in st), None)
-        return (runner.record, hand) if hand is not None else None
+        return (task.record, hand) if hand is not None else None
 
     def _refuse_if_holding(self, what: str, why: str = "") -> None:
         if not self.holding:
@@ -177,26 +234,29 @@ class Console:
         raise ConflictError(f"cannot {what}: the jaw holds an object{why}: put it down first "
                             f"(POST /api/grasps/{held[0].id}/place) or open the jaw (POST /api/jaw)")
 
+    # -- scans -----------------------------------------------------------------------------
+
     def start_scan(self, params: ScanParams) -> ScanRecord:
         self._refuse_on_replay("start a scan")
         self._require_link("start a scan")
         with self._lock:
             self._refuse_if_busy("start a scan")
             self._refuse_if_holding("start a scan", " (it would hide the floor patch the scan tracks)")
-            runner = self._new_scan(params)
-            self._scan = runner
-            self._phase = "scanning"
-        return runner.start()
+            task = self._new_scan(params)
+            self._scan = task
+            self._enter("scanning")
+        task.start()
+        return task.record
 
-    def _new_scan(self, params: ScanParams, replay: bool = False) -> ScanRunner:
+    def _new_scan(self, params: ScanParams, replay: bool = False) -> ScanTask:
         # Kinematics is not thread-safe: each scan gets its own scratch data.
-        runner = ScanRunner(self.driver, RobotKinematics(self.kinematics.model), self.config,
-                            self.scans, params, on_progress=self._scan_progress, on_cloud=self._cloud,
-                            on_frame=self._scan_frame, replay=replay)
+        task = ScanTask(self.driver, RobotKinematics(self.kinematics.model), self.config, self.scans, params,
+                        on_progress=self._scan_progress, on_cloud=self._cloud, on_frame=self._scan_frame,
+                        on_end=self._task_ended, replay=replay)
         if self.config.recording.enabled:
-            runner.recorder = ScanRecorder(self.scans.dir(runner.record.id) / RECORDING_FILE, self.config,
-                                           self.driver, watch=self.disk)
-        return runner
+            task.recorder = ScanRecorder(self.scans.dir(task.record.id) / RECORDING_FILE, self.config,
+                                         self.driver, watch=self.disk)
+        return task
 
     def _replayed_scan(self, meta: dict[str, Any]) -> bool:
         """Playback reached a recorded scan (`meta`: its /seagrasp/scan/meta): run it as a new
@@ -209,64 +269,63 @@ class Console:
             if self._phase in ("scanning", "executing", "stopped"):
                 log.warning("replay: recorded scan %s not run: the console is %s", meta.get("scan_id"), self._phase)
                 return False
-            runner = self._new_scan(params, replay=True)
-            self._scan = runner
-            self._phase = "scanning"
-        runner.start()
-        log.info("replay: recorded scan %s runs as scan %s", meta.get("scan_id"), runner.record.id)
+            task = self._new_scan(params, replay=True)
+            self._scan = task
+            self._enter("scanning")
+        task.start()
+        log.info("replay: recorded scan %s runs as scan %s", meta.get("scan_id"), task.record.id)
         return True
 
     def _replay_ended(self, playback: Any) -> None:
         """Playback reached the end of the recording (`playback`: the driver's Playback)."""
         log.info("replay: %s has played to its end", playback.recording)
-        if self._events is not None:
-            self._events({"type": "replay_ended", "recording": playback.recording,
-                          "position_s": playback.position_s, "duration_s": playback.duration_s})
-
-    def _repair_recordings(self) -> None:
-        """Recordings cut short by a crash are rewritten whole (in the background: a big one
-        takes a while; until then they read as they are); then the retention rule runs, on the
-        same thread, so that it never removes a file being rewritten."""
-        root = self.scans.root.parent
-        broken = [p for p in (*root.glob(f"scans/*/{RECORDING_FILE}"), *root.glob(f"grasps/*/{RECORDING_FILE}"),
-                              *root.glob(f"grasps/*/{PUT_DOWN_RECORDING}*.mcap"))
-                  if not is_complete(p)]
-
-        def run() -> None:
-            for path in broken:
-                try:
-                    kept = repair(path)
-                    log.info("recording %s was cut short: rewritten with its %s messages", path, kept)
-                except Exception:  # one bad file must not keep the others broken
-                    log.exception("could not repair recording %s", path)
-            try:
-                self.disk.apply_retention()
-                self.disk.measure()
-            except Exception:
-                log.exception("could not apply the recordings' retention rule")
-
-        threading.Thread(target=run, name="recording-repair", daemon=True).start()
+        self._publish(ReplayEndedEvent(playback.recording, playback.position_s, playback.duration_s))
 
     def abort_scan(self, scan_id: str) -> ScanRecord:
         record = self.scans.get(scan_id)
-        runner = self._scan
-        if runner is None or runner.record.id != scan_id or not runner.running:
+        task = self._scan
+        if task is None or task.record.id != scan_id or not task.running:
             raise ConflictError(f"scan '{scan_id}' is not running (status {record.status})")
-        runner.stop("aborted", "aborted by the operator")
-        runner.join(10.0)
-        return runner.record
+        task.stop("aborted", "aborted by the operator")
+        task.join(10.0)
+        return task.record
 
-    def running_scan(self) -> ScanRunner | None:
-        runner = self._scan
-        return runner if runner is not None and runner.running else None
+    def running_scan(self) -> ScanTask | None:
+        task = self._scan
+        return task if task is not None and task.running else None
+
+    def running_task(self) -> RobotTask | None:
+        """The scan or grasp task that runs now, if any."""
+        for task in (self._scan, self._execution):
+            if task is not None and task.running:
+                return task
+        return None
+
+    def abort(self, client: str | None) -> tuple[TaskKind, str]:
+        """Abort whatever task runs (a scan, an execution or a put-down) and return its kind
+        and id (a put-down's is its grasp's). 409 when nothing runs. Audited."""
+        task = self.running_task()
+        if task is None:
+            self.audit.append(client, "abort", "refused: nothing runs")
+            raise ConflictError("nothing to abort: no scan, execution or put-down runs")
+        if isinstance(task, GraspTask):
+            self.abort_grasp(task.id, client)
+            return "grasp", task.id
+        try:
+            record = self.abort_scan(task.id)
+        except ConflictError as exc:
+            self.audit.append(client, "abort", f"refused: {exc.message}", scan_id=task.id)
+            raise
+        self.audit.append(client, "abort", record.status, scan_id=task.id)
+        return "scan", task.id
 
     def stop_all(self, reason: str) -> None:
         """End whatever moves the robot (e-stop, link loss, shutdown)."""
         status = "aborted" if reason.startswith("aborted") else "failed"
-        runner = self.running_scan()
-        if runner is not None:
-            runner.stop(status, reason)
-            runner.join(10.0)
+        task = self.running_scan()
+        if task is not None:
+            task.stop(status, reason)
+            task.join(10.0)
         execution = self._execution
         if execution is not None and execution.running:
             execution.stop(status, reason)
@@ -287,8 +346,10 @@ class Console:
         info = self.driver.camera_info
         nav = self.driver.read_state().vehicle
         with self._plan_lock:
-            planned = self._planner.plan(points, np.array(scan.T_world_camera), info.K, (info.width, info.height),
-                                         p1, p2, width_m, (nav.x, nav.y, nav.z, nav.yaw))
+            planned = plan_grasp_motion(points, np.array(scan.T_world_camera), info.K, (info.width, info.height),
+                                        p1, p2, width_m, (nav.x, nav.y, nav.z, nav.yaw), ik=self._ik,
+                                        kinematics=self._plan_kinematics, grasp=self.config.grasp,
+                                        approach=self.config.execution)
         plan, ik, T_G = planned.plan, planned.ik, planned.T_world_grasp
         record = GraspRecord(
             id=self.grasps.new_id(), scan_id=scan_id, created_utc=datetime.now(UTC).isoformat(),
@@ -304,8 +365,9 @@ class Console:
             cropped_points=plan.points_world.tolist())
         self.grasps.add(record)
         with self._lock:
-            if self._phase not in ("scanning", "executing", "stopped"):
-                self._phase = "planned"
+            # A plan made while stopped is kept, and the console stays stopped.
+            if "planned" in TRANSITIONS[self._phase]:
+                self._enter("planned")
         return record
 
     def approve(self, grasp_id: str, client: str | None) -> GraspRecord:
@@ -341,11 +403,11 @@ class Console:
                 recorder = (ExecutionRecorder(self.grasps.root / record.id / RECORDING_FILE, self.config,
                                               self.driver, watch=self.disk)
                             if self.config.recording.enabled else None)
-                runner = ExecutionRunner(self.driver, self._planner, self.config, self.grasps, record, T_G,
-                                         on_update=self._grasp_update, recorder=recorder)
-                self._execution = runner
-                self._phase = "executing"
-                runner.start()
+                task = GraspTask(self.driver, self._ik, self.kinematics, self.config, self.grasps, record, T_G,
+                                 on_update=self._grasp_update, recorder=recorder, on_end=self._task_ended)
+                self._execution = task
+                self._enter("executing")
+                task.start()
         except SeagraspError as exc:
             self.audit.append(client, "approve", f"refused: {exc.message}", grasp_id=grasp_id)
             raise
@@ -354,18 +416,18 @@ class Console:
 
     def abort_grasp(self, grasp_id: str, client: str | None) -> GraspRecord:
         record = self.grasps.get(grasp_id)
-        runner = self._execution
-        if runner is None or runner.record.id != grasp_id or not runner.running:
+        task = self._execution
+        if task is None or task.record.id != grasp_id or not task.running:
             self.audit.append(client, "abort", "refused: not executing", grasp_id=grasp_id)
             raise ConflictError(f"grasp '{grasp_id}' is not executing (status {record.status})")
-        runner.stop("aborted", "aborted by the operator")
-        runner.join(10.0)
-        self.audit.append(client, "abort", runner.record.status, grasp_id=grasp_id)
-        return runner.record
+        task.stop("aborted", "aborted by the operator")
+        task.join(10.0)
+        self.audit.append(client, "abort", task.record.status, grasp_id=grasp_id)
+        return task.record
 
     def put_down(self, grasp_id: str, mode: PutDownMode, client: str | None) -> GraspRecord:
         """Put down what grasp `grasp_id` holds, as a robot task on its record
-        (`PutDownRunner`: "place" sets it back where it was grasped, "release" lets go where
+        (`PutDownTask`: "place" sets it back where it was grasped, "release" lets go where
         it is; both stow the arm): phase `executing`, then `idle`. 409 while busy or stopped,
         when the jaw holds nothing or not this grasp's object; 503 while the link is lost."""
         if mode not in PUT_DOWN_MODES:
@@ -401,12 +463,12 @@ class Console:
                 path = grasp_dir / (f"{PUT_DOWN_RECORDING}.mcap" if n == 0 else f"{PUT_DOWN_RECORDING}-{n + 1}.mcap")
                 recorder = (ExecutionRecorder(path, self.config, self.driver, watch=self.disk)
                             if self.config.recording.enabled else None)
-                runner = PutDownRunner(self.driver, self._planner, self.config, self.grasps, record, T_G, mode=mode,
-                                       hand_at_grasp_world=hand_at_grasp, stow_joints_rad=STOW_JOINTS_RAD,
-                                       on_update=self._grasp_update, recorder=recorder)
-                self._execution = runner
-                self._phase = "executing"
-                runner.start()
+                task = PutDownTask(self.driver, self._ik, self.kinematics, self.config, self.grasps, record, T_G,
+                                   mode=mode, hand_at_grasp_world=hand_at_grasp, stow_joints_rad=STOW_JOINTS_RAD,
+                                   on_update=self._grasp_update, recorder=recorder, on_end=self._task_ended)
+                self._execution = task
+                self._enter("executing")
+                task.start()
         except SeagraspError as exc:
             self.audit.append(client, "put_down", f"refused: {exc.message}", grasp_id=grasp_id, mode=mode)
             raise
@@ -414,15 +476,7 @@ class Console:
         return record
 
     def _grasp_update(self, record: GraspRecord) -> None:
-        if record.status != "executing":
-            runner = self._execution
-            outcome = runner.outcome_phase if runner is not None and runner.record is record else record.status
-            with self._lock:
-                if self._phase == "executing":
-                    self._phase = outcome  # type: ignore[assignment]
-        if self._events is not None:
-            self._events({"type": "grasp_progress", "id": record.id, "status": record.status,
-                          "step": record.step, "error": record.error})
+        self._publish(GraspProgressEvent(record.id, record.status, record.step, record.error))
 
     # -- e-stop and manual control -----------------------------------------------------------
 
@@ -430,28 +484,25 @@ class Console:
         """E-stop: end scans and executions, hold arm and vehicle where they are (station
         keeping stays on, the jaw keeps its grip); `stopped` until `clear_stop`."""
         with self._lock:
-            self._phase = "stopped"
+            self._enter("stopped")
             self._stop_epoch_utc = datetime.now(UTC).isoformat()
+        # The tasks end as aborted; the phase stays stopped (their end enters nothing now).
         self.stop_all("aborted: emergency stop")
         self._hold()
-        with self._lock:
-            self._phase = "stopped"
         self.audit.append(client, "stop", "stopped")
-        if self._events is not None:
-            self._events({"type": "stop", "stopped": True})
+        self._publish(StopEvent(True))
 
     def clear_stop(self, client: str | None) -> None:
         with self._lock:
             if self._phase != "stopped":
                 self.audit.append(client, "stop_clear", f"refused: {self._phase}")
                 raise ConflictError(f"the console is not stopped (phase {self._phase})")
-            self._phase = "idle"
+            self._enter("idle")
         resume = getattr(self.driver, "resume", None)
         if self.replaying and callable(resume):
             resume()
         self.audit.append(client, "stop_clear", "idle")
-        if self._events is not None:
-            self._events({"type": "stop", "stopped": False})
+        self._publish(StopEvent(False))
 
     def _hold(self) -> None:
         pause = getattr(self.driver, "pause", None)
@@ -535,11 +586,10 @@ class Console:
             self._resetting = False
             self._reset_epoch_utc = datetime.now(UTC).isoformat()
             if self._phase != "stopped":  # an e-stop during the rebuild stands
-                self._phase = "idle"
+                self._enter("idle")
             phase = self._phase
         self.audit.append(client, "sim_reset", phase, seed=seed, scene=scene)
-        if self._events is not None:
-            self._events({"type": "sim_reset", "seed": seed, "scene": scene, "phase": phase})
+        self._publish(SimResetEvent(seed, scene, phase))
         return phase
 
     def _scan_frame(self, record: ScanRecord, frame: CameraFrame, result: ScanFrameResult) -> None:
@@ -550,20 +600,13 @@ class Console:
         step = max(1, (len(result.peaks) + OVERLAY_PEAKS - 1) // OVERLAY_PEAKS)
         peaks = result.peaks[::step, ::-1]  # [row, col] -> [u, v]
         roi = record.roi or [0, 0, 0, 0]
-        self._events({"type": "scan_frame", "id": record.id, "seq": frame.seq, "stamp_s": frame.stamp_s,
-                      "converged": result.converged, "peaks": np.round(peaks, 1).tolist(),
-                      "template": {"x": result.track_x_px, "y": result.track_y_px,
-                                   "theta": result.track_theta_rad, "w": roi[2], "h": roi[3]}})
+        self._publish(ScanFrameEvent(record.id, frame.seq, frame.stamp_s, result.converged,
+                                     np.round(peaks, 1).tolist(),
+                                     {"x": result.track_x_px, "y": result.track_y_px,
+                                      "theta": result.track_theta_rad, "w": roi[2], "h": roi[3]}))
 
     def _scan_progress(self, record: ScanRecord) -> None:
         if not self._scan or record.id != self._scan.record.id:
             return
-        if record.status != "running":
-            with self._lock:
-                if self._phase == "scanning":
-                    self._phase = _SCAN_OUTCOME[record.status]
-        if self._events is not None:
-            self._events({"type": "scan_progress", "id": record.id, "status": record.status,
-                          "progress": record.progress, "frames": record.frames,
-                          "frames_received": record.frames_received, "points": record.points,
-                          "error": record.error})
+        self._publish(ScanProgressEvent(record.id, record.status, record.progress, record.frames,
+                                        record.frames_received, record.points, record.error))

@@ -65,6 +65,18 @@ class DriverError(SeagraspError):
     http_status = 503
 
 
+class UnavailableError(SeagraspError):
+    """A resource exists but cannot be served now (it is being prepared); `retry_after_s`, when
+    known, says when to ask again (the response's `Retry-After`)."""
+
+    code = "unavailable"
+    http_status = 503
+
+    def __init__(self, message: str, *, retry_after_s: int | None = None, code: str | None = None) -> None:
+        super().__init__(message, code=code)
+        self.retry_after_s = retry_after_s
+
+
 class RenderBackendError(DriverError):
     """No usable OpenGL backend for headless rendering."""
 

@@ -3,9 +3,10 @@ states, laser plane, scan camera, and the grasp plan (slab, frame, cropped point
 planned pose of vehicle and arm as a ghost).
 
 viser has no authentication of its own, so it binds to 127.0.0.1 unless the config says
-otherwise. The robot's shapes come from the MJCF (`config/robot.xml`) through MuJoCo's own
-model: `mj_kinematics` on a private `MjData` turns a `RobotState` into geom poses. Scene node
-names are stable (tests and the page address them):
+otherwise. The robot's shapes come from the MJCF (`config/robot.xml`), posed by the same
+pinocchio kinematics the pipeline plans with (`server.pipeline.kinematics`), its geoms read
+from the same file into a pinocchio `GeometryModel`. Scene node names are stable (tests and
+the page address them):
 
     /world, /floor_grid                    the world frame and the floor grid (z = 0)
     /scan/cloud, /scan/camera              the newest scan's cloud and its camera at start
@@ -24,19 +25,23 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Protocol
 
-import mujoco
+import coal
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 import viser
 
 from server.config import CONFIG_DIR
 from server.drivers.base import ARM_JOINTS, CameraInfo, RobotDriver, RobotState
 from server.errors import PortBusyError
+from server.events import Event, Pick3DEvent
+from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.transforms import matrix_to_quat_wxyz
 
 log = logging.getLogger(__name__)
@@ -63,7 +68,7 @@ POSE_EPS = 1e-4
 PICK_RADIUS_M = 0.01
 
 Mesh = tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]  # vertices (V, 3) [m], faces (F, 3)
-EventSink = Callable[[dict[str, Any]], None]
+EventSink = Callable[[Event], None]
 
 
 class ConsoleView(Protocol):
@@ -79,7 +84,7 @@ class ConsoleView(Protocol):
         """The newest scan of the scene as it is now (None after a sim reset)."""
 
 
-# -- primitive meshes (geom frame: MuJoCo's, z along a capsule's or cylinder's axis) ---------
+# -- primitive meshes (geom frame: z along a capsule's or cylinder's axis) ---------------------
 
 
 def box_mesh(half: npt.ArrayLike) -> Mesh:
@@ -129,26 +134,24 @@ def sphere_mesh(radius: float, rings: int = 9) -> Mesh:
     return _revolved([(radius * math.sin(a), -radius * math.cos(a)) for a in np.linspace(0.0, math.pi, rings)])
 
 
-def geom_mesh(model: mujoco.MjModel, geom: int) -> Mesh | None:
-    """The mesh of one MuJoCo geom in its own frame, or None for a type not drawn."""
-    size = model.geom_size[geom]
-    kind = model.geom_type[geom]
-    if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return box_mesh(size)
-    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-        return capsule_mesh(float(size[0]), float(size[1]))
-    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
-        return cylinder_mesh(float(size[0]), float(size[1]))
-    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-        return sphere_mesh(float(size[0]))
-    if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+def geom_mesh(geometry: coal.CollisionGeometry, scale: npt.ArrayLike = (1.0, 1.0, 1.0)) -> Mesh | None:
+    """The mesh of one geom's shape (a coal shape, as pinocchio reads an MJCF geom) in its own
+    frame [m], or None for a shape not drawn."""
+    if isinstance(geometry, coal.Box):
+        return box_mesh(geometry.halfSide)
+    if isinstance(geometry, coal.Capsule):
+        return capsule_mesh(float(geometry.radius), float(geometry.halfLength))
+    if isinstance(geometry, coal.Cylinder):
+        return cylinder_mesh(float(geometry.radius), float(geometry.halfLength))
+    if isinstance(geometry, coal.Sphere):
+        return sphere_mesh(float(geometry.radius))
+    if isinstance(geometry, coal.Ellipsoid):
         v, f = sphere_mesh(1.0)
-        return (v * size.astype(np.float32)), f
-    if kind == mujoco.mjtGeom.mjGEOM_MESH:
-        adr, n = model.mesh_vertadr[model.geom_dataid[geom]], model.mesh_vertnum[model.geom_dataid[geom]]
-        fadr, fn = model.mesh_faceadr[model.geom_dataid[geom]], model.mesh_facenum[model.geom_dataid[geom]]
-        return (model.mesh_vert[adr:adr + n].astype(np.float32),
-                model.mesh_face[fadr:fadr + fn].astype(np.uint32))
+        return (v * np.asarray(geometry.radii, np.float32)), f
+    if isinstance(geometry, coal.BVHModelBase):
+        verts = np.asarray(geometry.vertices(), np.float64).reshape(-1, 3) * np.asarray(scale, np.float64)
+        tris = [geometry.tri_indices(i) for i in range(geometry.num_tris)]
+        return verts.astype(np.float32), np.array([[t[0], t[1], t[2]] for t in tris], np.uint32).reshape(-1, 3)
     return None
 
 
@@ -156,41 +159,52 @@ def geom_mesh(model: mujoco.MjModel, geom: int) -> Mesh | None:
 
 
 class RobotPoser:
-    """MuJoCo's model of the robot MJCF and a private `MjData`: geom and site poses for a
-    vehicle pose and joint angles. Not thread-safe (one scratch data)."""
+    """The robot MJCF's geoms and sites posed by the pipeline's kinematics: a private
+    `RobotKinematics` (pinocchio model and scratch data) and the geoms of the same file as a
+    pinocchio `GeometryModel`. Not thread-safe (one scratch data).
+
+    Geom `g` is the MJCF's g-th geom, as MuJoCo numbers them; `geom_names[g]` is its name, or
+    `<body>_<g>` for an unnamed one.
+    """
 
     def __init__(self, mjcf: str | Path = CONFIG_DIR / "robot.xml") -> None:
-        self.model = mujoco.MjModel.from_xml_path(str(mjcf))
-        self.data = mujoco.MjData(self.model)
-        m = self.model
-        self._qpos = {m.joint(j).name: int(m.jnt_qposadr[j]) for j in range(m.njnt)}
-        self.geom_names = [m.geom(g).name or f"{m.body(m.geom_bodyid[g]).name}_{g}" for g in range(m.ngeom)]
-        self.meshes = {g: geom_mesh(m, g) for g in range(m.ngeom)}
-        self.colors = [tuple(int(round(255 * c)) for c in m.geom_rgba[g][:3]) for g in range(m.ngeom)]
+        self.kinematics = kin = RobotKinematics.from_mjcf(mjcf)
+        self.geometry = pin.buildGeomFromMJCF(kin.model, str(mjcf), pin.GeometryType.VISUAL)
+        self._geometry_data = pin.GeometryData(self.geometry)
+        objects = list(self.geometry.geometryObjects)
+        self.geom_names = [_geom_name(kin.model.frames[o.parentFrame].name, o.name, g) for g, o in enumerate(objects)]
+        self.meshes = {g: geom_mesh(o.geometry, o.meshScale) for g, o in enumerate(objects)}
+        self.colors = [tuple(int(round(255 * c)) for c in o.meshColor[:3]) for o in objects]
 
     def pose(self, vehicle_xyz_yaw: npt.ArrayLike, joints_rad: Mapping[str, float]) -> None:
-        """Run forward kinematics: `data.geom_xpos / geom_xmat / site_xpos / site_xmat` follow."""
-        q = self.data.qpos
-        q[:] = 0.0
-        for name, value in zip(("vehicle_x", "vehicle_y", "vehicle_z", "vehicle_yaw"), vehicle_xyz_yaw, strict=True):
-            q[self._qpos[name]] = float(value)
-        for name in ARM_JOINTS:
-            q[self._qpos[name]] = float(joints_rad.get(name, 0.0))
-        if "JawMimic" in self._qpos:  # the second finger mirrors the first (an equality in the sim)
-            q[self._qpos["JawMimic"]] = q[self._qpos["JawOpening"]]
-        mujoco.mj_kinematics(self.model, self.data)
+        """Forward kinematics for a vehicle pose (x, y, z [m], yaw [rad]) and arm joints [rad]:
+        `geom_T`, `geom_pose` and `site_T` follow (JawMimic mirrors JawOpening, as in the sim)."""
+        kin = self.kinematics
+        q = kin.configuration(vehicle_xyz_yaw, joints_rad)
+        pin.framesForwardKinematics(kin.model, kin.data, q)
+        pin.updateGeometryPlacements(kin.model, kin.data, self.geometry, self._geometry_data)
+
+    def geom_T(self, geom: int) -> npt.NDArray[np.float64]:
+        """4x4 world pose T_world_geom of a geom, after `pose`."""
+        return self._geometry_data.oMg[geom].homogeneous.copy()
 
     def geom_pose(self, geom: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(position (3,) [m], wxyz (4,)) of a geom in the world, after `pose`."""
-        return self.data.geom_xpos[geom].copy(), matrix_to_quat_wxyz(self.data.geom_xmat[geom].reshape(3, 3))
+        T = self._geometry_data.oMg[geom]
+        return T.translation.copy(), matrix_to_quat_wxyz(T.rotation)
 
     def site_T(self, name: str) -> npt.NDArray[np.float64]:
-        """4x4 world pose of a site, after `pose`."""
-        sid = self.model.site(name).id
-        T = np.eye(4)
-        T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)
-        T[:3, 3] = self.data.site_xpos[sid]
-        return T
+        """4x4 world pose of a site (a pinocchio frame), after `pose`."""
+        kin = self.kinematics
+        return kin.data.oMf[kin.model.getFrameId(name)].homogeneous.copy()
+
+
+def _geom_name(body: str, name: str, index: int) -> str:
+    """The scene name of a geom: its MJCF name; pinocchio names an unnamed one
+    `<body>Geom_<k>`, which becomes `<body>_<index>` (the node names the page knows)."""
+    if re.fullmatch(re.escape(body) + r"Geom_\d+", name):
+        return f"{body}_{index}"
+    return name
 
 
 # -- geometry of the laser fan and the grasp slab ------------------------------------------
@@ -494,11 +508,11 @@ class SceneViewer:
         if len(self._picks) < 2 or self._scan_T is None or self._camera is None:
             return None
         uv = project(np.asarray(self._picks[:2]), self._scan_T, self._camera.K)
-        event = {"type": "pick_3d", "scan_id": self.scan_camera_id, "p1": uv[0].tolist(), "p2": uv[1].tolist()}
+        event = Pick3DEvent(self.scan_camera_id, uv[0].tolist(), uv[1].tolist())
         self._pick_note.content = "Sent to the page: check p1 and p2 there, then plan."
         if self._events is not None:
             self._events(event)
-        return event
+        return event.as_dict()
 
     # -- following the console -------------------------------------------------------------
 

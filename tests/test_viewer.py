@@ -1,5 +1,6 @@
 """The 3D view, checked through viser's server API: the nodes exist, sit where the robot's
-kinematics puts them, and follow the robot, the scan and the plan."""
+kinematics puts them (checked against MuJoCo's own kinematics of the same MJCF), and follow
+the robot, the scan and the plan."""
 
 from __future__ import annotations
 
@@ -7,14 +8,16 @@ import math
 from collections.abc import Iterator
 from types import SimpleNamespace
 
+import mujoco
 import numpy as np
 import pytest
 
 from server.config import CONFIG_DIR
-from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState, VehiclePose
+from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState
 from server.grasps.store import GraspRecord
 from server.pipeline.grasp import crop_slab
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.pose import Pose
 from server.pipeline.transforms import quat_wxyz_to_matrix
 from server.scans.store import ScanRecord
 from server.viewer import (
@@ -52,7 +55,51 @@ def _node(viewer: SceneViewer, name: str):
 
 
 def _state(vehicle=VEHICLE, joints=JOINTS) -> RobotState:
-    return RobotState(stamp_s=1.0, vehicle=VehiclePose(*vehicle), joints=dict(joints))
+    return RobotState(stamp_s=1.0, vehicle=Pose(*vehicle), joints=dict(joints))
+
+
+class MujocoRobot:
+    """MuJoCo's reading of the robot MJCF: the reference the viewer's poses are checked against."""
+
+    def __init__(self) -> None:
+        self.model = m = mujoco.MjModel.from_xml_path(str(CONFIG_DIR / "robot.xml"))
+        self.data = mujoco.MjData(m)
+        self.names = [m.geom(g).name or f"{m.body(m.geom_bodyid[g]).name}_{g}" for g in range(m.ngeom)]
+        self._qpos = {m.joint(j).name: int(m.jnt_qposadr[j]) for j in range(m.njnt)}
+
+    def pose(self, vehicle, joints) -> None:
+        q = self.data.qpos
+        q[:] = 0.0
+        for name, value in zip(("vehicle_x", "vehicle_y", "vehicle_z", "vehicle_yaw"), vehicle, strict=True):
+            q[self._qpos[name]] = value
+        for name in ARM_JOINTS:
+            q[self._qpos[name]] = joints.get(name, 0.0)
+        q[self._qpos["JawMimic"]] = q[self._qpos["JawOpening"]]  # the sim's equality
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def geom(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        g = self.names.index(name)
+        return self.data.geom_xpos[g].copy(), self.data.geom_xmat[g].reshape(3, 3).copy()
+
+    def site_T(self, name: str) -> np.ndarray:
+        sid = self.model.site(name).id
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.data.site_xmat[sid].reshape(3, 3), self.data.site_xpos[sid]
+        return T
+
+
+REVOLVED = (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER))
+
+
+def assert_same_geom_pose(ref: MujocoRobot, name: str, pos, R) -> None:
+    """`pos`, `R` are where MuJoCo puts geom `name`. A capsule or cylinder is the same shape
+    turned about its axis or flipped end for end, so only its axis (z, either way) must agree."""
+    want_pos, want_R = ref.geom(name)
+    np.testing.assert_allclose(pos, want_pos, atol=1e-6, err_msg=name)
+    if int(ref.model.geom_type[ref.names.index(name)]) in REVOLVED:
+        assert abs(float(R[:, 2] @ want_R[:, 2])) == pytest.approx(1.0, abs=1e-9), name
+    else:
+        np.testing.assert_allclose(R, want_R, atol=1e-6, err_msg=name)
 
 
 class FakeDriver:
@@ -93,26 +140,60 @@ class FakeConsole:
         self._reset_at = len(self.scans.records)
 
 
-def test_mujoco_and_pinocchio_agree_on_the_robot_pose() -> None:
-    # The viewer poses the MJCF with MuJoCo; the console's kinematics is pinocchio's reading of
-    # the same file: both must put the hand and camera in the same place.
-    poser = RobotPoser()
-    kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
+def test_the_viewer_poses_sites_where_mujoco_does() -> None:
+    # The viewer poses the MJCF with the pipeline's pinocchio kinematics; MuJoCo's reading of
+    # the same file must put the hand, camera and laser in the same place.
+    poser, ref = RobotPoser(), MujocoRobot()
     poser.pose(VEHICLE, JOINTS)
+    ref.pose(VEHICLE, JOINTS)
+    kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
     frames = kin.frame_poses(kin.configuration(VEHICLE, JOINTS))
-    for site, frame in (("hand", "hand"), ("camera_optical", "camera_optical"), ("laser", "laser")):
-        np.testing.assert_allclose(poser.site_T(site), frames[frame], atol=1e-9)
+    for site in ("hand", "camera_optical", "laser"):
+        np.testing.assert_allclose(poser.site_T(site), ref.site_T(site), atol=1e-9)
+        np.testing.assert_allclose(poser.site_T(site), frames[site], atol=1e-12)
+
+
+def test_every_geom_is_where_mujoco_puts_it_with_mujocos_size() -> None:
+    poser, ref = RobotPoser(), MujocoRobot()
+    assert poser.geom_names == ref.names
+    m = ref.model
+    for g, name in enumerate(ref.names):
+        # The drawn shape has the MJCF geom's size: half extents, radius and half length.
+        verts = poser.meshes[g][0].astype(float)
+        size, kind = m.geom_size[g], int(m.geom_type[g])
+        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+            np.testing.assert_allclose(np.abs(verts).max(axis=0), size, atol=1e-6, err_msg=name)
+        elif kind in REVOLVED:
+            radius, half = size[0], size[1]
+            end = half + (radius if kind == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0)
+            np.testing.assert_allclose(np.linalg.norm(verts[:, :2], axis=1).max(), radius, atol=1e-6, err_msg=name)
+            np.testing.assert_allclose(np.abs(verts[:, 2]).max(), end, atol=1e-6, err_msg=name)
+        else:
+            pytest.fail(f"geom {name}: a type the test does not check")
+        assert poser.colors[g] == tuple(int(round(255 * c)) for c in m.geom_rgba[g][:3]), name
+    rng = np.random.default_rng(7)
+    lo, hi = m.jnt_range[4:9, 0], m.jnt_range[4:9, 1]  # Slew .. JawOpening
+    for _ in range(5):
+        vehicle = (*rng.uniform(-2.0, 2.0, 2), rng.uniform(0.5, 2.0), rng.uniform(-math.pi, math.pi))
+        joints = dict(zip(ARM_JOINTS, rng.uniform(lo, hi), strict=True))
+        poser.pose(vehicle, joints)
+        ref.pose(vehicle, joints)
+        for g, name in enumerate(ref.names):
+            T = poser.geom_T(g)
+            assert_same_geom_pose(ref, name, T[:3, 3], T[:3, :3])
+            pos, wxyz = poser.geom_pose(g)
+            np.testing.assert_allclose(pos, T[:3, 3], atol=1e-12)
+            np.testing.assert_allclose(quat_wxyz_to_matrix(wxyz), T[:3, :3], atol=1e-9)
 
 
 def test_every_robot_geom_is_a_node_posed_by_the_joint_states(viewer: SceneViewer) -> None:
     assert viewer.set_robot(VEHICLE, JOINTS)
-    poser = RobotPoser()
-    poser.pose(VEHICLE, JOINTS)
-    assert {"hull_port", "hull_stbd", "finger1", "finger2"} <= set(poser.geom_names)
-    for g, name in enumerate(poser.geom_names):
+    ref = MujocoRobot()
+    ref.pose(VEHICLE, JOINTS)
+    assert {"hull_port", "hull_stbd", "finger1", "finger2"} <= set(ref.names)
+    for name in ref.names:
         pos, wxyz = viewer.robot_geom_pose(name)
-        np.testing.assert_allclose(pos, poser.data.geom_xpos[g], atol=1e-6)
-        np.testing.assert_allclose(quat_wxyz_to_matrix(wxyz), poser.data.geom_xmat[g].reshape(3, 3), atol=1e-6)
+        assert_same_geom_pose(ref, name, pos, quat_wxyz_to_matrix(wxyz))
         assert _node(viewer, f"{GHOST_PREFIX}/{name}") is not None
     # Nodes follow: the fingers move with the elbow, the hull with the vehicle only.
     finger, hull = viewer.robot_geom_pose("finger1")[0], viewer.robot_geom_pose("hull_port")[0]
@@ -196,13 +277,12 @@ def test_following_the_console_shows_scan_plan_and_ghost(viewer: SceneViewer) ->
     assert _node(viewer, SLAB_NODE).visible and _node(viewer, GRASP_POINTS_NODE).visible
     assert len(_node(viewer, GRASP_POINTS_NODE).points) == 2
     # The ghost is the robot at the planned pose (vehicle and arm), not where it is now.
-    poser = RobotPoser()
+    ref = MujocoRobot()
     vp = plan.vehicle_pose
-    poser.pose((vp["x"], vp["y"], vp["z"], vp["yaw"]), {**plan.arm_joints, "JawOpening": 0.5})
-    g = poser.geom_names.index("finger1")
+    ref.pose((vp["x"], vp["y"], vp["z"], vp["yaw"]), {**plan.arm_joints, "JawOpening": 0.5})
     ghost = _node(viewer, f"{GHOST_PREFIX}/finger1")
     assert ghost.visible
-    np.testing.assert_allclose(ghost.position, poser.data.geom_xpos[g], atol=1e-6)
+    assert_same_geom_pose(ref, "finger1", ghost.position, quat_wxyz_to_matrix(ghost.wxyz))
     # Executed: the ghost goes, the plan stays; a new scan hides the old plan.
     plan.status = "succeeded"
     viewer.update(console, driver.state)

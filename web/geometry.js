@@ -26,10 +26,6 @@ export function vehicleTransform(v) {
   return T;
 }
 
-export function yawOf(T) {
-  return Math.atan2(T[1][0], T[0][0]);
-}
-
 export function quatToMatrix([w, x, y, z]) {
   return [
     [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

@@ -28,6 +28,8 @@ from server.config import Config
 from server.console import Console
 from server.drivers import make_driver
 from server.drivers.base import RobotDriver
+from server.events import ControlEvent
+from server.recording.repair_service import RecordingRepairs
 from server.viewer import SceneViewer
 
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
@@ -53,6 +55,9 @@ def create_app(config: Config, driver: RobotDriver | None = None,
     app.state.driver = driver
     app.state.token = resolve_token(token)
     app.state.lease = ControlLease()
+    # The start-up repair of recordings a crash cut short; made by the lifespan unless a
+    # caller set its own first (tests hold the repairs with it).
+    app.state.recording_repairs = None
     install_error_handlers(app)
 
     api = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
@@ -83,12 +88,18 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(driver.connect)
     console = Console(config, driver)
     app.state.console = console
+    # Recordings a crash cut short are listed now, refused (503) from this moment, and
+    # rewritten whole in the background, then the disk's retention rule runs: the console
+    # answers at once however big they are.
+    repairs: RecordingRepairs = app.state.recording_repairs or RecordingRepairs(config.server.data_dir)
+    app.state.recording_repairs = repairs
+    repairs.start(disk=console.disk)
     stream = LiveStream(driver, telemetry_hz=config.server.telemetry_hz,
                         jpeg_quality=config.camera.jpeg_quality, phase=lambda: console.phase,
                         holder=lambda: app.state.lease.holder, disk=console.disk.usage,
                         holding=lambda: console.holding)
     app.state.stream = stream
-    app.state.lease.on_change = lambda holder: stream.publish_event({"type": "control", "holder": holder})
+    app.state.lease.on_change = lambda holder: stream.publish_event(ControlEvent(holder))
     viewer = await asyncio.to_thread(SceneViewer, config.server.viser_host, config.server.viser_port)
     app.state.viewer = viewer
     console.set_sinks(stream.publish_event, viewer.set_cloud)
@@ -98,6 +109,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
     finally:
         await asyncio.to_thread(console.stop_all, "aborted: the console is shutting down")
+        await asyncio.to_thread(repairs.stop)
         await asyncio.to_thread(stream.stop)
         await asyncio.to_thread(viewer.close)
         if owns_link:

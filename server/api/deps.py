@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Protocol
+from typing import Annotated
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -12,29 +12,9 @@ from server.api.auth import check_token
 from server.api.lease import ControlLease
 from server.api.streaming import LiveStream
 from server.console import Console
-from server.drivers.base import CameraFrame, RobotDriver
+from server.drivers.base import RobotDriver, SimControl
 from server.errors import NotFoundError
-
-
-class SimTruth(Protocol):
-    def as_dict(self) -> dict[str, object]:
-        """Vehicle pose, floor_z and objects with their meshes, as JSON-ready values."""
-
-
-class SimControl(RobotDriver, Protocol):
-    """The sim driver's extra controls (structural, so the API never imports the sim backend)."""
-
-    def reset(self, seed: int, scene: str) -> CameraFrame:
-        """Rebuild the scene deterministically from `seed`; blocks, returns its first frame."""
-
-    def truth(self) -> SimTruth:
-        """What the sim knows and a real robot would not (tests and benchmarks only)."""
-
-    def disturb(self, force_world_N: tuple[float, float, float], torque_z_Nm: float,
-                duration_s: float) -> None:
-        """Push the vehicle: force [N] in the world frame and yaw torque [N m] for `duration_s`."""
-
-    def set_station_keeping(self, enabled: bool) -> None: ...
+from server.recording.repair_service import RecordingRepairs
 
 
 def get_driver(conn: HTTPConnection) -> RobotDriver:
@@ -45,10 +25,9 @@ DriverDep = Annotated[RobotDriver, Depends(get_driver)]
 
 
 def get_sim(driver: DriverDep) -> SimControl:
-    kind = getattr(driver, "kind", "")
-    if kind != "sim":
-        raise NotFoundError(f"/api/sim/* needs the sim driver; this console runs the '{kind}' driver")
-    return driver  # type: ignore[return-value]
+    if not isinstance(driver, SimControl):
+        raise NotFoundError(f"/api/sim/* needs the sim driver; this console runs the '{driver.kind}' driver")
+    return driver
 
 
 def get_console(conn: HTTPConnection) -> Console:
@@ -67,6 +46,10 @@ def get_lease(conn: HTTPConnection) -> ControlLease:
 def require_control(request: Request) -> None:
     """Refuse (409, naming the holder) a robot command while another client holds control."""
     request.app.state.lease.check(get_client(request))
+
+
+def get_recording_repairs(conn: HTTPConnection) -> RecordingRepairs:
+    return conn.app.state.recording_repairs
 
 
 def get_stream(conn: HTTPConnection) -> LiveStream:
@@ -92,5 +75,6 @@ StreamDep = Annotated[LiveStream, Depends(get_stream)]
 ConsoleDep = Annotated[Console, Depends(get_console)]
 ClientDep = Annotated[str | None, Depends(get_client)]
 LeaseDep = Annotated[ControlLease, Depends(get_lease)]
+RepairsDep = Annotated[RecordingRepairs, Depends(get_recording_repairs)]
 # For the `dependencies=[...]` of every route that commands the robot (never of stop).
 CONTROL = Depends(require_control)

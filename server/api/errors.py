@@ -15,7 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
-from server.errors import AuthError, SeagraspError
+from server.errors import AuthError, SeagraspError, UnavailableError
 
 logger = logging.getLogger(__name__)
 
@@ -30,6 +30,8 @@ def error_response(status: int, code: str, message: str,
 def seagrasp_error_response(exc: SeagraspError) -> JSONResponse:
     """The response for one of the console's own errors."""
     headers = {"WWW-Authenticate": "Bearer"} if isinstance(exc, AuthError) else None
+    if isinstance(exc, UnavailableError) and exc.retry_after_s is not None:
+        headers = {"Retry-After": str(exc.retry_after_s)}
     return error_response(exc.http_status, exc.code, exc.message, headers)
 
 

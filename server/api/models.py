@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
 
 from server.config import SceneName
-from server.drivers.base import ARM_JOINTS, RobotDriver
+from server.drivers.base import ARM_JOINTS, Playback, RemoteLink, RobotDriver
 
 if TYPE_CHECKING:
     from server.recording.disk import DiskUsage
@@ -135,7 +135,7 @@ class State(BaseModel):
         return cls(
             phase=phase,
             driver=DriverStatus(kind=driver.kind, connected=driver.is_connected),
-            vehicle=Vehicle(**state.vehicle.as_dict()),
+            vehicle=Vehicle(**state.vehicle.as_xyz_yaw_dict()),
             joints={name: float(state.joints[name]) for name in ARM_JOINTS},
             robot_time_s=state.stamp_s,
             real_time_factor=driver.real_time_factor,
@@ -148,17 +148,17 @@ class State(BaseModel):
 
 
 def _link(driver: RobotDriver) -> Link | None:
-    status = getattr(driver, "link_status", None)  # remote drivers only (a LinkStatus)
-    if status is None:
+    if not isinstance(driver, RemoteLink):
         return None
+    status = driver.link_status
     return Link(alive=status.alive, last_message_age_s=status.last_message_age_s,
                 rates_hz=dict(status.rates_hz), ages_s=dict(status.ages_s))
 
 
 def _replay(driver: RobotDriver) -> Replay | None:
-    playback = getattr(driver, "playback", None)  # the replay driver only (a Playback)
-    if playback is None:
+    if not isinstance(driver, Playback):
         return None
+    playback = driver.playback
     return Replay(recording=playback.recording, ended=playback.ended, paused=playback.paused,
                   position_s=playback.position_s, duration_s=playback.duration_s)
 

@@ -9,18 +9,18 @@ stalled client loses old frames instead of holding up the robot, the thread or o
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import cv2
 
 from server.api.models import FrameEvent, Phase, TelemetryEvent
 from server.drivers.base import CameraFrame, RobotDriver
 from server.errors import DriverError
+from server.events import Event
 
 if TYPE_CHECKING:
     from server.recording.disk import DiskUsage
@@ -127,11 +127,11 @@ class LiveStream:
     def unsubscribe(self, outbox: Outbox) -> None:
         self._outboxes.discard(outbox)
 
-    def publish_event(self, event: dict[str, Any]) -> None:
-        """Send a JSON event (with a `type`) to every client, from any thread. Like frames,
-        only the newest event of each type waits for a slow client."""
+    def publish_event(self, event: Event) -> None:
+        """Send an event to every client as JSON (serialised here, once), from any thread.
+        Like frames, only the newest event of each type waits for a slow client."""
         if self._loop is not None and not self._loop.is_closed():
-            self._post(str(event["type"]), (json.dumps(event), None))
+            self._post(event.type, (event.to_json(), None))
 
     def _publish(self, kind: str, message: Message) -> None:
         for outbox in self._outboxes:

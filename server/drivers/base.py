@@ -1,22 +1,30 @@
 """The one robot-driver interface (sim, remote robot, replay) and its time-stamped state types.
 
 All stamps are robot time in seconds (sim time for the sim). Angles in radians, lengths in
-metres; the world frame is z up with yaw measured about +z from +x.
+metres; the world frame is z up with yaw measured about +z from +x (REP 103, see `Pose`).
+
+Capabilities: `RobotDriver` is what every task needs. What only some drivers can do is a
+small runtime-checkable protocol, asked with `isinstance(driver, X)` (never with `kind` or
+`getattr`): `Playback` (a recording played back), `RemoteLink` (a robot over a link),
+`KeepsEncodedFrame` (the compressed bytes of each frame), `WaitsForConsumers` (the robot clock
+holds for the pipeline), `Steppable` (frame by frame on demand) and `SimControl` (the sim's
+reset, truth, pushes and station keeping).
 """
 
 from __future__ import annotations
 
 import bisect
 import collections
-import math
 import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
+
+from server.pipeline.pose import Pose
 
 ARM_JOINTS: tuple[str, ...] = ("Slew", "Shoulder", "Elbow", "JawRotate", "JawOpening")
 
@@ -52,23 +60,10 @@ class CameraFrame:
     rgb: npt.NDArray[np.uint8]
 
 
-@dataclass(frozen=True)
-class VehiclePose:
-    """Vehicle pose in the world frame [m, rad] (4 DOF: the platform keeps roll and pitch at 0)."""
-
-    x: float
-    y: float
-    z: float
-    yaw: float
-
-    def as_dict(self) -> dict[str, float]:
-        return {"x": self.x, "y": self.y, "z": self.z, "yaw": self.yaw}
-
-    def distance_to(self, other: VehiclePose) -> tuple[float, float]:
-        """(translation distance [m], absolute yaw difference [rad]) to another pose."""
-        d = math.dist((self.x, self.y, self.z), (other.x, other.y, other.z))
-        dyaw = abs((self.yaw - other.yaw + math.pi) % (2 * math.pi) - math.pi)
-        return d, dyaw
+# Deprecated: the 4-DOF vehicle pose is now the 6-DOF `Pose` (roll = pitch = 0 on a level
+# vehicle; `Pose(x, y, z, yaw)` still means what `VehiclePose(x, y, z, yaw)` did). Kept only
+# until the console and the tasks say `Pose`.
+VehiclePose = Pose
 
 
 @dataclass(frozen=True)
@@ -80,7 +75,7 @@ class RobotState:
     """
 
     stamp_s: float
-    vehicle: VehiclePose
+    vehicle: Pose
     joints: Mapping[str, float]
     joint_velocities: Mapping[str, float] = field(default_factory=dict)
     joint_efforts: Mapping[str, float] = field(default_factory=dict)
@@ -144,12 +139,123 @@ class RobotDriver(Protocol):
         and with at most `max_effort` [N m] (e.g. the jaw's grip); returns what was sent after
         clipping to limits."""
 
-    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+    def send_vehicle_setpoint(self, pose: Pose) -> Pose:
         """Command the station-keeping setpoint (world frame); returns what was sent."""
 
     @property
     def real_time_factor(self) -> float:
         """Robot time elapsed per wall time elapsed (1.0 for a real robot)."""
+
+    def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]:
+        """Call `callback(frame)` for every frame, from the driver's producing thread (keep it
+        short: enqueue). Returns the function that removes the listener."""
+
+
+@dataclass(frozen=True)
+class PlaybackState:
+    """Where a replay is: `position_s` [s of robot time] since the recording's first message,
+    of `duration_s` (None for a file cut short, which has no summary to tell); `ended` once
+    the last message has played (not when playback was stopped or failed before it)."""
+
+    recording: str
+    ended: bool
+    paused: bool
+    position_s: float
+    duration_s: float | None
+
+
+# A recorded scan reached in playback: `handler(meta)` (its /seagrasp/scan/meta document)
+# returns True when it runs a scan on the frames that follow.
+ScanHandler = Callable[[dict[str, Any]], bool]
+
+
+@runtime_checkable
+class Playback(Protocol):
+    """A recording played back as the robot (the replay driver): it commands nothing."""
+
+    def play(self) -> None:
+        """Start playback (once; later calls do nothing)."""
+
+    def pause(self) -> None: ...
+
+    def resume(self) -> None: ...
+
+    @property
+    def paused(self) -> bool: ...
+
+    @property
+    def playback(self) -> PlaybackState:
+        """Where playback is in the recording, and whether it has reached its end."""
+
+    def set_scan_handler(self, handler: ScanHandler | None) -> None:
+        """Called from the playback thread when playback reaches a recorded scan."""
+
+    def set_end_handler(self, handler: Callable[[PlaybackState], None] | None) -> None:
+        """Called from the playback thread once the last message has played."""
+
+
+@runtime_checkable
+class RemoteLink(Protocol):
+    """A robot on the other end of a link that can be lost (the Zenoh driver)."""
+
+    @property
+    def link_status(self) -> LinkStatus: ...
+
+
+@runtime_checkable
+class KeepsEncodedFrame(Protocol):
+    """A driver that keeps the compressed bytes its frames were decoded from (replay's JPEG or
+    PNG), so that a recording can store them again instead of re-encoding."""
+
+    def encoded_frame(self, seq: int) -> tuple[str, bytes] | None:
+        """(image_transport format, bytes) of frame `seq`, None once it is no longer kept."""
+
+
+@runtime_checkable
+class WaitsForConsumers(Protocol):
+    """A robot whose clock can hold for its consumers (an unpaced or stepped sim, a replay):
+    a scan on it runs in lockstep, taking every frame, and a recording may wait for its
+    writer. A real robot never waits."""
+
+    @property
+    def waits_for_consumers(self) -> bool:
+        """True while the robot clock holds for the pipeline (no frame is lost)."""
+
+
+@runtime_checkable
+class Steppable(Protocol):
+    """A robot that can run frame by frame: after each frame it holds until a newer one is
+    asked for (`wait_frame`), so every command lands at the same robot time (the sim)."""
+
+    @property
+    def stepped(self) -> bool: ...
+
+    def set_stepped(self, stepped: bool) -> None: ...
+
+
+class SimTruthView(Protocol):
+    def as_dict(self) -> dict[str, object]:
+        """Vehicle pose, floor_z and objects with their meshes, as JSON-ready values."""
+
+
+@runtime_checkable
+class SimControl(Protocol):
+    """The sim's own controls (structural, so that the API never imports the sim backend)."""
+
+    scene: str
+    seed: int
+
+    def reset(self, seed: int, scene: str) -> CameraFrame:
+        """Rebuild the scene deterministically from `seed`; blocks, returns its first frame."""
+
+    def truth(self) -> SimTruthView:
+        """What the sim knows and a real robot would not (tests and benchmarks only)."""
+
+    def disturb(self, force_world_N: tuple[float, float, float], torque_z_Nm: float,  # noqa: N803
+                duration_s: float) -> None:
+        """Push the vehicle: force [N] in the world frame and yaw torque [N m] for `duration_s`."""
+
+    def set_station_keeping(self, enabled: bool) -> None: ...
 
 
 class BufferedReads:

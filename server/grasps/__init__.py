@@ -1,1 +1,2 @@
-"""Grasps: plans from two clicks on a scan's 2D view, their approval and execution."""
+"""Grasps kept on disk: plans and their outcome, and the audit log (planning is
+`server.pipeline.planning`, execution `server.tasks.grasp`)."""

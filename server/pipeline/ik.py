@@ -35,6 +35,7 @@ from scipy.linalg import lapack
 
 from server.errors import InvalidInputError
 from server.pipeline.kinematics import HAND_FRAME
+from server.pipeline.transforms import wrap_angle
 
 __all__ = [
     "IK_ARM_JOINTS",
@@ -547,11 +548,8 @@ class VehicleArmIK:
         pin.framesForwardKinematics(self.model, self.data, q)
         oMH = self.data.oMf[self._fid]
         HMG = oMH.actInv(oMG)
-        yaw = math.remainder(float(q[3]), 2.0 * math.pi)
-        if yaw == -math.pi:
-            yaw = math.pi
         return IKResult(
-            q_vehicle=(float(q[0]), float(q[1]), float(q[2]), yaw),
+            q_vehicle=(float(q[0]), float(q[1]), float(q[2]), wrap_angle(float(q[3]))),
             arm_joints={name: float(q[4 + i]) for i, name in enumerate(IK_ARM_JOINTS)},
             converged=converged,
             position_error_m=float(np.linalg.norm(HMG.translation)),
@@ -587,4 +585,4 @@ def _dls_step(J: npt.NDArray[np.float64], e: npt.NDArray[np.float64], ej: npt.ND
 
 def _angle_diff(a: float, b: float) -> float:
     """|a - b| wrapped to [0, pi] [rad]."""
-    return abs(math.remainder(a - b, 2.0 * math.pi))
+    return abs(wrap_angle(a - b))

@@ -21,6 +21,7 @@ X = (x0 - xt) Z / px, Y = (y0 - yt) Z / py, theta = theta0 - theta_t.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -28,7 +29,7 @@ import numpy.typing as npt
 
 from server.errors import InvalidInputError, PipelineError
 
-__all__ = ["TemplatePose", "altitude_from_scale", "camera_motion"]
+__all__ = ["TemplatePose", "altitude_from_scale", "camera_motion", "vehicle_trajectory_world"]
 
 
 class TemplatePose(Protocol):
@@ -114,3 +115,34 @@ def camera_motion(
     T[:3, :3] = R
     T[:3, 3] = z0 * m0 - zt * (R @ mt)  # z: Z0 - Zt, since m0_z = mt_z = 1
     return T
+
+
+def vehicle_trajectory_world(T_world_cam0: npt.ArrayLike, trajectory: Sequence[Mapping[str, float]],
+                             T_vehicle_camera: npt.ArrayLike, started_robot_s: float) -> list[dict[str, float]]:
+    """The vehicle's estimated path in the world from a scan's camera motion:
+    WMV(t) = WMC0 0Mt VMC^-1.
+
+    Args:
+        T_world_cam0: WMC0 (4, 4), the camera's optical frame at scan start in the world.
+        trajectory: 0Mt per frame, `{t [s since the start], x, y, z [m], yaw [rad]}`, the camera
+            in its start frame (turning about its optical axis only, as `camera_motion` says).
+        T_vehicle_camera: VMC (4, 4), the camera's mount on the vehicle.
+        started_robot_s: robot time of the scan's first frame [s].
+
+    Returns:
+        `{t, x, y, z, yaw}` per entry: robot time [s], the vehicle's position [m] and heading
+        [rad] in the world.
+    """
+    if not trajectory:
+        return []
+    entries = list(trajectory)
+    T_c0ct = np.tile(np.eye(4), (len(entries), 1, 1))  # (N, 4, 4)
+    yaw = np.array([float(p["yaw"]) for p in entries])
+    c, s = np.cos(yaw), np.sin(yaw)
+    T_c0ct[:, 0, 0], T_c0ct[:, 0, 1], T_c0ct[:, 1, 0], T_c0ct[:, 1, 1] = c, -s, s, c
+    T_c0ct[:, :3, 3] = [[float(p["x"]), float(p["y"]), float(p["z"])] for p in entries]
+    T_cv = np.linalg.inv(np.asarray(T_vehicle_camera, dtype=np.float64))
+    T_wv = np.asarray(T_world_cam0, dtype=np.float64) @ T_c0ct @ T_cv  # (N, 4, 4)
+    yaws = np.arctan2(T_wv[:, 1, 0], T_wv[:, 0, 0])
+    return [{"t": started_robot_s + float(p["t"]), "x": float(T[0, 3]), "y": float(T[1, 3]), "z": float(T[2, 3]),
+             "yaw": float(w)} for p, T, w in zip(entries, T_wv, yaws, strict=True)]

@@ -1,4 +1,5 @@
-"""Rigid-transform helpers: 4x4 homogeneous matrices, z rotations, quaternions (wxyz) and yaw.
+"""Rigid-transform helpers: 4x4 homogeneous matrices, z rotations, quaternions (wxyz), yaw and
+the one angle wrap.
 
 Quaternions are wxyz everywhere in seagrasp (MuJoCo, viser); pinocchio's xyzw order is
 reached only through `quat_wxyz_to_xyzw` / `quat_xyzw_to_wxyz`.
@@ -22,6 +23,7 @@ __all__ = [
     "quat_wxyz_to_xyzw",
     "quat_xyzw_to_wxyz",
     "rot_z",
+    "wrap_angle",
     "yaw_from_rotation",
 ]
 
@@ -76,6 +78,17 @@ def rot_z(angle_rad: float) -> npt.NDArray[np.float64]:
     """(3, 3) rotation of `angle_rad` [rad] about +z (right-handed, x toward y)."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """`angle_rad` [rad] wrapped into (-pi, pi]: the one wrap every yaw difference goes through.
+
+    `math.remainder` is exact (no rounding, unlike `(a + pi) % (2 pi) - pi` or
+    `atan2(sin a, cos a)`), so an angle already in range comes back unchanged, bit for bit.
+    """
+    wrapped = math.remainder(float(angle_rad), 2.0 * math.pi)
+    # remainder rounds half-way to even, so odd multiples of pi can land on -pi: take +pi.
+    return math.pi if wrapped == -math.pi else wrapped
 
 
 def yaw_from_rotation(rotation: npt.ArrayLike) -> float:

@@ -2,13 +2,20 @@
 while the robot works, read back by the replay driver and by offline reprocessing.
 
 Topics and types are listed in `TOPICS` (and in each scan recording's meta message).
-`DataDisk` keeps them within the data disk's budget and free-space floor.
+`DataDisk` keeps them within the data disk's budget and free-space floor; `RecordingRepairs`
+rewrites those a crash cut short, at start-up, in the background.
 """
 
 from server.recording._messages import TOPICS, Topic
 from server.recording.disk import DataDisk, DiskUsage, removal_note
 from server.recording.reader import RecordedMessage, Recording, is_complete, repair
 from server.recording.recorder import RECORDING_FILE, ExecutionRecorder, ScanRecorder
+from server.recording.repair_service import (
+           RecordingRepairingError,
+           RecordingRepairs,
+           cut_recordings,
+)
 
 __all__ = ["RECORDING_FILE", "TOPICS", "DataDisk", "DiskUsage", "ExecutionRecorder", "RecordedMessage", "Recording",
-           "ScanRecorder", "Topic", "is_complete", "removal_note", "repair"]
+           "RecordingRepairingError", "RecordingRepairs", "ScanRecorder", "Topic", "cut_recordings", "is_complete",
+           "removal_note", "repair"]

@@ -1,32 +1,47 @@
-"""The ROS 2 messages of a recording: topics, their types, and CDR encode / decode (rosbags).
+"""The ROS 2 messages of a recording: topics, their types, frame ids, and the camera frames'
+PNG / JPEG; every message is built and decoded by `server.ros`.
 
-The link's own messages (JointState, Odometry, Range, CameraInfo) reuse the Zenoh driver's
-codec, so that a recording and the robot link put the same bytes on the same types. Stamps
-are robot time [s]; the world is ENU (z up), the vehicle body FLU (REP 103).
+The link's own messages (JointState, Odometry, Range, CameraInfo) are the Zenoh link's, so
+that a recording and the robot link put the same bytes on the same types. Stamps are robot
+time [s]; the world is ENU (z up), the vehicle body FLU (REP 103).
 """
 
 from __future__ import annotations
 
-import json
-import math
-from collections.abc import Mapping, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Mapping
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
 from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState
-from server.drivers.zenoh import _codec as codec
-from server.drivers.zenoh._frames import quaternion_from_rotation, rotation_from_quaternion
 from server.errors import InvalidInputError
+from server.ros import _codec as codec
+from server.ros import _messages as ros
+from server.ros._messages import (
+    decode_json,
+    decode_point_cloud,
+    json_string,
+    packed_rgb,
+    point_cloud,
+    pose_stamped,
+    static_transform,
+)
+from server.ros._typestore import (
+    POINT_CLOUD2,
+    STRING,
+    TF_MESSAGE,
+    TYPESTORE,
+    decode,
+    encode,
+    msgdef,
+    stamp_of,
+)
 
-TYPESTORE = codec.TYPESTORE
-_T = TYPESTORE.types
-
-STRING = "std_msgs/msg/String"
-POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
-TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+__all__ = ["POINT_CLOUD2", "STRING", "TF_MESSAGE", "TYPESTORE", "decode", "decode_json", "decode_point_cloud",
+           "encode", "json_string", "msgdef", "packed_rgb", "point_cloud", "pose_stamped",
+           "stamp_of", "static_transform"]
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
@@ -76,39 +91,10 @@ TOPICS: tuple[Topic, ...] = (
 )
 TOPIC_TYPES: dict[str, str] = {t.name: t.msgtype for t in TOPICS}
 
-_POINT_FIELD = _T["sensor_msgs/msg/PointField"]
-_DATATYPES = {np.dtype("<f4"): _POINT_FIELD.FLOAT32, np.dtype("<f8"): _POINT_FIELD.FLOAT64,
-              np.dtype("<u4"): _POINT_FIELD.UINT32}
-
-
-def msgdef(msgtype: str) -> bytes:
-    """The ROS 2 message definition text (dependencies appended) of an MCAP "ros2msg" schema."""
-    text, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
-    return text.encode()
-
 
 def to_ns(stamp_s: float) -> int:
     """Robot time [s] as the integer nanoseconds of an MCAP log time (>= 0)."""
     return max(0, round(stamp_s * 1e9))
-
-
-def encode(msg: Any) -> bytes:
-    return bytes(TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
-
-
-def decode(data: bytes | memoryview, msgtype: str) -> Any:
-    return TYPESTORE.deserialize_cdr(bytes(data), msgtype)
-
-
-def stamp_of(header: Any) -> float:
-    return header.stamp.sec + header.stamp.nanosec * 1e-9
-
-
-def _header(stamp_s: float, frame_id: str) -> Any:
-    sec = math.floor(stamp_s)
-    nanosec = min(round((stamp_s - sec) * 1e9), 999_999_999)
-    return _T["std_msgs/msg/Header"](stamp=_T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=int(nanosec)),
-                                     frame_id=frame_id)
 
 
 # --- images ---------------------------------------------------------------------------------
@@ -130,22 +116,21 @@ def encode_jpeg(rgb: npt.NDArray[np.uint8], quality: int) -> bytes:
 
 
 def compressed_image(stamp_s: float, fmt: str, data: bytes) -> bytes:
-    return encode(_T[codec.COMPRESSED_IMAGE](header=_header(stamp_s, CAMERA_FRAME), format=fmt,
-                                             data=np.frombuffer(data, dtype=np.uint8)))
+    return codec.encode_compressed_image(stamp_s, data, CAMERA_FRAME, fmt)
 
 
 def decode_image(data: bytes | memoryview) -> tuple[float, str, bytes, npt.NDArray[np.uint8]]:
     """(stamp [s], format, compressed bytes, RGB uint8 (H, W, 3)) of a CompressedImage."""
-    msg = decode(data, codec.COMPRESSED_IMAGE)
-    raw = msg.data.tobytes()
+    stamp_s, _, (fmt, raw) = codec.decode_compressed_image(data)
+    buf = np.frombuffer(raw, dtype=np.uint8)
     if _IMREAD_RGB is not None:  # OpenCV >= 4.10 decodes to RGB directly
-        rgb = cv2.imdecode(msg.data, _IMREAD_RGB)
+        rgb = cv2.imdecode(buf, _IMREAD_RGB)
     else:
-        bgr = cv2.imdecode(msg.data, cv2.IMREAD_COLOR)
+        bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
         rgb = None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     if rgb is None:
-        raise InvalidInputError(f"a recorded camera frame ({msg.format}) does not decode")
-    return stamp_of(msg.header), msg.format, raw, rgb
+        raise InvalidInputError(f"a recorded camera frame ({fmt}) does not decode")
+    return stamp_s, fmt, raw, rgb
 
 
 def camera_info(stamp_s: float, info: CameraInfo) -> bytes:
@@ -153,7 +138,7 @@ def camera_info(stamp_s: float, info: CameraInfo) -> bytes:
 
 
 def decode_camera_info(data: bytes | memoryview) -> CameraInfo:
-    return codec.decode_camera_info(bytes(data)).value
+    return codec.decode_camera_info(data).value
 
 
 # --- robot state ----------------------------------------------------------------------------
@@ -187,98 +172,11 @@ decode_range = codec.decode_range
 
 
 def decode_odometry(data: bytes | memoryview) -> codec.Stamped:
-    return codec.decode_odometry(bytes(data), "enu")
+    return codec.decode_odometry(data, "enu")
 
 
 # --- poses ----------------------------------------------------------------------------------
 
-def _pose(position: Sequence[float], q_wxyz: Sequence[float]) -> Any:
-    return _T["geometry_msgs/msg/Pose"](
-        position=_T["geometry_msgs/msg/Point"](x=float(position[0]), y=float(position[1]), z=float(position[2])),
-        orientation=_T["geometry_msgs/msg/Quaternion"](x=float(q_wxyz[1]), y=float(q_wxyz[2]),
-                                                      z=float(q_wxyz[3]), w=float(q_wxyz[0])))
-
-
-def pose_stamped(stamp_s: float, frame_id: str, T: npt.NDArray[np.float64]) -> bytes:  # noqa: N803
-    """A (4, 4) transform as a PoseStamped in `frame_id`."""
-    return encode(_T[codec.POSE_STAMPED](header=_header(stamp_s, frame_id),
-                                         pose=_pose(T[:3, 3], quaternion_from_rotation(T[:3, :3]))))
-
-
 def template_pose(stamp_s: float, x_px: float, y_px: float, theta_rad: float) -> bytes:
     """The tracked template in the image: position (x, y, 0) [px], rotation theta about +z."""
-    q = (math.cos(theta_rad / 2.0), 0.0, 0.0, math.sin(theta_rad / 2.0))
-    return encode(_T[codec.POSE_STAMPED](header=_header(stamp_s, IMAGE_FRAME), pose=_pose((x_px, y_px, 0.0), q)))
-
-
-def decode_pose(data: bytes | memoryview) -> tuple[float, str, npt.NDArray[np.float64]]:
-    """(stamp [s], frame id, (4, 4) transform) of a PoseStamped."""
-    msg = decode(data, codec.POSE_STAMPED)
-    p, o = msg.pose.position, msg.pose.orientation
-    T = np.eye(4)
-    T[:3, :3] = rotation_from_quaternion((o.w, o.x, o.y, o.z))
-    T[:3, 3] = (p.x, p.y, p.z)
-    return stamp_of(msg.header), msg.header.frame_id, T
-
-
-def static_transform(stamp_s: float, parent: str, child: str, T: npt.NDArray[np.float64]) -> bytes:  # noqa: N803
-    q = quaternion_from_rotation(T[:3, :3])
-    tf = _T["geometry_msgs/msg/TransformStamped"](
-        header=_header(stamp_s, parent), child_frame_id=child,
-        transform=_T["geometry_msgs/msg/Transform"](
-            translation=_T["geometry_msgs/msg/Vector3"](x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-            rotation=_T["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0]))))
-    return encode(_T[TF_MESSAGE](transforms=[tf]))
-
-
-# --- point clouds ---------------------------------------------------------------------------
-
-def point_cloud(stamp_s: float, frame_id: str, columns: Mapping[str, npt.NDArray[Any]]) -> bytes:
-    """A PointCloud2 (height 1) of named per-point columns, each (N,) of float32, float64 or uint32."""
-    arrays = {name: np.ascontiguousarray(col).reshape(-1) for name, col in columns.items()}
-    n = len(next(iter(arrays.values()))) if arrays else 0
-    dtype = np.dtype([(name, a.dtype.newbyteorder("<")) for name, a in arrays.items()])
-    packed = np.empty(n, dtype=dtype)
-    for name, a in arrays.items():
-        packed[name] = a
-    fields = [_POINT_FIELD(name=name, offset=dtype.fields[name][1], datatype=_DATATYPES[dtype.fields[name][0]],
-                           count=1) for name in arrays]
-    return encode(_T[POINT_CLOUD2](header=_header(stamp_s, frame_id), height=1, width=n, fields=fields,
-                                   is_bigendian=False, point_step=dtype.itemsize, row_step=dtype.itemsize * n,
-                                   data=packed.view(np.uint8), is_dense=True))
-
-
-def decode_point_cloud(data: bytes | memoryview) -> tuple[float, str, npt.NDArray[Any]]:
-    """(stamp [s], frame id, structured array with one named column per field)."""
-    msg = decode(data, POINT_CLOUD2)
-    names = {v: k for k, v in _DATATYPES.items()}
-    dtype = np.dtype({"names": [f.name for f in msg.fields], "formats": [names[f.datatype] for f in msg.fields],
-                      "offsets": [f.offset for f in msg.fields], "itemsize": msg.point_step})
-    return stamp_of(msg.header), msg.header.frame_id, np.frombuffer(msg.data.tobytes(), dtype=dtype,
-                                                                    count=msg.width * msg.height)
-
-
-def packed_rgb(colors: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint32]:
-    """RGB uint8 (N, 3) as PCL's packed 0x00RRGGBB, which Foxglove and RViz colour by."""
-    c = np.asarray(colors, dtype=np.uint32).reshape(-1, 3)
-    return (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
-
-
-# --- JSON documents -------------------------------------------------------------------------
-
-def json_string(value: Any) -> bytes:
-    return encode(_T[STRING](data=json.dumps(value, default=_jsonable)))
-
-
-def decode_json(data: bytes | memoryview) -> Any:
-    return json.loads(decode(data, STRING).data)
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, tuple | set):
-        return list(value)
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+    return ros.template_pose(stamp_s, IMAGE_FRAME, x_px, y_px, theta_rad)

@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 from server import __version__
 from server.config import Config
-from server.drivers.base import CameraFrame, RobotDriver, RobotState
+from server.drivers.base import CameraFrame, KeepsEncodedFrame, RobotDriver, RobotState
 from server.errors import SeagraspError
 from server.pipeline.scan import ScanFrameResult, height_colors
 from server.recording import _messages as msg
@@ -39,8 +39,7 @@ RECORDING_FILE = "recording.mcap"
 
 def _encoded_frame(driver: RobotDriver, frame: CameraFrame) -> tuple[str, bytes] | None:
     """The compressed bytes the driver decoded `frame` from, where it keeps them (replay)."""
-    get = getattr(driver, "encoded_frame", None)
-    return get(frame.seq) if callable(get) else None
+    return driver.encoded_frame(frame.seq) if isinstance(driver, KeepsEncodedFrame) else None
 
 
 class _Sensors:
@@ -100,7 +99,7 @@ def _config_dict(config: Config) -> dict[str, Any]:
 
 
 class ScanRecorder:
-    """Records one scan to `path`: what `ScanRunner` calls at its first frame (`begin`), at
+    """Records one scan to `path`: what `ScanTask` calls at its first frame (`begin`), at
     every processed frame (`frame`) and at its end (`finish`), all from the scan thread.
 
     Frames are stored as the pipeline got them (lossless PNG, or the driver's own compressed
@@ -262,9 +261,8 @@ class ExecutionRecorder:
         t = self._now()
         plan = dict(plan)
         self._log.submit(lambda: [("/seagrasp/grasp/plan", t, msg.json_string(plan))], wait_s=ESSENTIAL_WAIT_S)
-        add = getattr(self.driver, "add_frame_listener", None)
-        if callable(add) and self._log.ok:
-            self._remove_listener = add(self._on_frame)
+        if self._log.ok:
+            self._remove_listener = self.driver.add_frame_listener(self._on_frame)
 
     def _on_frame(self, frame: CameraFrame) -> None:
         # Called on the driver's thread: queue only; states are read on the writer thread.

@@ -4,8 +4,9 @@ recorded frames, with the recording's own config or another one.
 The frames go through `ScanReconstructor.process`, the code a live scan runs, with the
 joints and altitude the live scan used at each frame (recorded on /seagrasp/scan/joints and
 /seagrasp/scan/altitude), with the live scan's stop rules (lost track, end of sweep, the
-stripe gone) and its cleaning of the finished cloud (`clean_cloud`). With the recording's own
-config it is the live cloud (to the float32 rounding of the recorded altitude).
+stripe gone: the same `server.pipeline.sweep.SweepMonitor`), its template choice and its
+cleaning of the finished cloud (`clean_cloud`). With the recording's own config it is the live
+cloud (to the float32 rounding of the recorded altitude).
 
 Deterministic, bit for bit: the same recording and config give the same cloud. For that,
 OpenCV runs on one thread meanwhile (its parallel reductions add up in an order that varies
@@ -34,22 +35,14 @@ from server.config import CONFIG_DIR, Config, from_dict
 from server.drivers.base import CameraInfo
 from server.errors import ConfigError, InvalidInputError
 from server.pipeline.kinematics import RobotKinematics
-from server.pipeline.scan import (
-    ScanReconstructor,
-    arm_exclusion_mask,
-    choose_template_roi,
-    clean_cloud,
-    height_colors,
-)
+from server.pipeline.scan import ScanReconstructor, clean_cloud, height_colors
+from server.pipeline.sweep import SweepEnd, SweepMonitor, choose_template
 from server.recording import _messages as msg
 from server.recording.reader import Recording
 
 # Frames read ahead of the pipeline, and the threads decoding their images.
 PREFETCH_FRAMES = 8
 DECODE_THREADS = 2
-# The same as a live scan's (server.scans.runner): the stripe has left the image when this
-# many frames in a row have no peaks, past half way.
-NO_STRIPE_FRAMES = 5
 _FRAME_TOPICS = ("/seagrasp/scan/meta", "/camera/image_raw/compressed", "/seagrasp/scan/joints",
                  "/seagrasp/scan/altitude")
 
@@ -69,6 +62,7 @@ class ReprocessResult:
     """The cloud of a reprocessed scan and how it went.
 
     `status` is "done" or "failed" (with `error`: lost track, as a live scan would fail);
+    `sweep_end`: how the sweep ended, by the live scan's rules (None: the recording ended first);
     `frames`: frames processed; `converged`: frames whose track converged; `recorded_frames`:
     frames in the recording; `wall_s`: time taken [s]; `truncated`: the file was cut short.
     """
@@ -84,6 +78,7 @@ class ReprocessResult:
     config: Config
     wall_s: float
     truncated: bool
+    sweep_end: SweepEnd | None = None
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
@@ -218,7 +213,7 @@ def reprocess(path: str | Path, config: Config | None = None, *,
     Args:
         path: a scan's recording.mcap (complete or cut short).
         config: None for the recording's own; else the pipeline settings to use ([scan]
-            template_px, max_lost_frames, motion_compensation; [sim.laser] color_rgb).
+            template_px, max_lost_frames, motion_compensation; [laser] color_rgb).
         progress: called after each frame with (frames done, frames in the recording or None).
     """
     threads = cv2.getNumThreads()
@@ -247,37 +242,31 @@ def _reprocess(path: str | Path, config: Config | None,
         raise InvalidInputError(f"recording '{path}' holds no processed frame")
     roi = tuple(meta["roi"])
     if not meta["roi_given"] and cfg.scan.template_px != recorded_cfg.scan.template_px:
-        size = round(cfg.scan.template_px * info.width / 640)
-        exclude = arm_exclusion_mask(kinematics, K, (info.width, info.height),
-                                     [frame0.joints, dict(frame0.joints, Elbow=elbow_to)], margin_px=0.08 * info.width)
-        roi = choose_template_roi(frame0.rgb, size, exclude)
+        roi = choose_template(frame0.rgb, kinematics, K, frame0.joints, elbow_to, cfg.scan.template_px)
     points: list[npt.NDArray[np.float64]] = []
     status, error = "done", None
     done = converged = 0
-    span = elbow_to - elbow_from
+    end: SweepEnd | None = None
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peaks") as pool:
         recon = ScanReconstructor(frame0.rgb, K, roi, kinematics, meta["altitude0_m"],  # type: ignore[arg-type]
-                                  reference_rgb=tuple(cfg.sim.laser.color_rgb), executor=pool,
+                                  reference_rgb=tuple(cfg.laser.color_rgb), executor=pool,
                                   motion_compensation=cfg.scan.motion_compensation)
-        lost = no_stripe = 0
+        monitor = SweepMonitor(elbow_from, elbow_to, cfg.scan.max_lost_frames)
         for i, frame in enumerate(_chain(frame0, frames)):
             result = recon.process(frame.rgb, frame.stamp_s, frame.joints, frame.altitude_m)
             done += 1
             if progress is not None:
                 progress(done, total)
-            if result.converged:
-                converged += 1
-                if len(result.points_cam0):
-                    points.append(result.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3])
-            if i == 0:
-                continue
-            lost = 0 if result.converged else lost + 1
-            if lost >= cfg.scan.max_lost_frames:
-                status, error = "failed", f"lost track of the floor patch for {lost} frames (the points so far are kept)"
+            converged += result.converged
+            # As a live scan: the first frame is the sweep's start; a frame that ends the sweep
+            # as failed adds nothing.
+            end = None if i == 0 else monitor.update(frame.joints["Elbow"], result.converged, len(result.peaks))
+            if end is not None and end.status == "failed":
+                status, error = "failed", end.message
                 break
-            swept = float(np.clip((frame.joints["Elbow"] - elbow_from) / span, 0.0, 1.0))
-            no_stripe = no_stripe + 1 if len(result.peaks) == 0 else 0
-            if swept >= 0.999 or (swept > 0.5 and no_stripe >= NO_STRIPE_FRAMES):
+            if result.converged and len(result.points_cam0):
+                points.append(result.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3])
+            if end is not None:
                 break
     frames.close()
     pts = np.concatenate(points) if points else np.empty((0, 3))
@@ -286,7 +275,7 @@ def _reprocess(path: str | Path, config: Config | None,
     return ReprocessResult(points_world=pts, colors=colors, status=status, error=error, frames=done,
                            converged=converged, recorded_frames=total if total is not None else done,
                            roi=roi, config=cfg, wall_s=time.perf_counter() - t_start,  # type: ignore[arg-type]
-                           truncated=total is None)
+                           truncated=total is None, sweep_end=end)
 
 
 def _chain(first: RecordedFrame, rest: Iterator[RecordedFrame]) -> Iterator[RecordedFrame]:

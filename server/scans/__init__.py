@@ -1,6 +1,5 @@
-"""Scans: the laser sweep run against a robot driver, and scans kept on disk."""
+"""Scans kept on disk: their records, clouds and 2D views (the sweep itself is `server.tasks.scan`)."""
 
-from server.scans.runner import ScanParams, ScanRunner
 from server.scans.store import ScanRecord, ScanStore
 
-__all__ = ["ScanParams", "ScanRecord", "ScanRunner", "ScanStore"]
+__all__ = ["ScanRecord", "ScanStore"]

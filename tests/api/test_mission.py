@@ -37,9 +37,9 @@ def _truth(client: httpx.Client) -> SimTruth:
     t = client.get("/api/sim/truth").json()
     objs = tuple(ObjectTruth(o["name"], tuple(o["position"]), tuple(o["quaternion_wxyz"]),
                              np.array(o["mesh"]["vertices"]), np.array(o["mesh"]["faces"])) for o in t["objects"])
-    from server.drivers.base import VehiclePose
+    from server.pipeline.pose import Pose
 
-    return SimTruth(t["stamp_s"], VehiclePose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
+    return SimTruth(t["stamp_s"], Pose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
 
 
 def _wait(client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: float = 300.0) -> dict:

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from server.config import load_config
-from server.drivers.base import VehiclePose
 from server.drivers.sim.driver import ObjectTruth, SimTruth
 from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth
 from server.drivers.sim.scene import build_scene
 from server.drivers.zenoh import launch
+from server.pipeline.pose import Pose
 
 TOKEN = "remote-test"
 CONFIG_TOML = """
@@ -96,7 +96,7 @@ def _plan_over_the_link(remote: Remote, scan: dict[str, Any]) -> dict[str, Any]:
     yaw = built.object_yaw_rad
     obj = ObjectTruth(built.asset.name, tuple(built.object_pos_world), (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)),
                       built.asset.visual.vertices, built.asset.visual.faces)
-    truth = SimTruth(0.0, VehiclePose(0.0, 0.0, 0.0, 0.0), 0.0, (obj,), np.eye(4))
+    truth = SimTruth(0.0, Pose(0.0, 0.0, 0.0, 0.0), 0.0, (obj,), np.eye(4))
     cam = remote.get("/api/camera")
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
     reasons = []

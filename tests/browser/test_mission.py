@@ -9,6 +9,7 @@ import httpx
 import numpy as np
 from playwright.sync_api import Page, expect
 
+from server.events import Pick3DEvent
 from server.pipeline.transforms import quat_wxyz_to_matrix
 
 from .conftest import (
@@ -238,8 +239,7 @@ def test_a_refused_plan_says_why_in_words_and_points_can_be_adjusted(open_page, 
 
     # Two points picked in the 3D view arrive as p1 and p2 on the grasp view.
     scan_id = api.get("/api/scans").json()[-1]["id"]
-    console.app.state.stream.publish_event({"type": "pick_3d", "scan_id": scan_id, "p1": [100.0, 80.0],
-                                            "p2": [130.0, 90.0]})
+    console.app.state.stream.publish_event(Pick3DEvent(scan_id, [100.0, 80.0], [130.0, 90.0]))
     expect(page.locator("#p1")).to_have_text("100, 80")
     expect(page.locator("#p2")).to_have_text("130, 90")
     expect(page.get_by_role("button", name="Plan grasp")).to_be_enabled()

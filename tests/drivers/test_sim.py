@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from server.config import CONFIG_DIR, load_config
-from server.drivers.base import VehiclePose
 from server.drivers.sim import SimDriver
 from server.drivers.sim.render import CameraRenderer, T_world_camera, T_world_laser
 from server.drivers.sim.scene import build_scene
 from server.pipeline.kinematics import CAMERA_FRAME, HAND_FRAME, LASER_FRAME, RobotKinematics
+from server.pipeline.pose import Pose
 
 SMALL = {"camera.width": 320, "camera.height": 240, "sim.realtime": False}
 
@@ -178,7 +178,7 @@ def test_arm_moves_at_the_commanded_speed_and_respects_limits(driver: SimDriver)
 def test_vehicle_setpoint_moves_the_vehicle(driver: SimDriver) -> None:
     driver.reset(seed=0, scene="amphora")
     x, y, z, yaw = driver.config.sim.start_pose
-    goal = VehiclePose(x + 0.1, y - 0.05, z - 0.05, yaw + 0.1)
+    goal = Pose(x + 0.1, y - 0.05, z - 0.05, yaw + 0.1)
     driver.send_vehicle_setpoint(goal)
     _run_for(driver, 25.0)
     d, dyaw = driver.truth().vehicle.distance_to(goal)

@@ -17,10 +17,13 @@ import zenoh
 from rosbags.typesys import Stores, get_typestore
 
 from server.config import Config, load_config
-from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState, VehiclePose
+from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState
 from server.drivers.zenoh import ZenohDriver, launch
-from server.drivers.zenoh import _codec as codec
-from server.drivers.zenoh._frames import (
+from server.drivers.zenoh._session import key_for
+from server.errors import DriverError
+from server.pipeline.pose import Pose
+from server.ros import _codec as codec
+from server.ros._frames import (
     body_vector_from_wire,
     body_vector_to_wire,
     pose_from_wire,
@@ -28,8 +31,6 @@ from server.drivers.zenoh._frames import (
     quaternion_from_rotation,
     rotation_from_quaternion,
 )
-from server.drivers.zenoh._session import key_for
-from server.errors import DriverError
 
 # Decoding in the tests goes through rosbags directly, not through the code under test.
 ROS = get_typestore(Stores.ROS2_HUMBLE)
@@ -47,11 +48,11 @@ connect_timeout_s = 60.0
 
 def test_ned_pose_of_a_known_enu_pose() -> None:
     # 1 m east, 2 m north, 3 m below the surface, facing east: NED (2, 1, 3), heading 90 deg.
-    p, q = pose_to_wire(VehiclePose(1.0, 2.0, -3.0, 0.0), "ned")
+    p, q = pose_to_wire(Pose(1.0, 2.0, -3.0, 0.0), "ned")
     np.testing.assert_allclose(p, [2.0, 1.0, 3.0])
     np.testing.assert_allclose(q, [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)], atol=1e-12)
     # Facing north in ENU (yaw 90 deg) is heading 0 in NED: the identity quaternion.
-    _, q = pose_to_wire(VehiclePose(0.0, 0.0, 0.0, math.pi / 2), "ned")
+    _, q = pose_to_wire(Pose(0.0, 0.0, 0.0, math.pi / 2), "ned")
     np.testing.assert_allclose(q, [1.0, 0.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(body_vector_to_wire([1.0, 2.0, 3.0], "ned"), [1.0, -2.0, -3.0])
 
@@ -62,8 +63,8 @@ def test_pose_round_trip_through_the_wire(frames: str) -> None:
     for _ in range(200):
         x, y, z = rng.uniform(-50, 50, 3)
         yaw = rng.uniform(-math.pi, math.pi)
-        back = pose_from_wire(*pose_to_wire(VehiclePose(x, y, z, yaw), frames), frames)  # type: ignore[arg-type]
-        assert back.distance_to(VehiclePose(x, y, z, yaw)) == pytest.approx((0.0, 0.0), abs=1e-9)
+        back = pose_from_wire(*pose_to_wire(Pose(x, y, z, yaw), frames), frames)  # type: ignore[arg-type]
+        assert back.distance_to(Pose(x, y, z, yaw)) == pytest.approx((0.0, 0.0), abs=1e-9)
         v = rng.normal(size=3)
         np.testing.assert_allclose(body_vector_from_wire(body_vector_to_wire(v, frames), frames), v)  # type: ignore[arg-type]
 
@@ -104,7 +105,7 @@ def test_messages_decode_as_their_ros2_types() -> None:
     assert js.name == ["a", "b"] and list(js.position) == [0.5, -1.0] and list(js.velocity) == [0.1, 0.2]
     assert len(js.effort) == 0
 
-    odo = ROS.deserialize_cdr(codec.encode_odometry(1.0, VehiclePose(1.0, 2.0, 3.0, math.pi / 2), [0.1, 0, 0],
+    odo = ROS.deserialize_cdr(codec.encode_odometry(1.0, Pose(1.0, 2.0, 3.0, math.pi / 2), [0.1, 0, 0],
                                                     [0, 0, 0.2], "enu", "world", "base_link"), "nav_msgs/msg/Odometry")
     assert odo.header.frame_id == "world" and odo.child_frame_id == "base_link"
     p, o = odo.pose.pose.position, odo.pose.pose.orientation
@@ -126,7 +127,7 @@ def test_messages_decode_as_their_ros2_types() -> None:
     img = ROS.deserialize_cdr(codec.encode_compressed_image(4.0, jpeg.tobytes(), "cam"), "sensor_msgs/msg/CompressedImage")
     assert "jpeg" in img.format and img.data.tobytes() == jpeg.tobytes()
 
-    ps = ROS.deserialize_cdr(codec.encode_pose_stamped(5.0, VehiclePose(1, 2, 3, 0), "ned", "world_ned"),
+    ps = ROS.deserialize_cdr(codec.encode_pose_stamped(5.0, Pose(1, 2, 3, 0), "ned", "world_ned"),
                              "geometry_msgs/msg/PoseStamped")
     assert (ps.pose.position.x, ps.pose.position.y, ps.pose.position.z) == (2.0, 1.0, -3.0)
 
@@ -156,7 +157,7 @@ def test_states_from_split_publishers_and_a_restarted_clock() -> None:
     arm, jaw = list(ARM_JOINTS[:4]), ["JawOpening"]
 
     def feed(t: float, elbow: float) -> None:
-        drv._on_odometry(_Sample(codec.encode_odometry(t, VehiclePose(0, 0, 1, 0), [0, 0, 0], [0, 0, 0],
+        drv._on_odometry(_Sample(codec.encode_odometry(t, Pose(0, 0, 1, 0), [0, 0, 0], [0, 0, 0],
                                                        "enu", "world", "base_link")))
         drv._on_joint_states(_Sample(codec.encode_joint_state(t, arm, [0.0, 0.2, elbow, 0.0])))
         # The jaw's driver stamps a little earlier and arrives later: out of order.
@@ -332,7 +333,7 @@ def _after_robot_time(driver: ZenohDriver, seconds: float, timeout_s: float = 60
 
 def test_vehicle_setpoint_moves_the_vehicle(driver: ZenohDriver) -> None:
     v0 = driver.read_state().vehicle
-    goal = VehiclePose(v0.x + 0.15, v0.y, v0.z, v0.yaw)
+    goal = Pose(v0.x + 0.15, v0.y, v0.z, v0.yaw)
     assert driver.send_vehicle_setpoint(goal) == goal
     v1 = _after_robot_time(driver, 4.0).vehicle
     assert v1.x - v0.x > 0.06, "the vehicle did not move toward the setpoint"
@@ -418,7 +419,7 @@ def test_ned_switch_end_to_end(config_path: Path, tmp_path: Path) -> None:
             finally:
                 tap.close()
             # An ENU setpoint 0.15 m east moves the vehicle east.
-            ned.send_vehicle_setpoint(VehiclePose(v0.x + 0.15, v0.y, v0.z, v0.yaw))
+            ned.send_vehicle_setpoint(Pose(v0.x + 0.15, v0.y, v0.z, v0.yaw))
             v1 = _after_robot_time(ned, 4.0).vehicle
             assert v1.x - v0.x > 0.06 and abs(v1.z - v0.z) < 0.05
     finally:
@@ -444,5 +445,5 @@ def test_link_lost_stops_commands(driver: ZenohDriver, robot: launch.ChildProces
     with pytest.raises(DriverError, match="link to the robot lost"):
         driver.send_joint_targets({"Elbow": 1.0})
     with pytest.raises(DriverError, match="link to the robot lost"):
-        driver.send_vehicle_setpoint(VehiclePose(0, 0, 1, 0))
+        driver.send_vehicle_setpoint(Pose(0, 0, 1, 0))
     assert driver.read_state() is not None  # the last state stays readable

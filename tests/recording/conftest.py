@@ -34,4 +34,5 @@ def recorded(config: Config, sim: SimDriver, tmp_path_factory: pytest.TempPathFa
     assert runner.record.status == "done", runner.record.error
     assert runner.record.error is None
     points, _ = runner.cloud()
-    return RecordedScan(config, runner.record, recorder.path, points, recorder.given)  # type: ignore[attr-defined]
+    return RecordedScan(config, runner.record, recorder.path, points, recorder.given,  # type: ignore[attr-defined]
+                        sweep_end=runner.sweep_end)

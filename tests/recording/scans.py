@@ -10,8 +10,10 @@ import numpy as np
 from server.config import CONFIG_DIR, Config
 from server.drivers.sim import SimDriver
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.sweep import SweepEnd
 from server.recording import RECORDING_FILE, ScanRecorder
-from server.scans import ScanRecord, ScanRunner, ScanStore
+from server.scans import ScanRecord, ScanStore
+from server.tasks import ScanTask
 
 FAST = {"camera.width": 320, "camera.height": 240, "sim.realtime": False, "scan.speed_rad_s": 0.3,
         "server.viser_port": 0}
@@ -36,14 +38,15 @@ class RecordedScan:
     path: Path  # the recording
     points_world: np.ndarray  # the live cloud (float64, as the runner holds it)
     given: list[tuple[float, np.ndarray, dict[str, float], float | None]] = field(default_factory=list)
+    sweep_end: SweepEnd | None = None  # how the live sweep ended
 
 
 def record_scan(config: Config, driver: SimDriver, data_dir: Path, *, seed: int = 3,
-                recorder_cls: type[ScanRecorder] = SpyRecorder) -> tuple[ScanRunner, ScanRecorder]:
+                recorder_cls: type[ScanRecorder] = SpyRecorder) -> tuple[ScanTask, ScanRecorder]:
     """One scan of the amphora on the sim with a recorder, run to its end."""
     driver.reset(seed, "amphora")
     store = ScanStore(data_dir)
-    runner = ScanRunner(driver, RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml"), config, store)
+    runner = ScanTask(driver, RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml"), config, store)
     recorder = recorder_cls(store.dir(runner.record.id) / RECORDING_FILE, config, driver)
     runner.recorder = recorder
     runner.start()

@@ -181,9 +181,9 @@ def test_a_disk_too_full_for_the_scans_record_refuses_the_scan_and_leaves_the_co
         config, sim, tmp_path, monkeypatch) -> None:
     from server.console import Console
     from server.errors import ConflictError
-    from server.scans import ScanParams
     from server.scans import store as scan_store
     from server.scans.store import StorageError
+    from server.tasks import ScanParams
 
     console = Console(config.replace(**{"server.data_dir": str(tmp_path)}), sim)
 

@@ -13,9 +13,10 @@ import pytest
 from websockets.sync.client import connect
 
 from server.api import create_app
-from server.drivers.base import ARM_JOINTS, VehiclePose
+from server.drivers.base import ARM_JOINTS
 from server.drivers.replay import ReplayDriver
 from server.errors import ConflictError
+from server.pipeline.pose import Pose
 from server.recording import Recording
 from server.recording import _messages as msg
 from server.scans.store import read_ply
@@ -39,7 +40,7 @@ def test_the_driver_plays_the_recorded_frames_and_states(recorded) -> None:
         with pytest.raises(ConflictError, match="replaying the recording"):
             drv.send_joint_targets({"Elbow": 1.0})
         with pytest.raises(ConflictError, match="no robot to command"):
-            drv.send_vehicle_setpoint(VehiclePose(0, 0, 1, 0))
+            drv.send_vehicle_setpoint(Pose(0, 0, 1, 0))
         last = drv.read_state()
         # The encoded bytes of each frame are kept, so a re-recording stores them unchanged.
         assert drv.encoded_frame(frames[-1].seq)[0] == msg.PNG_FORMAT

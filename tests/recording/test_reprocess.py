@@ -72,3 +72,15 @@ def test_the_command_writes_the_cloud(recorded, again, tmp_path, capsys) -> None
     assert f"{len(again.points_world)} points from {again.frames} of {again.frames} frames" in capsys.readouterr().out
     assert main(["reprocess", str(tmp_path / "none.mcap"), "--out", str(out)]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_recording_made_before_the_laser_moved_to_its_own_table_gives_the_live_cloud(recorded, again) -> None:
+    # Recordings embed the whole config; before [laser] they held color_rgb and fan_deg in [sim.laser].
+    meta = read_meta(recorded.path)
+    old = dict(meta["config"])
+    old["sim"] = dict(old["sim"], laser=dict(old["sim"]["laser"], **old.pop("laser")))
+    assert "laser" not in old and "color_rgb" in old["sim"]["laser"]
+    config = scan_config(dict(meta, config=old))
+    assert config == recorded.config
+    from_old = reprocess(recorded.path, config)
+    np.testing.assert_array_equal(from_old.points_world, again.points_world)

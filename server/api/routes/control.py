@@ -1,5 +1,6 @@
 """E-stop and manual commands.
 
+`POST /api/abort` ends whatever task runs (scan, execution or put-down), 409 when none does.
 `POST /api/stop` is accepted from every authenticated client in every phase, whoever holds
 control (server.api.lease): motion stops, thrusters hold station, the jaw keeps its grip, and
 the phase is `stopped` until `POST /api/stop/clear`. Manual: `POST /api/jaw {"open"}`,
@@ -11,6 +12,7 @@ client holds control.
 from __future__ import annotations
 
 import asyncio
+from typing import Literal
 
 from fastapi import APIRouter
 from pydantic import BaseModel, Field, StrictBool, StrictFloat, StrictInt
@@ -34,6 +36,15 @@ class JogCommand(Body):
     delta_rad: StrictFloat | StrictInt = Field(description="Step [rad], at most 0.2 in size")
 
 
+class AbortedTask(BaseModel):
+    kind: Literal["scan", "grasp"] = Field(description="scan, or grasp (an execution or a put-down)")
+    id: str = Field(description="The scan's id, or the grasp's (a put-down's is its grasp's)")
+
+
+class Aborted(BaseModel):
+    aborted: AbortedTask
+
+
 class Sent(BaseModel):
     sent: dict[str, float] = Field(description="Joint targets sent after clipping to limits [rad]")
 
@@ -48,6 +59,13 @@ async def stop(console: ConsoleDep, client: ClientDep) -> StopState:
 async def clear_stop(console: ConsoleDep, client: ClientDep) -> StopState:
     await asyncio.to_thread(console.clear_stop, client)
     return StopState(phase=console.phase)
+
+
+@router.post("/abort", dependencies=[CONTROL])
+async def abort(console: ConsoleDep, client: ClientDep) -> Aborted:
+    """Abort whatever task runs (scan, execution or put-down); 409 when nothing runs."""
+    kind, task_id = await asyncio.to_thread(console.abort, client)
+    return Aborted(aborted=AbortedTask(kind=kind, id=task_id))
 
 
 @router.post("/jaw", dependencies=[CONTROL])

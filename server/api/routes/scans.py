@@ -16,12 +16,15 @@ from fastapi import APIRouter, Body, status
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field, StrictFloat, StrictInt
 
-from server.api.deps import CONTROL, ConsoleDep
+from server.api.deps import CONTROL, ConsoleDep, RepairsDep
 from server.api.models import Body as _StrictBody
+from server.api.models import Error as ErrorModel
 from server.console import Console
 from server.errors import NotFoundError
+from server.pipeline.motion import vehicle_trajectory_world
 from server.recording import RECORDING_FILE, removal_note
-from server.scans import ScanParams, ScanRecord
+from server.scans import ScanRecord
+from server.tasks import ScanParams
 
 router = APIRouter(prefix="/scans", tags=["scans"])
 
@@ -51,7 +54,8 @@ class TrajectoryPoint(BaseModel):
 class ScanStatus(BaseModel):
     """A scan. `T_world_camera` is WMC0, the camera's OpenCV optical frame at scan start in the
     world (a world point projects with K and its inverse); `trajectory` is the estimated
-    camera displacement (0Mt) in the scan frame [m, rad]."""
+    camera displacement (0Mt) in the scan frame [m, rad]; `trajectory_world` is the vehicle's
+    path that it implies, in the world (WMC0 0Mt VMC^-1, VMC the camera's mount)."""
 
     id: str
     created_utc: str
@@ -63,6 +67,10 @@ class ScanStatus(BaseModel):
     error: str | None
     T_world_camera: list[list[float]] | None
     trajectory: list[TrajectoryPoint]
+    trajectory_world: list[TrajectoryPoint] = Field(
+        default_factory=list, description="The vehicle's estimated pose in the world at each trajectory entry: "
+        "t is robot time [s] (started_robot_s + the entry's t), x, y, z [m], yaw [rad]; empty before the "
+        "scan's first frame")
     params: dict[str, Any]
     roi: list[int] | None
     started_robot_s: float | None = Field(None, description="Robot time of the scan's first frame [s] "
@@ -73,7 +81,11 @@ class ScanStatus(BaseModel):
 
 def _status(console: Console, record: ScanRecord) -> ScanStatus:
     has = (console.scans.dir(record.id) / RECORDING_FILE).is_file()
-    return ScanStatus(**record.as_dict(), recording=f"/api/scans/{record.id}/recording.mcap" if has else None)
+    world = (vehicle_trajectory_world(record.T_world_camera, list(record.trajectory), console.T_vehicle_camera,
+                                      record.started_robot_s)
+             if record.T_world_camera is not None and record.started_robot_s is not None else [])
+    return ScanStatus(**record.as_dict(), trajectory_world=world,
+                      recording=f"/api/scans/{record.id}/recording.mcap" if has else None)
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
@@ -107,13 +119,17 @@ def scan_view(scan_id: str, console: ConsoleDep) -> FileResponse:
 
 
 @router.get("/{scan_id}/recording.mcap", response_class=FileResponse,
-            responses={200: {"content": {"application/octet-stream": {}}}})
-def scan_recording(scan_id: str, console: ConsoleDep) -> FileResponse:
+            responses={200: {"content": {"application/octet-stream": {}}},
+                       503: {"description": "The recording is being repaired after a crash (header "
+                                            "`Retry-After` [s])", "model": ErrorModel}})
+def scan_recording(scan_id: str, console: ConsoleDep, repairs: RepairsDep) -> FileResponse:
     """The scan as recorded (camera, joints, navigation, tracking, peaks, cloud; ROS 2 CDR),
     for Foxglove, `seagrasp reprocess` and `seagrasp serve --driver replay`. Complete once the
-    scan has ended; a running scan's file reads up to its last flush."""
+    scan has ended; a running scan's file reads up to its last flush. A recording a crash cut
+    short is rewritten whole at start-up: until then it is refused with 503 and `Retry-After`."""
     record = console.scans.get(scan_id)
     path = console.scans.dir(scan_id) / RECORDING_FILE
+    repairs.check(path)
     if not path.is_file():
         removed = removal_note(path)
         if removed is not None:

@@ -11,7 +11,7 @@ from pydantic import BaseModel, Field
 from server.api.deps import ConsoleDep
 from server.config import SCENES
 from server.console import MAX_JOG_RAD, Console
-from server.drivers.base import ARM_JOINTS
+from server.drivers.base import ARM_JOINTS, SimControl
 from server.pipeline.kinematics import RobotKinematics
 
 router = APIRouter(prefix="/ui", tags=["ui"])
@@ -60,8 +60,7 @@ def ui_settings(request: Request, console: ConsoleDep) -> UISettings:
 
 def _sim_scenes(console: Console) -> SimScenes | None:
     driver = console.driver
-    if getattr(driver, "kind", "") != "sim":
+    if not isinstance(driver, SimControl):
         return None
     # The sim driver keeps the scene it last built (`reset` changes it).
-    return SimScenes(scenes=list(SCENES), scene=str(getattr(driver, "scene", SCENES[0])),
-                     seed=int(getattr(driver, "seed", 0)))
+    return SimScenes(scenes=list(SCENES), scene=str(driver.scene), seed=int(driver.seed))

@@ -9,7 +9,7 @@ Recorded scans. When playback reaches a scan's meta message it calls the scan ha
 console), which starts a scan entry on the replayed frames. While it runs, each frame waits
 for the scan's frame listener to take it (the pipeline sets the pace, nothing is dropped);
 the first frame is the recorded scan's first frame, which the scan takes through the
-listener too. Such a scan (`ScanRunner(replay=True)`) commands nothing: the recorded arm is
+listener too. Such a scan (`ScanTask(replay=True)`) commands nothing: the recorded arm is
 what moves, so there is no move to the sweep start (the recording begins there), no sweep
 command and no hold.
 
@@ -26,7 +26,6 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,10 +38,12 @@ from server.drivers.base import (
     BufferedReads,
     CameraFrame,
     CameraInfo,
+    PlaybackState,
     RobotState,
-    VehiclePose,
+    ScanHandler,
 )
 from server.errors import ConflictError, DriverError, InvalidInputError
+from server.pipeline.pose import Pose
 from server.recording import _messages as msg
 from server.recording.reader import RecordedMessage, Recording, is_complete
 
@@ -56,22 +57,6 @@ LISTENER_WAIT_S = 10.0
 ENCODED_FRAMES_KEPT = 256
 # Behind the recorded clock by more than this, the replay slows down instead [s, wall].
 MAX_LAG_S = 0.25
-
-ScanHandler = Callable[[dict[str, Any]], bool]
-
-
-@dataclass(frozen=True)
-class Playback:
-    """Where a replay is: `position_s` [s of robot time] since the recording's first message,
-    of `duration_s` (None for a file cut short, which has no summary to tell); `ended` once
-    the last message has played (not when playback was stopped or failed before it)."""
-
-    recording: str
-    ended: bool
-    paused: bool
-    position_s: float
-    duration_s: float | None
-
 
 class ReplayDriver(BufferedReads):
     """Plays `path` (default `config.replay.recording`) back; see the module docstring.
@@ -121,7 +106,7 @@ class ReplayDriver(BufferedReads):
         self.frames_played = 0
         self.scans_played = 0
         self._ended = False
-        self._end_handler: Callable[[Playback], None] | None = None
+        self._end_handler: Callable[[PlaybackState], None] | None = None
         # The recording's first and last message times [ns, robot time], and the latest played.
         self._span_ns = _recorded_span_ns(self.path)
         self._first_ns: int | None = None
@@ -204,7 +189,7 @@ class ReplayDriver(BufferedReads):
             raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
         raise self._refusal("move the arm")
 
-    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+    def send_vehicle_setpoint(self, pose: Pose) -> Pose:
         raise self._refusal("move the vehicle")
 
     def _refusal(self, what: str) -> ConflictError:
@@ -223,6 +208,12 @@ class ReplayDriver(BufferedReads):
         """(format, bytes) of the recorded CompressedImage frame `seq` was decoded from."""
         with self._lock:
             return self._encoded.get(seq)
+
+    @property
+    def waits_for_consumers(self) -> bool:
+        """Always: inside a recorded scan each frame waits for the scan's listener, and a
+        recording's writer may hold playback (there is no robot to fall behind)."""
+        return True
 
     def play(self) -> None:
         """Start playback (once; later calls do nothing)."""
@@ -248,17 +239,17 @@ class ReplayDriver(BufferedReads):
         return self._in_scan
 
     @property
-    def playback(self) -> Playback:
+    def playback(self) -> PlaybackState:
         """Where playback is in the recording, and whether it has reached its end."""
         start_ns = self._span_ns[0] if self._span_ns else self._first_ns
         # At the end, the end: the last message in file order may be stamped a hair early.
         position_ns = self._span_ns[1] if self._ended and self._span_ns else self._position_ns
-        return Playback(
+        return PlaybackState(
             recording=self.path.name, ended=self._ended, paused=self._paused,
             position_s=0.0 if position_ns is None or start_ns is None else (position_ns - start_ns) * 1e-9,
             duration_s=(self._span_ns[1] - self._span_ns[0]) * 1e-9 if self._span_ns else None)
 
-    def set_end_handler(self, handler: Callable[[Playback], None] | None) -> None:
+    def set_end_handler(self, handler: Callable[[PlaybackState], None] | None) -> None:
         """`handler(playback)` is called from the replay thread once the last message has played."""
         self._end_handler = handler
 
@@ -266,7 +257,7 @@ class ReplayDriver(BufferedReads):
 
     def _prime(self, recording: Recording) -> None:
         """The first state and intrinsics, read before playback so that the console can start."""
-        odom: dict[int, VehiclePose] = {}
+        odom: dict[int, Pose] = {}
         alt: dict[int, float | None] = {}
         for m in recording.messages(["/camera/camera_info", "/odometry", "/altitude", "/joint_states",
                                      "/camera/image_raw/compressed"]):
@@ -284,7 +275,7 @@ class ReplayDriver(BufferedReads):
             raise DriverError(f"recording '{self.path}' holds no robot state before its first frame: "
                               "it is not a seagrasp scan or grasp recording")
 
-    def _state_from(self, m: RecordedMessage, odom: dict[int, VehiclePose],
+    def _state_from(self, m: RecordedMessage, odom: dict[int, Pose],
                     alt: dict[int, float | None]) -> RobotState | None:
         """Odometry and altitude wait for the JointState of the same stamp, which completes them."""
         if m.topic == "/odometry":
@@ -306,7 +297,7 @@ class ReplayDriver(BufferedReads):
         return None
 
     def _play(self, recording: Recording) -> None:
-        odom: dict[int, VehiclePose] = {}
+        odom: dict[int, Pose] = {}
         alt: dict[int, float | None] = {}
         clock: tuple[float, float] | None = None  # (robot stamp, wall time) it is due at
         window = self._rtf_window

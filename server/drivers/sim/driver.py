@@ -33,11 +33,12 @@ from server.drivers.base import (
     CameraFrame,
     CameraInfo,
     RobotState,
-    VehiclePose,
 )
 from server.drivers.sim.render import CameraRenderer, RenderedFrame, T_world_camera
 from server.drivers.sim.scene import OBJECT_NAME, BuiltScene, build_scene
 from server.errors import DriverError, InvalidInputError
+from server.pipeline.pose import Pose
+from server.pipeline.transforms import wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -78,13 +79,13 @@ class SimTruth:
     """What the sim knows and a real robot would not: for tests and benchmarks only."""
 
     stamp_s: float
-    vehicle: VehiclePose
+    vehicle: Pose
     floor_z: float
     objects: tuple[ObjectTruth, ...]
     T_world_camera: npt.NDArray[np.float64]  # (4, 4) true camera optical frame (OpenCV)
 
     def as_dict(self) -> dict[str, object]:
-        return {"stamp_s": self.stamp_s, "vehicle": self.vehicle.as_dict(), "floor_z": self.floor_z,
+        return {"stamp_s": self.stamp_s, "vehicle": self.vehicle.as_xyz_yaw_dict(), "floor_z": self.floor_z,
                 "objects": [o.as_dict() for o in self.objects],
                 "T_world_camera": self.T_world_camera.tolist()}
 
@@ -96,7 +97,7 @@ class _Commands:
     joint_goal: dict[str, float] = field(default_factory=dict)
     joint_speed: dict[str, float] = field(default_factory=dict)
     joint_effort: dict[str, float] = field(default_factory=dict)
-    vehicle_setpoint: VehiclePose | None = None
+    vehicle_setpoint: Pose | None = None
     station_keeping: bool = True
     disturb: tuple[npt.NDArray[np.float64], float] | None = None  # (wrench (6,), duration_s)
 
@@ -118,7 +119,7 @@ class _StationKeeping:
                goal_vel: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float64]:
         """Thruster efforts toward `goal`, which moves at `goal_vel` (world, per axis)."""
         err = goal - pose
-        err[3] = (err[3] + math.pi) % (2 * math.pi) - math.pi
+        err[3] = wrap_angle(err[3])
         self.integral = np.clip(self.integral + err * dt, -self.max_effort / np.maximum(self.ki, 1e-9),
                                 self.max_effort / np.maximum(self.ki, 1e-9))
         ref_vel = np.zeros(4) if goal_vel is None else goal_vel
@@ -239,9 +240,9 @@ class SimDriver(BufferedReads):
                     self._commands.joint_effort[name] = float(max(effort, 0.0))
         return sent
 
-    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+    def send_vehicle_setpoint(self, pose: Pose) -> Pose:
         """Move the station-keeping setpoint to `pose` (world), reached at the trajectory
-        generator's speeds."""
+        generator's speeds. The sim's vehicle is level: roll and pitch are held at 0."""
         with self._lock:
             self._commands.vehicle_setpoint = pose
         return pose
@@ -256,6 +257,13 @@ class SimDriver(BufferedReads):
     def stepped(self) -> bool:
         """The sim holds after each frame until a newer one is waited for (module docstring)."""
         return self._stepped
+
+    @property
+    def waits_for_consumers(self) -> bool:
+        """The robot clock holds for the pipeline: stepped, or not paced to the wall clock
+        (`sim.realtime = false`: with no wall clock to keep, a frame listener that blocks only
+        slows the robot clock down)."""
+        return self._stepped or not self.config.sim.realtime
 
     def set_stepped(self, stepped: bool) -> None:
         """Hold after each frame until `wait_frame` asks for a newer one (True), or run freely."""
@@ -478,7 +486,7 @@ class SimDriver(BufferedReads):
         if station_keeping:
             step = np.asarray(self.config.sim.station_keeping.max_speed) * dt
             delta = self._vehicle_goal - self._vehicle_ref
-            delta[3] = (delta[3] + math.pi) % (2 * math.pi) - math.pi
+            delta[3] = wrap_angle(delta[3])
             move = np.clip(delta, -step, step)
             self._vehicle_ref = self._vehicle_ref + move
             d.ctrl[self._thruster_ids] = self._station.effort(pose, vel, self._vehicle_ref, dt, move / dt)
@@ -499,7 +507,8 @@ class SimDriver(BufferedReads):
         nav = self.config.sim.navigation
         sigma = np.array([nav.position_noise_m] * 3 + [nav.yaw_noise_rad])
         n = self._rng.standard_normal(4) * sigma if sigma.any() else np.zeros(4)
-        vehicle = VehiclePose(*(float(v) for v in q + n))
+        x, y, z, yaw = (float(v) for v in q + n)
+        vehicle = Pose(x, y, z, yaw)  # level: the sim's vehicle has no roll or pitch joint
         joints = {name: float(d.qpos[self._arm_qpos[name]]) for name in ARM_JOINTS}
         velocities = {name: float(d.qvel[self._arm_dof[name]]) for name in ARM_JOINTS}
         efforts = {name: float(d.actuator_force[self._arm_act[name]]) for name in ARM_JOINTS}
@@ -545,11 +554,11 @@ class SimDriver(BufferedReads):
             out.append(frame)
         self._next_frame_t = d.time + self._frame_period_s - 1e-9
 
-    def _make_truth(self) -> tuple[float, VehiclePose, npt.NDArray[np.float64], npt.NDArray[np.float64],
+    def _make_truth(self) -> tuple[float, Pose, npt.NDArray[np.float64], npt.NDArray[np.float64],
                                    npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """The raw truth of this instant; `truth()` builds the rest only when asked."""
         m, d = self.model, self.data
         b = self._object_body
         q = d.qpos[self._vehicle_qpos]
-        return (float(d.time), VehiclePose(*(float(v) for v in q)), d.xpos[b].copy(),
+        return (float(d.time), Pose(*(float(v) for v in q)), d.xpos[b].copy(),
                 d.xmat[b].reshape(3, 3).copy(), d.xquat[b].copy(), T_world_camera(m, d))

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from server.config import Config, LaserConfig, WaterConfig
+from server.config import Config, LaserConfig, SimLaserConfig, WaterConfig
 from server.errors import RenderBackendError
 
 CAMERA_NAME = "down"
@@ -75,7 +75,8 @@ class CameraRenderer:
     def __init__(self, model: mujoco.MjModel, config: Config, seed: int) -> None:
         cam = config.camera
         self.width, self.height = cam.width, cam.height
-        self._laser: LaserConfig = config.sim.laser
+        self._laser: SimLaserConfig = config.sim.laser  # how the stripe renders
+        self._emitter: LaserConfig = config.laser  # the robot's laser: its fan and colour
         self._water: WaterConfig = config.sim.water
         self._model = model
         try:
@@ -104,7 +105,7 @@ class CameraRenderer:
         self._rx = ((np.arange(self.width) - self.cx) / self.fx).astype(np.float32)
         self._ry = ((np.arange(self.height) - self.cy) / self.fy).astype(np.float32)
         self._ray_norm = np.sqrt(1.0 + self._rx[None, :] ** 2 + self._ry[:, None] ** 2).astype(np.float32)
-        self._laser_rgb = np.asarray(self._laser.color_rgb, dtype=np.float32) / 255.0
+        self._laser_rgb = np.asarray(self._emitter.color_rgb, dtype=np.float32) / 255.0
         self._laser_body = model.body(LASER_BODY).id
         # Water look as lookup tables over the camera path length in centimetres (0..2.55 m):
         # out = in * T(r) + B * (1 - T(r)), T = exp(-attenuation * r) per channel.
@@ -188,7 +189,7 @@ class CameraRenderer:
         # Inside the fan: the angle from the beam centre (z) within the plane (y-z).
         along = direction @ T_wl[:3, 2]
         across = direction @ T_wl[:3, 1]
-        in_fan = (along > 0) & (np.abs(np.arctan2(across, along)) <= math.radians(cfg.fan_deg) / 2) & ~far
+        in_fan = (along > 0) & (np.abs(np.arctan2(across, along)) <= math.radians(self._emitter.fan_deg) / 2) & ~far
         idx = np.nonzero(in_fan)[0]
         if idx.size == 0:
             return

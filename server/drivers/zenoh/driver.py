@@ -40,11 +40,11 @@ from server.drivers.base import (
     CameraInfo,
     LinkStatus,
     RobotState,
-    VehiclePose,
 )
-from server.drivers.zenoh import _codec as codec
-from server.drivers.zenoh._session import key_for, open_session
+from server.drivers.zenoh._session import LinkSession, joint_name_maps, topic_keys
 from server.errors import DriverError, InvalidInputError
+from server.pipeline.pose import Pose, interpolate_pose
+from server.ros import _codec as codec
 
 log = logging.getLogger(__name__)
 
@@ -104,12 +104,9 @@ class _RateMeter:
         return (len(self._times) - 1) / max(now - self._times[0], 1e-6)
 
 
-def _interpolate_pose(a: tuple[float, VehiclePose], b: tuple[float, VehiclePose], t: float) -> VehiclePose:
+def _interpolate_pose(a: tuple[float, Pose], b: tuple[float, Pose], t: float) -> Pose:
     (ta, pa), (tb, pb) = a, b
-    s = 0.0 if tb <= ta else min(max((t - ta) / (tb - ta), 0.0), 1.0)
-    dyaw = (pb.yaw - pa.yaw + math.pi) % (2 * math.pi) - math.pi
-    return VehiclePose(pa.x + s * (pb.x - pa.x), pa.y + s * (pb.y - pa.y), pa.z + s * (pb.z - pa.z),
-                       (pa.yaw + s * dyaw + math.pi) % (2 * math.pi) - math.pi)
+    return interpolate_pose(pa, pb, 0.0 if tb <= ta else (t - ta) / (tb - ta))
 
 
 class ZenohDriver(BufferedReads):
@@ -120,21 +117,15 @@ class ZenohDriver(BufferedReads):
     def __init__(self, config: Config, *, joint_limits: Mapping[str, tuple[float, float]] | None = None) -> None:
         self.config = config
         self.cfg = cfg = config.zenoh
-        topics = {name: getattr(cfg.topics, name) for name in (
-            "camera", "camera_info", "joint_states", "odometry", "altitude", "joint_commands",
-            "pose_setpoint", "heartbeat")}
-        self.keys = {name: key_for(cfg, topic) for name, topic in topics.items() if topic}
-        self._to_robot = dict(zip(ARM_JOINTS, cfg.joint_names, strict=True))
-        self._from_robot = {robot: ours for ours, robot in self._to_robot.items()}
+        self.keys = topic_keys(cfg)
+        self._to_robot, self._from_robot = joint_name_maps(cfg)
         self.joint_limits = dict(joint_limits or joint_limits_from_mjcf(CONFIG_DIR / "robot.xml"))
         cam = config.camera
         self._configured_camera = CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy,
                                              tuple(cam.distortion))
         self._lock = threading.Lock()
         self._frame_cond = threading.Condition(self._lock)
-        self._session: zenoh.Session | None = None
-        self._publishers: dict[str, zenoh.Publisher] = {}
-        self._subscribers: list[zenoh.Subscriber] = []
+        self._link: LinkSession | None = None
         self._threads: list[threading.Thread] = []
         self._running = False
         self._stream_camera = None
@@ -152,7 +143,7 @@ class ZenohDriver(BufferedReads):
         self._joints: dict[str, float] = {}
         self._joint_velocities: dict[str, float] = {}
         self._joint_efforts: dict[str, float] = {}
-        self._odometry: collections.deque[tuple[float, VehiclePose]] = collections.deque(maxlen=4 * MAX_STATE_HZ)
+        self._odometry: collections.deque[tuple[float, Pose]] = collections.deque(maxlen=4 * MAX_STATE_HZ)
         self._altitude: collections.deque[tuple[float, float | None]] = collections.deque(maxlen=4 * MAX_STATE_HZ)
         self._camera_info: CameraInfo | None = getattr(self, "_camera_info", None)
         self._frame: CameraFrame | None = getattr(self, "_frame", None)
@@ -175,12 +166,12 @@ class ZenohDriver(BufferedReads):
         """Open the session and wait for the robot's first joint state, odometry and (for a
         camera topic) camera info; DriverError naming what is missing after `timeout_s`
         (default `zenoh.connect_timeout_s`)."""
-        if self._session is not None:
+        if self._link is not None:
             return
         cfg = self.cfg
         timeout_s = cfg.connect_timeout_s if timeout_s is None else timeout_s
         self._running = True
-        self._session = open_session(cfg, connect=cfg.connect, listen=cfg.listen)
+        self._link = LinkSession(cfg, connect=cfg.connect, listen=cfg.listen)
         try:
             self._declare()
             self._wait_for_robot(timeout_s)
@@ -196,14 +187,13 @@ class ZenohDriver(BufferedReads):
             raise
 
     def _declare(self) -> None:
-        s, keys = self._session, self.keys
-        assert s is not None
+        link, keys = self._link, self.keys
+        assert link is not None
         # Commands and the heartbeat share one priority so that they stay in order: the
         # heartbeat that tells the robot we are here goes out before the first command.
         for name in ("joint_commands", "pose_setpoint", "heartbeat"):
-            self._publishers[name] = s.declare_publisher(
-                keys[name], priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
-                congestion_control=zenoh.CongestionControl.BLOCK)
+            link.publish(name, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
+                         congestion_control=zenoh.CongestionControl.BLOCK)
         handlers: dict[str, Callable[[zenoh.Sample], None]] = {
             "joint_states": self._on_joint_states, "odometry": self._on_odometry,
             "altitude": self._on_altitude, "camera_info": self._on_camera_info}
@@ -212,7 +202,7 @@ class ZenohDriver(BufferedReads):
             self._start_thread(self._decode_frames, "zenoh-camera")
         for name, handler in handlers.items():
             if name in keys:
-                self._subscribers.append(s.declare_subscriber(keys[name], self._guarded(name, handler)))
+                link.subscribe(name, handler)
         self._start_thread(self._watch, "zenoh-link")
 
     def _start_thread(self, target: Callable[[], None], name: str) -> None:
@@ -249,13 +239,9 @@ class ZenohDriver(BufferedReads):
         for thread in self._threads:
             thread.join(timeout=5.0)
         self._threads.clear()
-        session, self._session = self._session, None
-        if session is not None:
-            for sub in self._subscribers:
-                sub.undeclare()
-            self._subscribers.clear()
-            self._publishers.clear()
-            session.close()
+        link, self._link = self._link, None
+        if link is not None:
+            link.close()
         with self._frame_cond:
             self._frame_cond.notify_all()
 
@@ -263,7 +249,7 @@ class ZenohDriver(BufferedReads):
     def is_connected(self) -> bool:
         """True while the robot's joint states arrive (see `zenoh.link_timeout_s`)."""
         with self._lock:
-            return self._session is not None and self._running and self._alive_locked(time.monotonic())
+            return self._link is not None and self._running and self._alive_locked(time.monotonic())
 
     def _alive_locked(self, now: float) -> bool:
         last = self._last_joint_wall
@@ -273,7 +259,7 @@ class ZenohDriver(BufferedReads):
     def link_status(self) -> LinkStatus:
         now = time.monotonic()
         with self._lock:
-            alive = self._session is not None and self._running and self._alive_locked(now)
+            alive = self._link is not None and self._running and self._alive_locked(now)
             ages = {name: (None if m.last is None else now - m.last) for name, m in self._meters.items()}
             rates = {name: m.rate_hz(now) for name, m in self._meters.items()}
         return LinkStatus(alive=alive, last_message_age_s=ages["joint_states"], rates_hz=rates, ages_s=ages)
@@ -323,10 +309,10 @@ class ZenohDriver(BufferedReads):
         self._put("joint_commands", payload)
         return sent
 
-    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+    def send_vehicle_setpoint(self, pose: Pose) -> Pose:
         """Publish the station-keeping setpoint as a PoseStamped in the world frame (ENU, or
         NED with `zenoh.frames = "ned"`). DriverError while the link is lost."""
-        if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.z, pose.yaw)):
+        if not pose.is_finite():
             raise InvalidInputError(f"vehicle setpoint {pose.as_dict()} has a non-finite value")
         self._require_link()
         self._put("pose_setpoint", codec.encode_pose_stamped(self._robot_now(), pose, self.cfg.frames,
@@ -344,13 +330,9 @@ class ZenohDriver(BufferedReads):
                               "not commanding until it is back")
 
     def _put(self, name: str, payload: bytes) -> None:
-        publisher = self._publishers.get(name)
-        if publisher is None:
+        link = self._link
+        if link is None or not link.put(name, payload):
             raise DriverError("the Zenoh link is closed: call connect() first")
-        try:
-            publisher.put(payload)
-        except zenoh.ZError as exc:
-            raise DriverError(f"could not publish on '{self.keys[name]}': {exc}") from None
 
     def _robot_now(self) -> float:
         """The robot's clock now, from its last joint state (wall time before the first)."""
@@ -388,20 +370,6 @@ class ZenohDriver(BufferedReads):
             log.warning("heartbeat: %s", exc.message)
 
     # -- subscriber callbacks (Zenoh's threads: short, never raise) --------------------------
-
-    def _guarded(self, name: str, handler: Callable[[zenoh.Sample], None]) -> Callable[[zenoh.Sample], None]:
-        warned = [0.0]
-
-        def callback(sample: zenoh.Sample) -> None:
-            try:
-                handler(sample)
-            except Exception as exc:  # a bad message must not kill Zenoh's thread
-                now = time.monotonic()
-                if now - warned[0] > 5.0:
-                    warned[0] = now
-                    log.warning("dropped a message on '%s': %s", self.keys.get(name, name), exc)
-
-        return callback
 
     def _check_clock_locked(self, stamp_s: float, last_s: float | None) -> None:
         if last_s is not None and stamp_s < last_s - CLOCK_BACK_S:
@@ -454,7 +422,7 @@ class ZenohDriver(BufferedReads):
         if w1 - w0 > 0.5:
             self._rtf = max(0.0, (s1 - s0) / (w1 - w0))
 
-    def _vehicle_at_locked(self, t: float) -> VehiclePose:
+    def _vehicle_at_locked(self, t: float) -> Pose:
         odo = self._odometry
         if t >= odo[-1][0] or len(odo) == 1:
             return odo[-1][1]  # the newest estimate (the usual case: odometry comes first)

@@ -19,7 +19,6 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Protocol
 
 import cv2
 import numpy as np
@@ -27,9 +26,10 @@ import zenoh
 
 from server.config import Config
 from server.drivers.base import ARM_JOINTS, CameraFrame, RobotDriver, RobotState
-from server.drivers.zenoh import _codec as codec
-from server.drivers.zenoh._session import key_for, open_session
+from server.drivers.zenoh._session import LinkSession, joint_name_maps, topic_keys
 from server.errors import DriverError
+from server.pipeline.transforms import wrap_angle
+from server.ros import _codec as codec
 
 log = logging.getLogger(__name__)
 
@@ -38,12 +38,6 @@ STATE_POLL_S = 0.002
 # Frames waiting for JPEG encoding; beyond this the oldest is dropped.
 FRAME_QUEUE = 4
 _DEADMAN_PERIOD_S = 0.02
-
-
-class SimRobot(RobotDriver, Protocol):
-    """What the node needs of the simulated robot: a driver that reports every frame."""
-
-    def add_frame_listener(self, callback: Callable[[CameraFrame], None]) -> Callable[[], None]: ...
 
 
 class RobotSimNode:
@@ -55,22 +49,16 @@ class RobotSimNode:
         listen / connect: the Zenoh endpoints of this side.
     """
 
-    def __init__(self, sim: SimRobot, config: Config, *, listen: Sequence[str],
+    def __init__(self, sim: RobotDriver, config: Config, *, listen: Sequence[str],
                  connect: Sequence[str] = ()) -> None:
         self.sim = sim
         self.config = config
         self.cfg = cfg = config.zenoh
         self.listen, self.connect = tuple(listen), tuple(connect)
-        self.keys = {name: key_for(cfg, topic) for name, topic in (
-            (f, getattr(cfg.topics, f)) for f in ("camera", "camera_info", "joint_states", "odometry",
-                                                  "altitude", "joint_commands", "pose_setpoint", "heartbeat"))
-            if topic}
-        self._to_robot = dict(zip(ARM_JOINTS, cfg.joint_names, strict=True))
-        self._from_robot = {robot: ours for ours, robot in self._to_robot.items()}
+        self.keys = topic_keys(cfg)
+        self._to_robot, self._from_robot = joint_name_maps(cfg)
         self._jpeg_params = [cv2.IMWRITE_JPEG_QUALITY, config.camera.jpeg_quality]
-        self._session: zenoh.Session | None = None
-        self._publishers: dict[str, zenoh.Publisher] = {}
-        self._subscribers: list[zenoh.Subscriber] = []
+        self._link: LinkSession | None = None
         self._threads: list[threading.Thread] = []
         self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=FRAME_QUEUE)
         self._remove_listener: Callable[[], None] | None = None
@@ -90,18 +78,17 @@ class RobotSimNode:
 
     def start(self) -> None:
         self._running = True
-        self._session = s = open_session(self.cfg, connect=self.connect, listen=self.listen)
+        self._link = link = LinkSession(self.cfg, connect=self.connect, listen=self.listen)
         try:
             for name in ("camera", "camera_info", "joint_states", "odometry", "altitude"):
                 if name in self.keys:
                     # Sensor streams: the newest matters, a congested link drops rather than queues.
                     express = name != "camera"
-                    self._publishers[name] = s.declare_publisher(
-                        self.keys[name], express=express, congestion_control=zenoh.CongestionControl.DROP,
-                        priority=zenoh.Priority.DATA if name == "camera" else zenoh.Priority.INTERACTIVE_HIGH)
+                    link.publish(name, express=express, congestion_control=zenoh.CongestionControl.DROP,
+                                 priority=zenoh.Priority.DATA if name == "camera" else zenoh.Priority.INTERACTIVE_HIGH)
             for name, handler in (("joint_commands", self._on_joint_command),
                                   ("pose_setpoint", self._on_pose_setpoint), ("heartbeat", self._on_heartbeat)):
-                self._subscribers.append(s.declare_subscriber(self.keys[name], self._guarded(name, handler)))
+                link.subscribe(name, handler)
             self._remove_listener = self.sim.add_frame_listener(self._enqueue_frame)
             for target, tname in ((self._publish_states, "robot-states"), (self._publish_frames, "robot-camera"),
                                   (self._deadman, "robot-deadman")):
@@ -120,13 +107,9 @@ class RobotSimNode:
         for thread in self._threads:
             thread.join(timeout=5.0)
         self._threads.clear()
-        session, self._session = self._session, None
-        if session is not None:
-            for sub in self._subscribers:
-                sub.undeclare()
-            self._subscribers.clear()
-            self._publishers.clear()
-            session.close()
+        link, self._link = self._link, None
+        if link is not None:
+            link.close()
 
     @property
     def console_alive(self) -> bool:
@@ -167,7 +150,7 @@ class RobotSimNode:
             v_world = np.array([b.x - a.x, b.y - a.y, b.z - a.z]) / dt
             c, s = math.cos(b.yaw), math.sin(b.yaw)
             v_body = np.array([c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], v_world[2]])
-            w_body[2] = ((b.yaw - a.yaw + math.pi) % (2 * math.pi) - math.pi) / dt
+            w_body[2] = wrap_angle(b.yaw - a.yaw) / dt
         # Navigation first, so the console pairs each joint state with odometry of its stamp.
         self._put("odometry", codec.encode_odometry(state.stamp_s, state.vehicle, v_body, w_body, cfg.frames,
                                                     cfg.world_frame_id, cfg.body_frame_id))
@@ -205,20 +188,11 @@ class RobotSimNode:
             self._put("camera", codec.encode_compressed_image(frame.stamp_s, jpeg.tobytes(), frame_id))
 
     def _put(self, name: str, payload: bytes) -> None:
-        publisher = self._publishers.get(name)
-        if publisher is not None:
-            publisher.put(payload)
+        link = self._link
+        if link is not None:
+            link.put(name, payload)
 
     # -- console -> robot ------------------------------------------------------------------
-
-    def _guarded(self, name: str, handler: Callable[[zenoh.Sample], None]) -> Callable[[zenoh.Sample], None]:
-        def callback(sample: zenoh.Sample) -> None:
-            try:
-                handler(sample)
-            except Exception as exc:  # a bad message must not kill Zenoh's thread
-                log.warning("dropped a message on '%s': %s", self.keys[name], exc)
-
-        return callback
 
     def _accepting(self, what: str) -> bool:
         with self._lock:

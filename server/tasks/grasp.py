@@ -10,14 +10,14 @@ forward kinematics), never from sim truth: a lift that a heavy load slows is hel
 A drift beyond tolerance, a lost driver, an abort or an e-stop end the execution; whatever
 ends it, the arm is commanded to hold where it is and the jaw keeps its grip.
 
-`PutDownRunner` runs the put-down of what a grasp holds the same way, in the same record.
+`PutDownTask` runs the put-down of what a grasp holds the same way, in the same record.
+Both are `RobotTask`s of kind "grasp".
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Literal
@@ -28,10 +28,10 @@ import numpy.typing as npt
 from server.config import Config, ExecutionConfig
 from server.drivers.base import RobotDriver, RobotState, VehiclePose
 from server.errors import SeagraspError
-from server.grasps.planner import GraspPlanner
 from server.grasps.store import GraspRecord, GraspStore
-from server.pipeline.ik import IK_ARM_JOINTS
+from server.pipeline.ik import IK_ARM_JOINTS, VehicleArmIK
 from server.pipeline.kinematics import HAND_FRAME, RobotKinematics
+from server.tasks.base import EndCallback, RobotTask, TaskStopped
 
 if TYPE_CHECKING:
     from server.recording import ExecutionRecorder
@@ -75,63 +75,55 @@ def hand_in_world(kinematics: RobotKinematics, state: RobotState) -> npt.NDArray
     return kinematics.named_poses(q, (HAND_FRAME,))[HAND_FRAME][:3, 3]
 
 
-class _Stop(Exception):
-    def __init__(self, status: str, reason: str) -> None:
-        super().__init__(reason)
-        self.status = status
-
-
-class ExecutionRunner:
+class GraspTask(RobotTask):
     """Runs one approved plan; `record.step` and `record.status` follow it. `recorder`
     (optional) gets the plan, each step and the outcome. Subclasses run other robot tasks on
-    a grasp's record by overriding `_task` (and `start_step`, `outcome_phase`)."""
+    a grasp's record by overriding `_task` (and `start_step`, `outcome_phase`).
 
+    `ik`: the solver for the drift correction (not thread-safe: the console plans only while
+    no task runs); `kinematics`: the robot's model, of which the task keeps its own scratch data.
+    """
+
+    kind = "grasp"
     # The first step of the record's `steps` for this task.
     start_step = "start"
 
-    def __init__(self, driver: RobotDriver, planner: GraspPlanner, config: Config, store: GraspStore,
-                 record: GraspRecord, T_world_grasp: np.ndarray,
+    def __init__(self, driver: RobotDriver, ik: VehicleArmIK, kinematics: RobotKinematics, config: Config,
+                 store: GraspStore, record: GraspRecord, T_world_grasp: np.ndarray,
                  on_update: Callable[[GraspRecord], None] | None = None,
-                 recorder: ExecutionRecorder | None = None) -> None:
-        self.driver = driver
+                 recorder: ExecutionRecorder | None = None, on_end: EndCallback | None = None) -> None:
+        super().__init__(driver, on_end=on_end)
         self.recorder = recorder
-        self.planner = planner
+        self.ik = ik
         self.cfg = config.execution
         self.store = store
         self.record = record
         self.T_G = T_world_grasp
         self._on_update = on_update
-        self._stop_request: tuple[str, str] | None = None
-        self.finished = threading.Event()
-        self._thread: threading.Thread | None = None
         # Its own scratch data: kinematics is not thread-safe.
-        self._kinematics = RobotKinematics(planner.kinematics.model)
+        self._kinematics = RobotKinematics(kinematics.model)
         self._start_details: dict[str, object] = {}
+        self._final_step = "end"
 
     @property
-    def outcome_phase(self) -> str:
-        """The console's phase once this task has ended: the grasp's outcome."""
-        return self.record.status
+    def id(self) -> str:
+        return self.record.id
 
-    def start(self) -> None:
+    def outcome_phase(self, status: str) -> str:
+        """The console's phase once this task has ended with `status`: the grasp's outcome."""
+        return status
+
+    # -- the task's life -------------------------------------------------------------------
+
+    def _prepare(self) -> None:
         self.record.status, self.record.error = "executing", None
         if self.recorder is not None:
             self.recorder.begin(self.record.as_dict())
         self._step(self.start_step, **self._start_details)
-        self._thread = threading.Thread(target=self._run, name=f"grasp-{self.record.id}", daemon=True)
-        self._thread.start()
 
-    def stop(self, status: str, reason: str) -> None:
-        self._stop_request = (status, reason)
-
-    def join(self, timeout_s: float | None = None) -> bool:
-        return self.finished.wait(timeout_s)
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and not self.finished.is_set()
-
-    # -- the steps -------------------------------------------------------------------------
+    def _body(self) -> str:
+        self._final_step = self._task()
+        return "succeeded"
 
     def _task(self) -> str:
         """The steps; returns the record's final `step` on success."""
@@ -140,23 +132,18 @@ class ExecutionRunner:
         self._close()
         return self._lift()
 
-    def _run(self) -> None:
+    def _settle(self, status: str, error: str | None) -> None:
         rec = self.record
-        try:
-            final = self._task()
-            rec.status, rec.step = "succeeded", final
-        except _Stop as stop:
-            rec.status, rec.error = stop.status, str(stop)  # type: ignore[assignment]
-        except SeagraspError as exc:
-            rec.status, rec.error = "failed", exc.message
-        except Exception as exc:
-            log.exception("execution of %s failed", rec.id)
-            rec.status, rec.error = "failed", f"internal error: {exc}"
-        finally:
-            self._hold()
-            self._finish_recording()
-            self._step(rec.step or "end", final=True)
-            self.finished.set()
+        if status == "succeeded":
+            rec.status, rec.step = "succeeded", self._final_step
+        else:
+            rec.status, rec.error = status, error  # type: ignore[assignment]
+
+    def _wrap_up(self) -> None:
+        self._finish_recording()
+        self._step(self.record.step or "end", final=True)
+
+    # -- the steps -------------------------------------------------------------------------
 
     def _step(self, name: str, final: bool = False, **details: object) -> None:
         rec = self.record
@@ -191,12 +178,6 @@ class ExecutionRunner:
         except SeagraspError:
             return None
 
-    def _check(self) -> None:
-        if self._stop_request is not None:
-            raise _Stop(*self._stop_request)
-        if not self.driver.is_connected:
-            raise _Stop("failed", "lost the robot driver")
-
     def _wait(self, done: Callable[[], bool], what: str, settle_s: float | None = None,
               within_s: float | None = None) -> bool:
         """Wait, frame by frame, until `done()` holds for `settle_s` of robot time (True).
@@ -209,10 +190,10 @@ class ExecutionRunner:
         seq = frame.seq if frame else 0
         t0 = self.driver.read_state().stamp_s
         while True:
-            self._check()
+            self._check_stop()
             frame = self.driver.wait_frame(seq, 2.0)
             if frame is None:
-                raise _Stop("failed", "no camera frame for 2 s: lost the robot")
+                raise TaskStopped("failed", "no camera frame for 2 s: lost the robot")
             seq = frame.seq
             now = self.driver.read_state().stamp_s
             if done():
@@ -224,7 +205,7 @@ class ExecutionRunner:
             if within_s is not None and (now - t0 >= within_s or time.monotonic() > deadline):
                 return False
             if time.monotonic() > deadline:
-                raise _Stop("failed", f"timed out waiting for {what}")
+                raise TaskStopped("failed", f"timed out waiting for {what}")
 
     def _vehicle_error(self, goal: VehiclePose) -> tuple[float, float]:
         return self.driver.read_state().vehicle.distance_to(goal)
@@ -287,14 +268,14 @@ class ExecutionRunner:
         off = float(np.linalg.norm(p - (a + t * (b - a))))
         dyaw = abs((v.yaw - planned.yaw + math.pi) % (2 * math.pi) - math.pi)
         if off > self.cfg.correction_tolerance_m or dyaw > self.cfg.correction_tolerance_rad:
-            raise _Stop("failed", f"the vehicle drifted {1e3 * off:.0f} mm / {math.degrees(dyaw):.1f} deg off the "
+            raise TaskStopped("failed", f"the vehicle drifted {1e3 * off:.0f} mm / {math.degrees(dyaw):.1f} deg off the "
                                   "approach, beyond what may be corrected")
 
     def _correct_arm(self, planned: VehiclePose) -> None:
         """Re-solve the arm for the same G from where the vehicle really is."""
         self._check_drift(planned)
         v = self.driver.read_state().vehicle
-        r = self.planner.ik.solve_arm(self.T_G, (v.x, v.y, v.z, v.yaw), arm_seed_rad=self.record.arm_joints)
+        r = self.ik.solve_arm(self.T_G, (v.x, v.y, v.z, v.yaw), arm_seed_rad=self.record.arm_joints)
         if r.converged or (r.position_error_m < 0.005 and r.orientation_error_rad < 0.05):
             sent = self._arm_targets(r.arm_joints)
             self._wait(lambda: self._arm_arrived(sent), "the arm's drift correction", settle_s=0.3)
@@ -330,7 +311,7 @@ class ExecutionRunner:
         self._check_holding("the object slipped out of the jaw during the lift")
         rise = float((self._hand_world() - hand_0) @ lift_dir)
         if rise < self.cfg.min_lift_m:
-            raise _Stop("failed", f"the lift raised the hand {rise:.2f} m of {self.cfg.lift_m:.2f} m in "
+            raise TaskStopped("failed", f"the lift raised the hand {rise:.2f} m of {self.cfg.lift_m:.2f} m in "
                                   f"{self.cfg.lift_timeout_s:.0f} s: the jaw holds the object but it does not come "
                                   "up (caught, or too heavy)")
         # Hold it up a moment: a grip that only just holds lets go now rather than later.
@@ -348,21 +329,21 @@ class ExecutionRunner:
         if not jaw_holds(state, self.cfg):
             q = state.joints["JawOpening"]
             effort = abs(state.joint_efforts.get("JawOpening", 0.0))
-            raise _Stop("failed", f"{reason} (jaw at {q:.2f} rad, effort {effort:.2f} N m)")
+            raise TaskStopped("failed", f"{reason} (jaw at {q:.2f} rad, effort {effort:.2f} N m)")
 
-    def _hold(self) -> None:
+    def _hold(self, status: str) -> None:
         """Stop motion: the arm holds where it is (the jaw keeps its command), station keeping
-        holds the vehicle where it is."""
+        holds the vehicle where it is (after a success, where the task left it)."""
         try:
             state = self.driver.read_state()
             self.driver.send_joint_targets({n: state.joints[n] for n in IK_ARM_JOINTS})
-            if self.record.status != "succeeded":
+            if status != "succeeded":
                 self.driver.send_vehicle_setpoint(state.vehicle)
         except SeagraspError as exc:
             log.warning("grasp %s: could not command the robot to hold: %s", self.record.id, exc)
 
 
-class PutDownRunner(ExecutionRunner):
+class PutDownTask(GraspTask):
     """Puts down what a grasp holds, as a task on that grasp's record (its `step`, `steps`,
     recording and stop rules are the execution's).
 
@@ -375,21 +356,20 @@ class PutDownRunner(ExecutionRunner):
 
     start_step = "put_down"
 
-    def __init__(self, driver: RobotDriver, planner: GraspPlanner, config: Config, store: GraspStore,
-                 record: GraspRecord, T_world_grasp: np.ndarray, *, mode: PutDownMode,
+    def __init__(self, driver: RobotDriver, ik: VehicleArmIK, kinematics: RobotKinematics, config: Config,
+                 store: GraspStore, record: GraspRecord, T_world_grasp: np.ndarray, *, mode: PutDownMode,
                  hand_at_grasp_world: npt.ArrayLike, stow_joints_rad: Mapping[str, float],
                  on_update: Callable[[GraspRecord], None] | None = None,
-                 recorder: ExecutionRecorder | None = None) -> None:
-        super().__init__(driver, planner, config, store, record, T_world_grasp, on_update=on_update,
-                         recorder=recorder)
+                 recorder: ExecutionRecorder | None = None, on_end: EndCallback | None = None) -> None:
+        super().__init__(driver, ik, kinematics, config, store, record, T_world_grasp, on_update=on_update,
+                         recorder=recorder, on_end=on_end)
         self.mode = mode
         self.hand_at_grasp = np.asarray(hand_at_grasp_world, dtype=np.float64)
         self.stow_joints = dict(stow_joints_rad)
         self._start_details = {"mode": mode}
 
-    @property
-    def outcome_phase(self) -> str:
-        return "idle" if self.record.status == "succeeded" else self.record.status
+    def outcome_phase(self, status: str) -> str:
+        return "idle" if status == "succeeded" else status
 
     def _task(self) -> str:
         if self.mode == "place":
@@ -432,7 +412,7 @@ class PutDownRunner(ExecutionRunner):
 
         self._wait(opened, "the jaw to open", settle_s=0.3)
         if jaw_holds(self.driver.read_state(), self.cfg):
-            raise _Stop("failed", "the jaw opened but still presses on the object: open it by hand (POST /api/jaw)")
+            raise TaskStopped("failed", "the jaw opened but still presses on the object: open it by hand (POST /api/jaw)")
 
     def _stow(self) -> None:
         self._step("stow")

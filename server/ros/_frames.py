@@ -3,7 +3,7 @@
 The console works in ENU / FLU (z up, yaw about +z from +x). A robot configured with
 `zenoh.frames = "ned"` reports and takes poses in a NED world (x north, y east, z down) with
 an FRD body (x forward, y right, z down); these helpers convert at the link, nowhere else.
-Quaternions are wxyz here; the ROS messages' x, y, z, w fields are mapped in `_codec`.
+Quaternions are wxyz here; the ROS messages' x, y, z, w fields are mapped in `server.ros._codec`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import FrameConvention
-from server.drivers.base import VehiclePose
+from server.pipeline.pose import Pose
 
 # ENU <-> NED world axes (a symmetric permutation with a flip: its own inverse).
 R_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -61,23 +61,23 @@ def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-def pose_to_wire(pose: VehiclePose, frames: FrameConvention) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def pose_to_wire(pose: Pose, frames: FrameConvention) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Position (3,) [m] and orientation quaternion wxyz (4,) of `pose` (ENU / FLU) in `frames`."""
     p_enu = np.array([pose.x, pose.y, pose.z])
-    R_enu_flu = _rz(pose.yaw)
+    R_enu_flu = pose.rotation()
     if frames == "enu":
         return p_enu, quaternion_from_rotation(R_enu_flu)
     return R_ENU_NED @ p_enu, quaternion_from_rotation(R_ENU_NED @ R_enu_flu @ R_FLU_FRD)
 
 
-def pose_from_wire(position: npt.ArrayLike, q_wxyz: npt.ArrayLike, frames: FrameConvention) -> VehiclePose:
-    """The console's 4-DOF pose (ENU world, yaw of the FLU body about +z) from a pose in
-    `frames`; roll and pitch, which the platform keeps at zero, are dropped."""
+def pose_from_wire(position: npt.ArrayLike, q_wxyz: npt.ArrayLike, frames: FrameConvention) -> Pose:
+    """The console's pose (ENU world, REP 103 roll, pitch, yaw of the FLU body) from a pose in
+    `frames`."""
     p = np.asarray(position, dtype=np.float64)
     R = rotation_from_quaternion(q_wxyz)
     if frames == "ned":
         p, R = R_ENU_NED @ p, R_ENU_NED @ R @ R_FLU_FRD
-    return VehiclePose(float(p[0]), float(p[1]), float(p[2]), _wrap(math.atan2(R[1, 0], R[0, 0])))
+    return Pose.from_rotation(p, R)
 
 
 def body_vector_to_wire(v_flu: npt.ArrayLike, frames: FrameConvention) -> npt.NDArray[np.float64]:

@@ -18,8 +18,8 @@ import cv2
 from server.config import CONFIG_DIR, Config
 from server.drivers.sim import SimDriver
 from server.pipeline.kinematics import RobotKinematics
-from server.scans.runner import ScanParams, ScanRunner
 from server.scans.store import ScanRecord, ScanStore
+from server.tasks.scan import ScanParams, ScanTask
 
 # Longest wait for an interrupted scan to save its cloud and finish its recording [s, wall].
 INTERRUPT_JOIN_S = 60.0
@@ -27,9 +27,9 @@ INTERRUPT_JOIN_S = 60.0
 
 class ScanInterrupted(KeyboardInterrupt):
     """Ctrl-C during a headless scan: the scan was stopped (aborted, keeping its points),
-    saved, and the sim stopped; `runner` holds the scan."""
+    saved, and the sim stopped; `runner` holds the scan task."""
 
-    def __init__(self, runner: ScanRunner) -> None:
+    def __init__(self, runner: ScanTask) -> None:
         super().__init__("interrupted")
         self.runner = runner
 
@@ -38,8 +38,8 @@ def run_sim_scan(config: Config, scene: str, seed: int, data_dir: str | Path,
                  params: ScanParams | None = None, *, driver: SimDriver | None = None,
                  on_frame: Callable[[SimDriver], None] | None = None,
                  progress: Callable[[ScanRecord], None] | None = None,
-                 record: bool = False, timeout_s: float = 600.0) -> ScanRunner:
-    """Reset the sim to (scene, seed), run one scan to its end and return the finished runner.
+                 record: bool = False, timeout_s: float = 600.0) -> ScanTask:
+    """Reset the sim to (scene, seed), run one scan to its end and return the finished task.
 
     The scan is stored under `<data_dir>/scans/<id>/` (meta.json, cloud.ply, view.jpg, and
     with `record` its recording.mcap, as the console stores it).
@@ -69,7 +69,7 @@ def run_sim_scan(config: Config, scene: str, seed: int, data_dir: str | Path,
         kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
         # Only this scan is added: a console may be running a scan in the same folder.
         store = ScanStore(data_dir, load=False)
-        runner = ScanRunner(drv, kin, config, store, params)
+        runner = ScanTask(drv, kin, config, store, params)
         if record:
             from server.recording import RECORDING_FILE, ScanRecorder
 

@@ -1,11 +1,12 @@
-"""One laser scan against a robot driver (paper section II), in its own thread.
+"""One laser scan against a robot driver (paper section II), as a robot task.
 
 The elbow goes to the sweep's start, the first frame becomes the scan's 2D view and the
-floor template, then the elbow sweeps at constant speed while every frame is reconstructed
-(peaks on a worker thread, tracking on this one). The scan ends when the elbow reaches the
-end of the range or the stripe has left the image, and stops early, keeping what it has, on
-loss of track, loss of the driver, abort or e-stop. Whatever ends it, the arm is commanded to
-hold where it is.
+floor template (`server.pipeline.sweep.choose_template`), then the elbow sweeps at constant
+speed while every frame is reconstructed (peaks on a worker thread, tracking on this one).
+The sweep's end is the `SweepMonitor`'s (the elbow at the end of the range, the stripe gone,
+or the track lost), the rules `seagrasp reprocess` applies too; a lost driver, an abort or
+an e-stop end it early, keeping what it has. Whatever ends it, the arm is commanded to hold
+where it is.
 
 On a stepped sim (`SimDriver.set_stepped`, as headless scans use) every frame is asked for
 with `wait_frame` and the sim holds in between, so the scan's commands land at the same robot
@@ -17,7 +18,6 @@ from __future__ import annotations
 import logging
 import math
 import queue
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -30,20 +30,20 @@ import numpy.typing as npt
 
 from server.config import Config, ScanConfig
 from server.drivers.base import CameraFrame, RobotDriver, RobotState
-from server.errors import DriverError, InvalidInputError, SeagraspError
+from server.errors import DriverError, InvalidInputError
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.scan import (
     ScanFrameResult,
     ScanReconstructor,
-    arm_exclusion_mask,
-    choose_template_roi,
     clean_cloud,
     height_colors,
     interpolate_at,
     interpolate_joints,
 )
+from server.pipeline.sweep import SweepEnd, SweepMonitor, choose_template
 from server.pipeline.transforms import yaw_from_rotation
 from server.scans.store import ScanRecord, ScanStore, StorageError, new_scan_id
+from server.tasks.base import EndCallback, RobotTask, TaskStopped
 
 if TYPE_CHECKING:
     from server.recording import ScanRecorder
@@ -52,8 +52,6 @@ log = logging.getLogger(__name__)
 
 # Frames waiting for the pipeline; beyond this the oldest is dropped (and counted).
 FRAME_QUEUE = 64
-# The stripe has left the image when this many frames in a row have no peaks, past half way.
-NO_STRIPE_FRAMES = 5
 # Joint within this of the sweep start counts as there [rad]; and the wait for it [s, wall].
 AT_START_RAD = 0.004
 START_TIMEOUT_S = 60.0
@@ -87,31 +85,27 @@ class ScanParams:
         return a, b, speed
 
 
-class _Stop(Exception):
-    """Ends the sweep early with a status and a reason."""
-
-    def __init__(self, status: str, reason: str) -> None:
-        super().__init__(reason)
-        self.status = status
-
-
-class ScanRunner:
+class ScanTask(RobotTask):
     """Runs one scan in a background thread; its `record` is updated as it goes.
 
     `recorder` (optional) gets the scan's set-up, every processed frame with the joints and
     altitude it was processed with, and the end. `replay`: the driver plays a recorded scan
     back, so nothing is commanded (the recorded arm moves: no move to the sweep start, where
     the recording begins, no sweep, no hold) and the first frame, like every other, comes
-    through the frame listener, which the driver waits for.
+    through the frame listener, which the driver waits for. `sweep_end` says how the sweep
+    ended (None when something else ended the scan: a stop, a lost link, an error).
     """
+
+    kind = "scan"
 
     def __init__(self, driver: RobotDriver, kinematics: RobotKinematics, config: Config,
                  store: ScanStore, params: ScanParams | None = None, *,
                  on_progress: Callable[[ScanRecord], None] | None = None,
                  on_cloud: Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None] | None = None,
                  on_frame: Callable[[ScanRecord, CameraFrame, ScanFrameResult], None] | None = None,
+                 on_end: EndCallback | None = None,
                  recorder: ScanRecorder | None = None, replay: bool = False) -> None:
-        self.driver = driver
+        super().__init__(driver, on_end=on_end)
         self.recorder = recorder
         self.replay = replay
         self.kinematics = kinematics
@@ -128,103 +122,86 @@ class ScanRunner:
         self._on_cloud = on_cloud
         # Each swept frame's result, for live overlays (called on the scan thread: keep it short).
         self._on_frame = on_frame
-        self._stop_request: tuple[str, str] | None = None
-        self._thread: threading.Thread | None = None
         self._points: list[npt.NDArray[np.float64]] = []
         self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=FRAME_QUEUE)
+        self._remove_listener: Callable[[], None] | None = None
         self.dropped_frames = 0
         # A stepped sim: the next frame is asked for (wait_frame after `_last_seq`), not listened to.
         self._stepped = bool(getattr(driver, "stepped", False)) and not replay
         self._last_seq = 0
         self._sweep_over = False
+        self._started = False
+        self.sweep_end: SweepEnd | None = None
         # Wall time spent in the per-frame pipeline [s] (for benchmarks).
         self.pipeline_s = 0.0
-        self.finished = threading.Event()
-
-    # -- control ---------------------------------------------------------------------------
-
-    def start(self) -> ScanRecord:
-        try:
-            self.store.create(self.record)
-        except StorageError as exc:
-            # A disk too full for the scan's record: nothing has moved yet. The scan ends failed
-            # before it begins, its recording closed, so that the console is not left
-            # 'scanning' for good; the caller gets the error (507).
-            self.record.status, self.record.error = "failed", exc.message
-            self._finish_recording()
-            self.finished.set()
-            if self._on_progress is not None:
-                self._on_progress(self.record)
-            raise
-        self._thread = threading.Thread(target=self._run, name=f"scan-{self.record.id}", daemon=True)
-        self._thread.start()
-        return self.record
-
-    def stop(self, status: str = "aborted", reason: str = "aborted by the operator") -> None:
-        """Ask the sweep to end (thread-safe); it keeps what it has."""
-        self._stop_request = (status, reason)
-
-    def join(self, timeout_s: float | None = None) -> bool:
-        return self.finished.wait(timeout_s)
 
     @property
-    def running(self) -> bool:
-        return not self.finished.is_set()
+    def id(self) -> str:
+        return self.record.id
 
     def cloud(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8]]:
         """Points so far (N, 3) in the world [m] and their height colours."""
         pts = np.concatenate(self._points) if self._points else np.empty((0, 3))
         return pts, height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
 
-    # -- the sweep -------------------------------------------------------------------------
+    # -- the task's life -------------------------------------------------------------------
 
-    def _run(self) -> None:
-        rec = self.record
-        remove_listener = None
+    def _prepare(self) -> None:
+        # A disk too full for the scan's record (StorageError): nothing has moved yet. The scan
+        # ends failed before it begins, its recording closed, so that the console is not left
+        # 'scanning' for good; the caller gets the error (507).
+        self.store.create(self.record)
+        self._started = True
+
+    def _body(self) -> str:
+        if self.replay:
+            self._remove_listener = self._listen()
+            frame0 = self._next_frame()
+            state0 = self.driver.read_state()
+        else:
+            self._move_to_start()
+            frame0, state0 = self._first_frame()
+            self.record.frames_received = 1
+            self._last_seq = frame0.seq
+            if not self._stepped:
+                self._remove_listener = self._listen()
+        self._sweep(frame0, state0)
+        return "done"
+
+    def _release(self) -> None:
+        if self._remove_listener is not None:
+            self._remove_listener()
+            self._remove_listener = None
+
+    def _hold(self, status: str) -> None:
+        if self.replay:
+            return  # nothing was commanded: the recorded arm moves
         try:
-            if self.replay:
-                remove_listener = self._listen()
-                frame0 = self._next_frame()
-                state0 = self.driver.read_state()
-            else:
-                self._move_to_start()
-                frame0, state0 = self._first_frame()
-                rec.frames_received = 1
-                self._last_seq = frame0.seq
-                if not self._stepped:
-                    remove_listener = self._listen()
-            self._sweep(frame0, state0)
-            status, error = "done", None
-        except _Stop as stop:
-            status, error = stop.status, str(stop)
-        except SeagraspError as exc:
-            status, error = "failed", exc.message
-        except Exception as exc:  # a bug must not leave the arm moving or the scan "running"
-            log.exception("scan %s failed", rec.id)
-            status, error = "failed", f"internal error: {exc}"
-        finally:
-            if remove_listener is not None:
-                remove_listener()
-            if not self.replay:
-                self._hold_arm()
-            # The cloud is final and on disk before the status says so: whoever sees "done"
-            # gets the finished cloud.
-            self._clean_cloud()
-            self._persist(final=False)
-            rec.status, rec.error = status, error  # type: ignore[assignment]
-            if status == "done":
-                rec.progress = 1.0
-            self._persist(final=True)
-            self._finish_recording()
-            self.finished.set()
-            if self._on_progress is not None:
-                self._on_progress(rec)
+            state = self.driver.read_state()
+            self.driver.send_joint_targets({n: state.joints[n] for n in ("Slew", "Shoulder", "Elbow", "JawRotate")})
+        except Exception as exc:  # the scan must end whatever the driver does
+            log.warning("scan %s: could not command the arm to hold: %s", self.record.id, exc)
 
-    def _check_stop(self) -> None:
-        if self._stop_request is not None:
-            raise _Stop(*self._stop_request)
-        if not self.driver.is_connected:
-            raise _Stop("failed", "lost the robot driver")
+    def _before_settle(self) -> None:
+        # The cloud is final and on disk before the status says so: whoever sees "done"
+        # gets the finished cloud.
+        self._clean_cloud()
+        self._persist(final=False)
+
+    def _settle(self, status: str, error: str | None) -> None:
+        rec = self.record
+        rec.status, rec.error = status, error  # type: ignore[assignment]
+        if status == "done":
+            rec.progress = 1.0
+
+    def _wrap_up(self) -> None:
+        if self._started:
+            self._persist(final=True)
+        self._finish_recording()
+        if self._on_progress is not None:
+            self._on_progress(self.record)
+
+    # -- the sweep -------------------------------------------------------------------------
 
     def _move_to_start(self) -> None:
         cfg = self.cfg
@@ -239,7 +216,7 @@ class ScanRunner:
             self._check_stop()
             frame = self.driver.wait_frame(seq, self.cfg.frame_timeout_s)
             if frame is None:
-                raise _Stop("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s")
+                raise TaskStopped("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s")
             seq = frame.seq
             state = self.driver.read_state()
             err = max(abs(state.joints[n] - sent[n]) for n in sent)
@@ -248,7 +225,7 @@ class ScanRunner:
             if settled >= 3:
                 return
             if time.monotonic() > deadline:
-                raise _Stop("failed", f"the arm did not reach the sweep start (error {err:.3f} rad)")
+                raise TaskStopped("failed", f"the arm did not reach the sweep start (error {err:.3f} rad)")
 
     def _state_at(self, stamp_s: float) -> tuple[dict[str, float], float | None, npt.NDArray[np.float64]]:
         """Joints [rad], altitude [m] and vehicle (x, y, z, yaw) at `stamp_s`, interpolated."""
@@ -268,7 +245,7 @@ class ScanRunner:
         frame = self.driver.latest_frame()
         frame = self.driver.wait_frame(frame.seq if frame else 0, self.cfg.frame_timeout_s)
         if frame is None:
-            raise _Stop("failed", "no camera frame at the sweep start")
+            raise TaskStopped("failed", "no camera frame at the sweep start")
         return frame, self.driver.read_state()
 
     def _listen(self) -> Callable[[], None]:
@@ -310,7 +287,7 @@ class ScanRunner:
         K = info.K
         joints0, altitude0, nav0 = self._state_at(frame0.stamp_s)
         if altitude0 is None:
-            raise _Stop("failed", "the robot reports no altitude, which the motion estimate needs")
+            raise TaskStopped("failed", "the robot reports no altitude, which the motion estimate needs")
         T_world_cam0 = self.kinematics.T_world_camera(nav0, joints0)
         rec.T_world_camera = T_world_cam0.tolist()
         rec.started_robot_s = frame0.stamp_s
@@ -318,11 +295,7 @@ class ScanRunner:
         if self.params.roi is not None:
             roi = self.params.roi
         else:
-            size = round(cfg.template_px * info.width / 640)
-            sweep_end = dict(joints0, Elbow=self.elbow_to)
-            exclude = arm_exclusion_mask(self.kinematics, K, (info.width, info.height), [joints0, sweep_end],
-                                         margin_px=0.08 * info.width)
-            roi = choose_template_roi(frame0.rgb, size, exclude)
+            roi = choose_template(frame0.rgb, self.kinematics, K, joints0, self.elbow_to, cfg.template_px)
         rec.roi = list(roi)
         rec.frames = 1
         rec.trajectory = [{"t": 0.0, "x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0}]
@@ -342,9 +315,8 @@ class ScanRunner:
                 self.recorder.frame(frame0, joints0, altitude0, result0)
             if not self.replay:
                 self.driver.send_joint_targets({"Elbow": self.elbow_to}, {"Elbow": self.speed})
-            lost, no_stripe = 0, 0
+            monitor = SweepMonitor(self.elbow_from, self.elbow_to, cfg.max_lost_frames)
             last_persist = last_publish = time.monotonic()
-            span = self.elbow_to - self.elbow_from
             while True:
                 frame = self._next_frame()
                 joints, altitude, _ = self._state_at(frame.stamp_s)
@@ -356,14 +328,13 @@ class ScanRunner:
                 rec.frames += 1
                 if self._on_frame is not None:
                     self._on_frame(rec, frame, result)
-                lost = 0 if result.converged else lost + 1
-                if lost >= cfg.max_lost_frames:
-                    raise _Stop("failed", f"lost track of the floor patch for {lost} frames "
-                                          "(the points so far are kept)")
+                end = monitor.update(joints["Elbow"], result.converged, len(result.peaks))
+                if end is not None and end.status == "failed":
+                    self.sweep_end = end
+                    raise TaskStopped("failed", end.message or end.reason)
                 if result.converged:
                     self._add(result, T_world_cam0, frame.stamp_s)
-                rec.progress = float(np.clip((joints["Elbow"] - self.elbow_from) / span, 0.0, 1.0))
-                no_stripe = no_stripe + 1 if len(result.peaks) == 0 else 0
+                rec.progress = monitor.progress
                 now = time.monotonic()
                 if now - last_publish >= cfg.publish_interval_s:
                     last_publish = now
@@ -371,7 +342,8 @@ class ScanRunner:
                 if now - last_persist >= cfg.persist_interval_s:
                     last_persist = now
                     self._persist(final=False)
-                if rec.progress >= 0.999 or (rec.progress > 0.5 and no_stripe >= NO_STRIPE_FRAMES):
+                if end is not None:
+                    self.sweep_end = end
                     self._sweep_over = True
                     return
 
@@ -386,8 +358,8 @@ class ScanRunner:
                 return self._frames.get(timeout=0.25)
             except queue.Empty:
                 if time.monotonic() > deadline:
-                    raise _Stop("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: "
-                                          "lost the robot") from None
+                    raise TaskStopped("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: "
+                                                "lost the robot") from None
 
     def _step_frame(self) -> CameraFrame:
         """A stepped sim's next frame: it steps on to it only now, so none is missed."""
@@ -395,14 +367,13 @@ class ScanRunner:
         frame = self.driver.wait_frame(self._last_seq, self.cfg.frame_timeout_s)
         if frame is None:
             self._check_stop()
-            raise _Stop("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot")
+            raise TaskStopped("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot")
         self._last_seq = frame.seq
         self.record.frames_received += 1
         return frame
 
     def _reference_rgb(self) -> tuple[int, int, int]:
-        sim = getattr(self.config, "sim", None)
-        return tuple(sim.laser.color_rgb) if sim is not None else (0, 255, 0)  # type: ignore[return-value]
+        return tuple(self.config.laser.color_rgb)  # type: ignore[return-value]
 
     def _add(self, result: ScanFrameResult, T_world_cam0: npt.NDArray[np.float64], stamp_s: float) -> None:
         rec = self.record
@@ -457,10 +428,3 @@ class ScanRunner:
                 self.store.save_meta(self.record)
             except StorageError as exc:
                 log.error("scan %s: %s", self.record.id, exc)
-
-    def _hold_arm(self) -> None:
-        try:
-            state = self.driver.read_state()
-            self.driver.send_joint_targets({n: state.joints[n] for n in ("Slew", "Shoulder", "Elbow", "JawRotate")})
-        except SeagraspError as exc:
-            log.warning("scan %s: could not command the arm to hold: %s", self.record.id, exc)

@@ -15,9 +15,10 @@ from server.drivers.sim import SimDriver
 from server.drivers.sim.evaluation import TruthSurfaces
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.transforms import yaw_from_rotation
-from server.scans import ScanParams, ScanRunner, ScanStore
-from server.scans.headless import run_sim_scan
+from server.scans import ScanStore
 from server.scans.store import read_ply
+from server.tasks import ScanParams, ScanTask
+from server.tasks.headless import run_sim_scan
 
 # Low resolution and a fast sweep keep a full scan to a few seconds of sim time.
 FAST = {"camera.width": 320, "camera.height": 240, "sim.realtime": False, "scan.speed_rad_s": 0.3}
@@ -94,7 +95,7 @@ def test_abort_keeps_the_partial_cloud_and_scans_survive_a_restart(config, drive
     driver.reset(2, "amphora")
     kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
     store = ScanStore(tmp_path)
-    runner = ScanRunner(driver, kin, config, store, ScanParams(speed=0.1))
+    runner = ScanTask(driver, kin, config, store, ScanParams(speed=0.1))
     runner.start()
     deadline = time.monotonic() + 120
     while runner.record.points < 300 and time.monotonic() < deadline:
@@ -130,8 +131,8 @@ def test_bad_sweep_parameters_are_refused(config, driver, tmp_path) -> None:
     kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
     store = ScanStore(tmp_path)
     with pytest.raises(Exception, match="elbow_from"):
-        ScanRunner(driver, kin, config, store, ScanParams(elbow_from=3.0))
+        ScanTask(driver, kin, config, store, ScanParams(elbow_from=3.0))
     with pytest.raises(Exception, match="speed"):
-        ScanRunner(driver, kin, config, store, ScanParams(speed=0.0))
+        ScanTask(driver, kin, config, store, ScanParams(speed=0.0))
     with pytest.raises(Exception, match="roi"):
-        ScanRunner(driver, kin, config, store, ScanParams(roi=(300, 200, 100, 100)))
+        ScanTask(driver, kin, config, store, ScanParams(roi=(300, 200, 100, 100)))

@@ -1,0 +1,26 @@
+"""Robot tasks: what runs on the robot, one at a time, each in its own thread.
+
+`RobotTask` is their life (start, stop with a reason, join, hold the robot, finish the
+recording, report the end through one callback); `ScanTask` is the laser sweep, `GraspTask`
+an approved plan's execution and `PutDownTask` the put-down of what a grasp holds. What they
+compute is pure and lives in `server.pipeline` (the sweep's rules, the grasp plan). A headless
+scan on a stepped sim, for scripts, is `server.tasks.headless.run_sim_scan` (it imports the
+sim, so it is not imported here).
+"""
+
+from server.tasks.base import EndCallback, RobotTask, TaskKind, TaskStopped
+from server.tasks.grasp import (
+    PLACE_MAX_OFFSET_M,
+    PUT_DOWN_MODES,
+    GraspTask,
+    PutDownMode,
+    PutDownTask,
+    grip_effort_Nm,
+    hand_in_world,
+    jaw_holds,
+)
+from server.tasks.scan import ScanParams, ScanTask
+
+__all__ = ["PLACE_MAX_OFFSET_M", "PUT_DOWN_MODES", "EndCallback", "GraspTask", "PutDownMode", "PutDownTask",
+           "RobotTask", "ScanParams", "ScanTask", "TaskKind", "TaskStopped", "grip_effort_Nm", "hand_in_world",
+           "jaw_holds"]

@@ -1,0 +1,157 @@
+// Step 2, the grasp points and the plan: p1 and p2 clicked on the grasp view (or picked in the
+// 3D view), the plan asked for and summarised, and the 2D / 3D tabs of the grasp view.
+
+import { post } from "./api.js";
+import { alertMsg } from "./alerts.js";
+import { takeControl } from "./commands.js";
+import { describe, el, enable, setMsg, setText, show } from "./dom.js";
+import { mayCommand, render, s } from "./state.js";
+import { grasp } from "./widgets.js";
+
+export function renderGraspPoints({ phase, busy, may, why, scanUsable }) {
+  grasp.setEnabled(Boolean(may && scanUsable && !busy));
+  const [p1, p2] = [grasp.p1, grasp.p2];
+  setText(el("p1"), p1 ? `${p1[0].toFixed(0)}, ${p1[1].toFixed(0)}` : "–");
+  setText(el("p2"), p2 ? `${p2[0].toFixed(0)}, ${p2[1].toFixed(0)}` : "–");
+  enable("clear-points", Boolean(p1) && may && !busy);
+  el("slab").disabled = !may || busy;
+  enable("plan", may && scanUsable && p1 && p2 && !busy && !s.pending.has("plan"),
+    why || (!scanUsable ? "needs a finished scan with points" : !(p1 && p2) ? "click p1 and p2 first" : busy ? `the robot is ${phase}` : ""));
+  renderHint(s.scan, scanUsable, may);
+}
+
+function renderHint(scan, usable, may) {
+  let text = "";
+  if (!scan) text = "";
+  else if (scan.status === "running") text = "view from the sweep's start; the cloud grows as the stripe sweeps";
+  else if (!usable) text = scan.points ? "loading the scan…" : "this scan has no points: scan again";
+  else if (!may) text = "watching: another console picks the grasp";
+  else if (s.phase === "executing") text = "executing this plan: points locked";
+  else if (s.phase === "stopped") text = "stopped: clear the stop, then plan again";
+  else if (!grasp.p1) text = "click p1 on one side of the object";
+  else if (!grasp.p2) text = "click p2 on the other side";
+  else text = "drag a point to adjust, then Plan grasp";
+  setText(el("grasp-hint"), text);
+  show("grasp-empty", !grasp.bitmap);
+  setText(el("grasp-scan"), scan ? `scan ${scan.id}` : "no scan yet");
+}
+
+/** The plan's facts beside the button, or why there is no plan. */
+export function renderPlanSummary() {
+  const g = s.grasp;
+  const box = el("plan-summary");
+  setMsg("plan-msg", s.planError, s.planError ? "bad" : "");
+  if (!g) {
+    box.hidden = true;
+    return;
+  }
+  box.hidden = false;
+  box.innerHTML = "";
+  for (const [k, v] of planFacts(g, false)) {
+    const row = document.createElement("div");
+    row.innerHTML = "<span></span><b></b>";
+    row.firstChild.textContent = k;
+    row.lastChild.textContent = v;
+    box.append(row);
+  }
+}
+
+/** A plan as [label, text] rows: the summary's, or (`full`) the approval's. */
+export function planFacts(g, full) {
+  const [x, y, z] = g.grasp.position;
+  const ik = g.ik;
+  const nav = s.telemetry?.vehicle;
+  const vp = g.vehicle_pose;
+  const facts = [
+    ["grasp at", `${x.toFixed(3)}, ${y.toFixed(3)}, ${z.toFixed(3)} m`],
+    ["depth · object width", `${(1000 * g.depth_m).toFixed(0)} mm · ${(1000 * g.object_width_m).toFixed(0)} mm`],
+    ["points used", String(g.points_used)],
+    ["IK", `${ik.converged ? "converged" : "NOT converged"} · ${(1000 * ik.position_error_m).toFixed(2)} mm · ${(ik.orientation_error_rad * 180 / Math.PI).toFixed(2)}°`],
+  ];
+  if (nav && vp) {
+    const d = Math.hypot(vp.x - nav.x, vp.y - nav.y, vp.z - nav.z);
+    const dyaw = Math.atan2(Math.sin(vp.yaw - nav.yaw), Math.cos(vp.yaw - nav.yaw));
+    facts.push(["vehicle move", `${(1000 * d).toFixed(0)} mm · ${(dyaw * 180 / Math.PI).toFixed(1)}° yaw`]);
+  }
+  if (full) {
+    facts.push(["vehicle target", `${vp.x.toFixed(3)}, ${vp.y.toFixed(3)}, ${vp.z.toFixed(3)} m · ${(vp.yaw * 180 / Math.PI).toFixed(1)}°`]);
+    facts.push(["arm", Object.entries(g.arm_joints).map(([n, v]) => `${n} ${v.toFixed(2)}`).join(" · ")]);
+    facts.push(["IK iterations", String(ik.iterations)]);
+    facts.push(["slab", `${(1000 * g.width_m).toFixed(0)} mm`]);
+  }
+  return facts;
+}
+
+async function planGrasp() {
+  const width = Number(el("slab").value) / 1000;
+  const body = { scan_id: s.scan.id, p1: grasp.p1, p2: grasp.p2 };
+  if (Number.isFinite(width) && width > 0) body.width_m = width;
+  s.planError = "";
+  s.pending.add("plan");
+  render();
+  try {
+    if (s.holder === null) await takeControl();
+    const g = await post("/api/grasps", body);
+    s.grasp = g;
+    grasp.setPlan(g);
+  } catch (err) {
+    // A refused plan: say why in words, next to the button (422 carries the reason).
+    s.planError = `No plan: ${describe(err)}`;
+    s.grasp = null;
+    grasp.setPlan(null);
+  } finally {
+    s.pending.delete("plan");
+    renderPlanSummary();
+    render();
+  }
+}
+
+/** The `pick_3d` event: p1 and p2 picked in the 3D view, for this page's scan. */
+export function onPick3d(m) {
+  if (s.scan && m.scan_id === s.scan.id && mayCommand()) {
+    grasp.setPoints(m.p1, m.p2);
+    showTab("2d");
+    alertMsg("ok", "p1 and p2 picked in the 3D view.");
+  }
+}
+
+function showTab(which) {
+  const three = which === "3d";
+  el("tab-2d").setAttribute("aria-pressed", String(!three));
+  el("tab-3d").setAttribute("aria-pressed", String(three));
+  show("grasp-frame", !three);
+  show("viewer-frame", three);
+  if (!three) {
+    // Unloaded when hidden: a 3D view drawing in software takes the CPU from the camera.
+    if (el("viewer").src !== "about:blank") el("viewer").src = "about:blank";
+    grasp.view.layout();
+    return;
+  }
+  const v = s.ui?.viewer;
+  if (!v) return;
+  const loopback = (h) => ["127.0.0.1", "localhost", "::1", "[::1]"].includes(h);
+  const host = loopback(v.host) ? window.location.hostname : v.host;
+  const url = `http://${host === "0.0.0.0" ? window.location.hostname : host}:${v.port}/`;
+  el("viewer-link").href = url;
+  show("viewer-link", true);
+  if (loopback(v.host) && !loopback(window.location.hostname)) {
+    setText(el("viewer-note"), `The 3D view listens on ${v.host}:${v.port} only (it has no authentication): open it on the console's machine.`);
+    show("viewer-note", true);
+    return;
+  }
+  // Embedded under the other loopback name, the 3D view is another site to the browser, so
+  // it gets a renderer process of its own: its drawing (in software on a console without a
+  // GPU) then cannot hold up this page's camera and telemetry.
+  const page = window.location.hostname;
+  const other = { "127.0.0.1": "localhost", localhost: "127.0.0.1" }[page];
+  const embedded = loopback(v.host) && other ? `http://${other}:${v.port}/` : url;
+  if (el("viewer").src !== embedded) el("viewer").src = embedded;
+}
+
+export function wireGraspPanel() {
+  el("plan").addEventListener("click", planGrasp);
+  el("clear-points").addEventListener("click", () => grasp.setPoints(null, null));
+  el("tab-2d").addEventListener("click", () => showTab("2d"));
+  el("tab-3d").addEventListener("click", () => showTab("3d"));
+  el("ov-grasp-cloud").addEventListener("change", (e) => { grasp.showCloud = e.target.checked; grasp.draw(); });
+}

@@ -1,0 +1,75 @@
+// The page's state: what the console last said and what this page has in flight. One object,
+// written by the event handlers and the commands, read by the panels when they render.
+
+import { clientId } from "./api.js";
+
+const BUSY = new Set(["scanning", "executing"]);
+export const HOLDING_WHY = "the jaw holds an object: put it down first (Place back or Release here) or open the jaw";
+export const NO_ROBOT = "replaying a recording: there is no robot to command";
+
+export const s = {
+  authed: false,
+  socketOpen: false,
+  lastTelemetryMs: 0,
+  telemetry: null,
+  phase: null,
+  holder: null,
+  ui: null,
+  cam: null,
+  scan: null, // the newest scan (GET /api/scans/{id})
+  viewFor: null, // scan id whose 2D view is loaded
+  cloudFor: null,
+  cloudAt: 0,
+  cloudLoading: false,
+  grasp: null, // the newest plan on the newest scan
+  planError: "",
+  pending: new Set(), // commands in flight
+  lostFrames: 0,
+  diskLow: false, // the data disk was below its free-space floor at the last telemetry
+};
+
+export const mine = () => s.holder === clientId;
+export const mayCommand = () => s.authed && (s.holder === null || mine());
+
+/**
+ * What every panel's rendering depends on, worked out once per frame: the phase and what it
+ * allows, whether this page may command (and why not), and whether the newest scan is usable.
+ */
+function context() {
+  const phase = s.phase ?? "–";
+  const may = mayCommand();
+  const scan = s.scan;
+  return {
+    phase,
+    stopped: phase === "stopped",
+    busy: BUSY.has(phase),
+    may,
+    why: !s.authed ? "no valid token" : !may ? "another console has control" : "",
+    // A replay has no robot to command: the console refuses scans, approvals and manual moves.
+    replaying: Boolean(s.telemetry?.replay),
+    // What the jaw holds hides the floor the scan tracks: it is put down first.
+    holding: Boolean(s.telemetry?.holding),
+    scanUsable: Boolean(scan && scan.status !== "running" && scan.points > 0 && scan.T_world_camera
+      && s.viewFor === scan.id),
+  };
+}
+
+const renderers = [];
+
+/** Add a panel's `render(ctx)`; they run in the order they were added. */
+export function onRender(fn) {
+  renderers.push(fn);
+}
+
+let renderQueued = false;
+
+/** Render every panel at the next animation frame (many calls in one frame render once). */
+export function render() {
+  if (renderQueued) return;
+  renderQueued = true;
+  window.requestAnimationFrame(() => {
+    renderQueued = false;
+    const ctx = context();
+    for (const fn of renderers) fn(ctx);
+  });
+}
