@@ -31,11 +31,15 @@ system-deps:
 run: setup
 	$(VENV)/bin/seagrasp serve $(ARGS)
 
-test: setup-test
+# The checks run first: they take seconds, the tests minutes.
+test: lint
 	$(PY) -m pytest -q
 
+# Lint, formatting and types (mypy on server/, as [tool.mypy] in pyproject.toml says).
 lint: setup-test
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 bench: setup-test
 	for b in bench/*.py; do $(PY) $$b || exit 1; done

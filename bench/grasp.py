@@ -70,9 +70,13 @@ class MujocoFK:
         self.data = mujoco.MjData(self.model)
         names = (*VEHICLE_JOINTS, *IK_ARM_JOINTS, "JawOpening", "JawMimic")
         self.adr = {name: int(self.model.joint(name).qposadr[0]) for name in names}
-        self.range = {name: self.model.joint(name).range.copy() for name in (*IK_ARM_JOINTS, "JawOpening")}
+        self.range = {
+            name: self.model.joint(name).range.copy() for name in (*IK_ARM_JOINTS, "JawOpening")
+        }
 
-    def hand(self, q_vehicle: npt.ArrayLike, arm: dict[str, float], jaw: float = 0.0) -> npt.NDArray[np.float64]:
+    def hand(
+        self, q_vehicle: npt.ArrayLike, arm: dict[str, float], jaw: float = 0.0
+    ) -> npt.NDArray[np.float64]:
         self.data.qpos[:] = 0.0
         for name, value in zip(VEHICLE_JOINTS, q_vehicle, strict=True):
             self.data.qpos[self.adr[name]] = value
@@ -88,7 +92,12 @@ class MujocoFK:
 def random_targets(fk: MujocoFK, n: int, rng: np.random.Generator) -> list[npt.NDArray[np.float64]]:
     out = []
     for _ in range(n):
-        q_vehicle = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.6), rng.uniform(-math.pi, math.pi))
+        q_vehicle = (
+            rng.uniform(-1, 1),
+            rng.uniform(-1, 1),
+            rng.uniform(0.6, 1.6),
+            rng.uniform(-math.pi, math.pi),
+        )
         arm = {name: rng.uniform(*fk.range[name]) for name in IK_ARM_JOINTS}
         out.append(fk.hand(q_vehicle, arm, rng.uniform(*fk.range["JawOpening"])))
     return out
@@ -96,9 +105,13 @@ def random_targets(fk: MujocoFK, n: int, rng: np.random.Generator) -> list[npt.N
 
 def grasp_targets(n: int, rng: np.random.Generator) -> list[npt.NDArray[np.float64]]:
     down = np.diag([1.0, -1.0, -1.0])
-    return [make_transform(rot_z(rng.uniform(-math.pi, math.pi)) @ down,
-                           [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.03, 0.3)])
-            for _ in range(n)]
+    return [
+        make_transform(
+            rot_z(rng.uniform(-math.pi, math.pi)) @ down,
+            [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.03, 0.3)],
+        )
+        for _ in range(n)
+    ]
 
 
 def unreachable_targets(n: int, rng: np.random.Generator) -> list[npt.NDArray[np.float64]]:
@@ -110,7 +123,9 @@ def unreachable_targets(n: int, rng: np.random.Generator) -> list[npt.NDArray[np
         c, s = math.cos(tilt), math.sin(tilt)
         R_x = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
         R = rot_z(axis) @ R_x @ rot_z(rng.uniform(-math.pi, math.pi))
-        out.append(make_transform(R, [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.2, 1.0)]))
+        out.append(
+            make_transform(R, [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.2, 1.0)])
+        )
     return out
 
 
@@ -120,8 +135,12 @@ class SetResult:
     wall_ms: npt.NDArray[np.float64]
     cpu_ms: npt.NDArray[np.float64]
     iterations: npt.NDArray[np.int64]
-    ok: npt.NDArray[np.bool_]  # converged, checked by MuJoCo and within limits (refused, if unreachable)
-    retimed_ms: npt.NDArray[np.float64]  # wall, the slowest solves re-timed (best of RETIME_REPEATS)
+    ok: npt.NDArray[
+        np.bool_
+    ]  # converged, checked by MuJoCo and within limits (refused, if unreachable)
+    retimed_ms: npt.NDArray[
+        np.float64
+    ]  # wall, the slowest solves re-timed (best of RETIME_REPEATS)
     gc_collections: int  # garbage collections that ran during the timed solves
 
     @property
@@ -155,8 +174,15 @@ def _checked(fk: MujocoFK, ik: VehicleArmIK, result: IKResult, T: npt.NDArray[np
     return dp < TOL_POSITION_M and dr < TOL_ORIENTATION_RAD and limits and above
 
 
-def run_set(name: str, fk: MujocoFK, ik: VehicleArmIK, targets: list[npt.NDArray[np.float64]],
-            *, seed_pose: tuple[float, float, float, float] | None = None, reachable: bool = True) -> SetResult:
+def run_set(
+    name: str,
+    fk: MujocoFK,
+    ik: VehicleArmIK,
+    targets: list[npt.NDArray[np.float64]],
+    *,
+    seed_pose: tuple[float, float, float, float] | None = None,
+    reachable: bool = True,
+) -> SetResult:
     n = len(targets)
     wall, cpu = np.empty(n), np.empty(n)
     iterations = np.empty(n, dtype=np.int64)
@@ -183,7 +209,7 @@ def run_set(name: str, fk: MujocoFK, ik: VehicleArmIK, targets: list[npt.NDArray
     # timed again, and the best of the repeats is the solver's own time for that target.
     # Repeats go in separate passes over the slow ones, so one stall does not spoil them all.
     retimed = wall.copy()
-    slowest = np.argsort(wall)[-max(RETIME_SLOWEST, n // 100):]
+    slowest = np.argsort(wall)[-max(RETIME_SLOWEST, n // 100) :]
     for _ in range(RETIME_REPEATS):
         for i in slowest:
             w0 = time.perf_counter()
@@ -192,7 +218,9 @@ def run_set(name: str, fk: MujocoFK, ik: VehicleArmIK, targets: list[npt.NDArray
     return SetResult(name, wall, cpu, iterations, ok, retimed, collections[0])
 
 
-def peer_iteration_us(ik: VehicleArmIK, targets: list[npt.NDArray[np.float64]], steps: int = 20) -> float:
+def peer_iteration_us(
+    ik: VehicleArmIK, targets: list[npt.NDArray[np.float64]], steps: int = 20
+) -> float:
     """Mean time [us] of one iteration of pinocchio's CLIK example loop on the same model."""
     model, data = ik.model, ik.model.createData()
     fid = model.getFrameId("hand")
@@ -206,7 +234,11 @@ def peer_iteration_us(ik: VehicleArmIK, targets: list[npt.NDArray[np.float64]], 
         t0 = time.thread_time()
         for _ in range(steps):
             pin.forwardKinematics(model, data, q)
-            iMd = data.oMi[model.frames[fid].parentJoint].act(model.frames[fid].placement).actInv(oMdes)
+            iMd = (
+                data.oMi[model.frames[fid].parentJoint]
+                .act(model.frames[fid].placement)
+                .actInv(oMdes)
+            )
             err = pin.log(iMd).vector
             J = pin.computeFrameJacobian(model, data, q, fid)
             J = -np.dot(pin.Jlog6(iMd.inverse()), J)
@@ -215,8 +247,6 @@ def peer_iteration_us(ik: VehicleArmIK, targets: list[npt.NDArray[np.float64]], 
         total += time.thread_time() - t0
         count += steps
     return 1e6 * total / count
-
-
 
 
 @dataclass(frozen=True)
@@ -252,7 +282,8 @@ def _met(ok: bool) -> str:
 def report(bench: IKBench) -> str:
     cfg = bench.solver.config
     lines = [
-        SECTION, "",
+        SECTION,
+        "",
         f"Machine: {machine()}. Date: {datetime.date.today().isoformat()}.",
         "Targets: hand poses of random in-limits configurations from MuJoCo's forward kinematics; "
         f"answers checked by MuJoCo ({TOL_POSITION_M:g} m, {TOL_ORIENTATION_RAD:g} rad) and the joint limits. "
@@ -262,7 +293,8 @@ def report(bench: IKBench) -> str:
         "2 shared cores, but not the stalls of this virtual machine). Worst re-timed: the slowest "
         f"1 % (at least {RETIME_SLOWEST}) of a set's solves timed {RETIME_REPEATS} more times, best kept. "
         f"Load average at the start: {os.getloadavg()[0]:.2f}. gc enabled "
-        f"({sum(s.gc_collections for s in bench.sets)} collections ran during the timed solves).", "",
+        f"({sum(s.gc_collections for s in bench.sets)} collections ran during the timed solves).",
+        "",
         "| set | solves | success | median wall [ms] | p99 wall [ms] | worst wall [ms] "
         "| worst re-timed [ms] | median CPU [ms] | worst CPU [ms] | mean / max iterations |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -272,7 +304,8 @@ def report(bench: IKBench) -> str:
             f"| {s.name} | {len(s.ok)} | {100 * s.success:.2f} % | {np.median(s.wall_ms):.3f} | "
             f"{np.percentile(s.wall_ms, 99):.3f} | {s.wall_ms.max():.3f} | {s.retimed_ms.max():.3f} | "
             f"{np.median(s.cpu_ms):.3f} | {s.cpu_ms.max():.3f} | "
-            f"{s.iterations.mean():.1f} / {s.iterations.max()} |")
+            f"{s.iterations.mean():.1f} / {s.iterations.max()} |"
+        )
     main = bench.sets[0]
     slope_w, icpt_w = main.per_iteration_us(main.wall_ms)
     slope_c, icpt_c = main.per_iteration_us(main.cpu_ms)
@@ -296,8 +329,6 @@ def report(bench: IKBench) -> str:
     return "\n".join(lines) + "\n"
 
 
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--targets", type=int, default=10_000, help="random reachable targets")
@@ -307,7 +338,9 @@ def main() -> int:
     text = report(bench_ik(args.targets, args.seed))
     print(text)
     if not args.no_write:
-        write_section(SECTION, text)  # re-reads the file right before writing: other sections stay as they are
+        write_section(
+            SECTION, text
+        )  # re-reads the file right before writing: other sections stay as they are
         print(f"written to {RESULTS.relative_to(ROOT)}")
     return 0
 

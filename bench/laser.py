@@ -35,20 +35,29 @@ ROWS = (40, 440)
 REFERENCE = (0, 255, 0)
 
 
-def paper_peaks(image: np.ndarray, reference=REFERENCE, max_distance: float = DEFAULT_MAX_DISTANCE) -> np.ndarray:
+def paper_peaks(
+    image: np.ndarray, reference=REFERENCE, max_distance: float = DEFAULT_MAX_DISTANCE
+) -> np.ndarray:
     """The paper's section III: RGB distance threshold over the frame, per-row centroid."""
     diff = cv2.absdiff(image, np.full_like(image, reference)).astype(np.float32)
     dist2 = cv2.transform(cv2.multiply(diff, diff), np.ones((1, 3), np.float32))
     mask = (dist2 < max_distance * max_distance).astype(np.float32)
     count = cv2.reduce(mask, 1, cv2.REDUCE_SUM).ravel()
-    moment = cv2.reduce(mask * np.arange(image.shape[1], dtype=np.float32), 1, cv2.REDUCE_SUM).ravel()
+    moment = cv2.reduce(
+        mask * np.arange(image.shape[1], dtype=np.float32), 1, cv2.REDUCE_SUM
+    ).ravel()
     rows = np.flatnonzero(count > 0)
     return np.stack((rows.astype(np.float64), moment[rows] / count[rows]), axis=1)
 
 
 def scenes() -> dict[str, list[StripeScene]]:
     rng = np.random.default_rng(0)
-    out: dict[str, list[StripeScene]] = {"clean": [], "clean + noise": [], "textured": [], "dim": []}
+    out: dict[str, list[StripeScene]] = {
+        "clean": [],
+        "clean + noise": [],
+        "textured": [],
+        "dim": [],
+    }
     seed = 0
     for sigma in (1.0, 1.5, 2.0, 3.0):
         for strength in (0.5, 0.8, 1.2):
@@ -60,15 +69,27 @@ def scenes() -> dict[str, list[StripeScene]]:
                 curvature_px=float(rng.choice([0.0, 15.0, -25.0])),
                 rows=ROWS,
             )
-            out["clean"].append(stripe_scene(SHAPE, seed, textured=False, noise_sigma=0.0, **shape_kw))
+            out["clean"].append(
+                stripe_scene(SHAPE, seed, textured=False, noise_sigma=0.0, **shape_kw)
+            )
             out["clean + noise"].append(stripe_scene(SHAPE, seed, textured=False, **shape_kw))
             for variant in range(3):
                 blob = 25.0 + 3.0 * sigma if variant == 2 else None  # blob edge 5 + 3 sigma px away
                 out["textured"].append(
-                    stripe_scene(SHAPE, 100 * seed + variant, blob_offset_px=blob, blob_radius_px=20.0, **shape_kw)
+                    stripe_scene(
+                        SHAPE,
+                        100 * seed + variant,
+                        blob_offset_px=blob,
+                        blob_radius_px=20.0,
+                        **shape_kw,
+                    )
                 )
         seed += 1
-        out["dim"].append(stripe_scene(SHAPE, 1000 + seed, sigma_px=sigma, strength=0.3, brightness=0.6, rows=ROWS))
+        out["dim"].append(
+            stripe_scene(
+                SHAPE, 1000 + seed, sigma_px=sigma, strength=0.3, brightness=0.6, rows=ROWS
+            )
+        )
     return out
 
 
@@ -87,9 +108,13 @@ def score(peaks: np.ndarray, scene: StripeScene) -> tuple[list[float], int, int]
 
 def main() -> None:
     cv2.setNumThreads(1)
-    print(f"Laser peaks, {SHAPE[1]}x{SHAPE[0]}, stripes on rows {ROWS[0]}-{ROWS[1] - 1}, reference RGB {REFERENCE}")
+    print(
+        f"Laser peaks, {SHAPE[1]}x{SHAPE[0]}, stripes on rows {ROWS[0]}-{ROWS[1] - 1}, reference RGB {REFERENCE}"
+    )
     sets = scenes()
-    print(f"{'set':15s} {'frames':>6s} | ours: {'RMS [px]':>8s} {'false':>9s} {'missed':>7s} | paper: {'RMS [px]':>8s} {'false':>9s} {'missed':>7s}")
+    print(
+        f"{'set':15s} {'frames':>6s} | ours: {'RMS [px]':>8s} {'false':>9s} {'missed':>7s} | paper: {'RMS [px]':>8s} {'false':>9s} {'missed':>7s}"
+    )
     for name, frames in sets.items():
         results = {}
         for method in (detect_peaks, paper_peaks):
@@ -102,8 +127,12 @@ def main() -> None:
             rms = float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
             rows = len(frames) * SHAPE[0]
             stripe_rows = len(frames) * (ROWS[1] - ROWS[0])
-            results[method] = f"{rms:8.4f} {100 * false / rows:8.2f}% {100 * missed / stripe_rows:6.2f}%"
-        print(f"{name:15s} {len(frames):6d} |     {results[detect_peaks]} |        {results[paper_peaks]}")
+            results[method] = (
+                f"{rms:8.4f} {100 * false / rows:8.2f}% {100 * missed / stripe_rows:6.2f}%"
+            )
+        print(
+            f"{name:15s} {len(frames):6d} |     {results[detect_peaks]} |        {results[paper_peaks]}"
+        )
 
     # Timing: both methods on the same frames, interleaved frame by frame, medians.
     frames = [s.image for s in sets["textured"] + sets["clean + noise"]]
@@ -121,7 +150,9 @@ def main() -> None:
             ours_t.append(t1 - t0)
             paper_t.append(t2 - t1)
     a, b = statistics.median(ours_t), statistics.median(paper_t)
-    print(f"time per frame (median of {len(ours_t)}): detect_peaks {1e3 * a:.3f} ms, paper's two steps {1e3 * b:.3f} ms, ratio {a / b:.2f}")
+    print(
+        f"time per frame (median of {len(ours_t)}): detect_peaks {1e3 * a:.3f} ms, paper's two steps {1e3 * b:.3f} ms, ratio {a / b:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ def make_config(width: int, height: int) -> Any:
 
 # --- the robot's side (child process) --------------------------------------------------------
 
+
 def robot_side(listen: str, record: Path, width: int, height: int) -> int:
     """The sim behind the Zenoh link; writes (stamp, render wall time) of every frame on exit."""
     from server.drivers.sim import SimDriver
@@ -76,7 +77,10 @@ def robot_side(listen: str, record: Path, width: int, height: int) -> int:
 
 # --- measuring -----------------------------------------------------------------------------
 
-def frame_ages_ms(driver: Any, seconds: float, rendered_at: dict[float, float] | None) -> tuple[list[float], list[tuple[float, float]]]:
+
+def frame_ages_ms(
+    driver: Any, seconds: float, rendered_at: dict[float, float] | None
+) -> tuple[list[float], list[tuple[float, float]]]:
     """Read frames for `seconds`; returns ages [ms] (when render times are known here) and
     the (stamp, received wall time) pairs."""
     received: list[tuple[float, float]] = []
@@ -88,8 +92,11 @@ def frame_ages_ms(driver: Any, seconds: float, rendered_at: dict[float, float] |
             continue
         received.append((frame.stamp_s, time.time()))
         last = frame.seq
-    ages = [] if rendered_at is None else [
-        1000.0 * (t - rendered_at[s]) for s, t in received if s in rendered_at]
+    ages = (
+        []
+        if rendered_at is None
+        else [1000.0 * (t - rendered_at[s]) for s, t in received if s in rendered_at]
+    )
     return ages, received
 
 
@@ -131,9 +138,23 @@ def over_link(config: Any, trials: int, seconds: float, tmp: Path) -> dict[str, 
     endpoint = f"tcp/127.0.0.1:{launch.free_port()}"
     record = tmp / "rendered.json"
     cam = config.camera
-    child = subprocess.Popen([sys.executable, __file__, "--robot-side", endpoint, "--record", str(record),
-                              "--width", str(cam.width), "--height", str(cam.height)],
-                             stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            __file__,
+            "--robot-side",
+            endpoint,
+            "--record",
+            str(record),
+            "--width",
+            str(cam.width),
+            "--height",
+            str(cam.height),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         assert child.stdout is not None
         if child.stdout.readline().strip() != "ready":
@@ -151,22 +172,30 @@ def over_link(config: Any, trials: int, seconds: float, tmp: Path) -> dict[str, 
     # Matched by stamp, to the microsecond (the wire carries it as sec + nanosec).
     rendered = {round(s, 6): t for s, t in json.loads(record.read_text())}
     ages = [1000.0 * (t - rendered[round(s, 6)]) for s, t in received if round(s, 6) in rendered]
-    return {"frame_age_ms": ages, "command_ms": cmd, "rtf": rtf, "rates": dict(link.rates_hz),
-            "matched": len(ages), "received": len(received)}
+    return {
+        "frame_age_ms": ages,
+        "command_ms": cmd,
+        "rtf": rtf,
+        "rates": dict(link.rates_hz),
+        "matched": len(ages),
+        "received": len(received),
+    }
 
 
 # --- report --------------------------------------------------------------------------------
-
 
 
 def _p(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
 
-def report(sim: dict[str, Any], link: dict[str, Any], width: int, height: int, trials: int, seconds: float) -> str:
+def report(
+    sim: dict[str, Any], link: dict[str, Any], width: int, height: int, trials: int, seconds: float
+) -> str:
     load = os.getloadavg()[0]
     lines = [
-        SECTION, "",
+        SECTION,
+        "",
         f"Machine: {machine()}, shared with other jobs (load average {load:.1f} at the end). "
         f"Date: {datetime.date.today().isoformat()}.",
         f"Sim at {width}x{height}, 15 fps, real time. In-process: `SimDriver` in this process. Link: "
@@ -176,7 +205,8 @@ def report(sim: dict[str, Any], link: dict[str, Any], width: int, height: int, t
         "to `read_state()` showing the joint 2 mrad on its way; includes the 100 Hz control tick and "
         "the arm's response on both paths.",
         f"Frame age: {seconds:.0f} s of frames, from the render (the sim's frame listener) to "
-        "`wait_frame` returning it here.", "",
+        "`wait_frame` returning it here.",
+        "",
         "| figure | in-process sim | over the link | ratio link / sim |",
         "|---|---|---|---|",
     ]
@@ -198,12 +228,12 @@ def report(sim: dict[str, Any], link: dict[str, Any], width: int, height: int, t
     return "\n".join(lines) + "\n"
 
 
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=40, help="command round trips per driver")
-    parser.add_argument("--seconds", type=float, default=10.0, help="frame-age measuring time per driver [s]")
+    parser.add_argument(
+        "--seconds", type=float, default=10.0, help="frame-age measuring time per driver [s]"
+    )
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--no-write", action="store_true", help="do not update bench/RESULTS.md")

@@ -19,11 +19,14 @@ import argparse
 import datetime
 import os
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The repository's root, for the test helpers that score against the sim's truth (not installed).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
@@ -32,9 +35,9 @@ from results import machine, write_section  # noqa: E402  (bench/ is on sys.path
 from server.config import load_config  # noqa: E402
 from server.console import Console  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
-from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth, grasped_point_rise  # noqa: E402
 from server.errors import SeagraspError  # noqa: E402
 from server.tasks import ScanParams  # noqa: E402
+from tests.evaluation import GRASP_PARTS, clicks_from_truth, grasped_point_rise  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Grasp missions (bench/missions.py)"
@@ -44,8 +47,15 @@ def trial(scene: str, seed: int, width: int, data_dir: str) -> dict[str, object]
     rng = np.random.default_rng([seed, 77])
     current = [float(v) for v in rng.uniform(-0.08, 0.08, size=2)] + [0.0]
     height = width * 3 // 4
-    config = load_config().replace(**{"camera.width": width, "camera.height": height, "sim.realtime": False,
-                                      "sim.current.mean_mps": current, "server.data_dir": data_dir})
+    config = load_config().replace(
+        **{
+            "camera.width": width,
+            "camera.height": height,
+            "sim.realtime": False,
+            "sim.current.mean_mps": current,
+            "server.data_dir": data_dir,
+        }
+    )
     t0 = time.perf_counter()
     with SimDriver(config) as driver:
         driver.reset(seed, scene)
@@ -55,26 +65,43 @@ def trial(scene: str, seed: int, width: int, data_dir: str) -> dict[str, object]
             time.sleep(0.1)
         scan = console.scans.get(scan.id)
         if scan.status != "done":
-            return {"ok": False, "why": f"scan {scan.status}: {scan.error}", "wall_s": time.perf_counter() - t0}
+            return {
+                "ok": False,
+                "why": f"scan {scan.status}: {scan.error}",
+                "wall_s": time.perf_counter() - t0,
+            }
         before = driver.truth()
         reasons, plan, part = [], None, 0
         for part in range(len(GRASP_PARTS[scene])):
-            p1, p2 = clicks_from_truth(before, np.array(scan.T_world_camera), driver.camera_info.K, 3.0, rng, part)
+            p1, p2 = clicks_from_truth(
+                before, np.array(scan.T_world_camera), driver.camera_info.K, 3.0, rng, part
+            )
             try:
                 plan = console.plan_grasp(scan.id, p1, p2, None)
                 break
             except SeagraspError as exc:
                 reasons.append(exc.message)
         if plan is None:
-            return {"ok": False, "why": f"no plan: {reasons[-1]}", "retries": len(reasons),
-                    "wall_s": time.perf_counter() - t0}
+            return {
+                "ok": False,
+                "why": f"no plan: {reasons[-1]}",
+                "retries": len(reasons),
+                "wall_s": time.perf_counter() - t0,
+            }
         console.approve(plan.id, "bench")
         while console.phase == "executing":
             time.sleep(0.2)
         rise = grasped_point_rise(before, driver.truth(), part)
         ok = plan.status == "succeeded"
-        return {"ok": ok, "truth_ok": rise > 0.10, "why": plan.error, "retries": len(reasons), "rise_m": rise,
-                "wall_s": time.perf_counter() - t0, "ik_iterations": plan.ik["iterations"]}
+        return {
+            "ok": ok,
+            "truth_ok": rise > 0.10,
+            "why": plan.error,
+            "retries": len(reasons),
+            "rise_m": rise,
+            "wall_s": time.perf_counter() - t0,
+            "ik_iterations": plan.ik["iterations"],
+        }
 
 
 def main() -> int:
@@ -83,26 +110,36 @@ def main() -> int:
     parser.add_argument("--width", type=int, default=640, help="camera width (height = 3/4 of it)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    lines = [SECTION, "", f"Machine: {machine()}. "
-             f"Date: {datetime.date.today()}. Camera {args.width}x{args.width * 3 // 4}, default sweep "
-             "(0.1 rad/s), sim unpaced; clicks from truth +/-3 px; random mean current up to 0.08 m/s per axis.", "",
-             "| scene | trials | succeeded (console) | lifted >= 10 cm (truth) | plans needing a re-click | median wall per mission [s] | failures |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        SECTION,
+        "",
+        f"Machine: {machine()}. "
+        f"Date: {datetime.date.today()}. Camera {args.width}x{args.width * 3 // 4}, default sweep "
+        "(0.1 rad/s), sim unpaced; clicks from truth +/-3 px; random mean current up to 0.08 m/s per axis.",
+        "",
+        "| scene | trials | succeeded (console) | lifted >= 10 cm (truth) | plans needing a re-click | median wall per mission [s] | failures |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for scene in ("urchin", "amphora"):
         results = []
         with tempfile.TemporaryDirectory() as tmp:
             for k in range(args.trials):
                 r = trial(scene, 100 + k, args.width, tmp)
                 results.append(r)
-                print(f"[{scene} {k + 1}/{args.trials}] {'ok' if r['ok'] else 'FAILED'} "
-                      f"{'' if r['ok'] else r['why']} ({r['wall_s']:.0f} s)", flush=True)
+                print(
+                    f"[{scene} {k + 1}/{args.trials}] {'ok' if r['ok'] else 'FAILED'} "
+                    f"{'' if r['ok'] else r['why']} ({r['wall_s']:.0f} s)",
+                    flush=True,
+                )
         ok = sum(bool(r["ok"]) for r in results)
         truth_ok = sum(bool(r.get("truth_ok")) for r in results)
         retried = sum(1 for r in results if r.get("retries"))
         wall = statistics.median(float(r["wall_s"]) for r in results)
         fails = "; ".join(sorted({str(r["why"])[:80] for r in results if not r["ok"]})) or "-"
-        line = (f"| {scene} | {len(results)} | {ok} ({100 * ok / len(results):.0f} %) | {truth_ok} | {retried} | "
-                f"{wall:.0f} | {fails} |")
+        line = (
+            f"| {scene} | {len(results)} | {ok} ({100 * ok / len(results):.0f} %) | {truth_ok} | {retried} | "
+            f"{wall:.0f} | {fails} |"
+        )
         print(line, flush=True)
         lines.append(line)
     lines += ["", "Goal: >= 95 % per scene."]

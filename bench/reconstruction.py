@@ -17,21 +17,24 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The repository's root, for the test helpers that score against the sim's truth (not installed).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
 from server.config import load_config  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
-from server.drivers.sim.evaluation import TruthSurfaces  # noqa: E402
 from server.pipeline.transforms import yaw_from_rotation  # noqa: E402
 from server.scans.store import read_ply  # noqa: E402
 from server.tasks.headless import run_sim_scan  # noqa: E402
+from tests.evaluation import TruthSurfaces  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "figures"
 
@@ -72,12 +75,20 @@ def scan(scene: str, seed: int, **overrides: object) -> dict[str, object]:
         true.append([*T[:3, 3], yaw_from_rotation(T[:3, :3])])
     est_a, true_a = np.array(est), np.array(true)
     disp_err = np.linalg.norm(est_a[:, :3] - true_a[:, :3], axis=1)
-    return {"rms_mm": 1e3 * float(np.sqrt(np.mean(dist**2))), "median_mm": 1e3 * float(np.median(dist)),
-            "points": len(points), "frames": rec.frames, "frames_received": rec.frames_received,
-            "disp_rms_mm": 1e3 * float(np.sqrt(np.mean(disp_err**2))),
-            "max_motion_mm": 1e3 * float(np.linalg.norm(true_a[:, :3], axis=1).max()),
-            "wall_s": wall, "pipeline_share": runner.pipeline_s / wall,
-            "t": np.array(t), "est": est_a, "true": true_a}
+    return {
+        "rms_mm": 1e3 * float(np.sqrt(np.mean(dist**2))),
+        "median_mm": 1e3 * float(np.median(dist)),
+        "points": len(points),
+        "frames": rec.frames,
+        "frames_received": rec.frames_received,
+        "disp_rms_mm": 1e3 * float(np.sqrt(np.mean(disp_err**2))),
+        "max_motion_mm": 1e3 * float(np.linalg.norm(true_a[:, :3], axis=1).max()),
+        "wall_s": wall,
+        "pipeline_share": runner.pipeline_s / wall,
+        "t": np.array(t),
+        "est": est_a,
+        "true": true_a,
+    }
 
 
 def plot(scene: str, r: dict[str, object]) -> Path:
@@ -114,10 +125,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    lines = [SECTION, "", f"Machine: {machine()}. Date: "
-             f"{datetime.date.today()}. Full 640x480 sim scans, default sweep (elbow 0.95 -> 2.0 rad at "
-             f"0.1 rad/s), seed {args.seed}, sim unpaced (it waits for the pipeline: no frame dropped). "
-             "Error: distance of each cloud point to the true surfaces (the object's visual mesh, the floor).", ""]
+    lines = [
+        SECTION,
+        "",
+        f"Machine: {machine()}. Date: "
+        f"{datetime.date.today()}. Full 640x480 sim scans, default sweep (elbow 0.95 -> 2.0 rad at "
+        f"0.1 rad/s), seed {args.seed}, sim unpaced (it waits for the pipeline: no frame dropped). "
+        "Error: distance of each cloud point to the true surfaces (the object's visual mesh, the floor).",
+        "",
+    ]
 
     def say(line: str) -> None:
         print(line, flush=True)
@@ -127,18 +143,28 @@ def main() -> None:
         still = scan(scene, args.seed, **{"sim.lock_vehicle": True})
         moving = scan(scene, args.seed)
         raw = scan(scene, args.seed, **{"scan.motion_compensation": False})
-        say(f"- [{scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm, median {still['median_mm']:.2f} mm, "
-            f"{still['points']} points (goal RMS <= 1.5 mm)")
-        say(f"- [{scene}] default current and arm coupling: RMS {moving['rms_mm']:.2f} mm, median "
-            f"{moving['median_mm']:.2f} mm (goal <= 3 mm); the vehicle moved up to {moving['max_motion_mm']:.1f} mm")
-        say(f"- [{scene}] the same scan without motion compensation: RMS {raw['rms_mm']:.2f} mm, median "
+        say(
+            f"- [{scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm, median {still['median_mm']:.2f} mm, "
+            f"{still['points']} points (goal RMS <= 1.5 mm)"
+        )
+        say(
+            f"- [{scene}] default current and arm coupling: RMS {moving['rms_mm']:.2f} mm, median "
+            f"{moving['median_mm']:.2f} mm (goal <= 3 mm); the vehicle moved up to {moving['max_motion_mm']:.1f} mm"
+        )
+        say(
+            f"- [{scene}] the same scan without motion compensation: RMS {raw['rms_mm']:.2f} mm, median "
             f"{raw['median_mm']:.2f} mm: compensation {raw['rms_mm'] / moving['rms_mm']:.1f}x better in RMS, "
-            f"{raw['median_mm'] / moving['median_mm']:.1f}x in median (goal >= 5x)")
-        say(f"- [{scene}] camera displacement error of the motion estimate vs truth: RMS "
-            f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm)")
-        say(f"- [{scene}] wall time of the full scan {moving['wall_s']:.1f} s ({moving['frames']} frames, "
+            f"{raw['median_mm'] / moving['median_mm']:.1f}x in median (goal >= 5x)"
+        )
+        say(
+            f"- [{scene}] camera displacement error of the motion estimate vs truth: RMS "
+            f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm)"
+        )
+        say(
+            f"- [{scene}] wall time of the full scan {moving['wall_s']:.1f} s ({moving['frames']} frames, "
             f"{moving['frames_received']} received), {100 * moving['pipeline_share']:.0f} % of it in the "
-            f"per-frame pipeline; trajectory plot bench/figures/trajectory_{scene}.png")
+            f"per-frame pipeline; trajectory plot bench/figures/trajectory_{scene}.png"
+        )
         plot(scene, moving)
     if not args.no_write:
         text = "\n".join(lines)

@@ -50,7 +50,10 @@ GOAL = 5 * CAMERA_FPS
 def _machine() -> str:
     try:
         out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-        model = next((ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")), "?")
+        model = next(
+            (ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")),
+            "?",
+        )
     except OSError:
         model = "?"
     return f"{model} (`lscpu` model name), {os.cpu_count()} cores"
@@ -60,11 +63,15 @@ def record(data_dir: Path, png_level: int) -> tuple[Path, ScanTask, float]:
     """One 640x480 scan on the unpaced sim with the recorder; (recording, runner, wall [s])."""
     from server.drivers.sim import SimDriver
 
-    config = load_config().replace(**{"sim.realtime": False, "recording.png_compression": png_level})
+    config = load_config().replace(
+        **{"sim.realtime": False, "recording.png_compression": png_level}
+    )
     with SimDriver(config) as driver:
         driver.reset(0, "amphora")
         store = ScanStore(data_dir)
-        runner = ScanTask(driver, RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml"), config, store)
+        runner = ScanTask(
+            driver, RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml"), config, store
+        )
         runner.recorder = ScanRecorder(store.dir(runner.record.id) / RECORDING_FILE, config, driver)
         t0 = time.perf_counter()
         runner.start()
@@ -103,9 +110,16 @@ def time_pipeline_alone(path: Path, frames: list) -> float:
     cv2.setNumThreads(1)
     try:
         with ThreadPoolExecutor(max_workers=1) as pool:
-            recon = ScanReconstructor(frames[0].rgb, K, tuple(meta["roi"]), kin, meta["altitude0_m"],
-                                      reference_rgb=tuple(meta["reference_rgb"]), executor=pool,
-                                      motion_compensation=meta["motion_compensation"])
+            recon = ScanReconstructor(
+                frames[0].rgb,
+                K,
+                tuple(meta["roi"]),
+                kin,
+                meta["altitude0_m"],
+                reference_rgb=tuple(meta["reference_rgb"]),
+                executor=pool,
+                motion_compensation=meta["motion_compensation"],
+            )
             t0 = time.perf_counter()
             for f in frames:
                 recon.process(f.rgb, f.stamp_s, f.joints, f.altitude_m)
@@ -116,28 +130,43 @@ def time_pipeline_alone(path: Path, frames: list) -> float:
 
 def bench_level(png_level: int, passes: int, tmp: Path) -> dict[str, object]:
     path, runner, rec_wall = record(tmp / f"png{png_level}", png_level)
-    print(f"PNG level {png_level}: recorded {runner.record.frames} frames in {rec_wall:.1f} s -> {path}", flush=True)
+    print(
+        f"PNG level {png_level}: recorded {runner.record.frames} frames in {rec_wall:.1f} s -> {path}",
+        flush=True,
+    )
     runs, alone, decoded = [], [], list(recorded_frames(path))
     for i in range(passes):  # interleaved, so that the machine's other jobs weigh on both alike
         runs.append(time_reprocess(path))
         alone.append(time_pipeline_alone(path, decoded))
-        print(f"  pass {i + 1}: {runs[-1][0]:.1f} frames/s end to end, {runs[-1][1]:.1f} steady, "
-              f"{runs[-1][2]:.1f} ms CPU per frame; pipeline alone {alone[-1]:.1f} frames/s", flush=True)
+        print(
+            f"  pass {i + 1}: {runs[-1][0]:.1f} frames/s end to end, {runs[-1][1]:.1f} steady, "
+            f"{runs[-1][2]:.1f} ms CPU per frame; pipeline alone {alone[-1]:.1f} frames/s",
+            flush=True,
+        )
     del decoded
     live_pts, _ = runner.cloud()
     first = runs[0][4]
     return {
-        "level": png_level, "path": path, "frames": runs[0][3], "mb": path.stat().st_size / 1e6,
-        "end": statistics.median(r[0] for r in runs), "steady": statistics.median(r[1] for r in runs),
+        "level": png_level,
+        "path": path,
+        "frames": runs[0][3],
+        "mb": path.stat().st_size / 1e6,
+        "end": statistics.median(r[0] for r in runs),
+        "steady": statistics.median(r[1] for r in runs),
         "end_range": (min(r[0] for r in runs), max(r[0] for r in runs)),
         "cpu_ms": statistics.median(r[2] for r in runs),
         "read": statistics.median(time_read(path) for _ in range(passes)),
         "alone": statistics.median(alone),
         "same": sum(np.array_equal(r[4], first) for r in runs[1:]),
-        "spread": max((float(np.abs(r[4] - first).max()) if r[4].shape == first.shape else float("inf"))
-                      for r in runs),
-        "live_diff": float(np.abs(first - live_pts).max()) if first.shape == live_pts.shape else float("nan"),
-        "live_points": len(live_pts), "points": len(first),
+        "spread": max(
+            (float(np.abs(r[4] - first).max()) if r[4].shape == first.shape else float("inf"))
+            for r in runs
+        ),
+        "live_diff": float(np.abs(first - live_pts).max())
+        if first.shape == live_pts.shape
+        else float("nan"),
+        "live_points": len(live_pts),
+        "points": len(first),
         "live_pipeline_ms": 1e3 * runner.pipeline_s / runner.record.frames,
         "record_fps": runner.record.frames / rec_wall,
     }
@@ -146,33 +175,46 @@ def bench_level(png_level: int, passes: int, tmp: Path) -> dict[str, object]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--passes", type=int, default=5)
-    parser.add_argument("--png-levels", default="0,1", help="recording.png_compression levels to compare; "
-                        "the first is the headline (default: 0, the config's default, then 1)")
+    parser.add_argument(
+        "--png-levels",
+        default="0,1",
+        help="recording.png_compression levels to compare; "
+        "the first is the headline (default: 0, the config's default, then 1)",
+    )
     args = parser.parse_args()
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="seagrasp-bench-") as tmp:
-        results = [bench_level(int(level), args.passes, Path(tmp)) for level in args.png_levels.split(",")]
+        results = [
+            bench_level(int(level), args.passes, Path(tmp)) for level in args.png_levels.split(",")
+        ]
     load1 = os.getloadavg()[0]
     head = results[0]
     default_level = load_config().recording.png_compression
-    meta_line = (f"Machine: {_machine()}, shared with other jobs (load average {load0:.1f} at the start, "
-                 f"{load1:.1f} at the end). Date: {datetime.date.today()}. OpenBLAS on one thread; OpenCV too while "
-                 "reprocessing (for bit-for-bit results), the work spread over frames instead.")
+    meta_line = (
+        f"Machine: {_machine()}, shared with other jobs (load average {load0:.1f} at the start, "
+        f"{load1:.1f} at the end). Date: {datetime.date.today()}. OpenBLAS on one thread; OpenCV too while "
+        "reprocessing (for bit-for-bit results), the work spread over frames instead."
+    )
     lines = [
-        SECTION, "", meta_line,
+        SECTION,
+        "",
+        meta_line,
         f"Recordings: one amphora scan on the unpaced sim per PNG level, 640x480, {head['frames']} frames "
-        f"(zstd chunks, PNG rows filtered with \"sub\"); {args.passes} passes, medians. End to end: open, config, "
-        "kinematics and every frame; steady: first to last frame; CPU: the process's, per frame (all threads).", "",
+        f'(zstd chunks, PNG rows filtered with "sub"); {args.passes} passes, medians. End to end: open, config, '
+        "kinematics and every frame; steady: first to last frame; CPU: the process's, per frame (all threads).",
+        "",
         "| recording.png_compression | file [MB] | reprocess end to end [frames/s] (passes' range) | steady [frames/s] | "
         "CPU per frame [ms] | read + decode alone, one thread [frames/s] | passes giving pass 1's cloud bit for bit | "
         "vs the live cloud |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        lines.append(f"| {r['level']}{' (default)' if r['level'] == default_level else ''} | {r['mb']:.1f} | "
-                     f"{r['end']:.1f} ({r['end_range'][0]:.0f}-{r['end_range'][1]:.0f}) | {r['steady']:.1f} | {r['cpu_ms']:.1f} | {r['read']:.1f} | "
-                     f"{r['same']} of {args.passes - 1} (largest difference {r['spread']:.2g} m) | "
-                     f"{r['points']} vs {r['live_points']} points, largest difference {r['live_diff']:.1e} m |")
+        lines.append(
+            f"| {r['level']}{' (default)' if r['level'] == default_level else ''} | {r['mb']:.1f} | "
+            f"{r['end']:.1f} ({r['end_range'][0]:.0f}-{r['end_range'][1]:.0f}) | {r['steady']:.1f} | {r['cpu_ms']:.1f} | {r['read']:.1f} | "
+            f"{r['same']} of {args.passes - 1} (largest difference {r['spread']:.2g} m) | "
+            f"{r['points']} vs {r['live_points']} points, largest difference {r['live_diff']:.1e} m |"
+        )
     met = head["end"] >= GOAL  # type: ignore[operator]
     lines += [
         "",
@@ -189,7 +231,11 @@ def main() -> None:
     print(text)
     old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
     pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    new = pattern.sub(lambda _: text + "\n\n", old, count=1) if pattern.search(old) else old.rstrip("\n") + "\n\n" + text
+    new = (
+        pattern.sub(lambda _: text + "\n\n", old, count=1)
+        if pattern.search(old)
+        else old.rstrip("\n") + "\n\n" + text
+    )
     RESULTS.write_text(new.rstrip("\n") + "\n")
 
 

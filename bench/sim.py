@@ -75,21 +75,28 @@ def bench_loop(seconds: float = 10.0) -> tuple[float, float]:
 SECTION = "## Simulation (bench/sim.py)"
 
 
-
-
 def main() -> None:
-    lines = [SECTION, "", f"Machine: {machine()}. Date: {datetime.date.today()}. 640x480, MuJoCo "
-             f"{mujoco.__version__} on Mesa's software EGL (llvmpipe); medians, bare and full frames "
-             "interleaved on the same scene.", ""]
+    lines = [
+        SECTION,
+        "",
+        f"Machine: {machine()}. Date: {datetime.date.today()}. 640x480, MuJoCo "
+        f"{mujoco.__version__} on Mesa's software EGL (llvmpipe); medians, bare and full frames "
+        "interleaved on the same scene.",
+        "",
+    ]
     for scene in ("amphora", "urchin"):
         bare, full = bench_effects(scene)
-        lines.append(f"- [{scene}] bare render {bare:.2f} ms, full frame (RGB + depth pass, laser, water, "
-                     f"noise) {full:.2f} ms: effects ratio {full / bare:.2f}x (goal <= 1.3x: "
-                     f"{'met' if full / bare <= 1.3 else 'NOT met'})")
+        lines.append(
+            f"- [{scene}] bare render {bare:.2f} ms, full frame (RGB + depth pass, laser, water, "
+            f"noise) {full:.2f} ms: effects ratio {full / bare:.2f}x (goal <= 1.3x: "
+            f"{'met' if full / bare <= 1.3 else 'NOT met'})"
+        )
         print(lines[-1], flush=True)
     fps, rtf = bench_loop()
-    lines.append(f"- sim loop (physics 500 Hz, controllers 100 Hz, one render per frame): {fps:.1f} camera "
-                 f"fps unpaced (goal >= 15: {'met' if fps >= 15 else 'NOT met'}), real-time factor {rtf:.2f}")
+    lines.append(
+        f"- sim loop (physics 500 Hz, controllers 100 Hz, one render per frame): {fps:.1f} camera "
+        f"fps unpaced (goal >= 15: {'met' if fps >= 15 else 'NOT met'}), real-time factor {rtf:.2f}"
+    )
     print(lines[-1])
     text = "\n".join(lines)
     write_section(SECTION, text)

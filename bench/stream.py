@@ -76,8 +76,14 @@ class Run:
 def start_console(token: str, log: Path) -> tuple[subprocess.Popen[str], str]:
     env = {**os.environ, "SEAGRASP_TOKEN": token}
     env.setdefault("MUJOCO_GL", "egl")
-    proc = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", "0"], cwd=ROOT,
-                            env=env, stdout=subprocess.PIPE, stderr=log.open("w"), text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server", "serve", "--port", "0"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=log.open("w"),
+        text=True,
+    )
     assert proc.stdout is not None
     line = proc.stdout.readline()
     match = re.search(r"(http://[^/\s]+)/\?token=", line)
@@ -130,9 +136,13 @@ def stalled_client(base: str, token: str) -> socket.socket:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     sock.connect((host, int(port)))
     key = base64.b64encode(os.urandom(16)).decode()
-    sock.sendall((f"GET /ws?token={token} HTTP/1.1\r\nHost: {host}:{port}\r\n"
-                  "Upgrade: websocket\r\nConnection: Upgrade\r\n"
-                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    sock.sendall(
+        (
+            f"GET /ws?token={token} HTTP/1.1\r\nHost: {host}:{port}\r\n"
+            "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
     head = b""
     while b"\r\n\r\n" not in head:
         head += sock.recv(1)
@@ -142,35 +152,42 @@ def stalled_client(base: str, token: str) -> socket.socket:
 
 def encode_ms(base: str, token: str, quality: int, repeats: int = 50) -> float:
     """Median time to encode the console's current frame once, as the streamer does."""
-    jpeg = httpx.get(f"{base}/api/camera/frame.jpg", headers={"Authorization": f"Bearer {token}"},
-                     timeout=10).content
-    rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    jpeg = httpx.get(
+        f"{base}/api/camera/frame.jpg", headers={"Authorization": f"Bearer {token}"}, timeout=10
+    ).content
+    rgb = cv2.cvtColor(
+        cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
+    )
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+        cv2.imencode(
+            ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+        )
         times.append(1000.0 * (time.perf_counter() - t))
     return statistics.median(times)
-
-
 
 
 def report(alone: Run, stalled: Run, enc_ms: float, width: int, height: int, seconds: float) -> str:
     rows = [("one client", alone), ("one client + one stalled client", stalled)]
     lines = [
-        SECTION, "",
+        SECTION,
+        "",
         f"Machine: {machine()}. Date: {datetime.date.today().isoformat()}.",
         f"Sim at {width}x{height}, real time; {seconds:.0f} s per case, loopback, "
         "server in its own process (`python -m server serve`).",
         "Latency: from the frame being ready on the server (the streamer's `wall_s`, before JPEG "
-        "encoding) to the JPEG received by the client; the render itself is not included.", "",
+        "encoding) to the JPEG received by the client; the render itself is not included.",
+        "",
         "| case | frames | p50 latency [ms] | p95 latency [ms] | max [ms] | fps received "
         "| delivered / rendered | real-time factor |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, run in rows:
-        lines.append(f"| {name} | {len(run.seqs)} | {run.p50:.1f} | {run.p95:.1f} | "
-                     f"{max(run.latencies_ms):.1f} | {run.fps:.1f} | {run.delivered:.3f} | {run.rtf:.2f} |")
+        lines.append(
+            f"| {name} | {len(run.seqs)} | {run.p50:.1f} | {run.p95:.1f} | "
+            f"{max(run.latencies_ms):.1f} | {run.fps:.1f} | {run.delivered:.3f} | {run.rtf:.2f} |"
+        )
     lines += [
         "",
         f"JPEG: {statistics.mean(alone.jpeg_bytes) / 1024:.1f} KiB per frame on average; "
@@ -180,8 +197,6 @@ def report(alone: Run, stalled: Run, enc_ms: float, width: int, height: int, sec
         f"(with a stalled client: {'met' if stalled.p95 <= GOAL_P95_MS else 'NOT met'}).",
     ]
     return "\n".join(lines) + "\n"
-
-
 
 
 def main() -> int:

@@ -42,7 +42,9 @@ ROI = (220, 140, 200, 200)
 HALF = (ROI[2] - 1) / 2
 CENTRE0 = (ROI[0] + HALF, ROI[1] + HALF)
 FLOOR0 = Similarity(320.0, 240.0, 0.0, 1.0)
-CORNERS = np.array([[-HALF, -HALF, 1.0], [HALF, -HALF, 1.0], [HALF, HALF, 1.0], [-HALF, HALF, 1.0]]).T
+CORNERS = np.array(
+    [[-HALF, -HALF, 1.0], [HALF, -HALF, 1.0], [HALF, HALF, 1.0], [-HALF, HALF, 1.0]]
+).T
 ECC_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-4)
 
 
@@ -71,15 +73,21 @@ def ecc_warp(matrix: np.ndarray) -> np.ndarray:
     return m[:2].astype(np.float32)
 
 
-def run_ecc(template: np.ndarray, gray: np.ndarray, warp: np.ndarray, mask: np.ndarray | None) -> tuple[bool, np.ndarray]:
+def run_ecc(
+    template: np.ndarray, gray: np.ndarray, warp: np.ndarray, mask: np.ndarray | None
+) -> tuple[bool, np.ndarray]:
     try:
-        _, out = cv2.findTransformECC(template, gray, warp.copy(), cv2.MOTION_EUCLIDEAN, ECC_CRITERIA, mask, 1)
+        _, out = cv2.findTransformECC(
+            template, gray, warp.copy(), cv2.MOTION_EUCLIDEAN, ECC_CRITERIA, mask, 1
+        )
     except cv2.error:
         return False, warp
     return True, out
 
 
-def frame_of(scene: FloorScene, floor: Similarity, seed: int, stripe_col: float | None) -> np.ndarray:
+def frame_of(
+    scene: FloorScene, floor: Similarity, seed: int, stripe_col: float | None
+) -> np.ndarray:
     img = scene.render(floor, SHAPE)
     if stripe_col is not None:
         add_stripe(img, lambda r: stripe_col + 0.15 * (r - 240.0), sigma_px=2.0, strength=0.9)
@@ -96,16 +104,27 @@ def sequence(scene: FloorScene, n: int, altitude: bool) -> list[tuple[np.ndarray
             math.radians(6.0) * math.sin(1.7 * s),
             1.0 + (0.03 * math.sin(3.0 * s) if altitude else 0.0),
         )
-        frames.append((frame_of(scene, floor, 100 + k, stripe_col=60.0 + 520.0 * s), truth_of(floor)))
+        frames.append(
+            (frame_of(scene, floor, 100 + k, stripe_col=60.0 + 520.0 * s), truth_of(floor))
+        )
     return frames
 
 
-def track_sequence(first: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, list[float]]:
+def track_sequence(
+    first: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray]]
+) -> dict[str, list[float]]:
     tracker = TemplateTracker(first, ROI)
     gray0 = cv2.cvtColor(first, cv2.COLOR_RGB2GRAY)
     template = gray0[ROI[1] : ROI[1] + ROI[3], ROI[0] : ROI[0] + ROI[2]].copy()
     warp = np.array([[1.0, 0.0, ROI[0]], [0.0, 1.0, ROI[1]]], np.float32)
-    out: dict[str, list[float]] = {"ours_err": [], "ecc_err": [], "ours_s": [], "ecc_s": [], "ours_lost": [], "ecc_lost": []}
+    out: dict[str, list[float]] = {
+        "ours_err": [],
+        "ecc_err": [],
+        "ours_s": [],
+        "ecc_s": [],
+        "ours_lost": [],
+        "ecc_lost": [],
+    }
     for rgb, truth in frames:
         ignore = laser_mask(rgb.shape, detect_peaks(rgb))
         t0 = time.perf_counter()
@@ -125,7 +144,14 @@ def track_sequence(first: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray]
     return out
 
 
-def basin(scene: FloorScene, first: np.ndarray, trials: int, offset_px: float, rotation_deg: float, rng: np.random.Generator) -> tuple[float, float]:
+def basin(
+    scene: FloorScene,
+    first: np.ndarray,
+    trials: int,
+    offset_px: float,
+    rotation_deg: float,
+    rng: np.random.Generator,
+) -> tuple[float, float]:
     """Success rates (ours, ECC) when started offset_px and rotation_deg away from the truth."""
     tracker = TemplateTracker(first, ROI)
     gray0 = cv2.cvtColor(first, cv2.COLOR_RGB2GRAY)
@@ -133,19 +159,32 @@ def basin(scene: FloorScene, first: np.ndarray, trials: int, offset_px: float, r
     ours = ecc = 0
     for k in range(trials):
         floor = Similarity(
-            320.0 + rng.uniform(-40, 40), 240.0 + rng.uniform(-30, 30), math.radians(rng.uniform(-20, 20)), 1.0
+            320.0 + rng.uniform(-40, 40),
+            240.0 + rng.uniform(-30, 30),
+            math.radians(rng.uniform(-20, 20)),
+            1.0,
         )
         rgb = frame_of(scene, floor, 1000 + k, stripe_col=rng.uniform(100, 540))
         truth = truth_of(floor)
         angle = rng.uniform(0, 2 * math.pi)
         dtheta = math.radians(rotation_deg) * rng.choice([-1.0, 1.0])
         theta = math.atan2(truth[1, 0], truth[0, 0])
-        start = (truth[0, 2] + offset_px * math.cos(angle), truth[1, 2] + offset_px * math.sin(angle), theta + dtheta, 1.0)
+        start = (
+            truth[0, 2] + offset_px * math.cos(angle),
+            truth[1, 2] + offset_px * math.sin(angle),
+            theta + dtheta,
+            1.0,
+        )
         ignore = laser_mask(rgb.shape, detect_peaks(rgb))
         result = tracker.track(rgb, ignore, start=start)
         ours += int(result.converged and corner_error(result.matrix(), truth) < 1.0)
         start_m = Similarity(*start).matrix()
-        ok, warp = run_ecc(template, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), ecc_warp(start_m), (~ignore).astype(np.uint8))
+        ok, warp = run_ecc(
+            template,
+            cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY),
+            ecc_warp(start_m),
+            (~ignore).astype(np.uint8),
+        )
         ecc += int(ok and corner_error(ecc_matrix(warp), truth) < 1.0)
     return ours / trials, ecc / trials
 
@@ -155,7 +194,9 @@ def main() -> None:
     rng = np.random.default_rng(1)
     scene = FloorScene(underwater_floor((1400, 1400), np.random.default_rng(2)))
     first = frame_of(scene, FLOOR0, 99, stripe_col=None)
-    print(f"Tracking a {ROI[2]}x{ROI[3]} template in {SHAPE[1]}x{SHAPE[0]} frames (noise sigma 2, laser stripe sweeping)")
+    print(
+        f"Tracking a {ROI[2]}x{ROI[3]} template in {SHAPE[1]}x{SHAPE[0]} frames (noise sigma 2, laser stripe sweeping)"
+    )
 
     def rms(v: list[float]) -> float:
         return float(np.sqrt(np.mean(np.square(v))))
@@ -179,10 +220,14 @@ def main() -> None:
     ours_t += timing["ours_s"]
     ecc_t += timing["ecc_s"]
     a, b = statistics.median(ours_t), statistics.median(ecc_t)
-    print(f"time per frame (median of {len(ours_t)}): ours {1e3 * a:.2f} ms, ECC {1e3 * b:.2f} ms, ratio {a / b:.2f}")
+    print(
+        f"time per frame (median of {len(ours_t)}): ours {1e3 * a:.2f} ms, ECC {1e3 * b:.2f} ms, ratio {a / b:.2f}"
+    )
     for offset, rotation in ((20.0, 10.0), (30.0, 0.0)):
         ours, ecc = basin(scene, first, 100, offset, rotation, rng)
-        print(f"start {offset:.0f} px + {rotation:.0f} deg off (100 trials): success ours {100 * ours:.0f} %, ECC {100 * ecc:.0f} %")
+        print(
+            f"start {offset:.0f} px + {rotation:.0f} deg off (100 trials): success ours {100 * ours:.0f} %, ECC {100 * ecc:.0f} %"
+        )
 
 
 if __name__ == "__main__":

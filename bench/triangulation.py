@@ -37,15 +37,21 @@ def main() -> None:
     rng = np.random.default_rng(0)
     rows = np.sort(rng.uniform(0, 480, 1000))
     peaks = np.stack((rows, 300.0 + 0.3 * (rows - 240.0) + rng.normal(0, 0.05, 1000)), axis=1)
-    T_cam_laser = make_transform(quat_wxyz_to_matrix([0.96, 0.0, 0.28, 0.0]) @ rot_z(0.1), [-0.25, 0.0, 0.05])
+    T_cam_laser = make_transform(
+        quat_wxyz_to_matrix([0.96, 0.0, 0.28, 0.0]) @ rot_z(0.1), [-0.25, 0.0, 0.05]
+    )
     plane = laser_plane_in_camera(T_cam_laser)
     points = triangulate(peaks, K, plane.point, plane.normal)
     T_cam0_camt = make_transform(rot_z(0.02), [0.01, -0.005, 0.002])
     tri = statistics.median(per_call(lambda: triangulate(peaks, K, plane.point, plane.normal)))
     tr = statistics.median(per_call(lambda: transform_points(T_cam0_camt, points)))
     pl = statistics.median(per_call(lambda: laser_plane_in_camera(T_cam_laser)))
-    print(f"Triangulation of {len(peaks)} peaks ({len(points)} points kept), median of 200 x 50 calls:")
-    print(f"triangulate {1e6 * tri:.1f} us per 1000 points; transform_points {1e6 * tr:.1f} us; laser_plane_in_camera {1e6 * pl:.1f} us")
+    print(
+        f"Triangulation of {len(peaks)} peaks ({len(points)} points kept), median of 200 x 50 calls:"
+    )
+    print(
+        f"triangulate {1e6 * tri:.1f} us per 1000 points; transform_points {1e6 * tr:.1f} us; laser_plane_in_camera {1e6 * pl:.1f} us"
+    )
 
 
 if __name__ == "__main__":

@@ -40,8 +40,16 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "RESULTS.md"
 SECTION = "## Operator page (bench/ui.py)"
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 GOAL_FPS = 15.0
 GOAL_P95_MS = 150.0
 # Collects every frame the page draws (it announces each one as a `seagrasp:frame` event).
@@ -82,9 +90,25 @@ class Run:
 def start_console(token: str, log: Path) -> tuple[subprocess.Popen[str], str]:
     env = {**os.environ, "SEAGRASP_TOKEN": token}
     env.setdefault("MUJOCO_GL", "egl")
-    proc = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", "0", "--viser-port", "0",
-                             "--data-dir", str(log.parent / "data")], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=log.open("w"), text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "server",
+            "serve",
+            "--port",
+            "0",
+            "--viser-port",
+            "0",
+            "--data-dir",
+            str(log.parent / "data"),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=log.open("w"),
+        text=True,
+    )
     assert proc.stdout is not None
     line = proc.stdout.readline()
     match = re.search(r"(http://[^/\s]+)/\?token=", line)
@@ -143,34 +167,38 @@ def measure(page: Page, peer: PeerClient, name: str, seconds: float) -> Run:
     return Run(name, elapsed, [f[2] for f in frames], [f[1] for f in frames], list(peer.ages_ms))
 
 
-
-
 def chromium_version() -> str:
     try:
-        return subprocess.run([CHROMIUM, "--version"], capture_output=True, text=True, timeout=20).stdout.strip()
+        return subprocess.run(
+            [CHROMIUM, "--version"], capture_output=True, text=True, timeout=20
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "chromium"
 
 
 def report(runs: list[Run], seconds: float, load: float) -> str:
     lines = [
-        SECTION, "",
+        SECTION,
+        "",
         f"Machine: {machine()}. Date: {datetime.date.today().isoformat()}. Browser: {chromium_version()}, "
         "headless, software rendering (`--disable-gpu`).",
         f"Console: `python -m server serve` in its own process, sim at 640x480 and 15 fps, real time; "
         f"about {seconds:.0f} s per case (the scan case lasts the sweep's first part), 1280x720 page, loopback.",
         "Age: from the frame being ready on the server (the streamer's `wall_s`, before JPEG encoding) to "
         "the page having drawn it on the canvas (decoded, overlays included); the peer's age is a bare "
-        "Python websocket client's, on arrival, in the same seconds.", "",
+        "Python websocket client's, on arrival, in the same seconds.",
+        "",
         "| case | frames drawn | fps drawn | camera fps (rendered) | drawn / rendered | p50 age [ms] "
         "| p95 age [ms] | max [ms] | peer p50 [ms] | peer p95 [ms] |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
-        lines.append(f"| {r.name} | {len(r.ages_ms)} | {r.fps:.1f} | {r.rendered_fps:.1f} | {r.shown:.3f} | "
-                     f"{r.pct(r.ages_ms, 50):.0f} | "
-                     f"{r.pct(r.ages_ms, 95):.0f} | {max(r.ages_ms, default=float('nan')):.0f} | "
-                     f"{r.pct(r.peer_ages_ms, 50):.1f} | {r.pct(r.peer_ages_ms, 95):.1f} |")
+        lines.append(
+            f"| {r.name} | {len(r.ages_ms)} | {r.fps:.1f} | {r.rendered_fps:.1f} | {r.shown:.3f} | "
+            f"{r.pct(r.ages_ms, 50):.0f} | "
+            f"{r.pct(r.ages_ms, 95):.0f} | {max(r.ages_ms, default=float('nan')):.0f} | "
+            f"{r.pct(r.peer_ages_ms, 50):.1f} | {r.pct(r.peer_ages_ms, 95):.1f} |"
+        )
     base = runs[0]
     met = base.fps >= GOAL_FPS and base.pct(base.ages_ms, 95) <= GOAL_P95_MS
     lines += [
@@ -183,8 +211,6 @@ def report(runs: list[Run], seconds: float, load: float) -> str:
         f"of the network's share. Load average at the start: {load:.2f}.",
     ]
     return "\n".join(lines) + "\n"
-
-
 
 
 def main() -> int:
@@ -211,9 +237,16 @@ def main() -> int:
                 runs.append(measure(page, peer, "page alone", args.seconds))
                 r = httpx.post(f"{base}/api/scans", json={"speed": 0.1}, headers=auth, timeout=30)
                 r.raise_for_status()
-                while httpx.get(f"{base}/api/scans/{r.json()['id']}", headers=auth, timeout=30).json()["progress"] <= 0:
+                while (
+                    httpx.get(
+                        f"{base}/api/scans/{r.json()['id']}", headers=auth, timeout=30
+                    ).json()["progress"]
+                    <= 0
+                ):
                     time.sleep(0.2)  # the arm reaches the sweep start first
-                runs.append(measure(page, peer, "page during a scan (overlays)", min(args.seconds, 9.0)))
+                runs.append(
+                    measure(page, peer, "page during a scan (overlays)", min(args.seconds, 9.0))
+                )
                 page.get_by_role("button", name="3D").click()
                 page.wait_for_timeout(5000)  # the 3D view loads and draws
                 runs.append(measure(page, peer, "page with the 3D view open", args.seconds))

@@ -34,7 +34,9 @@ class ConsoleClient:
     """The console's REST API over the standard library alone (a plain install has no HTTP
     client package): JSON in and out, every 4xx/5xx a `MissionError` with the console's message."""
 
-    def __init__(self, url: str, token: str, client_id: str = "mission-script", timeout_s: float = 60.0) -> None:
+    def __init__(
+        self, url: str, token: str, client_id: str = "mission-script", timeout_s: float = 60.0
+    ) -> None:
         self.url = url.rstrip("/")
         self.headers = {"Authorization": f"Bearer {token}", "X-Seagrasp-Client": client_id}
         self.timeout_s = timeout_s
@@ -64,14 +66,18 @@ class ConsoleClient:
             raise MissionError(f"cannot reach the console at {self.url}: {reason}") from None
 
 
-def _wait(client: ConsoleClient, path: str, final: tuple[str, ...], timeout_s: float, label: str) -> dict:
+def _wait(
+    client: ConsoleClient, path: str, final: tuple[str, ...], timeout_s: float, label: str
+) -> dict:
     deadline = time.monotonic() + timeout_s
     last = None
     while True:
         body = client.get(path, f"reading {path}")
         line = f"{label}: {body['status']}" + (f" ({body.get('step')})" if body.get("step") else "")
         if "progress" in body:
-            line += f" {100 * body['progress']:.0f} %, {body['frames']} frames, {body['points']} points"
+            line += (
+                f" {100 * body['progress']:.0f} %, {body['frames']} frames, {body['points']} points"
+            )
         if line != last:
             print(line, flush=True)
             last = line
@@ -82,26 +88,41 @@ def _wait(client: ConsoleClient, path: str, final: tuple[str, ...], timeout_s: f
         time.sleep(0.5)
 
 
+# Where an operator clicks on each scene's object, in the object's frame (x along the
+# amphora's axis, z up): the middle of the part to grasp [m] and half its width across (its y).
+DEMO_PARTS = {"amphora": ((0.222, 0.0, 0.11), 0.05), "urchin": ((0.0, 0.0, 0.045), 0.05)}
+
+
 def sim_demo_clicks(client: ConsoleClient, scan: dict) -> tuple[list[float], list[float]]:
-    """The clicks an operator would make, from the sim's ground truth (sim only)."""
+    """The clicks an operator would make on the scan's 2D view, from the sim's ground truth
+    (sim only): the two sides of the object's part, projected through the scan-start camera."""
     import numpy as np
 
-    from server.drivers.sim.driver import ObjectTruth, SimTruth
-    from server.drivers.sim.evaluation import clicks_from_truth
-    from server.pipeline.pose import Pose
+    from server.pipeline.transforms import quat_wxyz_to_matrix
 
-    t = client.get("/api/sim/truth", "reading the sim's truth")
-    objs = tuple(ObjectTruth(o["name"], tuple(o["position"]), tuple(o["quaternion_wxyz"]),
-                             np.array(o["mesh"]["vertices"]), np.array(o["mesh"]["faces"]))
-                 for o in t["objects"])
-    truth = SimTruth(t["stamp_s"], Pose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
+    obj = client.get("/api/sim/truth", "reading the sim's truth")["objects"][0]
     cam = client.get("/api/camera", "reading the camera")
-    K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
-    return clicks_from_truth(truth, np.array(scan["T_world_camera"]), K)
+    centre_obj, half_m = DEMO_PARTS[obj["name"]]
+    R, p = quat_wxyz_to_matrix(obj["quaternion_wxyz"]), np.asarray(obj["position"])
+    K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
+    T_camera_world = np.linalg.inv(np.asarray(scan["T_world_camera"]))
+    clicks = []
+    for sign in (1.0, -1.0):
+        p_world = p + R @ (np.asarray(centre_obj) + [0.0, sign * half_m, 0.0])
+        p_cam = T_camera_world[:3, :3] @ p_world + T_camera_world[:3, 3]
+        u, v = (K @ (p_cam / p_cam[2]))[:2]
+        clicks.append([float(u), float(v)])
+    return clicks[0], clicks[1]
 
 
-def run(url: str, token: str, p1: list[float] | None, p2: list[float] | None, sim_demo: bool,
-        speed: float | None) -> int:
+def run(
+    url: str,
+    token: str,
+    p1: list[float] | None,
+    p2: list[float] | None,
+    sim_demo: bool,
+    speed: float | None,
+) -> int:
     client = ConsoleClient(url, token)
     client.get("/api/health", "health check")
     state = client.get("/api/state", "reading the state")
@@ -109,7 +130,9 @@ def run(url: str, token: str, p1: list[float] | None, p2: list[float] | None, si
 
     body = {"speed": speed} if speed is not None else {}
     scan_id = client.post("/api/scans", "starting the scan", body)["id"]
-    scan = _wait(client, f"/api/scans/{scan_id}", ("done", "failed", "aborted"), 600, f"scan {scan_id}")
+    scan = _wait(
+        client, f"/api/scans/{scan_id}", ("done", "failed", "aborted"), 600, f"scan {scan_id}"
+    )
     if scan["status"] != "done":
         raise MissionError(f"the scan {scan['status']}: {scan['error']}")
 
@@ -118,15 +141,24 @@ def run(url: str, token: str, p1: list[float] | None, p2: list[float] | None, si
     if p1 is None or p2 is None:
         raise MissionError("give --p1 U V and --p2 U V (or --sim-demo on the simulated robot)")
     print(f"grasp between p1 {p1[0]:.1f},{p1[1]:.1f} and p2 {p2[0]:.1f},{p2[1]:.1f}")
-    plan = client.post("/api/grasps", "planning", {"scan_id": scan_id, "p1": list(p1), "p2": list(p2)})
+    plan = client.post(
+        "/api/grasps", "planning", {"scan_id": scan_id, "p1": list(p1), "p2": list(p2)}
+    )
     g, ik = plan["grasp"]["position"], plan["ik"]
-    print(f"plan {plan['id']}: grasp at ({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}) m, depth {plan['depth_m']:.3f} m, "
-          f"{plan['points_used']} points; IK {'converged' if ik['converged'] else 'NOT converged'} "
-          f"({1e3 * ik['position_error_m']:.3f} mm, {ik['iterations']} iterations)")
+    print(
+        f"plan {plan['id']}: grasp at ({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}) m, depth {plan['depth_m']:.3f} m, "
+        f"{plan['points_used']} points; IK {'converged' if ik['converged'] else 'NOT converged'} "
+        f"({1e3 * ik['position_error_m']:.3f} mm, {ik['iterations']} iterations)"
+    )
 
     client.post(f"/api/grasps/{plan['id']}/approve", "approving")
-    done = _wait(client, f"/api/grasps/{plan['id']}", ("succeeded", "failed", "aborted"), 900,
-                 f"grasp {plan['id']}")
+    done = _wait(
+        client,
+        f"/api/grasps/{plan['id']}",
+        ("succeeded", "failed", "aborted"),
+        900,
+        f"grasp {plan['id']}",
+    )
     if done["status"] != "succeeded":
         raise MissionError(f"the grasp {done['status']}: {done['error']}")
     print("the object is held and lifted")
@@ -136,13 +168,21 @@ def run(url: str, token: str, p1: list[float] | None, p2: list[float] | None, si
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--url", default=os.environ.get("SEAGRASP_URL", "http://127.0.0.1:8000"))
-    parser.add_argument("--token", default=os.environ.get("SEAGRASP_TOKEN"),
-                        help="operator token (default: $SEAGRASP_TOKEN)")
+    parser.add_argument(
+        "--token",
+        default=os.environ.get("SEAGRASP_TOKEN"),
+        help="operator token (default: $SEAGRASP_TOKEN)",
+    )
     parser.add_argument("--p1", type=float, nargs=2, metavar=("U", "V"))
     parser.add_argument("--p2", type=float, nargs=2, metavar=("U", "V"))
-    parser.add_argument("--speed", type=float, help="sweep speed of the elbow [rad/s] (default: config)")
-    parser.add_argument("--sim-demo", action="store_true",
-                        help="simulated robot only: compute the clicks from the sim's ground truth")
+    parser.add_argument(
+        "--speed", type=float, help="sweep speed of the elbow [rad/s] (default: config)"
+    )
+    parser.add_argument(
+        "--sim-demo",
+        action="store_true",
+        help="simulated robot only: compute the clicks from the sim's ground truth",
+    )
     args = parser.parse_args()
     if not args.token:
         parser.error("no token: pass --token or set SEAGRASP_TOKEN (printed by `seagrasp serve`)")

@@ -44,7 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="seagrasp", description="Operator console for semi-autonomous underwater grasping.")
+        prog="seagrasp", description="Operator console for semi-autonomous underwater grasping."
+    )
     parser.add_argument("--version", action="version", version=f"seagrasp {__version__}")
     commands = parser.add_subparsers(title="commands", metavar="COMMAND", required=True)
     for add in _COMMANDS:
@@ -54,39 +55,69 @@ def _parser() -> argparse.ArgumentParser:
 
 # --- shared options -----------------------------------------------------------------------
 
+
 def _add_config_options(cmd: argparse.ArgumentParser, *, driver: bool = True) -> None:
-    cmd.add_argument("--config", metavar="FILE",
-                     help="TOML file overriding config/default.toml (any subset of its keys)")
+    cmd.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML file overriding config/default.toml (any subset of its keys)",
+    )
     if driver:
-        cmd.add_argument("--driver", help="robot driver: sim | zenoh | replay (default: the config's driver.type)")
-    cmd.add_argument("--data-dir", metavar="DIR",
-                     help="where scans (and their recordings) are stored (default: the config's "
-                          "server.data_dir, data)")
+        cmd.add_argument(
+            "--driver",
+            help="robot driver: sim | zenoh | replay (default: the config's driver.type)",
+        )
+    cmd.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="where scans (and their recordings) are stored (default: the config's "
+        "server.data_dir, data)",
+    )
 
 
 def _config_from(args: argparse.Namespace, flag_keys: dict[str, str]) -> Config:
     """The config file's values, then every flag the user gave (`flag_keys`: attr -> key)."""
-    overrides: dict[str, Any] = {"driver.type": getattr(args, "driver", None), "server.data_dir": args.data_dir}
+    overrides: dict[str, Any] = {
+        "driver.type": getattr(args, "driver", None),
+        "server.data_dir": args.data_dir,
+    }
     overrides |= {key: getattr(args, attr) for attr, key in flag_keys.items()}
     return load_config(args.config).replace(**{k: v for k, v in overrides.items() if v is not None})
 
 
 # --- seagrasp serve -------------------------------------------------------------------------
 
+
 def _add_serve(commands: Any) -> None:
-    cmd = commands.add_parser("serve", help="run the console (web page, REST API, live camera)",
-                              description="Run the console and print the URL to open.")
+    cmd = commands.add_parser(
+        "serve",
+        help="run the console (web page, REST API, live camera)",
+        description="Run the console and print the URL to open.",
+    )
     _add_config_options(cmd)
     cmd.add_argument("--host", help="address to listen on (default: 127.0.0.1, this machine only)")
     cmd.add_argument("--port", type=int, help="HTTP port (default: 8000; 0 picks a free one)")
-    cmd.add_argument("--viser-port", type=int, help="3D view port (default: 8080; 0 picks a free one)")
-    cmd.add_argument("--connect", action="append", metavar="ENDPOINT",
-                     help="with --driver zenoh: the robot's Zenoh endpoint, e.g. tcp/10.0.0.2:7447 "
-                          "(repeatable; default: zenoh.connect)")
-    cmd.add_argument("--recording", metavar="FILE.mcap",
-                     help="with --driver replay (implied): the recording to play back")
-    cmd.add_argument("--speed", type=_replay_speed, metavar="1.0|max",
-                     help="with --driver replay: robot time per wall time, or max (default: replay.speed)")
+    cmd.add_argument(
+        "--viser-port", type=int, help="3D view port (default: 8080; 0 picks a free one)"
+    )
+    cmd.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="with --driver zenoh: the robot's Zenoh endpoint, e.g. tcp/10.0.0.2:7447 "
+        "(repeatable; default: zenoh.connect)",
+    )
+    cmd.add_argument(
+        "--recording",
+        metavar="FILE.mcap",
+        help="with --driver replay (implied): the recording to play back",
+    )
+    cmd.add_argument(
+        "--speed",
+        type=_replay_speed,
+        metavar="1.0|max",
+        help="with --driver replay: robot time per wall time, or max (default: replay.speed)",
+    )
     cmd.set_defaults(run=_serve)
 
 
@@ -107,10 +138,17 @@ def _serve(args: argparse.Namespace) -> int:
 
     if args.recording is not None and args.driver is None:
         args.driver = "replay"
-    config = _config_from(args, {"host": "server.host", "port": "server.port",
-                                 "viser_port": "server.viser_port",
-                                 "connect": "zenoh.connect", "recording": "replay.recording",
-                                 "speed": "replay.speed"})
+    config = _config_from(
+        args,
+        {
+            "host": "server.host",
+            "port": "server.port",
+            "viser_port": "server.viser_port",
+            "connect": "zenoh.connect",
+            "recording": "replay.recording",
+            "speed": "replay.speed",
+        },
+    )
     if config.driver.type == "replay" and not config.replay.recording:
         raise SeagraspError("--driver replay needs --recording FILE.mcap (or replay.recording)")
     srv = config.server
@@ -124,8 +162,10 @@ def _serve(args: argparse.Namespace) -> int:
             driver.connect()  # here, not in the app, so a missing GL backend is one line
             app = create_app(config, driver=driver)
             port = sock.getsockname()[1]
-            print(f"seagrasp: console at {_url(config.server.host, port)}/?token={app.state.token}",
-                  flush=True)
+            print(
+                f"seagrasp: console at {_url(config.server.host, port)}/?token={app.state.token}",
+                flush=True,
+            )
             server = uvicorn.Server(uvicorn.Config(app, log_level="info", lifespan="on"))
             server.run(sockets=[sock])
             if not server.started:
@@ -139,9 +179,17 @@ def _say_connecting(config: Config) -> None:
     """What a remote robot's connect waits for, and how long: it is silent until it fails."""
     z = config.zenoh
     # As ZenohDriver.connect: camera info comes with the camera topic, not with a stream read here.
-    wanted = "joint states and odometry" if config.camera.source else "joint states, odometry and camera info"
-    print(f"seagrasp: connecting to the robot at {', '.join(z.connect) or '(no zenoh.connect endpoint)'} "
-          f"(waiting up to {z.connect_timeout_s:g} s for its {wanted})...", file=sys.stderr, flush=True)
+    wanted = (
+        "joint states and odometry"
+        if config.camera.source
+        else "joint states, odometry and camera info"
+    )
+    print(
+        f"seagrasp: connecting to the robot at {', '.join(z.connect) or '(no zenoh.connect endpoint)'} "
+        f"(waiting up to {z.connect_timeout_s:g} s for its {wanted})...",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def _listen_socket(host: str, port: int) -> socket.socket:
@@ -156,8 +204,9 @@ def _listen_socket(host: str, port: int) -> socket.socket:
         sock.close()
         if exc.errno == errno.EADDRINUSE:
             raise PortBusyError(host, port, flag="--port") from None
-        raise SeagraspError(f"cannot listen on {host}:{port}: {exc.strerror}",
-                            code="bad_address") from None
+        raise SeagraspError(
+            f"cannot listen on {host}:{port}: {exc.strerror}", code="bad_address"
+        ) from None
     # Listening now: browsers opening the printed URL queue until uvicorn accepts.
     sock.listen(2048)
     return sock
@@ -173,8 +222,11 @@ def _check_viser_port(host: str, port: int, console: tuple[str, int]) -> None:
         return
     wildcard = {"0.0.0.0", "::", ""}
     if port == console[1] and (host == console[0] or host in wildcard or console[0] in wildcard):
-        raise SeagraspError(f"the console and the 3D view would both listen on port {port}: "
-                            "pass --viser-port N with another port (0 picks a free one)", code="port_busy")
+        raise SeagraspError(
+            f"the console and the 3D view would both listen on port {port}: "
+            "pass --viser-port N with another port (0 picks a free one)",
+            code="port_busy",
+        )
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -182,9 +234,14 @@ def _check_viser_port(host: str, port: int, console: tuple[str, int]) -> None:
             probe.bind((host, port))
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
-                raise PortBusyError(host, port, flag="--viser-port", what=" (the 3D view)") from None
-            raise SeagraspError(f"the 3D view cannot listen on {host}:{port} (server.viser_host, --viser-port): "
-                                f"{exc.strerror}", code="bad_address") from None
+                raise PortBusyError(
+                    host, port, flag="--viser-port", what=" (the 3D view)"
+                ) from None
+            raise SeagraspError(
+                f"the 3D view cannot listen on {host}:{port} (server.viser_host, --viser-port): "
+                f"{exc.strerror}",
+                code="bad_address",
+            ) from None
 
 
 def _check_output(path: str, flag: str = "--out") -> None:
@@ -192,10 +249,14 @@ def _check_output(path: str, flag: str = "--out") -> None:
     out = Path(path)
     folder = out.parent
     if out.is_dir():
-        raise SeagraspError(f"{flag} {path} is a folder: give a file name, e.g. {out / 'cloud.ply'}",
-                            code="bad_output")
+        raise SeagraspError(
+            f"{flag} {path} is a folder: give a file name, e.g. {out / 'cloud.ply'}",
+            code="bad_output",
+        )
     if not folder.is_dir():
-        raise SeagraspError(f"cannot write {flag} {path}: the folder {folder} does not exist", code="bad_output")
+        raise SeagraspError(
+            f"cannot write {flag} {path}: the folder {folder} does not exist", code="bad_output"
+        )
     if not os.access(folder, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
         raise SeagraspError(f"cannot write {flag} {path}: permission denied", code="bad_output")
 
@@ -208,12 +269,15 @@ def _url(host: str, port: int) -> str:
 
 # --- seagrasp scan --------------------------------------------------------------------------
 
+
 def _add_scan(commands: Any) -> None:
     cmd = commands.add_parser(
-        "scan", help="run one laser scan on the sim without the server and write its cloud",
+        "scan",
+        help="run one laser scan on the sim without the server and write its cloud",
         description="Reset the sim to a scene, sweep the laser over it, write the cloud as PLY. The scan "
-                    "is kept in the data dir with its recording.mcap, as the console keeps it (`seagrasp "
-                    "reprocess` takes the recording). The same config, scene and seed give the same cloud.")
+        "is kept in the data dir with its recording.mcap, as the console keeps it (`seagrasp "
+        "reprocess` takes the recording). The same config, scene and seed give the same cloud.",
+    )
     _add_config_options(cmd, driver=False)  # the sim only: no --driver
     cmd.add_argument("--scene", choices=SCENES, help="scene to build (default: sim.scene)")
     cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
@@ -234,7 +298,8 @@ def _scan(args: argparse.Namespace) -> int:
     from server.tasks.headless import ScanInterrupted, run_sim_scan
 
     config = _config_from(args, {"scene": "sim.scene", "seed": "sim.seed"}).replace(
-        **{"sim.realtime": False, "driver.type": "sim"})
+        **{"sim.realtime": False, "driver.type": "sim"}
+    )
     scene, seed = config.sim.scene, config.sim.seed
     params = ScanParams(elbow_from=args.elbow_from, elbow_to=args.elbow_to, speed=args.speed)
     _check_output(args.out)
@@ -242,37 +307,58 @@ def _scan(args: argparse.Namespace) -> int:
     try:
         data_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise StorageError(f"cannot use the data dir {data_dir} (--data-dir, server.data_dir): "
-                           f"{exc.strerror or exc}") from None
+        raise StorageError(
+            f"cannot use the data dir {data_dir} (--data-dir, server.data_dir): "
+            f"{exc.strerror or exc}"
+        ) from None
     if not os.access(data_dir, os.W_OK):
-        raise StorageError(f"cannot write to the data dir {data_dir} (--data-dir, server.data_dir): permission denied")
+        raise StorageError(
+            f"cannot write to the data dir {data_dir} (--data-dir, server.data_dir): permission denied"
+        )
     try:
         with tqdm(total=100, unit="%", desc=f"scan {scene} seed {seed}", file=sys.stderr) as bar:
+
             def progress(record: Any) -> None:
                 bar.n = round(100 * record.progress)
                 bar.set_postfix(frames=record.frames, points=record.points, refresh=False)
                 bar.refresh()
 
-            runner = run_sim_scan(config, scene, seed, data_dir, params, progress=progress,
-                                  record=config.recording.enabled)
+            runner = run_sim_scan(
+                config,
+                scene,
+                seed,
+                data_dir,
+                params,
+                progress=progress,
+                record=config.recording.enabled,
+            )
     except ScanInterrupted as stop:
         rec = stop.runner.record
-        print(f"seagrasp: interrupted: scan {rec.id} {rec.status} after {rec.frames} frames, the sim stopped; "
-              f"kept in {stop.runner.store.dir(rec.id)} with its {rec.points} points so far"
-              f"{_recording_note(stop.runner)}; nothing written to {args.out}", file=sys.stderr)
+        print(
+            f"seagrasp: interrupted: scan {rec.id} {rec.status} after {rec.frames} frames, the sim stopped; "
+            f"kept in {stop.runner.store.dir(rec.id)} with its {rec.points} points so far"
+            f"{_recording_note(stop.runner)}; nothing written to {args.out}",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
     except KeyboardInterrupt:
-        print(f"seagrasp: interrupted before the scan started, the sim stopped; nothing written "
-              f"(to {args.out} or {data_dir})", file=sys.stderr)
+        print(
+            f"seagrasp: interrupted before the scan started, the sim stopped; nothing written "
+            f"(to {args.out} or {data_dir})",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
     rec = runner.record
     scan_dir = runner.store.dir(rec.id)
     try:
         shutil.copyfile(scan_dir / "cloud.ply", args.out)
     except OSError as exc:
-        raise StorageError(f"cannot write --out {args.out}: {exc.strerror or exc} (the scan is kept in "
-                           f"{scan_dir})") from None
-    print(f"seagrasp: scan {rec.status}: {rec.points} points from {rec.frames} frames -> {args.out}")
+        raise StorageError(
+            f"cannot write --out {args.out}: {exc.strerror or exc} (the scan is kept in {scan_dir})"
+        ) from None
+    print(
+        f"seagrasp: scan {rec.status}: {rec.points} points from {rec.frames} frames -> {args.out}"
+    )
     print(f"seagrasp: scan {rec.id} kept in {scan_dir}{_recording_note(runner)}", flush=True)
     if rec.status != "done":
         raise SeagraspError(f"the scan {rec.status}: {rec.error}")
@@ -291,18 +377,32 @@ def _recording_note(runner: Any) -> str:
 
 # --- seagrasp robot-sim ---------------------------------------------------------------------
 
+
 def _add_robot_sim(commands: Any) -> None:
     cmd = commands.add_parser(
-        "robot-sim", help="run the MuJoCo sim as a remote robot: ROS 2 messages over Zenoh",
+        "robot-sim",
+        help="run the MuJoCo sim as a remote robot: ROS 2 messages over Zenoh",
         description="Run the simulated robot as its own process speaking the robot side of the "
-                    "Zenoh link (the topics in [zenoh.topics]); `serve --driver zenoh` connects to it.")
-    cmd.add_argument("--config", metavar="FILE",
-                     help="TOML file overriding config/default.toml (the console's file: same topics)")
-    cmd.add_argument("--listen", action="append", metavar="ENDPOINT",
-                     help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; "
-                          "default: zenoh.listen, else tcp/127.0.0.1:7447)")
-    cmd.add_argument("--connect", action="append", metavar="ENDPOINT",
-                     help="Zenoh endpoint to connect to as well, e.g. a router (repeatable)")
+        "Zenoh link (the topics in [zenoh.topics]); `serve --driver zenoh` connects to it.",
+    )
+    cmd.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML file overriding config/default.toml (the console's file: same topics)",
+    )
+    cmd.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; "
+        "default: zenoh.listen, else tcp/127.0.0.1:7447)",
+    )
+    cmd.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to as well, e.g. a router (repeatable)",
+    )
     cmd.add_argument("--scene", choices=SCENES, help="scene to build (default: sim.scene)")
     cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
     cmd.set_defaults(run=_robot_sim)
@@ -322,22 +422,31 @@ def _robot_sim(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="seagrasp robot-sim: %(levelname)s %(message)s")
     # SIGTERM ends it as Ctrl-C does: the session closes and the port is free again.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    with SimDriver(config) as sim, RobotSimNode(sim, config, listen=listen, connect=args.connect or ()):
-        print(f"seagrasp: robot-sim ({config.sim.scene}, seed {config.sim.seed}) listening on "
-              f"{', '.join(listen)}", flush=True)
+    with (
+        SimDriver(config) as sim,
+        RobotSimNode(sim, config, listen=listen, connect=args.connect or ()),
+    ):
+        print(
+            f"seagrasp: robot-sim ({config.sim.scene}, seed {config.sim.seed}) listening on "
+            f"{', '.join(listen)}",
+            flush=True,
+        )
         threading.Event().wait()
     return 0
 
 
 # --- seagrasp reprocess ---------------------------------------------------------------------
 
+
 def _add_reprocess(commands: Any) -> None:
     cmd = commands.add_parser(
-        "reprocess", help="run tracking, peaks and reconstruction again on a scan recording",
+        "reprocess",
+        help="run tracking, peaks and reconstruction again on a scan recording",
         description="Reprocess a scan's recording.mcap offline and write the cloud as PLY. Without "
-                    "--config the recording's own config is used (which gives the live cloud back); "
-                    "a --config file overrides any subset of it ([scan] template_px, max_lost_frames, "
-                    "motion_compensation; [laser] color_rgb).")
+        "--config the recording's own config is used (which gives the live cloud back); "
+        "a --config file overrides any subset of it ([scan] template_px, max_lost_frames, "
+        "motion_compensation; [laser] color_rgb).",
+    )
     cmd.add_argument("recording", metavar="FILE.mcap", help="a scan recording")
     cmd.add_argument("--config", metavar="FILE", help="TOML file overriding the recording's config")
     cmd.add_argument("--out", metavar="FILE.ply", required=True, help="where to write the cloud")
@@ -352,7 +461,10 @@ def _reprocess(args: argparse.Namespace) -> int:
 
     _check_output(args.out)
     config = scan_config(read_meta(args.recording), args.config)
-    with tqdm(unit="frame", desc=f"reprocess {os.path.basename(args.recording)}", file=sys.stderr) as bar:
+    with tqdm(
+        unit="frame", desc=f"reprocess {os.path.basename(args.recording)}", file=sys.stderr
+    ) as bar:
+
         def progress(done: int, total: int | None) -> None:
             bar.total = total
             bar.update(done - bar.n)
@@ -364,12 +476,19 @@ def _reprocess(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise StorageError(f"cannot write {args.out}: {exc.strerror or exc}") from None
     cut = " (the recording was cut short)" if result.truncated else ""
-    print(f"seagrasp: reprocess {result.status}: {len(result.points_world)} points from {result.frames} of "
-          f"{result.recorded_frames} frames{cut}, {result.frames / max(result.wall_s, 1e-9):.1f} frames/s "
-          f"-> {args.out}")
+    print(
+        f"seagrasp: reprocess {result.status}: {len(result.points_world)} points from {result.frames} of "
+        f"{result.recorded_frames} frames{cut}, {result.frames / max(result.wall_s, 1e-9):.1f} frames/s "
+        f"-> {args.out}"
+    )
     if result.status != "done":
         raise SeagraspError(f"the reprocessed scan {result.status}: {result.error}")
     return 0
 
 
-_COMMANDS: tuple[Callable[[Any], None], ...] = (_add_serve, _add_scan, _add_robot_sim, _add_reprocess)
+_COMMANDS: tuple[Callable[[Any], None], ...] = (
+    _add_serve,
+    _add_scan,
+    _add_robot_sim,
+    _add_reprocess,
+)

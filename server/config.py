@@ -18,13 +18,16 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args, get_origin
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, get_args, get_origin
 
 from server.errors import ConfigError, InvalidInputError
 from server.pipeline.grasp import GraspConfig
 from server.pipeline.ik import IKConfig
 from server.pipeline.kinematics import ARM_JOINTS, mjcf_joint_ranges
 from server.settings import Settings, setting
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG_PATH = CONFIG_DIR / "default.toml"
@@ -98,7 +101,9 @@ class CameraConfig(Settings):
     fps: float = setting(15.0, unit="Hz", ge=0.5, le=120.0)
     hfov_deg: float = setting(60.0, unit="deg", ge=10.0, le=150.0)
     # OpenCV's k1 k2 p1 p2 k3; zeros for the simulated camera.
-    distortion: tuple[float, float, float, float, float] = setting((0.0, 0.0, 0.0, 0.0, 0.0), length=5)
+    distortion: tuple[float, float, float, float, float] = setting(
+        (0.0, 0.0, 0.0, 0.0, 0.0), length=5
+    )
     jpeg_quality: int = setting(80, ge=10, le=100)
     # Where a remote robot's frames come from: "" for its camera topic, else an OpenCV source
     # read on the console (RTSP/HTTP URL, GStreamer pipeline, V4L2 device or video file).
@@ -164,10 +169,13 @@ class WaterConfig(Settings):
 
     enabled: bool = True
     # Beam attenuation per channel [1/m] over the camera path (r, g, b).
-    attenuation_per_m: tuple[float, float, float] = setting((0.55, 0.12, 0.09), unit="1/m", ge=0.0, le=10.0,
-                                                            length=3)
+    attenuation_per_m: tuple[float, float, float] = setting(
+        (0.55, 0.12, 0.09), unit="1/m", ge=0.0, le=10.0, length=3
+    )
     # Colour the water veils toward with distance (backscatter), 8-bit (r, g, b).
-    backscatter_rgb: tuple[float, float, float] = setting((8.0, 45.0, 60.0), ge=0.0, le=255.0, length=3)
+    backscatter_rgb: tuple[float, float, float] = setting(
+        (8.0, 45.0, 60.0), ge=0.0, le=255.0, length=3
+    )
     # Standard deviation of additive sensor noise, 8-bit units.
     noise_sigma: float = setting(2.0, ge=0.0, le=50.0)
 
@@ -178,7 +186,9 @@ class CurrentConfig(Settings):
 
     SECTION = "sim.current"
 
-    mean_mps: tuple[float, float, float] = setting((0.05, 0.02, 0.0), unit="m/s", ge=-2.0, le=2.0, length=3)
+    mean_mps: tuple[float, float, float] = setting(
+        (0.05, 0.02, 0.0), unit="m/s", ge=-2.0, le=2.0, length=3
+    )
     noise_mps: float = setting(0.03, unit="m/s", ge=0.0, le=1.0)
     # Correlation time of the noise (first-order Gauss-Markov process) [s].
     noise_tau_s: float = setting(3.0, unit="s", gt=0.0)
@@ -195,12 +205,14 @@ class StationKeepingConfig(Settings):
     ki: tuple[float, float, float, float] = setting((10.0, 10.0, 20.0, 3.0), ge=0.0, length=4)
     kd: tuple[float, float, float, float] = setting((200.0, 200.0, 250.0, 40.0), ge=0.0, length=4)
     # Thruster saturation: force [N] for x, y, z and torque [N m] for yaw.
-    max_effort: tuple[float, float, float, float] = setting((150.0, 150.0, 150.0, 40.0), unit="N (N m for yaw)",
-                                                            ge=0.0, length=4)
+    max_effort: tuple[float, float, float, float] = setting(
+        (150.0, 150.0, 150.0, 40.0), unit="N (N m for yaw)", ge=0.0, length=4
+    )
     # The setpoint the PID follows moves toward the commanded one at most this fast (the
     # vehicle's trajectory generator): x, y, z [m/s] and yaw [rad/s].
-    max_speed: tuple[float, float, float, float] = setting((0.1, 0.1, 0.1, 0.15), unit="m/s (rad/s for yaw)",
-                                                           ge=0.0, length=4)
+    max_speed: tuple[float, float, float, float] = setting(
+        (0.1, 0.1, 0.1, 0.15), unit="m/s (rad/s for yaw)", ge=0.0, length=4
+    )
 
 
 @dataclass(frozen=True)
@@ -274,7 +286,9 @@ class ScanConfig(Settings):
         for name in ("elbow_from", "elbow_to"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and lo <= value <= hi):
-                self.invalid(name, f"must be in {lo:g}..{hi:g} rad (the Elbow's range in config/robot.xml)")
+                self.invalid(
+                    name, f"must be in {lo:g}..{hi:g} rad (the Elbow's range in config/robot.xml)"
+                )
         if abs(self.elbow_to - self.elbow_from) < 0.05:
             self.invalid("elbow_to", "must be at least 0.05 rad away from elbow_from")
 
@@ -332,7 +346,10 @@ class ExecutionConfig(Settings):
     def check(self) -> None:
         lo, _ = JAW_RANGE_RAD
         if not (isinstance(self.jaw_closed_rad, int | float) and lo <= self.jaw_closed_rad <= 0.0):
-            self.invalid("jaw_closed_rad", f"must be in {lo:g}..0 rad (JawOpening's closed end in config/robot.xml)")
+            self.invalid(
+                "jaw_closed_rad",
+                f"must be in {lo:g}..0 rad (JawOpening's closed end in config/robot.xml)",
+            )
         if self.min_lift_m > self.lift_m:
             self.invalid("min_lift_m", f"must be at most lift_m ({self.lift_m})")
 
@@ -393,8 +410,11 @@ class ReplayConfig(Settings):
     speed: float | str = 1.0
 
     def check(self) -> None:
-        ok = self.speed == "max" or (isinstance(self.speed, int | float) and not isinstance(self.speed, bool)
-                                     and 0.01 <= self.speed <= 1000.0)
+        ok = self.speed == "max" or (
+            isinstance(self.speed, int | float)
+            and not isinstance(self.speed, bool)
+            and 0.01 <= self.speed <= 1000.0
+        )
         if not ok:
             self.invalid("speed", 'allowed 0.01..1000 or "max"')
 
@@ -427,14 +447,24 @@ class ZenohTopicsConfig(Settings):
     SECTION = "zenoh.topics"
 
     # Robot -> console.
-    camera: str = setting("/robot/camera/image_raw/compressed", pattern=_TOPIC)  # sensor_msgs/msg/CompressedImage (JPEG)
-    camera_info: str = setting("/robot/camera/camera_info", pattern=_TOPIC)  # sensor_msgs/msg/CameraInfo
+    camera: str = setting(
+        "/robot/camera/image_raw/compressed", pattern=_TOPIC
+    )  # sensor_msgs/msg/CompressedImage (JPEG)
+    camera_info: str = setting(
+        "/robot/camera/camera_info", pattern=_TOPIC
+    )  # sensor_msgs/msg/CameraInfo
     joint_states: str = setting("/robot/joint_states", pattern=_TOPIC)  # sensor_msgs/msg/JointState
     odometry: str = setting("/robot/odometry", pattern=_TOPIC)  # nav_msgs/msg/Odometry
-    altitude: str = setting("/robot/altitude", pattern=_TOPIC, allow_empty=True)  # sensor_msgs/msg/Range
+    altitude: str = setting(
+        "/robot/altitude", pattern=_TOPIC, allow_empty=True
+    )  # sensor_msgs/msg/Range
     # Console -> robot.
-    joint_commands: str = setting("/robot/joint_commands", pattern=_TOPIC)  # sensor_msgs/msg/JointState
-    pose_setpoint: str = setting("/robot/pose_setpoint", pattern=_TOPIC)  # geometry_msgs/msg/PoseStamped
+    joint_commands: str = setting(
+        "/robot/joint_commands", pattern=_TOPIC
+    )  # sensor_msgs/msg/JointState
+    pose_setpoint: str = setting(
+        "/robot/pose_setpoint", pattern=_TOPIC
+    )  # geometry_msgs/msg/PoseStamped
     heartbeat: str = setting("/seagrasp/heartbeat", pattern=_TOPIC)  # std_msgs/msg/Header
 
 
@@ -454,7 +484,9 @@ class ZenohConfig(Settings):
     # UDP multicast discovery of other Zenoh nodes; off so that only `connect` is used.
     multicast_scouting: bool = False
     # zenoh-bridge-ros2dds's `namespace` on the robot, prefixed to every key ("" for none).
-    namespace: str = setting("", pattern=(_ROS_TOPIC, "a ROS 2 namespace like /bot1"), allow_empty=True)
+    namespace: str = setting(
+        "", pattern=(_ROS_TOPIC, "a ROS 2 namespace like /bot1"), allow_empty=True
+    )
     # World and body frames on the wire: "enu" (REP 103: ENU world, FLU body) or "ned"
     # (NED world, FRD body, as marine vehicles often report). The console itself is ENU/FLU.
     frames: FrameConvention = setting("enu", choices=FRAME_CONVENTIONS)
@@ -479,8 +511,11 @@ class ZenohConfig(Settings):
 
     def check(self) -> None:
         if len(set(self.joint_names)) != 5 or not all(self.joint_names):
-            self.invalid("joint_names", "allowed 5 distinct names (Slew, Shoulder, Elbow, JawRotate, JawOpening "
-                                        "on the robot)")
+            self.invalid(
+                "joint_names",
+                "allowed 5 distinct names (Slew, Shoulder, Elbow, JawRotate, JawOpening "
+                "on the robot)",
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -553,15 +588,17 @@ def migrate_moved_keys(data: dict[str, Any], source: str = "") -> dict[str, Any]
             target[part] = dict(existing) if isinstance(existing, dict) else {}
             target = target[part]
         if new_leaf in target and not _same(target[new_leaf], value):
-            raise ConfigError(f"config key '{old}' (deprecated) = {value!r} and its new name '{new}' = "
-                              f"{target[new_leaf]!r} disagree: give only '{new}'")
+            raise ConfigError(
+                f"config key '{old}' (deprecated) = {value!r} and its new name '{new}' = "
+                f"{target[new_leaf]!r} disagree: give only '{new}'"
+            )
         target[new_leaf] = value
         where = f" in {source}" if source else ""
         _log.warning("config key '%s'%s is deprecated: it is now '%s'", old, where, new)
     return out
 
 
-T = TypeVar("T")
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def _unflatten(flat: dict[str, Any]) -> dict[str, Any]:
@@ -587,7 +624,7 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 def _coerce(tp: Any, value: Any, key: str) -> Any:
     origin = get_origin(tp)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):  # a config section's class
         if not isinstance(value, dict):
             raise ConfigError(f"config key '{key}' must be a table, got {value!r}")
         return _build(tp, value, key)
@@ -603,7 +640,9 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, list | tuple) or len(value) != len(args):
-            raise ConfigError(f"config key '{key}' = {value!r} is invalid: allowed a list of {len(args)} numbers")
+            raise ConfigError(
+                f"config key '{key}' = {value!r} is invalid: allowed a list of {len(args)} numbers"
+            )
         return tuple(_coerce(a, v, key) for a, v in zip(args, value, strict=True))
     if origin in (types.UnionType, typing.Union):
         return value
@@ -614,7 +653,9 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
         _check(isinstance(value, int) and not isinstance(value, bool), key, "an integer", value)
         return value
     if tp is float:
-        _check(isinstance(value, int | float) and not isinstance(value, bool), key, "a number", value)
+        _check(
+            isinstance(value, int | float) and not isinstance(value, bool), key, "a number", value
+        )
         return float(value)
     if tp is str:
         _check(isinstance(value, str), key, "a string", value)
@@ -624,12 +665,14 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
 
 def _build(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
         where = f"[{prefix}]" if prefix else "the top level"
-        raise ConfigError(f"unknown config key '{prefix + '.' if prefix else ''}{unknown[0]}' in {where}: "
-                          f"allowed {', '.join(sorted(names))}")
+        raise ConfigError(
+            f"unknown config key '{prefix + '.' if prefix else ''}{unknown[0]}' in {where}: "
+            f"allowed {', '.join(sorted(names))}"
+        )
     kwargs = {k: _coerce(hints[k], v, f"{prefix}.{k}" if prefix else k) for k, v in data.items()}
     try:
         return cls(**kwargs)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from datetime import UTC, datetime
 from typing import Any, Literal
 
@@ -21,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import CONFIG_DIR, Config
-from server.drivers.base import ARM_JOINTS, CameraFrame, RobotDriver, VehiclePose
+from server.drivers.base import ARM_JOINTS, CameraFrame, Playback, RemoteLink, RobotDriver
 from server.errors import (
     ConflictError,
     DriverError,
@@ -43,6 +44,7 @@ from server.grasps.store import AuditLog, GraspRecord, GraspStore
 from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.planning import ik_summary, plan_grasp_motion
+from server.pipeline.pose import Pose
 from server.pipeline.scan import ScanFrameResult
 from server.pipeline.transforms import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from server.recording import RECORDING_FILE, ExecutionRecorder, ScanRecorder
@@ -65,8 +67,17 @@ from server.tasks import (
 
 log = logging.getLogger(__name__)
 
-Phase = Literal["idle", "scanning", "scanned", "planned", "executing", "succeeded", "failed",
-                "aborted", "stopped"]
+Phase = Literal[
+    "idle",
+    "scanning",
+    "scanned",
+    "planned",
+    "executing",
+    "succeeded",
+    "failed",
+    "aborted",
+    "stopped",
+]
 # Where a phase may go. From a settled phase: a scan (`scanning`), a plan on a finished scan
 # (`planned`), a robot task on a grasp (`executing`: approving a plan, which its own checks
 # keep to a fresh one, so in practice from `planned`; or putting down what a grasp holds,
@@ -87,7 +98,6 @@ _SCAN_OUTCOME: dict[str, Phase] = {"done": "scanned", "failed": "failed", "abort
 STOW_JOINTS_RAD = {"Slew": 0.0, "Shoulder": 0.1, "Elbow": 2.1, "JawRotate": 0.0}
 # Largest single jog step [rad].
 MAX_JOG_RAD = 0.2
-JAW_OPEN_RAD = 0.6
 # A put-down's recording, next to its grasp's (`put_down-2.mcap` and on for later ones).
 PUT_DOWN_RECORDING = "put_down"
 # Most stripe peaks sent per frame in a `scan_frame` event.
@@ -100,14 +110,20 @@ CloudSink = Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None
 class Console:
     """Phase, scans and grasps of one robot. Thread-safe."""
 
-    def __init__(self, config: Config, driver: RobotDriver, *, events: EventSink | None = None,
-                 cloud: CloudSink | None = None) -> None:
+    def __init__(
+        self,
+        config: Config,
+        driver: RobotDriver,
+        *,
+        events: EventSink | None = None,
+        cloud: CloudSink | None = None,
+    ) -> None:
         self.config = config
         self.driver = driver
         self.kinematics = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
         # The camera's OpenCV optical frame in the vehicle frame (4, 4) [m]: it is on the hull,
         # so its pose for the vehicle at the origin is the mount.
-        self.T_vehicle_camera = RobotKinematics(self.kinematics.model).T_world_camera(np.zeros(4))
+        self.T_vehicle_camera = self.kinematics.copy().T_world_camera(np.zeros(4))
         self.scans = ScanStore(config.server.data_dir)
         self.grasps = GraspStore(config.server.data_dir)
         self.audit = AuditLog(config.server.data_dir)
@@ -115,7 +131,7 @@ class Console:
         self.disk = DataDisk(config.server.data_dir, config.recording)
         # Planning's own solver and scratch data (neither is thread-safe), under `_plan_lock`.
         self._ik = VehicleArmIK(self.kinematics.model, config.ik)
-        self._plan_kinematics = RobotKinematics(self.kinematics.model)
+        self._plan_kinematics = self.kinematics.copy()
         self._plan_lock = threading.Lock()
         # The last task of each kind (the execution's record tells what the jaw holds).
         self._scan: ScanTask | None = None
@@ -132,13 +148,10 @@ class Console:
         self._lock = threading.RLock()
         self._phase: Phase = "idle"
         # A replay runs each recorded scan it reaches as a new scan entry.
-        set_scan_handler, play = getattr(driver, "set_scan_handler", None), getattr(driver, "play", None)
-        if callable(set_scan_handler) and callable(play):
-            set_scan_handler(self._replayed_scan)
-            set_end_handler = getattr(driver, "set_end_handler", None)
-            if callable(set_end_handler):
-                set_end_handler(self._replay_ended)
-            play()
+        if isinstance(driver, Playback):
+            driver.set_scan_handler(self._replayed_scan)
+            driver.set_end_handler(self._replay_ended)
+            driver.play()
 
     # -- the state machine -----------------------------------------------------------------
 
@@ -176,7 +189,7 @@ class Console:
     @property
     def replaying(self) -> bool:
         """The driver plays a recording back: there is no robot to command."""
-        return getattr(self.driver, "kind", "") == "replay"
+        return isinstance(self.driver, Playback)
 
     def set_sinks(self, events: EventSink | None, cloud: CloudSink | None) -> None:
         self._events, self._cloud = events, cloud
@@ -186,24 +199,34 @@ class Console:
     def _refuse_if_busy(self, what: str, *, stopped_too: bool = True) -> None:
         busy = ("scanning", "executing", "stopped") if stopped_too else ("scanning", "executing")
         if self._resetting:
-            raise ConflictError(f"cannot {what} while the scene is being reset: try again in a moment")
+            raise ConflictError(
+                f"cannot {what} while the scene is being reset: try again in a moment"
+            )
         if self._phase in busy:
             hint = " (clear the stop first)" if self._phase == "stopped" else ""
             raise ConflictError(f"cannot {what} while the console is {self._phase}{hint}")
 
     def _refuse_on_replay(self, what: str) -> None:
         if self.replaying:
-            raise ConflictError(f"cannot {what}: the console is replaying a recording (its scans start "
-                                "when playback reaches them; serve with --driver sim or zenoh to drive a robot)")
+            raise ConflictError(
+                f"cannot {what}: the console is replaying a recording (its scans start "
+                "when playback reaches them; serve with --driver sim or zenoh to drive a robot)"
+            )
 
     def _require_link(self, what: str) -> None:
         """503 up front while the robot's link is lost: a command sent now would not arrive
         (and a task started now would fail at its first wait)."""
         if self.driver.is_connected:
             return
-        age = getattr(getattr(self.driver, "link_status", None), "last_message_age_s", None)
+        age = (
+            self.driver.link_status.last_message_age_s
+            if isinstance(self.driver, RemoteLink)
+            else None
+        )
         silent = f" (no joint state for {age:.1f} s)" if age is not None else ""
-        raise DriverError(f"cannot {what}: the link to the robot is lost{silent}; not commanding until it is back")
+        raise DriverError(
+            f"cannot {what}: the link to the robot is lost{silent}; not commanding until it is back"
+        )
 
     @property
     def holding(self) -> bool:
@@ -221,8 +244,14 @@ class Console:
         task = self._execution
         if task is None or (isinstance(task, PutDownTask) and task.record.status == "succeeded"):
             return None
-        hand = next((st["hand_world_m"] for st in reversed(task.record.steps)
-                     if st.get("step") == "lift" and "hand_world_m" in st), None)
+        hand = next(
+            (
+                st["hand_world_m"]
+                for st in reversed(task.record.steps)
+                if st.get("step") == "lift" and "hand_world_m" in st
+            ),
+            None,
+        )
         return (task.record, hand) if hand is not None else None
 
     def _refuse_if_holding(self, what: str, why: str = "") -> None:
@@ -230,9 +259,13 @@ class Console:
             return
         held = self._held_grasp()
         if held is None:  # closed by hand, or by a console that has since restarted
-            raise ConflictError(f"cannot {what}: the jaw holds an object{why}: open the jaw first (POST /api/jaw)")
-        raise ConflictError(f"cannot {what}: the jaw holds an object{why}: put it down first "
-                            f"(POST /api/grasps/{held[0].id}/place) or open the jaw (POST /api/jaw)")
+            raise ConflictError(
+                f"cannot {what}: the jaw holds an object{why}: open the jaw first (POST /api/jaw)"
+            )
+        raise ConflictError(
+            f"cannot {what}: the jaw holds an object{why}: put it down first "
+            f"(POST /api/grasps/{held[0].id}/place) or open the jaw (POST /api/jaw)"
+        )
 
     # -- scans -----------------------------------------------------------------------------
 
@@ -241,7 +274,9 @@ class Console:
         self._require_link("start a scan")
         with self._lock:
             self._refuse_if_busy("start a scan")
-            self._refuse_if_holding("start a scan", " (it would hide the floor patch the scan tracks)")
+            self._refuse_if_holding(
+                "start a scan", " (it would hide the floor patch the scan tracks)"
+            )
             task = self._new_scan(params)
             self._scan = task
             self._enter("scanning")
@@ -250,12 +285,25 @@ class Console:
 
     def _new_scan(self, params: ScanParams, replay: bool = False) -> ScanTask:
         # Kinematics is not thread-safe: each scan gets its own scratch data.
-        task = ScanTask(self.driver, RobotKinematics(self.kinematics.model), self.config, self.scans, params,
-                        on_progress=self._scan_progress, on_cloud=self._cloud, on_frame=self._scan_frame,
-                        on_end=self._task_ended, replay=replay)
+        task = ScanTask(
+            self.driver,
+            self.kinematics.copy(),
+            self.config,
+            self.scans,
+            params,
+            on_progress=self._scan_progress,
+            on_cloud=self._cloud,
+            on_frame=self._scan_frame,
+            on_end=self._task_ended,
+            replay=replay,
+        )
         if self.config.recording.enabled:
-            task.recorder = ScanRecorder(self.scans.dir(task.record.id) / RECORDING_FILE, self.config,
-                                         self.driver, watch=self.disk)
+            task.recorder = ScanRecorder(
+                self.scans.dir(task.record.id) / RECORDING_FILE,
+                self.config,
+                self.driver,
+                watch=self.disk,
+            )
         return task
 
     def _replayed_scan(self, meta: dict[str, Any]) -> bool:
@@ -263,11 +311,19 @@ class Console:
         scan entry on the replayed frames, with the recorded sweep and floor template. False
         (the frames just play) while the console is busy or stopped."""
         p, roi = meta.get("params", {}), meta.get("roi")
-        params = ScanParams(elbow_from=p.get("elbow_from"), elbow_to=p.get("elbow_to"), speed=p.get("speed"),
-                            roi=tuple(roi) if roi else None)
+        params = ScanParams(
+            elbow_from=p.get("elbow_from"),
+            elbow_to=p.get("elbow_to"),
+            speed=p.get("speed"),
+            roi=tuple(roi) if roi else None,
+        )
         with self._lock:
             if self._phase in ("scanning", "executing", "stopped"):
-                log.warning("replay: recorded scan %s not run: the console is %s", meta.get("scan_id"), self._phase)
+                log.warning(
+                    "replay: recorded scan %s not run: the console is %s",
+                    meta.get("scan_id"),
+                    self._phase,
+                )
                 return False
             task = self._new_scan(params, replay=True)
             self._scan = task
@@ -279,7 +335,9 @@ class Console:
     def _replay_ended(self, playback: Any) -> None:
         """Playback reached the end of the recording (`playback`: the driver's Playback)."""
         log.info("replay: %s has played to its end", playback.recording)
-        self._publish(ReplayEndedEvent(playback.recording, playback.position_s, playback.duration_s))
+        self._publish(
+            ReplayEndedEvent(playback.recording, playback.position_s, playback.duration_s)
+        )
 
     def abort_scan(self, scan_id: str) -> ScanRecord:
         record = self.scans.get(scan_id)
@@ -333,7 +391,9 @@ class Console:
 
     # -- grasps ----------------------------------------------------------------------------
 
-    def plan_grasp(self, scan_id: str, p1: list[float], p2: list[float], width_m: float | None) -> GraspRecord:
+    def plan_grasp(
+        self, scan_id: str, p1: list[float], p2: list[float], width_m: float | None
+    ) -> GraspRecord:
         """Plan on a finished scan's cloud (nothing moves). Raises 404 / 409 / 422."""
         scan = self.scans.get(scan_id)
         with self._lock:
@@ -346,23 +406,46 @@ class Console:
         info = self.driver.camera_info
         nav = self.driver.read_state().vehicle
         with self._plan_lock:
-            planned = plan_grasp_motion(points, np.array(scan.T_world_camera), info.K, (info.width, info.height),
-                                        p1, p2, width_m, (nav.x, nav.y, nav.z, nav.yaw), ik=self._ik,
-                                        kinematics=self._plan_kinematics, grasp=self.config.grasp,
-                                        approach=self.config.execution)
+            planned = plan_grasp_motion(
+                points,
+                np.array(scan.T_world_camera),
+                info.K,
+                (info.width, info.height),
+                p1,
+                p2,
+                width_m,
+                (nav.x, nav.y, nav.z, nav.yaw),
+                ik=self._ik,
+                kinematics=self._plan_kinematics,
+                grasp=self.config.grasp,
+                approach=self.config.execution,
+            )
         plan, ik, T_G = planned.plan, planned.ik, planned.T_world_grasp
         record = GraspRecord(
-            id=self.grasps.new_id(), scan_id=scan_id, created_utc=datetime.now(UTC).isoformat(),
-            p1=[float(v) for v in p1], p2=[float(v) for v in p2],
+            id=self.grasps.new_id(),
+            scan_id=scan_id,
+            created_utc=datetime.now(UTC).isoformat(),
+            p1=[float(v) for v in p1],
+            p2=[float(v) for v in p2],
             width_m=float(width_m if width_m is not None else self.config.grasp.slab_width_m),
-            grasp={"position": T_G[:3, 3].tolist(), "quaternion_wxyz": matrix_to_quat_wxyz(T_G[:3, :3]).tolist()},
-            depth_m=plan.depth_m, points_used=plan.points_used, object_width_m=plan.width_m,
+            grasp={
+                "position": T_G[:3, 3].tolist(),
+                "quaternion_wxyz": matrix_to_quat_wxyz(T_G[:3, :3]).tolist(),
+            },
+            depth_m=plan.depth_m,
+            points_used=plan.points_used,
+            object_width_m=plan.width_m,
             vehicle_pose=dict(zip(("x", "y", "z", "yaw"), map(float, ik.q_vehicle), strict=True)),
             arm_joints={n: float(v) for n, v in ik.arm_joints.items()},
-            ik=ik_summary(ik), jaw_open_rad=planned.jaw_open_rad,
-            pregrasp_vehicle_pose=dict(zip(("x", "y", "z", "yaw"), planned.pregrasp_vehicle, strict=True)),
-            floor_z_m=plan.floor_z_m, planned_from_vehicle=nav.as_dict(),
-            cropped_points=plan.points_world.tolist())
+            ik=ik_summary(ik),
+            jaw_open_rad=planned.jaw_open_rad,
+            pregrasp_vehicle_pose=dict(
+                zip(("x", "y", "z", "yaw"), planned.pregrasp_vehicle, strict=True)
+            ),
+            floor_z_m=plan.floor_z_m,
+            planned_from_vehicle=nav.as_xyz_yaw_dict(),
+            cropped_points=plan.points_world.tolist(),
+        )
         self.grasps.add(record)
         with self._lock:
             # A plan made while stopped is kept, and the console stays stopped.
@@ -379,32 +462,61 @@ class Console:
                 self._refuse_if_busy("execute a grasp")
                 self._refuse_if_holding("execute a grasp")
                 if record.status != "planned":
-                    raise ConflictError(f"grasp '{grasp_id}' is {record.status}, not planned: plan again")
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' is {record.status}, not planned: plan again"
+                    )
                 if record.created_utc < self._stop_epoch_utc:
-                    raise ConflictError(f"grasp '{grasp_id}' was planned before the last stop: plan again")
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' was planned before the last stop: plan again"
+                    )
                 if record.created_utc < self._reset_epoch_utc:
-                    raise ConflictError(f"grasp '{grasp_id}' is stale: it was planned before the scene was reset; "
-                                        "scan and plan again")
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' is stale: it was planned before the scene was reset; "
+                        "scan and plan again"
+                    )
                 if self.scans.get(record.scan_id).created_utc < self._reset_epoch_utc:
-                    raise ConflictError(f"grasp '{grasp_id}' is stale: its scan '{record.scan_id}' was taken before "
-                                        "the scene was reset; scan and plan again")
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' is stale: its scan '{record.scan_id}' was taken before "
+                        "the scene was reset; scan and plan again"
+                    )
                 latest = self.scans.latest()
                 if latest is not None and latest.id != record.scan_id:
-                    raise ConflictError(f"grasp '{grasp_id}' is stale: scan '{latest.id}' is newer; plan on it")
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' is stale: scan '{latest.id}' is newer; plan on it"
+                    )
                 nav = self.driver.read_state().vehicle
-                d, dyaw = nav.distance_to(VehiclePose(**record.planned_from_vehicle))
+                d, dyaw = nav.distance_to(Pose.from_dict(record.planned_from_vehicle))
                 if d > self.config.execution.stale_m or dyaw > self.config.execution.stale_rad:
-                    raise ConflictError(f"grasp '{grasp_id}' is stale: the vehicle moved {1e3 * d:.0f} mm since "
-                                        "planning; plan again")
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' is stale: the vehicle moved {1e3 * d:.0f} mm since "
+                        "planning; plan again"
+                    )
                 q = record.grasp["quaternion_wxyz"]
                 T_G = np.eye(4)
                 T_G[:3, :3] = quat_wxyz_to_matrix(q)
                 T_G[:3, 3] = record.grasp["position"]
-                recorder = (ExecutionRecorder(self.grasps.root / record.id / RECORDING_FILE, self.config,
-                                              self.driver, watch=self.disk)
-                            if self.config.recording.enabled else None)
-                task = GraspTask(self.driver, self._ik, self.kinematics, self.config, self.grasps, record, T_G,
-                                 on_update=self._grasp_update, recorder=recorder, on_end=self._task_ended)
+                recorder = (
+                    ExecutionRecorder(
+                        self.grasps.root / record.id / RECORDING_FILE,
+                        self.config,
+                        self.driver,
+                        watch=self.disk,
+                    )
+                    if self.config.recording.enabled
+                    else None
+                )
+                task = GraspTask(
+                    self.driver,
+                    self._ik,
+                    self.kinematics,
+                    self.config,
+                    self.grasps,
+                    record,
+                    T_G,
+                    on_update=self._grasp_update,
+                    recorder=recorder,
+                    on_end=self._task_ended,
+                )
                 self._execution = task
                 self._enter("executing")
                 task.start()
@@ -431,7 +543,9 @@ class Console:
         it is; both stow the arm): phase `executing`, then `idle`. 409 while busy or stopped,
         when the jaw holds nothing or not this grasp's object; 503 while the link is lost."""
         if mode not in PUT_DOWN_MODES:
-            raise InvalidInputError(f"mode '{mode}' is unknown: allowed {' | '.join(PUT_DOWN_MODES)}")
+            raise InvalidInputError(
+                f"mode '{mode}' is unknown: allowed {' | '.join(PUT_DOWN_MODES)}"
+            )
         record = self.grasps.get(grasp_id)
         try:
             self._refuse_on_replay("put an object down")
@@ -440,37 +554,69 @@ class Console:
                 self._refuse_if_busy("put the object down")
                 held = self._held_grasp()
                 if not self.holding:
-                    raise ConflictError(f"grasp '{grasp_id}' holds nothing: the jaw holds no object (it stands "
-                                        "fully closed or open), so there is nothing to put down")
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' holds nothing: the jaw holds no object (it stands "
+                        "fully closed or open), so there is nothing to put down"
+                    )
                 if held is None or held[0].id != grasp_id:
-                    whose = (f"grasp '{held[0].id}' holds it" if held is not None else
-                             "no grasp of this console closed it (open the jaw by hand: POST /api/jaw)")
-                    raise ConflictError(f"grasp '{grasp_id}' does not hold what the jaw holds: {whose}")
+                    whose = (
+                        f"grasp '{held[0].id}' holds it"
+                        if held is not None
+                        else "no grasp of this console closed it (open the jaw by hand: POST /api/jaw)"
+                    )
+                    raise ConflictError(
+                        f"grasp '{grasp_id}' does not hold what the jaw holds: {whose}"
+                    )
                 hand_at_grasp = np.asarray(held[1])
                 T_G = np.eye(4)
                 T_G[:3, :3] = quat_wxyz_to_matrix(record.grasp["quaternion_wxyz"])
                 T_G[:3, 3] = record.grasp["position"]
                 if mode == "place":
                     # The lift went up -G's Z: how far the hand is off that line, not off the vertical.
-                    hand = hand_in_world(RobotKinematics(self.kinematics.model), self.driver.read_state())
+                    hand = hand_in_world(self.kinematics.copy(), self.driver.read_state())
                     d, up = hand - hand_at_grasp, -T_G[:3, 2]
                     beside = float(np.linalg.norm(d - (d @ up) * up))
                     if beside > PLACE_MAX_OFFSET_M:
-                        raise ConflictError(f"cannot place grasp '{grasp_id}' back: the hand is {1e3 * beside:.0f} mm "
-                                            "off the line it was lifted along; release it here (mode \"release\")")
+                        raise ConflictError(
+                            f"cannot place grasp '{grasp_id}' back: the hand is {1e3 * beside:.0f} mm "
+                            'off the line it was lifted along; release it here (mode "release")'
+                        )
                 grasp_dir = self.grasps.root / record.id
-                n = len(list(grasp_dir.glob(f"{PUT_DOWN_RECORDING}*.mcap"))) if grasp_dir.is_dir() else 0
-                path = grasp_dir / (f"{PUT_DOWN_RECORDING}.mcap" if n == 0 else f"{PUT_DOWN_RECORDING}-{n + 1}.mcap")
-                recorder = (ExecutionRecorder(path, self.config, self.driver, watch=self.disk)
-                            if self.config.recording.enabled else None)
-                task = PutDownTask(self.driver, self._ik, self.kinematics, self.config, self.grasps, record, T_G,
-                                   mode=mode, hand_at_grasp_world=hand_at_grasp, stow_joints_rad=STOW_JOINTS_RAD,
-                                   on_update=self._grasp_update, recorder=recorder, on_end=self._task_ended)
+                n = (
+                    len(list(grasp_dir.glob(f"{PUT_DOWN_RECORDING}*.mcap")))
+                    if grasp_dir.is_dir()
+                    else 0
+                )
+                path = grasp_dir / (
+                    f"{PUT_DOWN_RECORDING}.mcap" if n == 0 else f"{PUT_DOWN_RECORDING}-{n + 1}.mcap"
+                )
+                recorder = (
+                    ExecutionRecorder(path, self.config, self.driver, watch=self.disk)
+                    if self.config.recording.enabled
+                    else None
+                )
+                task = PutDownTask(
+                    self.driver,
+                    self._ik,
+                    self.kinematics,
+                    self.config,
+                    self.grasps,
+                    record,
+                    T_G,
+                    mode=mode,
+                    hand_at_grasp_world=hand_at_grasp,
+                    stow_joints_rad=STOW_JOINTS_RAD,
+                    on_update=self._grasp_update,
+                    recorder=recorder,
+                    on_end=self._task_ended,
+                )
                 self._execution = task
                 self._enter("executing")
                 task.start()
         except SeagraspError as exc:
-            self.audit.append(client, "put_down", f"refused: {exc.message}", grasp_id=grasp_id, mode=mode)
+            self.audit.append(
+                client, "put_down", f"refused: {exc.message}", grasp_id=grasp_id, mode=mode
+            )
             raise
         self.audit.append(client, "put_down", "executing", grasp_id=grasp_id, mode=mode)
         return record
@@ -498,23 +644,29 @@ class Console:
                 self.audit.append(client, "stop_clear", f"refused: {self._phase}")
                 raise ConflictError(f"the console is not stopped (phase {self._phase})")
             self._enter("idle")
-        resume = getattr(self.driver, "resume", None)
-        if self.replaying and callable(resume):
-            resume()
+        if isinstance(self.driver, Playback):
+            self.driver.resume()
         self.audit.append(client, "stop_clear", "idle")
         self._publish(StopEvent(False))
 
     def _hold(self) -> None:
-        pause = getattr(self.driver, "pause", None)
-        if self.replaying and callable(pause):
-            pause()  # a replay's stop pauses playback: there is no robot to hold
+        if isinstance(self.driver, Playback):
+            self.driver.pause()  # a replay's stop pauses playback: there is no robot to hold
             return
         state = self.driver.read_state()
-        self.driver.send_joint_targets({n: state.joints[n] for n in ARM_JOINTS if n != "JawOpening"})
-        self.driver.send_vehicle_setpoint(state.vehicle)
+        self.driver.send_joint_targets(
+            {n: state.joints[n] for n in ARM_JOINTS if n != "JawOpening"}
+        )
+        # Station keeping controls x, y, z and yaw only: the setpoint is level.
+        self.driver.send_vehicle_setpoint(replace(state.vehicle, roll=0.0, pitch=0.0))
 
-    def _manual(self, client: str | None, command: str, targets: dict[str, float],
-                speeds: dict[str, float] | None = None) -> dict[str, float]:
+    def _manual(
+        self,
+        client: str | None,
+        command: str,
+        targets: dict[str, float],
+        speeds: dict[str, float] | None = None,
+    ) -> dict[str, float]:
         try:
             self._refuse_on_replay(f"run '{command}'")
             self._require_link(f"run '{command}'")
@@ -528,7 +680,7 @@ class Console:
         return sent
 
     def jaw(self, open_: bool, client: str | None) -> dict[str, float]:
-        target = JAW_OPEN_RAD if open_ else self.config.execution.jaw_closed_rad
+        target = self.kinematics.jaw_open_max_rad if open_ else self.config.execution.jaw_closed_rad
         effort = None if open_ else {"JawOpening": grip_effort_Nm(self.config.execution)}
         try:
             self._refuse_on_replay("move the jaw")
@@ -549,7 +701,9 @@ class Console:
         if joint not in ARM_JOINTS:
             raise InvalidInputError(f"joint '{joint}' is unknown: allowed {', '.join(ARM_JOINTS)}")
         if not (abs(delta_rad) <= MAX_JOG_RAD):
-            raise InvalidInputError(f"delta_rad must be within +/-{MAX_JOG_RAD} rad, got {delta_rad}")
+            raise InvalidInputError(
+                f"delta_rad must be within +/-{MAX_JOG_RAD} rad, got {delta_rad}"
+            )
         current = self.driver.read_state().joints[joint]
         return self._manual(client, "jog", {joint: current + delta_rad})
 
@@ -561,8 +715,9 @@ class Console:
             return None
         return latest
 
-    def reset_scene(self, rebuild: Callable[[int, str], object], seed: int, scene: str,
-                    client: str | None) -> Phase:
+    def reset_scene(
+        self, rebuild: Callable[[int, str], object], seed: int, scene: str, client: str | None
+    ) -> Phase:
         """Sim only: `rebuild(seed, scene)` (the sim driver's reset, which poses the robot at
         its start, holding still) and return to `idle`. Refused (409) while a scan or an
         execution runs or while stopped, since their commands would carry on in the new scene.
@@ -573,7 +728,9 @@ class Console:
                 self._refuse_if_busy("reset the scene")
                 self._resetting = True
         except ConflictError as exc:
-            self.audit.append(client, "sim_reset", f"refused: {exc.message}", seed=seed, scene=scene)
+            self.audit.append(
+                client, "sim_reset", f"refused: {exc.message}", seed=seed, scene=scene
+            )
             raise
         try:
             rebuild(seed, scene)
@@ -600,13 +757,34 @@ class Console:
         step = max(1, (len(result.peaks) + OVERLAY_PEAKS - 1) // OVERLAY_PEAKS)
         peaks = result.peaks[::step, ::-1]  # [row, col] -> [u, v]
         roi = record.roi or [0, 0, 0, 0]
-        self._publish(ScanFrameEvent(record.id, frame.seq, frame.stamp_s, result.converged,
-                                     np.round(peaks, 1).tolist(),
-                                     {"x": result.track_x_px, "y": result.track_y_px,
-                                      "theta": result.track_theta_rad, "w": roi[2], "h": roi[3]}))
+        self._publish(
+            ScanFrameEvent(
+                record.id,
+                frame.seq,
+                frame.stamp_s,
+                result.converged,
+                np.round(peaks, 1).tolist(),
+                {
+                    "x": result.track_x_px,
+                    "y": result.track_y_px,
+                    "theta": result.track_theta_rad,
+                    "w": roi[2],
+                    "h": roi[3],
+                },
+            )
+        )
 
     def _scan_progress(self, record: ScanRecord) -> None:
         if not self._scan or record.id != self._scan.record.id:
             return
-        self._publish(ScanProgressEvent(record.id, record.status, record.progress, record.frames,
-                                        record.frames_received, record.points, record.error))
+        self._publish(
+            ScanProgressEvent(
+                record.id,
+                record.status,
+                record.progress,
+                record.frames,
+                record.frames_received,
+                record.points,
+                record.error,
+            )
+        )

@@ -72,7 +72,9 @@ class UnavailableError(SeagraspError):
     code = "unavailable"
     http_status = 503
 
-    def __init__(self, message: str, *, retry_after_s: int | None = None, code: str | None = None) -> None:
+    def __init__(
+        self, message: str, *, retry_after_s: int | None = None, code: str | None = None
+    ) -> None:
         super().__init__(message, code=code)
         self.retry_after_s = retry_after_s
 
@@ -90,8 +92,10 @@ class PortBusyError(SeagraspError):
     http_status = 503
 
     def __init__(self, host: str, port: int, *, flag: str, what: str = "") -> None:
-        super().__init__(f"port {port} on {host}{what} is busy (another console?): stop it or pass "
-                         f"{flag} N (0 picks a free one; make run ARGS='{flag} N')")
+        super().__init__(
+            f"port {port} on {host}{what} is busy (another console?): stop it or pass "
+            f"{flag} N (0 picks a free one; make run ARGS='{flag} N')"
+        )
 
 
 class PipelineError(SeagraspError):

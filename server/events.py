@@ -25,7 +25,10 @@ class Event:
 
     def as_dict(self) -> dict[str, Any]:
         """`{"type": ..., <fields in order>}` (fields as they are: JSON-ready values)."""
-        return {"type": self.type, **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}}
+        return {
+            "type": self.type,
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)},
+        }
 
     def to_json(self) -> str:
         return json.dumps(self.as_dict())

@@ -23,10 +23,19 @@ from server.errors import ConfigError, SeagraspError
 __all__ = ["Settings", "setting", "validate_settings"]
 
 
-def setting(default: Any, *, unit: str = "", ge: float | None = None, gt: float | None = None,
-            le: float | None = None, lt: float | None = None, choices: Sequence[Any] | None = None,
-            length: int | None = None, pattern: tuple[re.Pattern[str], str] | None = None,
-            allow_empty: bool = False) -> Any:
+def setting(
+    default: Any,
+    *,
+    unit: str = "",
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    choices: Sequence[Any] | None = None,
+    length: int | None = None,
+    pattern: tuple[re.Pattern[str], str] | None = None,
+    allow_empty: bool = False,
+) -> Any:
     """A dataclass field with its checks in its metadata.
 
     Args:
@@ -40,8 +49,17 @@ def setting(default: Any, *, unit: str = "", ge: float | None = None, gt: float 
     """
     if isinstance(default, list | dict | set):
         raise TypeError(f"setting default {default!r} is mutable: use a tuple")
-    meta = {"unit": unit, "ge": ge, "gt": gt, "le": le, "lt": lt, "length": length, "pattern": pattern,
-            "allow_empty": allow_empty, "choices": tuple(choices) if choices is not None else None}
+    meta = {
+        "unit": unit,
+        "ge": ge,
+        "gt": gt,
+        "le": le,
+        "lt": lt,
+        "length": length,
+        "pattern": pattern,
+        "allow_empty": allow_empty,
+        "choices": tuple(choices) if choices is not None else None,
+    }
     # Only what is set (`is`, not `in`: a bound of 0 == False must stay).
     kept = {k: v for k, v in meta.items() if v is not None and v is not False and v != ""}
     return dataclasses.field(default=default, metadata=kept)
@@ -57,7 +75,11 @@ def _bounds_text(meta: dict[str, Any]) -> str:
     ge, gt, le, lt = (meta.get(k) for k in ("ge", "gt", "le", "lt"))
     if ge is not None and le is not None:
         return f"in {_num(ge)}..{_num(le)}{unit}"
-    parts = [f"{op} {_num(v)}" for op, v in ((">=", ge), (">", gt), ("<=", le), ("<", lt)) if v is not None]
+    parts = [
+        f"{op} {_num(v)}"
+        for op, v in ((">=", ge), (">", gt), ("<=", le), ("<", lt))
+        if v is not None
+    ]
     return " and ".join(parts) + unit
 
 
@@ -67,19 +89,23 @@ def _in_bounds(v: Any, meta: dict[str, Any]) -> bool:
     if not math.isfinite(v):
         return False
     # Written as `not (v >= bound)` so that NaN fails too.
-    return not any((
-        meta.get("ge") is not None and not v >= meta["ge"],
-        meta.get("gt") is not None and not v > meta["gt"],
-        meta.get("le") is not None and not v <= meta["le"],
-        meta.get("lt") is not None and not v < meta["lt"],
-    ))
+    return not any(
+        (
+            meta.get("ge") is not None and not v >= meta["ge"],
+            meta.get("gt") is not None and not v > meta["gt"],
+            meta.get("le") is not None and not v <= meta["le"],
+            meta.get("lt") is not None and not v < meta["lt"],
+        )
+    )
 
 
 def _problem(value: Any, meta: dict[str, Any]) -> str | None:
     """What is wrong with `value` under the field metadata `meta`, None if nothing."""
     items = value if isinstance(value, tuple) else (value,)
     each = "each " if isinstance(value, tuple) else ""
-    if meta.get("length") is not None and (not isinstance(value, tuple) or len(value) != meta["length"]):
+    if meta.get("length") is not None and (
+        not isinstance(value, tuple) or len(value) != meta["length"]
+    ):
         return f"must be {meta['length']} values"
     choices = meta.get("choices")
     if choices is not None and not all(v in choices for v in items):
@@ -92,8 +118,10 @@ def _problem(value: Any, meta: dict[str, Any]) -> str | None:
     pattern = meta.get("pattern")
     if pattern is not None:
         regex, looks_like = pattern
-        if not all((meta.get("allow_empty") and v == "") or (isinstance(v, str) and regex.match(v))
-                   for v in items):
+        if not all(
+            (meta.get("allow_empty") and v == "") or (isinstance(v, str) and regex.match(v))
+            for v in items
+        ):
             empty = '"" or ' if meta.get("allow_empty") else ""
             return f"allowed {empty}{looks_like}"
     return None

@@ -87,11 +87,32 @@ class ConsoleView(Protocol):
 # -- primitive meshes (geom frame: z along a capsule's or cylinder's axis) ---------------------
 
 
+def _rgb255(rgba: npt.ArrayLike) -> tuple[int, int, int]:
+    """An RGB(A) colour in 0..1 as RGB 0..255."""
+    r, g, b = (int(round(255 * c)) for c in np.asarray(rgba)[:3])
+    return r, g, b
+
+
 def box_mesh(half: npt.ArrayLike) -> Mesh:
-    hx, hy, hz = (float(v) for v in half)
+    hx, hy, hz = (float(v) for v in np.asarray(half, dtype=np.float64))
     v = np.array([[x, y, z] for x in (-hx, hx) for y in (-hy, hy) for z in (-hz, hz)], np.float32)
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.uint32)
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ],
+        np.uint32,
+    )
     return v, f
 
 
@@ -121,20 +142,30 @@ def _revolved(profile: list[tuple[float, float]], around: int = 20) -> Mesh:
 
 
 def capsule_mesh(radius: float, half_length: float, rings: int = 5) -> Mesh:
-    cap = [(radius * math.sin(a), radius * math.cos(a)) for a in np.linspace(0.0, math.pi / 2, rings)]
-    profile = [(r, -half_length - z) for r, z in cap] + [(r, half_length + z) for r, z in reversed(cap)]
+    cap = [
+        (radius * math.sin(a), radius * math.cos(a)) for a in np.linspace(0.0, math.pi / 2, rings)
+    ]
+    profile = [(r, -half_length - z) for r, z in cap] + [
+        (r, half_length + z) for r, z in reversed(cap)
+    ]
     return _revolved(profile)
 
 
 def cylinder_mesh(radius: float, half_length: float) -> Mesh:
-    return _revolved([(0.0, -half_length), (radius, -half_length), (radius, half_length), (0.0, half_length)])
+    return _revolved(
+        [(0.0, -half_length), (radius, -half_length), (radius, half_length), (0.0, half_length)]
+    )
 
 
 def sphere_mesh(radius: float, rings: int = 9) -> Mesh:
-    return _revolved([(radius * math.sin(a), -radius * math.cos(a)) for a in np.linspace(0.0, math.pi, rings)])
+    return _revolved(
+        [(radius * math.sin(a), -radius * math.cos(a)) for a in np.linspace(0.0, math.pi, rings)]
+    )
 
 
-def geom_mesh(geometry: coal.CollisionGeometry, scale: npt.ArrayLike = (1.0, 1.0, 1.0)) -> Mesh | None:
+def geom_mesh(
+    geometry: coal.CollisionGeometry, scale: npt.ArrayLike = (1.0, 1.0, 1.0)
+) -> Mesh | None:
     """The mesh of one geom's shape (a coal shape, as pinocchio reads an MJCF geom) in its own
     frame [m], or None for a shape not drawn."""
     if isinstance(geometry, coal.Box):
@@ -149,9 +180,13 @@ def geom_mesh(geometry: coal.CollisionGeometry, scale: npt.ArrayLike = (1.0, 1.0
         v, f = sphere_mesh(1.0)
         return (v * np.asarray(geometry.radii, np.float32)), f
     if isinstance(geometry, coal.BVHModelBase):
-        verts = np.asarray(geometry.vertices(), np.float64).reshape(-1, 3) * np.asarray(scale, np.float64)
+        verts = np.asarray(geometry.vertices(), np.float64).reshape(-1, 3) * np.asarray(
+            scale, np.float64
+        )
         tris = [geometry.tri_indices(i) for i in range(geometry.num_tris)]
-        return verts.astype(np.float32), np.array([[t[0], t[1], t[2]] for t in tris], np.uint32).reshape(-1, 3)
+        return verts.astype(np.float32), np.array(
+            [[t[0], t[1], t[2]] for t in tris], np.uint32
+        ).reshape(-1, 3)
     return None
 
 
@@ -172,9 +207,12 @@ class RobotPoser:
         self.geometry = pin.buildGeomFromMJCF(kin.model, str(mjcf), pin.GeometryType.VISUAL)
         self._geometry_data = pin.GeometryData(self.geometry)
         objects = list(self.geometry.geometryObjects)
-        self.geom_names = [_geom_name(kin.model.frames[o.parentFrame].name, o.name, g) for g, o in enumerate(objects)]
+        self.geom_names = [
+            _geom_name(kin.model.frames[o.parentFrame].name, o.name, g)
+            for g, o in enumerate(objects)
+        ]
         self.meshes = {g: geom_mesh(o.geometry, o.meshScale) for g, o in enumerate(objects)}
-        self.colors = [tuple(int(round(255 * c)) for c in o.meshColor[:3]) for o in objects]
+        self.colors = [_rgb255(o.meshColor) for o in objects]
 
     def pose(self, vehicle_xyz_yaw: npt.ArrayLike, joints_rad: Mapping[str, float]) -> None:
         """Forward kinematics for a vehicle pose (x, y, z [m], yaw [rad]) and arm joints [rad]:
@@ -210,8 +248,12 @@ def _geom_name(body: str, name: str, index: int) -> str:
 # -- geometry of the laser fan and the grasp slab ------------------------------------------
 
 
-def laser_fan(T_world_laser: npt.NDArray[np.float64], fan_deg: float, floor_z: float = FLOOR_Z_M,
-              rays: int = 17) -> Mesh:
+def laser_fan(
+    T_world_laser: npt.NDArray[np.float64],
+    fan_deg: float,
+    floor_z: float = FLOOR_Z_M,
+    rays: int = 17,
+) -> Mesh:
     """The laser's fan of light (its plane has the laser frame's x as normal, z the beam
     centre), each ray cut where it meets the floor or at `LASER_REACH_M`."""
     half = math.radians(fan_deg) / 2.0
@@ -227,8 +269,15 @@ def laser_fan(T_world_laser: npt.NDArray[np.float64], fan_deg: float, floor_z: f
     return verts, faces
 
 
-def slab_mesh(T_world_camera: npt.NDArray[np.float64], K: npt.NDArray[np.float64], p1_uv: npt.ArrayLike,
-              p2_uv: npt.ArrayLike, width_m: float, floor_z: float = FLOOR_Z_M, rays: int = 9) -> Mesh:
+def slab_mesh(
+    T_world_camera: npt.NDArray[np.float64],
+    K: npt.NDArray[np.float64],
+    p1_uv: npt.ArrayLike,
+    p2_uv: npt.ArrayLike,
+    width_m: float,
+    floor_z: float = FLOOR_Z_M,
+    rays: int = 9,
+) -> Mesh:
     """The grasp slab (server.pipeline.grasp.crop_slab): within width_m / 2 of the plane of the
     two click rays and between them, drawn from half way down to where the rays meet the floor."""
     K_inv = np.linalg.inv(K)
@@ -247,7 +296,9 @@ def slab_mesh(T_world_camera: npt.NDArray[np.float64], K: npt.NDArray[np.float64
     for side in (-0.5 * width_m, 0.5 * width_m):
         for rng in (0.5, 1.0):
             verts.append(c + side * n + d * (rng * far)[:, None])
-    v = np.vstack(verts).astype(np.float32)  # blocks of `rays`: (-, near), (-, far), (+, near), (+, far)
+    v = np.vstack(verts).astype(
+        np.float32
+    )  # blocks of `rays`: (-, near), (-, far), (+, near), (+, far)
 
     def idx(side: int, far_: int, k: int) -> int:
         return (2 * side + far_) * rays + k
@@ -255,18 +306,28 @@ def slab_mesh(T_world_camera: npt.NDArray[np.float64], K: npt.NDArray[np.float64
     faces = []
     for k in range(rays - 1):
         for side in (0, 1):  # the two faces of the slab
-            faces += [[idx(side, 0, k), idx(side, 1, k), idx(side, 1, k + 1)],
-                      [idx(side, 0, k), idx(side, 1, k + 1), idx(side, 0, k + 1)]]
+            faces += [
+                [idx(side, 0, k), idx(side, 1, k), idx(side, 1, k + 1)],
+                [idx(side, 0, k), idx(side, 1, k + 1), idx(side, 0, k + 1)],
+            ]
         for far_ in (0, 1):  # its near and far ends
-            faces += [[idx(0, far_, k), idx(1, far_, k), idx(1, far_, k + 1)],
-                      [idx(0, far_, k), idx(1, far_, k + 1), idx(0, far_, k + 1)]]
+            faces += [
+                [idx(0, far_, k), idx(1, far_, k), idx(1, far_, k + 1)],
+                [idx(0, far_, k), idx(1, far_, k + 1), idx(0, far_, k + 1)],
+            ]
     for k in (0, rays - 1):  # the sides along the two click rays
-        faces += [[idx(0, 0, k), idx(1, 0, k), idx(1, 1, k)], [idx(0, 0, k), idx(1, 1, k), idx(0, 1, k)]]
+        faces += [
+            [idx(0, 0, k), idx(1, 0, k), idx(1, 1, k)],
+            [idx(0, 0, k), idx(1, 1, k), idx(0, 1, k)],
+        ]
     return v, np.asarray(faces, np.uint32)
 
 
-def project(points_world: npt.NDArray[np.float64], T_world_camera: npt.NDArray[np.float64],
-            K: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+def project(
+    points_world: npt.NDArray[np.float64],
+    T_world_camera: npt.NDArray[np.float64],
+    K: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
     """Pixels [u, v] (N, 2) of world points (N, 3) in a camera with pose T_world_camera."""
     T_cw = np.linalg.inv(T_world_camera)
     p_cam = points_world @ T_cw[:3, :3].T + T_cw[:3, 3]
@@ -280,8 +341,14 @@ def project(points_world: npt.NDArray[np.float64], T_world_camera: npt.NDArray[n
 class SceneViewer:
     """A viser server and the nodes the console keeps up to date. Thread-safe."""
 
-    def __init__(self, host: str, port: int, *, mjcf: str | Path = CONFIG_DIR / "robot.xml",
-                 laser_fan_deg: float = 64.0) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        *,
+        mjcf: str | Path = CONFIG_DIR / "robot.xml",
+        laser_fan_deg: float = 64.0,
+    ) -> None:
         self.server = viser.ViserServer(host=host, port=port, label="seagrasp", verbose=False)
         self.host, self.port = host, self.server.get_port()
         if port and self.port != port:
@@ -293,16 +360,29 @@ class SceneViewer:
         self._lock = threading.Lock()
         self.laser_fan_deg = laser_fan_deg
         # Dark like the page, its few controls small (it is often embedded in a small pane).
-        self.server.gui.configure_theme(control_width="small", dark_mode=True, show_logo=False,
-                                        show_share_button=False, brand_color=(63, 193, 201))
+        self.server.gui.configure_theme(
+            control_width="small",
+            dark_mode=True,
+            show_logo=False,
+            show_share_button=False,
+            brand_color=(63, 193, 201),
+        )
         scene = self.server.scene
         scene.set_up_direction("+z")
         # Looking at the work area under the arm, from in front, low enough to see under the hull.
         self.server.initial_camera.position = (2.6, -2.1, 1.2)
         self.server.initial_camera.look_at = (0.8, 0.0, 0.2)
         scene.add_frame("/world", axes_length=0.3, axes_radius=0.008)
-        scene.add_grid("/floor_grid", width=4.0, height=4.0, cell_size=0.1, section_size=1.0,
-                       cell_color=(45, 60, 72), section_color=(90, 115, 135), position=(0.0, 0.0, FLOOR_Z_M))
+        scene.add_grid(
+            "/floor_grid",
+            width=4.0,
+            height=4.0,
+            cell_size=0.1,
+            section_size=1.0,
+            cell_color=(45, 60, 72),
+            section_color=(90, 115, 135),
+            position=(0.0, 0.0, FLOOR_Z_M),
+        )
         self.cloud_points = 0
         self.cloud_scan_id: str | None = None
         self._cloud_world = np.empty((0, 3), np.float32)
@@ -339,32 +419,73 @@ class SceneViewer:
                 continue
             v, f = mesh
             name = p.geom_names[g]
-            self._robot[g] = scene.add_mesh_simple(f"{ROBOT_PREFIX}/{name}", vertices=v, faces=f,
-                                                   color=p.colors[g], cast_shadow=False, receive_shadow=False)
-            self._ghost[g] = scene.add_mesh_simple(f"{GHOST_PREFIX}/{name}", vertices=v, faces=f,
-                                                   color=(90, 220, 255), opacity=0.35, visible=False,
-                                                   cast_shadow=False, receive_shadow=False)
+            self._robot[g] = scene.add_mesh_simple(
+                f"{ROBOT_PREFIX}/{name}",
+                vertices=v,
+                faces=f,
+                color=p.colors[g],
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            self._ghost[g] = scene.add_mesh_simple(
+                f"{GHOST_PREFIX}/{name}",
+                vertices=v,
+                faces=f,
+                color=(90, 220, 255),
+                opacity=0.35,
+                visible=False,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
         empty = (np.zeros((3, 3), np.float32), np.array([[0, 1, 2]], np.uint32))
-        self._laser = scene.add_mesh_simple(LASER_NODE, vertices=empty[0], faces=empty[1], color=(60, 255, 90),
-                                            opacity=0.28, side="double", cast_shadow=False, receive_shadow=False)
-        self._slab = scene.add_mesh_simple(SLAB_NODE, vertices=empty[0], faces=empty[1], color=(255, 170, 40),
-                                           opacity=0.25, side="double", visible=False, cast_shadow=False,
-                                           receive_shadow=False)
-        self._grasp_frame = scene.add_frame(GRASP_FRAME_NODE, axes_length=0.08, axes_radius=0.005, visible=False)
-        self._grasp_points = scene.add_point_cloud(GRASP_POINTS_NODE, points=np.zeros((1, 3), np.float32),
-                                                   colors=(255, 150, 30), point_size=0.005, point_shape="circle",
-                                                   visible=False)
+        self._laser = scene.add_mesh_simple(
+            LASER_NODE,
+            vertices=empty[0],
+            faces=empty[1],
+            color=(60, 255, 90),
+            opacity=0.28,
+            side="double",
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._slab = scene.add_mesh_simple(
+            SLAB_NODE,
+            vertices=empty[0],
+            faces=empty[1],
+            color=(255, 170, 40),
+            opacity=0.25,
+            side="double",
+            visible=False,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._grasp_frame = scene.add_frame(
+            GRASP_FRAME_NODE, axes_length=0.08, axes_radius=0.005, visible=False
+        )
+        self._grasp_points = scene.add_point_cloud(
+            GRASP_POINTS_NODE,
+            points=np.zeros((1, 3), np.float32),
+            colors=(255, 150, 30),
+            point_size=0.005,
+            point_shape="circle",
+            visible=False,
+        )
 
     def _add_gui(self) -> None:
         gui = self.server.gui
-        self._pick_button = gui.add_button("Pick grasp in 3D", hint="Click two points of the cloud, one on "
-                                           "each side of the object: they become p1 and p2 on the page")
+        self._pick_button = gui.add_button(
+            "Pick grasp in 3D",
+            hint="Click two points of the cloud, one on "
+            "each side of the object: they become p1 and p2 on the page",
+        )
         self._pick_note = gui.add_markdown("")
         self._pick_button.on_click(lambda _: self.start_picking())
 
     # -- the cloud and the scan camera -----------------------------------------------------
 
-    def set_cloud(self, scan_id: str, points_world: npt.NDArray[np.float64], colors: npt.NDArray[np.uint8]) -> None:
+    def set_cloud(
+        self, scan_id: str, points_world: npt.NDArray[np.float64], colors: npt.NDArray[np.uint8]
+    ) -> None:
         """Show a scan's cloud (world frame [m], RGB colours), replacing the previous one."""
         pts = np.asarray(points_world, dtype=np.float32).reshape(-1, 3)
         cols = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
@@ -372,17 +493,31 @@ class SceneViewer:
             keep = np.linspace(0, len(pts) - 1, MAX_VIEW_POINTS).astype(int)
             pts, cols = pts[keep], cols[keep]
         with self._lock:
-            self.server.scene.add_point_cloud(CLOUD_NODE, points=pts, colors=cols, point_size=0.003,
-                                              point_shape="circle", precision="float32")
+            self.server.scene.add_point_cloud(
+                CLOUD_NODE,
+                points=pts,
+                colors=cols,
+                point_size=0.003,
+                point_shape="circle",
+                precision="float32",
+            )
             self.cloud_points, self.cloud_scan_id, self._cloud_world = len(pts), scan_id, pts
 
-    def set_scan_camera(self, T_world_camera: npt.NDArray[np.float64], fx: float, width: int, height: int) -> None:
+    def set_scan_camera(
+        self, T_world_camera: npt.NDArray[np.float64], fx: float, width: int, height: int
+    ) -> None:
         """The camera at scan start, as a frustum (its optical frame: z along the view)."""
         fov = 2.0 * math.atan(0.5 * height / fx)
         with self._lock:
             self.server.scene.add_camera_frustum(
-                SCAN_CAMERA_NODE, fov=fov, aspect=width / height, scale=0.15, color=(240, 200, 40),
-                wxyz=matrix_to_quat_wxyz(T_world_camera[:3, :3]), position=T_world_camera[:3, 3])
+                SCAN_CAMERA_NODE,
+                fov=fov,
+                aspect=width / height,
+                scale=0.15,
+                color=(240, 200, 40),
+                wxyz=matrix_to_quat_wxyz(T_world_camera[:3, :3]),
+                position=T_world_camera[:3, 3],
+            )
 
     def clear_scan(self) -> None:
         """Remove the scan's cloud, camera and plan from the view (a reset scene has none)."""
@@ -392,16 +527,23 @@ class SceneViewer:
                 handle = self.server.scene.get_handle_by_name(name)
                 if handle is not None:
                     handle.remove()
-            self.cloud_points, self.cloud_scan_id, self._cloud_world = 0, None, np.empty((0, 3), np.float32)
+            self.cloud_points, self.cloud_scan_id, self._cloud_world = (
+                0,
+                None,
+                np.empty((0, 3), np.float32),
+            )
             self.scan_camera_id, self._scan_T = None, None
 
     # -- the robot -------------------------------------------------------------------------
 
     def set_robot(self, vehicle_xyz_yaw: npt.ArrayLike, joints_rad: Mapping[str, float]) -> bool:
         """Pose the robot, its live camera and the laser fan; False if nothing moved enough to send."""
-        v = [float(x) for x in vehicle_xyz_yaw]
+        v = [float(x) for x in np.asarray(vehicle_xyz_yaw, dtype=np.float64)]
         key = (*v, *(float(joints_rad.get(n, 0.0)) for n in ARM_JOINTS))
-        if self._pose is not None and max(abs(a - b) for a, b in zip(key, self._pose, strict=True)) < POSE_EPS:
+        if (
+            self._pose is not None
+            and max(abs(a - b) for a, b in zip(key, self._pose, strict=True)) < POSE_EPS
+        ):
             return False
         with self._lock:
             self._pose = key
@@ -414,7 +556,10 @@ class SceneViewer:
             self._laser.vertices, self._laser.faces = laser
             if self._live_camera is not None:
                 T = p.site_T("camera_optical")
-                self._live_camera.position, self._live_camera.wxyz = T[:3, 3], matrix_to_quat_wxyz(T[:3, :3])
+                self._live_camera.position, self._live_camera.wxyz = (
+                    T[:3, 3],
+                    matrix_to_quat_wxyz(T[:3, :3]),
+                )
         return True
 
     def robot_geom_pose(self, name: str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
@@ -425,8 +570,12 @@ class SceneViewer:
 
     # -- the grasp plan ---------------------------------------------------------------------
 
-    def set_plan(self, plan: Any | None, T_world_camera: npt.NDArray[np.float64] | None = None,
-                 K: npt.NDArray[np.float64] | None = None) -> None:
+    def set_plan(
+        self,
+        plan: Any | None,
+        T_world_camera: npt.NDArray[np.float64] | None = None,
+        K: npt.NDArray[np.float64] | None = None,
+    ) -> None:
         """Show a grasp plan (a `GraspRecord`): slab, grasp frame G, cropped points and, while it
         is planned or executing, the ghost of vehicle and arm at the planned pose. None hides it."""
         with self._lock:
@@ -437,8 +586,9 @@ class SceneViewer:
                 return
             self.plan_key = (plan.id, plan.status)
             if T_world_camera is not None and K is not None:
-                self._slab.vertices, self._slab.faces = slab_mesh(T_world_camera, K, plan.p1, plan.p2,
-                                                                  plan.width_m, floor_z=plan.floor_z_m)
+                self._slab.vertices, self._slab.faces = slab_mesh(
+                    T_world_camera, K, plan.p1, plan.p2, plan.width_m, floor_z=plan.floor_z_m
+                )
                 self._slab.visible = True
             g = plan.grasp
             self._grasp_frame.position = np.asarray(g["position"], float)
@@ -473,7 +623,9 @@ class SceneViewer:
             self._pick_note.content = "Click **p1** on the cloud."
         self.server.scene.on_click()(self._on_click)
 
-    def pick(self, ray_origin: npt.ArrayLike, ray_direction: npt.ArrayLike) -> npt.NDArray[np.float64] | None:
+    def pick(
+        self, ray_origin: npt.ArrayLike, ray_direction: npt.ArrayLike
+    ) -> npt.NDArray[np.float64] | None:
         """The cloud point nearest the ray (within `PICK_RADIUS_M`, the first along it), or None."""
         o, d = np.asarray(ray_origin, float), np.asarray(ray_direction, float)
         d = d / np.linalg.norm(d)
@@ -489,13 +641,24 @@ class SceneViewer:
         return pts[i]
 
     def _on_click(self, event: viser.SceneClickEvent) -> None:
-        point = self.pick(event.ray_origin, event.ray_direction) if event.ray_origin is not None else None
+        point = (
+            self.pick(event.ray_origin, event.ray_direction)
+            if event.ray_origin is not None
+            else None
+        )
         if point is None:
-            self._pick_note.content = f"No cloud point there: click p{len(self._picks) + 1} on the cloud."
+            self._pick_note.content = (
+                f"No cloud point there: click p{len(self._picks) + 1} on the cloud."
+            )
             return
         self._picks.append(point)
-        self.server.scene.add_point_cloud(PICKS_NODE, points=np.asarray(self._picks, np.float32),
-                                          colors=(255, 60, 200), point_size=0.012, point_shape="circle")
+        self.server.scene.add_point_cloud(
+            PICKS_NODE,
+            points=np.asarray(self._picks, np.float32),
+            colors=(255, 60, 200),
+            point_size=0.012,
+            point_shape="circle",
+        )
         if len(self._picks) < 2:
             self._pick_note.content = "Click **p2** on the other side of the object."
             return
@@ -516,20 +679,33 @@ class SceneViewer:
 
     # -- following the console -------------------------------------------------------------
 
-    def follow(self, console: ConsoleView, driver: RobotDriver, events: EventSink | None = None,
-               rate_hz: float = 10.0) -> None:
+    def follow(
+        self,
+        console: ConsoleView,
+        driver: RobotDriver,
+        events: EventSink | None = None,
+        rate_hz: float = 10.0,
+    ) -> None:
         """Keep the scene up to date with the robot and the console's newest scan and plan, in a
         thread of its own at `rate_hz` (it only reads: it never holds up the robot loop)."""
         info = self._camera = driver.camera_info
         self._events = events
         with self._lock:
             self._live_camera = self.server.scene.add_camera_frustum(
-                LIVE_CAMERA_NODE, fov=2.0 * math.atan(0.5 * info.height / info.fy), aspect=info.width / info.height,
-                scale=0.1, color=(120, 200, 255))
+                LIVE_CAMERA_NODE,
+                fov=2.0 * math.atan(0.5 * info.height / info.fy),
+                aspect=info.width / info.height,
+                scale=0.1,
+                color=(120, 200, 255),
+            )
         self._pose = None  # send the first pose in full
         self._stop.clear()
-        self._thread = threading.Thread(target=self._follow, args=(console, driver, 1.0 / rate_hz),
-                                        name="seagrasp-viewer", daemon=True)
+        self._thread = threading.Thread(
+            target=self._follow,
+            args=(console, driver, 1.0 / rate_hz),
+            name="seagrasp-viewer",
+            daemon=True,
+        )
         self._thread.start()
 
     def _follow(self, console: ConsoleView, driver: RobotDriver, period_s: float) -> None:
@@ -563,4 +739,3 @@ class SceneViewer:
         if key != self.plan_key:
             on_view = plan is not None and plan.scan_id == self.scan_camera_id
             self.set_plan(plan, self._scan_T if on_view else None, info.K)
-

@@ -21,9 +21,17 @@ from server.scans.store import read_ply
 SMALL = "[camera]\nwidth = 320\nheight = 240\n[scan]\nspeed_rad_s = 0.3\n"
 
 
-def _seagrasp(*args: str, cwd: Path, timeout_s: float = 300, **env: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "server", *args], capture_output=True, text=True,
-                          timeout=timeout_s, cwd=cwd, env={**os.environ, **env})
+def _seagrasp(
+    *args: str, cwd: Path, timeout_s: float = 300, **env: str
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "server", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        cwd=cwd,
+        env={**os.environ, **env},
+    )
 
 
 def _kept(stdout: str) -> tuple[Path, Path]:
@@ -37,17 +45,32 @@ def test_scan_command_writes_a_cloud_and_keeps_the_scan_with_its_recording(tmp_p
     cfg = tmp_path / "small.toml"
     cfg.write_text(SMALL + f"[server]\ndata_dir = '{tmp_path / 'store'}'\n")
     out = tmp_path / "cloud.ply"
-    run = _seagrasp("scan", "--config", str(cfg), "--scene", "amphora", "--seed", "3", "--out", str(out),
-                    cwd=tmp_path)
+    run = _seagrasp(
+        "scan",
+        "--config",
+        str(cfg),
+        "--scene",
+        "amphora",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+    )
     assert run.returncode == 0, run.stderr
     assert "scan done" in run.stdout
     points, colors = read_ply(out.read_bytes())
     assert len(points) > 3000 and colors.shape == points.shape
     # From the floor to the amphora's top (a few noisy points aside).
-    assert -0.005 < float(np.percentile(points[:, 2], 0.5)) and float(np.percentile(points[:, 2], 99.5)) < 0.25
+    assert (
+        -0.005 < float(np.percentile(points[:, 2], 0.5))
+        and float(np.percentile(points[:, 2], 99.5)) < 0.25
+    )
     # Kept in the config's data dir, as the console keeps a scan.
     scan_dir, recording = _kept(run.stdout)
-    assert scan_dir.parent == tmp_path / "store" / "scans" and recording == scan_dir / "recording.mcap"
+    assert (
+        scan_dir.parent == tmp_path / "store" / "scans" and recording == scan_dir / "recording.mcap"
+    )
     assert (scan_dir / "cloud.ply").read_bytes() == out.read_bytes()
     assert json.loads((scan_dir / "meta.json").read_text())["status"] == "done"
     # The recording reprocesses to the same cloud (to the float32 rounding of the altitude).
@@ -59,24 +82,42 @@ def test_scan_command_writes_a_cloud_and_keeps_the_scan_with_its_recording(tmp_p
     np.testing.assert_allclose(points_again, points, rtol=0, atol=1e-6)
 
 
-def test_the_same_seed_gives_the_same_cloud_and_the_config_sets_scene_and_seed(tmp_path: Path) -> None:
+def test_the_same_seed_gives_the_same_cloud_and_the_config_sets_scene_and_seed(
+    tmp_path: Path,
+) -> None:
     by_config = tmp_path / "urchin5.toml"
     by_config.write_text(SMALL + "[sim]\nscene = 'urchin'\nseed = 5\n")
     overridden = tmp_path / "amphora1.toml"
     overridden.write_text(SMALL + "[sim]\nscene = 'amphora'\nseed = 1\n")
     one, two = tmp_path / "one.ply", tmp_path / "two.ply"
-    run = _seagrasp("scan", "--config", str(by_config), "--out", str(one), "--data-dir", "d1", cwd=tmp_path)
+    run = _seagrasp(
+        "scan", "--config", str(by_config), "--out", str(one), "--data-dir", "d1", cwd=tmp_path
+    )
     assert run.returncode == 0, run.stderr
     assert "scan urchin seed 5" in run.stderr  # the progress bar's label
     # Flags win over the config file.
-    run = _seagrasp("scan", "--config", str(overridden), "--scene", "urchin", "--seed", "5", "--out", str(two),
-                    "--data-dir", "d2", cwd=tmp_path)
+    run = _seagrasp(
+        "scan",
+        "--config",
+        str(overridden),
+        "--scene",
+        "urchin",
+        "--seed",
+        "5",
+        "--out",
+        str(two),
+        "--data-dir",
+        "d2",
+        cwd=tmp_path,
+    )
     assert run.returncode == 0, run.stderr
     points, _ = read_ply(one.read_bytes())
     assert len(points) > 3000
     # The small urchin, not the amphora (whose top is 0.2 m over the floor).
     assert float(np.percentile(points[:, 2], 99)) < 0.05
-    assert one.read_bytes() == two.read_bytes(), "two scans with the same scene, seed and config differ"
+    assert one.read_bytes() == two.read_bytes(), (
+        "two scans with the same scene, seed and config differ"
+    )
     (rec_one,) = (tmp_path / "d1" / "scans").glob("*/recording.mcap")
     assert read_meta(rec_one)["config"]["sim"]["scene"] == "urchin"
 
@@ -84,7 +125,9 @@ def test_the_same_seed_gives_the_same_cloud_and_the_config_sets_scene_and_seed(t
 def test_scan_command_reports_a_bad_config_in_one_line(tmp_path: Path) -> None:
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[scan]\nspeed_rad_s = 5.0\n")
-    run = _seagrasp("scan", "--config", str(cfg), "--out", str(tmp_path / "x.ply"), cwd=tmp_path, timeout_s=60)
+    run = _seagrasp(
+        "scan", "--config", str(cfg), "--out", str(tmp_path / "x.ply"), cwd=tmp_path, timeout_s=60
+    )
     assert run.returncode == 2
     assert "scan.speed_rad_s" in run.stderr and "Traceback" not in run.stderr
 
@@ -95,15 +138,22 @@ def test_an_unwritable_out_is_refused_before_the_scan(tmp_path: Path) -> None:
     out = tmp_path / "missing" / "x.ply"
     run = _seagrasp("scan", "--out", str(out), cwd=tmp_path, timeout_s=60, TMPDIR=str(tmp))
     assert run.returncode == 2
-    assert run.stderr == f"seagrasp: error: cannot write --out {out}: the folder {out.parent} does not exist\n"
+    assert (
+        run.stderr
+        == f"seagrasp: error: cannot write --out {out}: the folder {out.parent} does not exist\n"
+    )
     # Refused before anything ran: no data dir made, nothing left in the temp folder.
     assert not (tmp_path / "data").exists() and not any(tmp.iterdir())
     run = _seagrasp("scan", "--out", str(tmp_path), cwd=tmp_path, timeout_s=60)
-    assert run.returncode == 2 and run.stderr.startswith(f"seagrasp: error: --out {tmp_path} is a folder")
+    assert run.returncode == 2 and run.stderr.startswith(
+        f"seagrasp: error: --out {tmp_path} is a folder"
+    )
 
 
 def test_scan_is_sim_only(tmp_path: Path) -> None:
-    run = _seagrasp("scan", "--driver", "zenoh", "--out", str(tmp_path / "x.ply"), cwd=tmp_path, timeout_s=60)
+    run = _seagrasp(
+        "scan", "--driver", "zenoh", "--out", str(tmp_path / "x.ply"), cwd=tmp_path, timeout_s=60
+    )
     assert run.returncode == 2
     assert "unrecognized arguments: --driver zenoh" in run.stderr and "Traceback" not in run.stderr
 
@@ -115,9 +165,25 @@ def test_ctrl_c_aborts_the_scan_keeps_it_and_stops_the_sim(tmp_path: Path) -> No
     tmp.mkdir()
     out = tmp_path / "x.ply"
     # A slow sweep, so that it is still running when interrupted.
-    proc = subprocess.Popen([sys.executable, "-m", "server", "scan", "--config", str(cfg), "--speed", "0.02",
-                             "--out", str(out)], cwd=tmp_path, env={**os.environ, "TMPDIR": str(tmp)},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "server",
+            "scan",
+            "--config",
+            str(cfg),
+            "--speed",
+            "0.02",
+            "--out",
+            str(out),
+        ],
+        cwd=tmp_path,
+        env={**os.environ, "TMPDIR": str(tmp)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         meta = None
@@ -133,11 +199,18 @@ def test_ctrl_c_aborts_the_scan_keeps_it_and_stops_the_sim(tmp_path: Path) -> No
     assert proc.returncode == 130, stderr
     last = stderr.replace("\r", "\n").strip().splitlines()[-1]
     scan_dir = meta.parent
-    assert re.fullmatch(rf"seagrasp: interrupted: scan {scan_dir.name} aborted after \d+ frames, the sim stopped; "
-                        rf"kept in data/scans/{scan_dir.name} with its \d+ points so far \(recording: "
-                        rf"data/scans/{scan_dir.name}/recording.mcap\); nothing written to {out}", last), last
+    assert re.fullmatch(
+        rf"seagrasp: interrupted: scan {scan_dir.name} aborted after \d+ frames, the sim stopped; "
+        rf"kept in data/scans/{scan_dir.name} with its \d+ points so far \(recording: "
+        rf"data/scans/{scan_dir.name}/recording.mcap\); nothing written to {out}",
+        last,
+    ), last
     assert "Traceback" not in stderr and stdout == ""
     record = json.loads(meta.read_text())
-    assert record["status"] == "aborted" and "interrupted" in record["error"] and record["progress"] < 0.9
+    assert (
+        record["status"] == "aborted"
+        and "interrupted" in record["error"]
+        and record["progress"] < 0.9
+    )
     assert (scan_dir / "recording.mcap").stat().st_size > 0
     assert not out.exists() and not any(tmp.iterdir())

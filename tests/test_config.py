@@ -31,53 +31,123 @@ def _error(**flat: object) -> str:
     return message
 
 
-@pytest.mark.parametrize("key, value, expected", [
-    # Out of range, with the unit.
-    ("scan.speed_rad_s", -1.0, "config key 'scan.speed_rad_s' = -1.0 is invalid: must be in 0.005..1 rad/s"),
-    ("execution.lift_m", 0.0, "config key 'execution.lift_m' = 0.0 is invalid: must be > 0 m"),
-    ("server.port", 70000, "config key 'server.port' = 70000 is invalid: must be in 0..65535"),
-    ("sim.current.noise_tau_s", 0.0, "config key 'sim.current.noise_tau_s' = 0.0 is invalid: must be > 0 s"),
-    ("execution.obstacle_radius_m", 0.2,
-     "config key 'execution.obstacle_radius_m' = 0.2 is invalid: must be > 0 and <= 0.1 m"),
-    ("recording.max_total_mb", -1, "config key 'recording.max_total_mb' = -1.0 is invalid: must be >= 0 MB (0: off)"),
-    # Every element of a tuple.
-    ("sim.station_keeping.kp", [1.0, -1.0, 1.0, 1.0],
-     "config key 'sim.station_keeping.kp' = (1.0, -1.0, 1.0, 1.0) is invalid: each must be >= 0"),
-    ("laser.color_rgb", [0, 256, 0], "config key 'laser.color_rgb' = (0, 256, 0) is invalid: each must be in 0..255"),
-    # Not finite.
-    ("execution.settle_s", float("inf"), "config key 'execution.settle_s' = inf is invalid: must be > 0 s"),
-    ("sim.start_pose", [0.0, float("nan"), 1.0, 0.0],
-     "config key 'sim.start_pose' = (0.0, nan, 1.0, 0.0) is invalid: each must be a finite number"),
-    # A choice.
-    ("sim.scene", "wreck", "config key 'sim.scene' = 'wreck' is invalid: allowed amphora | urchin"),
-    ("recording.chunk_compression", "gzip",
-     "config key 'recording.chunk_compression' = 'gzip' is invalid: allowed zstd | lz4 | none"),
-    # A pattern.
-    ("zenoh.topics.odometry", "no spaces", "config key 'zenoh.topics.odometry' = 'no spaces' is invalid: "
-                                           "allowed a ROS 2 topic name like /robot/joint_states"),
-    ("zenoh.connect", ["127.0.0.1:7447"], "config key 'zenoh.connect' = ('127.0.0.1:7447',) is invalid: "
-                                          "allowed endpoints like tcp/192.168.1.2:7447"),
-    # Wrong length and wrong type (checked as the file is read).
-    ("camera.distortion", [0.0, 0.0], "config key 'camera.distortion' = [0.0, 0.0] is invalid: "
-                                      "allowed a list of 5 numbers"),
-    ("camera.width", "640", "config key 'camera.width' = '640' is invalid: allowed an integer"),
-    ("sim.realtime", 1, "config key 'sim.realtime' = 1 is invalid: allowed true | false"),
-    # Rules between fields.
-    ("scan.elbow_to", 0.96, "config key 'scan.elbow_to' = 0.96 is invalid: "
-                            "must be at least 0.05 rad away from elbow_from"),
-    ("execution.min_lift_m", 0.5, "config key 'execution.min_lift_m' = 0.5 is invalid: must be at most lift_m (0.15)"),
-    ("zenoh.joint_names", ["a", "a", "b", "c", "d"], "config key 'zenoh.joint_names' = ('a', 'a', 'b', 'c', 'd') "
-                                                     "is invalid: allowed 5 distinct names"),
-    ("replay.speed", "fast", "config key 'replay.speed' = 'fast' is invalid: allowed 0.01..1000 or \"max\""),
-])
-def test_each_bad_value_gives_one_line_naming_the_key(key: str, value: object, expected: str) -> None:
+@pytest.mark.parametrize(
+    "key, value, expected",
+    [
+        # Out of range, with the unit.
+        (
+            "scan.speed_rad_s",
+            -1.0,
+            "config key 'scan.speed_rad_s' = -1.0 is invalid: must be in 0.005..1 rad/s",
+        ),
+        ("execution.lift_m", 0.0, "config key 'execution.lift_m' = 0.0 is invalid: must be > 0 m"),
+        ("server.port", 70000, "config key 'server.port' = 70000 is invalid: must be in 0..65535"),
+        (
+            "sim.current.noise_tau_s",
+            0.0,
+            "config key 'sim.current.noise_tau_s' = 0.0 is invalid: must be > 0 s",
+        ),
+        (
+            "execution.obstacle_radius_m",
+            0.2,
+            "config key 'execution.obstacle_radius_m' = 0.2 is invalid: must be > 0 and <= 0.1 m",
+        ),
+        (
+            "recording.max_total_mb",
+            -1,
+            "config key 'recording.max_total_mb' = -1.0 is invalid: must be >= 0 MB (0: off)",
+        ),
+        # Every element of a tuple.
+        (
+            "sim.station_keeping.kp",
+            [1.0, -1.0, 1.0, 1.0],
+            "config key 'sim.station_keeping.kp' = (1.0, -1.0, 1.0, 1.0) is invalid: each must be >= 0",
+        ),
+        (
+            "laser.color_rgb",
+            [0, 256, 0],
+            "config key 'laser.color_rgb' = (0, 256, 0) is invalid: each must be in 0..255",
+        ),
+        # Not finite.
+        (
+            "execution.settle_s",
+            float("inf"),
+            "config key 'execution.settle_s' = inf is invalid: must be > 0 s",
+        ),
+        (
+            "sim.start_pose",
+            [0.0, float("nan"), 1.0, 0.0],
+            "config key 'sim.start_pose' = (0.0, nan, 1.0, 0.0) is invalid: each must be a finite number",
+        ),
+        # A choice.
+        (
+            "sim.scene",
+            "wreck",
+            "config key 'sim.scene' = 'wreck' is invalid: allowed amphora | urchin",
+        ),
+        (
+            "recording.chunk_compression",
+            "gzip",
+            "config key 'recording.chunk_compression' = 'gzip' is invalid: allowed zstd | lz4 | none",
+        ),
+        # A pattern.
+        (
+            "zenoh.topics.odometry",
+            "no spaces",
+            "config key 'zenoh.topics.odometry' = 'no spaces' is invalid: "
+            "allowed a ROS 2 topic name like /robot/joint_states",
+        ),
+        (
+            "zenoh.connect",
+            ["127.0.0.1:7447"],
+            "config key 'zenoh.connect' = ('127.0.0.1:7447',) is invalid: "
+            "allowed endpoints like tcp/192.168.1.2:7447",
+        ),
+        # Wrong length and wrong type (checked as the file is read).
+        (
+            "camera.distortion",
+            [0.0, 0.0],
+            "config key 'camera.distortion' = [0.0, 0.0] is invalid: allowed a list of 5 numbers",
+        ),
+        ("camera.width", "640", "config key 'camera.width' = '640' is invalid: allowed an integer"),
+        ("sim.realtime", 1, "config key 'sim.realtime' = 1 is invalid: allowed true | false"),
+        # Rules between fields.
+        (
+            "scan.elbow_to",
+            0.96,
+            "config key 'scan.elbow_to' = 0.96 is invalid: "
+            "must be at least 0.05 rad away from elbow_from",
+        ),
+        (
+            "execution.min_lift_m",
+            0.5,
+            "config key 'execution.min_lift_m' = 0.5 is invalid: must be at most lift_m (0.15)",
+        ),
+        (
+            "zenoh.joint_names",
+            ["a", "a", "b", "c", "d"],
+            "config key 'zenoh.joint_names' = ('a', 'a', 'b', 'c', 'd') "
+            "is invalid: allowed 5 distinct names",
+        ),
+        (
+            "replay.speed",
+            "fast",
+            "config key 'replay.speed' = 'fast' is invalid: allowed 0.01..1000 or \"max\"",
+        ),
+    ],
+)
+def test_each_bad_value_gives_one_line_naming_the_key(
+    key: str, value: object, expected: str
+) -> None:
     assert _error(**{key: value}).startswith(expected)
 
 
 def test_ranges_read_from_the_robot_mjcf() -> None:
     # The Elbow's range in config/robot.xml is 0..2.153 rad, JawOpening's -0.35..0.75.
-    assert _error(**{"scan.elbow_from": 2.16}) == ("config key 'scan.elbow_from' = 2.16 is invalid: must be in "
-                                                   "0..2.153 rad (the Elbow's range in config/robot.xml)")
+    assert _error(**{"scan.elbow_from": 2.16}) == (
+        "config key 'scan.elbow_from' = 2.16 is invalid: must be in "
+        "0..2.153 rad (the Elbow's range in config/robot.xml)"
+    )
     assert ScanConfig(elbow_from=0.0, elbow_to=2.153).elbow_to == 2.153
     assert "-0.35..0 rad" in _error(**{"execution.jaw_closed_rad": -0.4})
 
@@ -85,14 +155,19 @@ def test_ranges_read_from_the_robot_mjcf() -> None:
 def test_an_unknown_key_names_the_table_and_what_is_allowed() -> None:
     message = _error(**{"laser.colour_rgb": [1, 2, 3]})
     assert message == "unknown config key 'laser.colour_rgb' in [laser]: allowed color_rgb, fan_deg"
-    assert _error(**{"sim.laser.fan": 1.0}).startswith("unknown config key 'sim.laser.fan' in [sim.laser]: allowed ")
+    assert _error(**{"sim.laser.fan": 1.0}).startswith(
+        "unknown config key 'sim.laser.fan' in [sim.laser]: allowed "
+    )
 
 
 def test_a_bad_user_file_names_the_key(tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[sim.water]\nattenuation_per_m = [0.5, 11.0, 0.1]\n")
-    with pytest.raises(ConfigError, match=r"^config key 'sim\.water\.attenuation_per_m' = \(0\.5, 11\.0, 0\.1\) "
-                                          r"is invalid: each must be in 0\.\.10 1/m$"):
+    with pytest.raises(
+        ConfigError,
+        match=r"^config key 'sim\.water\.attenuation_per_m' = \(0\.5, 11\.0, 0\.1\) "
+        r"is invalid: each must be in 0\.\.10 1/m$",
+    ):
         load_config(path)
 
 
@@ -115,9 +190,13 @@ def test_the_validator_serves_any_settings_dataclass() -> None:
         mode: str = setting("thrust", choices=("thrust", "idle"))
 
     assert Thrusters(count=8).count == 8
-    with pytest.raises(InvalidInputError, match=r"^Thrusters\.count = 0 is invalid: must be in 1\.\.8$"):
+    with pytest.raises(
+        InvalidInputError, match=r"^Thrusters\.count = 0 is invalid: must be in 1\.\.8$"
+    ):
         Thrusters(count=0)
-    with pytest.raises(InvalidInputError, match=r"^Thrusters\.mode = 'off' is invalid: allowed thrust \| idle$"):
+    with pytest.raises(
+        InvalidInputError, match=r"^Thrusters\.mode = 'off' is invalid: allowed thrust \| idle$"
+    ):
         Thrusters(mode="off")
     with pytest.raises(TypeError, match="mutable"):
         setting([1, 2])
@@ -134,7 +213,9 @@ def _old_shape(config: Config) -> dict[str, object]:
     return data
 
 
-def test_moved_keys_load_with_one_deprecation_line_each(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_moved_keys_load_with_one_deprecation_line_each(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     new, old = tmp_path / "new.toml", tmp_path / "old.toml"
     new.write_text("[laser]\ncolor_rgb = [255, 40, 40]\nfan_deg = 50.0\n")
     old.write_text("[sim.laser]\ncolor_rgb = [255, 40, 40]\nfan_deg = 50.0\npower = 100.0\n")
@@ -144,8 +225,10 @@ def test_moved_keys_load_with_one_deprecation_line_each(tmp_path: Path, caplog: 
     with caplog.at_level(logging.WARNING, logger="server.config"):
         from_old = load_config(old)
     lines = [r.getMessage() for r in caplog.records]
-    assert lines == [f"config key 'sim.laser.color_rgb' in {old} is deprecated: it is now 'laser.color_rgb'",
-                     f"config key 'sim.laser.fan_deg' in {old} is deprecated: it is now 'laser.fan_deg'"]
+    assert lines == [
+        f"config key 'sim.laser.color_rgb' in {old} is deprecated: it is now 'laser.color_rgb'",
+        f"config key 'sim.laser.fan_deg' in {old} is deprecated: it is now 'laser.fan_deg'",
+    ]
     assert from_old.laser == from_new.laser == LaserConfig(fan_deg=50.0, color_rgb=(255, 40, 40))
     assert from_old.sim.laser.power == 100.0
     assert dataclasses.replace(from_old, sim=from_new.sim) == from_new
@@ -160,8 +243,11 @@ def test_a_dotted_override_by_the_old_name_moves_too(caplog: pytest.LogCaptureFi
 
 def test_an_old_and_a_new_key_that_disagree_are_refused() -> None:
     data = {"sim": {"laser": {"color_rgb": [1, 2, 3]}}, "laser": {"color_rgb": [4, 5, 6]}}
-    with pytest.raises(ConfigError, match=r"'sim\.laser\.color_rgb' \(deprecated\) = \[1, 2, 3\] and its new name "
-                                          r"'laser\.color_rgb' = \[4, 5, 6\] disagree: give only 'laser\.color_rgb'"):
+    with pytest.raises(
+        ConfigError,
+        match=r"'sim\.laser\.color_rgb' \(deprecated\) = \[1, 2, 3\] and its new name "
+        r"'laser\.color_rgb' = \[4, 5, 6\] disagree: give only 'laser\.color_rgb'",
+    ):
         from_dict(data)
     same = {"sim": {"laser": {"color_rgb": [1, 2, 3]}}, "laser": {"color_rgb": (1, 2, 3)}}
     assert from_dict(same).laser.color_rgb == (1, 2, 3)
@@ -176,6 +262,8 @@ def test_migration_leaves_the_callers_dict_as_it_was() -> None:
 
 
 def test_a_recordings_config_in_the_old_shape_loads_to_the_same_config() -> None:
-    live = load_config().replace(**{"camera.width": 320, "camera.height": 240, "laser.color_rgb": [30, 250, 70]})
+    live = load_config().replace(
+        **{"camera.width": 320, "camera.height": 240, "laser.color_rgb": [30, 250, 70]}
+    )
     assert scan_config({"config": _old_shape(live)}) == live
     assert scan_config({"config": dataclasses.asdict(live)}) == live

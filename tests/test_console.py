@@ -14,12 +14,23 @@ import pytest
 
 from server.config import Config, load_config
 from server.console import TRANSITIONS, Console
-from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState, VehiclePose
+from server.drivers.base import ARM_JOINTS, CameraInfo, RobotState
 from server.errors import ConflictError, DriverError
 from server.events import Event, PhaseEvent, StopEvent
+from server.pipeline.pose import Pose
 from server.tasks import RobotTask, ScanParams
 
-PHASES = ("idle", "scanning", "scanned", "planned", "executing", "succeeded", "failed", "aborted", "stopped")
+PHASES = (
+    "idle",
+    "scanning",
+    "scanned",
+    "planned",
+    "executing",
+    "succeeded",
+    "failed",
+    "aborted",
+    "stopped",
+)
 SETTLED = ("idle", "scanned", "planned", "succeeded", "failed", "aborted")
 # Today's behaviour, written down by hand (see the console's docstring).
 EXPECTED = {
@@ -39,17 +50,18 @@ class FakeDriver:
         self.is_connected = True
         self.camera_info = CameraInfo(160, 120, 100.0, 100.0, 80.0, 60.0)
         self.sent: list[Mapping[str, float]] = []
-        self.setpoints: list[VehiclePose] = []
+        self.setpoints: list[Pose] = []
 
     def read_state(self) -> RobotState:
-        return RobotState(1.0, VehiclePose(0.0, 0.0, 1.3, 0.0), dict.fromkeys(ARM_JOINTS, 0.0))
+        return RobotState(1.0, Pose(0.0, 0.0, 1.3, 0.0), dict.fromkeys(ARM_JOINTS, 0.0))
 
-    def send_joint_targets(self, targets: Mapping[str, float], speeds: object = None,
-                           efforts: object = None) -> dict[str, float]:
+    def send_joint_targets(
+        self, targets: Mapping[str, float], speeds: object = None, efforts: object = None
+    ) -> dict[str, float]:
         self.sent.append(dict(targets))
         return dict(targets)
 
-    def send_vehicle_setpoint(self, pose: VehiclePose) -> VehiclePose:
+    def send_vehicle_setpoint(self, pose: Pose) -> Pose:
         self.setpoints.append(pose)
         return pose
 
@@ -62,8 +74,11 @@ def config(tmp_path_factory: pytest.TempPathFactory) -> Config:
 @pytest.fixture
 def console(config: Config, tmp_path: Path) -> tuple[Console, list[Event]]:
     events: list[Event] = []
-    c = Console(config.replace(**{"server.data_dir": str(tmp_path)}), FakeDriver(),  # type: ignore[arg-type]
-                events=events.append)
+    c = Console(
+        config.replace(**{"server.data_dir": str(tmp_path)}),
+        FakeDriver(),  # type: ignore[arg-type]
+        events=events.append,
+    )
     return c, events
 
 
@@ -91,11 +106,18 @@ def test_every_transition_is_allowed_or_refused_by_the_table(console, start: str
 
 
 @pytest.mark.parametrize("phase", ["scanning", "executing", "stopped"])
-def test_commands_that_move_the_robot_are_refused_while_busy_or_stopped(console, phase: str) -> None:
+def test_commands_that_move_the_robot_are_refused_while_busy_or_stopped(
+    console, phase: str
+) -> None:
     c, _ = console
     _force(c, phase)
-    for command in (lambda: c.start_scan(ScanParams()), lambda: c.jaw(True, "t"), lambda: c.stow("t"),
-                    lambda: c.jog("Elbow", 0.1, "t"), lambda: c.reset_scene(lambda s, n: None, 0, "amphora", "t")):
+    for command in (
+        lambda: c.start_scan(ScanParams()),
+        lambda: c.jaw(True, "t"),
+        lambda: c.stow("t"),
+        lambda: c.jog("Elbow", 0.1, "t"),
+        lambda: c.reset_scene(lambda s, n: None, 0, "amphora", "t"),
+    ):
         with pytest.raises(ConflictError, match=f"while the console is {phase}"):
             command()
         assert c.phase == phase
@@ -105,7 +127,11 @@ def test_commands_that_move_the_robot_are_refused_while_busy_or_stopped(console,
 def test_a_lost_link_refuses_commands_at_once(console) -> None:
     c, _ = console
     c.driver.is_connected = False  # type: ignore[misc]
-    for command in (lambda: c.start_scan(ScanParams()), lambda: c.jaw(True, "t"), lambda: c.stow("t")):
+    for command in (
+        lambda: c.start_scan(ScanParams()),
+        lambda: c.jaw(True, "t"),
+        lambda: c.stow("t"),
+    ):
         with pytest.raises(DriverError, match="link to the robot is lost"):
             command()
     assert c.phase == "idle"
@@ -125,7 +151,10 @@ def test_stop_from_every_phase_then_clear(console) -> None:
     assert c.phase == "idle"
     with pytest.raises(ConflictError, match="not stopped"):
         c.clear_stop("t")
-    assert [e["result"] for e in c.audit.entries() if e["command"] == "stop_clear"] == ["idle", "refused: idle"]
+    assert [e["result"] for e in c.audit.entries() if e["command"] == "stop_clear"] == [
+        "idle",
+        "refused: idle",
+    ]
 
 
 def test_a_sim_reset_returns_to_idle_from_every_settled_phase(console) -> None:

@@ -64,13 +64,17 @@ class MujocoRobot:
     def __init__(self) -> None:
         self.model = m = mujoco.MjModel.from_xml_path(str(CONFIG_DIR / "robot.xml"))
         self.data = mujoco.MjData(m)
-        self.names = [m.geom(g).name or f"{m.body(m.geom_bodyid[g]).name}_{g}" for g in range(m.ngeom)]
+        self.names = [
+            m.geom(g).name or f"{m.body(m.geom_bodyid[g]).name}_{g}" for g in range(m.ngeom)
+        ]
         self._qpos = {m.joint(j).name: int(m.jnt_qposadr[j]) for j in range(m.njnt)}
 
     def pose(self, vehicle, joints) -> None:
         q = self.data.qpos
         q[:] = 0.0
-        for name, value in zip(("vehicle_x", "vehicle_y", "vehicle_z", "vehicle_yaw"), vehicle, strict=True):
+        for name, value in zip(
+            ("vehicle_x", "vehicle_y", "vehicle_z", "vehicle_yaw"), vehicle, strict=True
+        ):
             q[self._qpos[name]] = value
         for name in ARM_JOINTS:
             q[self._qpos[name]] = joints.get(name, 0.0)
@@ -166,7 +170,9 @@ def test_every_geom_is_where_mujoco_puts_it_with_mujocos_size() -> None:
         elif kind in REVOLVED:
             radius, half = size[0], size[1]
             end = half + (radius if kind == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0)
-            np.testing.assert_allclose(np.linalg.norm(verts[:, :2], axis=1).max(), radius, atol=1e-6, err_msg=name)
+            np.testing.assert_allclose(
+                np.linalg.norm(verts[:, :2], axis=1).max(), radius, atol=1e-6, err_msg=name
+            )
             np.testing.assert_allclose(np.abs(verts[:, 2]).max(), end, atol=1e-6, err_msg=name)
         else:
             pytest.fail(f"geom {name}: a type the test does not check")
@@ -174,7 +180,11 @@ def test_every_geom_is_where_mujoco_puts_it_with_mujocos_size() -> None:
     rng = np.random.default_rng(7)
     lo, hi = m.jnt_range[4:9, 0], m.jnt_range[4:9, 1]  # Slew .. JawOpening
     for _ in range(5):
-        vehicle = (*rng.uniform(-2.0, 2.0, 2), rng.uniform(0.5, 2.0), rng.uniform(-math.pi, math.pi))
+        vehicle = (
+            *rng.uniform(-2.0, 2.0, 2),
+            rng.uniform(0.5, 2.0),
+            rng.uniform(-math.pi, math.pi),
+        )
         joints = dict(zip(ARM_JOINTS, rng.uniform(lo, hi), strict=True))
         poser.pose(vehicle, joints)
         ref.pose(vehicle, joints)
@@ -202,7 +212,9 @@ def test_every_robot_geom_is_a_node_posed_by_the_joint_states(viewer: SceneViewe
     np.testing.assert_allclose(viewer.robot_geom_pose("hull_port")[0], hull, atol=1e-9)
     moved = (VEHICLE[0] + 0.5, *VEHICLE[1:])
     assert viewer.set_robot(moved, {**JOINTS, "Elbow": 0.6})
-    np.testing.assert_allclose(viewer.robot_geom_pose("hull_port")[0], hull + [0.5, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(
+        viewer.robot_geom_pose("hull_port")[0], hull + [0.5, 0, 0], atol=1e-9
+    )
     assert not viewer.set_robot(moved, {**JOINTS, "Elbow": 0.6})  # unchanged: nothing sent
 
 
@@ -212,7 +224,9 @@ def test_laser_fan_starts_at_the_emitter_and_ends_on_the_floor(viewer: SceneView
     T = poser.site_T("laser")
     verts, faces = laser_fan(T, 64.0)
     np.testing.assert_allclose(verts[0], T[:3, 3], atol=1e-6)
-    np.testing.assert_allclose(verts[1:, 2], 0.0, atol=1e-5)  # looking down: every ray meets the floor
+    np.testing.assert_allclose(
+        verts[1:, 2], 0.0, atol=1e-5
+    )  # looking down: every ray meets the floor
     # The fan lies in the laser plane (normal = the laser frame's x) and spans 64 degrees.
     np.testing.assert_allclose((verts[1:] - T[:3, 3]) @ T[:3, 0], 0.0, atol=1e-5)
     d = verts[[1, -1]] - T[:3, 3]
@@ -234,9 +248,11 @@ def test_slab_is_the_one_the_planner_crops() -> None:
     rays = len(verts) // 4
     mid_p1 = 0.5 * (verts[rays] + verts[3 * rays])  # far ends of ray 0, both sides
     np.testing.assert_allclose(project(mid_p1[None].astype(float), T, K)[0], p1, atol=1e-3)
-    np.testing.assert_allclose(verts[rays:2 * rays, 2], 0.0, atol=1e-4)
+    np.testing.assert_allclose(verts[rays : 2 * rays, 2], 0.0, atol=1e-4)
     # Points inside the drawn slab are those the planner keeps; a point just outside is not.
-    inside = (0.25 * (verts[rays + 4] + verts[3 * rays + 4] + verts[4] + verts[2 * rays + 4])).astype(float)
+    inside = (
+        0.25 * (verts[rays + 4] + verts[3 * rays + 4] + verts[4] + verts[2 * rays + 4])
+    ).astype(float)
     normal = verts[2 * rays] - verts[0]
     outside = inside + 0.6 * normal
     kept = crop_slab(np.array([inside, outside]), T, K, (CAMERA.width, CAMERA.height), p1, p2, 0.03)
@@ -245,16 +261,26 @@ def test_slab_is_the_one_the_planner_crops() -> None:
 
 
 def _scan(scan_id: str, T: np.ndarray) -> ScanRecord:
-    return ScanRecord(id=scan_id, created_utc="", status="done", points=100, T_world_camera=T.tolist())
+    return ScanRecord(
+        id=scan_id, created_utc="", status="done", points=100, T_world_camera=T.tolist()
+    )
 
 
 def _plan(scan_id: str, status: str = "planned") -> GraspRecord:
     return GraspRecord(
-        id=f"g{scan_id}", scan_id=scan_id, created_utc="", p1=[120.0, 100.0], p2=[200.0, 140.0], width_m=0.03,
-        status=status, grasp={"position": [0.8, 0.05, 0.1], "quaternion_wxyz": [0.0, 1.0, 0.0, 0.0]},
-        vehicle_pose={"x": 0.2, "y": 0.4, "z": 1.3, "yaw": -0.5}, arm_joints={"Slew": 0.5, "Shoulder": 0.8,
-                                                                           "Elbow": 0.3, "JawRotate": 0.0},
-        jaw_open_rad=0.5, cropped_points=[[0.8, 0.0, 0.1], [0.8, 0.1, 0.1]])
+        id=f"g{scan_id}",
+        scan_id=scan_id,
+        created_utc="",
+        p1=[120.0, 100.0],
+        p2=[200.0, 140.0],
+        width_m=0.03,
+        status=status,
+        grasp={"position": [0.8, 0.05, 0.1], "quaternion_wxyz": [0.0, 1.0, 0.0, 0.0]},
+        vehicle_pose={"x": 0.2, "y": 0.4, "z": 1.3, "yaw": -0.5},
+        arm_joints={"Slew": 0.5, "Shoulder": 0.8, "Elbow": 0.3, "JawRotate": 0.0},
+        jaw_open_rad=0.5,
+        cropped_points=[[0.8, 0.0, 0.1], [0.8, 0.1, 0.1]],
+    )
 
 
 def test_following_the_console_shows_scan_plan_and_ghost(viewer: SceneViewer) -> None:
@@ -310,10 +336,14 @@ def test_the_cloud_node_holds_the_newest_points(viewer: SceneViewer) -> None:
     assert len(_node(viewer, CLOUD_NODE).points) == 1000 and viewer.cloud_points == 1000
 
 
-def test_picking_two_cloud_points_in_3d_sends_their_pixels_to_the_pages(viewer: SceneViewer) -> None:
+def test_picking_two_cloud_points_in_3d_sends_their_pixels_to_the_pages(
+    viewer: SceneViewer,
+) -> None:
     T = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml").T_world_camera((0.0, 0.0, 1.35, 0.0))
     targets = np.array([[0.8, 0.1, 0.1], [0.8, -0.1, 0.1]])
-    cloud = np.vstack([targets, np.random.default_rng(1).uniform([0.5, -0.3, 0.0], [1.1, 0.3, 0.0], (2000, 3))])
+    cloud = np.vstack(
+        [targets, np.random.default_rng(1).uniform([0.5, -0.3, 0.0], [1.1, 0.3, 0.0], (2000, 3))]
+    )
     viewer.set_cloud("s1", cloud, np.zeros((len(cloud), 3), np.uint8))
     viewer._scan_T, viewer.scan_camera_id, viewer._camera = T, "s1", CAMERA
     events: list[dict] = []
@@ -323,7 +353,9 @@ def test_picking_two_cloud_points_in_3d_sends_their_pixels_to_the_pages(viewer: 
     for target in targets:
         # A ray from somewhere else than the scan camera, passing 3 mm from the point.
         d = target + [0.003, 0.0, 0.0] - eye
-        viewer._on_click(SimpleNamespace(ray_origin=tuple(eye), ray_direction=tuple(d / np.linalg.norm(d))))
+        viewer._on_click(
+            SimpleNamespace(ray_origin=tuple(eye), ray_direction=tuple(d / np.linalg.norm(d)))
+        )
     assert len(events) == 1 and events[0]["type"] == "pick_3d" and events[0]["scan_id"] == "s1"
     expected = project(targets, T, CAMERA.K)
     np.testing.assert_allclose([events[0]["p1"], events[0]["p2"]], expected, atol=0.05)

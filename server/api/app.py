@@ -35,8 +35,9 @@ from server.viewer import SceneViewer
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 
 
-def create_app(config: Config, driver: RobotDriver | None = None,
-               token: str | None = None) -> FastAPI:
+def create_app(
+    config: Config, driver: RobotDriver | None = None, token: str | None = None
+) -> FastAPI:
     """The console's FastAPI app.
 
     Args:
@@ -49,8 +50,14 @@ def create_app(config: Config, driver: RobotDriver | None = None,
     # FastAPI's own /docs loads Swagger UI from a CDN, and a ship has none. FastAPIOffline is
     # a plain FastAPI whose /docs serves the Swagger UI 5 files its package ships (Swagger UI 4
     # cannot read the OpenAPI 3.1 schema FastAPI writes).
-    app = FastAPIOffline(title="seagrasp", version=__version__, lifespan=_lifespan,
-                         docs_url="/docs", redoc_url=None, static_url="/docs-assets")
+    app = FastAPIOffline(
+        title="seagrasp",
+        version=__version__,
+        lifespan=_lifespan,
+        docs_url="/docs",
+        redoc_url=None,
+        static_url="/docs-assets",
+    )
     app.state.config = config
     app.state.driver = driver
     app.state.token = resolve_token(token)
@@ -62,8 +69,16 @@ def create_app(config: Config, driver: RobotDriver | None = None,
 
     api = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
     api.include_router(health.router)
-    for area in (state.router, camera.router, scans.router, grasps.router, control.router, lease.router,
-                 sim.router, ui.router):
+    for area in (
+        state.router,
+        camera.router,
+        scans.router,
+        grasps.router,
+        control.router,
+        lease.router,
+        sim.router,
+        ui.router,
+    ):
         api.include_router(area, dependencies=[Depends(require_token)])
     app.include_router(api)
     app.include_router(ws.router)
@@ -91,16 +106,25 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     # Recordings a crash cut short are listed now, refused (503) from this moment, and
     # rewritten whole in the background, then the disk's retention rule runs: the console
     # answers at once however big they are.
-    repairs: RecordingRepairs = app.state.recording_repairs or RecordingRepairs(config.server.data_dir)
+    repairs: RecordingRepairs = app.state.recording_repairs or RecordingRepairs(
+        config.server.data_dir
+    )
     app.state.recording_repairs = repairs
     repairs.start(disk=console.disk)
-    stream = LiveStream(driver, telemetry_hz=config.server.telemetry_hz,
-                        jpeg_quality=config.camera.jpeg_quality, phase=lambda: console.phase,
-                        holder=lambda: app.state.lease.holder, disk=console.disk.usage,
-                        holding=lambda: console.holding)
+    stream = LiveStream(
+        driver,
+        telemetry_hz=config.server.telemetry_hz,
+        jpeg_quality=config.camera.jpeg_quality,
+        phase=lambda: console.phase,
+        holder=lambda: app.state.lease.holder,
+        disk=console.disk.usage,
+        holding=lambda: console.holding,
+    )
     app.state.stream = stream
     app.state.lease.on_change = lambda holder: stream.publish_event(ControlEvent(holder))
-    viewer = await asyncio.to_thread(SceneViewer, config.server.viser_host, config.server.viser_port)
+    viewer = await asyncio.to_thread(
+        SceneViewer, config.server.viser_host, config.server.viser_port
+    )
     app.state.viewer = viewer
     console.set_sinks(stream.publish_event, viewer.set_cloud)
     viewer.follow(console, driver, stream.publish_event)

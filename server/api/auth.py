@@ -18,8 +18,11 @@ def resolve_token(token: str | None = None) -> str:
 def check_token(presented: str | None, expected: str) -> None:
     """Raise `AuthError` unless `presented` is the operator token (constant-time comparison)."""
     if not presented:
-        raise AuthError("missing operator token: send 'Authorization: Bearer <token>' "
-                        "(the websocket takes '?token=<token>'); `seagrasp serve` prints it")
+        raise AuthError(
+            "missing operator token: send 'Authorization: Bearer <token>' "
+            "(the websocket takes '?token=<token>'); `seagrasp serve` prints it"
+        )
     if not secrets.compare_digest(presented.encode(), expected.encode()):
-        raise AuthError("wrong operator token: use the one `seagrasp serve` printed "
-                        f"(or ${TOKEN_ENV} if set)")
+        raise AuthError(
+            f"wrong operator token: use the one `seagrasp serve` printed (or ${TOKEN_ENV} if set)"
+        )

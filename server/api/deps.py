@@ -26,7 +26,9 @@ DriverDep = Annotated[RobotDriver, Depends(get_driver)]
 
 def get_sim(driver: DriverDep) -> SimControl:
     if not isinstance(driver, SimControl):
-        raise NotFoundError(f"/api/sim/* needs the sim driver; this console runs the '{driver.kind}' driver")
+        raise NotFoundError(
+            f"/api/sim/* needs the sim driver; this console runs the '{driver.kind}' driver"
+        )
     return driver
 
 
@@ -60,12 +62,16 @@ def get_stream(conn: HTTPConnection) -> LiveStream:
 # operation lists it (the /docs page's Authorize then sends the token). It only parses the
 # header: without `auto_error` a missing or non-Bearer one is None, which `check_token` refuses
 # with the console's own 401.
-BEARER = HTTPBearer(scheme_name="OperatorToken", auto_error=False,
-                    description="The operator token that `seagrasp serve` prints (or $SEAGRASP_TOKEN).")
+BEARER = HTTPBearer(
+    scheme_name="OperatorToken",
+    auto_error=False,
+    description="The operator token that `seagrasp serve` prints (or $SEAGRASP_TOKEN).",
+)
 
 
-def require_token(request: Request,
-                  bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
+def require_token(
+    request: Request, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+) -> None:
     """Refuse (401) a request without `Authorization: Bearer <the operator token>`."""
     check_token(bearer.credentials if bearer else None, request.app.state.token)
 

@@ -8,6 +8,7 @@ a generic message (never a traceback to the client).
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from http import HTTPStatus
 
 from fastapi import FastAPI, Request
@@ -22,8 +23,9 @@ logger = logging.getLogger(__name__)
 _HTTP_CODES = {401: "unauthorized", 404: "not_found", 405: "method_not_allowed"}
 
 
-def error_response(status: int, code: str, message: str,
-                   headers: dict[str, str] | None = None) -> JSONResponse:
+def error_response(
+    status: int, code: str, message: str, headers: Mapping[str, str] | None = None
+) -> JSONResponse:
     return JSONResponse({"error": {"code": code, "message": message}}, status, headers=headers)
 
 
@@ -69,7 +71,9 @@ async def _on_http_exception(request: Request, exc: Exception) -> JSONResponse:
             message = f"no route {request.method} {request.url.path}"
         elif status == 405:
             allowed = (exc.headers or {}).get("Allow", "")
-            message = f"method {request.method} is not allowed on {request.url.path}: allowed {allowed}"
+            message = (
+                f"method {request.method} is not allowed on {request.url.path}: allowed {allowed}"
+            )
     return error_response(status, _HTTP_CODES.get(status, f"http_{status}"), message, exc.headers)
 
 

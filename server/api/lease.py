@@ -31,8 +31,13 @@ class ControlLease:
     called (outside the lock) each time the holder changes, expiry included.
     """
 
-    def __init__(self, grace_s: float = GRACE_S, *, clock: Callable[[], float] = time.monotonic,
-                 on_change: Callable[[str | None], None] | None = None) -> None:
+    def __init__(
+        self,
+        grace_s: float = GRACE_S,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        on_change: Callable[[str | None], None] | None = None,
+    ) -> None:
         self.grace_s = grace_s
         self.on_change = on_change
         self._clock = clock
@@ -62,7 +67,9 @@ class ControlLease:
             raise ConflictError(
                 f"client '{holder}' has control of the robot, so {who} may only watch: "
                 "ask its operator to release control, or take it once that page has been closed "
-                f"for {self.grace_s:.0f} s (Stop is always accepted)", code="control_held")
+                f"for {self.grace_s:.0f} s (Stop is always accepted)",
+                code="control_held",
+            )
 
     # -- taking and releasing ----------------------------------------------------------------
 
@@ -141,9 +148,14 @@ class ControlLease:
 def require_client(client: str | None) -> str:
     """The client id, checked: present, at most `MAX_CLIENT_ID` printable characters."""
     if not client:
-        raise InvalidInputError(f"header {CLIENT_HEADER} is required: send this page's or script's "
-                                "client id (any random string)", code="client_required")
+        raise InvalidInputError(
+            f"header {CLIENT_HEADER} is required: send this page's or script's "
+            "client id (any random string)",
+            code="client_required",
+        )
     if len(client) > MAX_CLIENT_ID or not client.isprintable():
-        raise InvalidInputError(f"header {CLIENT_HEADER} must be at most {MAX_CLIENT_ID} printable "
-                                "characters", code="invalid_client")
+        raise InvalidInputError(
+            f"header {CLIENT_HEADER} must be at most {MAX_CLIENT_ID} printable characters",
+            code="invalid_client",
+        )
     return client

@@ -16,8 +16,17 @@ if TYPE_CHECKING:
     from server.recording.disk import DiskUsage
 
 # What the console is doing (server.console.Console.phase).
-Phase = Literal["idle", "scanning", "scanned", "planned", "executing", "succeeded", "failed",
-                "aborted", "stopped"]
+Phase = Literal[
+    "idle",
+    "scanning",
+    "scanned",
+    "planned",
+    "executing",
+    "succeeded",
+    "failed",
+    "aborted",
+    "stopped",
+]
 
 
 class Body(BaseModel):
@@ -41,8 +50,14 @@ class Error(BaseModel):
 ERROR_RESPONSES: dict[int | str, dict[str, object]] = {
     401: {"model": Error, "description": "Missing or wrong operator token"},
     404: {"model": Error, "description": "Unknown scan, grasp or route"},
-    409: {"model": Error, "description": "Not now: busy, stopped, stale plan, or another client holds control"},
-    422: {"model": Error, "description": "Invalid input (the message names the field) or no valid grasp"},
+    409: {
+        "model": Error,
+        "description": "Not now: busy, stopped, stale plan, or another client holds control",
+    },
+    422: {
+        "model": Error,
+        "description": "Invalid input (the message names the field) or no valid grasp",
+    },
 }
 
 
@@ -99,7 +114,9 @@ class Disk(BaseModel):
     data_dir: str
     used_bytes: int = Field(description="Every file under the data dir, recordings included")
     recordings_bytes: int = Field(description="The MCAP recordings among them")
-    free_bytes: int | None = Field(description="Free on the data dir's filesystem (null: unreadable)")
+    free_bytes: int | None = Field(
+        description="Free on the data dir's filesystem (null: unreadable)"
+    )
     budget_bytes: int | None = Field(description="recording.max_total_mb, null without a budget")
     min_free_bytes: int = Field(description="recording.min_free_mb: the free-space floor")
     low: bool = Field(description="Free space is below the floor: nothing is being recorded")
@@ -127,8 +144,15 @@ class State(BaseModel):
     holding: bool = False
 
     @classmethod
-    def of(cls, driver: RobotDriver, phase: Phase = "idle", holder: str | None = None,
-           disk: DiskUsage | None = None, *, holding: bool = False) -> State:
+    def of(
+        cls,
+        driver: RobotDriver,
+        phase: Phase = "idle",
+        holder: str | None = None,
+        disk: DiskUsage | None = None,
+        *,
+        holding: bool = False,
+    ) -> State:
         """Snapshot `driver` (blocks briefly on the driver's lock: call it off the event loop);
         `disk`: the console's cached data-disk figures."""
         state = driver.read_state()
@@ -151,16 +175,25 @@ def _link(driver: RobotDriver) -> Link | None:
     if not isinstance(driver, RemoteLink):
         return None
     status = driver.link_status
-    return Link(alive=status.alive, last_message_age_s=status.last_message_age_s,
-                rates_hz=dict(status.rates_hz), ages_s=dict(status.ages_s))
+    return Link(
+        alive=status.alive,
+        last_message_age_s=status.last_message_age_s,
+        rates_hz=dict(status.rates_hz),
+        ages_s=dict(status.ages_s),
+    )
 
 
 def _replay(driver: RobotDriver) -> Replay | None:
     if not isinstance(driver, Playback):
         return None
     playback = driver.playback
-    return Replay(recording=playback.recording, ended=playback.ended, paused=playback.paused,
-                  position_s=playback.position_s, duration_s=playback.duration_s)
+    return Replay(
+        recording=playback.recording,
+        ended=playback.ended,
+        paused=playback.paused,
+        position_s=playback.position_s,
+        duration_s=playback.duration_s,
+    )
 
 
 class Camera(BaseModel):

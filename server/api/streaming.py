@@ -72,7 +72,9 @@ class JpegEncoder:
         with self._lock:
             # By identity, not seq: a driver may restart its numbering when it resets.
             if frame is not self._frame:
-                ok, buf = cv2.imencode(".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR), self._params)
+                ok, buf = cv2.imencode(
+                    ".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR), self._params
+                )
                 if not ok:
                     raise DriverError(f"could not encode camera frame {frame.seq} as JPEG")
                 self._frame, self._jpeg = frame, buf.tobytes()
@@ -82,11 +84,17 @@ class JpegEncoder:
 class LiveStream:
     """The streamer thread plus the set of client outboxes it feeds."""
 
-    def __init__(self, driver: RobotDriver, *, telemetry_hz: float, jpeg_quality: int,
-                 phase: Callable[[], Phase] = lambda: "idle",
-                 holder: Callable[[], str | None] = lambda: None,
-                 disk: Callable[[], DiskUsage | None] = lambda: None,
-                 holding: Callable[[], bool] = lambda: False) -> None:
+    def __init__(
+        self,
+        driver: RobotDriver,
+        *,
+        telemetry_hz: float,
+        jpeg_quality: int,
+        phase: Callable[[], Phase] = lambda: "idle",
+        holder: Callable[[], str | None] = lambda: None,
+        disk: Callable[[], DiskUsage | None] = lambda: None,
+        holding: Callable[[], bool] = lambda: False,
+    ) -> None:
         self._driver = driver
         self._phase = phase
         self._holder = holder
@@ -165,8 +173,13 @@ class LiveStream:
                     if next_telemetry_s < now_s:  # fell behind: no burst to catch up
                         next_telemetry_s = now_s + self._telemetry_period_s
                     if watched:
-                        event = TelemetryEvent.of(self._driver, self._phase(), self._holder(), self._disk(),
-                                                  holding=self._holding())
+                        event = TelemetryEvent.of(
+                            self._driver,
+                            self._phase(),
+                            self._holder(),
+                            self._disk(),
+                            holding=self._holding(),
+                        )
                         self._post("telemetry", (event.model_dump_json(), None))
             except Exception:  # a driver hiccup must not end the stream for good
                 logger.exception("live stream: driver read failed; retrying")
@@ -174,6 +187,7 @@ class LiveStream:
 
     def _frame_message(self, frame: CameraFrame, wall_s: float) -> Message:
         height, width = frame.rgb.shape[:2]
-        event = FrameEvent(seq=frame.seq, stamp_s=frame.stamp_s, width=width, height=height,
-                           wall_s=wall_s)
+        event = FrameEvent(
+            seq=frame.seq, stamp_s=frame.stamp_s, width=width, height=height, wall_s=wall_s
+        )
         return event.model_dump_json(), self.jpeg.encode(frame)

@@ -15,8 +15,11 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from typing import cast
 
 import cv2
+import numpy as np
+import numpy.typing as npt
 
 from server.drivers.base import CameraFrame
 from server.errors import DriverError
@@ -54,10 +57,18 @@ class StreamCamera:
         on_frame: called from the reader thread with every new frame (keep it short).
     """
 
-    def __init__(self, source: str, *, latency_s: float = 0.0, clock: Callable[[], float] = time.time,
-                 on_frame: Callable[[CameraFrame], None] | None = None) -> None:
+    def __init__(
+        self,
+        source: str,
+        *,
+        latency_s: float = 0.0,
+        clock: Callable[[], float] = time.time,
+        on_frame: Callable[[CameraFrame], None] | None = None,
+    ) -> None:
         if not source:
-            raise DriverError("camera.source is empty: give a URL, GStreamer pipeline, device or file")
+            raise DriverError(
+                "camera.source is empty: give a URL, GStreamer pipeline, device or file"
+            )
         self.source = source
         self.latency_s = latency_s
         self._clock = clock
@@ -78,14 +89,20 @@ class StreamCamera:
         cap = open_capture(self.source)
         if not cap.isOpened():
             cap.release()
-            raise DriverError(f"cannot open camera source '{self.source}' with OpenCV: check the URL, "
-                              "pipeline, device or file")
+            raise DriverError(
+                f"cannot open camera source '{self.source}' with OpenCV: check the URL, "
+                "pipeline, device or file"
+            )
         self._running = True
-        self._thread = threading.Thread(target=self._run, args=(cap,), name="stream-camera", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, args=(cap,), name="stream-camera", daemon=True
+        )
         self._thread.start()
         if self.wait(0, timeout_s) is None:
             self.close()
-            raise DriverError(f"camera source '{self.source}' gave no frame within {timeout_s:.0f} s")
+            raise DriverError(
+                f"camera source '{self.source}' gave no frame within {timeout_s:.0f} s"
+            )
 
     def close(self) -> None:
         self._running = False
@@ -135,7 +152,8 @@ class StreamCamera:
                         time.sleep(delay)
                     else:
                         next_due = time.monotonic()
-                self._publish(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+                # A decoded video frame is uint8 BGR (OpenCV's stubs say only "numeric").
+                self._publish(cast(npt.NDArray[np.uint8], cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
         finally:
             cap.release()
 
@@ -151,11 +169,11 @@ class StreamCamera:
             time.sleep(0.05)
         return open_capture(self.source)
 
-    def _publish(self, rgb: object) -> None:
+    def _publish(self, rgb: npt.NDArray[np.uint8]) -> None:
         stamp_s = self._clock() - self.latency_s
         with self._cond:
             self._seq += 1
-            frame = CameraFrame(seq=self._seq, stamp_s=stamp_s, rgb=rgb)  # type: ignore[arg-type]
+            frame = CameraFrame(seq=self._seq, stamp_s=stamp_s, rgb=rgb)
             self._frame = frame
             self.last_arrival_monotonic_s = time.monotonic()
             self._cond.notify_all()

@@ -47,8 +47,15 @@ class CameraInfo:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def as_dict(self) -> dict[str, object]:
-        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
-                "cx": self.cx, "cy": self.cy, "distortion": list(self.distortion)}
+        return {
+            "width": self.width,
+            "height": self.height,
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "distortion": list(self.distortion),
+        }
 
 
 @dataclass(frozen=True)
@@ -58,12 +65,6 @@ class CameraFrame:
     seq: int
     stamp_s: float
     rgb: npt.NDArray[np.uint8]
-
-
-# Deprecated: the 4-DOF vehicle pose is now the 6-DOF `Pose` (roll = pitch = 0 on a level
-# vehicle; `Pose(x, y, z, yaw)` still means what `VehiclePose(x, y, z, yaw)` did). Kept only
-# until the console and the tasks say `Pose`.
-VehiclePose = Pose
 
 
 @dataclass(frozen=True)
@@ -132,9 +133,12 @@ class RobotDriver(Protocol):
     def wait_frame(self, after_seq: int, timeout_s: float) -> CameraFrame | None:
         """Block until a frame newer than `after_seq` exists (wall-clock timeout) and return it."""
 
-    def send_joint_targets(self, targets: Mapping[str, float],
-                           max_velocity_rad_s: Mapping[str, float] | None = None,
-                           max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
+    def send_joint_targets(
+        self,
+        targets: Mapping[str, float],
+        max_velocity_rad_s: Mapping[str, float] | None = None,
+        max_effort: Mapping[str, float] | None = None,
+    ) -> dict[str, float]:
         """Command arm joint positions [rad], reached at most at `max_velocity_rad_s` [rad/s]
         and with at most `max_effort` [N m] (e.g. the jaw's grip); returns what was sent after
         clipping to limits."""
@@ -251,8 +255,12 @@ class SimControl(Protocol):
     def truth(self) -> SimTruthView:
         """What the sim knows and a real robot would not (tests and benchmarks only)."""
 
-    def disturb(self, force_world_N: tuple[float, float, float], torque_z_Nm: float,  # noqa: N803
-                duration_s: float) -> None:
+    def disturb(
+        self,
+        force_world_N: tuple[float, float, float],
+        torque_z_Nm: float,  # noqa: N803
+        duration_s: float,
+    ) -> None:
         """Push the vehicle: force [N] in the world frame and yaw torque [N m] for `duration_s`."""
 
     def set_station_keeping(self, enabled: bool) -> None: ...

@@ -115,8 +115,13 @@ class AuditLog:
         self._lock = threading.Lock()
 
     def append(self, client: str | None, command: str, result: str, **details: Any) -> None:
-        entry = {"time_utc": datetime.now(UTC).isoformat(), "client": client, "command": command,
-                 "result": result, **details}
+        entry = {
+            "time_utc": datetime.now(UTC).isoformat(),
+            "client": client,
+            "command": command,
+            "result": result,
+            **details,
+        }
         line = json.dumps(entry, default=str) + "\n"
         with self._lock:
             try:

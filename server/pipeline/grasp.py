@@ -81,19 +81,44 @@ class GraspConfig:
     min_depth_m: float = 0.01
 
     def __post_init__(self) -> None:
-        for name, hi in (("slab_width_m", 0.5), ("envelope_m", 0.5), ("max_opening_m", 1.0),
-                         ("outlier_radius_m", 0.5), ("voxel_m", 0.1)):
+        for name, hi in (
+            ("slab_width_m", 0.5),
+            ("envelope_m", 0.5),
+            ("max_opening_m", 1.0),
+            ("outlier_radius_m", 0.5),
+            ("voxel_m", 0.1),
+        ):
             value = getattr(self, name)
-            _check(math.isfinite(value) and 0.0 < value <= hi, name, f"0 (exclusive)..{hi} [m]", value)
-        for name, hi in (("top_band_m", 0.1), ("fingertip_reach_m", 0.5), ("floor_clearance_m", 0.5),
-                         ("min_depth_m", 0.5)):
+            _check(
+                math.isfinite(value) and 0.0 < value <= hi, name, f"0 (exclusive)..{hi} [m]", value
+            )
+        for name, hi in (
+            ("top_band_m", 0.1),
+            ("fingertip_reach_m", 0.5),
+            ("floor_clearance_m", 0.5),
+            ("min_depth_m", 0.5),
+        ):
             value = getattr(self, name)
             _check(math.isfinite(value) and 0.0 <= value <= hi, name, f"0..{hi} [m]", value)
-        _check(isinstance(self.min_points, int) and 1 <= self.min_points <= 100_000, "min_points",
-               "an integer 1..100000", self.min_points)
-        _check(isinstance(self.outlier_min_neighbours, int) and 0 <= self.outlier_min_neighbours <= 100,
-               "outlier_min_neighbours", "an integer 0..100", self.outlier_min_neighbours)
-        _check(0.0 <= self.floor_percentile <= 50.0, "floor_percentile", "0..50 [%]", self.floor_percentile)
+        _check(
+            isinstance(self.min_points, int) and 1 <= self.min_points <= 100_000,
+            "min_points",
+            "an integer 1..100000",
+            self.min_points,
+        )
+        _check(
+            isinstance(self.outlier_min_neighbours, int)
+            and 0 <= self.outlier_min_neighbours <= 100,
+            "outlier_min_neighbours",
+            "an integer 0..100",
+            self.outlier_min_neighbours,
+        )
+        _check(
+            0.0 <= self.floor_percentile <= 50.0,
+            "floor_percentile",
+            "0..50 [%]",
+            self.floor_percentile,
+        )
 
 
 @dataclass(frozen=True)
@@ -133,10 +158,19 @@ def _points(points: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
 
 def _camera_matrix(K: npt.ArrayLike) -> npt.NDArray[np.float64]:
     k = np.asarray(K, dtype=np.float64)
-    if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0.0 or k[1, 1] <= 0.0 \
-            or abs(k[2, 2] - 1.0) > 1e-9 or np.any(k[1:, 0] != 0.0) or k[2, 1] != 0.0:
-        raise InvalidInputError(f"K must be a (3, 3) camera matrix [[fx s cx] [0 fy cy] [0 0 1]] "
-                                f"with fx, fy > 0, got {k.tolist()}")
+    if (
+        k.shape != (3, 3)
+        or not np.all(np.isfinite(k))
+        or k[0, 0] <= 0.0
+        or k[1, 1] <= 0.0
+        or abs(k[2, 2] - 1.0) > 1e-9
+        or np.any(k[1:, 0] != 0.0)
+        or k[2, 1] != 0.0
+    ):
+        raise InvalidInputError(
+            f"K must be a (3, 3) camera matrix [[fx s cx] [0 fy cy] [0 0 1]] "
+            f"with fx, fy > 0, got {k.tolist()}"
+        )
     return k
 
 
@@ -150,8 +184,9 @@ def _transform(T: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
     return t
 
 
-def _pixels(image_size: tuple[int, int], p1_uv: npt.ArrayLike,
-            p2_uv: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def _pixels(
+    image_size: tuple[int, int], p1_uv: npt.ArrayLike, p2_uv: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     if len(image_size) != 2 or not all(int(s) == s and s > 0 for s in image_size):
         raise InvalidInputError(f"image_size must be (width, height) in pixels, got {image_size}")
     width, height = int(image_size[0]), int(image_size[1])
@@ -162,23 +197,32 @@ def _pixels(image_size: tuple[int, int], p1_uv: npt.ArrayLike,
             raise InvalidInputError(f"{name} must be a pixel [u, v], got {np.asarray(p).tolist()}")
         # Integer coordinates are pixel centres, so the image spans -0.5 .. size - 0.5.
         if not (-0.5 <= uv[0] <= width - 0.5 and -0.5 <= uv[1] <= height - 0.5):
-            raise InvalidInputError(f"{name} = {uv.tolist()} is outside the {width}x{height} image: "
-                                    f"u must be in 0..{width - 1}, v in 0..{height - 1}")
+            raise InvalidInputError(
+                f"{name} = {uv.tolist()} is outside the {width}x{height} image: "
+                f"u must be in 0..{width - 1}, v in 0..{height - 1}"
+            )
         out.append(uv)
     if np.linalg.norm(out[1] - out[0]) < 1.0:
-        raise InvalidInputError(f"p1 = {out[0].tolist()} and p2 = {out[1].tolist()} must be at least "
-                                "1 px apart: they are the two sides of the grasp")
+        raise InvalidInputError(
+            f"p1 = {out[0].tolist()} and p2 = {out[1].tolist()} must be at least "
+            "1 px apart: they are the two sides of the grasp"
+        )
     return out[0], out[1]
 
 
-def _to_camera(T_world_camera: npt.NDArray[np.float64],
-               points_world: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+def _to_camera(
+    T_world_camera: npt.NDArray[np.float64], points_world: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """p_cam = R_wc^T (p_world - t_wc) for each row [m]."""
     return (points_world - T_world_camera[:3, 3]) @ T_world_camera[:3, :3]
 
 
-def _slab_mask(p_cam: npt.NDArray[np.float64], r1: npt.NDArray[np.float64], r2: npt.NDArray[np.float64],
-               width_m: float) -> npt.NDArray[np.bool_]:
+def _slab_mask(
+    p_cam: npt.NDArray[np.float64],
+    r1: npt.NDArray[np.float64],
+    r2: npt.NDArray[np.float64],
+    width_m: float,
+) -> npt.NDArray[np.bool_]:
     """Points within width_m / 2 of the plane of rays r1, r2 (through the origin) and between them."""
     normal = np.cross(r1, r2)
     normal /= np.linalg.norm(normal)
@@ -230,7 +274,9 @@ def crop_slab(
     return np.flatnonzero(_slab_mask(_to_camera(T, p), r1, r2, width_m))
 
 
-def remove_outliers(points: npt.ArrayLike, radius_m: float, min_neighbours: int) -> npt.NDArray[np.intp]:
+def remove_outliers(
+    points: npt.ArrayLike, radius_m: float, min_neighbours: int
+) -> npt.NDArray[np.intp]:
     """Indices of the points with at least `min_neighbours` other points within `radius_m`.
 
     A radius filter rather than a statistical one: laser stripes are dense along the stripe
@@ -279,7 +325,9 @@ def estimate_floor_z(points_world: npt.ArrayLike, percentile: float = 5.0) -> fl
     p = _points(points_world, "points_world")
     z = p[np.isfinite(p).all(axis=1), 2]
     if len(z) == 0:
-        raise PipelineError("the cloud has no finite points to estimate the floor from", code="grasp_no_floor")
+        raise PipelineError(
+            "the cloud has no finite points to estimate the floor from", code="grasp_no_floor"
+        )
     return float(np.percentile(z, percentile))
 
 
@@ -323,16 +371,20 @@ def plan_grasp(
     cfg = config if config is not None else GraspConfig()
     slab_width = cfg.slab_width_m if width_m is None else width_m
     if not (math.isfinite(slab_width) and 0.0 < slab_width <= 0.5):
-        raise InvalidInputError(f"width_m must be a slab thickness in 0 (exclusive)..0.5 m, got {slab_width}")
+        raise InvalidInputError(
+            f"width_m must be a slab thickness in 0 (exclusive)..0.5 m, got {slab_width}"
+        )
     p_world = _points(points_world, "points_world")
     T_wc = _transform(T_world_camera, "T_world_camera")
     k = _camera_matrix(K)
     uv1, uv2 = _pixels(image_size, p1_uv, p2_uv)
     down = -float(T_wc[2, 2])  # how much one metre along the camera's Z descends in the world
     if down < 0.5:
-        raise PipelineError(f"the scan camera must look down (its optical axis descends {down:.2f} m "
-                            "per metre, at least 0.5 needed) for a grasp from above",
-                            code="grasp_camera_not_down")
+        raise PipelineError(
+            f"the scan camera must look down (its optical axis descends {down:.2f} m "
+            "per metre, at least 0.5 needed) for a grasp from above",
+            code="grasp_camera_not_down",
+        )
 
     idx = crop_slab(p_world, T_wc, k, image_size, uv1, uv2, slab_width)
     in_slab = p_world[idx]
@@ -342,7 +394,9 @@ def plan_grasp(
         raise PipelineError(
             f"too few points in the slab: {len(idx)} cropped, {len(filtered)} after outlier removal "
             f"and downsampling, {cfg.min_points} needed; click the two sides of a scanned part of "
-            "the object, widen the slab, or scan again", code="grasp_too_few_points")
+            "the object, widen the slab, or scan again",
+            code="grasp_too_few_points",
+        )
 
     p_cam = _to_camera(T_wc, filtered)
     z = p_cam[:, 2]
@@ -360,21 +414,25 @@ def plan_grasp(
         raise PipelineError(
             f"the slab is flat: the local object height h = {height:.3f} m is under the "
             f"{cfg.min_depth_m:.3f} m minimum grasp depth; click the two sides of the object itself",
-            code="grasp_too_flat")
+            code="grasp_too_flat",
+        )
     terms: list[tuple[float, DepthLimit]] = [(height, "height"), (cfg.envelope_m, "envelope")]
     if cfg.limit_depth_by_floor:
         terms.append((max(to_floor, 0.0), "floor"))
     depth, limit = min(terms, key=lambda t: t[0])
     if to_floor < (cfg.min_depth_m if cfg.limit_depth_by_floor else depth):
-        shortfall = f"a grasp {depth:.3f} m deep puts them {(depth - to_floor) * down:.3f} m too low" \
-            if not cfg.limit_depth_by_floor else \
-            f"the deepest grasp that keeps them clear is {to_floor:.3f} m, under the {cfg.min_depth_m:.3f} m minimum"
+        shortfall = (
+            f"a grasp {depth:.3f} m deep puts them {(depth - to_floor) * down:.3f} m too low"
+            if not cfg.limit_depth_by_floor
+            else f"the deepest grasp that keeps them clear is {to_floor:.3f} m, under the {cfg.min_depth_m:.3f} m minimum"
+        )
         raise PipelineError(
             f"the jaw's fingertips would go below the floor: the object top is {c_world_z - floor_z:.3f} m "
             f"over the floor (z = {floor_z:.3f} m, estimated from the cloud), the fingertips reach "
             f"{cfg.fingertip_reach_m:.3f} m past the grasp point and must stay {cfg.floor_clearance_m:.3f} m "
             f"over the floor; {shortfall}; choose a higher part of the object",
-            code="grasp_fingertips_below_floor")
+            code="grasp_fingertips_below_floor",
+        )
 
     # Orientation: Z along the camera's Z, Y along p1 -> p2 in the camera's XY plane.
     y_axis = np.linalg.solve(k, np.array([uv2[0] - uv1[0], uv2[1] - uv1[1], 0.0]))
@@ -392,7 +450,9 @@ def plan_grasp(
     if width > cfg.max_opening_m:
         raise PipelineError(
             f"the object is {width:.3f} m wide between the two points at the grasp depth, more than the "
-            f"jaw's {cfg.max_opening_m:.3f} m opening; choose a narrower part", code="grasp_too_wide")
+            f"jaw's {cfg.max_opening_m:.3f} m opening; choose a narrower part",
+            code="grasp_too_wide",
+        )
 
     tip_z = float(T_wg[2, 3] + cfg.fingertip_reach_m * T_wg[2, 2])
     to_world = T_wc[:3, :3]

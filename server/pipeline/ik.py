@@ -23,10 +23,10 @@ equilibrium first), moving to the next when it stalls.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -143,34 +143,71 @@ class IKConfig:
 
     def __post_init__(self) -> None:
         free = tuple(self.free_dof)
-        _check(all(d in TASK_DOF for d in free) and len(set(free)) == len(free) and len(free) < 6,
-               "free_dof", f"distinct names from {list(TASK_DOF)}, at most 5", self.free_dof)
-        _check(len(self.equilibrium_rad) == len(IK_ARM_JOINTS)
-               and all(math.isfinite(v) for v in self.equilibrium_rad),
-               "equilibrium_rad", f"{len(IK_ARM_JOINTS)} finite angles {list(IK_ARM_JOINTS)}",
-               self.equilibrium_rad)
+        _check(
+            all(d in TASK_DOF for d in free) and len(set(free)) == len(free) and len(free) < 6,
+            "free_dof",
+            f"distinct names from {list(TASK_DOF)}, at most 5",
+            self.free_dof,
+        )
+        _check(
+            len(self.equilibrium_rad) == len(IK_ARM_JOINTS)
+            and all(math.isfinite(v) for v in self.equilibrium_rad),
+            "equilibrium_rad",
+            f"{len(IK_ARM_JOINTS)} finite angles {list(IK_ARM_JOINTS)}",
+            self.equilibrium_rad,
+        )
         for name in ("posture_gain", "limit_gain"):
             value = getattr(self, name)
             _check(math.isfinite(value) and 0.0 <= value <= 1.0, name, "0..1", value)
-        _check(0.0 <= self.limit_zone_fraction < 0.5, "limit_zone_fraction", "0..0.5 (exclusive)",
-               self.limit_zone_fraction)
+        _check(
+            0.0 <= self.limit_zone_fraction < 0.5,
+            "limit_zone_fraction",
+            "0..0.5 (exclusive)",
+            self.limit_zone_fraction,
+        )
         _check(0.0 < self.task_gain <= 1.0, "task_gain", "0 (exclusive)..1", self.task_gain)
         _check(0.0 < self.damping <= 1.0, "damping", "0 (exclusive)..1", self.damping)
         _check(0.0 <= self.error_damping <= 10.0, "error_damping", "0..10", self.error_damping)
-        _check(0.0 < self.secondary_fade_error <= 1.0, "secondary_fade_error", "0 (exclusive)..1",
-               self.secondary_fade_error)
+        _check(
+            0.0 < self.secondary_fade_error <= 1.0,
+            "secondary_fade_error",
+            "0 (exclusive)..1",
+            self.secondary_fade_error,
+        )
         _check(0.0 < self.max_step <= 10.0, "max_step", "0 (exclusive)..10", self.max_step)
-        _check(math.isfinite(self.min_altitude_m) and self.min_altitude_m >= 0.0,
-               "min_altitude_m", "a finite height >= 0 [m]", self.min_altitude_m)
-        _check(1 <= self.max_iterations <= 100_000, "max_iterations", "1..100000", self.max_iterations)
-        _check(1 <= self.restart_iterations <= self.max_iterations, "restart_iterations",
-               f"1..max_iterations ({self.max_iterations})", self.restart_iterations)
-        _check(1 <= self.stall_iterations <= self.restart_iterations, "stall_iterations",
-               f"1..restart_iterations ({self.restart_iterations})", self.stall_iterations)
-        _check(0.0 < self.position_tolerance_m <= 0.1, "position_tolerance_m", "0 (exclusive)..0.1",
-               self.position_tolerance_m)
-        _check(0.0 < self.orientation_tolerance_rad <= 0.5, "orientation_tolerance_rad",
-               "0 (exclusive)..0.5", self.orientation_tolerance_rad)
+        _check(
+            math.isfinite(self.min_altitude_m) and self.min_altitude_m >= 0.0,
+            "min_altitude_m",
+            "a finite height >= 0 [m]",
+            self.min_altitude_m,
+        )
+        _check(
+            1 <= self.max_iterations <= 100_000, "max_iterations", "1..100000", self.max_iterations
+        )
+        _check(
+            1 <= self.restart_iterations <= self.max_iterations,
+            "restart_iterations",
+            f"1..max_iterations ({self.max_iterations})",
+            self.restart_iterations,
+        )
+        _check(
+            1 <= self.stall_iterations <= self.restart_iterations,
+            "stall_iterations",
+            f"1..restart_iterations ({self.restart_iterations})",
+            self.stall_iterations,
+        )
+        _check(
+            0.0 < self.position_tolerance_m <= 0.1,
+            "position_tolerance_m",
+            "0 (exclusive)..0.1",
+            self.position_tolerance_m,
+        )
+        _check(
+            0.0 < self.orientation_tolerance_rad <= 0.5,
+            "orientation_tolerance_rad",
+            "0 (exclusive)..0.5",
+            self.orientation_tolerance_rad,
+        )
 
 
 @dataclass(frozen=True)
@@ -213,8 +250,10 @@ class VehicleArmIK:
             jid = model.getJointId(name)
             arm_idx.append((model.idx_qs[jid], model.idx_vs[jid]))
         if arm_idx != [(4 + i, 4 + i) for i in range(len(IK_ARM_JOINTS))]:
-            raise InvalidInputError("robot model must order q as x, y, z, yaw, Slew, Shoulder, "
-                                    f"Elbow, JawRotate; got (q, v) indices {arm_idx}")
+            raise InvalidInputError(
+                "robot model must order q as x, y, z, yaw, Slew, Shoulder, "
+                f"Elbow, JawRotate; got (q, v) indices {arm_idx}"
+            )
         self._q0 = pin.neutral(model)  # jaw joints stay at 0: they do not move H
         lo = np.full(_N, -np.inf)
         hi = np.full(_N, np.inf)
@@ -226,7 +265,8 @@ class VehicleArmIK:
         if np.any(qe[4:] < lo[4:]) or np.any(qe[4:] > hi[4:]):
             raise InvalidInputError(
                 f"IKConfig.equilibrium_rad = {cfg.equilibrium_rad} is outside the joint limits "
-                f"{list(zip(lo[4:].tolist(), hi[4:].tolist(), strict=True))}")
+                f"{list(zip(lo[4:].tolist(), hi[4:].tolist(), strict=True))}"
+            )
         self._qe = qe
         # e_j = w (q_e - q) + limit_gain (clip(q, zone) - q), regrouped to save array operations
         # as posture_target + limit_weight clip(q, zone) - ej_gain q. It acts on the arm only:
@@ -249,8 +289,8 @@ class VehicleArmIK:
         self._split = np.zeros((6, 2))
         self._split[self._rows[self._rows < 3], 0] = 1.0
         self._split[self._rows[self._rows >= 3], 1] = 1.0
-        self._tol_p2 = cfg.position_tolerance_m ** 2
-        self._tol_r2 = cfg.orientation_tolerance_rad ** 2
+        self._tol_p2 = cfg.position_tolerance_m**2
+        self._tol_r2 = cfg.orientation_tolerance_rad**2
         self._seeds, T_vehicle_hand = self._seed_postures()
         self._R_vehicle_hand = np.ascontiguousarray(T_vehicle_hand[:, :3, :3])  # (S, 3, 3)
         self._t_vehicle_hand = T_vehicle_hand[:, :3, 3].tolist()  # S x (x, y, z) [m]
@@ -278,8 +318,9 @@ class VehicleArmIK:
             T[i] = self.data.oMf[self._fid].homogeneous
         return arm, T
 
-    def _rank_seeds(self, R_wg: npt.NDArray[np.float64], p_wg: npt.NDArray[np.float64],
-                    z_min: float) -> _SeedRanking:
+    def _rank_seeds(
+        self, R_wg: npt.NDArray[np.float64], p_wg: npt.NDArray[np.float64], z_min: float
+    ) -> _SeedRanking:
         """The seed postures ranked by how close their warm start puts H to G, best first.
 
         For a seed posture the vehicle yaw that best aligns H with G is atan2(b, a), with
@@ -296,8 +337,9 @@ class VehicleArmIK:
         order = np.argsort(cost + self._seed_penalty, kind="stable")
         return _SeedRanking(order.tolist(), cost[order].tolist(), np.arctan2(b, a)[order].tolist())
 
-    def _warm_start(self, ranking: _SeedRanking, k: int, p_wg: npt.NDArray[np.float64],
-                    z_min: float) -> npt.NDArray[np.float64]:
+    def _warm_start(
+        self, ranking: _SeedRanking, k: int, p_wg: npt.NDArray[np.float64], z_min: float
+    ) -> npt.NDArray[np.float64]:
         """(8,) start configuration of the k-th ranked seed: its yaw, H's origin on G's."""
         i, yaw = ranking.order[k], ranking.yaw[k]
         c, s = math.cos(yaw), math.sin(yaw)
@@ -346,7 +388,9 @@ class VehicleArmIK:
         if q_vehicle_seed is not None:
             qv = np.asarray(q_vehicle_seed, dtype=np.float64).reshape(-1)
             if qv.shape != (4,) or not np.all(np.isfinite(qv)):
-                raise InvalidInputError(f"q_vehicle_seed must be 4 finite numbers (x, y, z, yaw), got {qv.tolist()}")
+                raise InvalidInputError(
+                    f"q_vehicle_seed must be 4 finite numbers (x, y, z, yaw), got {qv.tolist()}"
+                )
             explicit = np.empty(_N)
             explicit[:4] = qv
             explicit[4:] = self._qe[4:]
@@ -412,7 +456,9 @@ class VehicleArmIK:
         T = self._target(T_world_target)
         qv = np.asarray(q_vehicle, dtype=np.float64).reshape(-1)
         if qv.shape != (4,) or not np.all(np.isfinite(qv)):
-            raise InvalidInputError(f"q_vehicle must be 4 finite numbers (x, y, z, yaw), got {qv.tolist()}")
+            raise InvalidInputError(
+                f"q_vehicle must be 4 finite numbers (x, y, z, yaw), got {qv.tolist()}"
+            )
         lo, hi = self._lower, self._upper
         oMG = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
         seed = self._qe.copy()
@@ -443,30 +489,45 @@ class VehicleArmIK:
     def _target(self, T_world_target: npt.ArrayLike) -> npt.NDArray[np.float64]:
         T = np.asarray(T_world_target, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise InvalidInputError(f"T_world_target must be a finite (4, 4) transform, got shape {T.shape}")
+            raise InvalidInputError(
+                f"T_world_target must be a finite (4, 4) transform, got shape {T.shape}"
+            )
         R = T[:3, :3]
         if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0.0:
             raise InvalidInputError("T_world_target's rotation part must be a rotation matrix")
         return T
 
-    def _iterate(self, oMG: pin.SE3, starts: Iterator[npt.NDArray[np.float64]], lo: npt.NDArray[np.float64],
-                 hi: npt.NDArray[np.float64], flipped: bool, cols: slice = _ALL) -> IKResult:
+    def _iterate(
+        self,
+        oMG: pin.SE3,
+        starts: Iterator[npt.NDArray[np.float64]],
+        lo: npt.NDArray[np.float64],
+        hi: npt.NDArray[np.float64],
+        flipped: bool,
+        cols: slice = _ALL,
+    ) -> IKResult:
         """Eq. 6 from each start in turn until converged; `cols` are the joints that move."""
         cfg = self.config
         model, data, fid = self.model, self.data, self._fid
         rows, all_rows, eye = self._rows, self._all_rows, self._eye
         split = self._split
         tol_p2, tol_r2 = self._tol_p2, self._tol_r2
-        fade2 = cfg.secondary_fade_error ** 2
+        fade2 = cfg.secondary_fade_error**2
         stall_iterations = cfg.stall_iterations
         zone_lo, zone_hi = self._zone_lo[cols], self._zone_hi[cols]
         gain, mu0, w_err, max_step = cfg.task_gain, cfg.damping, cfg.error_damping, cfg.max_step
-        posture_target, limit_weight, ej_gain = (self._posture_target[cols], self._limit_weight[cols],
-                                                 self._ej_gain[cols])
+        posture_target, limit_weight, ej_gain = (
+            self._posture_target[cols],
+            self._limit_weight[cols],
+            self._ej_gain[cols],
+        )
         lo, hi = lo[cols], hi[cols]
         log6, dposv, LOCAL = pin.log6, lapack.dposv, pin.LOCAL
         joint_jacobians, frame_placements, frame_jacobian = (
-            pin.computeJointJacobians, pin.updateFramePlacements, pin.getFrameJacobian)
+            pin.computeJointJacobians,
+            pin.updateFramePlacements,
+            pin.getFrameJacobian,
+        )
         oMf = data.oMf
 
         q = self._q0.copy()
@@ -543,8 +604,14 @@ class VehicleArmIK:
             q8[:] = best_q
         return self._result(q, oMG, converged, iterations, flipped)
 
-    def _result(self, q: npt.NDArray[np.float64], oMG: pin.SE3, converged: bool, iterations: int,
-                flipped: bool) -> IKResult:
+    def _result(
+        self,
+        q: npt.NDArray[np.float64],
+        oMG: pin.SE3,
+        converged: bool,
+        iterations: int,
+        flipped: bool,
+    ) -> IKResult:
         pin.framesForwardKinematics(self.model, self.data, q)
         oMH = self.data.oMf[self._fid]
         HMG = oMH.actInv(oMG)
@@ -560,8 +627,14 @@ class VehicleArmIK:
         )
 
 
-def _dls_step(J: npt.NDArray[np.float64], e: npt.NDArray[np.float64], ej: npt.NDArray[np.float64],
-              eye: npt.NDArray[np.float64], mu2: float, dposv: object) -> npt.NDArray[np.float64]:
+def _dls_step(
+    J: npt.NDArray[np.float64],
+    e: npt.NDArray[np.float64],
+    ej: npt.NDArray[np.float64],
+    eye: npt.NDArray[np.float64],
+    mu2: float,
+    dposv: Callable[..., tuple[Any, Any, int]],
+) -> npt.NDArray[np.float64]:
     """dq = e_j + J^T (J J^T + mu^2 I)^-1 (e - J e_j): eq. 6 with a damped inverse, one solve.
 
     With fewer joints n than task rows k (the arm alone) the same step is solved as the
@@ -571,13 +644,13 @@ def _dls_step(J: npt.NDArray[np.float64], e: npt.NDArray[np.float64], ej: npt.ND
     if n < k:
         A = J.T @ J  # (n, n)
         A.flat[:: n + 1] += mu2
-        _, dq, info = dposv(A, J.T @ e + mu2 * ej, overwrite_a=1)  # type: ignore[operator]
+        _, dq, info = dposv(A, J.T @ e + mu2 * ej, overwrite_a=1)
         if info != 0:
             dq = np.linalg.lstsq(J, e, rcond=None)[0]
         return dq
     A = J @ J.T + mu2 * eye  # (k, k), symmetric positive definite for mu2 > 0
     b = e - J @ ej
-    _, x, info = dposv(A, b, overwrite_a=1, overwrite_b=0)  # type: ignore[operator]
+    _, x, info = dposv(A, b, overwrite_a=1, overwrite_b=0)
     if info != 0:  # not positive definite in floating point: fall back to least squares
         x = np.linalg.lstsq(J @ J.T + mu2 * eye, b, rcond=None)[0]
     return ej + J.T @ x

@@ -12,6 +12,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -76,8 +77,12 @@ def robot_geometry(path: str | Path = DEFAULT_MJCF_PATH) -> RobotGeometry:
     """
     root = ET.parse(path).getroot()
     # Geom types set by default classes (`<default class="link"><geom type="capsule"/>`).
-    class_type = {d.get("class", ""): g.get("type") for d in root.iter("default") for g in d.findall("geom")
-                  if g.get("type")}
+    class_type = {
+        d.get("class", ""): g.get("type")
+        for d in root.iter("default")
+        for g in d.findall("geom")
+        if g.get("type")
+    }
     ranges: dict[str, tuple[float, float]] = {}
     for joint in root.iter("joint"):
         span = _floats(joint.get("range"))
@@ -97,15 +102,25 @@ def robot_geometry(path: str | Path = DEFAULT_MJCF_PATH) -> RobotGeometry:
                 housing = max(size)
             if geom.get("name") in FINGER_GEOMS:
                 fingers[name] = (_floats(body.get("pos")), _floats(geom.get("pos")), size)
-    missing = [b for b in (FOREARM_BODY, WRIST_BODY) if b not in radii] + \
-              [b for b in FINGER_BODIES if b not in fingers]
+    missing = [b for b in (FOREARM_BODY, WRIST_BODY) if b not in radii] + [
+        b for b in FINGER_BODIES if b not in fingers
+    ]
     if missing or not housing:
-        raise InvalidInputError(f"robot description {path} lacks the link geoms of {missing or ['the laser housing']}")
+        raise InvalidInputError(
+            f"robot description {path} lacks the link geoms of {missing or ['the laser housing']}"
+        )
     (body_pos, geom_pos, size), *_ = (fingers[b] for b in FINGER_BODIES)
-    inner_faces = [abs(fingers[b][0][2] + fingers[b][1][2]) - fingers[b][2][2] for b in FINGER_BODIES]
-    return RobotGeometry(joint_ranges_rad=ranges, link_radius_m=radii, housing_half_size_m=housing,
-                         finger_length_m=geom_pos[0] + size[0], finger_half_width_m=size[1],
-                         finger_parallel_gap_m=sum(inner_faces))
+    inner_faces = [
+        abs(fingers[b][0][2] + fingers[b][1][2]) - fingers[b][2][2] for b in FINGER_BODIES
+    ]
+    return RobotGeometry(
+        joint_ranges_rad=ranges,
+        link_radius_m=radii,
+        housing_half_size_m=housing,
+        finger_length_m=geom_pos[0] + size[0],
+        finger_half_width_m=size[1],
+        finger_parallel_gap_m=sum(inner_faces),
+    )
 
 
 def mjcf_joint_ranges(path: str | Path = DEFAULT_MJCF_PATH) -> dict[str, tuple[float, float]]:
@@ -129,9 +144,12 @@ class RobotKinematics:
             if not model.existJointName(name):
                 raise InvalidInputError(f"robot model has no joint '{name}'")
             self._joint_q[name] = model.idx_qs[model.getJointId(name)]
-        self._mimic_q = (model.idx_qs[model.getJointId("JawMimic")]
-                         if model.existJointName("JawMimic") else None)
-        self.frame_ids = {name: model.getFrameId(name) for name in (CAMERA_FRAME, LASER_FRAME, HAND_FRAME)}
+        self._mimic_q = (
+            model.idx_qs[model.getJointId("JawMimic")] if model.existJointName("JawMimic") else None
+        )
+        self.frame_ids = {
+            name: model.getFrameId(name) for name in (CAMERA_FRAME, LASER_FRAME, HAND_FRAME)
+        }
 
     @classmethod
     def from_mjcf(cls, path: str | Path) -> RobotKinematics:
@@ -171,12 +189,15 @@ class RobotKinematics:
     def link_radius_m(self, body: str) -> float:
         """Radius of a body's capsule or cylinder in the MJCF [m] (e.g. "part3", the forearm)."""
         if body not in self.geometry.link_radius_m:
-            raise InvalidInputError(f"robot model has no round link on body '{body}': allowed "
-                                    f"{', '.join(sorted(self.geometry.link_radius_m))}")
+            raise InvalidInputError(
+                f"robot model has no round link on body '{body}': allowed "
+                f"{', '.join(sorted(self.geometry.link_radius_m))}"
+            )
         return self.geometry.link_radius_m[body]
 
-    def configuration(self, vehicle_xyz_yaw: npt.ArrayLike,
-                      joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
+    def configuration(
+        self, vehicle_xyz_yaw: npt.ArrayLike, joints_rad: Mapping[str, float]
+    ) -> npt.NDArray[np.float64]:
         """Pinocchio q (nq,) from the vehicle pose (x, y, z [m], yaw [rad]) and arm joints [rad]."""
         q = pin.neutral(self.model)
         q[:VEHICLE_DOF] = np.asarray(vehicle_xyz_yaw, dtype=np.float64)
@@ -191,7 +212,9 @@ class RobotKinematics:
         pin.framesForwardKinematics(self.model, self.data, q)
         return {name: self.data.oMf[fid].homogeneous.copy() for name, fid in self.frame_ids.items()}
 
-    def named_poses(self, q: npt.NDArray[np.float64], names: tuple[str, ...]) -> dict[str, npt.NDArray[np.float64]]:
+    def named_poses(
+        self, q: npt.NDArray[np.float64], names: tuple[str, ...]
+    ) -> dict[str, npt.NDArray[np.float64]]:
         """4x4 world poses of the named frames at q."""
         pin.framesForwardKinematics(self.model, self.data, q)
         return {n: self.data.oMf[self.model.getFrameId(n)].homogeneous.copy() for n in names}
@@ -201,7 +224,9 @@ class RobotKinematics:
         pin.framesForwardKinematics(self.model, self.data, q)
         return np.array([self.data.oMf[self.model.getFrameId(n)].translation for n in LINK_FRAMES])
 
-    def link_segments_camera(self, joints_rad: Mapping[str, float]) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]]:
+    def link_segments_camera(
+        self, joints_rad: Mapping[str, float]
+    ) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]]:
         """The forearm, wrist and fingers as capsules (a (3,), b (3,), radius [m]) in the camera's
         optical frame at these joints: what of the robot itself the camera and laser may see."""
         q = self.configuration(np.zeros(VEHICLE_DOF), joints_rad)
@@ -214,32 +239,54 @@ class RobotKinematics:
 
         # Radii: the links' own (the MJCF's) plus a margin for the stripe's spread at their silhouettes.
         geo = self.geometry
-        segs = [(cam(poses[FOREARM_BODY][:3, 3]), cam(poses[WRIST_BODY][:3, 3]),
-                 geo.link_radius_m[FOREARM_BODY] + _SILHOUETTE_MARGIN_M),
-                (cam(poses[WRIST_BODY][:3, 3]), cam(poses[HAND_FRAME][:3, 3]),
-                 geo.link_radius_m[WRIST_BODY] + _SILHOUETTE_MARGIN_M)]
+        segs = [
+            (
+                cam(poses[FOREARM_BODY][:3, 3]),
+                cam(poses[WRIST_BODY][:3, 3]),
+                geo.link_radius_m[FOREARM_BODY] + _SILHOUETTE_MARGIN_M,
+            ),
+            (
+                cam(poses[WRIST_BODY][:3, 3]),
+                cam(poses[HAND_FRAME][:3, 3]),
+                geo.link_radius_m[WRIST_BODY] + _SILHOUETTE_MARGIN_M,
+            ),
+        ]
         for jaw in FINGER_BODIES:
             T = poses[jaw]
-            segs.append((cam(T[:3, 3]), cam(T[:3, 3] + geo.finger_length_m * T[:3, 0]),
-                         geo.finger_half_width_m + _FINGER_SILHOUETTE_MARGIN_M))
+            segs.append(
+                (
+                    cam(T[:3, 3]),
+                    cam(T[:3, 3] + geo.finger_length_m * T[:3, 0]),
+                    geo.finger_half_width_m + _FINGER_SILHOUETTE_MARGIN_M,
+                )
+            )
         # The emitter's housing, which the edge of its own light plane grazes.
         laser = poses[LASER_FRAME][:3, 3]
         along = poses[FOREARM_BODY][:3, 0]
-        segs.append((cam(laser - _LASER_HOUSING_HALF_M * along), cam(laser + _LASER_HOUSING_HALF_M * along),
-                     geo.housing_half_size_m + _SILHOUETTE_MARGIN_M))
+        segs.append(
+            (
+                cam(laser - _LASER_HOUSING_HALF_M * along),
+                cam(laser + _LASER_HOUSING_HALF_M * along),
+                geo.housing_half_size_m + _SILHOUETTE_MARGIN_M,
+            )
+        )
         return segs
 
     def T_camera_laser(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
         """CML = CMB * BMF(q) * FML: the laser frame in the camera's optical frame (eq. in sec. IV)."""
         poses = self.frame_poses(self.configuration(np.zeros(VEHICLE_DOF), joints_rad))
-        return np.linalg.solve(poses[CAMERA_FRAME], poses[LASER_FRAME])
+        # numpy's stubs widen solve's result to any float; both operands are float64.
+        return cast(
+            npt.NDArray[np.float64], np.linalg.solve(poses[CAMERA_FRAME], poses[LASER_FRAME])
+        )
 
     def laser_plane(self, joints_rad: Mapping[str, float]) -> LaserPlane:
         """The laser plane in the camera frame at these joint angles (n = CRL (1 0 0)^T, P0 = CtL)."""
         return laser_plane_in_camera(self.T_camera_laser(joints_rad))
 
-    def T_world_camera(self, vehicle_xyz_yaw: npt.ArrayLike,
-                       joints_rad: Mapping[str, float] | None = None) -> npt.NDArray[np.float64]:
+    def T_world_camera(
+        self, vehicle_xyz_yaw: npt.ArrayLike, joints_rad: Mapping[str, float] | None = None
+    ) -> npt.NDArray[np.float64]:
         """The camera's optical frame in the world for a vehicle pose (the camera is on the hull)."""
         q = self.configuration(vehicle_xyz_yaw, joints_rad or {})
         return self.frame_poses(q)[CAMERA_FRAME]

@@ -32,7 +32,7 @@ Pixel convention: integer coordinates are pixel centres, as in OpenCV. Peaks clo
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import cv2
 import numpy as np
@@ -62,22 +62,37 @@ _MAX_SIGMA_PX = 6.0  # wider profiles are not a stripe (blobs, glare)
 _TOPHAT_KERNEL = np.ones((1, _TOPHAT_WIDTH), np.uint8)
 _ROW_NEIGHBOURS = np.ones((3, 1), np.uint8)
 # (5, 2hw + 1) powers x^k of the window offsets, for the fit's moment sums.
-_POWERS = (np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1, dtype=np.float32) ** np.arange(5)[:, None]).astype(np.float32)
+_POWERS = (
+    np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1, dtype=np.float32) ** np.arange(5)[:, None]
+).astype(np.float32)
 
 
 def _check_image(image: npt.NDArray[np.uint8]) -> None:
-    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+    if (
+        not isinstance(image, np.ndarray)
+        or image.dtype != np.uint8
+        or image.ndim != 3
+        or image.shape[2] != 3
+    ):
         shape = getattr(image, "shape", None)
         dtype = getattr(image, "dtype", None)
-        raise InvalidInputError(f"image must be an RGB uint8 array (H, W, 3), got shape {shape} dtype {dtype}")
+        raise InvalidInputError(
+            f"image must be an RGB uint8 array (H, W, 3), got shape {shape} dtype {dtype}"
+        )
     if image.shape[1] < 2 * (_HALF_WINDOW + _SEARCH) + 1:
-        raise InvalidInputError(f"image must be at least {2 * (_HALF_WINDOW + _SEARCH) + 1} px wide, got {image.shape[1]}")
+        raise InvalidInputError(
+            f"image must be at least {2 * (_HALF_WINDOW + _SEARCH) + 1} px wide, got {image.shape[1]}"
+        )
 
 
-def _laser_channel(reference_rgb: tuple[float, float, float]) -> tuple[int, npt.NDArray[np.float64]]:
+def _laser_channel(
+    reference_rgb: tuple[float, float, float],
+) -> tuple[int, npt.NDArray[np.float64]]:
     ref = np.asarray(reference_rgb, dtype=np.float64).reshape(-1)
     if ref.shape != (3,) or not np.all(np.isfinite(ref)) or ref.max() <= 0.0 or ref.min() < 0.0:
-        raise InvalidInputError(f"reference_rgb must be 3 values in 0..255 with one above 0, got {reference_rgb}")
+        raise InvalidInputError(
+            f"reference_rgb must be 3 values in 0..255 with one above 0, got {reference_rgb}"
+        )
     return int(np.argmax(ref)), ref
 
 
@@ -135,13 +150,17 @@ def detect_peaks(
     retry = np.flatnonzero(~ok)
     if retry.size:
         th = tophat[rows[retry]]  # a copy
-        span = np.clip(cols[retry, None] // 2 + np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1), 0, th.shape[1] - 1)
+        span = np.clip(
+            cols[retry, None] // 2 + np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1), 0, th.shape[1] - 1
+        )
         th[np.arange(retry.size)[:, None], span] = 0
         pairs2 = th.argmax(axis=1)
         good = th[np.arange(retry.size), pairs2] >= min_contrast
         if np.any(good):
             retry = retry[good]
-            centre[retry], ok[retry] = _fit_rows(rows[retry], _better_of_pair(rows[retry], pairs2[good], scene), scene)
+            centre[retry], ok[retry] = _fit_rows(
+                rows[retry], _better_of_pair(rows[retry], pairs2[good], scene), scene
+            )
     return np.stack((rows[ok].astype(np.float64), centre[ok]), axis=1)
 
 
@@ -167,12 +186,19 @@ def _score(
     score[:, n:] = 0
     cv2.max(flat[:, lo : lo + n], flat[:, hi : hi + n], dst=other[:, :n])  # at 3 * pixel
     cv2.subtract(flat[:, channel : channel + n], other[:, :n], dst=score[:, :n])
-    scene = _Scene(image.reshape(-1), other.reshape(-1), score.reshape(-1), w, channel, ref, max_distance)
+    scene = _Scene(
+        image.reshape(-1), other.reshape(-1), score.reshape(-1), w, channel, ref, max_distance
+    )
     pairs = score.reshape(h, pairs_w, 6)
-    return scene, cv2.max(cv2.extractChannel(pairs, 0), cv2.extractChannel(pairs, 3))
+    # cv2.max of two uint8 channels is uint8 (OpenCV's stubs say only "numeric").
+    return scene, cast(
+        npt.NDArray[np.uint8], cv2.max(cv2.extractChannel(pairs, 0), cv2.extractChannel(pairs, 3))
+    )
 
 
-def _better_of_pair(rows: npt.NDArray[np.intp], pairs: npt.NDArray[np.intp], scene: _Scene) -> npt.NDArray[np.intp]:
+def _better_of_pair(
+    rows: npt.NDArray[np.intp], pairs: npt.NDArray[np.intp], scene: _Scene
+) -> npt.NDArray[np.intp]:
     """The column of each column pair (2i, 2i + 1) whose score is larger."""
     at = 3 * (rows * (6 * ((scene.width + 1) // 2) // 3) + 2 * pairs)
     return 2 * pairs + (np.take(scene.score, at + 3) > np.take(scene.score, at))

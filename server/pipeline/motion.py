@@ -50,14 +50,27 @@ class TemplatePose(Protocol):
 
 def _check_camera_matrix(K: npt.ArrayLike) -> npt.NDArray[np.float64]:
     K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
-        raise InvalidInputError(f"camera_matrix must be an OpenCV K [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+    if (
+        K.shape != (3, 3)
+        or not np.all(np.isfinite(K))
+        or K[0, 0] <= 0
+        or K[1, 1] <= 0
+        or K[1, 0] != 0
+        or K[2, 0] != 0
+        or K[2, 1] != 0
+        or K[2, 2] != 1
+    ):
+        raise InvalidInputError(
+            f"camera_matrix must be an OpenCV K [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+        )
     return K
 
 
 def _check_track(track: TemplatePose, name: str) -> None:
     if not getattr(track, "converged", True):
-        raise PipelineError(f"{name} is a lost track (converged=False); its pose cannot give the camera motion")
+        raise PipelineError(
+            f"{name} is a lost track (converged=False); its pose cannot give the camera motion"
+        )
     values = (track.x, track.y, track.theta, track.scale)
     if not all(math.isfinite(v) for v in values) or track.scale <= 0:
         raise InvalidInputError(f"{name} must have finite x, y, theta and scale > 0, got {values}")
@@ -100,7 +113,9 @@ def camera_motion(
     z0 = float(altitude0_m)
     zt = altitude_from_scale(track0, trackt, z0) if altitude_t_m is None else float(altitude_t_m)
     if not (math.isfinite(z0) and z0 > 0 and math.isfinite(zt) and zt > 0):
-        raise InvalidInputError(f"altitudes must be finite and > 0 m, got altitude0_m={altitude0_m}, altitude_t_m={zt}")
+        raise InvalidInputError(
+            f"altitudes must be finite and > 0 m, got altitude0_m={altitude0_m}, altitude_t_m={zt}"
+        )
 
     K_inv = np.linalg.inv(K)
     m0 = K_inv @ (track0.x, track0.y, 1.0)
@@ -117,8 +132,12 @@ def camera_motion(
     return T
 
 
-def vehicle_trajectory_world(T_world_cam0: npt.ArrayLike, trajectory: Sequence[Mapping[str, float]],
-                             T_vehicle_camera: npt.ArrayLike, started_robot_s: float) -> list[dict[str, float]]:
+def vehicle_trajectory_world(
+    T_world_cam0: npt.ArrayLike,
+    trajectory: Sequence[Mapping[str, float]],
+    T_vehicle_camera: npt.ArrayLike,
+    started_robot_s: float,
+) -> list[dict[str, float]]:
     """The vehicle's estimated path in the world from a scan's camera motion:
     WMV(t) = WMC0 0Mt VMC^-1.
 
@@ -144,5 +163,13 @@ def vehicle_trajectory_world(T_world_cam0: npt.ArrayLike, trajectory: Sequence[M
     T_cv = np.linalg.inv(np.asarray(T_vehicle_camera, dtype=np.float64))
     T_wv = np.asarray(T_world_cam0, dtype=np.float64) @ T_c0ct @ T_cv  # (N, 4, 4)
     yaws = np.arctan2(T_wv[:, 1, 0], T_wv[:, 0, 0])
-    return [{"t": started_robot_s + float(p["t"]), "x": float(T[0, 3]), "y": float(T[1, 3]), "z": float(T[2, 3]),
-             "yaw": float(w)} for p, T, w in zip(entries, T_wv, yaws, strict=True)]
+    return [
+        {
+            "t": started_robot_s + float(p["t"]),
+            "x": float(T[0, 3]),
+            "y": float(T[1, 3]),
+            "z": float(T[2, 3]),
+            "yaw": float(w),
+        }
+        for p, T, w in zip(entries, T_wv, yaws, strict=True)
+    ]

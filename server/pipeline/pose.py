@@ -53,11 +53,13 @@ class Pose:
         cr, sr = math.cos(self.roll), math.sin(self.roll)
         cp, sp = math.cos(self.pitch), math.sin(self.pitch)
         cy, sy = math.cos(self.yaw), math.sin(self.yaw)
-        return np.array([
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ])
+        return np.array(
+            [
+                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                [-sp, cp * sr, cp * cr],
+            ]
+        )
 
     def as_matrix(self) -> npt.NDArray[np.float64]:
         """(4, 4) homogeneous T_world_body, so that p_world = T @ [p_body, 1]."""
@@ -76,13 +78,17 @@ class Pose:
         p = np.asarray(position, dtype=np.float64)
         R = np.asarray(rotation, dtype=np.float64)
         if p.shape != (3,) or R.shape != (3, 3):
-            raise InvalidInputError(f"a pose needs a (3,) position and a (3, 3) rotation, got {p.shape} and {R.shape}")
+            raise InvalidInputError(
+                f"a pose needs a (3,) position and a (3, 3) rotation, got {p.shape} and {R.shape}"
+            )
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
             raise InvalidInputError("a pose's position and rotation must be finite")
         error = float(np.abs(R.T @ R - np.eye(3)).max())
         if error > _ROTATION_TOL or np.linalg.det(R) < 0:
-            raise InvalidInputError(f"not a rotation matrix (|R^T R - I| = {error:.2g}, det = "
-                                    f"{np.linalg.det(R):.3g}): expected orthonormal with det +1")
+            raise InvalidInputError(
+                f"not a rotation matrix (|R^T R - I| = {error:.2g}, det = "
+                f"{np.linalg.det(R):.3g}): expected orthonormal with det +1"
+            )
         cos_pitch = math.hypot(R[0, 0], R[1, 0])
         pitch = math.atan2(-R[2, 0], cos_pitch)
         if cos_pitch > _GIMBAL_COS:
@@ -92,8 +98,14 @@ class Pose:
             roll = 0.0
             yaw = math.atan2(-R[0, 1], R[1, 1])
         # (+ 0.0 turns a -0.0 from atan2 into 0.0, so that a level pose prints as one.)
-        return cls(float(p[0]), float(p[1]), float(p[2]), wrap_angle(yaw),
-                   roll=wrap_angle(roll) + 0.0, pitch=pitch + 0.0)
+        return cls(
+            float(p[0]),
+            float(p[1]),
+            float(p[2]),
+            wrap_angle(yaw),
+            roll=wrap_angle(roll) + 0.0,
+            pitch=pitch + 0.0,
+        )
 
     @classmethod
     def from_matrix(cls, T: npt.ArrayLike) -> Pose:  # noqa: N803 - the usual name of the matrix
@@ -107,7 +119,14 @@ class Pose:
 
     def as_dict(self) -> dict[str, float]:
         """All six values: x, y, z [m], roll, pitch, yaw [rad]."""
-        return {"x": self.x, "y": self.y, "z": self.z, "roll": self.roll, "pitch": self.pitch, "yaw": self.yaw}
+        return {
+            "x": self.x,
+            "y": self.y,
+            "z": self.z,
+            "roll": self.roll,
+            "pitch": self.pitch,
+            "yaw": self.yaw,
+        }
 
     def as_xyz_yaw_dict(self) -> dict[str, float]:
         """The API's 4-DOF `{x, y, z, yaw}` (roll and pitch left out: the vehicle keeps them at 0)."""
@@ -119,14 +138,24 @@ class Pose:
         missing = [k for k in ("x", "y", "z", "yaw") if k not in values]
         unknown = sorted(set(values) - {"x", "y", "z", "roll", "pitch", "yaw"})
         if missing or unknown:
-            raise InvalidInputError(f"a pose needs x, y, z, yaw and may have roll, pitch; got {sorted(values)}")
-        return cls(float(values["x"]), float(values["y"]), float(values["z"]), float(values["yaw"]),
-                   roll=float(values.get("roll", 0.0)), pitch=float(values.get("pitch", 0.0)))
+            raise InvalidInputError(
+                f"a pose needs x, y, z, yaw and may have roll, pitch; got {sorted(values)}"
+            )
+        return cls(
+            float(values["x"]),
+            float(values["y"]),
+            float(values["z"]),
+            float(values["yaw"]),
+            roll=float(values.get("roll", 0.0)),
+            pitch=float(values.get("pitch", 0.0)),
+        )
 
     # -- comparisons -----------------------------------------------------------------------
 
     def is_finite(self) -> bool:
-        return all(math.isfinite(v) for v in (self.x, self.y, self.z, self.roll, self.pitch, self.yaw))
+        return all(
+            math.isfinite(v) for v in (self.x, self.y, self.z, self.roll, self.pitch, self.yaw)
+        )
 
     def distance_to(self, other: Pose) -> tuple[float, float]:
         """(translation distance [m], absolute yaw difference [rad, in [0, pi]]) to `other`.
@@ -149,5 +178,11 @@ def interpolate_pose(a: Pose, b: Pose, s: float) -> Pose:
     def angle(u: float, v: float) -> float:
         return wrap_angle(u + s * wrap_angle(v - u))
 
-    return Pose(a.x + s * (b.x - a.x), a.y + s * (b.y - a.y), a.z + s * (b.z - a.z), angle(a.yaw, b.yaw),
-                roll=angle(a.roll, b.roll), pitch=a.pitch + s * (b.pitch - a.pitch))
+    return Pose(
+        a.x + s * (b.x - a.x),
+        a.y + s * (b.y - a.y),
+        a.z + s * (b.z - a.z),
+        angle(a.yaw, b.yaw),
+        roll=angle(a.roll, b.roll),
+        pitch=a.pitch + s * (b.pitch - a.pitch),
+    )

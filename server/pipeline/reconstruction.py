@@ -41,11 +41,15 @@ def laser_plane_in_camera(T_cam_laser: npt.ArrayLike) -> LaserPlane:
     """
     T = np.asarray(T_cam_laser, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise InvalidInputError(f"T_cam_laser must be a finite (4, 4) transform, got shape {T.shape}")
+        raise InvalidInputError(
+            f"T_cam_laser must be a finite (4, 4) transform, got shape {T.shape}"
+        )
     normal = T[:3, 0].copy()
     norm = np.linalg.norm(normal)
     if norm < 1e-9:
-        raise InvalidInputError("T_cam_laser has a zero x axis; its rotation part must be a rotation")
+        raise InvalidInputError(
+            "T_cam_laser has a zero x axis; its rotation part must be a rotation"
+        )
     return LaserPlane(point=T[:3, 3].copy(), normal=normal / norm)
 
 
@@ -79,7 +83,9 @@ def triangulate(
         raise InvalidInputError(f"peaks must have shape (N, 2) [row, col], got {rc.shape}")
     K = np.asarray(camera_matrix, dtype=np.float64)
     if K.shape != (3, 3) or K[0, 0] == 0.0 or K[1, 1] == 0.0:
-        raise InvalidInputError(f"camera_matrix must be a (3, 3) K with fx, fy != 0, got {K.tolist()}")
+        raise InvalidInputError(
+            f"camera_matrix must be a (3, 3) K with fx, fy != 0, got {K.tolist()}"
+        )
     p0 = np.asarray(plane_point, dtype=np.float64).reshape(-1)
     n = np.asarray(plane_normal, dtype=np.float64).reshape(-1)
     if p0.shape != (3,) or n.shape != (3,):

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -60,8 +61,9 @@ class ScanFrameResult:
     points_cam0: npt.NDArray[np.float64]  # (N, 3) [m] in the scan frame
 
 
-def reject_isolated_peaks(peaks: npt.NDArray[np.float64], max_rows: int = NEIGHBOUR_ROWS,
-                          max_cols: float = NEIGHBOUR_COLS) -> npt.NDArray[np.float64]:
+def reject_isolated_peaks(
+    peaks: npt.NDArray[np.float64], max_rows: int = NEIGHBOUR_ROWS, max_cols: float = NEIGHBOUR_COLS
+) -> npt.NDArray[np.float64]:
     """Keep the peaks (N, 2) [row, col], sorted by row, that have a neighbour on the stripe."""
     n = len(peaks)
     if n < 2:
@@ -78,8 +80,11 @@ def reject_isolated_peaks(peaks: npt.NDArray[np.float64], max_rows: int = NEIGHB
     return peaks[keep]
 
 
-def smooth_stripe(peaks: npt.NDArray[np.float64], half_window: int = STRIPE_SMOOTH_ROWS,
-                  max_step_px: float = STRIPE_CONTINUITY_PX) -> npt.NDArray[np.float64]:
+def smooth_stripe(
+    peaks: npt.NDArray[np.float64],
+    half_window: int = STRIPE_SMOOTH_ROWS,
+    max_step_px: float = STRIPE_CONTINUITY_PX,
+) -> npt.NDArray[np.float64]:
     """Median of each peak's column over its neighbours along the stripe (+-`half_window`
     rows), within continuous runs only (consecutive rows, column steps under `max_step_px`), so
     surface texture under the light is averaged out while depth edges stay sharp."""
@@ -90,7 +95,9 @@ def smooth_stripe(peaks: npt.NDArray[np.float64], half_window: int = STRIPE_SMOO
     breaks = (np.diff(rows) != 1) | (np.abs(np.diff(cols)) > max_step_px)
     run = np.concatenate([[0], np.cumsum(breaks)])
     k = 2 * half_window + 1
-    idx = np.clip(np.arange(n)[:, None] + np.arange(-half_window, half_window + 1)[None, :], 0, n - 1)
+    idx = np.clip(
+        np.arange(n)[:, None] + np.arange(-half_window, half_window + 1)[None, :], 0, n - 1
+    )
     window = cols[idx]
     same = run[idx] == run[:, None]
     window = np.where(same, window, np.nan)
@@ -98,8 +105,11 @@ def smooth_stripe(peaks: npt.NDArray[np.float64], half_window: int = STRIPE_SMOO
     return np.stack([rows, smoothed], axis=1)
 
 
-def clean_cloud(points: npt.NDArray[np.float64], radius_m: float = CLOUD_RADIUS_M,
-                fraction: float = CLOUD_DENSITY_FRACTION) -> npt.NDArray[np.bool_]:
+def clean_cloud(
+    points: npt.NDArray[np.float64],
+    radius_m: float = CLOUD_RADIUS_M,
+    fraction: float = CLOUD_DENSITY_FRACTION,
+) -> npt.NDArray[np.bool_]:
     """Which points (N, 3) of a finished scan lie on a surface: one the stripe swept has many
     points within `radius_m` (how many depends on the resolution and the sweep speed), a
     stray run of wrong peaks a handful. Kept: points with more neighbours than `fraction` of
@@ -112,8 +122,10 @@ def clean_cloud(points: npt.NDArray[np.float64], radius_m: float = CLOUD_RADIUS_
     return counts > max(2.0, fraction * float(np.median(counts)))
 
 
-def remove_self_points(points: npt.NDArray[np.float64],
-                       segments: Sequence[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]]) -> npt.NDArray[np.float64]:
+def remove_self_points(
+    points: npt.NDArray[np.float64],
+    segments: Sequence[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]],
+) -> npt.NDArray[np.float64]:
     """Drop the points (N, 3) inside any capsule (a, b, radius) of the robot's own links: the
     stripe falls on the forearm and the jaw too, and they are not part of the scene."""
     keep = np.ones(len(points), dtype=bool)
@@ -125,7 +137,9 @@ def remove_self_points(points: npt.NDArray[np.float64],
     return points[keep]
 
 
-def interpolate_at(stamps_s: npt.ArrayLike, values: npt.ArrayLike, t_s: float) -> npt.NDArray[np.float64]:
+def interpolate_at(
+    stamps_s: npt.ArrayLike, values: npt.ArrayLike, t_s: float
+) -> npt.NDArray[np.float64]:
     """Linear interpolation of time-stamped rows `values` (N, K) at `t_s` (clamped at the ends)."""
     stamps = np.asarray(stamps_s, dtype=np.float64)
     vals = np.asarray(values, dtype=np.float64)
@@ -134,16 +148,18 @@ def interpolate_at(stamps_s: npt.ArrayLike, values: npt.ArrayLike, t_s: float) -
     return np.array([np.interp(t_s, stamps, vals[:, k]) for k in range(vals.shape[1])])
 
 
-def interpolate_joints(stamps_s: Sequence[float], joints: Sequence[Mapping[str, float]],
-                       t_s: float) -> dict[str, float]:
+def interpolate_joints(
+    stamps_s: Sequence[float], joints: Sequence[Mapping[str, float]], t_s: float
+) -> dict[str, float]:
     """Joint angles [rad] at `t_s` from time-stamped joint states."""
     names = list(joints[0])
     table = [[j[n] for n in names] for j in joints]
     return dict(zip(names, interpolate_at(stamps_s, table, t_s).tolist(), strict=True))
 
 
-def choose_template_roi(rgb: npt.NDArray[np.uint8], size_px: int,
-                        exclude: npt.NDArray[np.bool_] | None = None) -> tuple[int, int, int, int]:
+def choose_template_roi(
+    rgb: npt.NDArray[np.uint8], size_px: int, exclude: npt.NDArray[np.bool_] | None = None
+) -> tuple[int, int, int, int]:
     """A well-textured square patch for the floor tracker, (x, y, w, h) [px].
 
     The operator puts the object near the image centre, and the arm and its shadow must stay
@@ -165,9 +181,9 @@ def choose_template_roi(rgb: npt.NDArray[np.uint8], size_px: int,
         for x in xs:
             if x == xs[1] and y == ys[1]:
                 continue  # the centre is where the object is
-            if exclude is not None and exclude[y:y + size, x:x + size].any():
+            if exclude is not None and exclude[y : y + size, x : x + size].any():
                 continue
-            score = float(eig[y:y + size, x:x + size].mean())
+            score = float(eig[y : y + size, x : x + size].mean())
             if score > best_score:
                 best, best_score = (int(x), int(y), size, size), score
     if best is None:
@@ -175,8 +191,13 @@ def choose_template_roi(rgb: npt.NDArray[np.uint8], size_px: int,
     return best
 
 
-def arm_exclusion_mask(kinematics: RobotKinematics, K: npt.NDArray[np.float64], image_size: tuple[int, int],
-                       joint_sets: Sequence[Mapping[str, float]], margin_px: float) -> npt.NDArray[np.bool_]:
+def arm_exclusion_mask(
+    kinematics: RobotKinematics,
+    K: npt.NDArray[np.float64],
+    image_size: tuple[int, int],
+    joint_sets: Sequence[Mapping[str, float]],
+    margin_px: float,
+) -> npt.NDArray[np.bool_]:
     """Pixels the forearm and jaw may cover for any of `joint_sets` (bounding box of their
     frames' projections, grown by `margin_px`), as a bool (H, W) mask."""
     w, h = image_size
@@ -199,15 +220,22 @@ def arm_exclusion_mask(kinematics: RobotKinematics, K: npt.NDArray[np.float64], 
     return mask
 
 
-def height_colors(z_m: npt.ArrayLike, z_range_m: tuple[float, float] | None = None) -> npt.NDArray[np.uint8]:
+def height_colors(
+    z_m: npt.ArrayLike, z_range_m: tuple[float, float] | None = None
+) -> npt.NDArray[np.uint8]:
     """RGB uint8 (N, 3) colours of heights [m] on a perceptual colour map (low blue, high red)."""
     z = np.asarray(z_m, dtype=np.float64).ravel()
     if z.size == 0:
         return np.empty((0, 3), dtype=np.uint8)
-    lo, hi = z_range_m if z_range_m is not None else (float(np.percentile(z, 1)), float(np.percentile(z, 99)))
+    lo, hi = (
+        z_range_m
+        if z_range_m is not None
+        else (float(np.percentile(z, 1)), float(np.percentile(z, 99)))
+    )
     t = np.clip((z - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
     idx = np.round(t * 255).astype(np.uint8).reshape(-1, 1)
-    bgr = cv2.applyColorMap(idx, cv2.COLORMAP_TURBO).reshape(-1, 3)
+    # applyColorMap gives uint8 BGR (OpenCV's stubs say only "numeric").
+    bgr = cast(npt.NDArray[np.uint8], cv2.applyColorMap(idx, cv2.COLORMAP_TURBO)).reshape(-1, 3)
     return bgr[:, ::-1].copy()
 
 
@@ -217,10 +245,18 @@ class ScanReconstructor:
     Not thread-safe: one scan, one caller. `process` may fan the peaks out to `executor`.
     """
 
-    def __init__(self, first_rgb: npt.NDArray[np.uint8], K: npt.NDArray[np.float64],
-                 roi: tuple[int, int, int, int], kinematics: RobotKinematics, altitude0_m: float,
-                 *, reference_rgb: tuple[int, int, int] = (0, 255, 0), executor: Executor | None = None,
-                 motion_compensation: bool = True) -> None:
+    def __init__(
+        self,
+        first_rgb: npt.NDArray[np.uint8],
+        K: npt.NDArray[np.float64],
+        roi: tuple[int, int, int, int],
+        kinematics: RobotKinematics,
+        altitude0_m: float,
+        *,
+        reference_rgb: tuple[int, int, int] = (0, 255, 0),
+        executor: Executor | None = None,
+        motion_compensation: bool = True,
+    ) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.kinematics = kinematics
         self.altitude0_m = float(altitude0_m)
@@ -231,18 +267,37 @@ class ScanReconstructor:
         self.track0 = self.tracker.track(first_rgb)
         self._last_peaks = np.empty((0, 2))
 
-    def process(self, rgb: npt.NDArray[np.uint8], stamp_s: float, joints_rad: Mapping[str, float],
-                altitude_m: float | None = None) -> ScanFrameResult:
+    def process(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        stamp_s: float,
+        joints_rad: Mapping[str, float],
+        altitude_m: float | None = None,
+    ) -> ScanFrameResult:
         """Peaks, floor tracking and the frame's points in the scan frame."""
         if self._executor is not None:
             peaks_future = self._executor.submit(detect_peaks, rgb, self.reference_rgb)
-        ignore = laser_mask(rgb.shape, self._last_peaks, half_width_px=STRIPE_MOTION_PX * rgb.shape[1] / 640)
+        ignore = laser_mask(
+            rgb.shape, self._last_peaks, half_width_px=STRIPE_MOTION_PX * rgb.shape[1] / 640
+        )
         track = self.tracker.track(rgb, ignore=ignore)
-        peaks = peaks_future.result() if self._executor is not None else detect_peaks(rgb, self.reference_rgb)
+        peaks = (
+            peaks_future.result()
+            if self._executor is not None
+            else detect_peaks(rgb, self.reference_rgb)
+        )
         self._last_peaks = peaks
         if not track.converged:
-            return ScanFrameResult(stamp_s, peaks, False, track.x, track.y, track.theta,
-                                   np.full((4, 4), np.nan), np.empty((0, 3)))
+            return ScanFrameResult(
+                stamp_s,
+                peaks,
+                False,
+                track.x,
+                track.y,
+                track.theta,
+                np.full((4, 4), np.nan),
+                np.empty((0, 3)),
+            )
         T_cam0_camt = camera_motion(self.track0, track, self.K, self.altitude0_m, altitude_m)
         if not self.motion_compensation:
             T_cam0_camt = np.eye(4)
@@ -252,7 +307,10 @@ class ScanReconstructor:
         altitude = altitude_m if altitude_m is not None else self.altitude0_m
         z = points_camt[:, 2]
         points_camt = points_camt[(z >= MIN_DEPTH_M) & (z <= altitude + FLOOR_MARGIN_M)]
-        points_camt = remove_self_points(points_camt, self.kinematics.link_segments_camera(joints_rad))
+        points_camt = remove_self_points(
+            points_camt, self.kinematics.link_segments_camera(joints_rad)
+        )
         points_cam0 = transform_points(T_cam0_camt, points_camt)
-        return ScanFrameResult(stamp_s, peaks, True, track.x, track.y, track.theta,
-                               T_cam0_camt, points_cam0)
+        return ScanFrameResult(
+            stamp_s, peaks, True, track.x, track.y, track.theta, T_cam0_camt, points_cam0
+        )

@@ -66,8 +66,12 @@ class SweepMonitor:
         self.frames += 1
         self._lost = 0 if converged else self._lost + 1
         if self._lost >= self.max_lost_frames:
-            return SweepEnd("lost_track", "failed", self.frames,
-                            f"lost track of the floor patch for {self._lost} frames (the points so far are kept)")
+            return SweepEnd(
+                "lost_track",
+                "failed",
+                self.frames,
+                f"lost track of the floor patch for {self._lost} frames (the points so far are kept)",
+            )
         self.progress = float(np.clip((elbow_rad - self.elbow_from_rad) / self.span_rad, 0.0, 1.0))
         self._no_stripe = self._no_stripe + 1 if n_peaks == 0 else 0
         if self.progress >= SWEPT:
@@ -77,8 +81,14 @@ class SweepMonitor:
         return None
 
 
-def choose_template(rgb0: npt.NDArray[np.uint8], kinematics: RobotKinematics, K: npt.NDArray[np.float64],
-                    joints0: Mapping[str, float], elbow_to_rad: float, template_px: int) -> tuple[int, int, int, int]:
+def choose_template(
+    rgb0: npt.NDArray[np.uint8],
+    kinematics: RobotKinematics,
+    K: npt.NDArray[np.float64],
+    joints0: Mapping[str, float],
+    elbow_to_rad: float,
+    template_px: int,
+) -> tuple[int, int, int, int]:
     """The floor template (x, y, w, h) [px] for a sweep's first frame `rgb0` (H, W, 3): the
     best-textured border patch (`choose_template_roi`) that the arm covers at neither end of
     the sweep (`joints0` [rad], and the same with the Elbow at `elbow_to_rad`).
@@ -88,6 +98,11 @@ def choose_template(rgb0: npt.NDArray[np.uint8], kinematics: RobotKinematics, K:
     height, width = rgb0.shape[:2]
     size = round(template_px * width / TEMPLATE_REFERENCE_WIDTH_PX)
     sweep_end = dict(joints0, Elbow=elbow_to_rad)
-    exclude = arm_exclusion_mask(kinematics, K, (width, height), [dict(joints0), sweep_end],
-                                 margin_px=ARM_MARGIN_SHARE * width)
+    exclude = arm_exclusion_mask(
+        kinematics,
+        K,
+        (width, height),
+        [dict(joints0), sweep_end],
+        margin_px=ARM_MARGIN_SHARE * width,
+    )
     return choose_template_roi(rgb0, size, exclude)

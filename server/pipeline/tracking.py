@@ -32,6 +32,7 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -111,12 +112,26 @@ class _Level:
     tolerance_px: float  # stop when the update moves no template corner further [level px]
 
 
-def _check_frame(frame: npt.NDArray[np.generic], name: str = "frame") -> npt.NDArray[np.generic]:
-    if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
-        raise InvalidInputError(f"{name} must be RGB (H, W, 3) or gray (H, W), got shape {getattr(frame, 'shape', None)}")
+# A frame the tracker accepts: RGB or gray, uint8 or float32 (checked by `_check_frame`).
+_Frame = npt.NDArray[np.uint8] | npt.NDArray[np.float32]
+
+# OpenCV's stubs type every output array as "any numeric"; the calls used here return the
+# dtype of their input (cvtColor, GaussianBlur, pyrDown, dilate, warpAffine) or float32
+# (matchTemplate), so the results are cast to that known dtype.
+
+
+def _check_frame(frame: npt.NDArray[np.generic], name: str = "frame") -> _Frame:
+    if (
+        not isinstance(frame, np.ndarray)
+        or frame.ndim not in (2, 3)
+        or (frame.ndim == 3 and frame.shape[2] != 3)
+    ):
+        raise InvalidInputError(
+            f"{name} must be RGB (H, W, 3) or gray (H, W), got shape {getattr(frame, 'shape', None)}"
+        )
     if frame.dtype not in (np.uint8, np.float32):
         raise InvalidInputError(f"{name} must be uint8 or float32, got {frame.dtype}")
-    return frame
+    return cast(_Frame, frame)
 
 
 class TemplateTracker:
@@ -158,7 +173,9 @@ class TemplateTracker:
         if levels is None:
             levels = max(1, 1 + int(math.floor(math.log2(min(w, h) / 16.0))))
         if not 1 <= levels <= 6 or min(w, h) >> (levels - 1) < 8:
-            raise InvalidInputError(f"levels must be 1..6 and leave the coarsest template >= 8 px, got {levels}")
+            raise InvalidInputError(
+                f"levels must be 1..6 and leave the coarsest template >= 8 px, got {levels}"
+            )
         self._min_correlation = float(min_correlation)
         self._min_visible = float(min_visible)
         self._scale_range = (float(scale_range[0]), float(scale_range[1]))
@@ -175,7 +192,9 @@ class TemplateTracker:
             factor = 1 << lvl
             lw, lh = max(w >> lvl, 2), max(h >> lvl, 2)
             centre = ((lw - 1) / 2.0, (lh - 1) / 2.0)
-            template = self._warp(pyramid[lvl], self._affine(self._pose, factor, centre, origin), (lw, lh))
+            template = self._warp(
+                pyramid[lvl], self._affine(self._pose, factor, centre, origin), (lw, lh)
+            )
             # Above about 100 x 100 pixels every second row and column carry the error: a
             # quarter of the work for the finest level, and its noise is still far below 0.01 px.
             stride = 2 if (lw - 2) * (lh - 2) > _MAX_SAMPLES else 1
@@ -189,7 +208,9 @@ class TemplateTracker:
                     stride=stride,
                     template=template,
                     template_range=(float(template.min()), float(template.max())),
-                    interior=np.ascontiguousarray(template[1 : lh - 1 : stride, 1 : lw - 1 : stride]).ravel(),
+                    interior=np.ascontiguousarray(
+                        template[1 : lh - 1 : stride, 1 : lw - 1 : stride]
+                    ).ravel(),
                     half_grad_template=0.25 * np.stack((du, dv)),
                     px=(uu - np.float32(centre[0])).ravel(),
                     py=(vv - np.float32(centre[1])).ravel(),
@@ -199,7 +220,9 @@ class TemplateTracker:
                 )
             )
         if float(np.std(self._levels[0].interior)) < 1.0:
-            raise InvalidInputError(f"roi {roi} has no texture to track (intensity std < 1 gray level)")
+            raise InvalidInputError(
+                f"roi {roi} has no texture to track (intensity std < 1 gray level)"
+            )
 
     @property
     def size(self) -> tuple[int, int]:
@@ -225,13 +248,19 @@ class TemplateTracker:
         """
         gray = _check_frame(frame)
         if ignore is not None and (ignore.shape != gray.shape[:2]):
-            raise InvalidInputError(f"ignore must be a bool mask of shape {gray.shape[:2]}, got {ignore.shape}")
+            raise InvalidInputError(
+                f"ignore must be a bool mask of shape {gray.shape[:2]}, got {ignore.shape}"
+            )
         pose = self._pose if start is None else tuple(float(v) for v in start)
         if len(pose) != 4 or not all(math.isfinite(v) for v in pose) or pose[3] <= 0:
             raise InvalidInputError(f"start must be finite (x, y, theta, scale > 0), got {start}")
         gain, bias = self._photometric if start is None else (1.0, 0.0)
         pyramid, origin = self._pyramid(gray, pose, len(self._levels))
-        masks = self._mask_pyramid(ignore, origin, [p.shape for p in pyramid]) if ignore is not None else None
+        masks = (
+            self._mask_pyramid(ignore, origin, [p.shape for p in pyramid])
+            if ignore is not None
+            else None
+        )
 
         iterations = 0
         rms = correlation = visible = 0.0
@@ -260,7 +289,10 @@ class TemplateTracker:
                 continue
             (x, y, theta, scale, gain, bias, n_iter, converged, rms, correlation, visible) = fit
             iterations += n_iter
-            if not (self._scale_range[0] <= scale <= self._scale_range[1]) or visible < self._min_visible:
+            if (
+                not (self._scale_range[0] <= scale <= self._scale_range[1])
+                or visible < self._min_visible
+            ):
                 converged = False
                 break
         locked = (
@@ -272,7 +304,9 @@ class TemplateTracker:
         if locked:
             self._pose = (x, y, theta, scale)
             self._photometric = (gain, bias)
-            return TrackResult(x, y, theta, scale, True, iterations, rms, correlation, visible, gain, bias)
+            return TrackResult(
+                x, y, theta, scale, True, iterations, rms, correlation, visible, gain, bias
+            )
         lx, ly, lt, ls = self._pose
         g0, b0 = self._photometric
         return TrackResult(lx, ly, lt, ls, False, iterations, rms, correlation, visible, g0, b0)
@@ -281,7 +315,7 @@ class TemplateTracker:
 
     def _pyramid(
         self,
-        frame: npt.NDArray[np.generic],
+        frame: _Frame,
         pose: tuple[float, float, float, float],
         levels: int,
         mark_outside: bool = True,
@@ -302,18 +336,18 @@ class TemplateTracker:
             x0, y0, x1, y1 = 0, 0, fw, fh
         crop = frame[y0:y1, x0:x1]
         if crop.ndim == 3:
-            crop = cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
+            crop = cast(_Frame, cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY))
         if crop.dtype == np.float32:
             if crop.size and float(crop.min()) < 0.0:
                 raise InvalidInputError("float32 frames must hold gray levels >= 0")
-            base = np.ascontiguousarray(crop)
+            base = np.ascontiguousarray(crop, dtype=np.float32)  # already float32: no conversion
         else:
             base = crop.astype(np.float32)
         # A light blur (sigma 0.7 px) before any warp: bilinear interpolation then smooths
         # the template and the frame alike whatever the sub-pixel phase, and half the noise goes.
-        pyramid = [cv2.GaussianBlur(base, (3, 3), _BLUR_SIGMA_PX)]
+        pyramid = [cast(npt.NDArray[np.float32], cv2.GaussianBlur(base, (3, 3), _BLUR_SIGMA_PX))]
         for _ in range(levels - 1):
-            pyramid.append(cv2.pyrDown(pyramid[-1]))
+            pyramid.append(cast(npt.NDArray[np.float32], cv2.pyrDown(pyramid[-1])))
         # Filters reflect the image at its border, so the outer pixels hold made-up values
         # where the crop meets the frame's edge: mark them outside (the two outer pixels of
         # a reduced level).
@@ -355,11 +389,17 @@ class TemplateTracker:
         blank = window < _OUTSIDE
         np.clip(window, level.template_range[0], level.template_range[1], out=window)
         if mask is not None:
-            blank |= cv2.warpAffine(mask, affine, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP) > 0
+            blank |= (
+                cv2.warpAffine(mask, affine, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+                > 0
+            )
         if blank.any():
             score = _masked_correlation(window, ~blank, level.template)
         else:
-            score = cv2.matchTemplate(window, level.template, cv2.TM_CCOEFF_NORMED)
+            score = cast(
+                npt.NDArray[np.float32],
+                cv2.matchTemplate(window, level.template, cv2.TM_CCOEFF_NORMED),
+            )
         _, _, _, (iu, iv) = cv2.minMaxLoc(score)
         x, y, theta, scale = pose
         shift = cmath.rect(scale, theta) * complex(iu - margin, iv - margin) * level.factor
@@ -372,20 +412,25 @@ class TemplateTracker:
         """Ignore masks per level (255 = ignored), grown by what pyrDown and gradients spread."""
         x0, y0 = origin
         h0, w0 = shapes[0][:2]
-        mask = np.ascontiguousarray(ignore[y0 : y0 + h0, x0 : x0 + w0]).view(np.uint8) * np.uint8(255)
-        mask = cv2.dilate(mask, _SQUARE3)  # the blur's 3 x 3 footprint
+        mask = np.ascontiguousarray(ignore[y0 : y0 + h0, x0 : x0 + w0]).view(np.uint8) * np.uint8(
+            255
+        )
+        mask = cast(npt.NDArray[np.uint8], cv2.dilate(mask, _SQUARE3))  # the blur's 3 x 3 footprint
         out = [mask]
         for _ in shapes[1:]:
             # pyrDown's 5 x 5 kernel has no zero weight, so a level pixel is non-zero exactly
             # when any pixel it blurs is: the reduced mask is that of the reduced image.
-            mask = cv2.pyrDown(mask)
+            mask = cast(npt.NDArray[np.uint8], cv2.pyrDown(mask))
             out.append(mask)
         # Central differences reach one pixel further.
-        return [cv2.dilate(m, _SQUARE3) for m in out]
+        return [cast(npt.NDArray[np.uint8], cv2.dilate(m, _SQUARE3)) for m in out]
 
     @staticmethod
     def _affine(
-        pose: tuple[float, float, float, float], factor: int, centre: tuple[float, float], origin: tuple[int, int]
+        pose: tuple[float, float, float, float],
+        factor: int,
+        centre: tuple[float, float],
+        origin: tuple[int, int],
     ) -> npt.NDArray[np.float64]:
         """2x3 map from template pixels of a level to pixels of that level's frame crop."""
         x, y, theta, scale = pose
@@ -393,12 +438,17 @@ class TemplateTracker:
         tx = (x - origin[0]) / factor
         ty = (y - origin[1]) / factor
         return np.array(
-            [[c, -s, tx - c * centre[0] + s * centre[1]], [s, c, ty - s * centre[0] - c * centre[1]]]
+            [
+                [c, -s, tx - c * centre[0] + s * centre[1]],
+                [s, c, ty - s * centre[0] - c * centre[1]],
+            ]
         )
 
     @staticmethod
-    def _warp(image: npt.NDArray[np.float32], affine: npt.NDArray[np.float64], size: tuple[int, int]) -> npt.NDArray[np.float32]:
-        return cv2.warpAffine(
+    def _warp(
+        image: npt.NDArray[np.float32], affine: npt.NDArray[np.float64], size: tuple[int, int]
+    ) -> npt.NDArray[np.float32]:
+        warped = cv2.warpAffine(
             image,
             affine,
             size,
@@ -406,6 +456,7 @@ class TemplateTracker:
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=_SENTINEL,
         )
+        return cast(npt.NDArray[np.float32], warped)
 
     def _solve_level(
         self,
@@ -453,8 +504,13 @@ class TemplateTracker:
             if mask is not None:
                 # The mask is dilated beyond its light, so it is re-warped only once the pose
                 # has moved half a level pixel since it last was.
-                if free is None or abs(affine[0, 2] - mask_at[0]) + abs(affine[1, 2] - mask_at[1]) > 0.5:
-                    warped_mask = cv2.warpAffine(mask, affine, (lw, lh), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+                if (
+                    free is None
+                    or abs(affine[0, 2] - mask_at[0]) + abs(affine[1, 2] - mask_at[1]) > 0.5
+                ):
+                    warped_mask = cv2.warpAffine(
+                        mask, affine, (lw, lh), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+                    )
                     free = warped_mask[rows, cols] == 0
                     mask_at = (affine[0, 2], affine[1, 2])
                 valid = free if valid is None else valid & free
@@ -476,15 +532,29 @@ class TemplateTracker:
             abs_res = np.abs(residual)
             # Robust scale from the median of a subsample: light the model cannot explain
             # (an unmasked stripe, glints) must not inflate it.
-            sample = abs_res[:: _SCALE_SUBSAMPLE] if valid is None else abs_res[weight > 0][:: _SCALE_SUBSAMPLE]
-            sigma = 1.4826 * float(np.partition(sample, sample.size // 2)[sample.size // 2]) + 1e-3 if sample.size else 1.0
+            sample = (
+                abs_res[::_SCALE_SUBSAMPLE]
+                if valid is None
+                else abs_res[weight > 0][::_SCALE_SUBSAMPLE]
+            )
+            sigma = (
+                1.4826 * float(np.partition(sample, sample.size // 2)[sample.size // 2]) + 1e-3
+                if sample.size
+                else 1.0
+            )
             if level.factor == 1:
                 # Tukey's biweight at the finest level: gross outliers (an unmasked stripe)
                 # get no weight at all, so they cannot pull the photometric bias either.
-                tukey = np.maximum(np.float32(0.0), np.float32(1.0) - (abs_res * np.float32(1.0 / (_TUKEY_C * sigma))) ** 2)
+                tukey = np.maximum(
+                    np.float32(0.0),
+                    np.float32(1.0) - (abs_res * np.float32(1.0 / (_TUKEY_C * sigma))) ** 2,
+                )
                 weight *= tukey * tukey
             else:
-                weight *= np.minimum(np.float32(1.0), np.float32(_HUBER_K * sigma) / np.maximum(abs_res, np.float32(1e-6)))
+                weight *= np.minimum(
+                    np.float32(1.0),
+                    np.float32(_HUBER_K * sigma) / np.maximum(abs_res, np.float32(1e-6)),
+                )
             # ESM: mean of the current and template gradients times the group Jacobian at the
             # identity, J = [du, dv, -py du + px dv, px du + py dv] for (tx, ty, rot, log-scale).
             g_u = np.multiply(du, np.float32(0.25 * gain), out=jac[0])
@@ -521,11 +591,19 @@ class TemplateTracker:
                 converged = True
                 break
         rms = correlation = 0.0
-        if statistics and weight is not None and residual is not None and values is not None and visible >= self._min_visible:
+        if (
+            statistics
+            and weight is not None
+            and residual is not None
+            and values is not None
+            and visible >= self._min_visible
+        ):
             # Statistics of the inliers (residual under twice the Huber threshold), so light
             # the fit rightly ignored does not read as loss of track.
             inliers = weight >= 0.5
-            rms = math.sqrt(float(np.dot(weight, residual * residual)) / max(float(weight.sum()), 1.0))
+            rms = math.sqrt(
+                float(np.dot(weight, residual * residual)) / max(float(weight.sum()), 1.0)
+            )
             correlation = _correlation(values, level.interior, inliers)
         return x, y, theta, scale, gain, bias, iterations, converged, rms, correlation, visible
 
@@ -543,7 +621,7 @@ def _masked_correlation(
     ones = np.ones_like(template)
 
     def corr(a: npt.NDArray[np.float32], t: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-        return cv2.matchTemplate(a, t, cv2.TM_CCORR)
+        return cast(npt.NDArray[np.float32], cv2.matchTemplate(a, t, cv2.TM_CCORR))
 
     count = corr(m, ones)
     s_t, s_tt = corr(m, template), corr(m, template * template)
@@ -557,7 +635,9 @@ def _masked_correlation(
     return score
 
 
-def _differences(image: npt.NDArray[np.float32], stride: int) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+def _differences(
+    image: npt.NDArray[np.float32], stride: int
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
     """Central differences (twice the gradients d/du, d/dv) at pixels (1 + stride i, 1 + stride j), flat."""
     h, w = image.shape
     rows, cols = slice(1, h - 1, stride), slice(1, w - 1, stride)
@@ -566,7 +646,9 @@ def _differences(image: npt.NDArray[np.float32], stride: int) -> tuple[npt.NDArr
     return du.ravel(), dv.ravel()
 
 
-def _correlation(a: npt.NDArray[np.float32], b: npt.NDArray[np.float32], use: npt.NDArray[np.bool_]) -> float:
+def _correlation(
+    a: npt.NDArray[np.float32], b: npt.NDArray[np.float32], use: npt.NDArray[np.bool_]
+) -> float:
     """Zero-mean normalised cross-correlation of a and b over `use`."""
     a = a[use].astype(np.float64)
     b = b[use].astype(np.float64)

@@ -11,11 +11,25 @@ from server.recording.disk import DataDisk, DiskUsage, removal_note
 from server.recording.reader import RecordedMessage, Recording, is_complete, repair
 from server.recording.recorder import RECORDING_FILE, ExecutionRecorder, ScanRecorder
 from server.recording.repair_service import (
-           RecordingRepairingError,
-           RecordingRepairs,
-           cut_recordings,
+    RecordingRepairingError,
+    RecordingRepairs,
+    cut_recordings,
 )
 
-__all__ = ["RECORDING_FILE", "TOPICS", "DataDisk", "DiskUsage", "ExecutionRecorder", "RecordedMessage", "Recording",
-           "RecordingRepairingError", "RecordingRepairs", "ScanRecorder", "Topic", "cut_recordings", "is_complete",
-           "removal_note", "repair"]
+__all__ = [
+    "RECORDING_FILE",
+    "TOPICS",
+    "DataDisk",
+    "DiskUsage",
+    "ExecutionRecorder",
+    "RecordedMessage",
+    "Recording",
+    "RecordingRepairingError",
+    "RecordingRepairs",
+    "ScanRecorder",
+    "Topic",
+    "cut_recordings",
+    "is_complete",
+    "removal_note",
+    "repair",
+]

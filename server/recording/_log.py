@@ -20,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import IO, Protocol
+from typing import IO, Protocol, cast
 
 from mcap.writer import CompressionType, Writer
 
@@ -34,7 +34,11 @@ log = logging.getLogger(__name__)
 Encoded = Iterable[tuple[str, float, bytes]]
 Item = Callable[[], Encoded]
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
 # The longest wait to queue an item that must not be dropped (plan, steps, status) [s].
 ESSENTIAL_WAIT_S = 2.0
 # How often the fsync thread looks for a flush to sync [s].
@@ -69,9 +73,14 @@ class McapLog:
     for room before the file is made and after every flush.
     """
 
-    def __init__(self, path: str | Path, cfg: RecordingConfig, topics: Sequence[str],
-                 metadata: Mapping[str, Mapping[str, str]] | None = None,
-                 watch: RecordingWatch | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        cfg: RecordingConfig,
+        topics: Sequence[str],
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+        watch: RecordingWatch | None = None,
+    ) -> None:
         self.path = Path(path)
         self.cfg = cfg
         self.error: str | None = None
@@ -91,7 +100,9 @@ class McapLog:
         if watch is not None:
             reason = watch.room()
             if reason is not None:
-                self.error = f"recording off: {reason}, so this one has none (free space on the data disk)"
+                self.error = (
+                    f"recording off: {reason}, so this one has none (free space on the data disk)"
+                )
                 log.warning("%s: %s", self.path, self.error)
                 return
             watch.opened(self.path)
@@ -99,25 +110,36 @@ class McapLog:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._stream = open(self.path, "wb")  # closed by the writer thread
-            self._writer = Writer(self._stream, chunk_size=cfg.chunk_size_kib * 1024,
-                                  compression=_COMPRESSION[cfg.chunk_compression])
+            self._writer = Writer(
+                self._stream,
+                chunk_size=cfg.chunk_size_kib * 1024,
+                compression=_COMPRESSION[cfg.chunk_compression],
+            )
             self._writer.start(profile="ros2", library=f"seagrasp {__version__}")
             schemas: dict[str, int] = {}
             for topic in topics:
                 msgtype = TOPIC_TYPES[topic]
                 if msgtype not in schemas:
-                    schemas[msgtype] = self._writer.register_schema(msgtype, "ros2msg", msgdef(msgtype))
-                self._channels[topic] = self._writer.register_channel(topic, "cdr", schemas[msgtype])
+                    schemas[msgtype] = self._writer.register_schema(
+                        msgtype, "ros2msg", msgdef(msgtype)
+                    )
+                self._channels[topic] = self._writer.register_channel(
+                    topic, "cdr", schemas[msgtype]
+                )
             for name, values in (metadata or {}).items():
                 self._writer.add_metadata(name, dict(values))
             self._stream.flush()
         except OSError as exc:
             self._fail(f"recording off: cannot create {self.path}: {_describe(exc)}")
             return
-        self._thread = threading.Thread(target=self._run, name=f"recording-{self.path.parent.name}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"recording-{self.path.parent.name}", daemon=True
+        )
         self._thread.start()
         if cfg.fsync:
-            threading.Thread(target=self._sync, name=f"recording-sync-{self.path.parent.name}", daemon=True).start()
+            threading.Thread(
+                target=self._sync, name=f"recording-sync-{self.path.parent.name}", daemon=True
+            ).start()
 
     @property
     def ok(self) -> bool:
@@ -150,7 +172,9 @@ class McapLog:
             try:
                 self._queue.put(_CLOSE, timeout=CLOSE_TIMEOUT_S)
             except queue.Full:
-                self._fail(f"recording {self.path}: the writer did not drain in {CLOSE_TIMEOUT_S:.0f} s")
+                self._fail(
+                    f"recording {self.path}: the writer did not drain in {CLOSE_TIMEOUT_S:.0f} s"
+                )
             self._thread.join(CLOSE_TIMEOUT_S)
         if self._watched and self._watch is not None:
             self._watched = False
@@ -183,7 +207,7 @@ class McapLog:
             if item is _CLOSE:
                 break
             if item is not None and self._writer is not None:
-                dirty |= self._write(item)  # type: ignore[arg-type]
+                dirty |= self._write(cast(Item, item))  # all but _CLOSE are submitted items
             if dirty and self._writer is not None and time.monotonic() - last_flush >= period:
                 self._flush()
                 last_flush, dirty = time.monotonic(), False
@@ -193,11 +217,15 @@ class McapLog:
     def _check_room(self) -> None:
         """Below the data disk's floor: finish the file now (whole, readable up to here) and
         take nothing more."""
-        reason = self._watch.room() if self._watch is not None and self._writer is not None else None
+        reason = (
+            self._watch.room() if self._watch is not None and self._writer is not None else None
+        )
         if reason is None:
             return
         # Set before finishing, so that `submit` refuses (and counts) what comes meanwhile.
-        self.error = f"recording stopped: {reason} (the robot carries on; the recording reads up to here)"
+        self.error = (
+            f"recording stopped: {reason} (the robot carries on; the recording reads up to here)"
+        )
         log.error("%s: %s", self.path, self.error)
         self._finish()
 
@@ -206,11 +234,15 @@ class McapLog:
         try:
             for topic, stamp_s, data in item():
                 t = to_ns(stamp_s)
-                self._writer.add_message(self._channels[topic], log_time=t, data=data, publish_time=t)
+                self._writer.add_message(
+                    self._channels[topic], log_time=t, data=data, publish_time=t
+                )
                 self.messages += 1
         except OSError as exc:
-            self._fail(f"recording stopped: cannot write {self.path}: {_describe(exc)} "
-                       "(the robot carries on; free space on the data disk)")
+            self._fail(
+                f"recording stopped: cannot write {self.path}: {_describe(exc)} "
+                "(the robot carries on; free space on the data disk)"
+            )
         except Exception as exc:  # an encoding bug must not end the recording thread
             log.exception("recording %s: could not encode a message", self.path)
             self.dropped += 1
@@ -223,8 +255,10 @@ class McapLog:
         try:
             self._writer.flush()
         except OSError as exc:
-            self._fail(f"recording stopped: cannot write {self.path}: {_describe(exc)} "
-                       "(the robot carries on; free space on the data disk)")
+            self._fail(
+                f"recording stopped: cannot write {self.path}: {_describe(exc)} "
+                "(the robot carries on; free space on the data disk)"
+            )
             return
         self._sync_due.set()
 

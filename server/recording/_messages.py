@@ -9,7 +9,7 @@ time [s]; the world is ENU (z up), the vehicle body FLU (REP 103).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import cv2
 import numpy as np
@@ -39,9 +39,23 @@ from server.ros._typestore import (
     stamp_of,
 )
 
-__all__ = ["POINT_CLOUD2", "STRING", "TF_MESSAGE", "TYPESTORE", "decode", "decode_json", "decode_point_cloud",
-           "encode", "json_string", "msgdef", "packed_rgb", "point_cloud", "pose_stamped",
-           "stamp_of", "static_transform"]
+__all__ = [
+    "POINT_CLOUD2",
+    "STRING",
+    "TF_MESSAGE",
+    "TYPESTORE",
+    "decode",
+    "decode_json",
+    "decode_point_cloud",
+    "encode",
+    "json_string",
+    "msgdef",
+    "packed_rgb",
+    "point_cloud",
+    "pose_stamped",
+    "stamp_of",
+    "static_transform",
+]
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
@@ -52,7 +66,11 @@ SCAN_FRAME = "scan_camera0"
 IMAGE_FRAME = "camera_image"
 
 _IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", None)
-_PNG_SUB = ((cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB) if hasattr(cv2, "IMWRITE_PNG_FILTER") else ())
+_PNG_SUB = (
+    (cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB)
+    if hasattr(cv2, "IMWRITE_PNG_FILTER")
+    else ()
+)
 # The format strings image_transport's compressed plugin writes for an rgb8 image.
 PNG_FORMAT = "rgb8; png compressed bgr8"
 JPEG_FORMAT = codec.JPEG_FORMAT
@@ -66,23 +84,49 @@ class Topic(NamedTuple):
 
 # Every topic a recording may hold (scans and executions share the sensor topics).
 TOPICS: tuple[Topic, ...] = (
-    Topic("/camera/image_raw/compressed", codec.COMPRESSED_IMAGE,
-          "camera frames: the PNG (raw source) or JPEG (compressed source) the pipeline decoded"),
+    Topic(
+        "/camera/image_raw/compressed",
+        codec.COMPRESSED_IMAGE,
+        "camera frames: the PNG (raw source) or JPEG (compressed source) the pipeline decoded",
+    ),
     Topic("/camera/camera_info", codec.CAMERA_INFO, "intrinsics, with every frame"),
     Topic("/joint_states", codec.JOINT_STATE, "arm joints [rad, rad/s, N m], every driver state"),
-    Topic("/odometry", codec.ODOMETRY, "vehicle navigation, world ENU / body FLU; twist not known (zeros)"),
+    Topic(
+        "/odometry",
+        codec.ODOMETRY,
+        "vehicle navigation, world ENU / body FLU; twist not known (zeros)",
+    ),
     Topic("/altitude", codec.RANGE, "altitude over the floor [m] (+inf: none), every driver state"),
     Topic("/tf_static", TF_MESSAGE, "world -> scan_camera0 (the camera at scan start, WMC0)"),
     Topic("/seagrasp/scan/meta", STRING, "JSON: scan id, params, roi, K, WMC0, the whole config"),
-    Topic("/seagrasp/scan/joints", codec.JOINT_STATE,
-          "arm joints interpolated at each processed frame's stamp: what the pipeline used"),
-    Topic("/seagrasp/scan/altitude", codec.RANGE, "altitude interpolated at each processed frame's stamp"),
-    Topic("/seagrasp/scan/track", codec.POSE_STAMPED,
-          "floor template pose in the image: x, y [px], rotation about the optical axis"),
-    Topic("/seagrasp/scan/camera_motion", codec.POSE_STAMPED,
-          "camera at t in scan_camera0 (0Mt) [m]; only for frames whose track converged"),
-    Topic("/seagrasp/scan/peaks", POINT_CLOUD2, "stripe peaks kept: fields u (column), v (row) [px], float64"),
-    Topic("/seagrasp/scan/points", POINT_CLOUD2, "the frame's new points, world frame [m], float64"),
+    Topic(
+        "/seagrasp/scan/joints",
+        codec.JOINT_STATE,
+        "arm joints interpolated at each processed frame's stamp: what the pipeline used",
+    ),
+    Topic(
+        "/seagrasp/scan/altitude",
+        codec.RANGE,
+        "altitude interpolated at each processed frame's stamp",
+    ),
+    Topic(
+        "/seagrasp/scan/track",
+        codec.POSE_STAMPED,
+        "floor template pose in the image: x, y [px], rotation about the optical axis",
+    ),
+    Topic(
+        "/seagrasp/scan/camera_motion",
+        codec.POSE_STAMPED,
+        "camera at t in scan_camera0 (0Mt) [m]; only for frames whose track converged",
+    ),
+    Topic(
+        "/seagrasp/scan/peaks",
+        POINT_CLOUD2,
+        "stripe peaks kept: fields u (column), v (row) [px], float64",
+    ),
+    Topic(
+        "/seagrasp/scan/points", POINT_CLOUD2, "the frame's new points, world frame [m], float64"
+    ),
     Topic("/seagrasp/scan/cloud", POINT_CLOUD2, "the whole cloud so far, world [m], float32 + rgb"),
     Topic("/seagrasp/scan/status", STRING, "JSON: the scan record when it ended"),
     Topic("/seagrasp/grasp/plan", STRING, "JSON: the approved grasp plan"),
@@ -99,17 +143,24 @@ def to_ns(stamp_s: float) -> int:
 
 # --- images ---------------------------------------------------------------------------------
 
+
 def encode_png(rgb: npt.NDArray[np.uint8], level: int) -> bytes:
     """Lossless PNG of an RGB uint8 (H, W, 3) image, zlib `level` 0..9, every row filtered
     with "sub" (on camera frames as small as the adaptive choice, and faster both ways)."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, level, *_PNG_SUB])
+    ok, buf = cv2.imencode(
+        ".png",
+        cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+        [cv2.IMWRITE_PNG_COMPRESSION, level, *_PNG_SUB],
+    )
     if not ok:
         raise InvalidInputError("could not encode a camera frame as PNG")
     return buf.tobytes()
 
 
 def encode_jpeg(rgb: npt.NDArray[np.uint8], quality: int) -> bytes:
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    ok, buf = cv2.imencode(
+        ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
     if not ok:
         raise InvalidInputError("could not encode a camera frame as JPEG")
     return buf.tobytes()
@@ -130,7 +181,8 @@ def decode_image(data: bytes | memoryview) -> tuple[float, str, bytes, npt.NDArr
         rgb = None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     if rgb is None:
         raise InvalidInputError(f"a recorded camera frame ({fmt}) does not decode")
-    return stamp_s, fmt, raw, rgb
+    # imdecode of a colour image gives uint8 (OpenCV's stubs say only "numeric").
+    return stamp_s, fmt, raw, cast(npt.NDArray[np.uint8], rgb)
 
 
 def camera_info(stamp_s: float, info: CameraInfo) -> bytes:
@@ -143,18 +195,34 @@ def decode_camera_info(data: bytes | memoryview) -> CameraInfo:
 
 # --- robot state ----------------------------------------------------------------------------
 
+
 def robot_state(state: RobotState) -> list[tuple[str, bytes]]:
     """One driver state as (topic, CDR) for /odometry, /altitude and /joint_states, in that
     order (a replay completes the state when its JointState arrives)."""
     t = state.stamp_s
     names = [n for n in ARM_JOINTS if n in state.joints]
-    velocity = [state.joint_velocities[n] for n in names] if all(n in state.joint_velocities for n in names) else []
-    effort = [state.joint_efforts[n] for n in names] if all(n in state.joint_efforts for n in names) else []
+    velocity = (
+        [state.joint_velocities[n] for n in names]
+        if all(n in state.joint_velocities for n in names)
+        else []
+    )
+    effort = (
+        [state.joint_efforts[n] for n in names]
+        if all(n in state.joint_efforts for n in names)
+        else []
+    )
     return [
-        ("/odometry", codec.encode_odometry(t, state.vehicle, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "enu",
-                                            WORLD_FRAME, BODY_FRAME)),
+        (
+            "/odometry",
+            codec.encode_odometry(
+                t, state.vehicle, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "enu", WORLD_FRAME, BODY_FRAME
+            ),
+        ),
         ("/altitude", codec.encode_range(t, state.altitude_m, CAMERA_FRAME)),
-        ("/joint_states", codec.encode_joint_state(t, names, [state.joints[n] for n in names], velocity, effort)),
+        (
+            "/joint_states",
+            codec.encode_joint_state(t, names, [state.joints[n] for n in names], velocity, effort),
+        ),
     ]
 
 
@@ -176,6 +244,7 @@ def decode_odometry(data: bytes | memoryview) -> codec.Stamped:
 
 
 # --- poses ----------------------------------------------------------------------------------
+
 
 def template_pose(stamp_s: float, x_px: float, y_px: float, theta_rad: float) -> bytes:
     """The tracked template in the image: position (x, y, 0) [px], rotation theta about +z."""

@@ -82,8 +82,14 @@ class DiskUsage:
         return asdict(self)
 
 
-def expired(recordings: Sequence[RecordingFile], *, now_s: float, budget_bytes: int | None,
-            max_age_s: float | None, keep: Collection[Path] = ()) -> list[Expired]:
+def expired(
+    recordings: Sequence[RecordingFile],
+    *,
+    now_s: float,
+    budget_bytes: int | None,
+    max_age_s: float | None,
+    keep: Collection[Path] = (),
+) -> list[Expired]:
     """The recordings the retention rule removes, oldest first.
 
     Args:
@@ -96,7 +102,9 @@ def expired(recordings: Sequence[RecordingFile], *, now_s: float, budget_bytes: 
     """
     total = sum(r.size_bytes for r in recordings)
     out: list[Expired] = []
-    for r in sorted((r for r in recordings if r.path not in keep), key=lambda r: (r.mtime_s, str(r.path))):
+    for r in sorted(
+        (r for r in recordings if r.path not in keep), key=lambda r: (r.mtime_s, str(r.path))
+    ):
         if max_age_s is not None and now_s - r.mtime_s > max_age_s:
             out.append(Expired(r, "age"))
         elif budget_bytes is not None and total > budget_bytes:
@@ -135,8 +143,11 @@ def _walk(root: Path) -> tuple[int, list[RecordingFile]]:
                     st = entry.stat(follow_symlinks=False)
                     total += st.st_size
                     path = Path(entry.path)
-                    if (path.suffix == RECORDING_SUFFIX and path.parent.parent.parent == root
-                            and path.parent.parent.name in RECORDING_AREAS):
+                    if (
+                        path.suffix == RECORDING_SUFFIX
+                        and path.parent.parent.parent == root
+                        and path.parent.parent.name in RECORDING_AREAS
+                    ):
                         recordings.append(RecordingFile(path, st.st_size, st.st_mtime))
             except OSError:
                 continue
@@ -173,9 +184,15 @@ class DataDisk:
         refresh_s: how old `usage()`'s figures may get before it re-measures [s].
     """
 
-    def __init__(self, data_dir: str | Path, cfg: RecordingConfig, *,
-                 free_bytes: Callable[[Path], int] = _free_bytes, clock: Callable[[], float] = time.time,
-                 refresh_s: float = REFRESH_S) -> None:
+    def __init__(
+        self,
+        data_dir: str | Path,
+        cfg: RecordingConfig,
+        *,
+        free_bytes: Callable[[Path], int] = _free_bytes,
+        clock: Callable[[], float] = time.time,
+        refresh_s: float = REFRESH_S,
+    ) -> None:
         # Absolute, so that the paths of the walk and of `opened` compare equal.
         self.root = Path(os.path.abspath(data_dir))
         self.cfg = cfg
@@ -214,8 +231,10 @@ class DataDisk:
                 self._usage = replace(self._usage, free_bytes=free, low=low)
         if free is None or not low:
             return None
-        return (f"only {free / MB:.0f} MB free on the data disk ({self.root}), below recording.min_free_mb = "
-                f"{self.cfg.min_free_mb:.12g}")
+        return (
+            f"only {free / MB:.0f} MB free on the data disk ({self.root}), below recording.min_free_mb = "
+            f"{self.cfg.min_free_mb:.12g}"
+        )
 
     def opened(self, path: Path) -> None:
         """A recording is being written at `path` (before its file exists): the rule keeps it."""
@@ -240,10 +259,15 @@ class DataDisk:
         """Walk the data dir and read its free space now (blocks: tens of ms for a full disk)."""
         used, recordings = _walk(self.root)
         free = self._read_free()
-        usage = DiskUsage(data_dir=str(self.root), used_bytes=used,
-                          recordings_bytes=sum(r.size_bytes for r in recordings), free_bytes=free,
-                          budget_bytes=self.budget_bytes, min_free_bytes=self.min_free_bytes,
-                          low=free is not None and free < self.min_free_bytes)
+        usage = DiskUsage(
+            data_dir=str(self.root),
+            used_bytes=used,
+            recordings_bytes=sum(r.size_bytes for r in recordings),
+            free_bytes=free,
+            budget_bytes=self.budget_bytes,
+            min_free_bytes=self.min_free_bytes,
+            low=free is not None and free < self.min_free_bytes,
+        )
         with self._lock:
             self._usage, self._measured_s = usage, time.monotonic()
         return usage
@@ -276,7 +300,11 @@ class DataDisk:
                 if not self._want_measure:
                     self._worker = False
                     return
-                retention, self._want_retention, self._want_measure = self._want_retention, False, False
+                retention, self._want_retention, self._want_measure = (
+                    self._want_retention,
+                    False,
+                    False,
+                )
             try:
                 if retention:
                     self.apply_retention()
@@ -293,8 +321,13 @@ class DataDisk:
             return []
         with self._retention_lock:
             _, recordings = _walk(self.root)
-            doomed = expired(recordings, now_s=self._clock(), budget_bytes=self.budget_bytes,
-                             max_age_s=self.max_age_s, keep=self.writing)
+            doomed = expired(
+                recordings,
+                now_s=self._clock(),
+                budget_bytes=self.budget_bytes,
+                max_age_s=self.max_age_s,
+                keep=self.writing,
+            )
             removed: list[Path] = []
             for recording, why in doomed:
                 with self._active_lock:
@@ -308,16 +341,30 @@ class DataDisk:
                         log.warning("retention: cannot remove %s: %s", recording.path, exc)
                         continue
                 removed.append(recording.path)
-                reason = (f"last written over recording.max_age_days = {self.cfg.max_age_days:.12g} ago" if why == "age"
-                          else f"the recordings took over recording.max_total_mb = {self.cfg.max_total_mb:.12g}; "
-                               "the oldest go first")
-                written = datetime.fromtimestamp(recording.mtime_s, UTC).isoformat(timespec="seconds")
-                note = {"removed_utc": datetime.now(UTC).isoformat(timespec="seconds"), "reason": reason,
-                        "size_bytes": recording.size_bytes, "last_written_utc": written}
+                reason = (
+                    f"last written over recording.max_age_days = {self.cfg.max_age_days:.12g} ago"
+                    if why == "age"
+                    else f"the recordings took over recording.max_total_mb = {self.cfg.max_total_mb:.12g}; "
+                    "the oldest go first"
+                )
+                written = datetime.fromtimestamp(recording.mtime_s, UTC).isoformat(
+                    timespec="seconds"
+                )
+                note = {
+                    "removed_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                    "reason": reason,
+                    "size_bytes": recording.size_bytes,
+                    "last_written_utc": written,
+                }
                 try:
                     removal_note_path(recording.path).write_text(json.dumps(note))
                 except OSError as exc:
                     log.warning("retention: cannot leave a note for %s: %s", recording.path, exc)
-                log.info("retention: removed %s (%.0f MB, last written %s): %s", recording.path,
-                         recording.size_bytes / MB, written, reason)
+                log.info(
+                    "retention: removed %s (%.0f MB, last written %s): %s",
+                    recording.path,
+                    recording.size_bytes / MB,
+                    written,
+                    reason,
+                )
         return removed

@@ -85,7 +85,11 @@ class Recording:
                 except Exception as exc:  # a torn tail fails in the reader, the decompressor
                     # or the CRC check, depending on where the writer stopped
                     self.truncated = True
-                    log.info("recording %s ends early (cut short): %s", self.path, exc or type(exc).__name__)
+                    log.info(
+                        "recording %s ends early (cut short): %s",
+                        self.path,
+                        exc or type(exc).__name__,
+                    )
                     return
                 if isinstance(record, Schema | Channel | Message | Metadata):
                     yield record
@@ -137,19 +141,31 @@ def repair(path: str | Path) -> int | None:
             channel_ids: dict[int, int] = {}
             for record in recording.records():
                 if isinstance(record, Schema) and record.id not in schema_ids:
-                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                    schema_ids[record.id] = writer.register_schema(
+                        record.name, record.encoding, record.data
+                    )
                 elif isinstance(record, Channel) and record.id not in channel_ids:
                     channel_ids[record.id] = writer.register_channel(
-                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
-                        dict(record.metadata))
+                        record.topic,
+                        record.message_encoding,
+                        schema_ids.get(record.schema_id, 0),
+                        dict(record.metadata),
+                    )
                 elif isinstance(record, Metadata):
                     writer.add_metadata(record.name, dict(record.metadata))
                 elif isinstance(record, Message) and record.channel_id in channel_ids:
-                    writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
-                                       record.publish_time, record.sequence)
+                    writer.add_message(
+                        channel_ids[record.channel_id],
+                        record.log_time,
+                        record.data,
+                        record.publish_time,
+                        record.sequence,
+                    )
                     kept += 1
-            writer.add_metadata("seagrasp.repaired", {"reason": "the recording was cut short (crash)",
-                                                      "messages_kept": str(kept)})
+            writer.add_metadata(
+                "seagrasp.repaired",
+                {"reason": "the recording was cut short (crash)", "messages_kept": str(kept)},
+            )
             writer.finish()
             fh.flush()
             os.fsync(fh.fileno())

@@ -27,11 +27,32 @@ from server.recording._log import ESSENTIAL_WAIT_S, Encoded, McapLog, RecordingW
 
 log = logging.getLogger(__name__)
 
-SENSOR_TOPICS = ("/camera/image_raw/compressed", "/camera/camera_info", "/joint_states", "/odometry", "/altitude")
-SCAN_TOPICS = (*SENSOR_TOPICS, "/tf_static", "/seagrasp/scan/meta", "/seagrasp/scan/joints",
-               "/seagrasp/scan/altitude", "/seagrasp/scan/track", "/seagrasp/scan/camera_motion",
-               "/seagrasp/scan/peaks", "/seagrasp/scan/points", "/seagrasp/scan/cloud", "/seagrasp/scan/status")
-EXECUTION_TOPICS = (*SENSOR_TOPICS, "/seagrasp/grasp/plan", "/seagrasp/grasp/step", "/seagrasp/grasp/status")
+SENSOR_TOPICS = (
+    "/camera/image_raw/compressed",
+    "/camera/camera_info",
+    "/joint_states",
+    "/odometry",
+    "/altitude",
+)
+SCAN_TOPICS = (
+    *SENSOR_TOPICS,
+    "/tf_static",
+    "/seagrasp/scan/meta",
+    "/seagrasp/scan/joints",
+    "/seagrasp/scan/altitude",
+    "/seagrasp/scan/track",
+    "/seagrasp/scan/camera_motion",
+    "/seagrasp/scan/peaks",
+    "/seagrasp/scan/points",
+    "/seagrasp/scan/cloud",
+    "/seagrasp/scan/status",
+)
+EXECUTION_TOPICS = (
+    *SENSOR_TOPICS,
+    "/seagrasp/grasp/plan",
+    "/seagrasp/grasp/step",
+    "/seagrasp/grasp/status",
+)
 # Driver states recorded before a scan's first frame, for interpolation around it [s].
 STATES_BEFORE_S = 0.5
 RECORDING_FILE = "recording.mcap"
@@ -57,7 +78,11 @@ class _Sensors:
         """The driver's states after the last recorded one, up to `t_s` [s] (thread: any)."""
         t0 = self.last_state_s if np.isfinite(self.last_state_s) else t_s - STATES_BEFORE_S
         try:
-            states = [s for s in self.driver.states_between(t0, t_s) if self.last_state_s < s.stamp_s <= t_s]
+            states = [
+                s
+                for s in self.driver.states_between(t0, t_s)
+                if self.last_state_s < s.stamp_s <= t_s
+            ]
         except SeagraspError as exc:
             log.warning("recording: no driver states: %s", exc)
             return []
@@ -67,7 +92,12 @@ class _Sensors:
 
     def frame_item(self, frame: CameraFrame, states: list[RobotState]) -> Callable[[], Encoded]:
         encoded = _encoded_frame(self.driver, frame)
-        info, png_level, jpeg_quality, fmt = self.info, self.png_level, self.jpeg_quality, self.image_format
+        info, png_level, jpeg_quality, fmt = (
+            self.info,
+            self.png_level,
+            self.jpeg_quality,
+            self.image_format,
+        )
 
         def item() -> Encoded:
             out: list[tuple[str, float, bytes]] = []
@@ -81,7 +111,9 @@ class _Sensors:
                 image_format, data = msg.PNG_FORMAT, msg.encode_png(frame.rgb, png_level)
             t = frame.stamp_s
             out.append(("/camera/camera_info", t, msg.camera_info(t, info)))
-            out.append(("/camera/image_raw/compressed", t, msg.compressed_image(t, image_format, data)))
+            out.append(
+                ("/camera/image_raw/compressed", t, msg.compressed_image(t, image_format, data))
+            )
             return out
 
         return item
@@ -108,13 +140,24 @@ class ScanRecorder:
     refuse the recording (or stop it) when free space runs low.
     """
 
-    def __init__(self, path: str | Path, config: Config, driver: RobotDriver, *,
-                 watch: RecordingWatch | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        config: Config,
+        driver: RobotDriver,
+        *,
+        watch: RecordingWatch | None = None,
+    ) -> None:
         self.path = Path(path)
         self.config = config
         self._sensors = _Sensors(driver, config, "png")
-        self._log = McapLog(self.path, config.recording, SCAN_TOPICS,
-                            metadata={"seagrasp": {"kind": "scan", "version": __version__}}, watch=watch)
+        self._log = McapLog(
+            self.path,
+            config.recording,
+            SCAN_TOPICS,
+            metadata={"seagrasp": {"kind": "scan", "version": __version__}},
+            watch=watch,
+        )
         self._T_world_cam0 = np.eye(4)
         self._points: list[npt.NDArray[np.float64]] = []
         self._last_cloud = 0.0
@@ -127,13 +170,32 @@ class ScanRecorder:
 
     def _dropped_error(self) -> str | None:
         n = self._log.dropped
-        return (f"recording incomplete: the writer fell behind and left out {n} frames or clouds (the data "
-                "disk is too slow)") if n else None
+        return (
+            (
+                f"recording incomplete: the writer fell behind and left out {n} frames or clouds (the data "
+                "disk is too slow)"
+            )
+            if n
+            else None
+        )
 
-    def begin(self, *, scan_id: str, created_utc: str, params: Mapping[str, Any], roi: tuple[int, int, int, int],
-              roi_given: bool, frame0: CameraFrame, joints0: Mapping[str, float], altitude0_m: float,
-              vehicle0: npt.ArrayLike, T_world_cam0: npt.NDArray[np.float64],  # noqa: N803
-              reference_rgb: tuple[int, int, int], motion_compensation: bool, may_wait: bool = False) -> None:
+    def begin(
+        self,
+        *,
+        scan_id: str,
+        created_utc: str,
+        params: Mapping[str, Any],
+        roi: tuple[int, int, int, int],
+        roi_given: bool,
+        frame0: CameraFrame,
+        joints0: Mapping[str, float],
+        altitude0_m: float,
+        vehicle0: npt.ArrayLike,
+        T_world_cam0: npt.NDArray[np.float64],  # noqa: N803
+        reference_rgb: tuple[int, int, int],
+        motion_compensation: bool,
+        may_wait: bool = False,
+    ) -> None:
         """The scan's set-up, at its first frame (before `frame` is called with that frame).
 
         Args:
@@ -146,34 +208,59 @@ class ScanRecorder:
         self._T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
         info = self._sensors.info
         meta = {
-            "kind": "scan", "version": __version__, "scan_id": scan_id, "created_utc": created_utc,
-            "params": dict(params), "roi": list(roi), "roi_given": roi_given, "camera": info.as_dict(),
-            "started_robot_s": frame0.stamp_s, "first_frame_seq": frame0.seq, "altitude0_m": altitude0_m,
-            "joints0": dict(joints0), "vehicle0": [float(v) for v in np.asarray(vehicle0).ravel()],
-            "T_world_camera": self._T_world_cam0.tolist(), "reference_rgb": list(reference_rgb),
-            "motion_compensation": motion_compensation, "config": _config_dict(self.config),
-            "topics": {t.name: {"type": t.msgtype, "doc": t.doc} for t in msg.TOPICS if t.name in SCAN_TOPICS},
+            "kind": "scan",
+            "version": __version__,
+            "scan_id": scan_id,
+            "created_utc": created_utc,
+            "params": dict(params),
+            "roi": list(roi),
+            "roi_given": roi_given,
+            "camera": info.as_dict(),
+            "started_robot_s": frame0.stamp_s,
+            "first_frame_seq": frame0.seq,
+            "altitude0_m": altitude0_m,
+            "joints0": dict(joints0),
+            "vehicle0": [float(v) for v in np.asarray(vehicle0).ravel()],
+            "T_world_camera": self._T_world_cam0.tolist(),
+            "reference_rgb": list(reference_rgb),
+            "motion_compensation": motion_compensation,
+            "config": _config_dict(self.config),
+            "topics": {
+                t.name: {"type": t.msgtype, "doc": t.doc}
+                for t in msg.TOPICS
+                if t.name in SCAN_TOPICS
+            },
         }
         t0 = frame0.stamp_s
         T = self._T_world_cam0
 
         def item() -> Encoded:
-            return [("/seagrasp/scan/meta", t0, msg.json_string(meta)),
-                    ("/tf_static", t0, msg.static_transform(t0, msg.WORLD_FRAME, msg.SCAN_FRAME, T))]
+            return [
+                ("/seagrasp/scan/meta", t0, msg.json_string(meta)),
+                ("/tf_static", t0, msg.static_transform(t0, msg.WORLD_FRAME, msg.SCAN_FRAME, T)),
+            ]
 
         self._log.submit(item, wait_s=ESSENTIAL_WAIT_S)
         self._last_cloud = time.monotonic()
 
-    def frame(self, frame: CameraFrame, joints: Mapping[str, float], altitude_m: float | None,
-              result: ScanFrameResult) -> None:
+    def frame(
+        self,
+        frame: CameraFrame,
+        joints: Mapping[str, float],
+        altitude_m: float | None,
+        result: ScanFrameResult,
+    ) -> None:
         """A frame the pipeline processed: the image, the driver states up to its stamp, the
         joints and altitude it was processed with, and what the pipeline made of it."""
         s = self._sensors
         sensors = s.frame_item(frame, s.states_until(frame.stamp_s))
         joints = dict(joints)
         T_wc0 = self._T_world_cam0
-        points_world = (result.points_cam0 @ T_wc0[:3, :3].T + T_wc0[:3, 3]
-                        if result.converged and len(result.points_cam0) else np.empty((0, 3)))
+        points_world = (
+            result.points_cam0 @ T_wc0[:3, :3].T + T_wc0[:3, 3]
+            if result.converged and len(result.points_cam0)
+            else np.empty((0, 3))
+        )
         if len(points_world):
             self._points.append(points_world)
         t = frame.stamp_s
@@ -182,16 +269,47 @@ class ScanRecorder:
             out = list(sensors())
             out.append(("/seagrasp/scan/joints", t, msg.joints_at(t, joints)))
             out.append(("/seagrasp/scan/altitude", t, msg.altitude_at(t, altitude_m)))
-            out.append(("/seagrasp/scan/track", t, msg.template_pose(t, result.track_x_px, result.track_y_px,
-                                                                     result.track_theta_rad)))
+            out.append(
+                (
+                    "/seagrasp/scan/track",
+                    t,
+                    msg.template_pose(
+                        t, result.track_x_px, result.track_y_px, result.track_theta_rad
+                    ),
+                )
+            )
             if result.converged:
-                out.append(("/seagrasp/scan/camera_motion", t, msg.pose_stamped(t, msg.SCAN_FRAME, result.T_cam0_camt)))
+                out.append(
+                    (
+                        "/seagrasp/scan/camera_motion",
+                        t,
+                        msg.pose_stamped(t, msg.SCAN_FRAME, result.T_cam0_camt),
+                    )
+                )
             peaks = np.asarray(result.peaks, dtype=np.float64).reshape(-1, 2)
-            out.append(("/seagrasp/scan/peaks", t, msg.point_cloud(t, msg.CAMERA_FRAME,
-                                                                   {"u": peaks[:, 1], "v": peaks[:, 0]})))
+            out.append(
+                (
+                    "/seagrasp/scan/peaks",
+                    t,
+                    msg.point_cloud(t, msg.CAMERA_FRAME, {"u": peaks[:, 1], "v": peaks[:, 0]}),
+                )
+            )
             if len(points_world):
-                out.append(("/seagrasp/scan/points", t, msg.point_cloud(
-                    t, msg.WORLD_FRAME, {"x": points_world[:, 0], "y": points_world[:, 1], "z": points_world[:, 2]})))
+                out.append(
+                    (
+                        "/seagrasp/scan/points",
+                        t,
+                        msg.point_cloud(
+                            t,
+                            msg.WORLD_FRAME,
+                            {
+                                "x": points_world[:, 0],
+                                "y": points_world[:, 1],
+                                "z": points_world[:, 2],
+                            },
+                        ),
+                    )
+                )
             return out
 
         self._log.submit(item, wait_s=self._frame_wait_s)
@@ -201,33 +319,57 @@ class ScanRecorder:
             self._last_cloud = now
             self._log.submit(self._cloud_item(t), wait_s=self._frame_wait_s)
 
-    def _cloud_item(self, stamp_s: float, points_world: npt.NDArray[np.float64] | None = None) -> Callable[[], Encoded]:
+    def _cloud_item(
+        self, stamp_s: float, points_world: npt.NDArray[np.float64] | None = None
+    ) -> Callable[[], Encoded]:
         parts = tuple(self._points) if points_world is None else (points_world,)
 
         def item() -> Encoded:
             pts = np.concatenate(parts) if parts else np.empty((0, 3))
             rgb = msg.packed_rgb(height_colors(pts[:, 2])) if len(pts) else np.empty(0, np.uint32)
             p32 = pts.astype(np.float32)
-            return [("/seagrasp/scan/cloud", stamp_s, msg.point_cloud(
-                stamp_s, msg.WORLD_FRAME, {"x": p32[:, 0], "y": p32[:, 1], "z": p32[:, 2], "rgb": rgb}))]
+            return [
+                (
+                    "/seagrasp/scan/cloud",
+                    stamp_s,
+                    msg.point_cloud(
+                        stamp_s,
+                        msg.WORLD_FRAME,
+                        {"x": p32[:, 0], "y": p32[:, 1], "z": p32[:, 2], "rgb": rgb},
+                    ),
+                )
+            ]
 
         return item
 
-    def finish(self, record: Mapping[str, Any], points_world: npt.NDArray[np.float64] | None = None,
-               end_stamp_s: float | None = None) -> None:
+    def finish(
+        self,
+        record: Mapping[str, Any],
+        points_world: npt.NDArray[np.float64] | None = None,
+        end_stamp_s: float | None = None,
+    ) -> None:
         """The scan ended (`record`: its final JSON; `points_world`: its final cloud (N, 3),
         default the frames' points): the last states, the cloud, the status; then the file is
         finished and closed (blocks until written)."""
         try:
-            t = end_stamp_s if end_stamp_s is not None else self._sensors.driver.read_state().stamp_s
+            t = (
+                end_stamp_s
+                if end_stamp_s is not None
+                else self._sensors.driver.read_state().stamp_s
+            )
         except SeagraspError:
             t = self._sensors.last_state_s if np.isfinite(self._sensors.last_state_s) else 0.0
         states = self._sensors.states_until(t)
         if states:
             self._log.submit(_states_item(states), wait_s=ESSENTIAL_WAIT_S)
         self._log.submit(self._cloud_item(t, points_world), wait_s=ESSENTIAL_WAIT_S)
-        status = {**record, "recording": {"frames": self.frames, "dropped_messages": self._log.dropped}}
-        self._log.submit(lambda: [("/seagrasp/scan/status", t, msg.json_string(status))], wait_s=ESSENTIAL_WAIT_S)
+        status = {
+            **record,
+            "recording": {"frames": self.frames, "dropped_messages": self._log.dropped},
+        }
+        self._log.submit(
+            lambda: [("/seagrasp/scan/status", t, msg.json_string(status))], wait_s=ESSENTIAL_WAIT_S
+        )
         self._log.close()
 
 
@@ -236,14 +378,24 @@ class ExecutionRecorder:
     the execution thread does nothing for them) with the driver states, the plan, each step
     and the outcome. `watch`: as for `ScanRecorder`."""
 
-    def __init__(self, path: str | Path, config: Config, driver: RobotDriver, *,
-                 watch: RecordingWatch | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        config: Config,
+        driver: RobotDriver,
+        *,
+        watch: RecordingWatch | None = None,
+    ) -> None:
         self.path = Path(path)
         self.driver = driver
         self._sensors = _Sensors(driver, config, config.recording.execution_image_format)
-        self._log = McapLog(self.path, config.recording, EXECUTION_TOPICS,
-                            metadata={"seagrasp": {"kind": "grasp_execution", "version": __version__}},
-                            watch=watch)
+        self._log = McapLog(
+            self.path,
+            config.recording,
+            EXECUTION_TOPICS,
+            metadata={"seagrasp": {"kind": "grasp_execution", "version": __version__}},
+            watch=watch,
+        )
         self._remove_listener: Callable[[], None] | None = None
 
     @property
@@ -260,7 +412,9 @@ class ExecutionRecorder:
         """The execution starts on `plan` (the grasp record's JSON)."""
         t = self._now()
         plan = dict(plan)
-        self._log.submit(lambda: [("/seagrasp/grasp/plan", t, msg.json_string(plan))], wait_s=ESSENTIAL_WAIT_S)
+        self._log.submit(
+            lambda: [("/seagrasp/grasp/plan", t, msg.json_string(plan))], wait_s=ESSENTIAL_WAIT_S
+        )
         if self._log.ok:
             self._remove_listener = self.driver.add_frame_listener(self._on_frame)
 
@@ -276,7 +430,9 @@ class ExecutionRecorder:
     def step(self, step: Mapping[str, Any]) -> None:
         t = step.get("robot_time_s") or self._now()
         step = dict(step)
-        self._log.submit(lambda: [("/seagrasp/grasp/step", t, msg.json_string(step))], wait_s=ESSENTIAL_WAIT_S)
+        self._log.submit(
+            lambda: [("/seagrasp/grasp/step", t, msg.json_string(step))], wait_s=ESSENTIAL_WAIT_S
+        )
 
     def finish(self, record: Mapping[str, Any]) -> None:
         """The execution ended (`record`: the grasp's final JSON); finishes the file."""
@@ -287,5 +443,8 @@ class ExecutionRecorder:
         s = self._sensors
         self._log.submit(lambda: _states_item(s.states_until(t))(), wait_s=ESSENTIAL_WAIT_S)
         status = dict(record)
-        self._log.submit(lambda: [("/seagrasp/grasp/status", t, msg.json_string(status))], wait_s=ESSENTIAL_WAIT_S)
+        self._log.submit(
+            lambda: [("/seagrasp/grasp/status", t, msg.json_string(status))],
+            wait_s=ESSENTIAL_WAIT_S,
+        )
         self._log.close()

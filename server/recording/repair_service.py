@@ -60,7 +60,9 @@ class RecordingRepairs:
         repair_one: rewrites one file whole (`server.recording.repair`; tests hold it).
     """
 
-    def __init__(self, data_dir: str | Path, *, repair_one: Callable[[Path], int | None] = repair) -> None:
+    def __init__(
+        self, data_dir: str | Path, *, repair_one: Callable[[Path], int | None] = repair
+    ) -> None:
         self.root = Path(os.path.abspath(data_dir))
         self._disk: DataDisk | None = None
         self._repair_one = repair_one
@@ -89,8 +91,12 @@ class RecordingRepairs:
                 if self._disk is not None:
                     self._disk.opened(path)
         if paths:
-            log.info("%d recording(s) cut short by a crash: repairing them in the background", len(paths))
-        self._thread = threading.Thread(target=self._run, args=(paths,), name="recording-repair", daemon=True)
+            log.info(
+                "%d recording(s) cut short by a crash: repairing them in the background", len(paths)
+            )
+        self._thread = threading.Thread(
+            target=self._run, args=(paths,), name="recording-repair", daemon=True
+        )
         self._thread.start()
         return paths
 
@@ -120,9 +126,11 @@ class RecordingRepairs:
         path = Path(os.path.abspath(path))
         with self._lock:
             if path in self._failed:
-                raise UnavailableError(f"recording {self._name(path)} was cut short by a crash and could not be "
-                                       "repaired (see the console's log); it is not served",
-                                       code="recording_unreadable")
+                raise UnavailableError(
+                    f"recording {self._name(path)} was cut short by a crash and could not be "
+                    "repaired (see the console's log); it is not served",
+                    code="recording_unreadable",
+                )
             if path not in self._pending:
                 return
             ahead = 0
@@ -130,10 +138,14 @@ class RecordingRepairs:
                 ahead += size
                 if other == path:
                     break
-        retry_s = min(max(math.ceil(ahead / REPAIR_BYTES_PER_S), RETRY_AFTER_MIN_S), RETRY_AFTER_MAX_S)
+        retry_s = min(
+            max(math.ceil(ahead / REPAIR_BYTES_PER_S), RETRY_AFTER_MIN_S), RETRY_AFTER_MAX_S
+        )
         raise RecordingRepairingError(
             f"recording {self._name(path)} is being repaired (a crash cut it short; it is rewritten whole "
-            f"at start-up): retry in {retry_s} s", retry_after_s=retry_s)
+            f"at start-up): retry in {retry_s} s",
+            retry_after_s=retry_s,
+        )
 
     def _name(self, path: Path) -> str:
         try:
@@ -148,7 +160,9 @@ class RecordingRepairs:
                     return
                 try:
                     kept = self._repair_one(path)
-                    log.info("recording %s was cut short: rewritten with its %s messages", path, kept)
+                    log.info(
+                        "recording %s was cut short: rewritten with its %s messages", path, kept
+                    )
                 except Exception:  # one bad file must not keep the others broken
                     log.exception("could not repair recording %s", path)
                     with self._lock:

@@ -20,7 +20,7 @@ import queue
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Generator, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,8 +43,12 @@ from server.recording.reader import Recording
 # Frames read ahead of the pipeline, and the threads decoding their images.
 PREFETCH_FRAMES = 8
 DECODE_THREADS = 2
-_FRAME_TOPICS = ("/seagrasp/scan/meta", "/camera/image_raw/compressed", "/seagrasp/scan/joints",
-                 "/seagrasp/scan/altitude")
+_FRAME_TOPICS = (
+    "/seagrasp/scan/meta",
+    "/camera/image_raw/compressed",
+    "/seagrasp/scan/joints",
+    "/seagrasp/scan/altitude",
+)
 
 
 @dataclass(frozen=True)
@@ -85,8 +89,10 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     """The /seagrasp/scan/meta document of a scan recording (InvalidInputError if none)."""
     for m in Recording(path).messages(["/seagrasp/scan/meta"]):
         return msg.decode_json(m.data)
-    raise InvalidInputError(f"'{path}' is not a scan recording: it has no /seagrasp/scan/meta message "
-                            "(a grasp execution's recording has no frames to reprocess)")
+    raise InvalidInputError(
+        f"'{path}' is not a scan recording: it has no /seagrasp/scan/meta message "
+        "(a grasp execution's recording has no frames to reprocess)"
+    )
 
 
 def scan_config(meta: Mapping[str, Any], overrides_toml: str | Path | None = None) -> Config:
@@ -165,10 +171,12 @@ def recorded_frames(path: str | Path) -> Iterator[RecordedFrame]:
         yield _decoded(raw)
 
 
-def _prefetched(path: str | Path) -> Iterator[RecordedFrame]:
+def _prefetched(path: str | Path) -> Generator[RecordedFrame, None, None]:
     """`recorded_frames(path)`, read on a thread and decoded on `DECODE_THREADS` more (PNG
     decoding releases the GIL), in order, at most PREFETCH_FRAMES ahead."""
-    q: queue.Queue[Future[RecordedFrame] | BaseException | None] = queue.Queue(maxsize=PREFETCH_FRAMES)
+    q: queue.Queue[Future[RecordedFrame] | BaseException | None] = queue.Queue(
+        maxsize=PREFETCH_FRAMES
+    )
     stop = threading.Event()
     pool = ThreadPoolExecutor(max_workers=DECODE_THREADS, thread_name_prefix="reprocess-decode")
 
@@ -206,8 +214,12 @@ def _prefetched(path: str | Path) -> Iterator[RecordedFrame]:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def reprocess(path: str | Path, config: Config | None = None, *,
-              progress: Callable[[int, int | None], None] | None = None) -> ReprocessResult:
+def reprocess(
+    path: str | Path,
+    config: Config | None = None,
+    *,
+    progress: Callable[[int, int | None], None] | None = None,
+) -> ReprocessResult:
     """Run the scan pipeline again on a recording.
 
     Args:
@@ -224,14 +236,18 @@ def reprocess(path: str | Path, config: Config | None = None, *,
         cv2.setNumThreads(threads)
 
 
-def _reprocess(path: str | Path, config: Config | None,
-               progress: Callable[[int, int | None], None] | None) -> ReprocessResult:
+def _reprocess(
+    path: str | Path, config: Config | None, progress: Callable[[int, int | None], None] | None
+) -> ReprocessResult:
     t_start = time.perf_counter()
     meta = read_meta(path)
     cfg = config if config is not None else scan_config(meta)
     recorded_cfg = scan_config(meta)
     total = recorded_frame_count(path)
-    info = CameraInfo(**{k: (tuple(v) if k == "distortion" else v) for k, v in meta["camera"].items()})
+    camera: dict[str, Any] = {
+        k: (tuple(v) if k == "distortion" else v) for k, v in meta["camera"].items()
+    }
+    info = CameraInfo(**camera)
     K = info.K
     T_world_cam0 = np.asarray(meta["T_world_camera"], dtype=np.float64)
     elbow_from, elbow_to = meta["params"]["elbow_from"], meta["params"]["elbow_to"]
@@ -240,17 +256,26 @@ def _reprocess(path: str | Path, config: Config | None,
     frame0 = next(frames, None)
     if frame0 is None:
         raise InvalidInputError(f"recording '{path}' holds no processed frame")
-    roi = tuple(meta["roi"])
+    roi: tuple[int, int, int, int] = tuple(meta["roi"])
     if not meta["roi_given"] and cfg.scan.template_px != recorded_cfg.scan.template_px:
-        roi = choose_template(frame0.rgb, kinematics, K, frame0.joints, elbow_to, cfg.scan.template_px)
+        roi = choose_template(
+            frame0.rgb, kinematics, K, frame0.joints, elbow_to, cfg.scan.template_px
+        )
     points: list[npt.NDArray[np.float64]] = []
     status, error = "done", None
     done = converged = 0
     end: SweepEnd | None = None
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peaks") as pool:
-        recon = ScanReconstructor(frame0.rgb, K, roi, kinematics, meta["altitude0_m"],  # type: ignore[arg-type]
-                                  reference_rgb=tuple(cfg.laser.color_rgb), executor=pool,
-                                  motion_compensation=cfg.scan.motion_compensation)
+        recon = ScanReconstructor(
+            frame0.rgb,
+            K,
+            roi,
+            kinematics,
+            meta["altitude0_m"],
+            reference_rgb=cfg.laser.color_rgb,
+            executor=pool,
+            motion_compensation=cfg.scan.motion_compensation,
+        )
         monitor = SweepMonitor(elbow_from, elbow_to, cfg.scan.max_lost_frames)
         for i, frame in enumerate(_chain(frame0, frames)):
             result = recon.process(frame.rgb, frame.stamp_s, frame.joints, frame.altitude_m)
@@ -260,7 +285,11 @@ def _reprocess(path: str | Path, config: Config | None,
             converged += result.converged
             # As a live scan: the first frame is the sweep's start; a frame that ends the sweep
             # as failed adds nothing.
-            end = None if i == 0 else monitor.update(frame.joints["Elbow"], result.converged, len(result.peaks))
+            end = (
+                None
+                if i == 0
+                else monitor.update(frame.joints["Elbow"], result.converged, len(result.peaks))
+            )
             if end is not None and end.status == "failed":
                 status, error = "failed", end.message
                 break
@@ -272,10 +301,20 @@ def _reprocess(path: str | Path, config: Config | None,
     pts = np.concatenate(points) if points else np.empty((0, 3))
     pts = pts[clean_cloud(pts)]  # as a live scan's finished cloud
     colors = height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
-    return ReprocessResult(points_world=pts, colors=colors, status=status, error=error, frames=done,
-                           converged=converged, recorded_frames=total if total is not None else done,
-                           roi=roi, config=cfg, wall_s=time.perf_counter() - t_start,  # type: ignore[arg-type]
-                           truncated=total is None, sweep_end=end)
+    return ReprocessResult(
+        points_world=pts,
+        colors=colors,
+        status=status,
+        error=error,
+        frames=done,
+        converged=converged,
+        recorded_frames=total if total is not None else done,
+        roi=roi,
+        config=cfg,
+        wall_s=time.perf_counter() - t_start,
+        truncated=total is None,
+        sweep_end=end,
+    )
 
 
 def _chain(first: RecordedFrame, rest: Iterator[RecordedFrame]) -> Iterator[RecordedFrame]:

@@ -11,4 +11,15 @@ from server.ros import _frames as frames
 from server.ros import _messages as messages
 from server.ros._typestore import TYPES, TYPESTORE, decode, encode, header, msgdef, stamp_of
 
-__all__ = ["TYPES", "TYPESTORE", "codec", "decode", "encode", "frames", "header", "messages", "msgdef", "stamp_of"]
+__all__ = [
+    "TYPES",
+    "TYPESTORE",
+    "codec",
+    "decode",
+    "encode",
+    "frames",
+    "header",
+    "messages",
+    "msgdef",
+    "stamp_of",
+]

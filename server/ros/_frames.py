@@ -25,11 +25,13 @@ R_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 def rotation_from_quaternion(q_wxyz: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """The (3, 3) rotation of a unit quaternion (w, x, y, z) (normalised here)."""
     w, x, y, z = np.asarray(q_wxyz, dtype=np.float64) / np.linalg.norm(q_wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def quaternion_from_rotation(R: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:  # noqa: N803
@@ -38,16 +40,24 @@ def quaternion_from_rotation(R: npt.NDArray[np.float64]) -> npt.NDArray[np.float
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+        q = np.array(
+            [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+        )
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
         s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
+        q = np.array(
+            [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+        )
     elif m[1, 1] > m[2, 2]:
         s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+        q = np.array(
+            [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        )
     else:
         s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
+        q = np.array(
+            [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+        )
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
 
@@ -61,7 +71,9 @@ def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-def pose_to_wire(pose: Pose, frames: FrameConvention) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def pose_to_wire(
+    pose: Pose, frames: FrameConvention
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Position (3,) [m] and orientation quaternion wxyz (4,) of `pose` (ENU / FLU) in `frames`."""
     p_enu = np.array([pose.x, pose.y, pose.z])
     R_enu_flu = pose.rotation()
@@ -86,6 +98,8 @@ def body_vector_to_wire(v_flu: npt.ArrayLike, frames: FrameConvention) -> npt.ND
     return v.copy() if frames == "enu" else R_FLU_FRD @ v
 
 
-def body_vector_from_wire(v_wire: npt.ArrayLike, frames: FrameConvention) -> npt.NDArray[np.float64]:
+def body_vector_from_wire(
+    v_wire: npt.ArrayLike, frames: FrameConvention
+) -> npt.NDArray[np.float64]:
     """A body-frame vector from the wire's body frame to FLU."""
     return body_vector_to_wire(v_wire, frames)  # the flip is its own inverse

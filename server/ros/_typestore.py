@@ -8,6 +8,7 @@ nanoseconds, rounded to the nanosecond (never up into the next second).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from rosbags.typesys import Stores, get_typestore
@@ -27,7 +28,8 @@ TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 # The message definitions of ROS 2 Humble (the ones used here are the same in later releases).
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
-TYPES = TYPESTORE.types
+# The message classes are generated at run time: their fields and constants are not typed.
+TYPES: Mapping[str, Any] = TYPESTORE.types
 
 
 def time_msg(stamp_s: float) -> Any:

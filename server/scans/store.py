@@ -84,13 +84,25 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 def ply_bytes(points_world: npt.NDArray[np.float64], colors_rgb: npt.NDArray[np.uint8]) -> bytes:
     """Binary little-endian PLY: x y z float32 [m, world frame] and red green blue uint8."""
-    vertex = np.empty(len(points_world), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                                                ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    vertex = np.empty(
+        len(points_world),
+        dtype=[
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+        ],
+    )
     if len(points_world):
         vertex["x"], vertex["y"], vertex["z"] = np.asarray(points_world, dtype=np.float32).T
         vertex["red"], vertex["green"], vertex["blue"] = np.asarray(colors_rgb, dtype=np.uint8).T
-    ply = PlyData([PlyElement.describe(vertex, "vertex")], byte_order="<",
-                  comments=["seagrasp scan cloud, world frame, metres"])
+    ply = PlyData(
+        [PlyElement.describe(vertex, "vertex")],
+        byte_order="<",
+        comments=["seagrasp scan cloud, world frame, metres"],
+    )
     buf = io.BytesIO()
     ply.write(buf)
     return buf.getvalue()
@@ -129,7 +141,9 @@ class ScanStore:
                 continue
             if record.status == "running":
                 record.status = "failed"
-                record.error = "interrupted: the console stopped while this scan ran (points so far kept)"
+                record.error = (
+                    "interrupted: the console stopped while this scan ran (points so far kept)"
+                )
                 try:
                     self.save_meta(record)
                 except StorageError as exc:
@@ -160,18 +174,26 @@ class ScanStore:
         return self.root / scan_id
 
     def save_meta(self, record: ScanRecord) -> None:
-        _atomic_write(self.dir(record.id) / "meta.json", json.dumps(record.as_dict(), indent=1).encode())
+        _atomic_write(
+            self.dir(record.id) / "meta.json", json.dumps(record.as_dict(), indent=1).encode()
+        )
 
-    def save_cloud(self, scan_id: str, points_world: npt.NDArray[np.float64], colors: npt.NDArray[np.uint8]) -> None:
+    def save_cloud(
+        self, scan_id: str, points_world: npt.NDArray[np.float64], colors: npt.NDArray[np.uint8]
+    ) -> None:
         _atomic_write(self.dir(scan_id) / "cloud.ply", ply_bytes(points_world, colors))
 
     def save_view(self, scan_id: str, rgb: npt.NDArray[np.uint8]) -> None:
-        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
+        ok, buf = cv2.imencode(
+            ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95]
+        )
         if not ok:
             raise StorageError("could not encode the scan's 2D view as JPEG")
         _atomic_write(self.dir(scan_id) / "view.jpg", buf.tobytes())
         # The lossless copy the grasp planner's overlays and tests read.
-        ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        ok, png = cv2.imencode(
+            ".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1]
+        )
         if ok:
             _atomic_write(self.dir(scan_id) / "view.png", png.tobytes())
 

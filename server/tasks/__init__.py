@@ -21,6 +21,19 @@ from server.tasks.grasp import (
 )
 from server.tasks.scan import ScanParams, ScanTask
 
-__all__ = ["PLACE_MAX_OFFSET_M", "PUT_DOWN_MODES", "EndCallback", "GraspTask", "PutDownMode", "PutDownTask",
-           "RobotTask", "ScanParams", "ScanTask", "TaskKind", "TaskStopped", "grip_effort_Nm", "hand_in_world",
-           "jaw_holds"]
+__all__ = [
+    "PLACE_MAX_OFFSET_M",
+    "PUT_DOWN_MODES",
+    "EndCallback",
+    "GraspTask",
+    "PutDownMode",
+    "PutDownTask",
+    "RobotTask",
+    "ScanParams",
+    "ScanTask",
+    "TaskKind",
+    "TaskStopped",
+    "grip_effort_Nm",
+    "hand_in_world",
+    "jaw_holds",
+]

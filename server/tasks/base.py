@@ -70,7 +70,9 @@ class RobotTask(ABC):
         except SeagraspError as exc:
             self._abandon(exc.message)
             raise
-        self._thread = threading.Thread(target=self._run, name=f"{self.kind}-{self.id}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"{self.kind}-{self.id}", daemon=True
+        )
         self._thread.start()
 
     def stop(self, status: str = "aborted", reason: str = "aborted by the operator") -> None:

@@ -26,11 +26,13 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import Config, ExecutionConfig
-from server.drivers.base import RobotDriver, RobotState, VehiclePose
+from server.drivers.base import RobotDriver, RobotState
 from server.errors import SeagraspError
 from server.grasps.store import GraspRecord, GraspStore
 from server.pipeline.ik import IK_ARM_JOINTS, VehicleArmIK
 from server.pipeline.kinematics import HAND_FRAME, RobotKinematics
+from server.pipeline.pose import Pose
+from server.pipeline.transforms import wrap_angle
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 
 if TYPE_CHECKING:
@@ -88,10 +90,19 @@ class GraspTask(RobotTask):
     # The first step of the record's `steps` for this task.
     start_step = "start"
 
-    def __init__(self, driver: RobotDriver, ik: VehicleArmIK, kinematics: RobotKinematics, config: Config,
-                 store: GraspStore, record: GraspRecord, T_world_grasp: np.ndarray,
-                 on_update: Callable[[GraspRecord], None] | None = None,
-                 recorder: ExecutionRecorder | None = None, on_end: EndCallback | None = None) -> None:
+    def __init__(
+        self,
+        driver: RobotDriver,
+        ik: VehicleArmIK,
+        kinematics: RobotKinematics,
+        config: Config,
+        store: GraspStore,
+        record: GraspRecord,
+        T_world_grasp: np.ndarray,
+        on_update: Callable[[GraspRecord], None] | None = None,
+        recorder: ExecutionRecorder | None = None,
+        on_end: EndCallback | None = None,
+    ) -> None:
         super().__init__(driver, on_end=on_end)
         self.recorder = recorder
         self.ik = ik
@@ -101,7 +112,7 @@ class GraspTask(RobotTask):
         self.T_G = T_world_grasp
         self._on_update = on_update
         # Its own scratch data: kinematics is not thread-safe.
-        self._kinematics = RobotKinematics(kinematics.model)
+        self._kinematics = kinematics.copy()
         self._start_details: dict[str, object] = {}
         self._final_step = "end"
 
@@ -119,7 +130,7 @@ class GraspTask(RobotTask):
         self.record.status, self.record.error = "executing", None
         if self.recorder is not None:
             self.recorder.begin(self.record.as_dict())
-        self._step(self.start_step, **self._start_details)
+        self._step(self.start_step, False, **self._start_details)
 
     def _body(self) -> str:
         self._final_step = self._task()
@@ -178,8 +189,13 @@ class GraspTask(RobotTask):
         except SeagraspError:
             return None
 
-    def _wait(self, done: Callable[[], bool], what: str, settle_s: float | None = None,
-              within_s: float | None = None) -> bool:
+    def _wait(
+        self,
+        done: Callable[[], bool],
+        what: str,
+        settle_s: float | None = None,
+        within_s: float | None = None,
+    ) -> bool:
         """Wait, frame by frame, until `done()` holds for `settle_s` of robot time (True).
         Past `move_timeout_s` [s, wall] the task fails; with `within_s` [s, robot time], a
         wait that runs out of either returns False instead (a slow move that is no failure)."""
@@ -207,11 +223,12 @@ class GraspTask(RobotTask):
             if time.monotonic() > deadline:
                 raise TaskStopped("failed", f"timed out waiting for {what}")
 
-    def _vehicle_error(self, goal: VehiclePose) -> tuple[float, float]:
+    def _vehicle_error(self, goal: Pose) -> tuple[float, float]:
         return self.driver.read_state().vehicle.distance_to(goal)
 
-    def _vehicle_to(self, goal: VehiclePose, what: str, settle: bool = True,
-                    within_s: float | None = None) -> bool:
+    def _vehicle_to(
+        self, goal: Pose, what: str, settle: bool = True, within_s: float | None = None
+    ) -> bool:
         """Station keeping to `goal`; see `_wait` for `within_s` and the result."""
         self.driver.send_vehicle_setpoint(goal)
         tol = self.cfg.vehicle_tolerance_m if settle else 3 * self.cfg.vehicle_tolerance_m
@@ -220,16 +237,22 @@ class GraspTask(RobotTask):
             d, dyaw = self._vehicle_error(goal)
             return d < tol and dyaw < self.cfg.vehicle_yaw_tolerance_rad
 
-        return self._wait(there, what, settle_s=self.cfg.settle_s if settle else 0.0, within_s=within_s)
+        return self._wait(
+            there, what, settle_s=self.cfg.settle_s if settle else 0.0, within_s=within_s
+        )
 
     def _hand_world(self) -> npt.NDArray[np.float64]:
         return hand_in_world(self._kinematics, self.driver.read_state())
 
-    def _arm_targets(self, joints: Mapping[str, float], jaw: float | None = None) -> dict[str, float]:
+    def _arm_targets(
+        self, joints: Mapping[str, float], jaw: float | None = None
+    ) -> dict[str, float]:
         targets = {n: float(joints[n]) for n in IK_ARM_JOINTS}
         if jaw is not None:
             targets["JawOpening"] = jaw
-        return self.driver.send_joint_targets(targets, dict.fromkeys(targets, self.cfg.arm_speed_rad_s))
+        return self.driver.send_joint_targets(
+            targets, dict.fromkeys(targets, self.cfg.arm_speed_rad_s)
+        )
 
     def _arm_arrived(self, sent: Mapping[str, float]) -> bool:
         q = self.driver.read_state().joints
@@ -239,39 +262,48 @@ class GraspTask(RobotTask):
         """Vehicle to the pre-grasp pose (H above G) while the arm takes its grasp posture."""
         self._step("pre_grasp")
         sent = self._arm_targets(self.record.arm_joints, jaw=self.record.jaw_open_rad)
-        self._vehicle_to(VehiclePose(**self.record.pregrasp_vehicle_pose), "the vehicle to reach the pre-grasp")
+        self._vehicle_to(
+            Pose.from_dict(self.record.pregrasp_vehicle_pose), "the vehicle to reach the pre-grasp"
+        )
         self._wait(lambda: self._arm_arrived(sent), "the arm to reach its grasp posture")
 
     def _approach(self) -> None:
         """Down G's Z: the vehicle heaves along it with the arm held (the arm alone moves the
         hand on an arc), then the arm corrects for the vehicle's remaining drift."""
         self._step("approach")
-        planned = VehiclePose(**self.record.vehicle_pose)
-        pre = VehiclePose(**self.record.pregrasp_vehicle_pose)
+        planned = Pose.from_dict(self.record.vehicle_pose)
+        pre = Pose.from_dict(self.record.pregrasp_vehicle_pose)
         steps = self.cfg.approach_steps
         for i in range(1, steps + 1):
             s = i / steps
-            goal = VehiclePose(pre.x + s * (planned.x - pre.x), pre.y + s * (planned.y - pre.y),
-                               pre.z + s * (planned.z - pre.z), planned.yaw)
+            goal = Pose(
+                pre.x + s * (planned.x - pre.x),
+                pre.y + s * (planned.y - pre.y),
+                pre.z + s * (planned.z - pre.z),
+                planned.yaw,
+            )
             self._check_drift(planned)
             self._vehicle_to(goal, "the vehicle on the approach", settle=(i == steps))
         self._correct_arm(planned)
 
-    def _check_drift(self, planned: VehiclePose) -> None:
+    def _check_drift(self, planned: Pose) -> None:
         v = self.driver.read_state().vehicle
-        pre = VehiclePose(**self.record.pregrasp_vehicle_pose)
+        pre = Pose.from_dict(self.record.pregrasp_vehicle_pose)
         # Distance from the approach line (pre-grasp -> planned), and heading error.
         a = np.array([pre.x, pre.y, pre.z])
         b = np.array([planned.x, planned.y, planned.z])
         p = np.array([v.x, v.y, v.z])
         t = float(np.clip((p - a) @ (b - a) / max((b - a) @ (b - a), 1e-12), 0.0, 1.0))
         off = float(np.linalg.norm(p - (a + t * (b - a))))
-        dyaw = abs((v.yaw - planned.yaw + math.pi) % (2 * math.pi) - math.pi)
+        dyaw = abs(wrap_angle(v.yaw - planned.yaw))
         if off > self.cfg.correction_tolerance_m or dyaw > self.cfg.correction_tolerance_rad:
-            raise TaskStopped("failed", f"the vehicle drifted {1e3 * off:.0f} mm / {math.degrees(dyaw):.1f} deg off the "
-                                  "approach, beyond what may be corrected")
+            raise TaskStopped(
+                "failed",
+                f"the vehicle drifted {1e3 * off:.0f} mm / {math.degrees(dyaw):.1f} deg off the "
+                "approach, beyond what may be corrected",
+            )
 
-    def _correct_arm(self, planned: VehiclePose) -> None:
+    def _correct_arm(self, planned: Pose) -> None:
         """Re-solve the arm for the same G from where the vehicle really is."""
         self._check_drift(planned)
         v = self.driver.read_state().vehicle
@@ -279,14 +311,20 @@ class GraspTask(RobotTask):
         if r.converged or (r.position_error_m < 0.005 and r.orientation_error_rad < 0.05):
             sent = self._arm_targets(r.arm_joints)
             self._wait(lambda: self._arm_arrived(sent), "the arm's drift correction", settle_s=0.3)
-            self.record.steps.append({"step": "correction", "robot_time_s": self._robot_time(),
-                                      "residual_m": r.position_error_m})
+            self.record.steps.append(
+                {
+                    "step": "correction",
+                    "robot_time_s": self._robot_time(),
+                    "residual_m": r.position_error_m,
+                }
+            )
 
     def _close(self) -> None:
         self._step("close")
         effort = grip_effort_Nm(self.cfg)
-        self.driver.send_joint_targets({"JawOpening": self.cfg.jaw_closed_rad}, {"JawOpening": 0.5},
-                                       {"JawOpening": effort})
+        self.driver.send_joint_targets(
+            {"JawOpening": self.cfg.jaw_closed_rad}, {"JawOpening": 0.5}, {"JawOpening": effort}
+        )
 
         def still() -> bool:
             return abs(self.driver.read_state().joint_velocities.get("JawOpening", 0.0)) < 0.01
@@ -299,21 +337,27 @@ class GraspTask(RobotTask):
         keeps the lift short of `lift_m` for `lift_timeout_s` of robot time ends it where it
         got: held, if the hand rose `min_lift_m`. Returns the final step ("done", or how far
         a slow lift got)."""
-        planned = VehiclePose(**self.record.vehicle_pose)
+        planned = Pose.from_dict(self.record.vehicle_pose)
         lift_dir = -self.T_G[:3, 2]
         # H where the jaw closed: a put-down brings the object back to it.
         hand_0 = self._hand_world()
         self._step("lift", hand_world_m=[float(c) for c in hand_0])
         up = self.cfg.lift_m * lift_dir
         v = self.driver.read_state().vehicle
-        arrived = self._vehicle_to(VehiclePose(v.x + up[0], v.y + up[1], v.z + up[2], planned.yaw), "the lift",
-                                   within_s=self.cfg.lift_timeout_s)
+        arrived = self._vehicle_to(
+            Pose(v.x + up[0], v.y + up[1], v.z + up[2], planned.yaw),
+            "the lift",
+            within_s=self.cfg.lift_timeout_s,
+        )
         self._check_holding("the object slipped out of the jaw during the lift")
         rise = float((self._hand_world() - hand_0) @ lift_dir)
         if rise < self.cfg.min_lift_m:
-            raise TaskStopped("failed", f"the lift raised the hand {rise:.2f} m of {self.cfg.lift_m:.2f} m in "
-                                  f"{self.cfg.lift_timeout_s:.0f} s: the jaw holds the object but it does not come "
-                                  "up (caught, or too heavy)")
+            raise TaskStopped(
+                "failed",
+                f"the lift raised the hand {rise:.2f} m of {self.cfg.lift_m:.2f} m in "
+                f"{self.cfg.lift_timeout_s:.0f} s: the jaw holds the object but it does not come "
+                "up (caught, or too heavy)",
+            )
         # Hold it up a moment: a grip that only just holds lets go now rather than later.
         self._wait(lambda: True, "the lifted object to settle", settle_s=2.0)
         self._check_holding("the object slipped out of the jaw after the lift")
@@ -321,7 +365,9 @@ class GraspTask(RobotTask):
         # Out of time but up by now (still settling, or past it) is no slow lift.
         slow = not arrived and rise < self.cfg.lift_m - self.cfg.vehicle_tolerance_m
         self._note("lifted", rise_m=rise, slow=slow)
-        return f"lifted {rise:.2f} m of {self.cfg.lift_m:.2f} m (slow: heavy load)" if slow else "done"
+        return (
+            f"lifted {rise:.2f} m of {self.cfg.lift_m:.2f} m (slow: heavy load)" if slow else "done"
+        )
 
     def _check_holding(self, reason: str) -> None:
         """Held when the fingers stand off fully closed, pressing (the console's own sensing)."""
@@ -356,13 +402,35 @@ class PutDownTask(GraspTask):
 
     start_step = "put_down"
 
-    def __init__(self, driver: RobotDriver, ik: VehicleArmIK, kinematics: RobotKinematics, config: Config,
-                 store: GraspStore, record: GraspRecord, T_world_grasp: np.ndarray, *, mode: PutDownMode,
-                 hand_at_grasp_world: npt.ArrayLike, stow_joints_rad: Mapping[str, float],
-                 on_update: Callable[[GraspRecord], None] | None = None,
-                 recorder: ExecutionRecorder | None = None, on_end: EndCallback | None = None) -> None:
-        super().__init__(driver, ik, kinematics, config, store, record, T_world_grasp, on_update=on_update,
-                         recorder=recorder, on_end=on_end)
+    def __init__(
+        self,
+        driver: RobotDriver,
+        ik: VehicleArmIK,
+        kinematics: RobotKinematics,
+        config: Config,
+        store: GraspStore,
+        record: GraspRecord,
+        T_world_grasp: np.ndarray,
+        *,
+        mode: PutDownMode,
+        hand_at_grasp_world: npt.ArrayLike,
+        stow_joints_rad: Mapping[str, float],
+        on_update: Callable[[GraspRecord], None] | None = None,
+        recorder: ExecutionRecorder | None = None,
+        on_end: EndCallback | None = None,
+    ) -> None:
+        super().__init__(
+            driver,
+            ik,
+            kinematics,
+            config,
+            store,
+            record,
+            T_world_grasp,
+            on_update=on_update,
+            recorder=recorder,
+            on_end=on_end,
+        )
         self.mode = mode
         self.hand_at_grasp = np.asarray(hand_at_grasp_world, dtype=np.float64)
         self.stow_joints = dict(stow_joints_rad)
@@ -377,13 +445,15 @@ class PutDownTask(GraspTask):
             self._open()
             self._step("rise")
             # Unloaded, the vehicle gets there; a slow rise is no reason to keep the arm out.
-            self._vehicle_to(above, "the vehicle to rise back", settle=False, within_s=self.cfg.lift_timeout_s)
+            self._vehicle_to(
+                above, "the vehicle to rise back", settle=False, within_s=self.cfg.lift_timeout_s
+            )
         else:
             self._open()
         self._stow()
         return "placed back" if self.mode == "place" else "released"
 
-    def _lower(self) -> VehiclePose:
+    def _lower(self) -> Pose:
         """The vehicle brings the hand back over where it closed (a heavy load drags the
         vehicle a few cm off while it hangs), then heaves down by the hand's rise since the
         grasp, so the object is back at its grasp height (`PLACE_CLEARANCE_M` above) and comes
@@ -391,28 +461,43 @@ class PutDownTask(GraspTask):
         self._step("lower")
         v = self.driver.read_state().vehicle
         back = self.hand_at_grasp - self._hand_world()
-        above = VehiclePose(v.x + back[0], v.y + back[1], v.z, v.yaw)
-        self._vehicle_to(above, "the vehicle over the grasp spot", settle=False, within_s=self.cfg.lift_timeout_s)
+        above = Pose(v.x + back[0], v.y + back[1], v.z, v.yaw)
+        self._vehicle_to(
+            above, "the vehicle over the grasp spot", settle=False, within_s=self.cfg.lift_timeout_s
+        )
         over = self.driver.read_state().vehicle
         drop_m = float(self.hand_at_grasp[2] + PLACE_CLEARANCE_M - self._hand_world()[2])
-        arrived = self._vehicle_to(VehiclePose(above.x, above.y, over.z + drop_m, v.yaw),
-                                   "the vehicle to lower the object", within_s=self.cfg.lift_timeout_s)
+        arrived = self._vehicle_to(
+            Pose(above.x, above.y, over.z + drop_m, v.yaw),
+            "the vehicle to lower the object",
+            within_s=self.cfg.lift_timeout_s,
+        )
         # Short of it, the object met the floor early (it settled higher): it is down either way.
-        self._note("lowered", lowered_m=float(over.z - self.driver.read_state().vehicle.z), of_m=-drop_m,
-                   arrived=arrived)
+        self._note(
+            "lowered",
+            lowered_m=float(over.z - self.driver.read_state().vehicle.z),
+            of_m=-drop_m,
+            arrived=arrived,
+        )
         return above
 
     def _open(self) -> None:
         self._step("open")
-        target = self.driver.send_joint_targets({"JawOpening": self.record.jaw_open_rad},
-                                                {"JawOpening": 0.5})["JawOpening"]
+        target = self.driver.send_joint_targets(
+            {"JawOpening": self.record.jaw_open_rad}, {"JawOpening": 0.5}
+        )["JawOpening"]
 
         def opened() -> bool:
-            return abs(self.driver.read_state().joints["JawOpening"] - target) < JAW_OPEN_TOLERANCE_RAD
+            return (
+                abs(self.driver.read_state().joints["JawOpening"] - target) < JAW_OPEN_TOLERANCE_RAD
+            )
 
         self._wait(opened, "the jaw to open", settle_s=0.3)
         if jaw_holds(self.driver.read_state(), self.cfg):
-            raise TaskStopped("failed", "the jaw opened but still presses on the object: open it by hand (POST /api/jaw)")
+            raise TaskStopped(
+                "failed",
+                "the jaw opened but still presses on the object: open it by hand (POST /api/jaw)",
+            )
 
     def _stow(self) -> None:
         self._step("stow")

@@ -34,11 +34,19 @@ class ScanInterrupted(KeyboardInterrupt):
         self.runner = runner
 
 
-def run_sim_scan(config: Config, scene: str, seed: int, data_dir: str | Path,
-                 params: ScanParams | None = None, *, driver: SimDriver | None = None,
-                 on_frame: Callable[[SimDriver], None] | None = None,
-                 progress: Callable[[ScanRecord], None] | None = None,
-                 record: bool = False, timeout_s: float = 600.0) -> ScanTask:
+def run_sim_scan(
+    config: Config,
+    scene: str,
+    seed: int,
+    data_dir: str | Path,
+    params: ScanParams | None = None,
+    *,
+    driver: SimDriver | None = None,
+    on_frame: Callable[[SimDriver], None] | None = None,
+    progress: Callable[[ScanRecord], None] | None = None,
+    record: bool = False,
+    timeout_s: float = 600.0,
+) -> ScanTask:
     """Reset the sim to (scene, seed), run one scan to its end and return the finished task.
 
     The scan is stored under `<data_dir>/scans/<id>/` (meta.json, cloud.ply, view.jpg, and
@@ -73,7 +81,9 @@ def run_sim_scan(config: Config, scene: str, seed: int, data_dir: str | Path,
         if record:
             from server.recording import RECORDING_FILE, ScanRecorder
 
-            runner.recorder = ScanRecorder(store.dir(runner.record.id) / RECORDING_FILE, config, drv)
+            runner.recorder = ScanRecorder(
+                store.dir(runner.record.id) / RECORDING_FILE, config, drv
+            )
         runner.start()
         try:
             deadline = time.monotonic() + timeout_s

@@ -29,8 +29,8 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import Config, ScanConfig
-from server.drivers.base import CameraFrame, RobotDriver, RobotState
-from server.errors import DriverError, InvalidInputError
+from server.drivers.base import CameraFrame, RobotDriver, RobotState, Steppable, WaitsForConsumers
+from server.errors import InvalidInputError
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.scan import (
     ScanFrameResult,
@@ -66,13 +66,20 @@ class ScanParams:
     speed: float | None = None
     roi: tuple[int, int, int, int] | None = None
 
-    def resolve(self, cfg: ScanConfig, image_size: tuple[int, int]) -> tuple[float, float, float]:
+    def resolve(
+        self, cfg: ScanConfig, image_size: tuple[int, int], elbow_range_rad: tuple[float, float]
+    ) -> tuple[float, float, float]:
+        """(elbow_from, elbow_to [rad], speed [rad/s]) for this scan; `elbow_range_rad` is the
+        Elbow's joint range (the MJCF's). Raises InvalidInputError naming the bad value."""
         a = cfg.elbow_from if self.elbow_from is None else self.elbow_from
         b = cfg.elbow_to if self.elbow_to is None else self.elbow_to
         speed = cfg.speed_rad_s if self.speed is None else self.speed
         for name, v in (("elbow_from", a), ("elbow_to", b)):
-            if not (math.isfinite(v) and 0.0 <= v <= 2.153):
-                raise InvalidInputError(f"{name} = {v} rad is outside the Elbow's range 0..2.153")
+            lo, hi = elbow_range_rad
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise InvalidInputError(
+                    f"{name} = {v} rad is outside the Elbow's range {lo:g}..{hi:g}"
+                )
         if abs(b - a) < 0.05:
             raise InvalidInputError("elbow_to must be at least 0.05 rad away from elbow_from")
         if not (math.isfinite(speed) and 0.005 <= speed <= 1.0):
@@ -81,7 +88,9 @@ class ScanParams:
             x, y, w, h = self.roi
             W, H = image_size
             if w < 16 or h < 16 or x < 0 or y < 0 or x + w > W or y + h > H:
-                raise InvalidInputError(f"roi {list(self.roi)} must be at least 16x16 px inside the {W}x{H} image")
+                raise InvalidInputError(
+                    f"roi {list(self.roi)} must be at least 16x16 px inside the {W}x{H} image"
+                )
         return a, b, speed
 
 
@@ -98,13 +107,22 @@ class ScanTask(RobotTask):
 
     kind = "scan"
 
-    def __init__(self, driver: RobotDriver, kinematics: RobotKinematics, config: Config,
-                 store: ScanStore, params: ScanParams | None = None, *,
-                 on_progress: Callable[[ScanRecord], None] | None = None,
-                 on_cloud: Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None] | None = None,
-                 on_frame: Callable[[ScanRecord, CameraFrame, ScanFrameResult], None] | None = None,
-                 on_end: EndCallback | None = None,
-                 recorder: ScanRecorder | None = None, replay: bool = False) -> None:
+    def __init__(
+        self,
+        driver: RobotDriver,
+        kinematics: RobotKinematics,
+        config: Config,
+        store: ScanStore,
+        params: ScanParams | None = None,
+        *,
+        on_progress: Callable[[ScanRecord], None] | None = None,
+        on_cloud: Callable[[str, npt.NDArray[np.float64], npt.NDArray[np.uint8]], None]
+        | None = None,
+        on_frame: Callable[[ScanRecord, CameraFrame, ScanFrameResult], None] | None = None,
+        on_end: EndCallback | None = None,
+        recorder: ScanRecorder | None = None,
+        replay: bool = False,
+    ) -> None:
         super().__init__(driver, on_end=on_end)
         self.recorder = recorder
         self.replay = replay
@@ -114,10 +132,14 @@ class ScanTask(RobotTask):
         self.store = store
         info = driver.camera_info
         self.params = params or ScanParams()
-        self.elbow_from, self.elbow_to, self.speed = self.params.resolve(self.cfg, (info.width, info.height))
-        self.record = ScanRecord(id=new_scan_id(), created_utc=datetime.now(UTC).isoformat(),
-                                 params={"elbow_from": self.elbow_from, "elbow_to": self.elbow_to,
-                                         "speed": self.speed})
+        self.elbow_from, self.elbow_to, self.speed = self.params.resolve(
+            self.cfg, (info.width, info.height), kinematics.joint_limits_rad("Elbow")
+        )
+        self.record = ScanRecord(
+            id=new_scan_id(),
+            created_utc=datetime.now(UTC).isoformat(),
+            params={"elbow_from": self.elbow_from, "elbow_to": self.elbow_to, "speed": self.speed},
+        )
         self._on_progress = on_progress
         self._on_cloud = on_cloud
         # Each swept frame's result, for live overlays (called on the scan thread: keep it short).
@@ -127,7 +149,7 @@ class ScanTask(RobotTask):
         self._remove_listener: Callable[[], None] | None = None
         self.dropped_frames = 0
         # A stepped sim: the next frame is asked for (wait_frame after `_last_seq`), not listened to.
-        self._stepped = bool(getattr(driver, "stepped", False)) and not replay
+        self._stepped = isinstance(driver, Steppable) and driver.stepped and not replay
         self._last_seq = 0
         self._sweep_over = False
         self._started = False
@@ -178,7 +200,9 @@ class ScanTask(RobotTask):
             return  # nothing was commanded: the recorded arm moves
         try:
             state = self.driver.read_state()
-            self.driver.send_joint_targets({n: state.joints[n] for n in ("Slew", "Shoulder", "Elbow", "JawRotate")})
+            self.driver.send_joint_targets(
+                {n: state.joints[n] for n in ("Slew", "Shoulder", "Elbow", "JawRotate")}
+            )
         except Exception as exc:  # the scan must end whatever the driver does
             log.warning("scan %s: could not command the arm to hold: %s", self.record.id, exc)
 
@@ -205,7 +229,12 @@ class ScanTask(RobotTask):
 
     def _move_to_start(self) -> None:
         cfg = self.cfg
-        start = {"Slew": cfg.slew, "Shoulder": cfg.shoulder, "Elbow": self.elbow_from, "JawRotate": cfg.jaw_rotate}
+        start = {
+            "Slew": cfg.slew,
+            "Shoulder": cfg.shoulder,
+            "Elbow": self.elbow_from,
+            "JawRotate": cfg.jaw_rotate,
+        }
         speeds = dict.fromkeys(start, cfg.approach_speed_rad_s)
         sent = self.driver.send_joint_targets(start, speeds)
         deadline = time.monotonic() + START_TIMEOUT_S
@@ -225,9 +254,13 @@ class ScanTask(RobotTask):
             if settled >= 3:
                 return
             if time.monotonic() > deadline:
-                raise TaskStopped("failed", f"the arm did not reach the sweep start (error {err:.3f} rad)")
+                raise TaskStopped(
+                    "failed", f"the arm did not reach the sweep start (error {err:.3f} rad)"
+                )
 
-    def _state_at(self, stamp_s: float) -> tuple[dict[str, float], float | None, npt.NDArray[np.float64]]:
+    def _state_at(
+        self, stamp_s: float
+    ) -> tuple[dict[str, float], float | None, npt.NDArray[np.float64]]:
         """Joints [rad], altitude [m] and vehicle (x, y, z, yaw) at `stamp_s`, interpolated."""
         states: list[RobotState] = self.driver.states_between(stamp_s - 0.05, stamp_s + 0.05)
         if not states:
@@ -236,9 +269,17 @@ class ScanTask(RobotTask):
         stamps = [s.stamp_s for s in states]
         joints = interpolate_joints(stamps, [s.joints for s in states], stamp_s)
         alts = [s.altitude_m for s in states]
-        altitude = (float(interpolate_at(stamps, [[a] for a in alts], stamp_s)[0])
-                    if all(a is not None for a in alts) else None)
-        nav = interpolate_at(stamps, [[s.vehicle.x, s.vehicle.y, s.vehicle.z, s.vehicle.yaw] for s in states], stamp_s)
+        known = [a for a in alts if a is not None]
+        altitude = (
+            float(interpolate_at(stamps, [[a] for a in known], stamp_s)[0])
+            if len(known) == len(alts)
+            else None
+        )
+        nav = interpolate_at(
+            stamps,
+            [[s.vehicle.x, s.vehicle.y, s.vehicle.z, s.vehicle.yaw] for s in states],
+            stamp_s,
+        )
         return joints, altitude, nav
 
     def _first_frame(self) -> tuple[CameraFrame, RobotState]:
@@ -270,24 +311,24 @@ class ScanTask(RobotTask):
                     pass
                 self._frames.put_nowait(frame)
 
-        add = getattr(self.driver, "add_frame_listener", None)
-        if add is None:
-            raise DriverError(f"the '{self.driver.kind}' driver cannot stream every frame to a scan")
-        return add(on_frame)
+        return self.driver.add_frame_listener(on_frame)
 
     @property
     def lockstep(self) -> bool:
         """The robot waits for the pipeline: a sim not paced to the wall clock (no frame is lost
         and its clock just runs slower) or a replay. A real robot, or a paced sim, never waits."""
-        return self.replay or self._stepped or (getattr(self.driver, "kind", "") == "sim"
-                                                 and not self.config.sim.realtime)
+        return self.replay or (
+            isinstance(self.driver, WaitsForConsumers) and self.driver.waits_for_consumers
+        )
 
     def _sweep(self, frame0: CameraFrame, state0: RobotState) -> None:
         rec, cfg, info = self.record, self.cfg, self.driver.camera_info
         K = info.K
         joints0, altitude0, nav0 = self._state_at(frame0.stamp_s)
         if altitude0 is None:
-            raise TaskStopped("failed", "the robot reports no altitude, which the motion estimate needs")
+            raise TaskStopped(
+                "failed", "the robot reports no altitude, which the motion estimate needs"
+            )
         T_world_cam0 = self.kinematics.T_world_camera(nav0, joints0)
         rec.T_world_camera = T_world_cam0.tolist()
         rec.started_robot_s = frame0.stamp_s
@@ -295,23 +336,42 @@ class ScanTask(RobotTask):
         if self.params.roi is not None:
             roi = self.params.roi
         else:
-            roi = choose_template(frame0.rgb, self.kinematics, K, joints0, self.elbow_to, cfg.template_px)
+            roi = choose_template(
+                frame0.rgb, self.kinematics, K, joints0, self.elbow_to, cfg.template_px
+            )
         rec.roi = list(roi)
         rec.frames = 1
         rec.trajectory = [{"t": 0.0, "x": 0.0, "y": 0.0, "z": 0.0, "yaw": 0.0}]
         self._persist(final=False)
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="peaks") as pool:
-            recon = ScanReconstructor(frame0.rgb, K, roi, self.kinematics, altitude0,
-                                      reference_rgb=tuple(self._reference_rgb()), executor=pool,
-                                      motion_compensation=cfg.motion_compensation)
+            recon = ScanReconstructor(
+                frame0.rgb,
+                K,
+                roi,
+                self.kinematics,
+                altitude0,
+                reference_rgb=self._reference_rgb(),
+                executor=pool,
+                motion_compensation=cfg.motion_compensation,
+            )
             result0 = recon.process(frame0.rgb, frame0.stamp_s, joints0, altitude0)
             self._add(result0, T_world_cam0, frame0.stamp_s)
             if self.recorder is not None:
-                self.recorder.begin(scan_id=rec.id, created_utc=rec.created_utc, params=rec.params, roi=roi,
-                                    roi_given=self.params.roi is not None, frame0=frame0, joints0=joints0,
-                                    altitude0_m=altitude0, vehicle0=nav0, T_world_cam0=T_world_cam0,
-                                    reference_rgb=recon.reference_rgb, motion_compensation=cfg.motion_compensation,
-                                    may_wait=self.lockstep)
+                self.recorder.begin(
+                    scan_id=rec.id,
+                    created_utc=rec.created_utc,
+                    params=rec.params,
+                    roi=roi,
+                    roi_given=self.params.roi is not None,
+                    frame0=frame0,
+                    joints0=joints0,
+                    altitude0_m=altitude0,
+                    vehicle0=nav0,
+                    T_world_cam0=T_world_cam0,
+                    reference_rgb=recon.reference_rgb,
+                    motion_compensation=cfg.motion_compensation,
+                    may_wait=self.lockstep,
+                )
                 self.recorder.frame(frame0, joints0, altitude0, result0)
             if not self.replay:
                 self.driver.send_joint_targets({"Elbow": self.elbow_to}, {"Elbow": self.speed})
@@ -358,8 +418,10 @@ class ScanTask(RobotTask):
                 return self._frames.get(timeout=0.25)
             except queue.Empty:
                 if time.monotonic() > deadline:
-                    raise TaskStopped("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: "
-                                                "lost the robot") from None
+                    raise TaskStopped(
+                        "failed",
+                        f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot",
+                    ) from None
 
     def _step_frame(self) -> CameraFrame:
         """A stepped sim's next frame: it steps on to it only now, so none is missed."""
@@ -367,15 +429,20 @@ class ScanTask(RobotTask):
         frame = self.driver.wait_frame(self._last_seq, self.cfg.frame_timeout_s)
         if frame is None:
             self._check_stop()
-            raise TaskStopped("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot")
+            raise TaskStopped(
+                "failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot"
+            )
         self._last_seq = frame.seq
         self.record.frames_received += 1
         return frame
 
     def _reference_rgb(self) -> tuple[int, int, int]:
-        return tuple(self.config.laser.color_rgb)  # type: ignore[return-value]
+        r, g, b = self.config.laser.color_rgb
+        return int(r), int(g), int(b)
 
-    def _add(self, result: ScanFrameResult, T_world_cam0: npt.NDArray[np.float64], stamp_s: float) -> None:
+    def _add(
+        self, result: ScanFrameResult, T_world_cam0: npt.NDArray[np.float64], stamp_s: float
+    ) -> None:
         rec = self.record
         if len(result.points_cam0):
             pts = result.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3]
@@ -383,9 +450,15 @@ class ScanTask(RobotTask):
             rec.points += len(pts)
         T = result.T_cam0_camt
         if stamp_s > (rec.started_robot_s or 0.0) and np.all(np.isfinite(T)):
-            rec.trajectory.append({"t": stamp_s - (rec.started_robot_s or 0.0), "x": float(T[0, 3]),
-                                   "y": float(T[1, 3]), "z": float(T[2, 3]),
-                                   "yaw": float(yaw_from_rotation(T[:3, :3]))})
+            rec.trajectory.append(
+                {
+                    "t": stamp_s - (rec.started_robot_s or 0.0),
+                    "x": float(T[0, 3]),
+                    "y": float(T[1, 3]),
+                    "z": float(T[2, 3]),
+                    "yaw": float(yaw_from_rotation(T[:3, :3])),
+                }
+            )
 
     def _publish(self) -> None:
         if self._on_progress is not None:

@@ -19,8 +19,14 @@ from .live import AUTH, Console, running_console
 
 @pytest.fixture(scope="session")
 def config(tmp_path_factory: pytest.TempPathFactory) -> Config:
-    return load_config().replace(**{"camera.width": 160, "camera.height": 120, "server.viser_port": 0,
-                                    "server.data_dir": str(tmp_path_factory.mktemp("data"))})
+    return load_config().replace(
+        **{
+            "camera.width": 160,
+            "camera.height": 120,
+            "server.viser_port": 0,
+            "server.data_dir": str(tmp_path_factory.mktemp("data")),
+        }
+    )
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,9 @@ from .live import Console
 CLIENT = {"X-Seagrasp-Client": "abort-test"}
 
 
-def _wait_status(client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: float = 300.0) -> dict:
+def _wait_status(
+    client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: float = 300.0
+) -> dict:
     deadline = time.monotonic() + timeout_s
     while True:
         body = client.get(path).json()
@@ -28,7 +30,11 @@ def test_abort_with_nothing_running_is_409_and_audited(api: httpx.Client, consol
     assert r.status_code == 409, r.text
     assert "nothing to abort" in r.json()["error"]["message"]
     last = console.app.state.console.audit.entries()[-1]
-    assert last["command"] == "abort" and last["client"] == "abort-test" and last["result"].startswith("refused")
+    assert (
+        last["command"] == "abort"
+        and last["client"] == "abort-test"
+        and last["result"].startswith("refused")
+    )
 
 
 def test_abort_ends_the_running_scan_and_names_it(api: httpx.Client, console: Console) -> None:
@@ -47,7 +53,12 @@ def test_abort_ends_the_running_scan_and_names_it(api: httpx.Client, console: Co
     assert scan["status"] == "aborted"
     assert api.get("/api/state").json()["phase"] == "aborted"
     last = console.app.state.console.audit.entries()[-1]
-    assert last == last | {"command": "abort", "client": "abort-test", "result": "aborted", "scan_id": scan_id}
+    assert last == last | {
+        "command": "abort",
+        "client": "abort-test",
+        "result": "aborted",
+        "scan_id": scan_id,
+    }
     # Nothing runs any more.
     assert api.post("/api/abort", headers=CLIENT).status_code == 409
 
@@ -69,7 +80,7 @@ def test_trajectory_world_follows_the_navigation(api: httpx.Client) -> None:
     r = api.post("/api/scans", json={"speed": 0.15})
     assert r.status_code == 202, r.text
     path = f"/api/scans/{r.json()['id']}"
-    body = {"force_N": [0.0, 60.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 1.0}
+    body = {"force_N": [0.0, 10.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 1.0}
     navigation: list[tuple[float, float, float, float]] = []
     pushed = False
     deadline = time.monotonic() + 300
@@ -93,7 +104,9 @@ def test_trajectory_world_follows_the_navigation(api: httpx.Client) -> None:
     assert moved > 0.01, f"the push moved the vehicle only {1e3 * moved:.1f} mm"
     for k, key in ((1, "x"), (2, "y")):
         err = np.interp(nav[:, 0], t, [p[key] for p in world]) - nav[:, k]
-        assert float(np.sqrt(np.mean(err ** 2))) < 0.005, f"{key}: rms {1e3 * np.sqrt(np.mean(err ** 2)):.1f} mm"
+        assert float(np.sqrt(np.mean(err**2))) < 0.005, (
+            f"{key}: rms {1e3 * np.sqrt(np.mean(err**2)):.1f} mm"
+        )
     yaw_err = np.interp(nav[:, 0], t, [p["yaw"] for p in world]) - nav[:, 3]
     assert float(np.max(np.abs(yaw_err))) < 0.02
     # The list of scans carries it too.

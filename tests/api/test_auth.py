@@ -9,9 +9,15 @@ from websockets.sync.client import connect
 
 from .live import TOKEN, Console
 
-PROTECTED = [("GET", "/api/state"), ("GET", "/api/camera"), ("GET", "/api/camera/frame.jpg"),
-             ("GET", "/api/sim/truth"), ("POST", "/api/sim/reset"), ("POST", "/api/sim/disturb"),
-             ("POST", "/api/sim/station_keeping")]
+PROTECTED = [
+    ("GET", "/api/state"),
+    ("GET", "/api/camera"),
+    ("GET", "/api/camera/frame.jpg"),
+    ("GET", "/api/sim/truth"),
+    ("POST", "/api/sim/reset"),
+    ("POST", "/api/sim/disturb"),
+    ("POST", "/api/sim/station_keeping"),
+]
 
 
 def test_health_needs_no_token(anon: httpx.Client) -> None:
@@ -22,8 +28,9 @@ def test_health_needs_no_token(anon: httpx.Client) -> None:
 
 @pytest.mark.parametrize(("method", "path"), PROTECTED)
 @pytest.mark.parametrize("authorization", [None, "Bearer wrong", f"Basic {TOKEN}", "Bearer"])
-def test_rest_refuses_missing_or_wrong_token(anon: httpx.Client, method: str, path: str,
-                                             authorization: str | None) -> None:
+def test_rest_refuses_missing_or_wrong_token(
+    anon: httpx.Client, method: str, path: str, authorization: str | None
+) -> None:
     headers = {"Authorization": authorization} if authorization else {}
     # A valid body, so only the token can be the reason for refusing it.
     body = {"seed": 1, "scene": "amphora"} if path.endswith("reset") else None

@@ -40,7 +40,9 @@ def _old_scan(root: Path, scan_id: str, recording_mb: int, mtime_s: float) -> in
     """A finished scan from an earlier dive, with a recording of `recording_mb` (complete as far
     as the console can tell: it ends with MCAP's magic). Returns the bytes of all but the recording."""
     folder = root / "scans" / scan_id
-    record = ScanRecord(id=scan_id, created_utc="2020-01-01T00:00:00+00:00", status="done", progress=1.0)
+    record = ScanRecord(
+        id=scan_id, created_utc="2020-01-01T00:00:00+00:00", status="done", progress=1.0
+    )
     points = np.random.default_rng(0).normal(size=(100, 3))
     n = _write(folder / "meta.json", json.dumps(record.as_dict()).encode())
     n += _write(folder / "cloud.ply", ply_bytes(points, np.zeros((100, 3), np.uint8)))
@@ -50,13 +52,22 @@ def _old_scan(root: Path, scan_id: str, recording_mb: int, mtime_s: float) -> in
 
 
 @pytest.fixture(scope="module")
-def disk_console(config: Config, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Console, Path, int]]:
+def disk_console(
+    config: Config, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[Console, Path, int]]:
     data = tmp_path_factory.mktemp("disk")
     results = _old_scan(data, OLD, 3, 1_577_836_800) + _old_scan(data, NEW, 2, 1_577_923_200)
     results += _write(data / "audit.jsonl", b'{"command": "stop"}\n')
-    cfg = config.replace(**{"camera.width": 320, "camera.height": 240, "sim.realtime": False,
-                            "server.data_dir": str(data), "recording.max_total_mb": BUDGET_MB,
-                            "recording.min_free_mb": FLOOR_MB})
+    cfg = config.replace(
+        **{
+            "camera.width": 320,
+            "camera.height": 240,
+            "sim.realtime": False,
+            "server.data_dir": str(data),
+            "recording.max_total_mb": BUDGET_MB,
+            "recording.min_free_mb": FLOOR_MB,
+        }
+    )
     with running_console(cfg) as console:
         yield console, data, results
 
@@ -71,12 +82,16 @@ def _disk_once(client: httpx.Client, recordings_bytes: int) -> dict:
     """`disk` from /api/state once its recordings add up to `recordings_bytes`."""
     deadline = time.monotonic() + 60
     while (disk := client.get("/api/state").json()["disk"])["recordings_bytes"] != recordings_bytes:
-        assert time.monotonic() < deadline, f"recordings still take {disk['recordings_bytes']} bytes"
+        assert time.monotonic() < deadline, (
+            f"recordings still take {disk['recordings_bytes']} bytes"
+        )
         time.sleep(0.1)
     return disk
 
 
-def test_retention_at_start_up_removes_the_oldest_recording_and_keeps_its_scan(client, disk_console) -> None:
+def test_retention_at_start_up_removes_the_oldest_recording_and_keeps_its_scan(
+    client, disk_console
+) -> None:
     _, data, _ = disk_console
     # 5 MB of recordings against a 2.5 MB budget: the older (3 MB) goes, the newer stays.
     _disk_once(client, 2 * MB)
@@ -88,7 +103,10 @@ def test_retention_at_start_up_removes_the_oldest_recording_and_keeps_its_scan(c
     assert r.status_code == 404
     message = r.json()["error"]["message"]
     assert "removed by the retention rule" in message and "recording.max_total_mb = 2.5" in message
-    assert client.get(f"/api/scans/{OLD}/cloud.ply").content == (data / "scans" / OLD / "cloud.ply").read_bytes()
+    assert (
+        client.get(f"/api/scans/{OLD}/cloud.ply").content
+        == (data / "scans" / OLD / "cloud.ply").read_bytes()
+    )
     assert client.get(f"/api/scans/{OLD}/view.jpg").status_code == 200
     r = client.get(f"/api/scans/{NEW}/recording.mcap")
     assert r.status_code == 200 and len(r.content) == 2 * MB
@@ -119,7 +137,9 @@ def test_telemetry_carries_the_disk(disk_console) -> None:
     assert event["disk"]["budget_bytes"] == BUDGET_MB * MB
 
 
-def test_below_the_free_space_floor_a_scan_runs_without_a_recording_and_says_why(client, disk_console) -> None:
+def test_below_the_free_space_floor_a_scan_runs_without_a_recording_and_says_why(
+    client, disk_console
+) -> None:
     _, data, _ = disk_console
     assert client.post("/api/sim/reset", json={"seed": 5, "scene": "amphora"}).status_code == 200
     r = client.post("/api/scans", json={"speed": 0.2})
@@ -132,7 +152,10 @@ def test_below_the_free_space_floor_a_scan_runs_without_a_recording_and_says_why
     assert scan["status"] == "done", scan["error"]
     assert scan["points"] > 100
     assert scan["recording"] is None
-    assert scan["error"].startswith("recording off: only ") and "recording.min_free_mb = 1000000000" in scan["error"]
+    assert (
+        scan["error"].startswith("recording off: only ")
+        and "recording.min_free_mb = 1000000000" in scan["error"]
+    )
     assert not (data / "scans" / scan_id / "recording.mcap").exists()
     assert (data / "scans" / scan_id / "cloud.ply").is_file()
     r = client.get(f"/api/scans/{scan_id}/recording.mcap")

@@ -26,10 +26,13 @@ def test_openapi_declares_the_bearer_token_on_every_protected_operation(anon: ht
     spec = anon.get("/openapi.json").json()
     schemes = spec["components"]["securitySchemes"]
     assert len(schemes) == 1
-    (name, scheme), = schemes.items()
+    ((name, scheme),) = schemes.items()
     assert scheme["type"] == "http" and scheme["scheme"] == "bearer"
-    operations = {(method.upper(), path): op for path, ops in spec["paths"].items()
-                  for method, op in ops.items()}
+    operations = {
+        (method.upper(), path): op
+        for path, ops in spec["paths"].items()
+        for method, op in ops.items()
+    }
     assert len(operations) > 20
     assert "security" not in operations["GET", "/api/health"]
     for (method, path), op in operations.items():
@@ -40,8 +43,18 @@ def test_openapi_declares_the_bearer_token_on_every_protected_operation(anon: ht
 def test_openapi_lists_every_route_with_its_error_shape(anon: httpx.Client) -> None:
     spec = anon.get("/openapi.json").json()
     paths = spec["paths"]
-    for route in ("/api/scans", "/api/scans/{scan_id}/cloud.ply", "/api/grasps", "/api/grasps/{grasp_id}/approve",
-                  "/api/stop", "/api/stop/clear", "/api/jaw", "/api/arm/stow", "/api/arm/jog", "/api/sim/reset"):
+    for route in (
+        "/api/scans",
+        "/api/scans/{scan_id}/cloud.ply",
+        "/api/grasps",
+        "/api/grasps/{grasp_id}/approve",
+        "/api/stop",
+        "/api/stop/clear",
+        "/api/jaw",
+        "/api/arm/stow",
+        "/api/arm/jog",
+        "/api/sim/reset",
+    ):
         assert route in paths, route
     approve = paths["/api/grasps/{grasp_id}/approve"]["post"]
     assert {"401", "404", "409", "422"} <= set(approve["responses"])

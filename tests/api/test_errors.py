@@ -14,15 +14,20 @@ def _error(r: httpx.Response, status: int) -> dict[str, str]:
     return body["error"]
 
 
-@pytest.mark.parametrize(("body", "expected"), [
-    ({"seed": "abc", "scene": "amphora"}, "body.seed: Input should be a valid integer"),
-    ({"seed": "5", "scene": "amphora"}, "body.seed: Input should be a valid integer"),
-    ({"seed": 1.5, "scene": "amphora"}, "body.seed: Input should be a valid integer"),
-    ({"seed": -1, "scene": "amphora"}, "body.seed: Input should be greater than or equal to 0"),
-    ({"scene": "amphora"}, "body.seed: Field required"),
-    ({"seed": 1, "scene": "amphora", "sede": 2}, "body.sede: Extra inputs are not permitted"),
-])
-def test_bad_reset_body_is_422_naming_the_field(api: httpx.Client, body: object, expected: str) -> None:
+@pytest.mark.parametrize(
+    ("body", "expected"),
+    [
+        ({"seed": "abc", "scene": "amphora"}, "body.seed: Input should be a valid integer"),
+        ({"seed": "5", "scene": "amphora"}, "body.seed: Input should be a valid integer"),
+        ({"seed": 1.5, "scene": "amphora"}, "body.seed: Input should be a valid integer"),
+        ({"seed": -1, "scene": "amphora"}, "body.seed: Input should be greater than or equal to 0"),
+        ({"scene": "amphora"}, "body.seed: Field required"),
+        ({"seed": 1, "scene": "amphora", "sede": 2}, "body.sede: Extra inputs are not permitted"),
+    ],
+)
+def test_bad_reset_body_is_422_naming_the_field(
+    api: httpx.Client, body: object, expected: str
+) -> None:
     error = _error(api.post("/api/sim/reset", json=body), 422)
     assert error["code"] == "invalid_input"
     assert expected in error["message"]
@@ -35,17 +40,22 @@ def test_bad_scene_is_422_naming_the_allowed_values(api: httpx.Client) -> None:
 
 
 def test_malformed_json_is_422(api: httpx.Client) -> None:
-    r = api.post("/api/sim/reset", content=b'{"seed": 1,', headers={"Content-Type": "application/json"})
+    r = api.post(
+        "/api/sim/reset", content=b'{"seed": 1,', headers={"Content-Type": "application/json"}
+    )
     assert _error(r, 422)["message"].startswith("body: invalid JSON at character 11")
 
 
-@pytest.mark.parametrize(("body", "field"), [
-    ({"force_N": [1e6, 0, 0], "duration_s": 1.0}, "force_N"),
-    ({"force_N": [0, 0], "duration_s": 1.0}, "body.force_N"),
-    ({"force_N": [0, 0, 0], "torque_z_Nm": 1e6, "duration_s": 1.0}, "torque_z_Nm"),
-    ({"force_N": [0, 0, 0], "duration_s": 0.0}, "duration_s"),
-    ({"force_N": [0, 0, 0], "duration_s": 1e6}, "duration_s"),
-])
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({"force_N": [1e6, 0, 0], "duration_s": 1.0}, "force_N"),
+        ({"force_N": [0, 0], "duration_s": 1.0}, "body.force_N"),
+        ({"force_N": [0, 0, 0], "torque_z_Nm": 1e6, "duration_s": 1.0}, "torque_z_Nm"),
+        ({"force_N": [0, 0, 0], "duration_s": 0.0}, "duration_s"),
+        ({"force_N": [0, 0, 0], "duration_s": 1e6}, "duration_s"),
+    ],
+)
 def test_out_of_bounds_disturb_is_422(api: httpx.Client, body: object, field: str) -> None:
     error = _error(api.post("/api/sim/disturb", json=body), 422)
     assert field in error["message"]
@@ -74,7 +84,9 @@ def test_wrong_method_is_405_json(api: httpx.Client) -> None:
 def test_server_keeps_serving_after_bad_requests(api: httpx.Client) -> None:
     for _ in range(3):
         api.post("/api/sim/reset", json={"seed": "x"})
-        api.post("/api/sim/reset", content=b"\xff\xfe", headers={"Content-Type": "application/json"})
+        api.post(
+            "/api/sim/reset", content=b"\xff\xfe", headers={"Content-Type": "application/json"}
+        )
         api.post("/api/sim/disturb", json={"force_N": "up"})
         api.get("/api/../../etc/passwd")
     assert api.get("/api/health").json() == {"status": "ok"}

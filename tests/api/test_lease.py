@@ -156,13 +156,18 @@ def test_state_names_the_holder_and_commands_are_refused_for_everyone_else(clien
     assert a.post("/api/control/take").json() == {"holder": "page-a"}
     assert b.get("/api/state").json()["control"] == {"holder": "page-a"}
     refused = [
-        ("/api/scans", {}), ("/api/grasps", {"scan_id": "none", "p1": [1, 2], "p2": [3, 4]}),
-        ("/api/grasps/none/approve", None), ("/api/grasps/none/abort", None),
-        ("/api/scans/none/abort", None), ("/api/jaw", {"open": True}), ("/api/arm/stow", None),
+        ("/api/scans", {}),
+        ("/api/grasps", {"scan_id": "none", "p1": [1, 2], "p2": [3, 4]}),
+        ("/api/grasps/none/approve", None),
+        ("/api/grasps/none/abort", None),
+        ("/api/scans/none/abort", None),
+        ("/api/jaw", {"open": True}),
+        ("/api/arm/stow", None),
         ("/api/arm/jog", {"joint": "Slew", "delta_rad": 0.0}),
         ("/api/sim/reset", {"seed": 0, "scene": "amphora"}),
         ("/api/sim/disturb", {"force_N": [1.0, 0.0, 0.0], "duration_s": 0.1}),
-        ("/api/sim/station_keeping", {"enabled": True}), ("/api/stop/clear", None),
+        ("/api/sim/station_keeping", {"enabled": True}),
+        ("/api/stop/clear", None),
     ]
     for path, body in [*refused, ("/api/control/take", None), ("/api/control/release", None)]:
         for who in (b, script) if not path.startswith("/api/control") else (b,):
@@ -211,7 +216,8 @@ def test_the_lease_ends_5_s_after_the_holders_websocket_is_gone(console: Console
         # Viewers hear of each change as a `control` event (and in every telemetry event).
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and not any(
-                e.get("type") == "control" and e["holder"] == "page-b" for e in events):
+            e.get("type") == "control" and e["holder"] == "page-b" for e in events
+        ):
             message = watcher.recv(timeout=5)
             if isinstance(message, str):
                 events.append(json.loads(message))

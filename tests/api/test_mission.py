@@ -13,16 +13,22 @@ import pytest
 
 from server.config import Config
 from server.drivers.sim.driver import ObjectTruth, SimTruth
-from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth
 from server.pipeline.transforms import quat_wxyz_to_matrix
+from tests.evaluation import GRASP_PARTS, clicks_from_truth
 
 from .live import AUTH, Console, after_robot_time, running_console
 
 
 @pytest.fixture(scope="module")
 def mission_console(config: Config, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
-    cfg = config.replace(**{"camera.width": 320, "camera.height": 240, "sim.realtime": False,
-                            "server.data_dir": str(tmp_path_factory.mktemp("mission"))})
+    cfg = config.replace(
+        **{
+            "camera.width": 320,
+            "camera.height": 240,
+            "sim.realtime": False,
+            "server.data_dir": str(tmp_path_factory.mktemp("mission")),
+        }
+    )
     with running_console(cfg) as console:
         yield console
 
@@ -35,14 +41,26 @@ def client(mission_console: Console) -> Iterator[httpx.Client]:
 
 def _truth(client: httpx.Client) -> SimTruth:
     t = client.get("/api/sim/truth").json()
-    objs = tuple(ObjectTruth(o["name"], tuple(o["position"]), tuple(o["quaternion_wxyz"]),
-                             np.array(o["mesh"]["vertices"]), np.array(o["mesh"]["faces"])) for o in t["objects"])
+    objs = tuple(
+        ObjectTruth(
+            o["name"],
+            tuple(o["position"]),
+            tuple(o["quaternion_wxyz"]),
+            np.array(o["mesh"]["vertices"]),
+            np.array(o["mesh"]["faces"]),
+        )
+        for o in t["objects"]
+    )
     from server.pipeline.pose import Pose
 
-    return SimTruth(t["stamp_s"], Pose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"]))
+    return SimTruth(
+        t["stamp_s"], Pose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"])
+    )
 
 
-def _wait(client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: float = 300.0) -> dict:
+def _wait(
+    client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: float = 300.0
+) -> dict:
     deadline = time.monotonic() + timeout_s
     while True:
         body = client.get(path).json()
@@ -94,15 +112,21 @@ def test_full_mission_lifts_the_object(scene: str, client: httpx.Client) -> None
     R = quat_wxyz_to_matrix(plan["grasp"]["quaternion_wxyz"])
     assert R[2, 2] < -0.95
     assert 0.02 < plan["grasp"]["position"][2] < 0.25
-    r = client.post(f"/api/grasps/{plan['id']}/approve", headers={"X-Seagrasp-Client": "operator-1"})
+    r = client.post(
+        f"/api/grasps/{plan['id']}/approve", headers={"X-Seagrasp-Client": "operator-1"}
+    )
     assert r.status_code == 202, r.text
     done = _wait(client, f"/api/grasps/{plan['id']}", ("succeeded", "failed", "aborted"))
     assert done["status"] == "succeeded", done["error"]
     assert client.get("/api/state").json()["phase"] == "succeeded"
-    assert [s["step"] for s in done["steps"]][:4] == ["start", "pre_grasp", "approach", "correction"] or \
-        [s["step"] for s in done["steps"]][:3] == ["start", "pre_grasp", "approach"]
+    assert [s["step"] for s in done["steps"]][:4] == [
+        "start",
+        "pre_grasp",
+        "approach",
+        "correction",
+    ] or [s["step"] for s in done["steps"]][:3] == ["start", "pre_grasp", "approach"]
     after = _truth(client)
-    from server.drivers.sim.evaluation import grasped_point_rise
+    from tests.evaluation import grasped_point_rise
 
     assert grasped_point_rise(before, after, part) > 0.10
     # An e-stop now keeps the find: the jaw keeps its grip and the vehicle holds station.
@@ -125,7 +149,10 @@ def test_stale_plans_are_refused(client: httpx.Client) -> None:
     plan, part = _plan(client, scan, "urchin")
     # The vehicle drifting away after planning makes the plan stale.
     client.post("/api/sim/station_keeping", json={"enabled": False})
-    client.post("/api/sim/disturb", json={"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 2.0})
+    client.post(
+        "/api/sim/disturb",
+        json={"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 2.0},
+    )
     after_robot_time(client, 2.5)
     r = client.post(f"/api/grasps/{plan['id']}/approve")
     client.post("/api/sim/station_keeping", json={"enabled": True})
@@ -157,7 +184,9 @@ def test_bad_grasp_requests_get_clear_errors(client: httpx.Client) -> None:
     assert client.get("/api/scans/nope/cloud.ply").status_code == 404
 
 
-def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, mission_console: Console) -> None:
+def test_stop_from_a_scan_holds_everything_until_cleared(
+    client: httpx.Client, mission_console: Console
+) -> None:
     client.post("/api/sim/reset", json={"seed": 2, "scene": "amphora"})
     r = client.post("/api/scans", json={"speed": 0.1})
     sid = r.json()["id"]
@@ -174,8 +203,12 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
     assert client.get("/api/state").json()["phase"] == "stopped"
     elbow = client.get("/api/state").json()["joints"]["Elbow"]
     assert abs(after_robot_time(client, 1.0)["joints"]["Elbow"] - elbow) < 0.01  # not moving
-    for path, body in (("/api/scans", {}), ("/api/jaw", {"open": True}), ("/api/arm/stow", None),
-                       ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05})):
+    for path, body in (
+        ("/api/scans", {}),
+        ("/api/jaw", {"open": True}),
+        ("/api/arm/stow", None),
+        ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05}),
+    ):
         r = client.post(path, json=body)
         assert r.status_code == 409 and "stopped" in r.json()["error"]["message"], path
     assert client.post("/api/stop").status_code == 200  # stop again: still fine
@@ -184,7 +217,9 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
     # Manual commands work again, within limits.
     r = client.post("/api/arm/jog", json={"joint": "Elbow", "delta_rad": 0.05})
     assert r.status_code == 200 and abs(r.json()["sent"]["Elbow"] - (elbow + 0.05)) < 0.02
-    assert client.post("/api/arm/jog", json={"joint": "Wrist", "delta_rad": 0.05}).status_code == 422
+    assert (
+        client.post("/api/arm/jog", json={"joint": "Wrist", "delta_rad": 0.05}).status_code == 422
+    )
     assert client.post("/api/arm/jog", json={"joint": "Elbow", "delta_rad": 1.0}).status_code == 422
     assert client.post("/api/jaw", json={"open": True}).status_code == 200
     assert client.post("/api/arm/stow").status_code == 200
@@ -195,8 +230,9 @@ def test_stop_from_a_scan_holds_everything_until_cleared(client: httpx.Client, m
         assert c in commands
 
 
-def test_the_mission_example_runs_end_to_end(client: httpx.Client, mission_console: Console,
-                                             tmp_path: Path) -> None:
+def test_the_mission_example_runs_end_to_end(
+    client: httpx.Client, mission_console: Console, tmp_path: Path
+) -> None:
     import os
     import subprocess
     import sys
@@ -205,19 +241,60 @@ def test_the_mission_example_runs_end_to_end(client: httpx.Client, mission_conso
     script = Path(__file__).resolve().parents[2] / "examples" / "mission.py"
     # As on a plain install, which has no test extras: importing httpx fails.
     (tmp_path / "httpx.py").write_text("raise ImportError('httpx is a test extra')\n")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
-    out = subprocess.run([sys.executable, str(script), "--url", mission_console.base_url, "--token", "t",
-                          "--sim-demo", "--speed", "0.1"], capture_output=True, text=True, timeout=600, env=env)
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]),
+    }
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(script),
+            "--url",
+            mission_console.base_url,
+            "--token",
+            "t",
+            "--sim-demo",
+            "--speed",
+            "0.1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert out.returncode == 0, out.stderr + out.stdout
     assert "the object is held and lifted" in out.stdout
     # A refusal is one clear line, not a traceback.
-    bad = subprocess.run([sys.executable, str(script), "--url", mission_console.base_url, "--token", "wrong",
-                          "--p1", "1", "1", "--p2", "2", "2"], capture_output=True, text=True, timeout=60, env=env)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            str(script),
+            "--url",
+            mission_console.base_url,
+            "--token",
+            "wrong",
+            "--p1",
+            "1",
+            "1",
+            "--p2",
+            "2",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     assert bad.returncode == 1 and "Traceback" not in bad.stderr
     assert "401" in bad.stderr
     # A console that is not there is one line too.
-    gone = subprocess.run([sys.executable, str(script), "--url", "http://127.0.0.1:9", "--token", "t",
-                           "--sim-demo"], capture_output=True, text=True, timeout=60, env=env)
+    gone = subprocess.run(
+        [sys.executable, str(script), "--url", "http://127.0.0.1:9", "--token", "t", "--sim-demo"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     assert gone.returncode == 1 and "Traceback" not in gone.stderr
     assert "cannot reach the console" in gone.stderr
 
@@ -245,19 +322,24 @@ def test_abort_during_an_execution_stops_the_robot(client: httpx.Client) -> None
     # controller has braked (a 150 kg vehicle at up to 0.1 m/s), it stays put.
     s1 = after_robot_time(client, 3.0)
     s2 = after_robot_time(client, 3.0)
-    moved = np.hypot(s2["vehicle"]["x"] - s1["vehicle"]["x"], s2["vehicle"]["y"] - s1["vehicle"]["y"])
+    moved = np.hypot(
+        s2["vehicle"]["x"] - s1["vehicle"]["x"], s2["vehicle"]["y"] - s1["vehicle"]["y"]
+    )
     assert moved < 0.02
     assert client.post(f"/api/grasps/{plan['id']}/abort").status_code == 409
 
 
-def test_a_reset_returns_to_idle_and_makes_earlier_plans_stale(client: httpx.Client,
-                                                                mission_console: Console) -> None:
+def test_a_reset_returns_to_idle_and_makes_earlier_plans_stale(
+    client: httpx.Client, mission_console: Console
+) -> None:
     assert client.post("/api/sim/reset", json={"seed": 4, "scene": "urchin"}).status_code == 200
     scan = _scan(client, speed=0.15)
     assert scan["status"] == "done", scan["error"]
     plan, _ = _plan(client, scan, "urchin")
     assert client.get("/api/state").json()["phase"] == "planned"
-    r = client.post("/api/sim/reset", json={"seed": 4, "scene": "urchin"}, headers={"X-Seagrasp-Client": "op-7"})
+    r = client.post(
+        "/api/sim/reset", json={"seed": 4, "scene": "urchin"}, headers={"X-Seagrasp-Client": "op-7"}
+    )
     assert r.status_code == 200, r.text
     assert client.get("/api/state").json()["phase"] == "idle"
     # The robot starts over holding still: nothing carries on without a command.
@@ -267,14 +349,22 @@ def test_a_reset_returns_to_idle_and_makes_earlier_plans_stale(client: httpx.Cli
         assert abs(s1["joints"][name] - s0["joints"][name]) < 0.01, name
     # A plan from before the reset saw another scene: refused, saying why, and nothing runs.
     r = client.post(f"/api/grasps/{plan['id']}/approve")
-    assert r.status_code == 409 and "planned before the scene was reset" in r.json()["error"]["message"], r.text
+    assert (
+        r.status_code == 409
+        and "planned before the scene was reset" in r.json()["error"]["message"]
+    ), r.text
     assert client.get(f"/api/grasps/{plan['id']}").json()["status"] == "planned"
     # So is a plan made after it on a scan from before it.
-    again = client.post("/api/grasps", json={"scan_id": scan["id"], "p1": plan["p1"], "p2": plan["p2"]})
+    again = client.post(
+        "/api/grasps", json={"scan_id": scan["id"], "p1": plan["p1"], "p2": plan["p2"]}
+    )
     assert again.status_code == 201, again.text
     r = client.post(f"/api/grasps/{again.json()['id']}/approve")
-    assert r.status_code == 409 and f"scan '{scan['id']}' was taken before the scene was reset" in \
-        r.json()["error"]["message"], r.text
+    assert (
+        r.status_code == 409
+        and f"scan '{scan['id']}' was taken before the scene was reset"
+        in r.json()["error"]["message"]
+    ), r.text
     assert client.get("/api/state").json()["phase"] == "planned"
     # Not while a scan runs (its sweep would carry on in the new scene), nor while stopped.
     sid = client.post("/api/scans", json={"speed": 0.1}).json()["id"]
@@ -286,7 +376,11 @@ def test_a_reset_returns_to_idle_and_makes_earlier_plans_stale(client: httpx.Cli
     assert r.status_code == 409 and "stopped" in r.json()["error"]["message"], r.text
     assert client.post("/api/stop/clear").json()["phase"] == "idle"
     # Each reset, done or refused, is in the audit log.
-    resets = [e for e in mission_console.app.state.console.audit.entries() if e["command"] == "sim_reset"]
-    assert {"client": "op-7", "result": "idle", "seed": 4, "scene": "urchin"}.items() <= resets[-3].items()
+    resets = [
+        e for e in mission_console.app.state.console.audit.entries() if e["command"] == "sim_reset"
+    ]
+    assert {"client": "op-7", "result": "idle", "seed": 4, "scene": "urchin"}.items() <= resets[
+        -3
+    ].items()
     assert resets[-2]["result"].startswith("refused: ") and "scanning" in resets[-2]["result"]
     assert resets[-1]["result"].startswith("refused: ") and "stopped" in resets[-1]["result"]

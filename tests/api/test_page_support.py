@@ -17,7 +17,9 @@ from .live import TOKEN, Console
 from .test_ws import receive
 
 
-def test_ui_settings_name_the_3d_view_and_the_camera_mount(api: httpx.Client, console: Console) -> None:
+def test_ui_settings_name_the_3d_view_and_the_camera_mount(
+    api: httpx.Client, console: Console
+) -> None:
     ui = api.get("/api/ui").json()
     viewer = console.app.state.viewer
     assert ui["viewer"] == {"host": "127.0.0.1", "port": viewer.port}
@@ -27,9 +29,12 @@ def test_ui_settings_name_the_3d_view_and_the_camera_mount(api: httpx.Client, co
     kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
     pose = (0.3, -0.2, 1.1, 0.7)
     c, s = np.cos(pose[3]), np.sin(pose[3])
-    T_world_vehicle = np.array([[c, -s, 0, pose[0]], [s, c, 0, pose[1]], [0, 0, 1, pose[2]], [0, 0, 0, 1]])
-    np.testing.assert_allclose(T_world_vehicle @ np.array(ui["T_vehicle_camera"]), kin.T_world_camera(pose),
-                               atol=1e-12)
+    T_world_vehicle = np.array(
+        [[c, -s, 0, pose[0]], [s, c, 0, pose[1]], [0, 0, 1, pose[2]], [0, 0, 0, 1]]
+    )
+    np.testing.assert_allclose(
+        T_world_vehicle @ np.array(ui["T_vehicle_camera"]), kin.T_world_camera(pose), atol=1e-12
+    )
 
 
 def test_acknowledging_clients_get_one_frame_per_ack_and_events_meanwhile(console: Console) -> None:

@@ -17,7 +17,7 @@ import httpx
 import pytest
 
 from server.config import Config
-from server.drivers.sim.evaluation import grasped_point_rise
+from tests.evaluation import grasped_point_rise
 
 from .live import AUTH, Console, running_console
 from .test_mission import _plan, _scan, _truth, _wait
@@ -32,9 +32,15 @@ JAW_OPEN_ABOVE_RAD = 0.1
 
 @pytest.fixture(scope="module")
 def slow_console(config: Config, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
-    cfg = config.replace(**{"camera.width": 320, "camera.height": 240, "sim.realtime": False,
-                            "execution.lift_timeout_s": LIFT_TIMEOUT_S,
-                            "server.data_dir": str(tmp_path_factory.mktemp("put-down"))})
+    cfg = config.replace(
+        **{
+            "camera.width": 320,
+            "camera.height": 240,
+            "sim.realtime": False,
+            "execution.lift_timeout_s": LIFT_TIMEOUT_S,
+            "server.data_dir": str(tmp_path_factory.mktemp("put-down")),
+        }
+    )
     with running_console(cfg) as console:
         yield console
 
@@ -81,8 +87,9 @@ def _grasp(client: httpx.Client, scene: str, seed: int, slow: bool) -> tuple[dic
     return done, part, before
 
 
-def test_a_slow_lift_holds_then_place_back_sets_the_object_down(client: httpx.Client,
-                                                                slow_console: Console) -> None:
+def test_a_slow_lift_holds_then_place_back_sets_the_object_down(
+    client: httpx.Client, slow_console: Console
+) -> None:
     grasp, part, before = _grasp(client, "amphora", 5, slow=True)
     gid = grasp["id"]
 
@@ -135,7 +142,9 @@ def test_a_slow_lift_holds_then_place_back_sets_the_object_down(client: httpx.Cl
     assert client.post(f"/api/grasps/{gid}/place").status_code == 409  # nothing held now
 
     # Audited as approvals are: each put-down started, and each refusal with its reason.
-    audit = [e for e in slow_console.app.state.console.audit.entries() if e["command"] == "put_down"]
+    audit = [
+        e for e in slow_console.app.state.console.audit.entries() if e["command"] == "put_down"
+    ]
     assert [e["result"] for e in audit].count("executing") == 3
     assert all(e["grasp_id"] == gid for e in audit)
     assert any(e["result"].startswith("refused: ") and "stopped" in e["result"] for e in audit)
@@ -151,7 +160,7 @@ def test_release_lets_go_above_the_floor_and_stows(client: httpx.Client) -> None
     done = _wait(client, f"/api/grasps/{grasp['id']}", ("succeeded", "failed", "aborted"))
     assert done["status"] == "succeeded" and done["step"] == "released", done["error"]
     steps = [s["step"] for s in done["steps"]]
-    assert steps[steps.index("put_down"):] == ["put_down", "open", "stow"]
+    assert steps[steps.index("put_down") :] == ["put_down", "open", "stow"]
     state = _until_phase(client, ("idle",), 10.0)
     assert state["joints"]["JawOpening"] > JAW_OPEN_ABOVE_RAD
     assert state["holding"] is False and abs(state["joints"]["Elbow"] - STOW_ELBOW_RAD) < 0.02

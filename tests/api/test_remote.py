@@ -20,10 +20,10 @@ import pytest
 
 from server.config import load_config
 from server.drivers.sim.driver import ObjectTruth, SimTruth
-from server.drivers.sim.evaluation import GRASP_PARTS, clicks_from_truth
 from server.drivers.sim.scene import build_scene
 from server.drivers.zenoh import launch
 from server.pipeline.pose import Pose
+from tests.evaluation import GRASP_PARTS, clicks_from_truth
 
 TOKEN = "remote-test"
 CONFIG_TOML = """
@@ -44,16 +44,24 @@ class Remote:
         self.config_path = tmp / "config.toml"
         self.config_path.write_text(CONFIG_TOML)
         self.endpoint = f"tcp/127.0.0.1:{launch.free_port()}"
-        self.robot = launch.robot_sim(self.config_path, self.endpoint, scene="amphora", seed=0,
-                                      log_path=tmp / "robot-sim.log")
-        self.console = launch.console(self.config_path, self.endpoint, token=TOKEN, data_dir=tmp / "data",
-                                      log_path=tmp / "console.log")
+        self.robot = launch.robot_sim(
+            self.config_path, self.endpoint, scene="amphora", seed=0, log_path=tmp / "robot-sim.log"
+        )
+        self.console = launch.console(
+            self.config_path,
+            self.endpoint,
+            token=TOKEN,
+            data_dir=tmp / "data",
+            log_path=tmp / "console.log",
+        )
         self.api: httpx.Client | None = None
 
     def start(self) -> None:
         self.robot.start()
         url = self.console.start().group("url")
-        self.api = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0)
+        self.api = httpx.Client(
+            base_url=url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0
+        )
 
     def stop(self) -> None:
         if self.api is not None:
@@ -83,7 +91,9 @@ def _wait_link(remote: Remote, alive: bool, timeout_s: float) -> dict[str, Any]:
     """The state once the console sees the link `alive` (or not)."""
     deadline = time.monotonic() + timeout_s
     while (state := remote.get("/api/state"))["driver"]["connected"] is not alive:
-        assert time.monotonic() < deadline, f"the link is not {'back' if alive else 'lost'}\n{remote.logs()}"
+        assert time.monotonic() < deadline, (
+            f"the link is not {'back' if alive else 'lost'}\n{remote.logs()}"
+        )
         time.sleep(0.05)
     return state
 
@@ -94,8 +104,13 @@ def _plan_over_the_link(remote: Remote, scan: dict[str, Any]) -> dict[str, Any]:
     assert remote.api is not None
     built = build_scene(load_config(remote.config_path), 0, "amphora")
     yaw = built.object_yaw_rad
-    obj = ObjectTruth(built.asset.name, tuple(built.object_pos_world), (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)),
-                      built.asset.visual.vertices, built.asset.visual.faces)
+    obj = ObjectTruth(
+        built.asset.name,
+        tuple(built.object_pos_world),
+        (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)),
+        built.asset.visual.vertices,
+        built.asset.visual.faces,
+    )
     truth = SimTruth(0.0, Pose(0.0, 0.0, 0.0, 0.0), 0.0, (obj,), np.eye(4))
     cam = remote.get("/api/camera")
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
@@ -186,8 +201,10 @@ def test_robot_killed_mid_scan_then_back(remote: Remote) -> None:
     assert state["driver"]["connected"] and state["link"]["alive"], remote.logs()
     # The restarted robot's clock started again (its stamps are used as they are).
     assert state["robot_time_s"] < robot_time_before_s
-    print(f"link lost after {lost_s:.2f} s; scan ended: {scan['error']}; back after "
-          f"{time.monotonic() - back:.1f} s")
+    print(
+        f"link lost after {lost_s:.2f} s; scan ended: {scan['error']}; back after "
+        f"{time.monotonic() - back:.1f} s"
+    )
 
 
 def test_commands_are_refused_at_once_while_the_link_is_lost(remote: Remote) -> None:
@@ -204,13 +221,19 @@ def test_commands_are_refused_at_once_while_the_link_is_lost(remote: Remote) -> 
     remote.robot.kill()
     _wait_link(remote, False, 10.0)
     scans = len(remote.get("/api/scans"))
-    for path, body in (("/api/scans", {"speed": 0.4}), (f"/api/grasps/{plan['id']}/approve", None),
-                       ("/api/arm/stow", None), ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05}),
-                       ("/api/jaw", {"open": True})):
+    for path, body in (
+        ("/api/scans", {"speed": 0.4}),
+        (f"/api/grasps/{plan['id']}/approve", None),
+        ("/api/arm/stow", None),
+        ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.05}),
+        ("/api/jaw", {"open": True}),
+    ):
         r = remote.api.post(path, json=body)
         assert r.status_code == 503, f"{path}: {r.status_code} {r.text}"
         error = r.json()["error"]
-        assert error["code"] == "driver_error" and "link to the robot is lost" in error["message"], path
+        assert (
+            error["code"] == "driver_error" and "link to the robot is lost" in error["message"]
+        ), path
     # Nothing was started: no new scan, the plan still waits, the phase is as it was.
     assert len(remote.get("/api/scans")) == scans
     assert remote.get(f"/api/grasps/{plan['id']}")["status"] == "planned"

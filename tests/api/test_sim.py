@@ -9,7 +9,9 @@ import httpx
 from .live import after_robot_time
 
 
-def frames_after_reset(api: httpx.Client, seed: int, scene: str, window_s: float = 2.0) -> dict[float, bytes]:
+def frames_after_reset(
+    api: httpx.Client, seed: int, scene: str, window_s: float = 2.0
+) -> dict[float, bytes]:
     """JPEG by robot time [s] of the frames seen in the first `window_s` of robot time after a
     reset, via frame.jpg."""
     r = api.post("/api/sim/reset", json={"seed": seed, "scene": scene})
@@ -52,7 +54,9 @@ def test_truth_lists_the_scene_object(api: httpx.Client) -> None:
 
 def test_disturb_pushes_the_vehicle(api: httpx.Client) -> None:
     api.post("/api/sim/reset", json={"seed": 3, "scene": "amphora"})
-    assert api.post("/api/sim/station_keeping", json={"enabled": False}).json() == {"enabled": False}
+    assert api.post("/api/sim/station_keeping", json={"enabled": False}).json() == {
+        "enabled": False
+    }
     x0 = api.get("/api/sim/truth").json()["vehicle"]["x"]
     body = {"force_N": [200.0, 0.0, 0.0], "torque_z_Nm": 0.0, "duration_s": 1.0}
     assert api.post("/api/sim/disturb", json=body).json() == body

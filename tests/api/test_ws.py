@@ -70,9 +70,13 @@ def stalled_client(console: Console) -> Iterator[socket.socket]:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     sock.connect((url.hostname, url.port))
     key = base64.b64encode(os.urandom(16)).decode()
-    sock.sendall((f"GET /ws?token={TOKEN} HTTP/1.1\r\nHost: {url.netloc}\r\n"
-                  "Upgrade: websocket\r\nConnection: Upgrade\r\n"
-                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    sock.sendall(
+        (
+            f"GET /ws?token={TOKEN} HTTP/1.1\r\nHost: {url.netloc}\r\n"
+            "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
     head = b""
     while b"\r\n\r\n" not in head:
         head += sock.recv(1)
@@ -124,8 +128,10 @@ def busy_console(config: Config) -> Iterator[Console]:
 
 def test_a_stalled_client_slows_neither_the_robot_nor_other_clients(busy_console: Console) -> None:
     stream = busy_console.app.state.stream
-    with stalled_client(busy_console), httpx.Client(base_url=busy_console.base_url,
-                                                    headers=AUTH, timeout=30) as api:
+    with (
+        stalled_client(busy_console),
+        httpx.Client(base_url=busy_console.base_url, headers=AUTH, timeout=30) as api,
+    ):
         (stalled,) = stream.outboxes
         # Its kernel buffers grow for a while (~10 s here); a stall is drops that keep coming,
         # not one send that waited once.
@@ -144,7 +150,9 @@ def test_a_stalled_client_slows_neither_the_robot_nor_other_clients(busy_console
     assert robot_s > 0.7 * wall_s, f"robot time {robot_s:.2f} s in {wall_s:.2f} s of wall time"
     # ... and the client that reads got the frames it rendered, and telemetry.
     seqs = [event["seq"] for event, _ in got.frames]
-    assert len(seqs) >= 0.9 * (seqs[-1] - seqs[0] + 1), f"frames missing for a reading client: {seqs}"
+    assert len(seqs) >= 0.9 * (seqs[-1] - seqs[0] + 1), (
+        f"frames missing for a reading client: {seqs}"
+    )
     fps = busy_console.app.state.config.camera.fps
     assert len(seqs) >= 0.7 * fps * robot_s, f"{len(seqs)} frames in {robot_s:.2f} s of robot time"
     assert len(got.telemetry) >= 30

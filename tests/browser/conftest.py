@@ -25,8 +25,16 @@ from server.pipeline.transforms import quat_wxyz_to_matrix
 from tests.api.live import AUTH, TOKEN, Console, running_console
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "browser"
 # Long enough for a scan or an execution on a busy 2-core machine [ms].
 MISSION_TIMEOUT_MS = 90_000
@@ -36,7 +44,9 @@ expect.set_options(timeout=15_000)
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     if shutil.which(CHROMIUM) is None and not Path(CHROMIUM).exists():
-        skip = pytest.mark.skip(reason=f"{CHROMIUM} is missing (scripts/system-deps.sh installs it)")
+        skip = pytest.mark.skip(
+            reason=f"{CHROMIUM} is missing (scripts/system-deps.sh installs it)"
+        )
         for item in items:
             if "tests/browser" in str(item.fspath):
                 item.add_marker(skip)
@@ -45,9 +55,16 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 # Package scope: the unpaced sim takes a whole core, so it stops once these tests are done.
 @pytest.fixture(scope="package")
 def browser_config(tmp_path_factory: pytest.TempPathFactory) -> Config:
-    return load_config().replace(**{
-        "camera.width": 320, "camera.height": 240, "sim.realtime": False, "scan.speed_rad_s": 0.3,
-        "server.viser_port": 0, "server.data_dir": str(tmp_path_factory.mktemp("browser-data"))})
+    return load_config().replace(
+        **{
+            "camera.width": 320,
+            "camera.height": 240,
+            "sim.realtime": False,
+            "scan.speed_rad_s": 0.3,
+            "server.viser_port": 0,
+            "server.data_dir": str(tmp_path_factory.mktemp("browser-data")),
+        }
+    )
 
 
 @pytest.fixture(scope="package")
@@ -96,7 +113,9 @@ FAILED = pytest.StashKey[bool]()
 
 
 @pytest.fixture
-def open_page(browser: Browser, console: Console, request: pytest.FixtureRequest) -> Iterator[Callable[..., Page]]:
+def open_page(
+    browser: Browser, console: Console, request: pytest.FixtureRequest
+) -> Iterator[Callable[..., Page]]:
     """Open the console page (token in the URL) in a fresh browser context; page errors fail
     the test. A failed test leaves screenshots of its open pages. Everything the pages left is
     tidied up afterwards: stop cleared, control free."""
@@ -154,8 +173,10 @@ def click_points_from_truth(api: httpx.Client, scan_id: str) -> tuple[np.ndarray
     scan = api.get(f"/api/scans/{scan_id}").json()
     cam = api.get("/api/camera").json()
     obj = api.get("/api/sim/truth").json()["objects"][0]
-    local = {"amphora": [(0.215, 0.045, 0.11), (0.215, -0.045, 0.11)],
-             "urchin": [(0.0, 0.05, 0.045), (0.0, -0.05, 0.045)]}[obj["name"]]
+    local = {
+        "amphora": [(0.215, 0.045, 0.11), (0.215, -0.045, 0.11)],
+        "urchin": [(0.0, 0.05, 0.045), (0.0, -0.05, 0.045)],
+    }[obj["name"]]
     R, p = quat_wxyz_to_matrix(obj["quaternion_wxyz"]), np.asarray(obj["position"])
     K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
     T_camera_world = np.linalg.inv(np.asarray(scan["T_world_camera"]))

@@ -16,7 +16,9 @@ from .conftest import shot
 
 
 @pytest.fixture(scope="module")
-def low_disk_page(browser: Browser, browser_config: Config, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Page]:
+def low_disk_page(
+    browser: Browser, browser_config: Config, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Page]:
     data = tmp_path_factory.mktemp("low-disk")
     recording = data / "scans" / "20200101T000000-0001" / "recording.mcap"
     recording.parent.mkdir(parents=True)

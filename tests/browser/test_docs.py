@@ -44,7 +44,9 @@ def docs_page(browser: Browser, console: Console, request: pytest.FixtureRequest
 
 def _operation(page: Page, method: str, path: str) -> Locator:
     """The operation's block on the Swagger UI page."""
-    summary_path = page.locator(".opblock-summary-path", has_text=re.compile(f"^{re.escape(path)}$"))
+    summary_path = page.locator(
+        ".opblock-summary-path", has_text=re.compile(f"^{re.escape(path)}$")
+    )
     return page.locator(f".opblock-{method.lower()}", has=summary_path)
 
 
@@ -53,8 +55,12 @@ def test_docs_render_and_try_it_out_sends_the_token(docs_page: Page) -> None:
     state_op = _operation(page, "GET", "/api/state")
     expect(state_op).to_be_visible()
     expect(page.get_by_text("Unable to render this definition")).to_have_count(0)
-    for method, path in (("GET", "/api/health"), ("POST", "/api/scans"),
-                         ("POST", "/api/grasps/{grasp_id}/approve"), ("POST", "/api/stop")):
+    for method, path in (
+        ("GET", "/api/health"),
+        ("POST", "/api/scans"),
+        ("POST", "/api/grasps/{grasp_id}/approve"),
+        ("POST", "/api/stop"),
+    ):
         expect(_operation(page, method, path)).to_be_visible()
     # The lock marks the operations that need the token: all but health.
     expect(_operation(page, "GET", "/api/health").locator(".authorization__btn")).to_have_count(0)

@@ -47,7 +47,9 @@ def _cloud_part_way(api: httpx.Client, viewer: object, progress: float = 0.3) ->
     while time.monotonic() < deadline:
         points = viewer.cloud_points  # read first: the scan is still running after it
         scan = api.get(f"/api/scans/{scan_id}").json()
-        assert scan["status"] == "running", f"the scan ended ({scan['status']}) before it was watched"
+        assert scan["status"] == "running", (
+            f"the scan ended ({scan['status']}) before it was watched"
+        )
         if scan["progress"] >= progress and points > 0:
             return points
         time.sleep(0.05)
@@ -57,7 +59,9 @@ def _cloud_part_way(api: httpx.Client, viewer: object, progress: float = 0.3) ->
 def _lip_z(api: httpx.Client) -> float:
     """The true height of the amphora's lip band [m] (sim truth: tests only)."""
     obj = api.get("/api/sim/truth").json()["objects"][0]
-    return float((quat_wxyz_to_matrix(obj["quaternion_wxyz"]) @ LIP_BAND + np.asarray(obj["position"]))[2])
+    return float(
+        (quat_wxyz_to_matrix(obj["quaternion_wxyz"]) @ LIP_BAND + np.asarray(obj["position"]))[2]
+    )
 
 
 def _pick_and_plan(page: Page, api: httpx.Client) -> dict:
@@ -101,8 +105,11 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     while not ghost.visible and time.monotonic() < deadline:
         time.sleep(0.1)
     assert ghost.visible, "the 3D view does not preview the planned pose"
-    np.testing.assert_allclose(viewer.server.scene.get_handle_by_name("/grasp/frame").position,
-                               grasp["grasp"]["position"], atol=1e-6)
+    np.testing.assert_allclose(
+        viewer.server.scene.get_handle_by_name("/grasp/frame").position,
+        grasp["grasp"]["position"],
+        atol=1e-6,
+    )
     shot(page, "04-planned")
 
     # Approve opens the summary; Confirm executes.
@@ -209,7 +216,9 @@ def test_stop_works_from_every_phase_and_clear_returns_to_idle(open_page, api) -
     assert api.get("/api/grasps").json()[-1]["status"] == "aborted"
 
 
-def test_a_refused_plan_says_why_in_words_and_points_can_be_adjusted(open_page, api, console) -> None:
+def test_a_refused_plan_says_why_in_words_and_points_can_be_adjusted(
+    open_page, api, console
+) -> None:
     # Two clicks on bare floor far from the object: the planner finds no object to grasp.
     page = open_page()
     page.get_by_role("button", name="Take control").click()

@@ -20,11 +20,15 @@ def _seq(page: Page) -> int:
 def test_the_page_loads_with_the_token_and_the_camera_view_updates(open_page) -> None:
     page = open_page()
     expect(page.get_by_label("Link state")).to_have_text("live")
-    expect(page.get_by_label("Phase")).to_have_text(re.compile(r"^(idle|scanned|succeeded|failed|aborted)$"))
+    expect(page.get_by_label("Phase")).to_have_text(
+        re.compile(r"^(idle|scanned|succeeded|failed|aborted)$")
+    )
     camera = page.get_by_label("Camera view")
     expect(camera).to_have_attribute("data-seq", re.compile(r"\d+"))
     first = _seq(page)
-    page.wait_for_function(f"Number(document.getElementById('camera').dataset.seq) > {first + 5}", timeout=10_000)
+    page.wait_for_function(
+        f"Number(document.getElementById('camera').dataset.seq) > {first + 5}", timeout=10_000
+    )
     expect(page.locator("#frame-fps")).to_have_text(re.compile(r"^\d+\.\d$"))
     # The pixels change too, not only the counter.
     pixels = "(() => { const c = document.getElementById('camera'); return c.toDataURL('image/png').length })()"
@@ -96,7 +100,9 @@ def test_layouts_at_1280x720_and_1920x1080(open_page) -> None:
         expect(page.get_by_label("Link state")).to_have_text("live")
         page.wait_for_timeout(500)
         # Nothing to scroll: the whole console is in view.
-        size = page.evaluate("[document.documentElement.scrollWidth, document.documentElement.scrollHeight]")
+        size = page.evaluate(
+            "[document.documentElement.scrollWidth, document.documentElement.scrollHeight]"
+        )
         assert size[0] <= width and size[1] <= height, size
         boxes = {}
         for name in (*COMMANDS, "Stop", "Take control"):
@@ -106,7 +112,10 @@ def test_layouts_at_1280x720_and_1920x1080(open_page) -> None:
         for name, box in boxes.items():
             assert box is not None, name
             assert box["x"] >= 0 and box["y"] >= 0, name
-            assert box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, (name, box)
+            assert box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, (
+                name,
+                box,
+            )
         for view in ("Camera view", "Grasp view"):
             box = boxes[view]
             assert box["width"] >= 0.3 * width and box["height"] >= 0.4 * height, (view, box)

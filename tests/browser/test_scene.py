@@ -57,8 +57,9 @@ def test_reset_scene_returns_the_page_to_idle_and_clears_the_last_scan(open_page
 
 
 @pytest.fixture
-def replay_console(console: Console, api: httpx.Client, browser_config: Config,
-                   tmp_path: Path) -> Iterator[Console]:
+def replay_console(
+    console: Console, api: httpx.Client, browser_config: Config, tmp_path: Path
+) -> Iterator[Console]:
     """A second console that replays a scan just recorded on the sim, at half speed."""
     reset_sim(api, "amphora", 1)
     scan = _scan(api)
@@ -67,14 +68,22 @@ def replay_console(console: Console, api: httpx.Client, browser_config: Config,
     while not (path.exists() and is_complete(path)):
         assert time.monotonic() < deadline, f"{path} was not finished"
         time.sleep(0.1)
-    config = browser_config.replace(**{"driver.type": "replay", "replay.recording": str(path),
-                                       "replay.speed": 0.5, "server.data_dir": str(tmp_path / "replay-data")})
+    config = browser_config.replace(
+        **{
+            "driver.type": "replay",
+            "replay.recording": str(path),
+            "replay.speed": 0.5,
+            "server.data_dir": str(tmp_path / "replay-data"),
+        }
+    )
     app = create_app(config, token=TOKEN)
     with serve(app) as url:
         yield Console(app, url, url.replace("http://", "ws://") + "/ws")
 
 
-def test_a_replay_says_so_why_scan_is_off_and_when_it_has_ended(browser: Browser, replay_console: Console) -> None:
+def test_a_replay_says_so_why_scan_is_off_and_when_it_has_ended(
+    browser: Browser, replay_console: Console
+) -> None:
     context = browser.new_context(viewport={"width": 1280, "height": 720})
     errors: list[str] = []
     try:
@@ -83,7 +92,9 @@ def test_a_replay_says_so_why_scan_is_off_and_when_it_has_ended(browser: Browser
         page.goto(f"{replay_console.base_url}/?token={TOKEN}")
         link = page.get_by_label("Link state")
         expect(link).to_have_text("replay")
-        expect(page.get_by_role("status", name="Replay", exact=True)).to_contain_text(RECORDING_FILE)
+        expect(page.get_by_role("status", name="Replay", exact=True)).to_contain_text(
+            RECORDING_FILE
+        )
         expect(page.locator("#camera-mode")).to_have_text("replay")
         scan = page.get_by_role("button", name="Scan", exact=True)
         expect(scan).to_be_disabled()

@@ -35,8 +35,11 @@ def _index(rgb: np.ndarray) -> int:
 
 def test_frames_arrive_at_the_file_rate_stamped_on_arrival(video: Path) -> None:
     arrivals: list[tuple[float, float, int]] = []
-    cam = StreamCamera(str(video), latency_s=0.15,
-                       on_frame=lambda f: arrivals.append((time.time(), f.stamp_s, _index(f.rgb))))
+    cam = StreamCamera(
+        str(video),
+        latency_s=0.15,
+        on_frame=lambda f: arrivals.append((time.time(), f.stamp_s, _index(f.rgb))),
+    )
     with cam:
         time.sleep(1.0)
     assert cam.is_file

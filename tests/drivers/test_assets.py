@@ -65,8 +65,12 @@ def _assert_closed_and_oriented(mesh: TriMesh) -> None:
     reverse = directed[:, 1] * n + directed[:, 0]
     assert np.isin(reverse, key).all(), "an edge has no opposite face (hole)"
     area = np.linalg.norm(
-        np.cross(mesh.vertices[f[:, 1]] - mesh.vertices[f[:, 0]],
-                 mesh.vertices[f[:, 2]] - mesh.vertices[f[:, 0]]), axis=1)
+        np.cross(
+            mesh.vertices[f[:, 1]] - mesh.vertices[f[:, 0]],
+            mesh.vertices[f[:, 2]] - mesh.vertices[f[:, 0]],
+        ),
+        axis=1,
+    )
     assert area.min() > 0.0, "degenerate triangle"
 
 
@@ -284,10 +288,12 @@ def test_same_seed_same_object_and_other_seeds_differ(objects):
         for p, q in zip(again.collision, first.collision, strict=True):
             np.testing.assert_array_equal(p.vertices, q.vertices)
         other = objects[(name, SEEDS[1])]
-        assert (other.visual.vertices.shape != first.visual.vertices.shape
-                or not np.array_equal(other.visual.vertices, first.visual.vertices))
-    np.testing.assert_array_equal(assets.amphora().visual.vertices,
-                                  objects[("amphora", None)].visual.vertices)
+        assert other.visual.vertices.shape != first.visual.vertices.shape or not np.array_equal(
+            other.visual.vertices, first.visual.vertices
+        )
+    np.testing.assert_array_equal(
+        assets.amphora().visual.vertices, objects[("amphora", None)].visual.vertices
+    )
 
 
 def test_assets_are_immutable(objects):
@@ -367,15 +373,31 @@ def test_texture_tiles_without_a_seam(texture):
 def _add_object(spec: mujoco.MjSpec, name: str, obj: ObjectAsset, pos: list[float]) -> None:
     body = spec.worldbody.add_body(name=name, pos=pos)
     body.add_freejoint()
-    spec.add_mesh(name=f"{name}_visual", uservert=obj.visual.vertices.ravel().tolist(),
-                  userface=obj.visual.faces.ravel().tolist())
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_visual", contype=0,
-                  conaffinity=0, density=0.0, rgba=list(obj.rgba))
+    spec.add_mesh(
+        name=f"{name}_visual",
+        uservert=obj.visual.vertices.ravel().tolist(),
+        userface=obj.visual.faces.ravel().tolist(),
+    )
+    body.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname=f"{name}_visual",
+        contype=0,
+        conaffinity=0,
+        density=0.0,
+        rgba=list(obj.rgba),
+    )
     for i, piece in enumerate(obj.collision):
-        spec.add_mesh(name=f"{name}_col{i}", uservert=piece.vertices.ravel().tolist(),
-                      userface=piece.faces.ravel().tolist())
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_col{i}",
-                      density=obj.density_kg_m3, group=3)
+        spec.add_mesh(
+            name=f"{name}_col{i}",
+            uservert=piece.vertices.ravel().tolist(),
+            userface=piece.faces.ravel().tolist(),
+        )
+        body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=f"{name}_col{i}",
+            density=obj.density_kg_m3,
+            group=3,
+        )
 
 
 def test_objects_dropped_on_the_floor_come_to_rest_in_their_frame(objects):

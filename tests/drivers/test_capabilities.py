@@ -24,9 +24,15 @@ from server.drivers.base import (
 from server.drivers.replay import ReplayDriver
 from server.drivers.sim import SimDriver
 
-CAPABILITIES = {"RobotDriver": RobotDriver, "Playback": Playback, "RemoteLink": RemoteLink,
-                "KeepsEncodedFrame": KeepsEncodedFrame, "WaitsForConsumers": WaitsForConsumers,
-                "Steppable": Steppable, "SimControl": SimControl}
+CAPABILITIES = {
+    "RobotDriver": RobotDriver,
+    "Playback": Playback,
+    "RemoteLink": RemoteLink,
+    "KeepsEncodedFrame": KeepsEncodedFrame,
+    "WaitsForConsumers": WaitsForConsumers,
+    "Steppable": Steppable,
+    "SimControl": SimControl,
+}
 EXPECTED = {
     "sim": {"RobotDriver", "SimControl", "WaitsForConsumers", "Steppable"},
     "replay": {"RobotDriver", "Playback", "KeepsEncodedFrame", "WaitsForConsumers"},
@@ -67,8 +73,9 @@ def test_a_replay_always_waits_and_says_where_it_is(tmp_path: Path) -> None:
     replay = _driver("replay", tmp_path)
     assert isinstance(replay, WaitsForConsumers) and replay.waits_for_consumers
     assert isinstance(replay, Playback)
-    assert replay.playback == PlaybackState(recording="none.mcap", ended=False, paused=False,
-                                            position_s=0.0, duration_s=None)
+    assert replay.playback == PlaybackState(
+        recording="none.mcap", ended=False, paused=False, position_s=0.0, duration_s=None
+    )
     assert isinstance(replay, KeepsEncodedFrame) and replay.encoded_frame(1) is None
 
 

@@ -42,7 +42,9 @@ def _backproject(depth, rows, cols, cfg):
 
 
 @pytest.mark.parametrize("scene", ["amphora", "urchin"])
-def test_stripe_pixels_lie_on_the_laser_plane_from_kinematics(scene: str, kin: RobotKinematics) -> None:
+def test_stripe_pixels_lie_on_the_laser_plane_from_kinematics(
+    scene: str, kin: RobotKinematics
+) -> None:
     config = load_config().replace(**SMALL, **{"sim.water.noise_sigma": 0.0})
     joints = {"Slew": 0.0, "Shoulder": 0.2, "Elbow": 1.55, "JawRotate": 0.0, "JawOpening": 0.0}
     m, d = _posed(config, scene, joints)
@@ -97,7 +99,9 @@ def test_pinocchio_frames_match_mujoco_sites(kin: RobotKinematics) -> None:
         np.testing.assert_allclose(poses[LASER_FRAME], T_world_laser(m, d), atol=1e-9)
         hand = m.site("hand").id
         np.testing.assert_allclose(poses[HAND_FRAME][:3, 3], d.site_xpos[hand], atol=1e-9)
-        np.testing.assert_allclose(poses[HAND_FRAME][:3, :3], d.site_xmat[hand].reshape(3, 3), atol=1e-9)
+        np.testing.assert_allclose(
+            poses[HAND_FRAME][:3, :3], d.site_xmat[hand].reshape(3, 3), atol=1e-9
+        )
 
 
 @pytest.fixture(scope="module")

@@ -46,11 +46,14 @@ connect_timeout_s = 60.0
 
 # --- frames ---------------------------------------------------------------------------------
 
+
 def test_ned_pose_of_a_known_enu_pose() -> None:
     # 1 m east, 2 m north, 3 m below the surface, facing east: NED (2, 1, 3), heading 90 deg.
     p, q = pose_to_wire(Pose(1.0, 2.0, -3.0, 0.0), "ned")
     np.testing.assert_allclose(p, [2.0, 1.0, 3.0])
-    np.testing.assert_allclose(q, [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)], atol=1e-12)
+    np.testing.assert_allclose(
+        q, [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)], atol=1e-12
+    )
     # Facing north in ENU (yaw 90 deg) is heading 0 in NED: the identity quaternion.
     _, q = pose_to_wire(Pose(0.0, 0.0, 0.0, math.pi / 2), "ned")
     np.testing.assert_allclose(q, [1.0, 0.0, 0.0, 0.0], atol=1e-12)
@@ -86,10 +89,13 @@ def test_yaw_survives_roll_and_pitch_noise_on_the_wire() -> None:
     c, s = math.cos(roll / 2), math.sin(roll / 2)
     q_yaw = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
     R = rotation_from_quaternion(q_yaw) @ rotation_from_quaternion([c, s, 0.0, 0.0])
-    assert pose_from_wire([0, 0, 0], quaternion_from_rotation(R), "enu").yaw == pytest.approx(yaw, abs=1e-9)
+    assert pose_from_wire([0, 0, 0], quaternion_from_rotation(R), "enu").yaw == pytest.approx(
+        yaw, abs=1e-9
+    )
 
 
 # --- messages -------------------------------------------------------------------------------
+
 
 def test_keys_follow_the_bridge_mapping() -> None:
     cfg = Config().zenoh
@@ -100,21 +106,42 @@ def test_keys_follow_the_bridge_mapping() -> None:
 
 
 def test_messages_decode_as_their_ros2_types() -> None:
-    js = ROS.deserialize_cdr(codec.encode_joint_state(12.25, ["a", "b"], [0.5, -1.0], [0.1, 0.2]), "sensor_msgs/msg/JointState")
+    js = ROS.deserialize_cdr(
+        codec.encode_joint_state(12.25, ["a", "b"], [0.5, -1.0], [0.1, 0.2]),
+        "sensor_msgs/msg/JointState",
+    )
     assert (js.header.stamp.sec, js.header.stamp.nanosec) == (12, 250_000_000)
-    assert js.name == ["a", "b"] and list(js.position) == [0.5, -1.0] and list(js.velocity) == [0.1, 0.2]
+    assert (
+        js.name == ["a", "b"]
+        and list(js.position) == [0.5, -1.0]
+        and list(js.velocity) == [0.1, 0.2]
+    )
     assert len(js.effort) == 0
 
-    odo = ROS.deserialize_cdr(codec.encode_odometry(1.0, Pose(1.0, 2.0, 3.0, math.pi / 2), [0.1, 0, 0],
-                                                    [0, 0, 0.2], "enu", "world", "base_link"), "nav_msgs/msg/Odometry")
+    odo = ROS.deserialize_cdr(
+        codec.encode_odometry(
+            1.0,
+            Pose(1.0, 2.0, 3.0, math.pi / 2),
+            [0.1, 0, 0],
+            [0, 0, 0.2],
+            "enu",
+            "world",
+            "base_link",
+        ),
+        "nav_msgs/msg/Odometry",
+    )
     assert odo.header.frame_id == "world" and odo.child_frame_id == "base_link"
     p, o = odo.pose.pose.position, odo.pose.pose.orientation
     assert (p.x, p.y, p.z) == (1.0, 2.0, 3.0)
-    assert (o.x, o.y, o.z, o.w) == pytest.approx((0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)))
+    assert (o.x, o.y, o.z, o.w) == pytest.approx(
+        (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
+    )
     assert odo.twist.twist.linear.x == 0.1 and odo.twist.twist.angular.z == 0.2
 
     info = CameraInfo(320, 240, 277.0, 278.0, 159.5, 119.5, (0.1, -0.2, 0.0, 0.0, 0.01))
-    ci = ROS.deserialize_cdr(codec.encode_camera_info(2.0, info, "cam"), "sensor_msgs/msg/CameraInfo")
+    ci = ROS.deserialize_cdr(
+        codec.encode_camera_info(2.0, info, "cam"), "sensor_msgs/msg/CameraInfo"
+    )
     assert (ci.width, ci.height, ci.distortion_model) == (320, 240, "plumb_bob")
     assert list(ci.k) == [277.0, 0, 159.5, 0, 278.0, 119.5, 0, 0, 1]
     assert codec.decode_camera_info(codec.encode_camera_info(2.0, info, "cam")).value == info
@@ -124,14 +151,20 @@ def test_messages_decode_as_their_ros2_types() -> None:
     assert codec.decode_range(codec.encode_range(3.0, None, "dvl")).value is None
 
     ok, jpeg = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
-    img = ROS.deserialize_cdr(codec.encode_compressed_image(4.0, jpeg.tobytes(), "cam"), "sensor_msgs/msg/CompressedImage")
+    img = ROS.deserialize_cdr(
+        codec.encode_compressed_image(4.0, jpeg.tobytes(), "cam"), "sensor_msgs/msg/CompressedImage"
+    )
     assert "jpeg" in img.format and img.data.tobytes() == jpeg.tobytes()
 
-    ps = ROS.deserialize_cdr(codec.encode_pose_stamped(5.0, Pose(1, 2, 3, 0), "ned", "world_ned"),
-                             "geometry_msgs/msg/PoseStamped")
+    ps = ROS.deserialize_cdr(
+        codec.encode_pose_stamped(5.0, Pose(1, 2, 3, 0), "ned", "world_ned"),
+        "geometry_msgs/msg/PoseStamped",
+    )
     assert (ps.pose.position.x, ps.pose.position.y, ps.pose.position.z) == (2.0, 1.0, -3.0)
 
-    hb = ROS.deserialize_cdr(codec.encode_heartbeat(1_700_000_000.5, "seagrasp"), "std_msgs/msg/Header")
+    hb = ROS.deserialize_cdr(
+        codec.encode_heartbeat(1_700_000_000.5, "seagrasp"), "std_msgs/msg/Header"
+    )
     assert hb.frame_id == "seagrasp" and hb.stamp.sec == 1_700_000_000
 
 
@@ -157,8 +190,13 @@ def test_states_from_split_publishers_and_a_restarted_clock() -> None:
     arm, jaw = list(ARM_JOINTS[:4]), ["JawOpening"]
 
     def feed(t: float, elbow: float) -> None:
-        drv._on_odometry(_Sample(codec.encode_odometry(t, Pose(0, 0, 1, 0), [0, 0, 0], [0, 0, 0],
-                                                       "enu", "world", "base_link")))
+        drv._on_odometry(
+            _Sample(
+                codec.encode_odometry(
+                    t, Pose(0, 0, 1, 0), [0, 0, 0], [0, 0, 0], "enu", "world", "base_link"
+                )
+            )
+        )
         drv._on_joint_states(_Sample(codec.encode_joint_state(t, arm, [0.0, 0.2, elbow, 0.0])))
         # The jaw's driver stamps a little earlier and arrives later: out of order.
         drv._on_joint_states(_Sample(codec.encode_joint_state(t - 0.004, jaw, [0.1])))
@@ -179,6 +217,7 @@ def test_states_from_split_publishers_and_a_restarted_clock() -> None:
 
 
 # --- against robot-sim ----------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def config_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -218,12 +257,15 @@ class Tap:
         self.session = zenoh.open(conf)
         self.samples: dict[str, list[tuple[float, bytes]]] = {name: [] for name in keys}
         self._lock = threading.Lock()
-        self._subs = [self.session.declare_subscriber(key, self._callback(name)) for name, key in keys.items()]
+        self._subs = [
+            self.session.declare_subscriber(key, self._callback(name)) for name, key in keys.items()
+        ]
 
     def _callback(self, name: str):  # noqa: ANN202
         def cb(sample: zenoh.Sample) -> None:
             with self._lock:
                 self.samples[name].append((time.monotonic(), sample.payload.to_bytes()))
+
         return cb
 
     def take(self, name: str) -> list[tuple[float, bytes]]:
@@ -267,7 +309,9 @@ def test_state_camera_and_link_arrive_from_robot_sim(driver: ZenohDriver, config
 
 def test_messages_on_the_wire_are_the_named_ros2_types(driver: ZenohDriver, tap: Tap) -> None:
     time.sleep(1.0)
-    driver.send_joint_targets({"JawRotate": 0.1, "JawOpening": 0.2}, {"JawRotate": 0.5}, {"JawOpening": 1.5})
+    driver.send_joint_targets(
+        {"JawRotate": 0.1, "JawOpening": 0.2}, {"JawRotate": 0.5}, {"JawOpening": 1.5}
+    )
     driver.send_vehicle_setpoint(driver.read_state().vehicle)
     time.sleep(0.5)
     js = ROS.deserialize_cdr(tap.take("joint_states")[-1][1], "sensor_msgs/msg/JointState")
@@ -283,8 +327,13 @@ def test_messages_on_the_wire_are_the_named_ros2_types(driver: ZenohDriver, tap:
     ci = ROS.deserialize_cdr(tap.take("camera_info")[-1][1], "sensor_msgs/msg/CameraInfo")
     assert (ci.width, ci.height) == (160, 120) and ci.header.frame_id == "camera_optical_frame"
     # The camera's stamps are robot (sim) time, matching the joint states' clock.
-    assert abs((img.header.stamp.sec + img.header.stamp.nanosec * 1e-9)
-               - (js.header.stamp.sec + js.header.stamp.nanosec * 1e-9)) < 1.0
+    assert (
+        abs(
+            (img.header.stamp.sec + img.header.stamp.nanosec * 1e-9)
+            - (js.header.stamp.sec + js.header.stamp.nanosec * 1e-9)
+        )
+        < 1.0
+    )
     # What the console sent.
     cmd = ROS.deserialize_cdr(tap.take("joint_commands")[-1][1], "sensor_msgs/msg/JointState")
     assert cmd.name == ["JawRotate", "JawOpening"] and list(cmd.position) == [0.1, 0.2]
@@ -309,7 +358,9 @@ def test_joint_command_is_followed_at_its_speed_limit(driver: ZenohDriver) -> No
     t0 = driver.read_state().stamp_s
     time.sleep(0.4)
     states = driver.states_between(t0, t0 + 0.4)
-    slope = (states[-1].joints["Slew"] - states[0].joints["Slew"]) / (states[-1].stamp_s - states[0].stamp_s)
+    slope = (states[-1].joints["Slew"] - states[0].joints["Slew"]) / (
+        states[-1].stamp_s - states[0].stamp_s
+    )
     assert abs(slope) == pytest.approx(0.25, rel=0.2)
     deadline = time.monotonic() + 5.0
     while abs(driver.read_state().joints["Slew"] - target) > 0.01 and time.monotonic() < deadline:
@@ -340,7 +391,9 @@ def test_vehicle_setpoint_moves_the_vehicle(driver: ZenohDriver) -> None:
     driver.send_vehicle_setpoint(v0)
 
 
-def test_stream_camera_replaces_the_topic(config: Config, driver: ZenohDriver, tmp_path: Path) -> None:
+def test_stream_camera_replaces_the_topic(
+    config: Config, driver: ZenohDriver, tmp_path: Path
+) -> None:
     video = tmp_path / "dive.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (160, 120))
     for i in range(10):
@@ -357,8 +410,9 @@ def test_stream_camera_replaces_the_topic(config: Config, driver: ZenohDriver, t
         assert 5.0 < streamed.link_status.rates_hz["camera"] < 15.0
 
 
-def test_deadman_holds_the_robot_when_the_console_goes_silent(config: Config, robot: launch.ChildProcess,
-                                                              driver: ZenohDriver) -> None:
+def test_deadman_holds_the_robot_when_the_console_goes_silent(
+    config: Config, robot: launch.ChildProcess, driver: ZenohDriver
+) -> None:
     keys = driver.keys
     driver.disconnect()  # the module's console goes quiet for this test, and reconnects after
     tap = Tap(robot.endpoint, {"joint_states": keys["joint_states"]})  # type: ignore[attr-defined]
@@ -375,20 +429,28 @@ def test_deadman_holds_the_robot_when_the_console_goes_silent(config: Config, ro
         time.sleep(1.0)
         samples = tap.take("joint_states")
         assert samples and samples[0][0] > silent_from
-        elbows = [ROS.deserialize_cdr(b, "sensor_msgs/msg/JointState").position[2] for _, b in samples]
+        elbows = [
+            ROS.deserialize_cdr(b, "sensor_msgs/msg/JointState").position[2] for _, b in samples
+        ]
         assert max(elbows) - min(elbows) < 0.01, "the arm kept moving without the console"
         assert abs(elbows[-1] - target) > 0.3, "the arm went on to the target"
         # A command without a heartbeat is ignored.
         pub = tap.session.declare_publisher(keys["joint_commands"])
         pub.put(codec.encode_joint_state(0.0, ["Elbow"], [target], [1.0]))
         time.sleep(0.8)
-        elbows = [ROS.deserialize_cdr(b, "sensor_msgs/msg/JointState").position[2] for _, b in tap.take("joint_states")]
+        elbows = [
+            ROS.deserialize_cdr(b, "sensor_msgs/msg/JointState").position[2]
+            for _, b in tap.take("joint_states")
+        ]
         assert max(elbows) - min(elbows) < 0.01
         # A console that comes back commands again.
         with ZenohDriver(config) as console:
             console.send_joint_targets({"Elbow": elbow0}, {"Elbow": 1.0})
             deadline = time.monotonic() + 5.0
-            while abs(console.read_state().joints["Elbow"] - elbow0) > 0.01 and time.monotonic() < deadline:
+            while (
+                abs(console.read_state().joints["Elbow"] - elbow0) > 0.01
+                and time.monotonic() < deadline
+            ):
                 time.sleep(0.05)
             assert console.read_state().joints["Elbow"] == pytest.approx(elbow0, abs=0.01)
     finally:
@@ -412,7 +474,9 @@ def test_ned_switch_end_to_end(config_path: Path, tmp_path: Path) -> None:
                 v0 = ned.read_state().vehicle
                 odo = ROS.deserialize_cdr(tap.take("odometry")[-1][1], "nav_msgs/msg/Odometry")
                 p, o = odo.pose.pose.position, odo.pose.pose.orientation
-                assert v0.z > 0.5 and p.z == pytest.approx(-v0.z, abs=0.01)  # down is +z on the wire
+                assert v0.z > 0.5 and p.z == pytest.approx(
+                    -v0.z, abs=0.01
+                )  # down is +z on the wire
                 assert (p.x, p.y) == pytest.approx((v0.y, v0.x), abs=0.01)  # north, east
                 yaw_ned = 2 * math.atan2(o.z, o.w)  # the FRD body, level
                 assert yaw_ned == pytest.approx(math.pi / 2 - v0.yaw, abs=0.02)

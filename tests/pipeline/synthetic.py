@@ -21,7 +21,11 @@ LASER_RGB = np.array([40.0, 255.0, 60.0])
 SAND_RGB = np.array([28.0, 86.0, 96.0])
 
 
-def texture(shape: tuple[int, int], rng: np.random.Generator, scales_px: tuple[float, ...] = (1.0, 3.0, 8.0, 24.0)) -> npt.NDArray[np.float32]:
+def texture(
+    shape: tuple[int, int],
+    rng: np.random.Generator,
+    scales_px: tuple[float, ...] = (1.0, 3.0, 8.0, 24.0),
+) -> npt.NDArray[np.float32]:
     """Multi-scale smoothed noise, zero mean and unit standard deviation, (H, W) float32."""
     out = np.zeros(shape, np.float32)
     for scale in scales_px:
@@ -96,7 +100,12 @@ def add_stripe(
     return np.stack((r, c), axis=1)
 
 
-def add_blob(img: npt.NDArray[np.float32], centre_rc: tuple[float, float], radius_px: float, rgb: tuple[float, float, float] = (34.0, 150.0, 62.0)) -> None:
+def add_blob(
+    img: npt.NDArray[np.float32],
+    centre_rc: tuple[float, float],
+    radius_px: float,
+    rgb: tuple[float, float, float] = (34.0, 150.0, 62.0),
+) -> None:
     """Paint (in place) a soft-edged greenish blob (algae, a green object) of the given colour."""
     h, w = img.shape[:2]
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -105,9 +114,13 @@ def add_blob(img: npt.NDArray[np.float32], centre_rc: tuple[float, float], radiu
     img[...] = img * (1.0 - alpha) + alpha * np.asarray(rgb, np.float32)
 
 
-def to_uint8(img: npt.NDArray[np.float32], rng: np.random.Generator, noise_sigma: float = 2.0) -> npt.NDArray[np.uint8]:
+def to_uint8(
+    img: npt.NDArray[np.float32], rng: np.random.Generator, noise_sigma: float = 2.0
+) -> npt.NDArray[np.uint8]:
     """Add sensor noise [8-bit units], then round and saturate like a camera."""
-    noisy = img + rng.normal(0.0, noise_sigma, img.shape).astype(np.float32) if noise_sigma > 0 else img
+    noisy = (
+        img + rng.normal(0.0, noise_sigma, img.shape).astype(np.float32) if noise_sigma > 0 else img
+    )
     return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
@@ -199,6 +212,7 @@ class FloorScene:
         fy = floor_from_image[1, 0] * xx + floor_from_image[1, 1] * yy + floor_from_image[1, 2]
         coords = np.stack((fy + (self.shape[0] - 1) / 2, fx + (self.shape[1] - 1) / 2))
         channels = [
-            ndimage.map_coordinates(c, coords, order=3, mode="mirror", prefilter=False) for c in self._coeffs
+            ndimage.map_coordinates(c, coords, order=3, mode="mirror", prefilter=False)
+            for c in self._coeffs
         ]
         return np.stack(channels, axis=-1).astype(np.float32)

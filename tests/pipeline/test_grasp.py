@@ -40,8 +40,12 @@ def _grid(a: tuple[float, float], b: tuple[float, float]) -> tuple[npt.NDArray, 
     return A.ravel(), B.ravel()
 
 
-def box_scene(size: tuple[float, float, float] = (0.3, 0.1, 0.12), centre_xy: tuple[float, float] = (0.8, 0.15),
-              yaw_rad: float = 0.0, floor_z: float = 0.0) -> npt.NDArray[np.float64]:
+def box_scene(
+    size: tuple[float, float, float] = (0.3, 0.1, 0.12),
+    centre_xy: tuple[float, float] = (0.8, 0.15),
+    yaw_rad: float = 0.0,
+    floor_z: float = 0.0,
+) -> npt.NDArray[np.float64]:
     """(N, 3) world points of a floor patch and a box standing on it (top, four sides)."""
     lx, ly, h = size
     x, y = _grid((-0.4, 0.4), (-0.3, 0.3))
@@ -58,13 +62,16 @@ def box_scene(size: tuple[float, float, float] = (0.3, 0.1, 0.12), centre_xy: tu
     return local @ rot_z(yaw_rad).T + np.array([centre_xy[0], centre_xy[1], floor_z])
 
 
-def _project(T_wc: npt.NDArray[np.float64], p_world: npt.ArrayLike, k: npt.NDArray[np.float64] = K) -> npt.NDArray:
+def _project(
+    T_wc: npt.NDArray[np.float64], p_world: npt.ArrayLike, k: npt.NDArray[np.float64] = K
+) -> npt.NDArray:
     p = (np.asarray(p_world, dtype=np.float64) - T_wc[:3, 3]) @ T_wc[:3, :3]
     uv = p @ k.T
     return uv[:2] / uv[2]
 
 
 # ----------------------------------------------------------------------------- grasp frame
+
 
 def test_grasp_across_a_box_matches_the_hand_computed_frame() -> None:
     # Clicks at v = 190 and 290 (u = 320): rays y_c/z_c = -0.1 and +0.1 in the plane x_c = 0.
@@ -107,7 +114,9 @@ def test_oblique_clicks_with_non_square_pixels_set_y_from_du_fx_and_dv_fy() -> N
     plan = plan_grasp(cloud, T_wc, k, IMAGE, p1, p2, dataclasses.replace(FINE, max_opening_m=0.25))
     y = np.array([0.12, 0.2, 0.0]) / math.hypot(0.12, 0.2)
     x = np.array([y[1], -y[0], 0.0])  # Y x Z
-    np.testing.assert_allclose(plan.T_camera_grasp[:3, :3], np.column_stack((x, y, [0, 0, 1])), atol=1e-12)
+    np.testing.assert_allclose(
+        plan.T_camera_grasp[:3, :3], np.column_stack((x, y, [0, 0, 1])), atol=1e-12
+    )
     np.testing.assert_allclose(plan.T_world_grasp, T_wc @ plan.T_camera_grasp, atol=1e-15)
     assert np.linalg.det(plan.T_world_grasp[:3, :3]) == pytest.approx(1.0)
     np.testing.assert_allclose(plan.T_camera_grasp[:3, 3], [0.0, 0.0, 0.95], atol=1e-9)
@@ -151,7 +160,9 @@ def test_outliers_in_the_slab_do_not_become_the_closest_point() -> None:
 def test_the_depth_is_cut_to_keep_the_fingertips_over_the_floor() -> None:
     # A 0.08 m box: gd = 0.05 would put the tips at 0.03 - 0.04 < 0.01 over the floor;
     # limited to 0.08 - 0.01 - 0.04 = 0.03 they stop exactly at the clearance.
-    plan = plan_grasp(box_scene(size=(0.3, 0.1, 0.08)), T_WC, K, IMAGE, (320, 190), (320, 290), FINE)
+    plan = plan_grasp(
+        box_scene(size=(0.3, 0.1, 0.08)), T_WC, K, IMAGE, (320, 190), (320, 290), FINE
+    )
     assert plan.depth_limit == "floor"
     assert plan.depth_m == pytest.approx(0.03)
     assert plan.fingertip_clearance_m == pytest.approx(0.01)
@@ -176,8 +187,9 @@ def test_an_object_wider_than_the_jaw_is_refused() -> None:
     with pytest.raises(PipelineError, match="0.200 m wide") as info:
         plan_grasp(cloud, T_WC, K, IMAGE, (320, 165), (320, 315), FINE)
     assert info.value.code == "grasp_too_wide"
-    assert plan_grasp(cloud, T_WC, K, IMAGE, (320, 165), (320, 315),
-                      dataclasses.replace(FINE, max_opening_m=0.25)).width_m == pytest.approx(0.2)
+    assert plan_grasp(
+        cloud, T_WC, K, IMAGE, (320, 165), (320, 315), dataclasses.replace(FINE, max_opening_m=0.25)
+    ).width_m == pytest.approx(0.2)
 
 
 def test_too_few_points_in_the_slab_is_refused() -> None:
@@ -187,7 +199,15 @@ def test_too_few_points_in_the_slab_is_refused() -> None:
         plan_grasp(sparse, T_WC, K, IMAGE, (320, 190), (320, 290), FINE)
     assert info.value.code == "grasp_too_few_points"
     with pytest.raises(PipelineError, match="1000 needed"):
-        plan_grasp(cloud, T_WC, K, IMAGE, (320, 190), (320, 290), dataclasses.replace(FINE, min_points=1000))
+        plan_grasp(
+            cloud,
+            T_WC,
+            K,
+            IMAGE,
+            (320, 190),
+            (320, 290),
+            dataclasses.replace(FINE, min_points=1000),
+        )
 
 
 def test_clicks_on_the_floor_only_are_too_flat() -> None:
@@ -198,23 +218,30 @@ def test_clicks_on_the_floor_only_are_too_flat() -> None:
 
 def test_a_camera_not_looking_down_is_refused() -> None:
     # Looking along world +x: image right = world -y, image down = world down.
-    sideways = make_transform(np.column_stack(([0, -1, 0], [0, 0, -1], [1, 0, 0])), [0.0, 0.15, 0.06])
+    sideways = make_transform(
+        np.column_stack(([0, -1, 0], [0, 0, -1], [1, 0, 0])), [0.0, 0.15, 0.06]
+    )
     with pytest.raises(PipelineError, match="look down"):
         plan_grasp(box_scene(), sideways, K, IMAGE, (320, 190), (320, 290), FINE)
 
 
-@pytest.mark.parametrize("p1, p2, match", [
-    ((320, 200), (320, 200), "p1 = .* and p2 = .* must be at least 1 px apart"),
-    ((320, 200), (320.5, 200.5), "p1 = .* and p2"),
-    ((640, 200), (320, 200), "p1 = .* is outside the 640x480 image"),
-    ((320, 200), (320, -1), "p2 = .* is outside"),
-    ((320, 200), (320, 480), "p2 = .* is outside"),
-    ((320, 200, 1), (320, 250), "p1 must be a pixel"),
-    ((math.nan, 200), (320, 250), "p1 must be a pixel"),
-])
+@pytest.mark.parametrize(
+    "p1, p2, match",
+    [
+        ((320, 200), (320, 200), "p1 = .* and p2 = .* must be at least 1 px apart"),
+        ((320, 200), (320.5, 200.5), "p1 = .* and p2"),
+        ((640, 200), (320, 200), "p1 = .* is outside the 640x480 image"),
+        ((320, 200), (320, -1), "p2 = .* is outside"),
+        ((320, 200), (320, 480), "p2 = .* is outside"),
+        ((320, 200, 1), (320, 250), "p1 must be a pixel"),
+        ((math.nan, 200), (320, 250), "p1 must be a pixel"),
+    ],
+)
 def test_bad_clicks_are_invalid_input(p1: tuple, p2: tuple, match: str) -> None:
-    for call in (lambda: plan_grasp(box_scene(), T_WC, K, IMAGE, p1, p2),
-                 lambda: crop_slab(box_scene(), T_WC, K, IMAGE, p1, p2, 0.03)):
+    for call in (
+        lambda: plan_grasp(box_scene(), T_WC, K, IMAGE, p1, p2),
+        lambda: crop_slab(box_scene(), T_WC, K, IMAGE, p1, p2, 0.03),
+    ):
         with pytest.raises(InvalidInputError, match=match):
             call()
 
@@ -239,23 +266,26 @@ def test_a_wider_slab_keeps_more_points() -> None:
 
 # ----------------------------------------------------------------------------- slab, filters
 
+
 def test_crop_slab_keeps_exactly_the_points_between_the_rays_near_their_plane() -> None:
     # Camera frame = world. Rays through v = 190 and 290 at u = 320: (0, -/+0.1, 1), plane x = 0.
     T = np.eye(4)
-    points = np.array([
-        [0.014, 0.0, 1.0],     # 0 in: 14 mm from the plane
-        [-0.014, 0.05, 0.8],   # 1 in
-        [0.016, 0.0, 1.0],     # 2 out: 16 mm from the plane
-        [0.0, 0.099, 1.0],     # 3 in: just inside ray 2
-        [0.0, 0.101, 1.0],     # 4 out: past ray 2
-        [0.0, -0.101, 1.0],    # 5 out: past ray 1
-        [0.0, -0.0985, 0.995], # 6 in: just inside ray 1
-        [0.0, 0.0, -1.0],      # 7 out: behind the camera
-        [0.0, 0.05, -1.0],     # 8 out: behind, between the rays' backward extensions
-        [np.nan, 0.0, 1.0],    # 9 out: not a point
-        [0.01, 0.29, 3.0],     # 10 in: far, y/z = 0.0967
-        [0.0, 0.0, 0.0],       # 11 in: the camera centre is on both rays
-    ])
+    points = np.array(
+        [
+            [0.014, 0.0, 1.0],  # 0 in: 14 mm from the plane
+            [-0.014, 0.05, 0.8],  # 1 in
+            [0.016, 0.0, 1.0],  # 2 out: 16 mm from the plane
+            [0.0, 0.099, 1.0],  # 3 in: just inside ray 2
+            [0.0, 0.101, 1.0],  # 4 out: past ray 2
+            [0.0, -0.101, 1.0],  # 5 out: past ray 1
+            [0.0, -0.0985, 0.995],  # 6 in: just inside ray 1
+            [0.0, 0.0, -1.0],  # 7 out: behind the camera
+            [0.0, 0.05, -1.0],  # 8 out: behind, between the rays' backward extensions
+            [np.nan, 0.0, 1.0],  # 9 out: not a point
+            [0.01, 0.29, 3.0],  # 10 in: far, y/z = 0.0967
+            [0.0, 0.0, 0.0],  # 11 in: the camera centre is on both rays
+        ]
+    )
     idx = crop_slab(points, T, K, IMAGE, (320, 190), (320, 290), 0.03)
     assert idx.tolist() == [0, 1, 3, 6, 10, 11]
     # The order of the clicks does not matter.
@@ -282,7 +312,9 @@ def test_crop_slab_agrees_with_an_angle_construction_on_random_clouds() -> None:
         b = np.cross(n, a)
         ray2_angle = math.atan2(r2 @ b, r2 @ a)
         angle = np.arctan2(p_cam @ b, p_cam @ a)
-        expected = np.flatnonzero((np.abs(p_cam @ n) <= width / 2) & (angle >= 0) & (angle <= ray2_angle))
+        expected = np.flatnonzero(
+            (np.abs(p_cam @ n) <= width / 2) & (angle >= 0) & (angle <= ray2_angle)
+        )
         assert idx.tolist() == expected.tolist()
         assert len(idx) > 0
 
@@ -295,17 +327,23 @@ def test_remove_outliers_drops_isolated_points_and_keeps_the_surface() -> None:
     cloud = np.vstack((surface, specks, pair))
     kept = remove_outliers(cloud, radius_m=0.01, min_neighbours=3)
     assert kept.tolist() == list(range(len(surface)))
-    assert remove_outliers(cloud, radius_m=0.01, min_neighbours=1).tolist() == \
-        [*range(len(surface)), len(cloud) - 2, len(cloud) - 1]
+    assert remove_outliers(cloud, radius_m=0.01, min_neighbours=1).tolist() == [
+        *range(len(surface)),
+        len(cloud) - 2,
+        len(cloud) - 1,
+    ]
     assert remove_outliers(np.empty((0, 3)), 0.01, 3).shape == (0,)
 
 
 def test_voxel_downsample_averages_each_voxel() -> None:
-    points = np.array([
-        [0.001, 0.001, 0.001], [0.003, 0.002, 0.001],  # one voxel [0, 0.004)^3
-        [0.005, 0.0, 0.0],                               # the next along x
-        [-0.001, 0.0, 0.0],                              # negative side: its own voxel
-    ])
+    points = np.array(
+        [
+            [0.001, 0.001, 0.001],
+            [0.003, 0.002, 0.001],  # one voxel [0, 0.004)^3
+            [0.005, 0.0, 0.0],  # the next along x
+            [-0.001, 0.0, 0.0],  # negative side: its own voxel
+        ]
+    )
     out = voxel_downsample(points, 0.004)
     np.testing.assert_allclose(out, [[-0.001, 0.0, 0.0], [0.002, 0.0015, 0.001], [0.005, 0.0, 0.0]])
     cloud = np.random.default_rng(2).uniform(0.0, 0.1, size=(5000, 3))
@@ -316,11 +354,14 @@ def test_voxel_downsample_averages_each_voxel() -> None:
 
 # ----------------------------------------------------------------------------- the jaw itself
 
+
 def test_jaw_defaults_match_the_robot_model() -> None:
     """fingertip_reach_m and max_opening_m against the MJCF's fingers, through MuJoCo."""
     model = mujoco.MjModel.from_xml_path(str(CONFIG_DIR / "robot.xml"))
     data = mujoco.MjData(model)
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    corners = np.array(
+        [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
+    )
     reach, gaps = [], {}
     for opening in np.linspace(-0.35, 0.75, 23):
         data.qpos[:] = 0.0
@@ -338,9 +379,14 @@ def test_jaw_defaults_match_the_robot_model() -> None:
             reach.append(in_hand[:, 2].max())
             tips.append(in_hand[in_hand[:, 2] > in_hand[:, 2].max() - 0.013])
         # Gap between the fingers' inner faces along Y at their tips.
-        gaps[round(float(opening), 3)] = tips[0][:, 1].min() - tips[1][:, 1].max() \
-            if tips[0][:, 1].mean() > 0 else tips[1][:, 1].min() - tips[0][:, 1].max()
+        gaps[round(float(opening), 3)] = (
+            tips[0][:, 1].min() - tips[1][:, 1].max()
+            if tips[0][:, 1].mean() > 0
+            else tips[1][:, 1].min() - tips[0][:, 1].max()
+        )
     config = GraspConfig()
     assert max(reach) == pytest.approx(config.fingertip_reach_m, abs=2e-3)
     assert gaps[0.75] > config.max_opening_m
-    assert gaps[0.0] == pytest.approx(0.07 + 2 * 0.002, abs=1e-3)  # hinges 0.07 apart, faces 2 mm out
+    assert gaps[0.0] == pytest.approx(
+        0.07 + 2 * 0.002, abs=1e-3
+    )  # hinges 0.07 apart, faces 2 mm out

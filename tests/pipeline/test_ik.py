@@ -31,11 +31,15 @@ class MujocoFK:
         self.model = mujoco.MjModel.from_xml_path(str(ROBOT_XML))
         self.data = mujoco.MjData(self.model)
         m = self.model
-        self.adr = {name: m.joint(name).qposadr[0] for name in (*VEHICLE_JOINTS, *IK_ARM_JOINTS,
-                                                                "JawOpening", "JawMimic")}
+        self.adr = {
+            name: m.joint(name).qposadr[0]
+            for name in (*VEHICLE_JOINTS, *IK_ARM_JOINTS, "JawOpening", "JawMimic")
+        }
         self.range = {name: m.joint(name).range.copy() for name in IK_ARM_JOINTS}
 
-    def set(self, q_vehicle: npt.ArrayLike, arm: dict[str, float], jaw_opening: float = 0.0) -> None:
+    def set(
+        self, q_vehicle: npt.ArrayLike, arm: dict[str, float], jaw_opening: float = 0.0
+    ) -> None:
         self.data.qpos[:] = 0.0
         for name, value in zip(VEHICLE_JOINTS, q_vehicle, strict=True):
             self.data.qpos[self.adr[name]] = value
@@ -75,7 +79,12 @@ def _random_targets(fk: MujocoFK, n: int, seed: int) -> list[npt.NDArray[np.floa
     rng = np.random.default_rng(seed)
     targets = []
     for _ in range(n):
-        q_vehicle = [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.6), rng.uniform(-math.pi, math.pi)]
+        q_vehicle = [
+            rng.uniform(-1, 1),
+            rng.uniform(-1, 1),
+            rng.uniform(0.6, 1.6),
+            rng.uniform(-math.pi, math.pi),
+        ]
         arm = {name: rng.uniform(*fk.range[name]) for name in IK_ARM_JOINTS}
         fk.set(q_vehicle, arm, jaw_opening=rng.uniform(-0.35, 0.75))
         targets.append(fk.site("hand"))
@@ -106,19 +115,23 @@ def test_random_reachable_targets_are_reached_within_limits(fk: MujocoFK, ik: Ve
 
 
 def test_a_grasp_from_above_lands_on_the_equilibrium_with_the_hand_in_view(
-        fk: MujocoFK, ik: VehicleArmIK) -> None:
+    fk: MujocoFK, ik: VehicleArmIK
+) -> None:
     camera = CameraConfig()
     rng = np.random.default_rng(5)
     zone = ik.config.limit_zone_fraction
     for _ in range(20):
-        T = make_transform(rot_z(rng.uniform(-math.pi, math.pi)) @ R_DOWN,
-                           [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.03, 0.3)])
+        T = make_transform(
+            rot_z(rng.uniform(-math.pi, math.pi)) @ R_DOWN,
+            [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.03, 0.3)],
+        )
         result = ik.solve(T, FLOOR_Z_M)
         assert result.converged and result.iterations <= 3
         dp, dr = _pose_error(fk.hand_of(result), T)
         assert dp < 1e-4 and dr < 1e-3
-        np.testing.assert_allclose([result.arm_joints[n] for n in IK_ARM_JOINTS],
-                                   ik.config.equilibrium_rad, atol=1e-3)
+        np.testing.assert_allclose(
+            [result.arm_joints[n] for n in IK_ARM_JOINTS], ik.config.equilibrium_rad, atol=1e-3
+        )
         for name, value in result.arm_joints.items():  # clear of the 10 % limit zones
             lo, hi = fk.range[name]
             assert lo + zone * (hi - lo) < value < hi - zone * (hi - lo), name
@@ -138,7 +151,9 @@ def test_resolving_from_the_answer_takes_no_iteration(ik: VehicleArmIK) -> None:
     assert again.q_vehicle == first.q_vehicle and again.arm_joints == first.arm_joints
 
 
-def test_a_drifted_vehicle_re_solves_for_the_same_grasp_near_its_pose(fk: MujocoFK, ik: VehicleArmIK) -> None:
+def test_a_drifted_vehicle_re_solves_for_the_same_grasp_near_its_pose(
+    fk: MujocoFK, ik: VehicleArmIK
+) -> None:
     T = make_transform(rot_z(0.4) @ R_DOWN, [0.8, 0.1, 0.12])
     first = ik.solve(T, FLOOR_Z_M)
     drifted = np.add(first.q_vehicle, [0.03, -0.02, 0.01, 0.02])
@@ -149,7 +164,9 @@ def test_a_drifted_vehicle_re_solves_for_the_same_grasp_near_its_pose(fk: Mujoco
     assert np.abs(np.subtract(again.q_vehicle, first.q_vehicle)).max() < 0.1
 
 
-def test_symmetric_jaw_keeps_the_heading_and_reaches_g_turned_by_pi(fk: MujocoFK, ik: VehicleArmIK) -> None:
+def test_symmetric_jaw_keeps_the_heading_and_reaches_g_turned_by_pi(
+    fk: MujocoFK, ik: VehicleArmIK
+) -> None:
     T = make_transform(R_DOWN, [0.8, 0.1, 0.12])
     plain = ik.solve(T, FLOOR_Z_M)
     assert not plain.flipped
@@ -170,7 +187,8 @@ def test_symmetric_jaw_keeps_the_heading_and_reaches_g_turned_by_pi(fk: MujocoFK
 
 
 def test_freeing_translation_along_y_reaches_a_target_too_low_for_the_full_task(
-        fk: MujocoFK, ik: VehicleArmIK) -> None:
+    fk: MujocoFK, ik: VehicleArmIK
+) -> None:
     # Approach horizontal (Z along world -x), closing axis Y vertical, 1.2 m under the floor:
     # the vehicle's minimum altitude keeps the hand far above it.
     R = np.column_stack(([0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]))  # X = Y x Z
@@ -189,7 +207,9 @@ def test_freeing_translation_along_y_reaches_a_target_too_low_for_the_full_task(
     _assert_within_limits(fk, result, free_y.config)
 
 
-def test_freeing_the_tilts_reaches_an_upward_approach_about_z_only(fk: MujocoFK, ik: VehicleArmIK) -> None:
+def test_freeing_the_tilts_reaches_an_upward_approach_about_z_only(
+    fk: MujocoFK, ik: VehicleArmIK
+) -> None:
     # The jaw cannot point straight up (Shoulder + Elbow stop 29 deg short of it).
     T = make_transform(rot_z(0.7), [0.6, -0.3, 0.4])
     full = ik.solve(T, FLOOR_Z_M)
@@ -204,16 +224,24 @@ def test_freeing_the_tilts_reaches_an_upward_approach_about_z_only(fk: MujocoFK,
     assert np.linalg.norm(T_hand[:3, 3] - T[:3, 3]) < 1e-4
 
 
-@pytest.mark.parametrize("name, T", [
-    ("jaw straight up", make_transform(np.eye(3), [0.0, 0.0, 0.5])),
-    ("far under the floor", make_transform(R_DOWN, [0.3, 0.2, -1.5])),
-])
+@pytest.mark.parametrize(
+    "name, T",
+    [
+        ("jaw straight up", make_transform(np.eye(3), [0.0, 0.0, 0.5])),
+        ("far under the floor", make_transform(R_DOWN, [0.3, 0.2, -1.5])),
+    ],
+)
 def test_unreachable_targets_give_a_finite_unconverged_answer(
-        name: str, T: npt.NDArray[np.float64], fk: MujocoFK, ik: VehicleArmIK) -> None:
+    name: str, T: npt.NDArray[np.float64], fk: MujocoFK, ik: VehicleArmIK
+) -> None:
     result = ik.solve(T, FLOOR_Z_M)
     assert not result.converged, name
-    values = [*result.q_vehicle, *result.arm_joints.values(), result.position_error_m,
-              result.orientation_error_rad]
+    values = [
+        *result.q_vehicle,
+        *result.arm_joints.values(),
+        result.position_error_m,
+        result.orientation_error_rad,
+    ]
     assert all(math.isfinite(v) for v in values)
     assert result.iterations == ik.config.max_iterations
     _assert_within_limits(fk, result, ik.config)
@@ -226,13 +254,22 @@ def test_singular_seeds_and_targets_stay_finite(fk: MujocoFK, ik: VehicleArmIK) 
     # JawRotate's axis on the yaw axis (jaw vertical) and the arm stretched at its limits.
     stretched = {"Slew": -0.549, "Shoulder": 0.0, "Elbow": 0.0, "JawRotate": 3.14}
     fk.set((0.0, 0.0, 1.35, 0.0), stretched)
-    for T in (make_transform(R_DOWN, [0.9, 0.0, 0.1]), fk.site("hand"),
-              make_transform(np.eye(3), [0.9, 0.0, 1.0])):
-        result = ik.solve(T, FLOOR_Z_M, q_vehicle_seed=(0.0, 0.0, 1.35, 0.0), arm_seed_rad=stretched)
+    for T in (
+        make_transform(R_DOWN, [0.9, 0.0, 0.1]),
+        fk.site("hand"),
+        make_transform(np.eye(3), [0.9, 0.0, 1.0]),
+    ):
+        result = ik.solve(
+            T, FLOOR_Z_M, q_vehicle_seed=(0.0, 0.0, 1.35, 0.0), arm_seed_rad=stretched
+        )
         assert all(math.isfinite(v) for v in (*result.q_vehicle, *result.arm_joints.values()))
         _assert_within_limits(fk, result, ik.config)
-    assert ik.solve(make_transform(R_DOWN, [0.9, 0.0, 0.1]), FLOOR_Z_M,
-                    q_vehicle_seed=(0.0, 0.0, 1.35, 0.0), arm_seed_rad=stretched).converged
+    assert ik.solve(
+        make_transform(R_DOWN, [0.9, 0.0, 0.1]),
+        FLOOR_Z_M,
+        q_vehicle_seed=(0.0, 0.0, 1.35, 0.0),
+        arm_seed_rad=stretched,
+    ).converged
 
 
 def test_far_targets_are_reached_by_the_vehicle(fk: MujocoFK, ik: VehicleArmIK) -> None:
@@ -261,7 +298,12 @@ def test_solve_arm_reaches_poses_of_the_held_vehicle(fk: MujocoFK, ik: VehicleAr
     rng = np.random.default_rng(21)
     reached = 0
     for _ in range(100):
-        q_vehicle = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.6), rng.uniform(-3.1, 3.1))
+        q_vehicle = (
+            rng.uniform(-1, 1),
+            rng.uniform(-1, 1),
+            rng.uniform(0.6, 1.6),
+            rng.uniform(-3.1, 3.1),
+        )
         arm = {name: rng.uniform(*fk.range[name]) for name in IK_ARM_JOINTS}
         fk.set(q_vehicle, arm)
         T = fk.site("hand")
@@ -287,25 +329,30 @@ def test_a_straight_approach_moves_the_vehicle_not_the_arm(fk: MujocoFK, ik: Veh
     # Re-solved from the grasp, the vehicle rises by 0.1 m and the arm keeps its posture.
     moved = ik.solve(pre, FLOOR_Z_M, q_vehicle_seed=grasp.q_vehicle, arm_seed_rad=grasp.arm_joints)
     assert moved.converged and moved.iterations <= 1
-    np.testing.assert_allclose(np.subtract(moved.q_vehicle, grasp.q_vehicle), [0, 0, 0.1, 0], atol=1e-6)
+    np.testing.assert_allclose(
+        np.subtract(moved.q_vehicle, grasp.q_vehicle), [0, 0, 0.1, 0], atol=1e-6
+    )
     for name in IK_ARM_JOINTS:
         assert moved.arm_joints[name] == pytest.approx(grasp.arm_joints[name], abs=1e-6)
     assert _pose_error(fk.hand_of(moved), pre)[0] < 1e-4
 
 
-@pytest.mark.parametrize("field, value", [
-    ("free_dof", ("yaw",)),
-    ("free_dof", ("x", "x")),
-    ("free_dof", ("x", "y", "z", "rx", "ry", "rz")),
-    ("equilibrium_rad", (0.0, 0.0, 0.0)),
-    ("posture_gain", -0.1),
-    ("limit_zone_fraction", 0.5),
-    ("damping", 0.0),
-    ("min_altitude_m", -1.0),
-    ("max_iterations", 0),
-    ("restart_iterations", 1000),
-    ("position_tolerance_m", 0.0),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("free_dof", ("yaw",)),
+        ("free_dof", ("x", "x")),
+        ("free_dof", ("x", "y", "z", "rx", "ry", "rz")),
+        ("equilibrium_rad", (0.0, 0.0, 0.0)),
+        ("posture_gain", -0.1),
+        ("limit_zone_fraction", 0.5),
+        ("damping", 0.0),
+        ("min_altitude_m", -1.0),
+        ("max_iterations", 0),
+        ("restart_iterations", 1000),
+        ("position_tolerance_m", 0.0),
+    ],
+)
 def test_config_names_the_bad_field(field: str, value: object) -> None:
     with pytest.raises(InvalidInputError, match=f"IKConfig.{field}"):
         IKConfig(**{field: value})

@@ -46,7 +46,9 @@ def test_link_and_finger_sizes_are_the_mjcf_geoms(kin: RobotKinematics) -> None:
 
 def test_a_copy_shares_model_and_geometry_not_scratch_data(kin: RobotKinematics) -> None:
     other = kin.copy()
-    assert other.model is kin.model and other.geometry is kin.geometry and other.data is not kin.data
+    assert (
+        other.model is kin.model and other.geometry is kin.geometry and other.data is not kin.data
+    )
     # Built from the model alone it takes config/robot.xml's geometry: the same capsules.
     joints = {"Slew": 0.1, "Shoulder": 0.3, "Elbow": 1.2, "JawRotate": 0.2, "JawOpening": 0.3}
     plain = RobotKinematics(kin.model).link_segments_camera(joints)

@@ -36,8 +36,12 @@ def test_clean_vertical_stripes_are_found_to_a_few_hundredths(sigma_px: float) -
     ("sigma_px", "strength", "slope", "curvature_px"),
     [(1.0, 0.8, 0.3, 0.0), (1.5, 0.6, -0.5, 10.0), (2.0, 1.0, 0.0, -15.0), (3.0, 1.2, 0.2, 8.0)],
 )
-def test_slanted_and_curved_stripes_on_textured_floor(sigma_px, strength, slope, curvature_px) -> None:
-    scene = stripe_scene(SHAPE, seed=2, sigma_px=sigma_px, strength=strength, slope=slope, curvature_px=curvature_px)
+def test_slanted_and_curved_stripes_on_textured_floor(
+    sigma_px, strength, slope, curvature_px
+) -> None:
+    scene = stripe_scene(
+        SHAPE, seed=2, sigma_px=sigma_px, strength=strength, slope=slope, curvature_px=curvature_px
+    )
     errors, stray = _errors(detect_peaks(scene.image), scene.truth)
     assert stray.size == 0
     assert len(errors) >= 0.9 * SHAPE[0]
@@ -74,7 +78,9 @@ def test_greenish_blob_next_to_the_stripe_neither_moves_nor_adds_peaks() -> None
     assert len(errors) >= 0.95 * 80 and np.max(np.abs(errors)) < 0.3
     # Rows beside the blob keep the peaks they had without it.
     peaks_plain = detect_peaks(without.image)
-    common, i_blob, i_plain = np.intersect1d(peaks_blob[:, 0], peaks_plain[:, 0], return_indices=True)
+    common, i_blob, i_plain = np.intersect1d(
+        peaks_blob[:, 0], peaks_plain[:, 0], return_indices=True
+    )
     assert common.size >= 0.95 * 80
     assert np.max(np.abs(peaks_blob[i_blob, 1] - peaks_plain[i_plain, 1])) < 0.1
 
@@ -82,7 +88,9 @@ def test_greenish_blob_next_to_the_stripe_neither_moves_nor_adds_peaks() -> None
 def test_paper_centroid_would_be_pulled_by_the_blob() -> None:
     # The same blob scene read the paper's way (RGB distance to green under 180, centroid of
     # each row's segmented pixels) lands far from the stripe: the case this detector exists for.
-    scene = stripe_scene(SHAPE, seed=5, sigma_px=1.5, strength=0.6, rows=(0, 80), blob_offset_px=32.0)
+    scene = stripe_scene(
+        SHAPE, seed=5, sigma_px=1.5, strength=0.6, rows=(0, 80), blob_offset_px=32.0
+    )
     distance = np.linalg.norm(scene.image.astype(float) - [0.0, 255.0, 0.0], axis=2)
     row = 60  # through the blob
     cols = np.flatnonzero(distance[row] < 180.0)
@@ -160,7 +168,11 @@ def test_laser_mask_of_a_detected_stripe_holds_its_light() -> None:
 
 def test_bad_inputs_are_rejected() -> None:
     good = np.zeros((10, 40, 3), np.uint8)
-    for bad in (np.zeros((10, 40), np.uint8), np.zeros((10, 40, 3), np.float32), np.zeros((10, 8, 3), np.uint8)):
+    for bad in (
+        np.zeros((10, 40), np.uint8),
+        np.zeros((10, 40, 3), np.float32),
+        np.zeros((10, 8, 3), np.uint8),
+    ):
         with pytest.raises(InvalidInputError):
             detect_peaks(bad)
     with pytest.raises(InvalidInputError):

@@ -50,12 +50,16 @@ MOTIONS = [
 
 
 @pytest.mark.parametrize("T_true", MOTIONS)
-@pytest.mark.parametrize("pose0", [Pose(320.0, 240.0, 0.0), Pose(101.5, 402.0, 0.4), Pose(600.0, 30.0, -2.0)])
+@pytest.mark.parametrize(
+    "pose0", [Pose(320.0, 240.0, 0.0), Pose(101.5, 402.0, 0.4), Pose(600.0, 30.0, -2.0)]
+)
 def test_exact_template_poses_give_the_camera_motion(T_true: np.ndarray, pose0: Pose) -> None:
     altitude0 = 1.5
     poset = _project(K, T_true, altitude0, pose0)
     altitude_t = altitude0 - T_true[2, 3]
-    np.testing.assert_allclose(camera_motion(pose0, poset, K, altitude0, altitude_t), T_true, atol=1e-12)
+    np.testing.assert_allclose(
+        camera_motion(pose0, poset, K, altitude0, altitude_t), T_true, atol=1e-12
+    )
     # The scale says the same as the altitude when fx = fy.
     np.testing.assert_allclose(camera_motion(pose0, poset, K, altitude0), T_true, atol=1e-12)
     assert altitude_from_scale(pose0, poset, altitude0) == pytest.approx(altitude_t, rel=1e-12)
@@ -108,7 +112,11 @@ def test_motion_from_tracked_renders_of_a_moving_camera() -> None:
     first = to_uint8(scene.render(floor0, (240, 320)), np.random.default_rng(31))
     tracker = TemplateTracker(first, roi)
     track0 = tracker.track(first)
-    for psi, t_xyz in ((0.05, (0.02, -0.015, 0.03)), (-0.12, (-0.03, 0.01, -0.05)), (0.2, (0.0, 0.02, 0.0))):
+    for psi, t_xyz in (
+        (0.05, (0.02, -0.015, 0.03)),
+        (-0.12, (-0.03, 0.01, -0.05)),
+        (0.2, (0.0, 0.02, 0.0)),
+    ):
         T_true = make_transform(rot_z(psi), t_xyz)
         zt = z0 - t_xyz[2]
         # Pixels at t from pixels at the start: q_t = c + f m_t, m_t = (Z0 R^T m_0 - R^T T) / Zt.
@@ -117,7 +125,9 @@ def test_motion_from_tracked_renders_of_a_moving_camera() -> None:
         image_t_from_0[:2, :2] = z0 / zt * rt
         image_t_from_0[:2, 2] = c - z0 / zt * rt @ c - f * rt @ np.asarray(t_xyz[:2]) / zt
         m = image_t_from_0 @ floor0.matrix()
-        floor_t = Similarity(m[0, 2], m[1, 2], math.atan2(m[1, 0], m[0, 0]), math.hypot(m[0, 0], m[1, 0]))
+        floor_t = Similarity(
+            m[0, 2], m[1, 2], math.atan2(m[1, 0], m[0, 0]), math.hypot(m[0, 0], m[1, 0])
+        )
         frame = to_uint8(scene.render(floor_t, (240, 320)), np.random.default_rng(32))
         track_t = tracker.track(frame)
         assert track_t.converged

@@ -37,13 +37,17 @@ def _assert_same_pose(a: Pose, b: Pose, tol: float = 1e-9) -> None:
 
 # --- REP 103 --------------------------------------------------------------------------------
 
+
 def test_rotation_is_rz_ry_rx_as_scipy_composes_it() -> None:
     for p in _random_poses(1):
         # Intrinsic z-y-x ("ZYX" upper case in scipy) = Rz(yaw) Ry(pitch) Rx(roll).
         expected = Rotation.from_euler("ZYX", [p.yaw, p.pitch, p.roll]).as_matrix()
         np.testing.assert_allclose(p.rotation(), expected, atol=1e-12)
-        composed = (Rotation.from_euler("z", p.yaw) * Rotation.from_euler("y", p.pitch)
-                    * Rotation.from_euler("x", p.roll)).as_matrix()
+        composed = (
+            Rotation.from_euler("z", p.yaw)
+            * Rotation.from_euler("y", p.pitch)
+            * Rotation.from_euler("x", p.roll)
+        ).as_matrix()
         np.testing.assert_allclose(p.rotation(), composed, atol=1e-12)
 
 
@@ -74,6 +78,7 @@ def test_matrix_places_the_body_origin_and_maps_body_points() -> None:
 
 # --- round trips ----------------------------------------------------------------------------
 
+
 def test_pose_matrix_pose_round_trip() -> None:
     for p in _random_poses(2):
         _assert_same_pose(Pose.from_matrix(p.as_matrix()), p)
@@ -82,9 +87,11 @@ def test_pose_matrix_pose_round_trip() -> None:
 def test_matrix_pose_matrix_round_trip_for_any_rotation() -> None:
     rng = np.random.default_rng(3)
     # Any rotation, gimbal lock included.
-    rotations = [*Rotation.random(N, random_state=4).as_matrix(),
-                 Rotation.from_euler("ZYX", [0.3, math.pi / 2, 0.2]).as_matrix(),
-                 Rotation.from_euler("ZYX", [-1.0, -math.pi / 2, 0.5]).as_matrix()]
+    rotations = [
+        *Rotation.random(N, random_state=4).as_matrix(),
+        Rotation.from_euler("ZYX", [0.3, math.pi / 2, 0.2]).as_matrix(),
+        Rotation.from_euler("ZYX", [-1.0, -math.pi / 2, 0.5]).as_matrix(),
+    ]
     for R in rotations:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, rng.uniform(-10, 10, 3)
@@ -140,17 +147,23 @@ def test_the_four_dof_constructor_keeps_its_meaning() -> None:
 
 # --- distance, wrap, interpolation ----------------------------------------------------------
 
+
 def test_distance_to() -> None:
     d, dyaw = Pose(0.0, 0.0, 0.0, 3.0).distance_to(Pose(3.0, 4.0, 0.0, -3.0))
     assert d == pytest.approx(5.0)
     assert dyaw == pytest.approx(2 * math.pi - 6.0)  # the short way across +-pi
     # Heading only: roll and pitch do not count.
-    assert Pose(0.0, 0.0, 0.0, 0.1, roll=0.5).distance_to(Pose(0.0, 0.0, 0.0, 0.1, pitch=0.5)) == (0.0, 0.0)
+    assert Pose(0.0, 0.0, 0.0, 0.1, roll=0.5).distance_to(Pose(0.0, 0.0, 0.0, 0.1, pitch=0.5)) == (
+        0.0,
+        0.0,
+    )
     for a, b in zip(_random_poses(5, 100), _random_poses(6, 100), strict=True):
         d, dyaw = a.distance_to(b)
         assert (d, dyaw) == b.distance_to(a)
         assert 0.0 <= dyaw <= math.pi
-        assert d == pytest.approx(float(np.linalg.norm(a.as_matrix()[:3, 3] - b.as_matrix()[:3, 3])))
+        assert d == pytest.approx(
+            float(np.linalg.norm(a.as_matrix()[:3, 3] - b.as_matrix()[:3, 3]))
+        )
 
 
 def test_wrap_angle() -> None:

@@ -48,7 +48,9 @@ def test_triangulate_recovers_points_projected_from_random_planes() -> None:
         on_plane = on_plane[on_plane[:, 2] > 0.1]
         uv = (K @ (on_plane / on_plane[:, 2:3]).T).T
         peaks = uv[:, [1, 0]]
-        cos_ray = np.abs(on_plane @ normal) / np.linalg.norm(on_plane, axis=1) / np.linalg.norm(normal)
+        cos_ray = (
+            np.abs(on_plane @ normal) / np.linalg.norm(on_plane, axis=1) / np.linalg.norm(normal)
+        )
         expected = on_plane[cos_ray > 1e-2]
         np.testing.assert_allclose(triangulate(peaks, K, point, normal), expected, rtol=1e-9)
 
@@ -56,7 +58,9 @@ def test_triangulate_recovers_points_projected_from_random_planes() -> None:
 def test_triangulate_drops_parallel_rays_rays_behind_and_non_finite_peaks() -> None:
     # Plane x = 0.1: column 320 gives a ray inside a parallel plane, column 270 meets the plane
     # behind the camera (lambda = -1), nan peaks have no ray; only (240, 370) survives.
-    peaks = np.array([[240.0, 320.0], [240.0, 270.0], [np.nan, 300.0], [240.0, np.inf], [240.0, 370.0]])
+    peaks = np.array(
+        [[240.0, 320.0], [240.0, 270.0], [np.nan, 300.0], [240.0, np.inf], [240.0, 370.0]]
+    )
     points = triangulate(peaks, K, [0.1, 0.0, 0.0], [1.0, 0.0, 0.0])
     np.testing.assert_allclose(points, [[0.1, 0.0, 1.0]])
     # A grazing ray (cos 0.005, under the default 1e-2) goes too, but is kept on request.

@@ -25,7 +25,9 @@ def scene() -> FloorScene:
     return FloorScene(underwater_floor((700, 700), np.random.default_rng(20)))
 
 
-def _frame(scene: FloorScene, pose: Similarity, seed: int, stripe_col: float | None = None) -> np.ndarray:
+def _frame(
+    scene: FloorScene, pose: Similarity, seed: int, stripe_col: float | None = None
+) -> np.ndarray:
     img = scene.render(pose, SHAPE)
     if stripe_col is not None:
         add_stripe(img, lambda r: stripe_col + 0.2 * (r - 120.0), sigma_px=2.0, strength=0.9)
@@ -52,7 +54,9 @@ def test_first_frame_gives_the_roi_centre(scene: FloorScene) -> None:
     result = TemplateTracker(frame, ROI).track(frame)
     assert result.converged and result.correlation > 0.99
     assert (result.x, result.y) == pytest.approx(CENTRE0, abs=1e-3)
-    assert result.theta == pytest.approx(0.0, abs=1e-4) and result.scale == pytest.approx(1.0, abs=1e-4)
+    assert result.theta == pytest.approx(0.0, abs=1e-4) and result.scale == pytest.approx(
+        1.0, abs=1e-4
+    )
 
 
 @pytest.mark.parametrize(
@@ -133,14 +137,20 @@ def test_gray_frames_match_rgb_frames(scene: FloorScene) -> None:
     pose = Similarity(157.0, 123.0, -0.03, 1.0)
     frame = _frame(scene, pose, 15)
     rgb = TemplateTracker(first, ROI).track(frame)
-    gray = TemplateTracker(cv2.cvtColor(first, cv2.COLOR_RGB2GRAY), ROI).track(cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY))
-    assert gray.converged and (gray.x, gray.y, gray.theta) == pytest.approx((rgb.x, rgb.y, rgb.theta), abs=1e-6)
+    gray = TemplateTracker(cv2.cvtColor(first, cv2.COLOR_RGB2GRAY), ROI).track(
+        cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+    )
+    assert gray.converged and (gray.x, gray.y, gray.theta) == pytest.approx(
+        (rgb.x, rgb.y, rgb.theta), abs=1e-6
+    )
 
 
 def test_template_partly_outside_the_frame(scene: FloorScene) -> None:
     tracker = TemplateTracker(_frame(scene, CAMERA0, 16), ROI)
     pose = Similarity(160.0 + 135.0, 120.0 + 30.0, 0.0, 1.0)  # template centre at x 294.5, edge 342
-    result = tracker.track(_frame(scene, pose, 17), start=(_truth(pose)[0] - 3.0, _truth(pose)[1] + 2.0, 0.0, 1.0))
+    result = tracker.track(
+        _frame(scene, pose, 17), start=(_truth(pose)[0] - 3.0, _truth(pose)[1] + 2.0, 0.0, 1.0)
+    )
     assert result.converged and 0.6 < result.visible < 0.85
     assert _corner_error(result, _truth(pose)) < 0.1
 

@@ -48,8 +48,12 @@ def test_invert_transform_is_the_inverse() -> None:
 def test_quaternion_hand_values() -> None:
     # 90 deg about z: w = cos 45 deg, z = sin 45 deg.
     h = math.sqrt(0.5)
-    np.testing.assert_allclose(quat_wxyz_to_matrix([h, 0.0, 0.0, h]), rot_z(math.pi / 2), atol=1e-15)
-    np.testing.assert_allclose(matrix_to_quat_wxyz(rot_z(math.pi / 2)), [h, 0.0, 0.0, h], atol=1e-15)
+    np.testing.assert_allclose(
+        quat_wxyz_to_matrix([h, 0.0, 0.0, h]), rot_z(math.pi / 2), atol=1e-15
+    )
+    np.testing.assert_allclose(
+        matrix_to_quat_wxyz(rot_z(math.pi / 2)), [h, 0.0, 0.0, h], atol=1e-15
+    )
     np.testing.assert_allclose(quat_wxyz_to_matrix([2.0, 0.0, 0.0, 0.0]), np.eye(3))
 
 
@@ -88,8 +92,13 @@ def test_yaw_from_rotation() -> None:
 
 @pytest.mark.parametrize(
     ("call", "arg"),
-    [(make_transform, np.eye(2)), (invert_transform, np.eye(3)), (quat_wxyz_to_matrix, np.zeros(4)),
-     (quat_wxyz_to_xyzw, [1.0, 0.0, 0.0]), (yaw_from_rotation, np.full((3, 3), np.nan))],
+    [
+        (make_transform, np.eye(2)),
+        (invert_transform, np.eye(3)),
+        (quat_wxyz_to_matrix, np.zeros(4)),
+        (quat_wxyz_to_xyzw, [1.0, 0.0, 0.0]),
+        (yaw_from_rotation, np.full((3, 3), np.nan)),
+    ],
 )
 def test_bad_shapes_and_values_are_rejected(call, arg) -> None:
     with pytest.raises(InvalidInputError):

@@ -29,10 +29,18 @@ def sim(config: Config) -> Iterator[SimDriver]:
 
 
 @pytest.fixture(scope="session")
-def recorded(config: Config, sim: SimDriver, tmp_path_factory: pytest.TempPathFactory) -> RecordedScan:
+def recorded(
+    config: Config, sim: SimDriver, tmp_path_factory: pytest.TempPathFactory
+) -> RecordedScan:
     runner, recorder = record_scan(config, sim, tmp_path_factory.mktemp("recorded"))
     assert runner.record.status == "done", runner.record.error
     assert runner.record.error is None
     points, _ = runner.cloud()
-    return RecordedScan(config, runner.record, recorder.path, points, recorder.given,  # type: ignore[attr-defined]
-                        sweep_end=runner.sweep_end)
+    return RecordedScan(
+        config,
+        runner.record,
+        recorder.path,
+        points,
+        recorder.given,  # type: ignore[attr-defined]
+        sweep_end=runner.sweep_end,
+    )

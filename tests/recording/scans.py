@@ -15,8 +15,13 @@ from server.recording import RECORDING_FILE, ScanRecorder
 from server.scans import ScanRecord, ScanStore
 from server.tasks import ScanTask
 
-FAST = {"camera.width": 320, "camera.height": 240, "sim.realtime": False, "scan.speed_rad_s": 0.3,
-        "server.viser_port": 0}
+FAST = {
+    "camera.width": 320,
+    "camera.height": 240,
+    "sim.realtime": False,
+    "scan.speed_rad_s": 0.3,
+    "server.viser_port": 0,
+}
 
 
 class SpyRecorder(ScanRecorder):
@@ -37,12 +42,20 @@ class RecordedScan:
     record: ScanRecord
     path: Path  # the recording
     points_world: np.ndarray  # the live cloud (float64, as the runner holds it)
-    given: list[tuple[float, np.ndarray, dict[str, float], float | None]] = field(default_factory=list)
+    given: list[tuple[float, np.ndarray, dict[str, float], float | None]] = field(
+        default_factory=list
+    )
     sweep_end: SweepEnd | None = None  # how the live sweep ended
 
 
-def record_scan(config: Config, driver: SimDriver, data_dir: Path, *, seed: int = 3,
-                recorder_cls: type[ScanRecorder] = SpyRecorder) -> tuple[ScanTask, ScanRecorder]:
+def record_scan(
+    config: Config,
+    driver: SimDriver,
+    data_dir: Path,
+    *,
+    seed: int = 3,
+    recorder_cls: type[ScanRecorder] = SpyRecorder,
+) -> tuple[ScanTask, ScanRecorder]:
     """One scan of the amphora on the sim with a recorder, run to its end."""
     driver.reset(seed, "amphora")
     store = ScanStore(data_dir)

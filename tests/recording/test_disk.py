@@ -45,7 +45,9 @@ def _scan(root: Path, scan_id: str, recording_mb: float, age_s: float) -> Path:
 
 
 def _disk(root: Path, free: int = PLENTY, **cfg: float) -> DataDisk:
-    return DataDisk(root, RecordingConfig(**cfg), free_bytes=lambda _path: free, clock=lambda: NOW_S)
+    return DataDisk(
+        root, RecordingConfig(**cfg), free_bytes=lambda _path: free, clock=lambda: NOW_S
+    )
 
 
 def test_usage_counts_every_file_and_the_recordings_among_them(tmp_path) -> None:
@@ -80,7 +82,9 @@ def test_usage_is_cached_and_measured_again_once_a_recording_ends(tmp_path) -> N
         time.sleep(0.02)
 
 
-def test_the_budget_removes_the_oldest_recordings_first_and_never_the_one_being_written(tmp_path) -> None:
+def test_the_budget_removes_the_oldest_recordings_first_and_never_the_one_being_written(
+    tmp_path,
+) -> None:
     # Recordings [MB] and their ages [s]: 12 MB in all, against a 7 MB budget.
     s1 = _scan(tmp_path, "s1", 3, 400)  # the oldest, but being written
     g1 = _file(tmp_path / "grasps" / "g1" / "recording.mcap", 2 * MB, NOW_S - 350)
@@ -88,7 +92,9 @@ def test_the_budget_removes_the_oldest_recordings_first_and_never_the_one_being_
     s2 = _scan(tmp_path, "s2", 2, 300)
     s3 = _scan(tmp_path, "s3", 4, 200)
     s4 = _scan(tmp_path, "s4", 1, 100)
-    results = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file() and p.name != "recording.mcap"}
+    results = {
+        p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file() and p.name != "recording.mcap"
+    }
     disk = _disk(tmp_path, max_total_mb=7)
     disk.opened(s1 / "recording.mcap")
     removed = disk.apply_retention()
@@ -98,7 +104,11 @@ def test_the_budget_removes_the_oldest_recordings_first_and_never_the_one_being_
     for path, data in results.items():
         assert path.read_bytes() == data, f"{path} changed"
     note = removal_note(s2 / "recording.mcap")
-    assert note is not None and "recording.max_total_mb = 7" in note["reason"] and note["size_bytes"] == 2 * MB
+    assert (
+        note is not None
+        and "recording.max_total_mb = 7" in note["reason"]
+        and note["size_bytes"] == 2 * MB
+    )
     assert removal_note(g1) is not None and removal_note(s4 / "recording.mcap") is None
     assert disk.measure().recordings_bytes == 4 * MB
     assert disk.apply_retention() == [], "within the budget now"
@@ -127,7 +137,11 @@ def test_expired_applies_age_then_budget_oldest_first() -> None:
 
     files = [rec("c", 5, 1), rec("a", 5, 10), rec("d", 5, 0.1), rec("b", 5, 4)]
     got = expired(files, now_s=NOW_S, budget_bytes=9 * MB, max_age_s=5 * DAY_S)
-    assert [(e.recording.path.name, e.why) for e in got] == [("a", "age"), ("b", "budget"), ("c", "budget")]
+    assert [(e.recording.path.name, e.why) for e in got] == [
+        ("a", "age"),
+        ("b", "budget"),
+        ("c", "budget"),
+    ]
     # The kept one counts against the budget: without a, 20 -> 15 -> 10 -> 5 MB.
     got = expired(files, now_s=NOW_S, budget_bytes=9 * MB, max_age_s=None, keep={Path("a")})
     assert [e.recording.path.name for e in got] == ["b", "c", "d"]
@@ -136,8 +150,12 @@ def test_expired_applies_age_then_budget_oldest_first() -> None:
 
 def test_below_the_floor_no_recording_starts(config: Config, tmp_path) -> None:
     disk = _disk(tmp_path, free=300 * MB, min_free_mb=1000)
-    log = McapLog(tmp_path / "scans" / "s1" / "recording.mcap", config.recording, ["/seagrasp/grasp/step"],
-                  watch=disk)
+    log = McapLog(
+        tmp_path / "scans" / "s1" / "recording.mcap",
+        config.recording,
+        ["/seagrasp/grasp/step"],
+        watch=disk,
+    )
     assert log.error is not None and log.error.startswith("recording off: only 300 MB free")
     assert "recording.min_free_mb = 1000" in log.error
     assert not log.submit(lambda: [("/seagrasp/grasp/step", 0.0, msg.json_string({}))])
@@ -146,10 +164,15 @@ def test_below_the_floor_no_recording_starts(config: Config, tmp_path) -> None:
     assert disk.usage().low and disk.writing == frozenset()
 
 
-def test_falling_below_the_floor_mid_scan_stops_the_recording_not_the_scan(config, sim, tmp_path) -> None:
+def test_falling_below_the_floor_mid_scan_stops_the_recording_not_the_scan(
+    config, sim, tmp_path
+) -> None:
     low = threading.Event()
-    disk = DataDisk(tmp_path, RecordingConfig(min_free_mb=1000),
-                    free_bytes=lambda _path: 10 * MB if low.is_set() else PLENTY)
+    disk = DataDisk(
+        tmp_path,
+        RecordingConfig(min_free_mb=1000),
+        free_bytes=lambda _path: 10 * MB if low.is_set() else PLENTY,
+    )
 
     class FillingRecorder(ScanRecorder):
         """The disk fills up once the fifth frame is recorded."""
@@ -178,7 +201,8 @@ def test_falling_below_the_floor_mid_scan_stops_the_recording_not_the_scan(confi
 
 
 def test_a_disk_too_full_for_the_scans_record_refuses_the_scan_and_leaves_the_console_free(
-        config, sim, tmp_path, monkeypatch) -> None:
+    config, sim, tmp_path, monkeypatch
+) -> None:
     from server.console import Console
     from server.errors import ConflictError
     from server.scans import store as scan_store

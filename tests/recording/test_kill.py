@@ -30,9 +30,20 @@ TYPES = {t.name: t.msgtype for t in TOPICS}
 
 
 def _console(tmp: Path) -> ChildProcess:
-    return ChildProcess(["serve", "--config", str(tmp / "config.toml"), "--port", "0", "--data-dir", str(tmp / "data")],
-                        r"console at (?P<url>http://[^/\s]+)/", log_path=tmp / "console.log",
-                        env={"SEAGRASP_TOKEN": TOKEN})
+    return ChildProcess(
+        [
+            "serve",
+            "--config",
+            str(tmp / "config.toml"),
+            "--port",
+            "0",
+            "--data-dir",
+            str(tmp / "data"),
+        ],
+        r"console at (?P<url>http://[^/\s]+)/",
+        log_path=tmp / "console.log",
+        env={"SEAGRASP_TOKEN": TOKEN},
+    )
 
 
 def _client(url: str) -> httpx.Client:
@@ -59,13 +70,17 @@ def test_kill_9_mid_scan_keeps_the_scan_and_its_recording(tmp_path) -> None:
             scan_id = r.json()["id"]
             deadline = time.monotonic() + 120
             while (scan := _get(api, f"/api/scans/{scan_id}"))["frames"] < 15:
-                assert scan["status"] == "running", f"{scan['status']}: {scan['error']}\n{console.log_tail()}"
+                assert scan["status"] == "running", (
+                    f"{scan['status']}: {scan['error']}\n{console.log_tail()}"
+                )
                 assert time.monotonic() < deadline, console.log_tail()
                 time.sleep(0.1)
             frames_before = scan["frames"]
             time.sleep(1.2)  # what was processed more than a second before the kill is on disk
             scan = _get(api, f"/api/scans/{scan_id}")
-            assert scan["status"] == "running" and scan["progress"] < 0.9, "the scan ended before the kill"
+            assert scan["status"] == "running" and scan["progress"] < 0.9, (
+                "the scan ended before the kill"
+            )
         console.kill()
     finally:
         console.stop()
@@ -74,7 +89,9 @@ def test_kill_9_mid_scan_keeps_the_scan_and_its_recording(tmp_path) -> None:
     cut = Recording(path)
     kept = sum(1 for _ in cut.messages(["/seagrasp/scan/joints"]))
     assert cut.truncated  # read up to where the kill left it, without an error
-    assert kept >= frames_before, f"{kept} frames on disk, {frames_before} processed 1.2 s before the kill"
+    assert kept >= frames_before, (
+        f"{kept} frames on disk, {frames_before} processed 1.2 s before the kill"
+    )
 
     # Restarted on the same data dir: listed, failed, interrupted, with its recording.
     console = _console(tmp_path)
@@ -102,8 +119,13 @@ def test_kill_9_mid_scan_keeps_the_scan_and_its_recording(tmp_path) -> None:
             decoded = msg.TYPESTORE.deserialize_cdr(message.data, schema.name)
             assert decoded.__msgtype__ == TYPES[channel.topic]
             topics.add(channel.topic)
-    assert {"/camera/image_raw/compressed", "/joint_states", "/odometry", "/seagrasp/scan/meta",
-            "/seagrasp/scan/peaks"} <= topics
+    assert {
+        "/camera/image_raw/compressed",
+        "/joint_states",
+        "/odometry",
+        "/seagrasp/scan/meta",
+        "/seagrasp/scan/peaks",
+    } <= topics
     assert "/seagrasp/scan/status" not in topics  # it never ended
     first = next(Recording(download).messages(["/camera/image_raw/compressed"]))
     assert msg.decode_image(first.data)[3].shape == (240, 320, 3)

@@ -34,7 +34,9 @@ def test_every_message_decodes_as_its_named_ros2_type(recorded) -> None:
         assert summary is not None and reader.get_header().profile == "ros2"
         for schema in summary.schemas.values():
             assert schema.encoding == "ros2msg"
-            assert schema.data.decode() == msg.TYPESTORE.generate_msgdef(schema.name, ros_version=2)[0]
+            assert (
+                schema.data.decode() == msg.TYPESTORE.generate_msgdef(schema.name, ros_version=2)[0]
+            )
         for channel in summary.channels.values():
             assert channel.message_encoding == "cdr"
             assert summary.schemas[channel.schema_id].name == TYPES[channel.topic]
@@ -46,7 +48,12 @@ def test_every_message_decodes_as_its_named_ros2_type(recorded) -> None:
     frames = recorded.record.frames
     assert counts["/camera/image_raw/compressed"] == counts["/seagrasp/scan/joints"] == frames > 20
     assert counts["/seagrasp/scan/peaks"] == counts["/seagrasp/scan/track"] == frames
-    assert counts["/seagrasp/scan/meta"] == counts["/seagrasp/scan/status"] == counts["/tf_static"] == 1
+    assert (
+        counts["/seagrasp/scan/meta"]
+        == counts["/seagrasp/scan/status"]
+        == counts["/tf_static"]
+        == 1
+    )
     # The sim's driver states run at 100 Hz, the camera at 15 fps.
     assert counts["/joint_states"] == counts["/odometry"] == counts["/altitude"] > 5 * frames
     assert counts["/seagrasp/scan/cloud"] >= 1
@@ -57,7 +64,9 @@ def test_frames_are_the_pixels_and_joints_the_pipeline_got(recorded) -> None:
     rec = Recording(recorded.path)
     images = [msg.decode_image(m.data) for m in rec.messages(["/camera/image_raw/compressed"])]
     assert len(images) == len(recorded.given)
-    for (stamp, fmt, raw, rgb), (given_stamp, given_rgb, _, _) in zip(images, recorded.given, strict=True):
+    for (stamp, fmt, raw, rgb), (given_stamp, given_rgb, _, _) in zip(
+        images, recorded.given, strict=True
+    ):
         assert fmt == msg.PNG_FORMAT and raw[:8] == b"\x89PNG\r\n\x1a\n"
         assert abs(stamp - given_stamp) < 1e-9
         np.testing.assert_array_equal(rgb, given_rgb)
@@ -82,8 +91,9 @@ def test_meta_and_status_describe_the_scan(recorded) -> None:
     *_, last = rec.messages(["/seagrasp/scan/cloud"])
     _, frame_id, cloud = msg.decode_point_cloud(last.data)
     assert frame_id == "world" and len(cloud) == r.points
-    np.testing.assert_allclose(np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1), recorded.points_world,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1), recorded.points_world, atol=1e-6
+    )
     # WMC0 as a static transform, as Foxglove draws the scan frame.
     tf = msg.decode(next(rec.messages(["/tf_static"])).data, msg.TF_MESSAGE).transforms[0]
     assert (tf.header.frame_id, tf.child_frame_id) == ("world", "scan_camera0")
@@ -100,7 +110,7 @@ def test_a_file_cut_anywhere_reads_up_to_the_cut_and_is_repaired(recorded, tmp_p
         rec = Recording(part)
         got = [(m.topic, m.log_time_ns, m.data) for m in rec.messages()]
         assert not rec.complete and rec.truncated
-        assert got == whole[:len(got)]  # a prefix: nothing garbled, nothing out of order
+        assert got == whole[: len(got)]  # a prefix: nothing garbled, nothing out of order
         kept = repair(part)
         assert kept == len(got) and is_complete(part)
         with open(part, "rb") as fh:  # any MCAP reader opens the repaired file, index and all
@@ -164,13 +174,23 @@ class _FillingDisk(io.RawIOBase):
         super().close()
 
 
-def test_a_full_disk_mid_scan_stops_the_recording_not_the_scan(config, sim, tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(mcap_log, "open", lambda path, mode: io.BufferedWriter(_FillingDisk(Path(path), 3_000_000)),
-                        raising=False)
+def test_a_full_disk_mid_scan_stops_the_recording_not_the_scan(
+    config, sim, tmp_path, monkeypatch
+) -> None:
+    monkeypatch.setattr(
+        mcap_log,
+        "open",
+        lambda path, mode: io.BufferedWriter(_FillingDisk(Path(path), 3_000_000)),
+        raising=False,
+    )
     runner, recorder = record_scan(config, sim, tmp_path)
     rec = runner.record
     assert rec.status == "done" and rec.frames > 20
-    assert rec.error is not None and "No space left on device" in rec.error and "recording stopped" in rec.error
+    assert (
+        rec.error is not None
+        and "No space left on device" in rec.error
+        and "recording stopped" in rec.error
+    )
     assert json.loads((tmp_path / "scans" / rec.id / "meta.json").read_text())["error"] == rec.error
     # What reached the disk before it filled reads back.
     got = list(Recording(recorder.path).messages(["/camera/image_raw/compressed"]))
@@ -189,8 +209,16 @@ def test_an_execution_records_frames_states_plan_steps_and_outcome(config, sim, 
     rec = Recording(recorder.path)
     assert rec.complete and rec.metadata()["seagrasp"]["kind"] == "grasp_execution"
     counts = Counter(m.topic for m in rec.messages())
-    assert counts["/camera/image_raw/compressed"] >= 5 and counts["/joint_states"] > counts["/camera/image_raw/compressed"]
-    assert counts["/seagrasp/grasp/plan"] == counts["/seagrasp/grasp/step"] == counts["/seagrasp/grasp/status"] == 1
+    assert (
+        counts["/camera/image_raw/compressed"] >= 5
+        and counts["/joint_states"] > counts["/camera/image_raw/compressed"]
+    )
+    assert (
+        counts["/seagrasp/grasp/plan"]
+        == counts["/seagrasp/grasp/step"]
+        == counts["/seagrasp/grasp/status"]
+        == 1
+    )
     images = [msg.decode_image(m.data) for m in rec.messages(["/camera/image_raw/compressed"])]
     assert all(fmt == msg.JPEG_FORMAT and rgb.shape == (240, 320, 3) for _, fmt, _, rgb in images)
     status = msg.decode_json(next(rec.messages(["/seagrasp/grasp/status"])).data)

@@ -58,7 +58,9 @@ def cut_scan(tmp_path: Path) -> tuple[Path, str, int]:
     """A data dir with one scan that a crash interrupted, its recording cut short."""
     data_dir = tmp_path / "data"
     store = ScanStore(data_dir)
-    record = ScanRecord(id="20250101T120000-cut1", created_utc="2025-01-01T12:00:00Z", status="running")
+    record = ScanRecord(
+        id="20250101T120000-cut1", created_utc="2025-01-01T12:00:00Z", status="running"
+    )
     store.create(record)
     kept = _cut_recording(store.dir(record.id) / RECORDING_FILE)
     return data_dir, record.id, kept
@@ -75,7 +77,8 @@ def test_the_standard_reader_rejects_a_cut_file_and_reads_the_repaired_one(cut_s
 
 
 def test_a_restarted_console_answers_at_once_and_serves_the_recording_only_once_repaired(
-        cut_scan, config: Config, sim: SimDriver) -> None:
+    cut_scan, config: Config, sim: SimDriver
+) -> None:
     data_dir, scan_id, kept = cut_scan
     path = data_dir / "scans" / scan_id / RECORDING_FILE
     release, started = threading.Event(), threading.Event()
@@ -89,8 +92,12 @@ def test_a_restarted_console_answers_at_once_and_serves_the_recording_only_once_
     repairs = RecordingRepairs(data_dir, repair_one=held_repair)
     app.state.recording_repairs = repairs
     try:
-        with serve(app) as url, httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"},
-                                             timeout=30.0) as api:
+        with (
+            serve(app) as url,
+            httpx.Client(
+                base_url=url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0
+            ) as api,
+        ):
             assert started.wait(60), "the repair did not start"
             assert api.get("/api/health").status_code == 200  # the repair holds nothing up
             scan = api.get(f"/api/scans/{scan_id}").json()
@@ -102,7 +109,10 @@ def test_a_restarted_console_answers_at_once_and_serves_the_recording_only_once_
             assert int(r.headers["Retry-After"]) >= 1
             error = r.json()["error"]
             assert error["code"] == "recording_repairing"
-            assert f"scans/{scan_id}/{RECORDING_FILE}" in error["message"] and "being repaired" in error["message"]
+            assert (
+                f"scans/{scan_id}/{RECORDING_FILE}" in error["message"]
+                and "being repaired" in error["message"]
+            )
             assert not is_complete(path)  # still cut: it was not served
 
             release.set()

@@ -24,7 +24,9 @@ from tests.api.live import AUTH, TOKEN, serve
 
 
 def _recorded_images(path):
-    return [msg.decode_image(m.data) for m in Recording(path).messages(["/camera/image_raw/compressed"])]
+    return [
+        msg.decode_image(m.data) for m in Recording(path).messages(["/camera/image_raw/compressed"])
+    ]
 
 
 def test_the_driver_plays_the_recorded_frames_and_states(recorded) -> None:
@@ -51,8 +53,12 @@ def test_the_driver_plays_the_recorded_frames_and_states(recorded) -> None:
         np.testing.assert_array_equal(frame.rgb, rgb)
     assert [f.seq for f in frames] == list(range(1, len(frames) + 1))
     # States: the recorded ones, at 100 Hz, up to the end of the scan.
-    js = [msg.decode_joint_state(m.data) for m in Recording(recorded.path).messages(["/joint_states"])]
-    assert last.stamp_s == js[-1].stamp_s and last.joints == dict(zip(js[-1].names, js[-1].position, strict=True))
+    js = [
+        msg.decode_joint_state(m.data) for m in Recording(recorded.path).messages(["/joint_states"])
+    ]
+    assert last.stamp_s == js[-1].stamp_s and last.joints == dict(
+        zip(js[-1].names, js[-1].position, strict=True)
+    )
 
 
 def test_pause_holds_playback_and_resume_continues_it(recorded) -> None:
@@ -80,7 +86,9 @@ def test_playback_says_where_it_is_and_when_it_has_reached_the_end(recorded) -> 
     with ReplayDriver(recorded.config, recorded.path, speed=None) as drv:
         drv.set_end_handler(ends.append)
         before = drv.playback
-        assert before.recording == recorded.path.name and not before.ended and before.position_s == 0.0
+        assert (
+            before.recording == recorded.path.name and not before.ended and before.position_s == 0.0
+        )
         assert before.duration_s == pytest.approx(end_s - start_s, abs=1e-6)
         drv.play()
         assert drv.finished.wait(60)
@@ -100,8 +108,14 @@ def test_playback_says_where_it_is_and_when_it_has_reached_the_end(recorded) -> 
 
 
 def _replay_config(recorded, tmp_path, speed):
-    return recorded.config.replace(**{"driver.type": "replay", "replay.recording": str(recorded.path),
-                                      "replay.speed": speed, "server.data_dir": str(tmp_path / "data")})
+    return recorded.config.replace(
+        **{
+            "driver.type": "replay",
+            "replay.recording": str(recorded.path),
+            "replay.speed": speed,
+            "server.data_dir": str(tmp_path / "data"),
+        }
+    )
 
 
 def _wait(predicate, timeout_s):
@@ -115,12 +129,20 @@ def test_through_the_server_a_recorded_scan_runs_again_on_its_frames(recorded, t
     app = create_app(_replay_config(recorded, tmp_path, "max"), token=TOKEN)
     with serve(app) as url, httpx.Client(base_url=url, headers=AUTH, timeout=30) as api:
         assert api.get("/api/state").json()["driver"] == {"kind": "replay", "connected": True}
-        _wait(lambda: api.get("/api/scans").json() and api.get("/api/scans").json()[-1]["status"] != "running", 120)
+        _wait(
+            lambda: (
+                api.get("/api/scans").json()
+                and api.get("/api/scans").json()[-1]["status"] != "running"
+            ),
+            120,
+        )
         (scan,) = api.get("/api/scans").json()
         assert scan["status"] == "done" and scan["error"] is None, scan["error"]
         assert scan["frames"] == scan["frames_received"] == recorded.record.frames
         assert scan["roi"] == recorded.record.roi and scan["params"] == recorded.record.params
-        np.testing.assert_allclose(scan["T_world_camera"], recorded.record.T_world_camera, atol=1e-9)
+        np.testing.assert_allclose(
+            scan["T_world_camera"], recorded.record.T_world_camera, atol=1e-9
+        )
         # The same frames through the same pipeline: the live cloud, to float tolerance.
         points, _ = read_ply(api.get(f"/api/scans/{scan['id']}/cloud.ply").content)
         np.testing.assert_allclose(points, recorded.points_world, atol=1e-5)
@@ -130,13 +152,19 @@ def test_through_the_server_a_recorded_scan_runs_again_on_its_frames(recorded, t
         assert r.status_code == 200 and r.content[:8] == b"\x89MCAP0\r\n"
         copy = tmp_path / "copy.mcap"
         copy.write_bytes(r.content)
-        assert [raw for _, _, raw, _ in _recorded_images(copy)] == [raw for _, _, raw, _ in
-                                                                     _recorded_images(recorded.path)]
+        assert [raw for _, _, raw, _ in _recorded_images(copy)] == [
+            raw for _, _, raw, _ in _recorded_images(recorded.path)
+        ]
         # Nothing that would move a robot is accepted.
-        for path, body in (("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.1}), ("/api/scans", {}),
-                           ("/api/arm/stow", None)):
+        for path, body in (
+            ("/api/arm/jog", {"joint": "Elbow", "delta_rad": 0.1}),
+            ("/api/scans", {}),
+            ("/api/arm/stow", None),
+        ):
             r = api.post(path, json=body)
-            assert r.status_code == 409 and "replaying a recording" in r.json()["error"]["message"], r.text
+            assert (
+                r.status_code == 409 and "replaying a recording" in r.json()["error"]["message"]
+            ), r.text
 
 
 def test_stop_pauses_playback_and_clearing_it_resumes(recorded, tmp_path) -> None:
@@ -159,8 +187,11 @@ def test_stop_pauses_playback_and_clearing_it_resumes(recorded, tmp_path) -> Non
 def test_the_end_of_playback_shows_in_the_state_and_as_an_event(recorded, tmp_path) -> None:
     start_s, end_s = _recorded_span_s(recorded.path)
     app = create_app(_replay_config(recorded, tmp_path, 1.0), token=TOKEN)
-    with serve(app) as url, httpx.Client(base_url=url, headers=AUTH, timeout=30) as api, \
-            connect(url.replace("http://", "ws://") + f"/ws?token={TOKEN}") as ws:
+    with (
+        serve(app) as url,
+        httpx.Client(base_url=url, headers=AUTH, timeout=30) as api,
+        connect(url.replace("http://", "ws://") + f"/ws?token={TOKEN}") as ws,
+    ):
         replay = api.get("/api/state").json()["replay"]
         assert replay["recording"] == recorded.path.name
         assert replay["duration_s"] == pytest.approx(end_s - start_s, abs=1e-6)
@@ -172,13 +203,20 @@ def test_the_end_of_playback_shows_in_the_state_and_as_an_event(recorded, tmp_pa
             event = json.loads(message) if isinstance(message, str) else {}
             if event.get("type") == "replay_ended":
                 break
-            assert event.get("type") != "telemetry" or not event["replay"]["ended"], "ended without its event"
+            assert event.get("type") != "telemetry" or not event["replay"]["ended"], (
+                "ended without its event"
+            )
             assert time.monotonic() < deadline, "no replay_ended event"
         assert event["recording"] == recorded.path.name
         assert event["position_s"] == pytest.approx(end_s - start_s, abs=1e-6)
         state = api.get("/api/state").json()
-        assert state["replay"] == {"recording": recorded.path.name, "ended": True, "paused": False,
-                                   "position_s": event["position_s"], "duration_s": replay["duration_s"]}
+        assert state["replay"] == {
+            "recording": recorded.path.name,
+            "ended": True,
+            "paused": False,
+            "position_s": event["position_s"],
+            "duration_s": replay["duration_s"],
+        }
         assert state["driver"] == {"kind": "replay", "connected": True}
         # The replayed scan stays, done, for browsing and planning.
         assert api.get("/api/scans").json()[-1]["status"] == "done"

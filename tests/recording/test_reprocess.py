@@ -47,7 +47,8 @@ def test_other_parameters_give_another_cloud(recorded, again, tmp_path) -> None:
     n = min(len(other.points_world), len(again.points_world))
     assert n > 1000
     assert len(other.points_world) != len(again.points_world) or not np.allclose(
-        other.points_world[:n], again.points_world[:n], atol=1e-4)
+        other.points_world[:n], again.points_world[:n], atol=1e-4
+    )
 
 
 def test_a_recording_cut_short_reprocesses_what_it_holds(recorded, again, tmp_path) -> None:
@@ -58,9 +59,14 @@ def test_a_recording_cut_short_reprocesses_what_it_holds(recorded, again, tmp_pa
     assert part.truncated and 5 < part.frames < again.frames
     # The same frames give the same points: the live scan's own points of those frames, with
     # the finished cloud's cleaning.
-    live = [msg.decode_point_cloud(m.data) for m in Recording(recorded.path).messages(["/seagrasp/scan/points"])]
+    live = [
+        msg.decode_point_cloud(m.data)
+        for m in Recording(recorded.path).messages(["/seagrasp/scan/points"])
+    ]
     stamps = [m.stamp_s for m in Recording(cut).messages(["/seagrasp/scan/joints"])][: part.frames]
-    first = np.concatenate([np.stack([c["x"], c["y"], c["z"]], axis=1) for t, _, c in live if t <= stamps[-1]])
+    first = np.concatenate(
+        [np.stack([c["x"], c["y"], c["z"]], axis=1) for t, _, c in live if t <= stamps[-1]]
+    )
     np.testing.assert_allclose(part.points_world, first[clean_cloud(first)], atol=1e-6)
 
 
@@ -69,12 +75,17 @@ def test_the_command_writes_the_cloud(recorded, again, tmp_path, capsys) -> None
     assert main(["reprocess", str(recorded.path), "--out", str(out)]) == 0
     points, _ = read_ply(out)
     np.testing.assert_allclose(points, again.points_world, atol=1e-6)  # PLY holds float32
-    assert f"{len(again.points_world)} points from {again.frames} of {again.frames} frames" in capsys.readouterr().out
+    assert (
+        f"{len(again.points_world)} points from {again.frames} of {again.frames} frames"
+        in capsys.readouterr().out
+    )
     assert main(["reprocess", str(tmp_path / "none.mcap"), "--out", str(out)]) == 2
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_a_recording_made_before_the_laser_moved_to_its_own_table_gives_the_live_cloud(recorded, again) -> None:
+def test_a_recording_made_before_the_laser_moved_to_its_own_table_gives_the_live_cloud(
+    recorded, again
+) -> None:
     # Recordings embed the whole config; before [laser] they held color_rgb and fan_deg in [sim.laser].
     meta = read_meta(recorded.path)
     old = dict(meta["config"])

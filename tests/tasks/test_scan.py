@@ -12,13 +12,13 @@ import pytest
 
 from server.config import CONFIG_DIR, load_config
 from server.drivers.sim import SimDriver
-from server.drivers.sim.evaluation import TruthSurfaces
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.transforms import yaw_from_rotation
 from server.scans import ScanStore
 from server.scans.store import read_ply
 from server.tasks import ScanParams, ScanTask
 from server.tasks.headless import run_sim_scan
+from tests.evaluation import TruthSurfaces
 
 # Low resolution and a fast sweep keep a full scan to a few seconds of sim time.
 FAST = {"camera.width": 320, "camera.height": 240, "sim.realtime": False, "scan.speed_rad_s": 0.3}
@@ -56,7 +56,9 @@ class TruthRecorder:
 
 
 @pytest.mark.parametrize("scene", ["amphora", "urchin"])
-def test_full_scan_lies_on_the_true_surfaces_and_tracks_the_vehicle(scene, config, driver, tmp_path) -> None:
+def test_full_scan_lies_on_the_true_surfaces_and_tracks_the_vehicle(
+    scene, config, driver, tmp_path
+) -> None:
     truth = TruthRecorder()
     runner = run_sim_scan(config, scene, seed=3, data_dir=tmp_path, driver=driver, on_frame=truth)
     rec = runner.record
@@ -91,7 +93,9 @@ def test_full_scan_lies_on_the_true_surfaces_and_tracks_the_vehicle(scene, confi
     assert not np.array_equal(colors[order[0]], colors[order[-1]])
 
 
-def test_abort_keeps_the_partial_cloud_and_scans_survive_a_restart(config, driver, tmp_path) -> None:
+def test_abort_keeps_the_partial_cloud_and_scans_survive_a_restart(
+    config, driver, tmp_path
+) -> None:
     driver.reset(2, "amphora")
     kin = RobotKinematics.from_mjcf(CONFIG_DIR / "robot.xml")
     store = ScanStore(tmp_path)
@@ -115,7 +119,11 @@ def test_abort_keeps_the_partial_cloud_and_scans_survive_a_restart(config, drive
 
     # A restart lists the scan again; one cut short while running comes back as failed.
     meta = tmp_path / "scans" / rec.id / "meta.json"
-    crashed = json.loads(meta.read_text()) | {"id": "20000101T000000-dead", "status": "running", "error": None}
+    crashed = json.loads(meta.read_text()) | {
+        "id": "20000101T000000-dead",
+        "status": "running",
+        "error": None,
+    }
     (tmp_path / "scans" / crashed["id"]).mkdir()
     (tmp_path / "scans" / crashed["id"] / "meta.json").write_text(json.dumps(crashed))
     again = ScanStore(tmp_path)

@@ -28,7 +28,9 @@ class StopState(BaseModel):
 
 
 class JawCommand(Body):
-    open: StrictBool = Field(description="true opens (releases), false closes with the grip-force limit")
+    open: StrictBool = Field(
+        description="true opens (releases), false closes with the grip-force limit"
+    )
 
 
 class JogCommand(Body):
@@ -37,7 +39,9 @@ class JogCommand(Body):
 
 
 class AbortedTask(BaseModel):
-    kind: Literal["scan", "grasp"] = Field(description="scan, or grasp (an execution or a put-down)")
+    kind: Literal["scan", "grasp"] = Field(
+        description="scan, or grasp (an execution or a put-down)"
+    )
     id: str = Field(description="The scan's id, or the grasp's (a put-down's is its grasp's)")
 
 
@@ -80,4 +84,6 @@ async def stow(console: ConsoleDep, client: ClientDep) -> Sent:
 
 @router.post("/arm/jog", dependencies=[CONTROL])
 async def jog(body: JogCommand, console: ConsoleDep, client: ClientDep) -> Sent:
-    return Sent(sent=await asyncio.to_thread(console.jog, body.joint, float(body.delta_rad), client))
+    return Sent(
+        sent=await asyncio.to_thread(console.jog, body.joint, float(body.delta_rad), client)
+    )

@@ -28,13 +28,17 @@ class GraspRequest(Body):
     scan_id: str = Field(description="The scan whose 2D view was clicked")
     p1: Pixel = Field(description="First antipodal point [u, v] (u = column, v = row) [px]")
     p2: Pixel = Field(description="Second antipodal point [u, v]; the jaw closes along p1 -> p2")
-    width_m: StrictFloat | StrictInt | None = Field(None, description="Slab thickness [m] (default: config)")
+    width_m: StrictFloat | StrictInt | None = Field(
+        None, description="Slab thickness [m] (default: config)"
+    )
 
 
 class PutDownRequest(Body):
     mode: Literal["place", "release"] = Field(
-        "place", description="place: lower it back to where it was grasped, open, rise, stow; "
-                             "release: open the jaw where it is (above the floor), stow")
+        "place",
+        description="place: lower it back to where it was grasped, open, rise, stow; "
+        "release: open the jaw where it is (above the floor), stow",
+    )
 
 
 class IKSummary(BaseModel):
@@ -79,8 +83,13 @@ class GraspStatus(BaseModel):
 @router.post("", status_code=status.HTTP_201_CREATED, dependencies=[CONTROL])
 async def plan(body: GraspRequest, console: ConsoleDep) -> GraspStatus:
     width = float(body.width_m) if body.width_m is not None else None
-    record = await asyncio.to_thread(console.plan_grasp, body.scan_id, [float(v) for v in body.p1],
-                                     [float(v) for v in body.p2], width)
+    record = await asyncio.to_thread(
+        console.plan_grasp,
+        body.scan_id,
+        [float(v) for v in body.p1],
+        [float(v) for v in body.p2],
+        width,
+    )
     return GraspStatus.of(record)
 
 
@@ -105,8 +114,12 @@ async def abort(grasp_id: str, console: ConsoleDep, client: ClientDep) -> GraspS
 
 
 @router.post("/{grasp_id}/place", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
-async def place(grasp_id: str, console: ConsoleDep, client: ClientDep,
-                body: Annotated[PutDownRequest | None, BodyParam()] = None) -> GraspStatus:
+async def place(
+    grasp_id: str,
+    console: ConsoleDep,
+    client: ClientDep,
+    body: Annotated[PutDownRequest | None, BodyParam()] = None,
+) -> GraspStatus:
     """Put down what the grasp holds, as a robot task reported in its record (`step`, `steps`,
     `grasp_progress` events; abort and stop end it): phase `executing`, then `idle`. 409 when
     the jaw holds nothing, or not this grasp's object, or while busy or stopped."""

@@ -32,11 +32,18 @@ router = APIRouter(prefix="/scans", tags=["scans"])
 class ScanStart(_StrictBody):
     """Per-scan overrides of the sweep; any left out takes the config's value."""
 
-    elbow_from: StrictFloat | StrictInt | None = Field(None, description="Elbow angle at the sweep start [rad]")
-    elbow_to: StrictFloat | StrictInt | None = Field(None, description="Elbow angle at the sweep end [rad]")
-    speed: StrictFloat | StrictInt | None = Field(None, description="Elbow speed during the sweep [rad/s]")
+    elbow_from: StrictFloat | StrictInt | None = Field(
+        None, description="Elbow angle at the sweep start [rad]"
+    )
+    elbow_to: StrictFloat | StrictInt | None = Field(
+        None, description="Elbow angle at the sweep end [rad]"
+    )
+    speed: StrictFloat | StrictInt | None = Field(
+        None, description="Elbow speed during the sweep [rad/s]"
+    )
     roi: tuple[StrictInt, StrictInt, StrictInt, StrictInt] | None = Field(
-        None, description="Floor template [x, y, w, h] in pixels (default: chosen automatically)")
+        None, description="Floor template [x, y, w, h] in pixels (default: chosen automatically)"
+    )
 
 
 class ScanCreated(BaseModel):
@@ -68,31 +75,50 @@ class ScanStatus(BaseModel):
     T_world_camera: list[list[float]] | None
     trajectory: list[TrajectoryPoint]
     trajectory_world: list[TrajectoryPoint] = Field(
-        default_factory=list, description="The vehicle's estimated pose in the world at each trajectory entry: "
+        default_factory=list,
+        description="The vehicle's estimated pose in the world at each trajectory entry: "
         "t is robot time [s] (started_robot_s + the entry's t), x, y, z [m], yaw [rad]; empty before the "
-        "scan's first frame")
+        "scan's first frame",
+    )
     params: dict[str, Any]
     roi: list[int] | None
-    started_robot_s: float | None = Field(None, description="Robot time of the scan's first frame [s] "
-                                          "(trajectory t counts from it)")
-    recording: str | None = Field(None, description="Path of the scan's MCAP recording under /api, "
-                                  "null when it has none (never made, or removed by the retention rule)")
+    started_robot_s: float | None = Field(
+        None, description="Robot time of the scan's first frame [s] (trajectory t counts from it)"
+    )
+    recording: str | None = Field(
+        None,
+        description="Path of the scan's MCAP recording under /api, "
+        "null when it has none (never made, or removed by the retention rule)",
+    )
 
 
 def _status(console: Console, record: ScanRecord) -> ScanStatus:
     has = (console.scans.dir(record.id) / RECORDING_FILE).is_file()
-    world = (vehicle_trajectory_world(record.T_world_camera, list(record.trajectory), console.T_vehicle_camera,
-                                      record.started_robot_s)
-             if record.T_world_camera is not None and record.started_robot_s is not None else [])
-    return ScanStatus(**record.as_dict(), trajectory_world=world,
-                      recording=f"/api/scans/{record.id}/recording.mcap" if has else None)
+    world = (
+        vehicle_trajectory_world(
+            record.T_world_camera,
+            list(record.trajectory),
+            console.T_vehicle_camera,
+            record.started_robot_s,
+        )
+        if record.T_world_camera is not None and record.started_robot_s is not None
+        else []
+    )
+    return ScanStatus(
+        **record.as_dict(),
+        trajectory_world=world,
+        recording=f"/api/scans/{record.id}/recording.mcap" if has else None,
+    )
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
-def start_scan(console: ConsoleDep, body: Annotated[ScanStart | None, Body()] = None) -> ScanCreated:
+def start_scan(
+    console: ConsoleDep, body: Annotated[ScanStart | None, Body()] = None
+) -> ScanCreated:
     body = body or ScanStart()
-    params = ScanParams(elbow_from=body.elbow_from, elbow_to=body.elbow_to, speed=body.speed,
-                        roi=tuple(body.roi) if body.roi is not None else None)
+    params = ScanParams(
+        elbow_from=body.elbow_from, elbow_to=body.elbow_to, speed=body.speed, roi=body.roi
+    )
     return ScanCreated(id=console.start_scan(params).id)
 
 
@@ -106,22 +132,40 @@ def read_scan(scan_id: str, console: ConsoleDep) -> ScanStatus:
     return _status(console, console.scans.get(scan_id))
 
 
-@router.get("/{scan_id}/cloud.ply", response_class=FileResponse,
-            responses={200: {"content": {"application/octet-stream": {}}}})
+@router.get(
+    "/{scan_id}/cloud.ply",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+)
 def scan_cloud(scan_id: str, console: ConsoleDep) -> FileResponse:
-    return FileResponse(console.scans.cloud_path(scan_id), media_type="application/octet-stream",
-                        filename=f"{scan_id}.ply")
+    return FileResponse(
+        console.scans.cloud_path(scan_id),
+        media_type="application/octet-stream",
+        filename=f"{scan_id}.ply",
+    )
 
 
-@router.get("/{scan_id}/view.jpg", response_class=FileResponse, responses={200: {"content": {"image/jpeg": {}}}})
+@router.get(
+    "/{scan_id}/view.jpg",
+    response_class=FileResponse,
+    responses={200: {"content": {"image/jpeg": {}}}},
+)
 def scan_view(scan_id: str, console: ConsoleDep) -> FileResponse:
     return FileResponse(console.scans.view_path(scan_id), media_type="image/jpeg")
 
 
-@router.get("/{scan_id}/recording.mcap", response_class=FileResponse,
-            responses={200: {"content": {"application/octet-stream": {}}},
-                       503: {"description": "The recording is being repaired after a crash (header "
-                                            "`Retry-After` [s])", "model": ErrorModel}})
+@router.get(
+    "/{scan_id}/recording.mcap",
+    response_class=FileResponse,
+    responses={
+        200: {"content": {"application/octet-stream": {}}},
+        503: {
+            "description": "The recording is being repaired after a crash (header "
+            "`Retry-After` [s])",
+            "model": ErrorModel,
+        },
+    },
+)
 def scan_recording(scan_id: str, console: ConsoleDep, repairs: RepairsDep) -> FileResponse:
     """The scan as recorded (camera, joints, navigation, tracking, peaks, cloud; ROS 2 CDR),
     for Foxglove, `seagrasp reprocess` and `seagrasp serve --driver replay`. Complete once the
@@ -133,11 +177,16 @@ def scan_recording(scan_id: str, console: ConsoleDep, repairs: RepairsDep) -> Fi
     if not path.is_file():
         removed = removal_note(path)
         if removed is not None:
-            raise NotFoundError(f"scan '{scan_id}' has no recording any more: it was removed by the retention "
-                                f"rule on {removed.get('removed_utc')} ({removed.get('reason')}); its cloud and "
-                                "view are kept")
-        raise NotFoundError(f"scan '{scan_id}' has no recording (recording.enabled was off"
-                            + (f", or: {record.error}" if record.error else "") + ")")
+            raise NotFoundError(
+                f"scan '{scan_id}' has no recording any more: it was removed by the retention "
+                f"rule on {removed.get('removed_utc')} ({removed.get('reason')}); its cloud and "
+                "view are kept"
+            )
+        raise NotFoundError(
+            f"scan '{scan_id}' has no recording (recording.enabled was off"
+            + (f", or: {record.error}" if record.error else "")
+            + ")"
+        )
     return FileResponse(path, media_type="application/octet-stream", filename=f"{scan_id}.mcap")
 
 

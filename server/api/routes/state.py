@@ -14,4 +14,6 @@ router = APIRouter(prefix="/state", tags=["state"])
 @router.get("")
 def read_state(driver: DriverDep, console: ConsoleDep, lease: LeaseDep) -> State:
     # A plain `def`: FastAPI runs it in its thread pool, off the event loop.
-    return State.of(driver, console.phase, lease.holder, console.disk.usage(), holding=console.holding)
+    return State.of(
+        driver, console.phase, lease.holder, console.disk.usage(), holding=console.holding
+    )

@@ -37,7 +37,8 @@ class UISettings(BaseModel):
     max_jog_rad: float = Field(description="Largest joint jog step [rad]")
     joints: list[str]
     T_vehicle_camera: list[list[float]] = Field(
-        description="The camera's OpenCV optical frame in the vehicle frame (4x4, m)")
+        description="The camera's OpenCV optical frame in the vehicle frame (4x4, m)"
+    )
     sim: SimScenes | None = Field(None, description="The sim's scenes (null with any other driver)")
 
 
@@ -53,9 +54,13 @@ def ui_settings(request: Request, console: ConsoleDep) -> UISettings:
     cfg = console.config
     return UISettings(
         viewer=Viewer(host=viewer.host, port=viewer.port),
-        scan_speed_rad_s=cfg.scan.speed_rad_s, slab_width_m=cfg.grasp.slab_width_m,
-        max_jog_rad=MAX_JOG_RAD, joints=list(ARM_JOINTS),
-        T_vehicle_camera=_vehicle_camera(console.kinematics).tolist(), sim=_sim_scenes(console))
+        scan_speed_rad_s=cfg.scan.speed_rad_s,
+        slab_width_m=cfg.grasp.slab_width_m,
+        max_jog_rad=MAX_JOG_RAD,
+        joints=list(ARM_JOINTS),
+        T_vehicle_camera=_vehicle_camera(console.kinematics).tolist(),
+        sim=_sim_scenes(console),
+    )
 
 
 def _sim_scenes(console: Console) -> SimScenes | None:

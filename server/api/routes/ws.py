@@ -17,7 +17,7 @@ from fastapi import APIRouter, WebSocket
 from server.api.auth import check_token
 from server.api.deps import LeaseDep, StreamDep
 from server.api.errors import seagrasp_error_response
-from server.api.streaming import Message, Outbox
+from server.api.streaming import Outbox
 from server.errors import AuthError
 
 router = APIRouter(tags=["stream"])
@@ -39,8 +39,10 @@ async def stream(websocket: WebSocket, live: StreamDep, lease: LeaseDep) -> None
     credit = asyncio.Event()
     credit.set()
     acks = websocket.query_params.get("ack") == "1"
-    tasks = [asyncio.create_task(_send(websocket, outbox, credit if acks else None)),
-             asyncio.create_task(_drain(websocket, credit))]
+    tasks = [
+        asyncio.create_task(_send(websocket, outbox, credit if acks else None)),
+        asyncio.create_task(_drain(websocket, credit)),
+    ]
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
@@ -57,7 +59,7 @@ async def _send(websocket: WebSocket, outbox: Outbox, credit: asyncio.Event | No
     older ones in the outbox instead of queueing. With `credit`, a frame goes only once the
     client has acknowledged the previous one; meanwhile the newest frame is held (replaced by
     any newer) and events still go."""
-    held: Message | None = None
+    held: tuple[str, bytes] | None = None  # only frames (with their binary part) are held
     while True:
         if held is None or credit is None:
             messages = await outbox.take()
@@ -80,7 +82,7 @@ async def _send(websocket: WebSocket, outbox: Outbox, credit: asyncio.Event | No
             if credit is not None:
                 credit.clear()
             await websocket.send_text(held[0])
-            await websocket.send_bytes(held[1])  # type: ignore[arg-type]
+            await websocket.send_bytes(held[1])
             held = None
 
 

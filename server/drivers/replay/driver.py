@@ -58,6 +58,7 @@ ENCODED_FRAMES_KEPT = 256
 # Behind the recorded clock by more than this, the replay slows down instead [s, wall].
 MAX_LAG_S = 0.25
 
+
 class ReplayDriver(BufferedReads):
     """Plays `path` (default `config.replay.recording`) back; see the module docstring.
 
@@ -70,8 +71,13 @@ class ReplayDriver(BufferedReads):
 
     kind = "replay"
 
-    def __init__(self, config: Config, path: str | Path | None = None, *,
-                 speed: float | None | str = "config") -> None:
+    def __init__(
+        self,
+        config: Config,
+        path: str | Path | None = None,
+        *,
+        speed: float | None | str = "config",
+    ) -> None:
         self.config = config
         recording = path if path is not None else config.replay.recording
         if not recording:
@@ -79,7 +85,9 @@ class ReplayDriver(BufferedReads):
         self.path = Path(recording)
         self.speed: float | None = config.replay.speed_factor if speed == "config" else speed  # type: ignore[assignment]
         if self.speed is not None and not self.speed > 0:
-            raise InvalidInputError(f"replay speed must be > 0 or None (as fast as possible), got {self.speed}")
+            raise InvalidInputError(
+                f"replay speed must be > 0 or None (as fast as possible), got {self.speed}"
+            )
         self._lock = threading.Lock()
         self._frame_cond = threading.Condition(self._lock)
         self._pause_cond = threading.Condition(threading.Lock())
@@ -96,7 +104,6 @@ class ReplayDriver(BufferedReads):
         self._encoded: collections.OrderedDict[int, tuple[str, bytes]] = collections.OrderedDict()
         self._frame_listeners: list[Callable[[CameraFrame], None]] = []
         self._scan_handler: ScanHandler | None = None
-        self._in_scan = False
         self._scan_consumed = False
         self._listener_seen = False
         self._seq = 0
@@ -128,7 +135,9 @@ class ReplayDriver(BufferedReads):
         recording = Recording(self.path)
         self._prime(recording)
         self._running = True
-        self._thread = threading.Thread(target=self._play, args=(recording,), name="replay", daemon=True)
+        self._thread = threading.Thread(
+            target=self._play, args=(recording,), name="replay", daemon=True
+        )
         self._thread.start()
 
     def disconnect(self) -> None:
@@ -150,7 +159,7 @@ class ReplayDriver(BufferedReads):
     def camera_info(self) -> CameraInfo:
         if self._camera_info is None:
             cam = self.config.camera
-            return CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, tuple(cam.distortion))
+            return CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.distortion)
         return self._camera_info
 
     @property
@@ -180,21 +189,28 @@ class ReplayDriver(BufferedReads):
 
         return remove
 
-    def send_joint_targets(self, targets: Mapping[str, float],
-                           max_velocity_rad_s: Mapping[str, float] | None = None,
-                           max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
+    def send_joint_targets(
+        self,
+        targets: Mapping[str, float],
+        max_velocity_rad_s: Mapping[str, float] | None = None,
+        max_effort: Mapping[str, float] | None = None,
+    ) -> dict[str, float]:
         """Refused (ConflictError): a recording has no robot to move."""
         unknown = sorted(set(targets) - set(ARM_JOINTS))
         if unknown:
-            raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
+            raise InvalidInputError(
+                f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}"
+            )
         raise self._refusal("move the arm")
 
     def send_vehicle_setpoint(self, pose: Pose) -> Pose:
         raise self._refusal("move the vehicle")
 
     def _refusal(self, what: str) -> ConflictError:
-        return ConflictError(f"cannot {what}: the console is replaying the recording '{self.path.name}', "
-                             "there is no robot to command (serve with --driver sim or zenoh to drive one)")
+        return ConflictError(
+            f"cannot {what}: the console is replaying the recording '{self.path.name}', "
+            "there is no robot to command (serve with --driver sim or zenoh to drive one)"
+        )
 
     # -- replay-only -----------------------------------------------------------------------
 
@@ -234,20 +250,20 @@ class ReplayDriver(BufferedReads):
             self._pause_cond.notify_all()
 
     @property
-    def in_scan(self) -> bool:
-        """Playback is inside a recorded scan."""
-        return self._in_scan
-
-    @property
     def playback(self) -> PlaybackState:
         """Where playback is in the recording, and whether it has reached its end."""
         start_ns = self._span_ns[0] if self._span_ns else self._first_ns
         # At the end, the end: the last message in file order may be stamped a hair early.
         position_ns = self._span_ns[1] if self._ended and self._span_ns else self._position_ns
         return PlaybackState(
-            recording=self.path.name, ended=self._ended, paused=self._paused,
-            position_s=0.0 if position_ns is None or start_ns is None else (position_ns - start_ns) * 1e-9,
-            duration_s=(self._span_ns[1] - self._span_ns[0]) * 1e-9 if self._span_ns else None)
+            recording=self.path.name,
+            ended=self._ended,
+            paused=self._paused,
+            position_s=0.0
+            if position_ns is None or start_ns is None
+            else (position_ns - start_ns) * 1e-9,
+            duration_s=(self._span_ns[1] - self._span_ns[0]) * 1e-9 if self._span_ns else None,
+        )
 
     def set_end_handler(self, handler: Callable[[PlaybackState], None] | None) -> None:
         """`handler(playback)` is called from the replay thread once the last message has played."""
@@ -259,8 +275,15 @@ class ReplayDriver(BufferedReads):
         """The first state and intrinsics, read before playback so that the console can start."""
         odom: dict[int, Pose] = {}
         alt: dict[int, float | None] = {}
-        for m in recording.messages(["/camera/camera_info", "/odometry", "/altitude", "/joint_states",
-                                     "/camera/image_raw/compressed"]):
+        for m in recording.messages(
+            [
+                "/camera/camera_info",
+                "/odometry",
+                "/altitude",
+                "/joint_states",
+                "/camera/image_raw/compressed",
+            ]
+        ):
             if m.topic == "/camera/camera_info" and self._camera_info is None:
                 self._camera_info = msg.decode_camera_info(m.data)
             elif m.topic == "/camera/image_raw/compressed":
@@ -272,11 +295,14 @@ class ReplayDriver(BufferedReads):
             if self._state is not None and self._camera_info is not None:
                 break
         if self._state is None:
-            raise DriverError(f"recording '{self.path}' holds no robot state before its first frame: "
-                              "it is not a seagrasp scan or grasp recording")
+            raise DriverError(
+                f"recording '{self.path}' holds no robot state before its first frame: "
+                "it is not a seagrasp scan or grasp recording"
+            )
 
-    def _state_from(self, m: RecordedMessage, odom: dict[int, Pose],
-                    alt: dict[int, float | None]) -> RobotState | None:
+    def _state_from(
+        self, m: RecordedMessage, odom: dict[int, Pose], alt: dict[int, float | None]
+    ) -> RobotState | None:
         """Odometry and altitude wait for the JointState of the same stamp, which completes them."""
         if m.topic == "/odometry":
             odom.clear()
@@ -290,10 +316,15 @@ class ReplayDriver(BufferedReads):
             if vehicle is None:
                 return None
             return RobotState(
-                stamp_s=js.stamp_s, vehicle=vehicle, joints=dict(zip(js.names, js.position, strict=True)),
-                joint_velocities=dict(zip(js.names, js.velocity, strict=False)) if js.velocity else {},
+                stamp_s=js.stamp_s,
+                vehicle=vehicle,
+                joints=dict(zip(js.names, js.position, strict=True)),
+                joint_velocities=dict(zip(js.names, js.velocity, strict=False))
+                if js.velocity
+                else {},
                 joint_efforts=dict(zip(js.names, js.effort, strict=False)) if js.effort else {},
-                altitude_m=alt.get(m.log_time_ns))
+                altitude_m=alt.get(m.log_time_ns),
+            )
         return None
 
     def _play(self, recording: Recording) -> None:
@@ -318,7 +349,7 @@ class ReplayDriver(BufferedReads):
                 elif m.topic == "/seagrasp/scan/meta":
                     self._begin_scan(msg.decode_json(m.data))
                 elif m.topic == "/seagrasp/scan/status":
-                    self._in_scan = self._scan_consumed = False
+                    self._scan_consumed = False
                 else:
                     state = self._state_from(m, odom, alt)
                     if state is not None:
@@ -328,13 +359,17 @@ class ReplayDriver(BufferedReads):
                 self._position_ns = m.log_time_ns
             # (A disconnect while the last message waited for its time is no end of the recording.)
             self._ended = self._running
-            log.info("replay of %s finished: %d frames, %d scans", self.path.name, self.frames_played,
-                     self.scans_played)
+            log.info(
+                "replay of %s finished: %d frames, %d scans",
+                self.path.name,
+                self.frames_played,
+                self.scans_played,
+            )
         except Exception as exc:  # reported through is_connected, as a lost link would be
             log.exception("replay of %s failed", self.path)
             self._error = DriverError(f"replay of '{self.path.name}' failed: {exc}")
         finally:
-            self._in_scan = self._scan_consumed = False
+            self._scan_consumed = False
             self.finished.set()
             with self._frame_cond:
                 self._frame_cond.notify_all()
@@ -367,7 +402,10 @@ class ReplayDriver(BufferedReads):
                 return stamp_s, time.monotonic()
             return clock
         if now - due > MAX_LAG_S:
-            return stamp_s, now  # behind (or after a pause): the robot clock slows down instead of rushing
+            return (
+                stamp_s,
+                now,
+            )  # behind (or after a pause): the robot clock slows down instead of rushing
         return clock
 
     def _add_state(self, state: RobotState) -> None:
@@ -380,7 +418,6 @@ class ReplayDriver(BufferedReads):
             self._state = state
 
     def _begin_scan(self, meta: dict[str, Any]) -> None:
-        self._in_scan = True
         self._listener_seen = False
         self.scans_played += 1
         handler = self._scan_handler

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import cv2
 import numpy as np
@@ -311,7 +311,11 @@ def _bezier(ctrl: npt.NDArray[np.float64], t: npt.NDArray[np.float64]) -> tuple:
     t = t[:, None]
     u = 1.0 - t
     p = u**3 * ctrl[0] + 3 * u**2 * t * ctrl[1] + 3 * u * t**2 * ctrl[2] + t**3 * ctrl[3]
-    dp = 3 * u**2 * (ctrl[1] - ctrl[0]) + 6 * u * t * (ctrl[2] - ctrl[1]) + 3 * t**2 * (ctrl[3] - ctrl[2])
+    dp = (
+        3 * u**2 * (ctrl[1] - ctrl[0])
+        + 6 * u * t * (ctrl[2] - ctrl[1])
+        + 3 * t**2 * (ctrl[3] - ctrl[2])
+    )
     return p, dp
 
 
@@ -369,9 +373,7 @@ def amphora(rng: np.random.Generator | None = None) -> ObjectAsset:
     )
     handle_phi = (math.pi / 2 + shape.handle_roll_rad, -math.pi / 2 + shape.handle_roll_rad)
     handles = [_handle_rings(shape, phi) for phi in handle_phi]
-    handle_meshes = [
-        _ring_mesh(h[0].mean(axis=0), h, h[-1].mean(axis=0)) for h in handles
-    ]
+    handle_meshes = [_ring_mesh(h[0].mean(axis=0), h, h[-1].mean(axis=0)) for h in handles]
 
     cuts = np.round(np.linspace(0, _HANDLE_RINGS - 1, _HANDLE_PIECES + 1)).astype(int)
     handle_pieces = [
@@ -433,7 +435,11 @@ def _urchin_surface(
     m = 1.0 + lobes * np.cos(5.0 * lon + lobe_phase) * np.cos(lat) ** 2
     c = np.where(lat >= 0.0, c_top, c_bot)
     return np.column_stack(
-        [radius * m * np.cos(lat) * np.cos(lon), radius * m * np.cos(lat) * np.sin(lon), c * np.sin(lat)]
+        [
+            radius * m * np.cos(lat) * np.cos(lon),
+            radius * m * np.cos(lat) * np.sin(lon),
+            c * np.sin(lat),
+        ]
     )
 
 
@@ -577,14 +583,18 @@ def _upsample_periodic(img: npt.NDArray[np.float32], n: int) -> npt.NDArray[np.f
         big = cv2.resize(
             np.pad(img, 2, mode="wrap"), ((k + 4) * f, (k + 4) * f), interpolation=cv2.INTER_CUBIC
         )
-        img = big[2 * f : 2 * f + k * f, 2 * f : 2 * f + k * f]
+        # resize keeps the float32 dtype (OpenCV's stubs say only "numeric").
+        img = cast(npt.NDArray[np.float32], big[2 * f : 2 * f + k * f, 2 * f : 2 * f + k * f])
     return np.ascontiguousarray(img)
 
 
 def _blur_periodic(img: npt.NDArray[np.float32], sigma: float) -> npt.NDArray[np.float32]:
     """Gaussian blur [sigma in px] with wrap-around borders."""
     p = int(math.ceil(3.0 * sigma)) + 1
-    return cv2.GaussianBlur(np.pad(img, p, mode="wrap"), (0, 0), sigma)[p:-p, p:-p]
+    blurred = cast(
+        npt.NDArray[np.float32], cv2.GaussianBlur(np.pad(img, p, mode="wrap"), (0, 0), sigma)
+    )
+    return blurred[p:-p, p:-p]
 
 
 def _fractal(
@@ -697,13 +707,13 @@ def floor_texture(seed: int, size_px: int = 2048) -> npt.NDArray[np.uint8]:
     x = np.arange(m, dtype=np.float32)[None, :] * f32(2.0 * math.pi / m)
     y = np.arange(m, dtype=np.float32)[:, None] * f32(2.0 * math.pi / m)
     relief = np.zeros((m, m), np.float32)
-    for weight in (1.0, 0.45):
+    for ripple_weight in (1.0, 0.45):
         waves = rng.uniform(20.0, 27.0)  # ripple wavelength n / waves px, ~10 cm of floor
         theta = rng.uniform(0.0, math.pi)
         kx, ky = round(waves * math.cos(theta)), round(waves * math.sin(theta))
-        phase = kx * x + ky * y + f32(weight) * warp
+        phase = kx * x + ky * y + f32(ripple_weight) * warp
         ripple = np.sin(phase) + f32(0.3) * np.sin(f32(2.0) * phase + f32(0.9))
-        relief += f32(weight * 2.6 * q) * ripple * (f32(0.6) + f32(0.4) * modulation)
+        relief += f32(ripple_weight * 2.6 * q) * ripple * (f32(0.6) + f32(0.4) * modulation)
         warp = np.roll(warp, m // 3, axis=1)
     relief += _fractal(rng, m, 8, min(128, m // 4), 0.12, n)
     tone = _normalised(_fractal(rng, m, 4, min(128, m // 4), 1.0, m))

@@ -46,8 +46,13 @@ CONTROL_HZ = 100.0
 VEHICLE_JOINTS = ("vehicle_x", "vehicle_y", "vehicle_z", "vehicle_yaw")
 THRUSTERS = ("surge", "sway", "heave", "yaw")
 # Arm pose at start-up and after a reset: the laser stripe on the floor in mid-image.
-START_JOINTS_RAD: dict[str, float] = {"Slew": 0.0, "Shoulder": 0.2, "Elbow": 1.45,
-                                      "JawRotate": 0.0, "JawOpening": 0.0}
+START_JOINTS_RAD: dict[str, float] = {
+    "Slew": 0.0,
+    "Shoulder": 0.2,
+    "Elbow": 1.45,
+    "JawRotate": 0.0,
+    "JawOpening": 0.0,
+}
 # Speed the arm controller moves a joint setpoint at when none is given [rad/s].
 DEFAULT_JOINT_SPEED_RAD_S = 0.3
 # Robot time of state history kept for interpolation at frame stamps [s].
@@ -69,9 +74,12 @@ class ObjectTruth:
     faces: npt.NDArray[np.int32]  # (M, 3)
 
     def as_dict(self) -> dict[str, object]:
-        return {"name": self.name, "position": list(self.position),
-                "quaternion_wxyz": list(self.quaternion_wxyz),
-                "mesh": {"vertices": self.vertices_world.tolist(), "faces": self.faces.tolist()}}
+        return {
+            "name": self.name,
+            "position": list(self.position),
+            "quaternion_wxyz": list(self.quaternion_wxyz),
+            "mesh": {"vertices": self.vertices_world.tolist(), "faces": self.faces.tolist()},
+        }
 
 
 @dataclass(frozen=True)
@@ -85,9 +93,13 @@ class SimTruth:
     T_world_camera: npt.NDArray[np.float64]  # (4, 4) true camera optical frame (OpenCV)
 
     def as_dict(self) -> dict[str, object]:
-        return {"stamp_s": self.stamp_s, "vehicle": self.vehicle.as_xyz_yaw_dict(), "floor_z": self.floor_z,
-                "objects": [o.as_dict() for o in self.objects],
-                "T_world_camera": self.T_world_camera.tolist()}
+        return {
+            "stamp_s": self.stamp_s,
+            "vehicle": self.vehicle.as_xyz_yaw_dict(),
+            "floor_z": self.floor_z,
+            "objects": [o.as_dict() for o in self.objects],
+            "T_world_camera": self.T_world_camera.tolist(),
+        }
 
 
 @dataclass
@@ -114,18 +126,28 @@ class _StationKeeping:
     def reset(self) -> None:
         self.integral[:] = 0.0
 
-    def effort(self, pose: npt.NDArray[np.float64], vel: npt.NDArray[np.float64],
-               goal: npt.NDArray[np.float64], dt: float,
-               goal_vel: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float64]:
+    def effort(
+        self,
+        pose: npt.NDArray[np.float64],
+        vel: npt.NDArray[np.float64],
+        goal: npt.NDArray[np.float64],
+        dt: float,
+        goal_vel: npt.NDArray[np.float64] | None = None,
+    ) -> npt.NDArray[np.float64]:
         """Thruster efforts toward `goal`, which moves at `goal_vel` (world, per axis)."""
         err = goal - pose
         err[3] = wrap_angle(err[3])
-        self.integral = np.clip(self.integral + err * dt, -self.max_effort / np.maximum(self.ki, 1e-9),
-                                self.max_effort / np.maximum(self.ki, 1e-9))
+        self.integral = np.clip(
+            self.integral + err * dt,
+            -self.max_effort / np.maximum(self.ki, 1e-9),
+            self.max_effort / np.maximum(self.ki, 1e-9),
+        )
         ref_vel = np.zeros(4) if goal_vel is None else goal_vel
         world = self.kp * err + self.ki * self.integral + self.kd * (ref_vel - vel)
         c, s = math.cos(pose[3]), math.sin(pose[3])
-        body = np.array([c * world[0] + s * world[1], -s * world[0] + c * world[1], world[2], world[3]])
+        body = np.array(
+            [c * world[0] + s * world[1], -s * world[0] + c * world[1], world[2], world[3]]
+        )
         return np.clip(body, -self.max_effort, self.max_effort)
 
 
@@ -133,12 +155,14 @@ class SimDriver(BufferedReads):
     """MuJoCo robot driver (`driver.type = "sim"`), see the module docstring."""
 
     kind = "sim"
+    _renderer: CameraRenderer  # set by the first `_load`, on the sim thread
 
     def __init__(self, config: Config) -> None:
         self.config = config
         cam = config.camera
-        self._camera_info = CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy,
-                                       tuple(cam.distortion))
+        self._camera_info = CameraInfo(
+            cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.distortion
+        )
         self._lock = threading.Lock()
         self._frame_cond = threading.Condition(self._lock)
         self._commands = _Commands()
@@ -149,7 +173,8 @@ class SimDriver(BufferedReads):
         self._frame: CameraFrame | None = None
         self._state: RobotState | None = None
         self._history: collections.deque[RobotState] = collections.deque(
-            maxlen=int(STATE_HISTORY_S * CONTROL_HZ))
+            maxlen=int(STATE_HISTORY_S * CONTROL_HZ)
+        )
         self._truth: tuple | None = None
         self._rtf = 1.0
         self._reset_request: tuple[int, str, threading.Event, list[CameraFrame]] | None = None
@@ -160,7 +185,7 @@ class SimDriver(BufferedReads):
         self._stepped = False
         self._wanted_seq = 0
         self.seed = config.sim.seed
-        self.scene = config.sim.scene
+        self.scene: str = config.sim.scene  # any of SCENES: reset() takes a name from the API
 
     # -- RobotDriver -----------------------------------------------------------------------
 
@@ -219,16 +244,21 @@ class SimDriver(BufferedReads):
                 self._frame_cond.notify_all()  # a stepped sim steps on to it
         return super().wait_frame(after_seq, timeout_s)
 
-    def send_joint_targets(self, targets: Mapping[str, float],
-                           max_velocity_rad_s: Mapping[str, float] | None = None,
-                           max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
+    def send_joint_targets(
+        self,
+        targets: Mapping[str, float],
+        max_velocity_rad_s: Mapping[str, float] | None = None,
+        max_effort: Mapping[str, float] | None = None,
+    ) -> dict[str, float]:
         """Move arm joints to `targets` [rad], each at most `max_velocity_rad_s` [rad/s]
         (the controller ramps its setpoint at constant speed), with the actuator effort
         limited to `max_effort` [N m] where given (the jaw's grip-force limit). Returns the
         clipped targets."""
         unknown = sorted(set(targets) - set(ARM_JOINTS))
         if unknown:
-            raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
+            raise InvalidInputError(
+                f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}"
+            )
         sent = {name: float(np.clip(q, *self.joint_limits[name])) for name, q in targets.items()}
         with self._lock:
             self._commands.joint_goal.update(sent)
@@ -296,17 +326,29 @@ class SimDriver(BufferedReads):
         if raw is None or asset is None:
             raise DriverError("the simulation has not started: call connect() first")
         stamp, vehicle, pos, R, quat, T_wc = raw
-        obj = ObjectTruth(name=asset.name, position=tuple(float(v) for v in pos),
-                          quaternion_wxyz=tuple(float(v) for v in quat),
-                          vertices_world=asset.visual.vertices @ R.T + pos, faces=asset.visual.faces)
-        return SimTruth(stamp_s=stamp, vehicle=vehicle, floor_z=0.0, objects=(obj,), T_world_camera=T_wc)
+        obj = ObjectTruth(
+            name=asset.name,
+            position=(float(pos[0]), float(pos[1]), float(pos[2])),
+            quaternion_wxyz=(float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])),
+            vertices_world=asset.visual.vertices @ R.T + pos,
+            faces=asset.visual.faces,
+        )
+        return SimTruth(
+            stamp_s=stamp, vehicle=vehicle, floor_z=0.0, objects=(obj,), T_world_camera=T_wc
+        )
 
-    def disturb(self, force_world_N: tuple[float, float, float], torque_z_Nm: float,  # noqa: N803
-                duration_s: float) -> None:
+    def disturb(
+        self,
+        force_world_N: tuple[float, float, float],
+        torque_z_Nm: float,  # noqa: N803
+        duration_s: float,
+    ) -> None:
         """Push the vehicle with a world-frame force [N] and yaw torque [N m] for `duration_s`."""
         f = np.asarray(force_world_N, dtype=np.float64)
         if f.shape != (3,) or not np.all(np.isfinite(f)) or np.abs(f).max() > MAX_DISTURB_FORCE_N:
-            raise InvalidInputError(f"force_N must be 3 finite numbers within +/-{MAX_DISTURB_FORCE_N} N")
+            raise InvalidInputError(
+                f"force_N must be 3 finite numbers within +/-{MAX_DISTURB_FORCE_N} N"
+            )
         if not math.isfinite(torque_z_Nm) or abs(torque_z_Nm) > MAX_DISTURB_TORQUE_NM:
             raise InvalidInputError(f"torque_z_Nm must be within +/-{MAX_DISTURB_TORQUE_NM} N m")
         if not 0.0 < duration_s <= 30.0:
@@ -355,10 +397,14 @@ class SimDriver(BufferedReads):
         self._arm_dof = {n: m.joint(n).dofadr[0] for n in ARM_JOINTS}
         self._thruster_ids = np.array([m.actuator(n).id for n in THRUSTERS])
         self._arm_act = {n: m.actuator(n).id for n in ARM_JOINTS}
-        self._joint_limits = {n: (float(m.jnt_range[m.joint(n).id][0]), float(m.jnt_range[m.joint(n).id][1]))
-                              for n in ARM_JOINTS}
+        self._joint_limits = {
+            n: (float(m.jnt_range[m.joint(n).id][0]), float(m.jnt_range[m.joint(n).id][1]))
+            for n in ARM_JOINTS
+        }
         # The model's actuator force ranges are the hardware's; commands may only lower them.
-        self._effort_limits = {n: float(m.actuator_forcerange[self._arm_act[n]][1]) for n in ARM_JOINTS}
+        self._effort_limits = {
+            n: float(m.actuator_forcerange[self._arm_act[n]][1]) for n in ARM_JOINTS
+        }
         self._vehicle_body = m.body("vehicle").id
         self._object_body = m.body(OBJECT_NAME).id
         self._floor_geom = m.geom("floor").id
@@ -374,9 +420,9 @@ class SimDriver(BufferedReads):
         self._pose_robot(d)
         for _ in range(round(SETTLE_S / m.opt.timestep)):
             mujoco.mj_step(m, d)
-        object_qpos = d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]]:][:7].copy()
+        object_qpos = d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]] :][:7].copy()
         mujoco.mj_resetData(m, d)
-        d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]]:][:7] = object_qpos
+        d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]] :][:7] = object_qpos
         self._pose_robot(d)
         mujoco.mj_forward(m, d)
         self._setpoint = {n: START_JOINTS_RAD[n] for n in ARM_JOINTS}
@@ -484,21 +530,27 @@ class SimDriver(BufferedReads):
         pose = d.qpos[self._vehicle_qpos]
         vel = d.qvel[self._vehicle_dof]
         if station_keeping:
-            step = np.asarray(self.config.sim.station_keeping.max_speed) * dt
-            delta = self._vehicle_goal - self._vehicle_ref
-            delta[3] = wrap_angle(delta[3])
-            move = np.clip(delta, -step, step)
+            vehicle_step = np.asarray(self.config.sim.station_keeping.max_speed) * dt
+            vehicle_delta = self._vehicle_goal - self._vehicle_ref
+            vehicle_delta[3] = wrap_angle(vehicle_delta[3])
+            move = np.clip(vehicle_delta, -vehicle_step, vehicle_step)
             self._vehicle_ref = self._vehicle_ref + move
-            d.ctrl[self._thruster_ids] = self._station.effort(pose, vel, self._vehicle_ref, dt, move / dt)
+            d.ctrl[self._thruster_ids] = self._station.effort(
+                pose, vel, self._vehicle_ref, dt, move / dt
+            )
         else:
             self._station.reset()
             d.ctrl[self._thruster_ids] = 0.0
         # Current: mean plus a first-order Gauss-Markov process per axis.
         cur = self.config.sim.current
         a = math.exp(-dt / cur.noise_tau_s)
-        self._current_noise = a * self._current_noise + cur.noise_mps * math.sqrt(1 - a * a) * self._rng.standard_normal(3)
+        self._current_noise = a * self._current_noise + cur.noise_mps * math.sqrt(
+            1 - a * a
+        ) * self._rng.standard_normal(3)
         m.opt.wind[:] = np.asarray(cur.mean_mps) + self._current_noise
-        d.xfrc_applied[self._vehicle_body] = self._disturb_wrench if d.time < self._disturb_until else 0.0
+        d.xfrc_applied[self._vehicle_body] = (
+            self._disturb_wrench if d.time < self._disturb_until else 0.0
+        )
         self._update_state()
 
     def _update_state(self) -> None:
@@ -512,9 +564,14 @@ class SimDriver(BufferedReads):
         joints = {name: float(d.qpos[self._arm_qpos[name]]) for name in ARM_JOINTS}
         velocities = {name: float(d.qvel[self._arm_dof[name]]) for name in ARM_JOINTS}
         efforts = {name: float(d.actuator_force[self._arm_act[name]]) for name in ARM_JOINTS}
-        state = RobotState(stamp_s=float(d.time), vehicle=vehicle, joints=joints,
-                           joint_velocities=velocities, joint_efforts=efforts,
-                           altitude_m=self._altitude())
+        state = RobotState(
+            stamp_s=float(d.time),
+            vehicle=vehicle,
+            joints=joints,
+            joint_velocities=velocities,
+            joint_efforts=efforts,
+            altitude_m=self._altitude(),
+        )
         with self._lock:
             if self._history and self._history[-1].stamp_s >= state.stamp_s:
                 # The frame's own update repeats the control tick's stamp: keep one per stamp.
@@ -526,7 +583,9 @@ class SimDriver(BufferedReads):
         """DVL-like altitude: range from the camera to the floor along its optical axis [m]."""
         T = T_world_camera(self.model, self.data)
         geomid = np.zeros(1, dtype=np.int32)
-        dist = mujoco.mj_ray(self.model, self.data, T[:3, 3], T[:3, 2], None, 1, self._vehicle_body, geomid)
+        dist = mujoco.mj_ray(
+            self.model, self.data, T[:3, 3], T[:3, 2], None, 1, self._vehicle_body, geomid
+        )
         if dist < 0 or geomid[0] != self._floor_geom:
             # Something else (the object, the arm) is in the way: fall back to the floor plane
             # as a DVL's wide beams would still see it.
@@ -554,11 +613,25 @@ class SimDriver(BufferedReads):
             out.append(frame)
         self._next_frame_t = d.time + self._frame_period_s - 1e-9
 
-    def _make_truth(self) -> tuple[float, Pose, npt.NDArray[np.float64], npt.NDArray[np.float64],
-                                   npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    def _make_truth(
+        self,
+    ) -> tuple[
+        float,
+        Pose,
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+    ]:
         """The raw truth of this instant; `truth()` builds the rest only when asked."""
         m, d = self.model, self.data
         b = self._object_body
         q = d.qpos[self._vehicle_qpos]
-        return (float(d.time), Pose(*(float(v) for v in q)), d.xpos[b].copy(),
-                d.xmat[b].reshape(3, 3).copy(), d.xquat[b].copy(), T_world_camera(m, d))
+        return (
+            float(d.time),
+            Pose(*(float(v) for v in q)),
+            d.xpos[b].copy(),
+            d.xmat[b].reshape(3, 3).copy(),
+            d.xquat[b].copy(),
+            T_world_camera(m, d),
+        )

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import mujoco
@@ -88,7 +89,8 @@ class CameraRenderer:
         except Exception as exc:  # the GL bindings raise several types for a missing backend
             raise RenderBackendError(
                 f"no OpenGL backend for headless rendering ({exc}); install Mesa's EGL "
-                "(Debian: libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl") from None
+                "(Debian: libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl"
+            ) from None
         self._scn = mujoco.MjvScene(model, maxgeom=2000)
         self._opt = mujoco.MjvOption()
         self._cam = mujoco.MjvCamera()
@@ -104,7 +106,9 @@ class CameraRenderer:
         self.fx, self.fy, self.cx, self.cy = cam.fx, cam.fy, cam.cx, cam.cy
         self._rx = ((np.arange(self.width) - self.cx) / self.fx).astype(np.float32)
         self._ry = ((np.arange(self.height) - self.cy) / self.fy).astype(np.float32)
-        self._ray_norm = np.sqrt(1.0 + self._rx[None, :] ** 2 + self._ry[:, None] ** 2).astype(np.float32)
+        self._ray_norm = np.sqrt(1.0 + self._rx[None, :] ** 2 + self._ry[:, None] ** 2).astype(
+            np.float32
+        )
         self._laser_rgb = np.asarray(self._emitter.color_rgb, dtype=np.float32) / 255.0
         self._laser_body = model.body(LASER_BODY).id
         # Water look as lookup tables over the camera path length in centimetres (0..2.55 m):
@@ -112,7 +116,9 @@ class CameraRenderer:
         r_m = np.arange(256, dtype=np.float64) / 100.0
         att = np.asarray(self._water.attenuation_per_m)
         trans = np.exp(-np.outer(r_m, att))  # (256, 3)
-        self._trans_lut = np.clip(np.round(trans * 255.0), 0, 255).astype(np.uint8).reshape(1, 256, 3)
+        self._trans_lut = (
+            np.clip(np.round(trans * 255.0), 0, 255).astype(np.uint8).reshape(1, 256, 3)
+        )
         veil = np.asarray(self._water.backscatter_rgb) * (1.0 - trans)
         self._veil_lut = np.clip(np.round(veil), 0, 255).astype(np.uint8).reshape(1, 256, 3)
         rng = np.random.default_rng([seed, 0x5EA])
@@ -132,23 +138,27 @@ class CameraRenderer:
 
     def _draw(self, data: mujoco.MjData, depth: bool) -> None:
         """Render and read back RGB (and depth) into the buffers, holding the GL lock."""
-        mujoco.mjv_updateScene(self._model, data, self._opt, None, self._cam,
-                               mujoco.mjtCatBit.mjCAT_ALL, self._scn)
+        mujoco.mjv_updateScene(
+            self._model, data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scn
+        )
         with _GL_LOCK:
             self._gl.make_current()
             mujoco.mjr_render(self._viewport, self._scn, self._con)
-            mujoco.mjr_readPixels(self._rgb_buf, self._depth_buf if depth else None, self._viewport, self._con)
+            mujoco.mjr_readPixels(
+                self._rgb_buf, self._depth_buf if depth else None, self._viewport, self._con
+            )
 
     def render_bare(self, data: mujoco.MjData) -> npt.NDArray[np.uint8]:
         """RGB only: no depth read, no laser, no water (the benchmark's reference)."""
         self._draw(data, depth=False)
-        return cv2.flip(self._rgb_buf, 0)
+        return cast(npt.NDArray[np.uint8], cv2.flip(self._rgb_buf, 0))
 
     def render(self, data: mujoco.MjData) -> RenderedFrame:
         """The camera image with stripe, water and noise; `data` must be after mj_forward."""
         self._draw(data, depth=True)
-        rgb = cv2.flip(self._rgb_buf, 0)
-        zbuf = cv2.flip(self._depth_buf, 0)
+        # OpenCV's stubs type every output as "any numeric"; flip keeps the input's dtype.
+        rgb = cast(npt.NDArray[np.uint8], cv2.flip(self._rgb_buf, 0))
+        zbuf = cast(npt.NDArray[np.float32], cv2.flip(self._depth_buf, 0))
         # OpenGL's non-linear depth buffer to metres along the optical axis.
         depth = zbuf
         depth *= np.float32(self._near / self._far - 1.0)
@@ -161,14 +171,18 @@ class CameraRenderer:
 
     # -- effects --------------------------------------------------------------------------
 
-    def laser_plane_camera(self, data: mujoco.MjData) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    def laser_plane_camera(
+        self, data: mujoco.MjData
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(P0, n): the laser plane in the OpenCV camera frame, from the sim's own laser site."""
         T_wc = T_world_camera(self._model, data)
         T_wl = T_world_laser(self._model, data)
         R_cw = T_wc[:3, :3].T
         return R_cw @ (T_wl[:3, 3] - T_wc[:3, 3]), R_cw @ T_wl[:3, 0]
 
-    def _add_laser(self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32], data: mujoco.MjData) -> None:
+    def _add_laser(
+        self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32], data: mujoco.MjData
+    ) -> None:
         cfg = self._laser
         if cfg.power <= 0:
             return
@@ -189,7 +203,11 @@ class CameraRenderer:
         # Inside the fan: the angle from the beam centre (z) within the plane (y-z).
         along = direction @ T_wl[:3, 2]
         across = direction @ T_wl[:3, 1]
-        in_fan = (along > 0) & (np.abs(np.arctan2(across, along)) <= math.radians(self._emitter.fan_deg) / 2) & ~far
+        in_fan = (
+            (along > 0)
+            & (np.abs(np.arctan2(across, along)) <= math.radians(self._emitter.fan_deg) / 2)
+            & ~far
+        )
         idx = np.nonzero(in_fan)[0]
         if idx.size == 0:
             return
@@ -207,10 +225,16 @@ class CameraRenderer:
         add = (cfg.power * profile * falloff)[:, None] * albedo * self._laser_rgb[None, :]
         rgb[rr, cc] = np.clip(base + add, 0, 255).astype(np.uint8)
 
-    def _visible_from_emitter(self, data: mujoco.MjData, emitter: npt.NDArray[np.float64],
-                              direction: npt.NDArray[np.float64], r: npt.NDArray[np.float64],
-                              rows: npt.NDArray[np.intp], cols: npt.NDArray[np.intp],
-                              idx: npt.NDArray[np.intp]) -> npt.NDArray[np.bool_]:
+    def _visible_from_emitter(
+        self,
+        data: mujoco.MjData,
+        emitter: npt.NDArray[np.float64],
+        direction: npt.NDArray[np.float64],
+        r: npt.NDArray[np.float64],
+        rows: npt.NDArray[np.intp],
+        cols: npt.NDArray[np.intp],
+        idx: npt.NDArray[np.intp],
+    ) -> npt.NDArray[np.bool_]:
         """Which candidates `idx` the emitter sees: the first surface its ray meets is theirs.
 
         Shadows change slowly along the stripe, so one ray is cast per bin of
@@ -221,14 +245,30 @@ class CameraRenderer:
         rep = idx[first]
         hit = np.full(rep.size, -1.0)
         geomid = np.zeros(rep.size, dtype=np.int32)
-        mujoco.mj_multiRay(self._model, data, emitter, np.ascontiguousarray(direction[rep]).ravel(),
-                           _RAY_GEOMGROUP, 1, self._laser_body, geomid, hit, None, rep.size, 10.0)
+        mujoco.mj_multiRay(
+            self._model,
+            data,
+            emitter,
+            np.ascontiguousarray(direction[rep]).ravel(),
+            _RAY_GEOMGROUP,
+            1,
+            self._laser_body,
+            geomid,
+            hit,
+            None,
+            rep.size,
+            10.0,
+        )
         tolerance = 0.004 + 0.01 * r[rep]
         lit = (hit >= 0) & (hit > r[rep] - tolerance)
         return lit[inverse]
 
-    def _stripe_candidates(self, depth: npt.NDArray[np.float32], p0: npt.NDArray[np.float64],
-                           n: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.float64]]:
+    def _stripe_candidates(
+        self,
+        depth: npt.NDArray[np.float32],
+        p0: npt.NDArray[np.float64],
+        n: npt.NDArray[np.float64],
+    ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.float64]]:
         """Pixels within the stripe band of the plane, and their signed distance to it [m].
 
         The signed distance z * (n . ray) - n . P0 is smooth along a row except at depth edges,
@@ -260,7 +300,9 @@ class CameraRenderer:
         inside = np.abs(dist) < band
         return rows[inside], cols[inside], dist[inside]
 
-    def _add_water(self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:
+    def _add_water(
+        self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32]
+    ) -> npt.NDArray[np.uint8]:
         # Camera path length in cm as a LUT index (1 cm steps change transmission by < 0.6 %).
         idx = cv2.convertScaleAbs(depth * self._ray_norm, alpha=100.0)
         idx3 = cv2.merge([idx, idx, idx])
@@ -271,6 +313,7 @@ class CameraRenderer:
         if self._water.noise_sigma > 0:
             oy = int(self._noise_rng.integers(0, self.height))
             ox = int(self._noise_rng.integers(0, self.width))
-            sl = np.s_[oy:oy + self.height, ox:ox + self.width]
+            sl = np.s_[oy : oy + self.height, ox : ox + self.width]
             out = cv2.subtract(cv2.add(out, self._noise_pos[sl]), self._noise_neg[sl])
-        return out
+        # Saturating uint8 arithmetic on uint8 images stays uint8.
+        return cast(npt.NDArray[np.uint8], out)

@@ -80,39 +80,70 @@ def build_scene(config: Config, seed: int, scene: str) -> BuiltScene:
     spec = _robot_spec(config)
 
     tex_rgb = assets.floor_texture(seed, FLOOR_TEXTURE_PX)
-    tex = spec.add_texture(name="seafloor", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                           width=tex_rgb.shape[1], height=tex_rgb.shape[0], nchannel=3)
+    tex = spec.add_texture(
+        name="seafloor",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        width=tex_rgb.shape[1],
+        height=tex_rgb.shape[0],
+        nchannel=3,
+    )
     tex.data = np.ascontiguousarray(tex_rgb).tobytes()
-    floor_mat = spec.add_material(name="seafloor", texuniform=True,
-                                  texrepeat=[1.0 / FLOOR_TILE_M, 1.0 / FLOOR_TILE_M],
-                                  specular=0.05, shininess=0.1, reflectance=0.0)
+    floor_mat = spec.add_material(
+        name="seafloor",
+        texuniform=True,
+        texrepeat=[1.0 / FLOOR_TILE_M, 1.0 / FLOOR_TILE_M],
+        specular=0.05,
+        shininess=0.1,
+        reflectance=0.0,
+    )
     floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "seafloor"
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[10, 10, 0.1],
-                            material="seafloor", friction=[1.0, 0.01, 0.001], condim=3)
+    spec.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[10, 10, 0.1],
+        material="seafloor",
+        friction=[1.0, 0.01, 0.001],
+        condim=3,
+    )
 
     asset = assets.make_object(scene, seed)
     fx, fy = camera_floor_point(config)
     jitter = rng.uniform(-OBJECT_JITTER_M, OBJECT_JITTER_M, size=2)
     pos = np.array([fx + OBJECT_OFFSET_M[0] + jitter[0], fy + OBJECT_OFFSET_M[1] + jitter[1], 0.0])
     yaw = float(rng.uniform(-0.35, 0.35))
-    body = spec.worldbody.add_body(name=OBJECT_NAME, pos=_vec(pos),
-                                   quat=[math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    body = spec.worldbody.add_body(
+        name=OBJECT_NAME, pos=_vec(pos), quat=[math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    )
     body.add_freejoint(name="object_free")
     spec.add_material(name=f"{asset.name}_mat", rgba=list(asset.rgba), specular=0.2, shininess=0.3)
     vis = spec.add_mesh(name=f"{asset.name}_visual")
     vis.uservert = _vec(asset.visual.vertices)
     vis.userface = [int(i) for i in asset.visual.faces.ravel()]
-    body.add_geom(name=f"{asset.name}_visual", type=mujoco.mjtGeom.mjGEOM_MESH,
-                  meshname=f"{asset.name}_visual", material=f"{asset.name}_mat",
-                  contype=0, conaffinity=0, group=0, density=0.0, mass=0.0)
+    body.add_geom(
+        name=f"{asset.name}_visual",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname=f"{asset.name}_visual",
+        material=f"{asset.name}_mat",
+        contype=0,
+        conaffinity=0,
+        group=0,
+        density=0.0,
+        mass=0.0,
+    )
     for i, piece in enumerate(asset.collision):
         mesh = spec.add_mesh(name=f"{asset.name}_col{i}")
         mesh.uservert = _vec(piece.vertices)
         mesh.userface = [int(k) for k in piece.faces.ravel()]
-        body.add_geom(name=f"{asset.name}_col{i}", type=mujoco.mjtGeom.mjGEOM_MESH,
-                      meshname=f"{asset.name}_col{i}", group=3, rgba=[0.5, 0.5, 0.5, 0.0],
-                      density=asset.density_kg_m3 * MATERIAL_FRACTION.get(asset.name, 1.0),
-                      friction=[1.2, 0.02, 0.002], condim=4)
+        body.add_geom(
+            name=f"{asset.name}_col{i}",
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=f"{asset.name}_col{i}",
+            group=3,
+            rgba=[0.5, 0.5, 0.5, 0.0],
+            density=asset.density_kg_m3 * MATERIAL_FRACTION.get(asset.name, 1.0),
+            friction=[1.2, 0.02, 0.002],
+            condim=4,
+        )
     # MuJoCo's fluid model gives drag but no buoyancy, so buoyancy enters as gravity
     # compensation: the robot is trimmed neutral (as a real vehicle and arm are, with foam) and
     # an object is pushed up by the weight of the water it displaces.

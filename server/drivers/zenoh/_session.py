@@ -18,8 +18,16 @@ from server.errors import DriverError
 log = logging.getLogger(__name__)
 
 # The link's topics, as `[zenoh.topics]` names them.
-TOPICS = ("camera", "camera_info", "joint_states", "odometry", "altitude", "joint_commands", "pose_setpoint",
-          "heartbeat")
+TOPICS = (
+    "camera",
+    "camera_info",
+    "joint_states",
+    "odometry",
+    "altitude",
+    "joint_commands",
+    "pose_setpoint",
+    "heartbeat",
+)
 # A stream of bad messages is logged at most this often [s] (each one is dropped).
 WARN_PERIOD_S = 5.0
 
@@ -41,7 +49,9 @@ def joint_name_maps(cfg: ZenohConfig) -> tuple[dict[str, str], dict[str, str]]:
     return to_robot, {robot: ours for ours, robot in to_robot.items()}
 
 
-def open_session(cfg: ZenohConfig, *, connect: Sequence[str], listen: Sequence[str]) -> zenoh.Session:
+def open_session(
+    cfg: ZenohConfig, *, connect: Sequence[str], listen: Sequence[str]
+) -> zenoh.Session:
     """A Zenoh session in `cfg.mode` on these endpoints, retrying lost connections quickly
     (a restarted robot is back within about a second)."""
     conf = zenoh.Config()
@@ -49,13 +59,20 @@ def open_session(cfg: ZenohConfig, *, connect: Sequence[str], listen: Sequence[s
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
-    conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,
-                                                   "period_increase_factor": 2}))
+    conf.insert_json5(
+        "connect/retry",
+        json.dumps({"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}),
+    )
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
-        where = ", ".join([*(f"connect {e}" for e in connect), *(f"listen {e}" for e in listen)]) or "no endpoints"
-        raise DriverError(f"cannot open the Zenoh session ({cfg.mode}; {where}): {exc}".split(" at /")[0]) from None
+        where = (
+            ", ".join([*(f"connect {e}" for e in connect), *(f"listen {e}" for e in listen)])
+            or "no endpoints"
+        )
+        raise DriverError(
+            f"cannot open the Zenoh session ({cfg.mode}; {where}): {exc}".split(" at /")[0]
+        ) from None
 
 
 class LinkSession:

@@ -27,6 +27,7 @@ import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -45,6 +46,9 @@ from server.drivers.zenoh._session import LinkSession, joint_name_maps, topic_ke
 from server.errors import DriverError, InvalidInputError
 from server.pipeline.pose import Pose, interpolate_pose
 from server.ros import _codec as codec
+
+if TYPE_CHECKING:  # imported at run time only when a stream camera is configured
+    from server.cameras import StreamCamera
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +81,9 @@ def joint_limits_from_mjcf(path: str | Path) -> dict[str, tuple[float, float]]:
             limits[name] = (lo, hi)
     missing = [n for n in ARM_JOINTS if n not in limits]
     if missing:
-        raise DriverError(f"robot description {path} gives no range for joint(s) {', '.join(missing)}")
+        raise DriverError(
+            f"robot description {path} gives no range for joint(s) {', '.join(missing)}"
+        )
     return limits
 
 
@@ -114,21 +120,24 @@ class ZenohDriver(BufferedReads):
 
     kind = "zenoh"
 
-    def __init__(self, config: Config, *, joint_limits: Mapping[str, tuple[float, float]] | None = None) -> None:
+    def __init__(
+        self, config: Config, *, joint_limits: Mapping[str, tuple[float, float]] | None = None
+    ) -> None:
         self.config = config
         self.cfg = cfg = config.zenoh
         self.keys = topic_keys(cfg)
         self._to_robot, self._from_robot = joint_name_maps(cfg)
         self.joint_limits = dict(joint_limits or joint_limits_from_mjcf(CONFIG_DIR / "robot.xml"))
         cam = config.camera
-        self._configured_camera = CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy,
-                                             tuple(cam.distortion))
+        self._configured_camera = CameraInfo(
+            cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.distortion
+        )
         self._lock = threading.Lock()
         self._frame_cond = threading.Condition(self._lock)
         self._link: LinkSession | None = None
         self._threads: list[threading.Thread] = []
         self._running = False
-        self._stream_camera = None
+        self._stream_camera: StreamCamera | None = None
         self._raw_frames: queue.Queue[tuple[bytes, float]] = queue.Queue(maxsize=FRAME_QUEUE)
         self.dropped_frames = 0
         self._frame_listeners: list[Callable[[CameraFrame], None]] = []
@@ -137,14 +146,20 @@ class ZenohDriver(BufferedReads):
 
     def _reset_robot_data(self) -> None:
         """Forget everything the robot said (start-up, or its clock went back)."""
-        self._history: collections.deque[RobotState] = collections.deque(maxlen=int(STATE_HISTORY_S * MAX_STATE_HZ))
+        self._history: collections.deque[RobotState] = collections.deque(
+            maxlen=int(STATE_HISTORY_S * MAX_STATE_HZ)
+        )
         # The last state, frame and intrinsics stay readable until the robot sends new ones.
         self._state: RobotState | None = getattr(self, "_state", None)
         self._joints: dict[str, float] = {}
         self._joint_velocities: dict[str, float] = {}
         self._joint_efforts: dict[str, float] = {}
-        self._odometry: collections.deque[tuple[float, Pose]] = collections.deque(maxlen=4 * MAX_STATE_HZ)
-        self._altitude: collections.deque[tuple[float, float | None]] = collections.deque(maxlen=4 * MAX_STATE_HZ)
+        self._odometry: collections.deque[tuple[float, Pose]] = collections.deque(
+            maxlen=4 * MAX_STATE_HZ
+        )
+        self._altitude: collections.deque[tuple[float, float | None]] = collections.deque(
+            maxlen=4 * MAX_STATE_HZ
+        )
         self._camera_info: CameraInfo | None = getattr(self, "_camera_info", None)
         self._frame: CameraFrame | None = getattr(self, "_frame", None)
         self._seq: int = getattr(self, "_seq", 0)
@@ -178,9 +193,12 @@ class ZenohDriver(BufferedReads):
             if self.config.camera.source:
                 from server.cameras import StreamCamera
 
-                self._stream_camera = StreamCamera(self.config.camera.source,
-                                                   latency_s=self.config.camera.source_latency_s,
-                                                   clock=self._robot_now, on_frame=self._stream_frame)
+                self._stream_camera = StreamCamera(
+                    self.config.camera.source,
+                    latency_s=self.config.camera.source_latency_s,
+                    clock=self._robot_now,
+                    on_frame=self._stream_frame,
+                )
                 self._stream_camera.open(timeout_s)
         except BaseException:
             self.disconnect()
@@ -192,11 +210,18 @@ class ZenohDriver(BufferedReads):
         # Commands and the heartbeat share one priority so that they stay in order: the
         # heartbeat that tells the robot we are here goes out before the first command.
         for name in ("joint_commands", "pose_setpoint", "heartbeat"):
-            link.publish(name, priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
-                         congestion_control=zenoh.CongestionControl.BLOCK)
+            link.publish(
+                name,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                express=True,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
         handlers: dict[str, Callable[[zenoh.Sample], None]] = {
-            "joint_states": self._on_joint_states, "odometry": self._on_odometry,
-            "altitude": self._on_altitude, "camera_info": self._on_camera_info}
+            "joint_states": self._on_joint_states,
+            "odometry": self._on_odometry,
+            "altitude": self._on_altitude,
+            "camera_info": self._on_camera_info,
+        }
         if not self.config.camera.source:
             handlers["camera"] = self._on_camera
             self._start_thread(self._decode_frames, "zenoh-camera")
@@ -214,21 +239,32 @@ class ZenohDriver(BufferedReads):
         deadline = time.monotonic() + timeout_s
         while True:
             with self._lock:
-                missing = [name for name, ok in (
-                    ("joint_states", bool(self._joints)),
-                    ("odometry", bool(self._odometry)),
-                    ("camera_info", self._camera_info is not None or self.config.camera.source != ""
-                     or "camera_info" not in self.keys)) if not ok]
+                missing = [
+                    name
+                    for name, ok in (
+                        ("joint_states", bool(self._joints)),
+                        ("odometry", bool(self._odometry)),
+                        (
+                            "camera_info",
+                            self._camera_info is not None
+                            or self.config.camera.source != ""
+                            or "camera_info" not in self.keys,
+                        ),
+                    )
+                    if not ok
+                ]
                 if not missing and self._state is None:
                     missing = ["joint_states (for all of " + ", ".join(self.cfg.joint_names) + ")"]
             if not missing:
                 return
             if time.monotonic() > deadline:
                 keys = ", ".join(f"'{self.keys.get(m.split()[0], m)}'" for m in missing)
-                raise DriverError(f"no {', '.join(m.split()[0] for m in missing)} from the robot within "
-                                  f"{timeout_s:.0f} s on key(s) {keys} (connecting to "
-                                  f"{', '.join(self.cfg.connect) or 'nothing'}): is the robot's bridge or "
-                                  "robot-sim running, and are the topics right?")
+                raise DriverError(
+                    f"no {', '.join(m.split()[0] for m in missing)} from the robot within "
+                    f"{timeout_s:.0f} s on key(s) {keys} (connecting to "
+                    f"{', '.join(self.cfg.connect) or 'nothing'}): is the robot's bridge or "
+                    "robot-sim running, and are the topics right?"
+                )
             time.sleep(0.02)
 
     def disconnect(self) -> None:
@@ -260,9 +296,13 @@ class ZenohDriver(BufferedReads):
         now = time.monotonic()
         with self._lock:
             alive = self._link is not None and self._running and self._alive_locked(now)
-            ages = {name: (None if m.last is None else now - m.last) for name, m in self._meters.items()}
+            ages = {
+                name: (None if m.last is None else now - m.last) for name, m in self._meters.items()
+            }
             rates = {name: m.rate_hz(now) for name, m in self._meters.items()}
-        return LinkStatus(alive=alive, last_message_age_s=ages["joint_states"], rates_hz=rates, ages_s=ages)
+        return LinkStatus(
+            alive=alive, last_message_age_s=ages["joint_states"], rates_hz=rates, ages_s=ages
+        )
 
     @property
     def camera_info(self) -> CameraInfo:
@@ -281,9 +321,12 @@ class ZenohDriver(BufferedReads):
                 raise DriverError("no state from the robot yet: call connect() first")
             return self._state
 
-    def send_joint_targets(self, targets: Mapping[str, float],
-                           max_velocity_rad_s: Mapping[str, float] | None = None,
-                           max_effort: Mapping[str, float] | None = None) -> dict[str, float]:
+    def send_joint_targets(
+        self,
+        targets: Mapping[str, float],
+        max_velocity_rad_s: Mapping[str, float] | None = None,
+        max_effort: Mapping[str, float] | None = None,
+    ) -> dict[str, float]:
         """Publish a JointState command: `position` the targets [rad] (clipped to the joint
         limits), `velocity` each joint's speed limit [rad/s] (with `zenoh.command_velocities`;
         empty when none was given, for the robot's own), `effort` each joint's effort limit
@@ -291,21 +334,34 @@ class ZenohDriver(BufferedReads):
         DriverError while the link is lost."""
         unknown = sorted(set(targets) - set(ARM_JOINTS))
         if unknown:
-            raise InvalidInputError(f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}")
-        for label, values, ok in (("target", targets, lambda v: math.isfinite(v)),
-                                  ("max_velocity_rad_s", max_velocity_rad_s or {}, lambda v: math.isfinite(v) and v > 0),
-                                  ("max_effort", max_effort or {}, lambda v: math.isfinite(v) and v >= 0)):
+            raise InvalidInputError(
+                f"unknown joint '{unknown[0]}': allowed {', '.join(ARM_JOINTS)}"
+            )
+        for label, values, ok in (
+            ("target", targets, lambda v: math.isfinite(v)),
+            ("max_velocity_rad_s", max_velocity_rad_s or {}, lambda v: math.isfinite(v) and v > 0),
+            ("max_effort", max_effort or {}, lambda v: math.isfinite(v) and v >= 0),
+        ):
             bad = [n for n, v in values.items() if not ok(float(v))]
             if bad:
-                raise InvalidInputError(f"{label} for joint '{bad[0]}' = {values[bad[0]]} is not valid")
+                raise InvalidInputError(
+                    f"{label} for joint '{bad[0]}' = {values[bad[0]]} is not valid"
+                )
         self._require_link()
         sent = {name: float(np.clip(q, *self.joint_limits[name])) for name, q in targets.items()}
         velocity: list[float] = []
         if self.cfg.command_velocities and max_velocity_rad_s:
-            velocity = [float(max_velocity_rad_s.get(n, self.cfg.default_joint_speed_rad_s)) for n in sent]
+            velocity = [
+                float(max_velocity_rad_s.get(n, self.cfg.default_joint_speed_rad_s)) for n in sent
+            ]
         effort = [float(max_effort.get(n, math.nan)) for n in sent] if max_effort else []
-        payload = codec.encode_joint_state(self._robot_now(), [self._to_robot[n] for n in sent],
-                                           list(sent.values()), velocity, effort)
+        payload = codec.encode_joint_state(
+            self._robot_now(),
+            [self._to_robot[n] for n in sent],
+            list(sent.values()),
+            velocity,
+            effort,
+        )
         self._put("joint_commands", payload)
         return sent
 
@@ -315,8 +371,12 @@ class ZenohDriver(BufferedReads):
         if not pose.is_finite():
             raise InvalidInputError(f"vehicle setpoint {pose.as_dict()} has a non-finite value")
         self._require_link()
-        self._put("pose_setpoint", codec.encode_pose_stamped(self._robot_now(), pose, self.cfg.frames,
-                                                             self.cfg.world_frame_id))
+        self._put(
+            "pose_setpoint",
+            codec.encode_pose_stamped(
+                self._robot_now(), pose, self.cfg.frames, self.cfg.world_frame_id
+            ),
+        )
         return pose
 
     # -- the link --------------------------------------------------------------------------
@@ -326,8 +386,10 @@ class ZenohDriver(BufferedReads):
             status = self.link_status
             age = status.last_message_age_s
             silent = "never heard from" if age is None else f"no joint state for {age:.1f} s from"
-            raise DriverError(f"link to the robot lost ({silent} '{self.keys['joint_states']}'): "
-                              "not commanding until it is back")
+            raise DriverError(
+                f"link to the robot lost ({silent} '{self.keys['joint_states']}'): "
+                "not commanding until it is back"
+            )
 
     def _put(self, name: str, payload: bytes) -> None:
         link = self._link
@@ -358,8 +420,11 @@ class ZenohDriver(BufferedReads):
                 if alive:
                     log.info("link to the robot is up ('%s')", self.keys["joint_states"])
                 else:
-                    log.warning("link to the robot lost: no joint state for %.1f s on '%s'", age or 0.0,
-                                self.keys["joint_states"])
+                    log.warning(
+                        "link to the robot lost: no joint state for %.1f s on '%s'",
+                        age or 0.0,
+                        self.keys["joint_states"],
+                    )
                 was_alive = alive
             time.sleep(_WATCH_PERIOD_S)
 
@@ -373,7 +438,10 @@ class ZenohDriver(BufferedReads):
 
     def _check_clock_locked(self, stamp_s: float, last_s: float | None) -> None:
         if last_s is not None and stamp_s < last_s - CLOCK_BACK_S:
-            log.warning("robot clock went back by %.3f s (a restarted robot?): history cleared", last_s - stamp_s)
+            log.warning(
+                "robot clock went back by %.3f s (a restarted robot?): history cleared",
+                last_s - stamp_s,
+            )
             self._reset_robot_data()
 
     def _on_joint_states(self, sample: zenoh.Sample) -> None:
@@ -402,10 +470,14 @@ class ZenohDriver(BufferedReads):
             self._update_rtf_locked(now, msg.stamp_s)
             if len(self._joints) < len(ARM_JOINTS) or not self._odometry:
                 return  # not a whole robot state yet
-            state = RobotState(stamp_s=msg.stamp_s, vehicle=self._vehicle_at_locked(msg.stamp_s),
-                               joints=dict(self._joints), joint_velocities=dict(self._joint_velocities),
-                               joint_efforts=dict(self._joint_efforts),
-                               altitude_m=self._altitude_at_locked(msg.stamp_s))
+            state = RobotState(
+                stamp_s=msg.stamp_s,
+                vehicle=self._vehicle_at_locked(msg.stamp_s),
+                joints=dict(self._joints),
+                joint_velocities=dict(self._joint_velocities),
+                joint_efforts=dict(self._joint_efforts),
+                altitude_m=self._altitude_at_locked(msg.stamp_s),
+            )
             if self._history and state.stamp_s < self._history[-1].stamp_s:
                 return  # out of order: its joints go into the next state
             if self._history and self._history[-1].stamp_s == state.stamp_s:

@@ -35,8 +35,14 @@ class ChildProcess:
     stderr (the log) goes to `log_path` when given, so a failing test can show it.
     """
 
-    def __init__(self, args: Sequence[str], ready: str, *, log_path: Path | None = None,
-                 env: Mapping[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        args: Sequence[str],
+        ready: str,
+        *,
+        log_path: Path | None = None,
+        env: Mapping[str, str] | None = None,
+    ) -> None:
         self.args = [sys.executable, "-m", "server", *args]
         self.ready = re.compile(ready)
         self.log_path = log_path
@@ -51,11 +57,18 @@ class ChildProcess:
         self.match = None
         stderr = self.log_path.open("a") if self.log_path is not None else subprocess.DEVNULL
         try:
-            self.proc = subprocess.Popen(self.args, cwd=REPO_DIR, env=self.env, stdout=subprocess.PIPE,
-                                         stderr=stderr, text=True, bufsize=1)
+            self.proc = subprocess.Popen(
+                self.args,
+                cwd=REPO_DIR,
+                env=self.env,
+                stdout=subprocess.PIPE,
+                stderr=stderr,
+                text=True,
+                bufsize=1,
+            )
         finally:
-            if self.log_path is not None:
-                stderr.close()  # type: ignore[union-attr]
+            if not isinstance(stderr, int):  # the log file (DEVNULL is an int)
+                stderr.close()
         threading.Thread(target=self._read, args=(self.proc,), daemon=True).start()
         deadline = time.monotonic() + timeout_s
         while not self._ready.wait(0.1):
@@ -95,12 +108,22 @@ class ChildProcess:
             self.kill()
 
     def log_tail(self, n: int = 30) -> str:
-        text = self.log_path.read_text() if self.log_path is not None and self.log_path.exists() else ""
+        text = (
+            self.log_path.read_text()
+            if self.log_path is not None and self.log_path.exists()
+            else ""
+        )
         return "\n".join([*self.lines[-n:], *text.splitlines()[-n:]])
 
 
-def robot_sim(config_path: Path, endpoint: str, *, scene: str | None = None, seed: int | None = None,
-              log_path: Path | None = None) -> ChildProcess:
+def robot_sim(
+    config_path: Path,
+    endpoint: str,
+    *,
+    scene: str | None = None,
+    seed: int | None = None,
+    log_path: Path | None = None,
+) -> ChildProcess:
     """`seagrasp robot-sim --listen <endpoint>` (not started yet)."""
     args = ["robot-sim", "--config", str(config_path), "--listen", endpoint]
     if scene is not None:
@@ -110,11 +133,27 @@ def robot_sim(config_path: Path, endpoint: str, *, scene: str | None = None, see
     return ChildProcess(args, r"robot-sim .* listening on", log_path=log_path)
 
 
-def console(config_path: Path, endpoint: str, *, token: str, data_dir: Path,
-            log_path: Path | None = None) -> ChildProcess:
+def console(
+    config_path: Path, endpoint: str, *, token: str, data_dir: Path, log_path: Path | None = None
+) -> ChildProcess:
     """`seagrasp serve --driver zenoh --connect <endpoint> --port 0` (not started yet); its
     ready match's group `url` is the console's base URL."""
-    args = ["serve", "--config", str(config_path), "--driver", "zenoh", "--connect", endpoint,
-            "--port", "0", "--data-dir", str(data_dir)]
-    return ChildProcess(args, r"console at (?P<url>http://[^/\s]+)/", log_path=log_path,
-                        env={"SEAGRASP_TOKEN": token})
+    args = [
+        "serve",
+        "--config",
+        str(config_path),
+        "--driver",
+        "zenoh",
+        "--connect",
+        endpoint,
+        "--port",
+        "0",
+        "--data-dir",
+        str(data_dir),
+    ]
+    return ChildProcess(
+        args,
+        r"console at (?P<url>http://[^/\s]+)/",
+        log_path=log_path,
+        env={"SEAGRASP_TOKEN": token},
+    )

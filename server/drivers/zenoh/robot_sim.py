@@ -49,8 +49,14 @@ class RobotSimNode:
         listen / connect: the Zenoh endpoints of this side.
     """
 
-    def __init__(self, sim: RobotDriver, config: Config, *, listen: Sequence[str],
-                 connect: Sequence[str] = ()) -> None:
+    def __init__(
+        self,
+        sim: RobotDriver,
+        config: Config,
+        *,
+        listen: Sequence[str],
+        connect: Sequence[str] = (),
+    ) -> None:
         self.sim = sim
         self.config = config
         self.cfg = cfg = config.zenoh
@@ -84,14 +90,26 @@ class RobotSimNode:
                 if name in self.keys:
                     # Sensor streams: the newest matters, a congested link drops rather than queues.
                     express = name != "camera"
-                    link.publish(name, express=express, congestion_control=zenoh.CongestionControl.DROP,
-                                 priority=zenoh.Priority.DATA if name == "camera" else zenoh.Priority.INTERACTIVE_HIGH)
-            for name, handler in (("joint_commands", self._on_joint_command),
-                                  ("pose_setpoint", self._on_pose_setpoint), ("heartbeat", self._on_heartbeat)):
+                    link.publish(
+                        name,
+                        express=express,
+                        congestion_control=zenoh.CongestionControl.DROP,
+                        priority=zenoh.Priority.DATA
+                        if name == "camera"
+                        else zenoh.Priority.INTERACTIVE_HIGH,
+                    )
+            for name, handler in (
+                ("joint_commands", self._on_joint_command),
+                ("pose_setpoint", self._on_pose_setpoint),
+                ("heartbeat", self._on_heartbeat),
+            ):
                 link.subscribe(name, handler)
             self._remove_listener = self.sim.add_frame_listener(self._enqueue_frame)
-            for target, tname in ((self._publish_states, "robot-states"), (self._publish_frames, "robot-camera"),
-                                  (self._deadman, "robot-deadman")):
+            for target, tname in (
+                (self._publish_states, "robot-states"),
+                (self._publish_frames, "robot-camera"),
+                (self._deadman, "robot-deadman"),
+            ):
                 thread = threading.Thread(target=target, name=tname, daemon=True)
                 thread.start()
                 self._threads.append(thread)
@@ -111,12 +129,6 @@ class RobotSimNode:
         if link is not None:
             link.close()
 
-    @property
-    def console_alive(self) -> bool:
-        """True while the console's heartbeat arrives (commands are taken)."""
-        with self._lock:
-            return self._commanding
-
     # -- robot -> console ------------------------------------------------------------------
 
     def _publish_states(self) -> None:
@@ -134,7 +146,11 @@ class RobotSimNode:
                 new = [state]
                 if previous is not None and state.stamp_s - last_stamp > 0.015:
                     # This thread was late: send the states in between too, oldest first.
-                    new = [s for s in self.sim.states_between(last_stamp, state.stamp_s) if s.stamp_s > last_stamp]
+                    new = [
+                        s
+                        for s in self.sim.states_between(last_stamp, state.stamp_s)
+                        if s.stamp_s > last_stamp
+                    ]
                 for s in new:
                     self._publish_state(s, previous)
                     previous = s
@@ -149,17 +165,38 @@ class RobotSimNode:
             a, b = previous.vehicle, state.vehicle
             v_world = np.array([b.x - a.x, b.y - a.y, b.z - a.z]) / dt
             c, s = math.cos(b.yaw), math.sin(b.yaw)
-            v_body = np.array([c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], v_world[2]])
+            v_body = np.array(
+                [c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], v_world[2]]
+            )
             w_body[2] = wrap_angle(b.yaw - a.yaw) / dt
         # Navigation first, so the console pairs each joint state with odometry of its stamp.
-        self._put("odometry", codec.encode_odometry(state.stamp_s, state.vehicle, v_body, w_body, cfg.frames,
-                                                    cfg.world_frame_id, cfg.body_frame_id))
+        self._put(
+            "odometry",
+            codec.encode_odometry(
+                state.stamp_s,
+                state.vehicle,
+                v_body,
+                w_body,
+                cfg.frames,
+                cfg.world_frame_id,
+                cfg.body_frame_id,
+            ),
+        )
         if "altitude" in self.keys:
-            self._put("altitude", codec.encode_range(state.stamp_s, state.altitude_m, cfg.body_frame_id))
+            self._put(
+                "altitude", codec.encode_range(state.stamp_s, state.altitude_m, cfg.body_frame_id)
+            )
         names = list(ARM_JOINTS)
-        self._put("joint_states", codec.encode_joint_state(
-            state.stamp_s, [self._to_robot[n] for n in names], [state.joints[n] for n in names],
-            [state.joint_velocities.get(n, 0.0) for n in names], [state.joint_efforts.get(n, 0.0) for n in names]))
+        self._put(
+            "joint_states",
+            codec.encode_joint_state(
+                state.stamp_s,
+                [self._to_robot[n] for n in names],
+                [state.joints[n] for n in names],
+                [state.joint_velocities.get(n, 0.0) for n in names],
+                [state.joint_efforts.get(n, 0.0) for n in names],
+            ),
+        )
 
     def _enqueue_frame(self, frame: CameraFrame) -> None:
         # From the sim thread: hand over and return (encoding happens on our own thread).
@@ -178,14 +215,21 @@ class RobotSimNode:
                 frame = self._frames.get(timeout=0.2)
             except queue.Empty:
                 continue
-            ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR), self._jpeg_params)
+            ok, jpeg = cv2.imencode(
+                ".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR), self._jpeg_params
+            )
             if not ok:
                 log.warning("could not encode frame %d", frame.seq)
                 continue
             frame_id = self.cfg.camera_frame_id
             if "camera_info" in self.keys:
-                self._put("camera_info", codec.encode_camera_info(frame.stamp_s, self.sim.camera_info, frame_id))
-            self._put("camera", codec.encode_compressed_image(frame.stamp_s, jpeg.tobytes(), frame_id))
+                self._put(
+                    "camera_info",
+                    codec.encode_camera_info(frame.stamp_s, self.sim.camera_info, frame_id),
+                )
+            self._put(
+                "camera", codec.encode_compressed_image(frame.stamp_s, jpeg.tobytes(), frame_id)
+            )
 
     def _put(self, name: str, payload: bytes) -> None:
         link = self._link
@@ -217,9 +261,17 @@ class RobotSimNode:
                 continue
             targets[name] = msg.position[i]
             # Empty or non-positive: the robot's own default speed; NaN effort: no limit.
-            if len(msg.velocity) == len(msg.names) and math.isfinite(msg.velocity[i]) and msg.velocity[i] > 0:
+            if (
+                len(msg.velocity) == len(msg.names)
+                and math.isfinite(msg.velocity[i])
+                and msg.velocity[i] > 0
+            ):
                 speeds[name] = msg.velocity[i]
-            if len(msg.effort) == len(msg.names) and math.isfinite(msg.effort[i]) and msg.effort[i] >= 0:
+            if (
+                len(msg.effort) == len(msg.names)
+                and math.isfinite(msg.effort[i])
+                and msg.effort[i] >= 0
+            ):
                 efforts[name] = msg.effort[i]
         if targets:
             self.sim.send_joint_targets(targets, speeds or None, efforts or None)
@@ -227,7 +279,9 @@ class RobotSimNode:
     def _on_pose_setpoint(self, sample: zenoh.Sample) -> None:
         _, frame_id, pose = codec.decode_pose_stamped(sample.payload.to_bytes(), self.cfg.frames)
         if frame_id and frame_id != self.cfg.world_frame_id:
-            log.warning("setpoint in frame '%s' ignored: allowed '%s'", frame_id, self.cfg.world_frame_id)
+            log.warning(
+                "setpoint in frame '%s' ignored: allowed '%s'", frame_id, self.cfg.world_frame_id
+            )
             return
         if self._accepting("vehicle setpoint"):
             self.sim.send_vehicle_setpoint(pose)
@@ -246,11 +300,15 @@ class RobotSimNode:
             now = time.monotonic()
             with self._lock:
                 last = self._last_heartbeat
-                expired = self._commanding and last is not None and now - last > self.cfg.deadman_timeout_s
+                expired = (
+                    self._commanding
+                    and last is not None
+                    and now - last > self.cfg.deadman_timeout_s
+                )
                 if expired:
                     self._commanding = False
-            if expired:
-                self._hold(now - last)  # type: ignore[operator]
+            if expired and last is not None:  # expired implies a heartbeat was seen
+                self._hold(now - last)
             time.sleep(_DEADMAN_PERIOD_S)
 
     def _hold(self, silent_s: float) -> None:

@@ -1,4 +1,4 @@
-"""Scoring against the sim's ground truth, for tests and benchmarks only (never the pipeline).
+"""Scoring against the sim's ground truth, for tests and benchmarks only (not installed: never the pipeline).
 
 Distances from reconstructed points to the true surfaces: the object's visual mesh (sampled
 densely, point-to-plane at the nearest sample) and the floor plane.
@@ -17,8 +17,12 @@ from server.drivers.sim.driver import SimTruth
 SAMPLE_SPACING_M = 0.0015
 
 
-def _sample_mesh(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int32],
-                 spacing_m: float, rng: np.random.Generator) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def _sample_mesh(
+    vertices: npt.NDArray[np.float64],
+    faces: npt.NDArray[np.int32],
+    spacing_m: float,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     a, b, c = (vertices[faces[:, k]] for k in range(3))
     cross = np.cross(b - a, c - a)
     area = 0.5 * np.linalg.norm(cross, axis=1)
@@ -29,11 +33,16 @@ def _sample_mesh(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int32]
     flip = u + v > 1
     u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
     pts = a[tri] + u[:, None] * (b - a)[tri] + v[:, None] * (c - a)[tri]
-    return np.concatenate([pts, vertices]), np.concatenate([normals[tri], _vertex_normals(vertices, faces, normals)])
+    return np.concatenate([pts, vertices]), np.concatenate(
+        [normals[tri], _vertex_normals(vertices, faces, normals)]
+    )
 
 
-def _vertex_normals(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int32],
-                    face_normals: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+def _vertex_normals(
+    vertices: npt.NDArray[np.float64],
+    faces: npt.NDArray[np.int32],
+    face_normals: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
     n = np.zeros_like(vertices)
     for k in range(3):
         np.add.at(n, faces[:, k], face_normals)
@@ -74,15 +83,24 @@ class TruthSurfaces:
 # cannot span the belly and the foot lies in the laser's shadow; the handles, rolled by the
 # seed, may be in the way of one of them), the urchin across its body.
 GRASP_PARTS: dict[str, tuple[tuple[tuple[float, float, float], float], ...]] = {
-    "amphora": (((0.222, 0.0, 0.11), 0.05), ((0.215, 0.0, 0.11), 0.045), ((0.19, 0.0, 0.11), 0.045),
-                ((0.17, 0.0, 0.11), 0.05)),
+    "amphora": (
+        ((0.222, 0.0, 0.11), 0.05),
+        ((0.215, 0.0, 0.11), 0.045),
+        ((0.19, 0.0, 0.11), 0.045),
+        ((0.17, 0.0, 0.11), 0.05),
+    ),
     "urchin": (((0.0, 0.0, 0.045), 0.05), ((0.0, 0.0, 0.045), 0.06), ((0.0, 0.0, 0.045), 0.075)),
 }
 
 
-def clicks_from_truth(truth: SimTruth, T_world_camera: npt.NDArray[np.float64], K: npt.NDArray[np.float64],
-                      noise_px: float = 0.0, rng: np.random.Generator | None = None,
-                      part: int = 0) -> tuple[list[float], list[float]]:
+def clicks_from_truth(
+    truth: SimTruth,
+    T_world_camera: npt.NDArray[np.float64],
+    K: npt.NDArray[np.float64],
+    noise_px: float = 0.0,
+    rng: np.random.Generator | None = None,
+    part: int = 0,
+) -> tuple[list[float], list[float]]:
     """The two antipodal clicks [u, v] an operator would make on the scan's 2D view, from the
     true object pose (tests and benchmarks stand in for the operator with this). `part`
     indexes `GRASP_PARTS` (an operator whose plan is refused clicks another part)."""
@@ -109,7 +127,7 @@ def grasped_point_rise(before: SimTruth, after: SimTruth, part: int = 0) -> floa
     from server.pipeline.transforms import quat_wxyz_to_matrix
 
     o0, o1 = before.objects[0], after.objects[0]
-    part = np.asarray(GRASP_PARTS[o0.name][part][0])
-    z0 = (np.asarray(o0.position) + quat_wxyz_to_matrix(o0.quaternion_wxyz) @ part)[2]
-    z1 = (np.asarray(o1.position) + quat_wxyz_to_matrix(o1.quaternion_wxyz) @ part)[2]
+    p_object = np.asarray(GRASP_PARTS[o0.name][part][0])
+    z0 = (np.asarray(o0.position) + quat_wxyz_to_matrix(o0.quaternion_wxyz) @ p_object)[2]
+    z1 = (np.asarray(o1.position) + quat_wxyz_to_matrix(o1.quaternion_wxyz) @ p_object)[2]
     return float(z1 - z0)
