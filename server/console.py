@@ -16,7 +16,7 @@ import threading
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +33,7 @@ from server.errors import (
 from server.events import (
     Event,
     GraspProgressEvent,
+    Phase,
     PhaseEvent,
     ReplayEndedEvent,
     ScanFrameEvent,
@@ -67,17 +68,6 @@ from server.tasks import (
 
 log = logging.getLogger(__name__)
 
-Phase = Literal[
-    "idle",
-    "scanning",
-    "scanned",
-    "planned",
-    "executing",
-    "succeeded",
-    "failed",
-    "aborted",
-    "stopped",
-]
 # Where a phase may go. From a settled phase: a scan (`scanning`), a plan on a finished scan
 # (`planned`), a robot task on a grasp (`executing`: approving a plan, which its own checks
 # keep to a fresh one, so in practice from `planned`; or putting down what a grasp holds,
@@ -435,15 +425,13 @@ class Console:
             depth_m=plan.depth_m,
             points_used=plan.points_used,
             object_width_m=plan.width_m,
-            vehicle_pose=dict(zip(("x", "y", "z", "yaw"), map(float, ik.q_vehicle), strict=True)),
+            vehicle_pose=Pose(*map(float, ik.q_vehicle)),
             arm_joints={n: float(v) for n, v in ik.arm_joints.items()},
             ik=ik_summary(ik),
             jaw_open_rad=planned.jaw_open_rad,
-            pregrasp_vehicle_pose=dict(
-                zip(("x", "y", "z", "yaw"), planned.pregrasp_vehicle, strict=True)
-            ),
+            pregrasp_vehicle_pose=planned.pregrasp_vehicle,
             floor_z_m=plan.floor_z_m,
-            planned_from_vehicle=nav.as_xyz_yaw_dict(),
+            planned_from_vehicle=replace(nav, roll=0.0, pitch=0.0),
             cropped_points=plan.points_world.tolist(),
         )
         self.grasps.add(record)
@@ -485,7 +473,7 @@ class Console:
                         f"grasp '{grasp_id}' is stale: scan '{latest.id}' is newer; plan on it"
                     )
                 nav = self.driver.read_state().vehicle
-                d, dyaw = nav.distance_to(Pose.from_dict(record.planned_from_vehicle))
+                d, dyaw = nav.distance_to(record.planned_from_vehicle or nav)
                 if d > self.config.execution.stale_m or dyaw > self.config.execution.stale_rad:
                     raise ConflictError(
                         f"grasp '{grasp_id}' is stale: the vehicle moved {1e3 * d:.0f} mm since "

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 
 @dataclass(frozen=True)
@@ -38,12 +38,26 @@ class Event:
         return self.as_dict()[key]
 
 
+# What the console is doing (`server.console.Console.phase`; its `TRANSITIONS` say where each goes).
+Phase = Literal[
+    "idle",
+    "scanning",
+    "scanned",
+    "planned",
+    "executing",
+    "succeeded",
+    "failed",
+    "aborted",
+    "stopped",
+]
+
+
 @dataclass(frozen=True)
 class PhaseEvent(Event):
     """The console entered `phase` (see `server.console.TRANSITIONS`)."""
 
     type: ClassVar[str] = "phase"
-    phase: str
+    phase: Phase
 
 
 @dataclass(frozen=True)

@@ -600,11 +600,11 @@ class SceneViewer:
                 self._grasp_points.visible = True
             else:
                 self._grasp_points.visible = False
-            ghost = plan.status in ("planned", "executing") and bool(plan.vehicle_pose)
+            ghost = plan.status in ("planned", "executing") and plan.vehicle_pose is not None
             if ghost:
                 vp = plan.vehicle_pose
                 joints = {**plan.arm_joints, "JawOpening": plan.jaw_open_rad}
-                self._ghost_poser.pose((vp["x"], vp["y"], vp["z"], vp["yaw"]), joints)
+                self._ghost_poser.pose((vp.x, vp.y, vp.z, vp.yaw), joints)
                 for gid, handle in self._ghost.items():
                     pos, wxyz = self._ghost_poser.geom_pose(gid)
                     handle.position, handle.wxyz = pos, wxyz

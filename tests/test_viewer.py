@@ -276,7 +276,7 @@ def _plan(scan_id: str, status: str = "planned") -> GraspRecord:
         width_m=0.03,
         status=status,
         grasp={"position": [0.8, 0.05, 0.1], "quaternion_wxyz": [0.0, 1.0, 0.0, 0.0]},
-        vehicle_pose={"x": 0.2, "y": 0.4, "z": 1.3, "yaw": -0.5},
+        vehicle_pose=Pose(0.2, 0.4, 1.3, -0.5),
         arm_joints={"Slew": 0.5, "Shoulder": 0.8, "Elbow": 0.3, "JawRotate": 0.0},
         jaw_open_rad=0.5,
         cropped_points=[[0.8, 0.0, 0.1], [0.8, 0.1, 0.1]],
@@ -305,7 +305,7 @@ def test_following_the_console_shows_scan_plan_and_ghost(viewer: SceneViewer) ->
     # The ghost is the robot at the planned pose (vehicle and arm), not where it is now.
     ref = MujocoRobot()
     vp = plan.vehicle_pose
-    ref.pose((vp["x"], vp["y"], vp["z"], vp["yaw"]), {**plan.arm_joints, "JawOpening": 0.5})
+    ref.pose((vp.x, vp.y, vp.z, vp.yaw), {**plan.arm_joints, "JawOpening": 0.5})
     ghost = _node(viewer, f"{GHOST_PREFIX}/finger1")
     assert ghost.visible
     assert_same_geom_pose(ref, "finger1", ghost.position, quat_wxyz_to_matrix(ghost.wxyz))

@@ -11,22 +11,10 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 
 from server.config import SceneName
 from server.drivers.base import ARM_JOINTS, Playback, RemoteLink, RobotDriver
+from server.events import Phase
 
 if TYPE_CHECKING:
     from server.recording.disk import DiskUsage
-
-# What the console is doing (server.console.Console.phase).
-Phase = Literal[
-    "idle",
-    "scanning",
-    "scanned",
-    "planned",
-    "executing",
-    "succeeded",
-    "failed",
-    "aborted",
-    "stopped",
-]
 
 
 class Body(BaseModel):

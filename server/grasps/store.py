@@ -15,7 +15,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
-from server.errors import NotFoundError
+from server.errors import InvalidInputError, NotFoundError
+from server.pipeline.pose import Pose
 from server.scans.store import StorageError, _atomic_write, new_scan_id
 
 log = logging.getLogger(__name__)
@@ -39,23 +40,40 @@ class GraspRecord:
     depth_m: float = 0.0
     points_used: int = 0
     object_width_m: float = 0.0
-    vehicle_pose: dict[str, float] = field(default_factory=dict)
+    # The vehicle pose of the plan (world frame).
+    vehicle_pose: Pose | None = None
     arm_joints: dict[str, float] = field(default_factory=dict)
     ik: dict[str, Any] = field(default_factory=dict)
     # The vehicle pose that puts H at the pre-grasp above G (the approach runs from it along
     # G's Z), and the jaw opening for the approach [rad].
-    pregrasp_vehicle_pose: dict[str, float] = field(default_factory=dict)
+    pregrasp_vehicle_pose: Pose | None = None
     jaw_open_rad: float = 0.6
     floor_z_m: float = 0.0
     # Vehicle navigation pose when the plan was made (a plan is stale once it drifted away).
-    planned_from_vehicle: dict[str, float] = field(default_factory=dict)
+    planned_from_vehicle: Pose | None = None
     cropped_points: list[list[float]] = field(default_factory=list)
     step: str | None = None
     error: str | None = None
     steps: list[dict[str, Any]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The record as JSON types; poses as `{x, y, z, yaw}` (the API's and the files' shape)."""
+        out = asdict(self)
+        for key in _POSE_FIELDS:
+            pose = getattr(self, key)
+            out[key] = pose.as_xyz_yaw_dict() if pose is not None else {}
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> GraspRecord:
+        """The record from `as_dict`'s JSON (an empty pose, as older files may hold, is None)."""
+        poses = {
+            key: Pose.from_dict(values[key]) if values.get(key) else None for key in _POSE_FIELDS
+        }
+        return cls(**{**values, **poses})
+
+
+_POSE_FIELDS = ("vehicle_pose", "pregrasp_vehicle_pose", "planned_from_vehicle")
 
 
 class GraspStore:
@@ -68,8 +86,8 @@ class GraspStore:
         if self.root.is_dir():
             for path in sorted(self.root.glob("*.json")):
                 try:
-                    record = GraspRecord(**json.loads(path.read_text()))
-                except (OSError, ValueError, TypeError) as exc:
+                    record = GraspRecord.from_dict(json.loads(path.read_text()))
+                except (OSError, ValueError, TypeError, KeyError, InvalidInputError) as exc:
                     log.warning("skipping unreadable grasp %s: %s", path.name, exc)
                     continue
                 if record.status == "executing":

@@ -19,6 +19,7 @@ from server.errors import PipelineError
 from server.pipeline.grasp import GraspConfig, GraspPlan, crop_slab, plan_grasp, remove_outliers
 from server.pipeline.ik import IKResult, VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.pose import Pose
 
 # Points along the forearm and jaw checked on the approach, per metre of link.
 _LINK_SAMPLES_PER_M = 100
@@ -50,10 +51,9 @@ class PlannedGrasp:
 
     plan: GraspPlan
     ik: IKResult  # vehicle pose and arm at G
-    T_world_grasp: npt.NDArray[
-        np.float64
-    ]  # (4, 4) G as reached (turned by pi if the IK flipped it)
-    pregrasp_vehicle: VehiclePose4  # vehicle with H at the pre-grasp
+    # (4, 4) G as reached (turned by pi if the IK flipped it).
+    T_world_grasp: npt.NDArray[np.float64]
+    pregrasp_vehicle: Pose  # vehicle with H at the pre-grasp, world frame
     jaw_open_rad: float
 
 
@@ -152,7 +152,11 @@ def plan_grasp_motion(
         approach=approach,
     )
     return PlannedGrasp(
-        plan=plan, ik=result, T_world_grasp=T_G, pregrasp_vehicle=path[0], jaw_open_rad=jaw_open
+        plan=plan,
+        ik=result,
+        T_world_grasp=T_G,
+        pregrasp_vehicle=Pose(*path[0]),
+        jaw_open_rad=jaw_open,
     )
 
 

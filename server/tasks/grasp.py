@@ -223,6 +223,13 @@ class GraspTask(RobotTask):
             if time.monotonic() > deadline:
                 raise TaskStopped("failed", f"timed out waiting for {what}")
 
+    def _pose(self, key: str) -> Pose:
+        """One of the plan's vehicle poses (`vehicle_pose`, `pregrasp_vehicle_pose`)."""
+        pose = getattr(self.record, key)
+        if pose is None:
+            raise TaskStopped("failed", f"the plan has no {key.replace('_', ' ')}: plan again")
+        return pose
+
     def _vehicle_error(self, goal: Pose) -> tuple[float, float]:
         return self.driver.read_state().vehicle.distance_to(goal)
 
@@ -262,17 +269,15 @@ class GraspTask(RobotTask):
         """Vehicle to the pre-grasp pose (H above G) while the arm takes its grasp posture."""
         self._step("pre_grasp")
         sent = self._arm_targets(self.record.arm_joints, jaw=self.record.jaw_open_rad)
-        self._vehicle_to(
-            Pose.from_dict(self.record.pregrasp_vehicle_pose), "the vehicle to reach the pre-grasp"
-        )
+        self._vehicle_to(self._pose("pregrasp_vehicle_pose"), "the vehicle to reach the pre-grasp")
         self._wait(lambda: self._arm_arrived(sent), "the arm to reach its grasp posture")
 
     def _approach(self) -> None:
         """Down G's Z: the vehicle heaves along it with the arm held (the arm alone moves the
         hand on an arc), then the arm corrects for the vehicle's remaining drift."""
         self._step("approach")
-        planned = Pose.from_dict(self.record.vehicle_pose)
-        pre = Pose.from_dict(self.record.pregrasp_vehicle_pose)
+        planned = self._pose("vehicle_pose")
+        pre = self._pose("pregrasp_vehicle_pose")
         steps = self.cfg.approach_steps
         for i in range(1, steps + 1):
             s = i / steps
@@ -288,7 +293,7 @@ class GraspTask(RobotTask):
 
     def _check_drift(self, planned: Pose) -> None:
         v = self.driver.read_state().vehicle
-        pre = Pose.from_dict(self.record.pregrasp_vehicle_pose)
+        pre = self._pose("pregrasp_vehicle_pose")
         # Distance from the approach line (pre-grasp -> planned), and heading error.
         a = np.array([pre.x, pre.y, pre.z])
         b = np.array([planned.x, planned.y, planned.z])
@@ -337,7 +342,7 @@ class GraspTask(RobotTask):
         keeps the lift short of `lift_m` for `lift_timeout_s` of robot time ends it where it
         got: held, if the hand rose `min_lift_m`. Returns the final step ("done", or how far
         a slow lift got)."""
-        planned = Pose.from_dict(self.record.vehicle_pose)
+        planned = self._pose("vehicle_pose")
         lift_dir = -self.T_G[:3, 2]
         # H where the jaw closed: a put-down brings the object back to it.
         hand_0 = self._hand_world()
