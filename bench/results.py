@@ -6,9 +6,12 @@ import os
 import platform
 import re
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def machine() -> str:
@@ -32,3 +35,44 @@ def write_section(section: str, text: str) -> None:
     else:
         new = old.rstrip("\n") + "\n\n" + text
     RESULTS.write_text(new.rstrip("\n") + "\n")
+
+
+def start_console(token: str, log: Path, *args: str) -> tuple[subprocess.Popen[str], str]:
+    """`seagrasp serve` on free ports (console and 3D view) with its data next to `log` (its
+    stderr), plus `args`; returns the process and its base URL once /api/health answers."""
+    import httpx
+
+    env = {**os.environ, "SEAGRASP_TOKEN": token}
+    env.setdefault("MUJOCO_GL", "egl")
+    command = [
+        sys.executable,
+        "-m",
+        "server",
+        "serve",
+        "--port",
+        "0",
+        "--viser-port",
+        "0",
+        "--data-dir",
+        str(log.parent / "data"),
+        *args,
+    ]
+    proc = subprocess.Popen(
+        command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=log.open("w"), text=True
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    match = re.search(r"(http://[^/\s]+)/\?token=", line)
+    if match is None:
+        proc.kill()
+        raise SystemExit(f"the console did not start:\n{line}{log.read_text()}")
+    base = match.group(1)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{base}/api/health", timeout=2).status_code == 200:
+                return proc, base
+        except httpx.HTTPError:
+            time.sleep(0.2)
+    proc.kill()
+    raise SystemExit(f"the console never answered /api/health:\n{log.read_text()}")

@@ -20,11 +20,9 @@ import base64
 import datetime
 import json
 import os
-import re
 import secrets
 import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -34,7 +32,7 @@ from pathlib import Path
 import cv2
 import httpx
 import numpy as np
-from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
+from results import machine, start_console, write_section  # noqa: E402  (bench/ is on sys.path)
 from websockets.sync.client import connect
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -71,35 +69,6 @@ class Run:
     @property
     def rtf(self) -> float:
         return self.robot_s / self.wall_s
-
-
-def start_console(token: str, log: Path) -> tuple[subprocess.Popen[str], str]:
-    env = {**os.environ, "SEAGRASP_TOKEN": token}
-    env.setdefault("MUJOCO_GL", "egl")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server", "serve", "--port", "0"],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=log.open("w"),
-        text=True,
-    )
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    match = re.search(r"(http://[^/\s]+)/\?token=", line)
-    if match is None:
-        proc.kill()
-        raise SystemExit(f"the console did not start:\n{line}{log.read_text()}")
-    base = match.group(1)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{base}/api/health", timeout=2).status_code == 200:
-                return proc, base
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    proc.kill()
-    raise SystemExit(f"the console never answered /api/health:\n{log.read_text()}")
 
 
 def robot_time(base: str, token: str) -> float:

@@ -20,10 +20,8 @@ import argparse
 import datetime
 import json
 import os
-import re
 import secrets
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -33,7 +31,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 from playwright.sync_api import Page, sync_playwright
-from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
+from results import machine, start_console, write_section  # noqa: E402  (bench/ is on sys.path)
 from websockets.sync.client import connect
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -85,46 +83,6 @@ class Run:
 
     def pct(self, values: list[float], q: float) -> float:
         return float(np.percentile(values, q)) if values else float("nan")
-
-
-def start_console(token: str, log: Path) -> tuple[subprocess.Popen[str], str]:
-    env = {**os.environ, "SEAGRASP_TOKEN": token}
-    env.setdefault("MUJOCO_GL", "egl")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "server",
-            "serve",
-            "--port",
-            "0",
-            "--viser-port",
-            "0",
-            "--data-dir",
-            str(log.parent / "data"),
-        ],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=log.open("w"),
-        text=True,
-    )
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    match = re.search(r"(http://[^/\s]+)/\?token=", line)
-    if match is None:
-        proc.kill()
-        raise SystemExit(f"the console did not start:\n{line}{log.read_text()}")
-    base = match.group(1)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{base}/api/health", timeout=2).status_code == 200:
-                return proc, base
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    proc.kill()
-    raise SystemExit(f"the console never answered /api/health:\n{log.read_text()}")
 
 
 class PeerClient:

@@ -17,7 +17,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from server.errors import InvalidInputError, PipelineError
-from server.pipeline.transforms import make_transform, matrix_to_quat_wxyz
+from server.pipeline.transforms import checked_camera_matrix, make_transform, matrix_to_quat_wxyz
 
 __all__ = [
     "GraspConfig",
@@ -156,24 +156,6 @@ def _points(points: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
     return p
 
 
-def _camera_matrix(K: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    k = np.asarray(K, dtype=np.float64)
-    if (
-        k.shape != (3, 3)
-        or not np.all(np.isfinite(k))
-        or k[0, 0] <= 0.0
-        or k[1, 1] <= 0.0
-        or abs(k[2, 2] - 1.0) > 1e-9
-        or np.any(k[1:, 0] != 0.0)
-        or k[2, 1] != 0.0
-    ):
-        raise InvalidInputError(
-            f"K must be a (3, 3) camera matrix [[fx s cx] [0 fy cy] [0 0 1]] "
-            f"with fx, fy > 0, got {k.tolist()}"
-        )
-    return k
-
-
 def _transform(T: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
     t = np.asarray(T, dtype=np.float64)
     if t.shape != (4, 4) or not np.all(np.isfinite(t)):
@@ -265,7 +247,7 @@ def crop_slab(
     """
     p = _points(points_world, "points_world")
     T = _transform(T_world_camera, "T_world_camera")
-    k = _camera_matrix(K)
+    k = checked_camera_matrix(K)
     uv1, uv2 = _pixels(image_size, p1_uv, p2_uv)
     if not (math.isfinite(width_m) and width_m > 0.0):
         raise InvalidInputError(f"width_m must be a positive slab thickness [m], got {width_m}")
@@ -376,7 +358,7 @@ def plan_grasp(
         )
     p_world = _points(points_world, "points_world")
     T_wc = _transform(T_world_camera, "T_world_camera")
-    k = _camera_matrix(K)
+    k = checked_camera_matrix(K)
     uv1, uv2 = _pixels(image_size, p1_uv, p2_uv)
     down = -float(T_wc[2, 2])  # how much one metre along the camera's Z descends in the world
     if down < 0.5:

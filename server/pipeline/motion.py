@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import InvalidInputError, PipelineError
+from server.pipeline.transforms import checked_camera_matrix
 
 __all__ = ["TemplatePose", "altitude_from_scale", "camera_motion", "vehicle_trajectory_world"]
 
@@ -46,24 +47,6 @@ class TemplatePose(Protocol):
 
     @property
     def scale(self) -> float: ...  # template size relative to the first frame
-
-
-def _check_camera_matrix(K: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    K = np.asarray(K, dtype=np.float64)
-    if (
-        K.shape != (3, 3)
-        or not np.all(np.isfinite(K))
-        or K[0, 0] <= 0
-        or K[1, 1] <= 0
-        or K[1, 0] != 0
-        or K[2, 0] != 0
-        or K[2, 1] != 0
-        or K[2, 2] != 1
-    ):
-        raise InvalidInputError(
-            f"camera_matrix must be an OpenCV K [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
-        )
-    return K
 
 
 def _check_track(track: TemplatePose, name: str) -> None:
@@ -107,7 +90,7 @@ def camera_motion(
         PipelineError: a track is lost (converged False).
         InvalidInputError: bad K, non-positive altitudes or non-finite poses.
     """
-    K = _check_camera_matrix(camera_matrix)
+    K = checked_camera_matrix(camera_matrix, "camera_matrix")
     _check_track(track0, "track0")
     _check_track(trackt, "trackt")
     z0 = float(altitude0_m)

@@ -12,6 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import InvalidInputError
+from server.pipeline.transforms import checked_camera_matrix
 
 __all__ = ["LaserPlane", "laser_plane_in_camera", "transform_points", "triangulate"]
 
@@ -81,11 +82,7 @@ def triangulate(
     rc = np.asarray(peaks, dtype=np.float64)
     if rc.ndim != 2 or rc.shape[1] != 2:
         raise InvalidInputError(f"peaks must have shape (N, 2) [row, col], got {rc.shape}")
-    K = np.asarray(camera_matrix, dtype=np.float64)
-    if K.shape != (3, 3) or K[0, 0] == 0.0 or K[1, 1] == 0.0:
-        raise InvalidInputError(
-            f"camera_matrix must be a (3, 3) K with fx, fy != 0, got {K.tolist()}"
-        )
+    K = checked_camera_matrix(camera_matrix, "camera_matrix")
     p0 = np.asarray(plane_point, dtype=np.float64).reshape(-1)
     n = np.asarray(plane_normal, dtype=np.float64).reshape(-1)
     if p0.shape != (3,) or n.shape != (3,):

@@ -80,6 +80,29 @@ def rot_z(angle_rad: float) -> npt.NDArray[np.float64]:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def checked_camera_matrix(K: npt.ArrayLike, name: str = "K") -> npt.NDArray[np.float64]:
+    """`K` as a (3, 3) float64 OpenCV camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] [px].
+
+    Raises:
+        InvalidInputError: naming `name`, when it is not one (shape, finite, fx, fy > 0).
+    """
+    k = np.asarray(K, dtype=np.float64)
+    if (
+        k.shape != (3, 3)
+        or not np.all(np.isfinite(k))
+        or k[0, 0] <= 0.0
+        or k[1, 1] <= 0.0
+        or np.any(k[1:, 0] != 0.0)
+        or k[2, 1] != 0.0
+        or k[2, 2] != 1.0
+    ):
+        raise InvalidInputError(
+            f"{name} must be an OpenCV camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+            f"with fx, fy > 0, got {k.tolist()}"
+        )
+    return k
+
+
 def wrap_angle(angle_rad: float) -> float:
     """`angle_rad` [rad] wrapped into (-pi, pi]: the one wrap every yaw difference goes through.
 
