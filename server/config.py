@@ -248,7 +248,7 @@ class SimConfig(Settings):
 
 
 # ---------------------------------------------------------------------------------------------
-# The scan task (server/scans, server/pipeline/scan.py).
+# The scan task (server/tasks/scan.py, server/pipeline/scan.py and sweep.py).
 # ---------------------------------------------------------------------------------------------
 
 
@@ -295,7 +295,7 @@ class ScanConfig(Settings):
 
 # ---------------------------------------------------------------------------------------------
 # The grasp: planning (server/pipeline/grasp.py `GraspConfig`, server/pipeline/ik.py `IKConfig`,
-# which own their settings already) and execution (server/grasps).
+# which own their settings already) and execution (server/tasks/grasp.py).
 # ---------------------------------------------------------------------------------------------
 
 

@@ -1,7 +1,7 @@
 """Per-frame scan reconstruction (paper section II + IV): peaks, floor tracking, camera motion,
 laser plane at the frame's joint angles, triangulation into the scan-start camera frame.
 
-Pure computation on arrays; the orchestration with a robot lives in `server.scans`.
+Pure computation on arrays; the orchestration with a robot lives in `server.tasks.scan`.
 Frames: `cam0` is the camera's OpenCV optical frame at scan start (the "scan frame"), `camt`
 the camera at frame t, `world` the fixed z-up world.
 """

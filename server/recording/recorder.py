@@ -2,7 +2,7 @@
 
 A recorder never raises into its caller and never blocks it for long: everything is queued
 to the file's own writer thread (`_log.McapLog`), and trouble (an unwritable data dir, a full
-disk) ends up in `error`, which the runner reports in its record when it ends.
+disk) ends up in `error`, which the task (server.tasks) reports in its record when it ends.
 """
 
 from __future__ import annotations
