@@ -183,6 +183,9 @@ def test_ctrl_c_aborts_the_scan_keeps_it_and_stops_the_sim(tmp_path: Path) -> No
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # As from a terminal: a test run started in the background (`make test &`) ignores
+        # SIGINT, and a Python started with it ignored keeps ignoring it.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 120
