@@ -122,7 +122,7 @@ class GraspStore:
 
     def list(self) -> list[GraspRecord]:
         with self._lock:
-            return sorted(self._records.values(), key=lambda r: r.id)
+            return sorted(self._records.values(), key=lambda r: (r.created_utc, r.id))
 
 
 class AuditLog:

@@ -63,7 +63,8 @@ class ScanRecord:
 
 
 def new_scan_id() -> str:
-    """Sortable by creation time, unique across restarts."""
+    """Unique across restarts; in creation order only to the second (two made in the same
+    second order by their random suffix), so stores order records by `created_utc`."""
     return f"{datetime.now(UTC):%Y%m%dT%H%M%S}-{secrets.token_hex(2)}"
 
 
@@ -157,7 +158,7 @@ class ScanStore:
 
     def list(self) -> list[ScanRecord]:
         with self._lock:
-            return sorted(self._records.values(), key=lambda r: r.id)
+            return sorted(self._records.values(), key=lambda r: (r.created_utc, r.id))
 
     def get(self, scan_id: str) -> ScanRecord:
         with self._lock:

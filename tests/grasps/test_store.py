@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from server.grasps.store import GraspRecord, GraspStore
@@ -57,3 +58,13 @@ def test_an_unreadable_pose_skips_that_record_only(tmp_path: Path) -> None:
     }
     (tmp_path / "grasps" / "g2.json").write_text(json.dumps(bad))
     assert [r.id for r in GraspStore(tmp_path).list()] == ["g1"]
+
+
+def test_plans_made_in_the_same_second_list_in_the_order_they_were_made(tmp_path: Path) -> None:
+    # Ids carry the second and a random suffix: by id alone this pair would list backwards.
+    store = GraspStore(tmp_path)
+    first, second = "g20260101T000000-ffff", "g20260101T000000-0000"
+    store.add(replace(_record(), id=first, created_utc="2026-01-01T00:00:00.100000+00:00"))
+    store.add(replace(_record(), id=second, created_utc="2026-01-01T00:00:00.900000+00:00"))
+    assert [r.id for r in store.list()] == [first, second]
+    assert [r.id for r in GraspStore(tmp_path).list()] == [first, second]  # after a restart
