@@ -12,18 +12,6 @@ from .live import Console
 CLIENT = {"X-Seagrasp-Client": "abort-test"}
 
 
-def _wait_status(
-    client: httpx.Client, path: str, until: tuple[str, ...], timeout_s: float = 300.0
-) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body = client.get(path).json()
-        if body["status"] in until:
-            return body
-        assert time.monotonic() < deadline, f"{path} still {body['status']}"
-        time.sleep(0.1)
-
-
 def test_abort_with_nothing_running_is_409_and_audited(api: httpx.Client, console: Console) -> None:
     assert api.get("/api/state").json()["phase"] not in ("scanning", "executing")
     r = api.post("/api/abort", headers=CLIENT)
