@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from server import __version__
 from server.config import Config, load_config
-from server.drivers.sim.config import SCENES
+from server.drivers.sim.config import BUILTIN_SCENES
 from server.errors import ConfigError, PortBusyError, SeagraspError
 
 if TYPE_CHECKING:
@@ -370,7 +370,7 @@ def _add_scan(commands: Any) -> None:
         "reprocess` takes the recording). The same config, scene and seed give the same cloud.",
     )
     _add_config_options(cmd, driver=False)  # the sim only: no --driver
-    cmd.add_argument("--scene", choices=SCENES, help="scene to build (default: sim.scene)")
+    cmd.add_argument("--scene", choices=BUILTIN_SCENES, help="scene to build (default: sim.scene)")
     cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
     cmd.add_argument("--out", metavar="FILE.ply", required=True, help="where to write the cloud")
     cmd.add_argument(
@@ -524,7 +524,7 @@ def _add_robot_sim(commands: Any) -> None:
         metavar="ENDPOINT",
         help="Zenoh endpoint to connect to as well, e.g. a router (repeatable)",
     )
-    cmd.add_argument("--scene", choices=SCENES, help="scene to build (default: sim.scene)")
+    cmd.add_argument("--scene", choices=BUILTIN_SCENES, help="scene to build (default: sim.scene)")
     cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
     _add_robot_options(cmd)
     cmd.set_defaults(run=_robot_sim)

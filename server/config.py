@@ -132,6 +132,7 @@ MOVED_KEYS: dict[str, str] = {
     "sim.laser.color_rgb": "laser.color_rgb",
     "sim.laser.fan_deg": "laser.fan_deg",
     # The sweep is the robot's sweep joint's, in that joint's unit.
+    "sim.navigation.position_noise_m": "sim.navigation.white_position_m",
     "scan.elbow_from": "scan.sweep_from",
     "scan.elbow_to": "scan.sweep_to",
     "scan.speed_rad_s": "scan.speed",
@@ -156,6 +157,7 @@ RETIRED_KEYS: dict[str, str] = {
     "execution.arm_speed_rad_s": "execution.arm_speed_fraction of robot.max_speed",
     "ik.equilibrium_rad": "robot.postures.equilibrium",
     "zenoh.default_joint_speed_rad_s": "robot.max_speed",
+    "sim.navigation.yaw_noise_rad": "sim.navigation.white_angle_deg (in degrees; dive only)",
 }
 
 

@@ -231,7 +231,13 @@ def description_mjcf(robot: RobotConfig) -> Path:
 
         out.parent.mkdir(parents=True, exist_ok=True)
         extras = root / robot.mujoco_extras if robot.mujoco_extras else None
-        sites = (robot.sites.camera, robot.sites.laser, robot.sites.hand, robot.sites.thrusters)
+        sites = (
+            robot.sites.camera,
+            robot.sites.laser,
+            robot.sites.hand,
+            robot.sites.thrusters,
+            robot.sites.dvl,
+        )
         compile_urdf(root / robot.urdf, extras, out, sites=sites)
     return out
 
@@ -270,7 +276,7 @@ def check_robot(robot: RobotConfig) -> Description:
         )
     for name in robot.vehicle.joints:
         joint("vehicle.joints", name)
-    for role in ("camera", "laser", "hand", "thrusters"):
+    for role in ("camera", "laser", "hand", "thrusters", "dvl"):
         site = getattr(robot.sites, role)
         if site not in desc.sites:
             raise bad(f"sites.{role}", f"= {site!r} is not a site of {desc.path.name}")

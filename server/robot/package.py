@@ -47,6 +47,9 @@ class RobotSites(Settings):
     hand: str = "hand"
     # Where the sim applies the vehicle's thrust (body frame).
     thrusters: str = "thrusters"
+    # The DVL: its beams leave from here, and its altitude is this frame's height over the
+    # floor (the frame's orientation is the beams' reference: z down along their axis).
+    dvl: str = "dvl"
 
 
 @dataclass(frozen=True)

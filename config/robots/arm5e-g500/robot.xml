@@ -51,6 +51,8 @@
       <!-- The camera's OpenCV optical frame (x right, y down, z along the optical axis): the
            MuJoCo camera above rotated by pi about x. Pinocchio sees sites as frames. -->
       <site name="camera_optical" pos="0.75 0.15 -0.36" quat="0 1 0 0" size="0.01"/>
+      <!-- The DVL in the lower hull, forward of the centre; z down along its beams' axis. -->
+      <site name="dvl" pos="0.55 -0.1 -0.38" quat="0 1 0 0" size="0.01"/>
 
       <body name="arm_base" pos="0.7 0 -0.32">
         <geom class="link" type="cylinder" size="0.06 0.03" rgba="0.3 0.3 0.32 1"/>

@@ -73,6 +73,8 @@
       <!-- The camera's OpenCV optical frame (x right, y down, z along the optical axis): the
            MuJoCo camera above rotated by pi about x. Pinocchio sees sites as frames. -->
       <site name="camera_optical" pos="0 0 -0.135" quat="0 1 0 0" size="0.01"/>
+      <!-- A Water Linked DVL-A50 under the frame, behind the camera; z down along its beams. -->
+      <site name="dvl" pos="-0.12 0 -0.14" quat="0 1 0 0" size="0.01"/>
 
       <!-- Alpha 5 base (M3 inline module) under the starboard front, upside down: its z axis
            points down, its x forward; the tube runs aft from the axis_e bearing. -->

@@ -11,7 +11,7 @@ from server.api.deps import ConsoleDep
 from server.api.viser_proxy import PREFIX as VISER_PREFIX
 from server.console import JOINT_UNIT, MAX_JOG_M, MAX_JOG_RAD, Console
 from server.drivers.base import SimControl
-from server.drivers.sim.config import SCENES
+from server.drivers.sim.config import BUILTIN_SCENES
 
 router = APIRouter(prefix="/ui", tags=["ui"])
 
@@ -83,4 +83,4 @@ def _sim_scenes(console: Console) -> SimScenes | None:
     if not isinstance(driver, SimControl):
         return None
     # The sim driver keeps the scene it last built (`reset` changes it).
-    return SimScenes(scenes=list(SCENES), scene=str(driver.scene), seed=int(driver.seed))
+    return SimScenes(scenes=list(BUILTIN_SCENES), scene=str(driver.scene), seed=int(driver.seed))

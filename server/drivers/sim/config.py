@@ -1,5 +1,12 @@
 """Settings of the MuJoCo sim driver (`[sim]` and its tables): the world around the robot and
-how it renders."""
+how it renders.
+
+`sim.realism` picks the profile. `"ideal"` is the world the method's model describes exactly
+(a level 4-DOF vehicle, exact navigation, a flat floor, a pinhole camera, the laser where the
+kinematic model puts it, the stripe drawn as the detector's Gaussian): every dive effect is off
+whatever its keys say. `"dive"` turns every effect below on, each with its own keys (units in
+their names), so a user can tune one or switch it off (its magnitude at 0).
+"""
 
 from __future__ import annotations
 
@@ -8,13 +15,22 @@ from typing import Literal, get_args
 
 from server.settings import Settings, setting
 
-SceneName = Literal["amphora", "urchin", "sea_cucumber"]
+# Scenes whose object the sim makes itself; `mesh` takes the caller's triangles (the API's
+# `POST /api/sim/reset`), so a config cannot name it.
+BuiltinScene = Literal["amphora", "urchin", "sea_cucumber"]
+BUILTIN_SCENES: tuple[str, ...] = get_args(BuiltinScene)
+SceneName = Literal["amphora", "urchin", "sea_cucumber", "mesh"]
 SCENES: tuple[str, ...] = get_args(SceneName)
+Realism = Literal["ideal", "dive"]
+REALISMS: tuple[str, ...] = get_args(Realism)
+Turbidity = Literal["clear", "coastal", "turbid"]
+TURBIDITIES: tuple[str, ...] = get_args(Turbidity)
 
 
 @dataclass(frozen=True)
 class SimLaserConfig(Settings):
-    """How the sim renders the laser's light on the scene (the laser itself is `[laser]`)."""
+    """How the sim renders the laser's light on the scene (the laser itself is `[laser]`), and
+    where the mounted laser really is (dive only)."""
 
     SECTION = "sim.laser"
 
@@ -22,6 +38,20 @@ class SimLaserConfig(Settings):
     sheet_sigma_m: float = setting(0.0025, unit="m", ge=1e-5, le=0.02)
     # Peak added radiance on a white surface at 1 m, in 8-bit units before water effects.
     power: float = setting(220.0, ge=0.0, le=2000.0)
+    # -- dive --
+    # Mount error of the laser against the kinematic model, drawn per seed, uniform in
+    # +/- these bounds about each axis of the modelled laser frame and along each axis.
+    mount_error_rotation_deg: float = setting(0.5, unit="deg", ge=0.0, le=5.0)
+    mount_error_offset_m: float = setting(0.002, unit="m", ge=0.0, le=0.02)
+    # Speckle: multiplicative contrast (std / mean) of the stripe's light on rough surfaces.
+    speckle_contrast: float = setting(0.35, ge=0.0, le=1.0)
+    # Sheet half-thickness growth with range from the emitter [m per m] (beam divergence).
+    sigma_growth_per_m: float = setting(0.0015, unit="m/m", ge=0.0, le=0.02)
+    # Widening with incidence: sigma / max(cos(incidence), this floor).
+    min_incidence_cos: float = setting(0.25, ge=0.05, le=1.0)
+    # Sensor full well: light above this (8-bit units, before clipping) blooms into the
+    # neighbouring pixels instead of only clipping.
+    saturation_level: float = setting(235.0, ge=50.0, le=255.0)
 
 
 @dataclass(frozen=True)
@@ -31,7 +61,7 @@ class WaterConfig(Settings):
     SECTION = "sim.water"
 
     enabled: bool = True
-    # Beam attenuation per channel [1/m] over the camera path (r, g, b).
+    # Beam attenuation per channel [1/m] over the camera path (r, g, b): coastal water.
     attenuation_per_m: tuple[float, float, float] = setting(
         (0.55, 0.12, 0.09), unit="1/m", ge=0.0, le=10.0, length=3
     )
@@ -41,6 +71,76 @@ class WaterConfig(Settings):
     )
     # Standard deviation of additive sensor noise, 8-bit units.
     noise_sigma: float = setting(2.0, ge=0.0, le=50.0)
+    # -- dive --
+    # Turbidity scales attenuation and backscatter: clear 0.5x, coastal 1x, turbid 2.5x.
+    turbidity: Turbidity = setting("coastal", choices=TURBIDITIES)
+    # Marine snow: particles per cubic metre of water in front of the camera, their radius
+    # range, and the fraction of them bright enough to show where the laser sheet lights them.
+    snow_per_m3: float = setting(400.0, unit="1/m^3", ge=0.0, le=20000.0)
+    snow_radius_m: tuple[float, float] = setting(
+        (0.0005, 0.002), unit="m", ge=1e-5, le=0.02, length=2
+    )
+
+
+@dataclass(frozen=True)
+class SimCameraConfig(Settings):
+    """The simulated camera's optics behind its flat port (dive only). The advertised
+    calibration (`/api/camera` distortion) is this lens: the console's calibration is exact."""
+
+    SECTION = "sim.camera"
+
+    # OpenCV k1, k2, p1, p2, k3 of the rendered lens (monotonic out to the image corners).
+    distortion: tuple[float, float, float, float, float] = setting(
+        (-0.15, 0.03, 0.0005, -0.0004, 0.0), length=5, finite=True
+    )
+    # Exposure time: motion blur from the camera's velocity over it [s] (0: none).
+    exposure_s: float = setting(0.008, unit="s", ge=0.0, le=0.1)
+    # The vehicle's lamps: a cone about the optical axis, with a hot spot and falloff.
+    lamp_cone_deg: float = setting(70.0, unit="deg", gt=1.0, le=170.0)
+    # Relative brightness of the cone's centre over its edge (1: uniform).
+    lamp_hotspot_gain: float = setting(1.6, ge=1.0, le=5.0)
+    # Lens vignetting: relative illumination at the image corners.
+    vignetting_corner: float = setting(0.7, gt=0.0, le=1.0)
+
+
+@dataclass(frozen=True)
+class FloorConfig(Settings):
+    """The seafloor's relief (dive only; the ideal floor is the plane z = 0)."""
+
+    SECTION = "sim.floor"
+
+    ripple_height_m: tuple[float, float] = setting((0.01, 0.02), unit="m", ge=0.0, le=0.2, length=2)
+    ripple_wavelength_m: tuple[float, float] = setting(
+        (0.10, 0.20), unit="m", gt=0.01, le=2.0, length=2
+    )
+    # The floor's slope, drawn per seed up to this [deg], in a random direction.
+    max_slope_deg: float = setting(5.0, unit="deg", ge=0.0, le=20.0)
+    stones_per_m2: float = setting(3.0, unit="1/m^2", ge=0.0, le=100.0)
+    shells_per_m2: float = setting(4.0, unit="1/m^2", ge=0.0, le=100.0)
+    # Green algae patches on the floor whose colour is close to the laser's.
+    algae_patches_per_m2: float = setting(1.5, unit="1/m^2", ge=0.0, le=50.0)
+    # The height field: sample spacing and the side of the square it covers around the
+    # start pose (MuJoCo's hfield and the truth's heightfield are the same samples).
+    spacing_m: float = setting(0.01, unit="m", ge=0.002, le=0.01)
+    extent_m: float = setting(3.0, unit="m", ge=2.0, le=10.0)
+
+
+@dataclass(frozen=True)
+class VehicleDynamicsConfig(Settings):
+    """The vehicle's free roll and pitch (dive only; the ideal vehicle is level). The centre of
+    buoyancy sits `metacentric_height_m` above the centre of gravity, so a tilt of angle a
+    meets a restoring moment m g h sin(a)."""
+
+    SECTION = "sim.vehicle"
+
+    metacentric_height_m: float = setting(0.05, unit="m", gt=0.0, le=1.0)
+    # Roll and pitch inertia, added mass included [kg m^2], and their linear damping [N m s].
+    roll_pitch_inertia_kg_m2: tuple[float, float] = setting(
+        (8.0, 12.0), unit="kg m^2", gt=0.0, le=1000.0, length=2
+    )
+    roll_pitch_damping_Nms: tuple[float, float] = setting(
+        (30.0, 40.0), unit="N m s", ge=0.0, le=10000.0, length=2
+    )
 
 
 @dataclass(frozen=True)
@@ -69,12 +169,38 @@ class StationKeepingConfig(Settings):
 
 @dataclass(frozen=True)
 class NavigationConfig(Settings):
-    """The navigation estimate the sim reports (exact by default, as the method assumes)."""
+    """The navigation estimate the sim reports (dive only; the ideal one is the true pose): a
+    DVL-aided INS that equals the truth at reset, then drifts. Its error is white noise per
+    sample, plus a velocity bias drawn per seed, plus a random walk whose standard deviation
+    grows as the square root of time."""
 
     SECTION = "sim.navigation"
 
-    position_noise_m: float = setting(0.0, unit="m", ge=0.0, le=1.0)
-    yaw_noise_rad: float = setting(0.0, unit="rad", ge=0.0, le=1.0)
+    rate_hz: float = setting(20.0, unit="Hz", gt=0.0, le=200.0)
+    white_position_m: float = setting(0.005, unit="m", ge=0.0, le=1.0)
+    white_angle_deg: float = setting(0.2, unit="deg", ge=0.0, le=10.0)
+    # Standard deviation of the per-seed velocity bias, per horizontal axis [m/s].
+    velocity_bias_mps: float = setting(0.0002, unit="m/s", ge=0.0, le=0.1)
+    # Random walk: standard deviation after 60 s, horizontally (per axis) and in yaw.
+    walk_position_m_per_min: float = setting(0.03, unit="m", ge=0.0, le=10.0)
+    walk_yaw_deg_per_min: float = setting(0.5, unit="deg", ge=0.0, le=90.0)
+    # The IMU's roll and pitch: white noise [deg].
+    imu_angle_noise_deg: float = setting(0.1, unit="deg", ge=0.0, le=10.0)
+
+
+@dataclass(frozen=True)
+class DvlConfig(Settings):
+    """The altimeter: a DVL's four beams from the robot's `dvl` site (dive; the ideal one is
+    one exact vertical ray from that site). Its altitude is the vertical distance to the floor,
+    averaged over the beams' footprints (relief and the object included)."""
+
+    SECTION = "sim.dvl"
+
+    beam_angle_deg: float = setting(25.0, unit="deg", ge=0.0, le=45.0)
+    rate_hz: float = setting(5.0, unit="Hz", gt=0.0, le=50.0)
+    noise_m: float = setting(0.01, unit="m", ge=0.0, le=1.0)
+    outlier_fraction: float = setting(0.01, ge=0.0, le=0.5)
+    max_range_m: float = setting(50.0, unit="m", gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -83,8 +209,9 @@ class SimConfig(Settings):
 
     SECTION = "sim"
 
-    scene: SceneName = setting("amphora", choices=SCENES)
+    scene: BuiltinScene = setting("amphora", choices=BUILTIN_SCENES)
     seed: int = 0
+    realism: Realism = setting("ideal", choices=REALISMS)
     timestep_s: float = setting(0.002, unit="s", ge=1e-4, le=0.01)
     # Run the physics at wall-clock speed (serve) or as fast as possible (headless tools).
     realtime: bool = True
@@ -100,3 +227,12 @@ class SimConfig(Settings):
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     water: WaterConfig = field(default_factory=WaterConfig)
     laser: SimLaserConfig = field(default_factory=SimLaserConfig)
+    camera: SimCameraConfig = field(default_factory=SimCameraConfig)
+    floor: FloorConfig = field(default_factory=FloorConfig)
+    vehicle: VehicleDynamicsConfig = field(default_factory=VehicleDynamicsConfig)
+    dvl: DvlConfig = field(default_factory=DvlConfig)
+
+    @property
+    def dive(self) -> bool:
+        """Every dive effect is on (each at its keys' magnitude)."""
+        return self.realism == "dive"

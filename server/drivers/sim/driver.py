@@ -39,7 +39,9 @@ from server.drivers.base import (
     CameraInfo,
     RobotState,
 )
-from server.drivers.sim.config import SCENES
+from server.drivers.sim.assets import ObjectAsset
+from server.drivers.sim.config import REALISMS, SCENES
+from server.drivers.sim.floor import FloorTruth
 from server.drivers.sim.render import CameraRenderer, RenderedFrame, T_world_site
 from server.drivers.sim.scene import OBJECT_NAME, BuiltScene, build_scene, start_vehicle_qpos
 from server.errors import DriverError, InvalidInputError
@@ -79,23 +81,67 @@ class ObjectTruth:
 
 
 @dataclass(frozen=True)
+class LaserMountError:
+    """The true laser frame in the modelled one: extrinsic x-y-z Euler angles [deg] and a
+    translation [m] in the modelled laser frame (x: the light plane's normal). Zero in the
+    ideal profile."""
+
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"rotation_deg": list(self.rotation_deg), "offset_m": list(self.offset_m)}
+
+
+@dataclass(frozen=True)
 class SimTruth:
-    """What the sim knows and a real robot would not: for tests and benchmarks only."""
+    """What the sim knows and a real robot would not: for tests and benchmarks only.
+
+    `vehicle` is the true pose, `navigation` the driver's estimate at the same instant (the
+    navigation error is their difference), `floor` the true seafloor (world frame, z up).
+    """
 
     stamp_s: float
     vehicle: Pose
-    floor_z: float
+    navigation: Pose
+    floor: FloorTruth
     objects: tuple[ObjectTruth, ...]
     T_world_camera: npt.NDArray[np.float64]  # (4, 4) true camera optical frame (OpenCV)
+    laser_mount_error: LaserMountError = LaserMountError()
+
+    @property
+    def floor_z(self) -> float:
+        """The floor's mean height [m]."""
+        return self.floor.z_mean
 
     def as_dict(self) -> dict[str, object]:
         return {
             "stamp_s": self.stamp_s,
-            "vehicle": self.vehicle.as_xyz_yaw_dict(),
+            "vehicle": _pose_dict(self.vehicle),
+            "navigation": _pose_dict(self.navigation),
             "floor_z": self.floor_z,
+            "floor": self.floor.as_dict(),
             "objects": [o.as_dict() for o in self.objects],
             "T_world_camera": self.T_world_camera.tolist(),
+            "laser_mount_error": self.laser_mount_error.as_dict(),
         }
+
+
+def _pose_dict(pose: Pose) -> dict[str, float]:
+    """x, y, z [m] and REP 103 roll, pitch, yaw [rad]."""
+    return pose.as_xyz_yaw_dict() | {"roll": pose.roll, "pitch": pose.pitch}
+
+
+@dataclass(frozen=True)
+class _ResetRequest:
+    """A rebuild asked for by `reset`, done by the sim thread at its next step."""
+
+    seed: int
+    scene: str
+    realism: str
+    mesh: ObjectAsset | None
+    done: threading.Event
+    out: list[CameraFrame]
 
 
 @dataclass
@@ -193,7 +239,7 @@ class SimDriver(BufferedReads):
         )
         self._truth: tuple | None = None
         self._rtf = 1.0
-        self._reset_request: tuple[int, str, threading.Event, list[CameraFrame]] | None = None
+        self._reset_request: _ResetRequest | None = None
         self._frame_listeners: list[Callable[[CameraFrame], None]] = []
         self._seq = 0
         # Stepped: the sim holds after frame `_seq` until a frame numbered `_wanted_seq` > `_seq`
@@ -202,6 +248,7 @@ class SimDriver(BufferedReads):
         self._wanted_seq = 0
         self.seed = config.sim.seed
         self.scene: str = config.sim.scene  # any of SCENES: reset() takes a name from the API
+        self.mesh: ObjectAsset | None = None  # the object of scene "mesh"
 
     # -- RobotDriver -----------------------------------------------------------------------
 
@@ -297,6 +344,11 @@ class SimDriver(BufferedReads):
     # -- sim-only --------------------------------------------------------------------------
 
     @property
+    def realism(self) -> str:
+        """The profile the world runs in: "ideal" or "dive" (`sim.realism`, then each reset's)."""
+        return self.config.sim.realism
+
+    @property
     def joint_limits(self) -> dict[str, tuple[float, float]]:
         return self._joint_limits
 
@@ -318,17 +370,37 @@ class SimDriver(BufferedReads):
             self._stepped = bool(stepped)
             self._frame_cond.notify_all()
 
-    def reset(self, seed: int, scene: str, timeout_s: float = 120.0) -> CameraFrame:
-        """Rebuild the world for (seed, scene) and return its first frame (same seed and scene,
-        same frames, as long as the same commands follow)."""
+    def reset(
+        self,
+        seed: int,
+        scene: str,
+        timeout_s: float = 120.0,
+        *,
+        realism: str | None = None,
+        mesh: ObjectAsset | None = None,
+    ) -> CameraFrame:
+        """Rebuild the world for (seed, scene) and return its first frame (same seed, scene,
+        realism and mesh, same frames, as long as the same commands follow).
+
+        `realism` ("ideal" or "dive") switches the profile from then on; None keeps the
+        current one. Scene "mesh" takes the caller's object, `mesh` (its collision pieces
+        already decomposed: see `server.drivers.sim.mesh`)."""
         if scene not in SCENES:
             raise InvalidInputError(f"scene '{scene}' is unknown: allowed {', '.join(SCENES)}")
+        if realism is not None and realism not in REALISMS:
+            raise InvalidInputError(
+                f"realism '{realism}' is unknown: allowed {', '.join(REALISMS)}"
+            )
+        if (scene == "mesh") != (mesh is not None):
+            raise InvalidInputError("scene 'mesh' needs a mesh, and only it takes one")
         if not self.is_connected:
             raise DriverError("the simulation is not running: call connect() first")
         done = threading.Event()
         out: list[CameraFrame] = []
         with self._frame_cond:
-            self._reset_request = (int(seed), scene, done, out)
+            self._reset_request = _ResetRequest(
+                int(seed), scene, realism or self.realism, mesh, done, out
+            )
             self._frame_cond.notify_all()  # a stepped sim holding for its next frame
         if not done.wait(timeout_s):
             raise DriverError(f"reset did not finish within {timeout_s:.0f} s")
@@ -342,7 +414,7 @@ class SimDriver(BufferedReads):
             raw, asset = self._truth, self._built.asset if self._truth is not None else None
         if raw is None or asset is None:
             raise DriverError("the simulation has not started: call connect() first")
-        stamp, vehicle, pos, R, quat, T_wc = raw
+        stamp, vehicle, navigation, pos, R, quat, T_wc = raw
         obj = ObjectTruth(
             name=asset.name,
             position=(float(pos[0]), float(pos[1]), float(pos[2])),
@@ -351,7 +423,12 @@ class SimDriver(BufferedReads):
             faces=asset.visual.faces,
         )
         return SimTruth(
-            stamp_s=stamp, vehicle=vehicle, floor_z=0.0, objects=(obj,), T_world_camera=T_wc
+            stamp_s=stamp,
+            vehicle=vehicle,
+            navigation=navigation,
+            floor=self._built.floor,
+            objects=(obj,),
+            T_world_camera=T_wc,
         )
 
     def disturb(
@@ -402,7 +479,7 @@ class SimDriver(BufferedReads):
         if getattr(self, "_renderer", None) is not None:
             self._renderer.close()
         self.seed, self.scene = seed, scene
-        built: BuiltScene = build_scene(self.config, seed, scene)
+        built: BuiltScene = build_scene(self.config, seed, scene, mesh=self.mesh)
         m = built.model
         self._built = built
         self.model, self.data = m, mujoco.MjData(m)
@@ -482,11 +559,13 @@ class SimDriver(BufferedReads):
             with self._lock:
                 request, self._reset_request = self._reset_request, None
             if request is not None:
-                seed, scene, done, out = request
-                self._load(seed, scene)
+                # The profile is the driver's config from then on: every effect reads it there.
+                self.config = self.config.replace(**{"sim.realism": request.realism})
+                self.mesh = request.mesh
+                self._load(request.seed, request.scene)
                 m, d = self.model, self.data
-                self._publish_frame(out)
-                done.set()
+                self._publish_frame(request.out)
+                request.done.set()
                 wall0, sim0 = time.monotonic(), d.time
                 rtf_window.clear()
                 continue
@@ -584,10 +663,7 @@ class SimDriver(BufferedReads):
     def _update_state(self) -> None:
         d = self.data
         q = d.qpos[self._vehicle_qpos]
-        nav = self.config.sim.navigation
-        sigma = np.where(self._vehicle_rotations, nav.yaw_noise_rad, nav.position_noise_m)
-        n = self._rng.standard_normal(len(q)) * sigma if sigma.any() else np.zeros(len(q))
-        vehicle = self._vehicle_pose(q + n)
+        vehicle = self._vehicle_pose(q)
         names = self.joint_names
         joints = {name: float(d.qpos[self._arm_qpos[name]]) for name in names}
         velocities = {name: float(d.qvel[self._arm_dof[name]]) for name in names}
@@ -646,6 +722,7 @@ class SimDriver(BufferedReads):
     ) -> tuple[
         float,
         Pose,
+        Pose,
         npt.NDArray[np.float64],
         npt.NDArray[np.float64],
         npt.NDArray[np.float64],
@@ -658,6 +735,7 @@ class SimDriver(BufferedReads):
         return (
             float(d.time),
             self._vehicle_pose(q),
+            self._state.vehicle if self._state is not None else self._vehicle_pose(q),
             d.xpos[b].copy(),
             d.xmat[b].reshape(3, 3).copy(),
             d.xquat[b].copy(),

@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from server.config import Config
 from server.drivers.sim import assets
+from server.drivers.sim.floor import FloorTruth, flat_floor
 from server.drivers.sim.render import SIM_CAMERA
 
 # Side of the square floor patch one texture tile covers [m] (about 1.2 mm per texel).
@@ -39,6 +40,7 @@ class BuiltScene:
 
     model: mujoco.MjModel
     asset: assets.ObjectAsset
+    floor: FloorTruth
     object_pos_world: npt.NDArray[np.float64]  # (3,) initial position of the object frame [m]
     object_yaw_rad: float
 
@@ -107,9 +109,11 @@ def camera_floor_point(config: Config) -> tuple[float, float]:
     return float(x), float(y)
 
 
-def build_scene(config: Config, seed: int, scene: str) -> BuiltScene:
-    """Compile the world for `scene` (one of `SCENES`: "amphora", "urchin", "sea_cucumber"),
-    deterministic from `seed`."""
+def build_scene(
+    config: Config, seed: int, scene: str, mesh: assets.ObjectAsset | None = None
+) -> BuiltScene:
+    """Compile the world for `scene` (one of `SCENES`), deterministic from `seed`; scene
+    "mesh" lays the caller's object `mesh`. `config.sim.realism` picks the profile."""
     rng = np.random.default_rng(seed)
     spec = _robot_spec(config)
 
@@ -140,7 +144,7 @@ def build_scene(config: Config, seed: int, scene: str) -> BuiltScene:
         condim=3,
     )
 
-    asset = assets.make_object(scene, seed)
+    asset = mesh if scene == "mesh" and mesh is not None else assets.make_object(scene, seed)
     fx, fy = camera_floor_point(config)
     jitter = rng.uniform(-OBJECT_JITTER_M, OBJECT_JITTER_M, size=2)
     pos = np.array([fx + OBJECT_OFFSET_M[0] + jitter[0], fy + OBJECT_OFFSET_M[1] + jitter[1], 0.0])
@@ -165,9 +169,9 @@ def build_scene(config: Config, seed: int, scene: str) -> BuiltScene:
         mass=0.0,
     )
     for i, piece in enumerate(asset.collision):
-        mesh = spec.add_mesh(name=f"{asset.name}_col{i}")
-        mesh.uservert = _vec(piece.vertices)
-        mesh.userface = [int(k) for k in piece.faces.ravel()]
+        piece_mesh = spec.add_mesh(name=f"{asset.name}_col{i}")
+        piece_mesh.uservert = _vec(piece.vertices)
+        piece_mesh.userface = [int(k) for k in piece.faces.ravel()]
         body.add_geom(
             name=f"{asset.name}_col{i}",
             type=mujoco.mjtGeom.mjGEOM_MESH,
@@ -186,4 +190,7 @@ def build_scene(config: Config, seed: int, scene: str) -> BuiltScene:
             b.gravcomp = 1.0
     body.gravcomp = float(spec.option.density / asset.density_kg_m3)
     model = spec.compile()
-    return BuiltScene(model=model, asset=asset, object_pos_world=pos, object_yaw_rad=yaw)
+    floor = flat_floor((fx, fy), config.sim.floor.extent_m, config.sim.floor.spacing_m)
+    return BuiltScene(
+        model=model, asset=asset, floor=floor, object_pos_world=pos, object_yaw_rad=yaw
+    )

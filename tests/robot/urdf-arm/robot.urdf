@@ -76,6 +76,13 @@
     <origin xyz="0.5 0.1 -0.19" rpy="3.141592653589793 0 0"/>
   </joint>
 
+  <!-- The DVL under the hull, its z down along the beams' axis. -->
+  <link name="dvl"/>
+  <joint name="dvl_joint" type="fixed">
+    <parent link="base_link"/><child link="dvl"/>
+    <origin xyz="0.3 0 -0.19" rpy="3.141592653589793 0 0"/>
+  </joint>
+
   <!-- The arm. -->
   <link name="turret_link">
     <inertial>
