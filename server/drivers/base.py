@@ -254,6 +254,13 @@ class SimControl(Protocol):
     def truth(self) -> SimTruthView:
         """What the sim knows and a real robot would not (tests and benchmarks only)."""
 
+    @property
+    def reset_utc(self) -> str:
+        """Wall-clock UTC (ISO 8601) of the latest rebuild of the world."""
+
+    def frame_truth(self, stamp_s: float) -> SimTruthView:
+        """The truth at the frame stamped `stamp_s` [s robot time] (tests and benchmarks only)."""
+
     def disturb(
         self,
         force_world_N: tuple[float, float, float],

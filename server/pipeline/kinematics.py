@@ -21,6 +21,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from server.errors import InvalidInputError
+from server.pipeline.pose import Pose
 from server.pipeline.reconstruction import LaserPlane, laser_plane_in_camera
 from server.robot.model import Description, read_description
 
@@ -32,6 +33,7 @@ VEHICLE_DOF = 4
 CAMERA_FRAME = "camera_optical"
 LASER_FRAME = "laser"
 HAND_FRAME = "hand"
+DVL_FRAME = "dvl"
 # What the camera may see of the arm is its links widened by this for the stripe's spread at
 # their silhouettes [m] (the fingers by less: they are flat).
 _SILHOUETTE_MARGIN_M = 0.03
@@ -120,6 +122,11 @@ class RobotKinematics:
             HAND_FRAME: robot.sites.hand,
         }
         self.frame_ids = {role: model.getFrameId(site) for role, site in self._sites.items()}
+        # Camera and DVL are both on the hull, so their offset in the vehicle frame is fixed:
+        # read it at the neutral configuration, where the vehicle frame is the world's.
+        hull = self.named_poses(pin.neutral(model), (CAMERA_FRAME, robot.sites.dvl))
+        self._dvl_to_camera_body_m = hull[CAMERA_FRAME][:3, 3] - hull[robot.sites.dvl][:3, 3]
+        self._camera_axis_body = hull[CAMERA_FRAME][:3, 2].copy()
         jaw_bodies = {desc.joints[robot.jaw_joint].body} | {
             desc.joints[j].body for j, src in desc.mimics.items() if src == robot.jaw_joint
         }
@@ -278,6 +285,18 @@ class RobotKinematics:
                 )
             )
         return segments
+
+    def camera_range_m(self, altitude_m: float | None, roll: float, pitch: float) -> float | None:
+        """The range from the camera along its optical axis to the floor [m], from the DVL's
+        altitude (the vertical distance from the robot's `dvl` site to the floor [m]) and the
+        vehicle's roll and pitch [rad], taking the floor as level; None without an altitude or
+        when the camera does not look down."""
+        if altitude_m is None or not math.isfinite(altitude_m):
+            return None
+        R = Pose(0.0, 0.0, 0.0, 0.0, roll=roll, pitch=pitch).rotation()
+        height_m = altitude_m + float(R[2] @ self._dvl_to_camera_body_m)
+        down = -float(R[2] @ self._camera_axis_body)
+        return height_m / down if down > 1e-6 and height_m > 0.0 else None
 
     def T_camera_laser(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
         """CML = CMB * BMF(q) * FML: the laser frame in the camera's optical frame (eq. in sec. IV)."""

@@ -60,6 +60,7 @@ __all__ = [
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
 CAMERA_FRAME = "camera_optical_frame"
+DVL_FRAME = "dvl"
 # The camera's optical frame at scan start (the paper's frame 0): cam0 in server.pipeline.
 SCAN_FRAME = "scan_camera0"
 # The image plane in pixels (x right, y down, OpenCV pixel centres).
@@ -96,7 +97,11 @@ TOPICS: tuple[Topic, ...] = (
         codec.ODOMETRY,
         "vehicle navigation, world ENU / body FLU; twist not known (zeros)",
     ),
-    Topic("/altitude", codec.RANGE, "altitude over the floor [m] (+inf: none), every driver state"),
+    Topic(
+        "/altitude",
+        codec.RANGE,
+        "the DVL's vertical distance to the floor [m] (+inf: none), every driver state",
+    ),
     Topic("/tf_static", TF_MESSAGE, "world -> scan_camera0 (the camera at scan start, WMC0)"),
     Topic("/seagrasp/scan/meta", STRING, "JSON: scan id, params, roi, K, WMC0, the whole config"),
     Topic(
@@ -224,7 +229,7 @@ def robot_state(state: RobotState, joint_names: Sequence[str]) -> list[tuple[str
                 t, state.vehicle, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "enu", WORLD_FRAME, BODY_FRAME
             ),
         ),
-        ("/altitude", codec.encode_range(t, state.altitude_m, CAMERA_FRAME)),
+        ("/altitude", codec.encode_range(t, state.altitude_m, DVL_FRAME)),
         (
             "/joint_states",
             codec.encode_joint_state(t, names, [state.joints[n] for n in names], velocity, effort),

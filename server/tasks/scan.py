@@ -331,14 +331,20 @@ class ScanTask(RobotTask):
     def _state_at(
         self, stamp_s: float
     ) -> tuple[dict[str, float], float | None, npt.NDArray[np.float64]]:
-        """Joints [rad], altitude [m] and vehicle (x, y, z, yaw) at `stamp_s`, interpolated."""
+        """Joints [rad], altitude [m] and vehicle (x, y, z, yaw) at `stamp_s`, interpolated.
+
+        The altitude is the pipeline's: the camera's range along its optical axis to the
+        floor, from the robot's (the DVL's vertical distance to the floor) and its attitude."""
         states: list[RobotState] = self.driver.states_between(stamp_s - 0.05, stamp_s + 0.05)
         if not states:
             state = self.driver.read_state()
             states = [state]
         stamps = [s.stamp_s for s in states]
         joints = interpolate_joints(stamps, [s.joints for s in states], stamp_s)
-        alts = [s.altitude_m for s in states]
+        alts = [
+            self.kinematics.camera_range_m(s.altitude_m, s.vehicle.roll, s.vehicle.pitch)
+            for s in states
+        ]
         known = [a for a in alts if a is not None]
         altitude = (
             float(interpolate_at(stamps, [[a] for a in known], stamp_s)[0])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from server.config import Config, load_config
-from server.drivers.sim.driver import ObjectTruth, SimTruth
+from server.drivers.sim.driver import SimTruth
 from server.pipeline.transforms import quat_wxyz_to_matrix
 from tests.evaluation import GRASP_PARTS, GRASPABLE_SCENES, clicks_from_truth
 
@@ -58,22 +58,7 @@ def client(mission_console: Console) -> Iterator[httpx.Client]:
 
 
 def _truth(client: httpx.Client) -> SimTruth:
-    t = client.get("/api/sim/truth").json()
-    objs = tuple(
-        ObjectTruth(
-            o["name"],
-            tuple(o["position"]),
-            tuple(o["quaternion_wxyz"]),
-            np.array(o["mesh"]["vertices"]),
-            np.array(o["mesh"]["faces"]),
-        )
-        for o in t["objects"]
-    )
-    from server.pipeline.pose import Pose
-
-    return SimTruth(
-        t["stamp_s"], Pose(**t["vehicle"]), t["floor_z"], objs, np.array(t["T_world_camera"])
-    )
+    return SimTruth.from_dict(client.get("/api/sim/truth").json())
 
 
 def _wait(
@@ -422,3 +407,22 @@ def test_a_reset_returns_to_idle_and_makes_earlier_plans_stale(
     ].items()
     assert resets[-2]["result"].startswith("refused: ") and "scanning" in resets[-2]["result"]
     assert resets[-1]["result"].startswith("refused: ") and "stopped" in resets[-1]["result"]
+
+
+def test_truth_at_a_scans_first_frame(client: httpx.Client) -> None:
+    assert client.post("/api/sim/reset", json={"seed": 3, "scene": "urchin"}).status_code == 200
+    scan = _scan(client, speed=0.3)
+    assert scan["status"] == "done", scan["error"]
+    r = client.get(f"/api/sim/truth/scans/{scan['id']}")
+    assert r.status_code == 200, r.text
+    truth = r.json()
+    # Ideal: the navigation is the truth, so the scan's WMC0 (from the navigation and the
+    # kinematic model) is the true camera pose at its first frame.
+    assert truth["stamp_s"] == pytest.approx(scan["started_robot_s"], abs=1e-9)
+    assert np.allclose(truth["T_world_camera"], scan["T_world_camera"], atol=1e-6)
+    assert truth["navigation"] == pytest.approx(truth["vehicle"], abs=1e-12)
+    assert client.get("/api/sim/truth/scans/nope").status_code == 404
+    # After a reset that world is gone.
+    assert client.post("/api/sim/reset", json={"seed": 3, "scene": "urchin"}).status_code == 200
+    gone = client.get(f"/api/sim/truth/scans/{scan['id']}")
+    assert gone.status_code == 404 and "before the sim's latest reset" in gone.text

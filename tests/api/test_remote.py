@@ -111,7 +111,8 @@ def _plan_over_the_link(remote: Remote, scan: dict[str, Any]) -> dict[str, Any]:
         built.asset.visual.vertices,
         built.asset.visual.faces,
     )
-    truth = SimTruth(0.0, Pose(0.0, 0.0, 0.0, 0.0), 0.0, (obj,), np.eye(4))
+    level = Pose(0.0, 0.0, 0.0, 0.0)
+    truth = SimTruth(0.0, level, level, built.floor, (obj,), np.eye(4))
     cam = remote.get("/api/camera")
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
     reasons = []

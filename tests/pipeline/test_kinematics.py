@@ -82,3 +82,23 @@ def test_the_mimic_finger_follows_the_jaw(kin: RobotKinematics) -> None:
     q = kin.configuration((0.0, 0.0, 1.0, 0.0), {"JawOpening": 0.4})
     mimic = kin.model.idx_qs[kin.model.getJointId("JawMimic")]
     assert q[mimic] == pytest.approx(0.4)
+
+
+@pytest.mark.parametrize("roll, pitch", [(0.0, 0.0), (0.0, 0.05), (-0.04, 0.0), (0.03, -0.02)])
+def test_camera_range_from_the_dvl_altitude_is_hand_computed(
+    kin: RobotKinematics, roll: float, pitch: float
+) -> None:
+    # robot.xml: camera at (0.75, 0.15, -0.36) looking along -z of the hull, DVL at
+    # (0.55, -0.1, -0.38). Over a level floor the camera is h + R[2] . (cam - dvl) high, and
+    # its axis, R (0, 0, -1), meets the floor after that height over -R[2, 2].
+    h = 1.0
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    row_z = np.array([-sp, cp * sr, cp * cr])  # the world z row of Ry(pitch) Rx(roll)
+    height = h + row_z @ np.array([0.2, 0.25, 0.02])
+    expected = height / (cp * cr)
+    assert kin.camera_range_m(h, roll, pitch) == pytest.approx(expected, abs=1e-12)
+
+
+def test_camera_range_needs_an_altitude(kin: RobotKinematics) -> None:
+    assert kin.camera_range_m(None, 0.0, 0.0) is None
+    assert kin.camera_range_m(math.nan, 0.0, 0.0) is None

@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse
 
 from server.api.deps import CONTROL, ClientDep, ConsoleDep, SimDep
 from server.api.models import SimDisturb, SimReset, StationKeeping
+from server.errors import NotFoundError
 
 router = APIRouter(prefix="/sim", tags=["sim"])
 
@@ -29,6 +30,23 @@ def truth(sim: SimDep) -> JSONResponse:
     """The true vehicle pose, floor height and object meshes (world frame, m): tests only."""
     # Straight to JSON: the meshes are large and already plain lists.
     return JSONResponse(sim.truth().as_dict())
+
+
+@router.get("/truth/scans/{scan_id}")
+def scan_truth(scan_id: str, sim: SimDep, console: ConsoleDep) -> JSONResponse:
+    """The true camera pose (`T_world_camera`, OpenCV optical frame) and vehicle pose, with the
+    navigation estimate, at the scan's first frame: the scan's cloud and plans live in the
+    navigation's world, so figures against the truth map them through this pose. Tests
+    only. 404 for a scan from before the latest reset, or one that has no first frame yet."""
+    record = console.scans.get(scan_id)
+    if record.started_robot_s is None:
+        raise NotFoundError(f"scan '{scan_id}' has no first frame yet")
+    if record.created_utc < sim.reset_utc:
+        raise NotFoundError(
+            f"scan '{scan_id}' was made before the sim's latest reset ({sim.reset_utc}): its "
+            "world is gone"
+        )
+    return JSONResponse(sim.frame_truth(record.started_robot_s).as_dict() | {"scan_id": scan_id})
 
 
 @router.post("/disturb", dependencies=[CONTROL])

@@ -26,7 +26,9 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -44,7 +46,7 @@ from server.drivers.sim.config import REALISMS, SCENES
 from server.drivers.sim.floor import FloorTruth
 from server.drivers.sim.render import CameraRenderer, RenderedFrame, T_world_site
 from server.drivers.sim.scene import OBJECT_NAME, BuiltScene, build_scene, start_vehicle_qpos
-from server.errors import DriverError, InvalidInputError
+from server.errors import DriverError, InvalidInputError, NotFoundError
 from server.pipeline.pose import Pose
 from server.pipeline.transforms import wrap_angle
 from server.robot.model import read_description
@@ -55,6 +57,8 @@ CONTROL_HZ = 100.0
 ROTATIONS = ("roll", "pitch", "yaw")
 # Robot time of state history kept for interpolation at frame stamps [s].
 STATE_HISTORY_S = 20.0
+# Robot time of per-frame truth kept for `frame_truth` [s].
+FRAME_TRUTH_HISTORY_S = 900.0
 # Sim time the object is left to settle on the floor before a scene starts [s].
 SETTLE_S = 1.0
 MAX_DISTURB_FORCE_N = 500.0
@@ -70,6 +74,19 @@ class ObjectTruth:
     quaternion_wxyz: tuple[float, float, float, float]
     vertices_world: npt.NDArray[np.float64]  # (N, 3)
     faces: npt.NDArray[np.int32]  # (M, 3)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> ObjectTruth:
+        """The inverse of `as_dict` (an object of `GET /api/sim/truth`)."""
+        x, y, z = (float(v) for v in values["position"])
+        w, qx, qy, qz = (float(v) for v in values["quaternion_wxyz"])
+        return cls(
+            name=str(values["name"]),
+            position=(x, y, z),
+            quaternion_wxyz=(w, qx, qy, qz),
+            vertices_world=np.asarray(values["mesh"]["vertices"], dtype=np.float64),
+            faces=np.asarray(values["mesh"]["faces"], dtype=np.int32),
+        )
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -114,6 +131,29 @@ class SimTruth:
         """The floor's mean height [m]."""
         return self.floor.z_mean
 
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> SimTruth:
+        """The inverse of `as_dict` (the body of `GET /api/sim/truth`)."""
+        field = values["floor"]["heightfield"]
+        mount = values.get("laser_mount_error", {})
+        return cls(
+            stamp_s=float(values["stamp_s"]),
+            vehicle=Pose(**values["vehicle"]),
+            navigation=Pose(**values["navigation"]),
+            floor=FloorTruth(
+                z_mean=float(values["floor"]["z_mean"]),
+                origin_xy=(float(field["origin_xy"][0]), float(field["origin_xy"][1])),
+                spacing_m=float(field["spacing_m"]),
+                z=np.asarray(field["z"], dtype=np.float64),
+            ),
+            objects=tuple(ObjectTruth.from_dict(o) for o in values["objects"]),
+            T_world_camera=np.asarray(values["T_world_camera"], dtype=np.float64),
+            laser_mount_error=LaserMountError(
+                _triple(mount.get("rotation_deg", (0.0, 0.0, 0.0))),
+                _triple(mount.get("offset_m", (0.0, 0.0, 0.0))),
+            ),
+        )
+
     def as_dict(self) -> dict[str, object]:
         return {
             "stamp_s": self.stamp_s,
@@ -125,6 +165,29 @@ class SimTruth:
             "T_world_camera": self.T_world_camera.tolist(),
             "laser_mount_error": self.laser_mount_error.as_dict(),
         }
+
+
+@dataclass(frozen=True)
+class FrameTruth:
+    """The truth at one camera frame: for tests and benchmarks that compare a scan with it."""
+
+    stamp_s: float  # robot time of the frame [s]
+    T_world_camera: npt.NDArray[np.float64]  # (4, 4) true camera optical frame (OpenCV)
+    vehicle: Pose  # true vehicle pose
+    navigation: Pose  # the navigation estimate at that frame
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "stamp_s": self.stamp_s,
+            "T_world_camera": self.T_world_camera.tolist(),
+            "vehicle": _pose_dict(self.vehicle),
+            "navigation": _pose_dict(self.navigation),
+        }
+
+
+def _triple(values: Any) -> tuple[float, float, float]:
+    a, b, c = (float(v) for v in values)
+    return a, b, c
 
 
 def _pose_dict(pose: Pose) -> dict[str, float]:
@@ -238,6 +301,12 @@ class SimDriver(BufferedReads):
             maxlen=int(STATE_HISTORY_S * CONTROL_HZ)
         )
         self._truth: tuple | None = None
+        # (stamp_s, T_world_camera, true vehicle pose, navigation) of each frame since the reset.
+        self._frame_truths: collections.deque[FrameTruth] = collections.deque(
+            maxlen=int(FRAME_TRUTH_HISTORY_S * config.camera.fps)
+        )
+        # Wall-clock UTC of the latest (re)build of the world: what came before is another world.
+        self.reset_utc = ""
         self._rtf = 1.0
         self._reset_request: _ResetRequest | None = None
         self._frame_listeners: list[Callable[[CameraFrame], None]] = []
@@ -431,6 +500,24 @@ class SimDriver(BufferedReads):
             T_world_camera=T_wc,
         )
 
+    def frame_truth(self, stamp_s: float) -> FrameTruth:
+        """The truth at the frame stamped `stamp_s` [s robot time] since the latest reset.
+
+        Raises:
+            NotFoundError: no frame of the current world has that stamp (before the reset,
+                or longer ago than `FRAME_TRUTH_HISTORY_S`).
+        """
+        with self._lock:
+            truths = list(self._frame_truths)
+        stamps = np.array([t.stamp_s for t in truths])
+        i = int(np.argmin(np.abs(stamps - stamp_s))) if stamps.size else -1
+        if i < 0 or abs(stamps[i] - stamp_s) > 1e-6:
+            raise NotFoundError(
+                f"no frame at robot time {stamp_s:.3f} s in the current sim world (reset at "
+                f"{self.reset_utc}; the last {FRAME_TRUTH_HISTORY_S:.0f} s are kept)"
+            )
+        return truths[i]
+
     def disturb(
         self,
         force_world_N: tuple[float, float, float],
@@ -532,6 +619,8 @@ class SimDriver(BufferedReads):
         with self._lock:
             self._commands = _Commands()
             self._history.clear()
+            self._frame_truths.clear()
+            self.reset_utc = datetime.now(UTC).isoformat()
         self._next_frame_t = 0.0
 
     def _pose_robot(self, d: mujoco.MjData) -> None:
@@ -706,9 +795,11 @@ class SimDriver(BufferedReads):
         self._last_render = rendered
         self._update_state()
         truth = self._make_truth()
+        frame_truth = FrameTruth(frame.stamp_s, truth[-1], truth[1], truth[2])
         with self._frame_cond:
             self._frame = frame
             self._truth = truth
+            self._frame_truths.append(frame_truth)
             listeners = list(self._frame_listeners)
             self._frame_cond.notify_all()
         for cb in listeners:
