@@ -50,7 +50,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Grasp missions (bench/missions.py)"
 
 
-def trial(robot: str, scene: str, seed: int, width: int, data_dir: str) -> dict[str, object]:
+def trial(
+    robot: str, scene: str, seed: int, width: int, data_dir: str, realism: str
+) -> dict[str, object]:
     rng = np.random.default_rng([seed, 77])
     current = [float(v) for v in rng.uniform(-0.08, 0.08, size=2)] + [0.0]
     height = width * 3 // 4
@@ -60,6 +62,7 @@ def trial(robot: str, scene: str, seed: int, width: int, data_dir: str) -> dict[
             "camera.height": height,
             "sim.realtime": False,
             "sim.current.mean_mps": current,
+            "sim.realism": realism,
             "server.data_dir": data_dir,
         }
     )
@@ -78,11 +81,15 @@ def trial(robot: str, scene: str, seed: int, width: int, data_dir: str) -> dict[
                 "wall_s": time.perf_counter() - t0,
             }
         before = driver.truth()
+        # The operator clicks where the object shows on the view: the true camera at the scan's
+        # first frame took it, through the lens.
+        assert scan.started_robot_s is not None
+        camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
+        info = driver.camera_info
+        distortion = info.distortion if any(info.distortion) else None
         reasons, plan, part = [], None, 0
         for part in range(len(GRASP_PARTS[scene])):
-            p1, p2 = clicks_from_truth(
-                before, np.array(scan.T_world_camera), driver.camera_info.K, 3.0, rng, part
-            )
+            p1, p2 = clicks_from_truth(before, camera0, info.K, 3.0, rng, part, distortion)
             try:
                 plan = console.plan_grasp(scan.id, p1, p2, None)
                 break
@@ -120,31 +127,40 @@ def main() -> int:
         "--robot", action="append", choices=sorted(GRASPABLE_SCENES), help="robot package (all)"
     )
     parser.add_argument("--scene", action="append", help="only these scenes (all each robot takes)")
+    parser.add_argument(
+        "--realism", action="append", choices=("ideal", "dive"), help="sim profile (both)"
+    )
     args = parser.parse_args()
     pairs = [
-        (robot, scene)
+        (realism, robot, scene)
         for robot in args.robot or GRASPABLE_SCENES
         for scene in GRASPABLE_SCENES[robot]
         if not args.scene or scene in args.scene
+        for realism in args.realism or ("ideal", "dive")
     ]
     lines = [
         SECTION,
         "",
         f"Machine: {machine()}. "
         f"Date: {datetime.date.today()}. Camera {args.width}x{args.width * 3 // 4}, each package's "
-        "sweep, sim unpaced; clicks from truth +/-3 px; random mean current up to 0.08 m/s per axis.",
+        "sweep, sim unpaced; clicks from truth +/-3 px (projected by the true camera at the "
+        "scan's first frame, through the lens); random mean current up to 0.08 m/s per axis. "
+        '`ideal`: the world the method\'s model describes; `dive`: `sim.realism = "dive"` '
+        "(drifting navigation, tilting vehicle, DVL, lens, relief, marine snow, laser mount "
+        "error; the console does not compensate any of it yet).",
         "",
-        "| robot | scene | trials | succeeded (console) | lifted >= 10 cm (truth) | plans needing a re-click | median wall per mission [s] | failures |",
-        "|---|---|---|---|---|---|---|---|",
+        "| profile | robot | scene | trials | succeeded (console) | lifted >= 10 cm (truth) | plans needing a re-click | median wall per mission [s] | failures |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for robot, scene in pairs:
+    for realism, robot, scene in pairs:
         results = []
         with tempfile.TemporaryDirectory() as tmp:
             for k in range(args.trials):
-                r = trial(robot, scene, 100 + k, args.width, tmp)
+                r = trial(robot, scene, 100 + k, args.width, tmp, realism)
                 results.append(r)
                 print(
-                    f"[{robot} {scene} {k + 1}/{args.trials}] {'ok' if r['ok'] else 'FAILED'} "
+                    f"[{realism} {robot} {scene} {k + 1}/{args.trials}] "
+                    f"{'ok' if r['ok'] else 'FAILED'} "
                     f"{'' if r['ok'] else r['why']} ({r['wall_s']:.0f} s)",
                     flush=True,
                 )
@@ -154,7 +170,7 @@ def main() -> int:
         wall = statistics.median(float(r["wall_s"]) for r in results)
         fails = "; ".join(sorted({str(r["why"])[:80] for r in results if not r["ok"]})) or "-"
         line = (
-            f"| {robot} | {scene} | {len(results)} | {ok} ({100 * ok / len(results):.0f} %) | {truth_ok} | {retried} | "
+            f"| {realism} | {robot} | {scene} | {len(results)} | {ok} ({100 * ok / len(results):.0f} %) | {truth_ok} | {retried} | "
             f"{wall:.0f} | {fails} |"
         )
         print(line, flush=True)

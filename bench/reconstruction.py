@@ -1,13 +1,18 @@
-"""Reconstruction accuracy of full 640x480 sim scans against the true surfaces.
+"""Reconstruction accuracy of full 640x480 sim scans against the true surfaces, in the ideal
+world and on the dive (`sim.realism`), side by side.
 
-Prints, per scene:
+Prints, per profile and scene:
 - point-to-true-surface RMS error with the vehicle held still (goal <= 1.5 mm);
 - the same with the default current and arm coupling (goal <= 3 mm), and the same scan
   without motion compensation, as a ratio (goal: compensation >= 5x better);
 - camera displacement error of the motion estimate against truth (goal <= 2 mm RMS);
 - wall time of a full scan and the share of it spent in the per-frame pipeline;
-and writes bench/figures/trajectory_<scene>.png, the estimated and true camera displacement
-over the scan, like the paper's Fig. 8.
+and writes bench/figures/trajectory_<scene>.png (ideal) and trajectory_<scene>_dive.png, the
+estimated and true camera displacement over the scan, like the paper's Fig. 8.
+
+The cloud lives in the navigation's world: it is mapped into the true world through the true
+camera pose at the scan's first frame (the scan frame), and the navigation error at that
+frame is reported apart. The floor is the true height field (flat in the ideal world).
 
 Run: `MUJOCO_GL=egl .venv/bin/python bench/reconstruction.py [--seed 3]`
 """
@@ -63,10 +68,20 @@ def scan(scene: str, seed: int, **overrides: object) -> dict[str, object]:
         rec = runner.record
         if rec.status != "done":
             raise SystemExit(f"{scene}: scan {rec.status}: {rec.error}")
-        points, _ = read_ply(Path(tmp) / "scans" / rec.id / "cloud.ply")
+        points_nav, _ = read_ply(Path(tmp) / "scans" / rec.id / "cloud.ply")
         surfaces = TruthSurfaces(driver.truth())
-    dist = surfaces.distance(points)
+        start = driver.frame_truth(rec.started_robot_s)
     T_wc0 = truth.at(rec.started_robot_s)
+    # Navigation world -> true world, through the scan frame.
+    T_true_nav = T_wc0 @ np.linalg.inv(np.asarray(rec.T_world_camera))
+    points = points_nav @ T_true_nav[:3, :3].T + T_true_nav[:3, 3]
+    nav, true_vehicle = start.navigation, start.vehicle
+    nav_err_m = float(
+        np.linalg.norm(np.subtract(nav.as_matrix()[:3, 3], true_vehicle.as_matrix()[:3, 3]))
+    )
+    nav_err_deg = float(np.degrees(abs(nav.yaw - true_vehicle.yaw)))
+    dist = surfaces.distance(points)
+    on_floor = surfaces.floor_distance(points) < surfaces.object_distance(points)
     t, est, true = [], [], []
     for e in rec.trajectory:
         T = np.linalg.solve(T_wc0, truth.at(rec.started_robot_s + e.t_s))
@@ -78,6 +93,11 @@ def scan(scene: str, seed: int, **overrides: object) -> dict[str, object]:
     return {
         "rms_mm": 1e3 * float(np.sqrt(np.mean(dist**2))),
         "median_mm": 1e3 * float(np.median(dist)),
+        "object_rms_mm": 1e3 * float(np.sqrt(np.mean(dist[~on_floor] ** 2))),
+        "floor_rms_mm": 1e3 * float(np.sqrt(np.mean(dist[on_floor] ** 2))),
+        "over_5mm_pct": 100.0 * float(np.mean(dist > 0.005)),
+        "nav_err_mm": 1e3 * nav_err_m,
+        "nav_err_deg": nav_err_deg,
         "points": len(points),
         "frames": rec.frames,
         "frames_received": rec.frames_received,
@@ -91,7 +111,7 @@ def scan(scene: str, seed: int, **overrides: object) -> dict[str, object]:
     }
 
 
-def plot(scene: str, r: dict[str, object]) -> Path:
+def plot(scene: str, r: dict[str, object], suffix: str = "") -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -110,8 +130,8 @@ def plot(scene: str, r: dict[str, object]) -> Path:
     axes[1].set_ylabel("yaw [deg]")
     axes[1].set_xlabel("time since scan start [s]")
     axes[1].legend(fontsize=7)
-    fig.suptitle(f"Camera displacement during the {scene} scan (scan frame)")
-    path = OUT / f"trajectory_{scene}.png"
+    fig.suptitle(f"Camera displacement during the {scene} scan (scan frame){suffix}")
+    path = OUT / f"trajectory_{scene}{suffix.replace(' ', '_').replace(',', '')}.png"
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
@@ -141,31 +161,40 @@ def main() -> None:
 
     for scene in ("amphora", "urchin"):
         still = scan(scene, args.seed, **{"sim.lock_vehicle": True})
-        moving = scan(scene, args.seed)
-        raw = scan(scene, args.seed, **{"scan.motion_compensation": False})
         say(
-            f"- [{scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm, median {still['median_mm']:.2f} mm, "
+            f"- [ideal {scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm, median {still['median_mm']:.2f} mm, "
             f"{still['points']} points (goal RMS <= 1.5 mm)"
         )
-        say(
-            f"- [{scene}] default current and arm coupling: RMS {moving['rms_mm']:.2f} mm, median "
-            f"{moving['median_mm']:.2f} mm (goal <= 3 mm); the vehicle moved up to {moving['max_motion_mm']:.1f} mm"
-        )
-        say(
-            f"- [{scene}] the same scan without motion compensation: RMS {raw['rms_mm']:.2f} mm, median "
-            f"{raw['median_mm']:.2f} mm: compensation {raw['rms_mm'] / moving['rms_mm']:.1f}x better in RMS, "
-            f"{raw['median_mm'] / moving['median_mm']:.1f}x in median (goal >= 5x)"
-        )
-        say(
-            f"- [{scene}] camera displacement error of the motion estimate vs truth: RMS "
-            f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm)"
-        )
-        say(
-            f"- [{scene}] wall time of the full scan {moving['wall_s']:.1f} s ({moving['frames']} frames, "
-            f"{moving['frames_received']} received), {100 * moving['pipeline_share']:.0f} % of it in the "
-            f"per-frame pipeline; trajectory plot bench/figures/trajectory_{scene}.png"
-        )
-        plot(scene, moving)
+        for realism in ("ideal", "dive"):
+            tag = f"{realism} {scene}"
+            moving = scan(scene, args.seed, **{"sim.realism": realism})
+            raw = scan(
+                scene, args.seed, **{"sim.realism": realism, "scan.motion_compensation": False}
+            )
+            say(
+                f"- [{tag}] default current and arm coupling: RMS {moving['rms_mm']:.2f} mm, median "
+                f"{moving['median_mm']:.2f} mm (goal <= 3 mm); object points RMS "
+                f"{moving['object_rms_mm']:.2f} mm, floor points RMS {moving['floor_rms_mm']:.2f} mm, "
+                f"{moving['over_5mm_pct']:.1f} % of points > 5 mm off; the vehicle moved up to "
+                f"{moving['max_motion_mm']:.1f} mm; navigation error at scan start "
+                f"{moving['nav_err_mm']:.1f} mm, {moving['nav_err_deg']:.2f} deg yaw"
+            )
+            say(
+                f"- [{tag}] the same scan without motion compensation: RMS {raw['rms_mm']:.2f} mm, median "
+                f"{raw['median_mm']:.2f} mm: compensation {raw['rms_mm'] / moving['rms_mm']:.1f}x better in RMS, "
+                f"{raw['median_mm'] / moving['median_mm']:.1f}x in median (goal >= 5x)"
+            )
+            say(
+                f"- [{tag}] camera displacement error of the motion estimate vs truth: RMS "
+                f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm)"
+            )
+            suffix = "" if realism == "ideal" else "_dive"
+            say(
+                f"- [{tag}] wall time of the full scan {moving['wall_s']:.1f} s ({moving['frames']} frames, "
+                f"{moving['frames_received']} received), {100 * moving['pipeline_share']:.0f} % of it in the "
+                f"per-frame pipeline; trajectory plot bench/figures/trajectory_{scene}{suffix}.png"
+            )
+            plot(scene, moving, "" if realism == "ideal" else ", dive")
     if not args.no_write:
         text = "\n".join(lines)
         write_section(SECTION, text)

@@ -1,7 +1,7 @@
 """Scoring against the sim's ground truth, for tests and benchmarks only (not installed: never the pipeline).
 
 Distances from reconstructed points to the true surfaces: the object's visual mesh (sampled
-densely, point-to-plane at the nearest sample) and the floor plane.
+densely, point-to-plane at the nearest sample) and the floor's height field.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class TruthSurfaces:
 
     def __init__(self, truth: SimTruth, spacing_m: float = SAMPLE_SPACING_M) -> None:
         rng = np.random.default_rng(0)
-        self.floor_z = truth.floor_z
+        self.floor = truth.floor
         pts, normals = [], []
         for obj in truth.objects:
             p, n = _sample_mesh(obj.vertices_world, obj.faces, spacing_m, rng)
@@ -75,7 +75,13 @@ class TruthSurfaces:
     def distance(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Unsigned distance [m] of each point (N, 3) to the nearest true surface (objects, floor)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        return np.minimum(self.object_distance(points), np.abs(points[:, 2] - self.floor_z))
+        return np.minimum(self.object_distance(points), self.floor_distance(points))
+
+    def floor_distance(self, points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """Vertical distance [m] of each point (N, 3) to the true floor (its height field):
+        within 0.4 % of the distance along the normal on the dive's slopes of up to 5 deg."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return np.abs(points[:, 2] - self.floor.height_at(points[:, 0], points[:, 1]))
 
 
 # Where an operator would grasp each scene's object, best first, in its object frame [m], with
@@ -114,10 +120,15 @@ def clicks_from_truth(
     noise_px: float = 0.0,
     rng: np.random.Generator | None = None,
     part: int = 0,
+    distortion: npt.ArrayLike | None = None,
 ) -> tuple[list[float], list[float]]:
     """The two antipodal clicks [u, v] an operator would make on the scan's 2D view, from the
     true object pose (tests and benchmarks stand in for the operator with this). `part`
-    indexes `GRASP_PARTS` (an operator whose plan is refused clicks another part)."""
+    indexes `GRASP_PARTS` (an operator whose plan is refused clicks another part).
+
+    `T_world_camera` is the camera that took the view: the true one at the scan's first frame
+    wherever the navigation is not the truth. With `distortion` (OpenCV k1 k2 p1 p2 k3) the
+    clicks are where the lens shows the points on a raw view."""
     from server.pipeline.transforms import quat_wxyz_to_matrix
 
     obj = truth.objects[0]
@@ -129,7 +140,14 @@ def clicks_from_truth(
     for sign in (1.0, -1.0):
         w = centre + sign * half * R[:, 1]
         pc = np.linalg.solve(T_world_camera, np.append(w, 1.0))[:3]
-        uv = (K @ (pc / pc[2]))[:2]
+        if distortion is None:
+            uv = (K @ (pc / pc[2]))[:2]
+        else:
+            import cv2
+
+            uv = cv2.projectPoints(
+                pc.reshape(1, 3), np.zeros(3), np.zeros(3), K, np.asarray(distortion, float)
+            )[0].reshape(2)
         if noise_px and rng is not None:
             uv = uv + rng.uniform(-noise_px, noise_px, size=2)
         out.append([float(uv[0]), float(uv[1])])
