@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from server import __version__
 from server.config import Config, load_config
-from server.drivers.sim.config import BUILTIN_SCENES
+from server.drivers.sim.config import BUILTIN_SCENES, REALISMS
 from server.errors import ConfigError, PortBusyError, SeagraspError
 
 if TYPE_CHECKING:
@@ -147,6 +147,7 @@ def _add_serve(commands: Any) -> None:
         metavar="FILE.mcap",
         help="with --driver replay (implied): the recording to play back",
     )
+    _add_realism_option(cmd)
     cmd.add_argument(
         "--speed",
         type=_replay_speed,
@@ -154,6 +155,15 @@ def _add_serve(commands: Any) -> None:
         help="with --driver replay: robot time per wall time, or max (default: replay.speed)",
     )
     cmd.set_defaults(run=_serve)
+
+
+def _add_realism_option(cmd: argparse.ArgumentParser) -> None:
+    cmd.add_argument(
+        "--realism",
+        choices=REALISMS,
+        help="the sim's world: ideal (the method's model, exactly) or dive (drifting "
+        "navigation, tilting vehicle, DVL, lens, relief, marine snow...; default: sim.realism)",
+    )
 
 
 def _replay_speed(text: str) -> float | str:
@@ -186,6 +196,7 @@ def _serve(args: argparse.Namespace) -> int:
             "connect": "zenoh.connect",
             "recording": "replay.recording",
             "speed": "replay.speed",
+            "realism": "sim.realism",
         },
     )
     if config.driver.type == "replay" and not config.replay.recording:
@@ -372,6 +383,7 @@ def _add_scan(commands: Any) -> None:
     _add_config_options(cmd, driver=False)  # the sim only: no --driver
     cmd.add_argument("--scene", choices=BUILTIN_SCENES, help="scene to build (default: sim.scene)")
     cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
+    _add_realism_option(cmd)
     cmd.add_argument("--out", metavar="FILE.ply", required=True, help="where to write the cloud")
     cmd.add_argument(
         "--sweep-from",
@@ -409,9 +421,9 @@ def _scan(args: argparse.Namespace) -> int:
     from server.tasks.headless import ScanInterrupted, run_sim_scan
     from server.tasks.scan import sweep_joint
 
-    config = _config_from(args, {"scene": "sim.scene", "seed": "sim.seed"}).replace(
-        **{"sim.realtime": False, "driver.type": "sim"}
-    )
+    config = _config_from(
+        args, {"scene": "sim.scene", "seed": "sim.seed", "realism": "sim.realism"}
+    ).replace(**{"sim.realtime": False, "driver.type": "sim"})
     scene, seed = config.sim.scene, config.sim.seed
     params = ScanParams(
         sweep_from=args.sweep_from,
@@ -526,6 +538,7 @@ def _add_robot_sim(commands: Any) -> None:
     )
     cmd.add_argument("--scene", choices=BUILTIN_SCENES, help="scene to build (default: sim.scene)")
     cmd.add_argument("--seed", type=int, help="scene seed (default: sim.seed)")
+    _add_realism_option(cmd)
     _add_robot_options(cmd)
     cmd.set_defaults(run=_robot_sim)
 
@@ -538,7 +551,12 @@ def _robot_sim(args: argparse.Namespace) -> int:
     from server.drivers.sim import SimDriver
     from server.drivers.zenoh.robot_sim import RobotSimNode
 
-    flags = {"sim.scene": args.scene, "sim.seed": args.seed, "zenoh.listen": args.listen}
+    flags = {
+        "sim.scene": args.scene,
+        "sim.seed": args.seed,
+        "sim.realism": args.realism,
+        "zenoh.listen": args.listen,
+    }
     config = _load(args).replace(**{k: v for k, v in flags.items() if v is not None})
     listen = config.zenoh.listen or ("tcp/127.0.0.1:7447",)
     logging.basicConfig(level=logging.INFO, format="seagrasp robot-sim: %(levelname)s %(message)s")

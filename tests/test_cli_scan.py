@@ -18,7 +18,9 @@ from server.recording.reprocess import read_meta
 from server.scans.store import read_ply
 
 # Low resolution and a fast sweep keep a scan to a few seconds.
-SMALL = "[camera]\nwidth = 320\nheight = 240\n[scan]\nspeed = 0.3\n"
+# The method's exact world ("ideal"): the tests check known answers. [sim] comes last, so a
+# test may add its keys.
+SMALL = "[camera]\nwidth = 320\nheight = 240\n[scan]\nspeed = 0.3\n[sim]\nrealism = 'ideal'\n"
 
 
 def _seagrasp(
@@ -86,9 +88,9 @@ def test_the_same_seed_gives_the_same_cloud_and_the_config_sets_scene_and_seed(
     tmp_path: Path,
 ) -> None:
     by_config = tmp_path / "urchin5.toml"
-    by_config.write_text(SMALL + "[sim]\nscene = 'urchin'\nseed = 5\n")
+    by_config.write_text(SMALL + "scene = 'urchin'\nseed = 5\n")
     overridden = tmp_path / "amphora1.toml"
-    overridden.write_text(SMALL + "[sim]\nscene = 'amphora'\nseed = 1\n")
+    overridden.write_text(SMALL + "scene = 'amphora'\nseed = 1\n")
     one, two = tmp_path / "one.ply", tmp_path / "two.ply"
     run = _seagrasp(
         "scan", "--config", str(by_config), "--out", str(one), "--data-dir", "d1", cwd=tmp_path

@@ -23,6 +23,8 @@ def config(tmp_path_factory: pytest.TempPathFactory) -> Config:
         **{
             "camera.width": 160,
             "camera.height": 120,
+            # The world the method's model describes: these tests check exact answers.
+            "sim.realism": "ideal",
             "server.viser_port": 0,
             "server.data_dir": str(tmp_path_factory.mktemp("data")),
         }

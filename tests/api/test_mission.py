@@ -40,6 +40,7 @@ def alpha5_console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console
     besides the module's)."""
     cfg = load_config(robot="bluerov2-alpha5").replace(
         **{
+            "sim.realism": "ideal",  # the method's exact world: the tests check known answers
             "camera.width": 320,
             "camera.height": 240,
             "sim.realtime": False,

@@ -26,7 +26,10 @@ from server.pipeline.pose import Pose
 from tests.evaluation import GRASP_PARTS, clicks_from_truth
 
 TOKEN = "remote-test"
+# The method's exact world ("ideal"): the tests check known answers.
 CONFIG_TOML = """
+[sim]
+realism = "ideal"
 [server]
 viser_port = 0
 [camera]

@@ -63,6 +63,7 @@ def browser_config(tmp_path_factory: pytest.TempPathFactory) -> Config:
             "camera.width": 320,
             "camera.height": 240,
             "sim.realtime": False,
+            "sim.realism": "ideal",  # the method's exact world: the tests check known answers
             "scan.speed": 0.3,
             "server.viser_port": 0,
             "server.data_dir": str(tmp_path_factory.mktemp("browser-data")),

@@ -32,6 +32,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
             "camera.width": IMAGE[0],
             "camera.height": IMAGE[1],
             "sim.realtime": False,
+            "sim.realism": "ideal",  # the method's exact world: the tests check known answers
             "server.viser_port": 0,
             "server.data_dir": str(tmp_path_factory.mktemp("alpha-data")),
         }

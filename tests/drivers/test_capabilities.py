@@ -41,7 +41,7 @@ EXPECTED = {
 
 
 def _driver(kind: str, tmp_path: Path, **overrides: object) -> RobotDriver:
-    config = load_config().replace(**overrides)
+    config = load_config().replace(**{"sim.realism": "ideal", **overrides})
     if kind == "sim":
         return SimDriver(config)
     if kind == "replay":

@@ -18,7 +18,8 @@ from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.pose import Pose
 from tests.drivers.packages import renamed_package
 
-SMALL = {"camera.width": 320, "camera.height": 240, "sim.realtime": False}
+# The method's exact world ("ideal"): the tests check known answers.
+SMALL = {"camera.width": 320, "camera.height": 240, "sim.realtime": False, "sim.realism": "ideal"}
 
 
 @pytest.fixture(scope="module")

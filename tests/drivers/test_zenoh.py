@@ -37,7 +37,10 @@ from tests.drivers.packages import renamed_package
 # Decoding in the tests goes through rosbags directly, not through the code under test.
 ROS = get_typestore(Stores.ROS2_HUMBLE)
 
+# The method's exact world ("ideal"): the tests check known answers.
 CONFIG_TOML = """
+[sim]
+realism = "ideal"
 [camera]
 width = 160
 height = 120

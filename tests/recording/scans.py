@@ -25,6 +25,7 @@ FAST = {
     "camera.width": 320,
     "camera.height": 240,
     "sim.realtime": False,
+    "sim.realism": "ideal",  # the method's exact world: the tests check known answers
     "scan.speed": 0.3,
     "server.viser_port": 0,
 }

@@ -43,7 +43,9 @@ EQUILIBRIUM = {"turret": 0.0, "shoulder": 0.6, "elbow": math.pi / 2 - 0.6}
 
 
 def _config(**overrides: object) -> Config:
-    return load_config(robot=NAME, robot_dirs=[HERE]).replace(**overrides)
+    return load_config(robot=NAME, robot_dirs=[HERE]).replace(
+        **{"sim.realism": "ideal", **overrides}
+    )
 
 
 @pytest.fixture(scope="module")

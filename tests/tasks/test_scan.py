@@ -22,7 +22,14 @@ from server.tasks.headless import run_sim_scan
 from tests.evaluation import TruthSurfaces
 
 # Low resolution and a fast sweep keep a full scan to a few seconds of sim time.
-FAST = {"camera.width": 320, "camera.height": 240, "sim.realtime": False, "scan.speed": 0.3}
+# The method's exact world ("ideal"): the tests check known answers.
+FAST = {
+    "camera.width": 320,
+    "camera.height": 240,
+    "sim.realtime": False,
+    "sim.realism": "ideal",
+    "scan.speed": 0.3,
+}
 
 
 @pytest.fixture(scope="module")
