@@ -14,6 +14,8 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from server.errors import InvalidInputError, PipelineError
@@ -27,6 +29,7 @@ __all__ = [
     "estimate_floor_z",
     "plan_grasp",
     "remove_outliers",
+    "surface_clusters",
     "voxel_downsample",
 ]
 
@@ -45,6 +48,11 @@ class GraspConfig(Settings):
         min_points: fewest slab points, after filtering, to plan on.
         outlier_radius_m: a point needs `outlier_min_neighbours` others within this [m].
         outlier_min_neighbours: see above.
+        cluster_link_m: points closer than this belong to one surface patch [m].
+        cluster_min_points: a patch of the slab with fewer points than this, or than
+            `cluster_min_fraction` of the slab's, does not count: a speck, a piece of the
+            robot's own arm or a clump of stray points must not set the grasp depth.
+        cluster_min_fraction: see above.
         voxel_m: edge of the downsampling voxels [m].
         top_band_m: c is the centroid of the points within this depth of the closest one,
             so flat tops and sensor noise give a stable grasp centre (0: the paper's single
@@ -77,6 +85,9 @@ class GraspConfig(Settings):
     min_points: int = setting(20, ge=1, le=100_000, integer=True)
     outlier_radius_m: float = setting(0.01, unit="m", gt=0.0, le=0.5)
     outlier_min_neighbours: int = setting(3, ge=0, le=100, integer=True)
+    cluster_link_m: float = setting(0.015, unit="m", gt=0.0, le=0.2)
+    cluster_min_points: int = setting(12, ge=1, le=100_000, integer=True)
+    cluster_min_fraction: float = setting(0.05, ge=0.0, lt=1.0)
     voxel_m: float = setting(0.004, unit="m", gt=0.0, le=0.1)
     top_band_m: float = setting(0.004, unit="m", ge=0.0, le=0.1)
     fingertip_reach_m: float = setting(0.04, unit="m", ge=0.0, le=0.5)
@@ -252,6 +263,36 @@ def remove_outliers(
     return np.flatnonzero(counts >= min_neighbours)
 
 
+def surface_clusters(
+    points: npt.ArrayLike, link_m: float, min_points: int, min_fraction: float = 0.0
+) -> npt.NDArray[np.intp]:
+    """Indices of the points on surface patches big enough to count.
+
+    Patches are the connected components of the graph linking points closer than `link_m`;
+    a patch counts with at least `min_points` points and `min_fraction` of all of them. A
+    radius filter keeps a clump of strays whose members are each other's neighbours; this
+    drops it whole.
+
+    Args:
+        points: (N, 3) [m].
+        link_m: linking distance [m].
+        min_points: fewest points of a patch that counts.
+        min_fraction: fewest points of a patch that counts, as a fraction of N.
+
+    Returns:
+        (M,) indices into points, ascending.
+    """
+    p = _points(points, "points")
+    if len(p) == 0:
+        return np.arange(0)
+    pairs = cKDTree(p).query_pairs(r=link_m, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(p), len(p)))
+    _, labels = connected_components(graph, directed=False)
+    sizes = np.bincount(labels)
+    big = sizes >= max(min_points, math.ceil(min_fraction * len(p)))
+    return np.flatnonzero(big[labels])
+
+
 def voxel_downsample(points: npt.ArrayLike, voxel_m: float) -> npt.NDArray[np.float64]:
     """The mean of the points in each occupied voxel of a grid aligned with the origin.
 
@@ -299,7 +340,8 @@ def plan_grasp(
 ) -> GraspPlan:
     """The grasp frame G for two clicked antipodal points (section V-B).
 
-    The cloud is cropped to the clicks' slab, filtered (radius outliers) and downsampled. In
+    The cloud is cropped to the clicks' slab, filtered (radius outliers), downsampled and
+    kept to the surface patches big enough to count (`surface_clusters`). In
     the scan camera frame: c is the closest point by depth z (the centroid of those within
     `top_band_m` of it), f the farthest, h = fz - cz, gd = min(h, e) (and the floor limit,
     see GraspConfig), CtG = (cx, cy, cz + gd); G's Z is the camera's Z, its Y the image
@@ -344,7 +386,12 @@ def plan_grasp(
     idx = crop_slab(p_world, T_wc, k, image_size, uv1, uv2, slab_width)
     in_slab = p_world[idx]
     kept = in_slab[remove_outliers(in_slab, cfg.outlier_radius_m, cfg.outlier_min_neighbours)]
-    filtered = voxel_downsample(kept, cfg.voxel_m)
+    downsampled = voxel_downsample(kept, cfg.voxel_m)
+    filtered = downsampled[
+        surface_clusters(
+            downsampled, cfg.cluster_link_m, cfg.cluster_min_points, cfg.cluster_min_fraction
+        )
+    ]
     if len(filtered) < cfg.min_points:
         raise PipelineError(
             f"too few points in the slab: {len(idx)} cropped, {len(filtered)} after outlier removal "

@@ -18,6 +18,7 @@ from server.pipeline.grasp import (
     estimate_floor_z,
     plan_grasp,
     remove_outliers,
+    surface_clusters,
     voxel_downsample,
 )
 from server.pipeline.transforms import make_transform, quat_wxyz_to_matrix, rot_z
@@ -437,3 +438,32 @@ def test_jaw_defaults_match_the_robot_model() -> None:
     assert gaps[0.0] == pytest.approx(
         0.07 + 2 * 0.002, abs=1e-3
     )  # hinges 0.07 apart, faces 2 mm out
+
+
+def test_a_clump_of_strays_over_the_object_does_not_set_the_depth() -> None:
+    # Twenty strays 16 cm over the box top, each within 1 cm of the others: the radius filter
+    # keeps them all (each has neighbours), but as a patch they are a speck next to the box.
+    rng = np.random.default_rng(4)
+    clump = np.array([0.8, 0.15, 0.28]) + rng.uniform(-0.006, 0.006, size=(20, 3))
+    cloud = np.vstack((box_scene(), clump))
+    plan = plan_grasp(cloud, T_WC, K, IMAGE, (320, 190), (320, 290), FINE)
+    np.testing.assert_allclose(plan.position, [0.8, 0.15, 0.07], atol=1e-12)
+    assert not np.any(plan.points_world[:, 2] > 0.13)
+    # Without the patch rule the clump is the top: the grasp would close on water.
+    loose = dataclasses.replace(FINE, cluster_min_points=1, cluster_min_fraction=0.0)
+    assert plan_grasp(cloud, T_WC, K, IMAGE, (320, 190), (320, 290), loose).position[2] > 0.2
+
+
+def test_surface_clusters_keep_the_big_patches_only() -> None:
+    rng = np.random.default_rng(0)
+    xs, ys = np.meshgrid(np.arange(0, 0.2, 0.01), np.arange(0, 0.1, 0.01))
+    sheet = np.column_stack((xs.ravel(), ys.ravel(), np.zeros(xs.size)))  # 200 points, 1 cm apart
+    second = sheet[:60] + [0.0, 0.0, 0.5]  # 60 points, far from the first: a patch of its own
+    speck = rng.uniform(0, 0.005, size=(5, 3)) + [0.1, 0.05, 0.3]
+    points = np.vstack((sheet, second, speck))
+    kept = surface_clusters(points, 0.015, 12)
+    assert kept.tolist() == list(range(len(sheet) + len(second)))
+    # A fraction of all points: the 60-point patch is 22 % of the 265 points.
+    kept = surface_clusters(points, 0.015, 12, min_fraction=0.3)
+    assert kept.tolist() == list(range(len(sheet)))
+    assert surface_clusters(np.zeros((0, 3)), 0.015, 12).size == 0
