@@ -123,6 +123,11 @@ def check_robot_config(config: Config) -> None:
             f"config key 'zenoh.joint_names' = {list(names)!r} is invalid: allowed one name per "
             f"joint of the robot {list(config.robot.joint_names)}, or none"
         )
+    # The sim's dive lens must stay monotonic out to the corners of the package's image (the
+    # rendered warp has to be invertible). Imported here: the sim's optics import the config.
+    from server.drivers.sim.optics import check_lens
+
+    check_lens(config.camera, config.sim.camera.distortion)
 
 
 # Keys that moved, old dotted key -> new one. The laser is the robot's, not the sim's: a real

@@ -44,6 +44,13 @@ class NotFoundError(SeagraspError):
     http_status = 404
 
 
+class PayloadTooLargeError(SeagraspError):
+    """A request's body is larger than its route takes."""
+
+    code = "payload_too_large"
+    http_status = 413
+
+
 class ConflictError(SeagraspError):
     """The request is valid but not now (a scan is running, the robot is stopped, ...)."""
 

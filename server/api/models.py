@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
 
 from server.drivers.base import Playback, RemoteLink, RobotDriver
-from server.drivers.sim.config import SceneName
+from server.drivers.sim.config import Realism, SceneName
 from server.events import Phase
 
 if TYPE_CHECKING:
@@ -70,12 +70,15 @@ class Link(BaseModel):
 
 
 class Vehicle(BaseModel):
-    """The driver's navigation estimate of the vehicle, world frame [m, rad]."""
+    """The driver's navigation estimate of the vehicle, world frame [m, rad]: REP 103 roll,
+    pitch and yaw (roll and pitch from its IMU; 0 for a level vehicle)."""
 
     x: float
     y: float
     z: float
     yaw: float
+    roll: float = 0.0
+    pitch: float = 0.0
 
 
 class Control(BaseModel):
@@ -155,7 +158,7 @@ class State(BaseModel):
         return cls(
             phase=phase,
             driver=DriverStatus(kind=driver.kind, connected=driver.is_connected),
-            vehicle=Vehicle(**state.vehicle.as_xyz_yaw_dict()),
+            vehicle=Vehicle(**state.vehicle.as_dict()),
             joints={name: float(state.joints[name]) for name in names},
             robot_time_s=state.stamp_s,
             real_time_factor=driver.real_time_factor,
@@ -193,7 +196,8 @@ def _replay(driver: RobotDriver) -> Replay | None:
 
 
 class Camera(BaseModel):
-    """Pinhole intrinsics [px] and OpenCV's k1 k2 p1 p2 k3 distortion (zeros for the sim)."""
+    """Pinhole intrinsics [px] and OpenCV's k1 k2 p1 p2 k3 distortion (the sim's: zeros in
+    the ideal profile, its lens `sim.camera.distortion` under dive)."""
 
     width: int
     height: int
@@ -204,9 +208,40 @@ class Camera(BaseModel):
     distortion: tuple[float, float, float, float, float]
 
 
+class SimMesh(Body):
+    """Scene "mesh"'s object: triangles in the object frame (z up) [m]. At most 100,000
+    faces, a size (largest bounding-box side) of 0.02-0.6 m; the sim checks the rest (422
+    naming the problem)."""
+
+    vertices: list[tuple[StrictFloat, StrictFloat, StrictFloat]] = Field(
+        description="[x, y, z] per vertex [m], object frame, z up"
+    )
+    faces: list[tuple[StrictInt, StrictInt, StrictInt]] = Field(
+        description="Vertex indices per triangle, counter-clockwise seen from outside"
+    )
+
+
 class SimReset(Body):
     seed: Annotated[StrictInt, Field(ge=0, le=2**32 - 1)]
     scene: SceneName
+    realism: Realism | None = Field(
+        None, description="The profile from then on (ideal | dive); null keeps the current one"
+    )
+    mesh: SimMesh | None = Field(None, description='The object of scene "mesh" (only it)')
+    mass_kg: Annotated[StrictFloat, Field(gt=0.0, le=1000.0)] | None = Field(
+        None,
+        description='Scene "mesh": its mass [kg]; null: 1,500 kg/m^3 times its volume',
+    )
+
+
+class SimResetDone(BaseModel):
+    """A reset's answer, once the new world runs: its seed and scene, and the realism and mass
+    when the request gave them."""
+
+    seed: int
+    scene: SceneName
+    realism: Realism | None = None
+    mass_kg: float | None = None
 
 
 class SimDisturb(Body):

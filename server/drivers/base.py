@@ -19,12 +19,15 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
 
 from server.pipeline.pose import Pose
+
+if TYPE_CHECKING:
+    from server.drivers.sim.assets import ObjectAsset
 
 
 @dataclass(frozen=True)
@@ -248,8 +251,16 @@ class SimControl(Protocol):
     scene: str
     seed: int
 
-    def reset(self, seed: int, scene: str) -> CameraFrame:
-        """Rebuild the scene deterministically from `seed`; blocks, returns its first frame."""
+    def reset(
+        self,
+        seed: int,
+        scene: str,
+        *,
+        realism: str | None = None,
+        mesh: ObjectAsset | None = None,
+    ) -> CameraFrame:
+        """Rebuild the scene deterministically from `seed`; blocks, returns its first frame.
+        `realism` switches the profile (None keeps it); scene "mesh" lays `mesh`."""
 
     def truth(self) -> SimTruthView:
         """What the sim knows and a real robot would not (tests and benchmarks only)."""

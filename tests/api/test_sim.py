@@ -42,7 +42,7 @@ def test_reset_with_the_same_seed_gives_the_same_frames(api: httpx.Client) -> No
 def test_truth_lists_the_scene_object(api: httpx.Client) -> None:
     api.post("/api/sim/reset", json={"seed": 3, "scene": "amphora"})
     truth = api.get("/api/sim/truth").json()
-    assert set(truth["vehicle"]) == {"x", "y", "z", "yaw"}
+    assert set(truth["vehicle"]) == {"x", "y", "z", "roll", "pitch", "yaw"}
     assert isinstance(truth["floor_z"], float)
     (obj,) = truth["objects"]
     assert obj["name"] == "amphora"

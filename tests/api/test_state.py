@@ -16,7 +16,7 @@ def test_state_has_the_contract_fields(api: httpx.Client) -> None:
     s = api.get("/api/state").json()
     assert s["phase"] == "idle"
     assert s["driver"] == {"kind": "sim", "connected": True}
-    assert set(s["vehicle"]) == {"x", "y", "z", "yaw"}
+    assert set(s["vehicle"]) == {"x", "y", "z", "roll", "pitch", "yaw"}
     # The robot package's joints, in its chain order (the ARM 5E's, without its mimic finger).
     assert list(s["joints"]) == ["Slew", "Shoulder", "Elbow", "JawRotate", "JawOpening"]
     assert all(math.isfinite(v) for v in [*s["vehicle"].values(), *s["joints"].values()])

@@ -161,13 +161,18 @@ def test_vehicle_drifts_under_current_and_holds_station_when_asked(driver: SimDr
     assert back < 0.015 and back_yaw < 0.01
 
 
-def test_navigation_is_the_true_pose_and_altitude_is_the_floor_range(driver: SimDriver) -> None:
+def test_navigation_is_the_true_pose_and_altitude_is_the_floor_range(
+    driver: SimDriver, kin: RobotKinematics
+) -> None:
     driver.reset(seed=0, scene="amphora")
     state = driver.read_state()
     truth = driver.truth()
     assert state.vehicle == truth.vehicle or state.vehicle.distance_to(truth.vehicle)[0] < 1e-3
-    cam_z = truth.T_world_camera[2, 3]
-    assert state.altitude_m == pytest.approx(cam_z, abs=2e-3)
+    # The altitude is the DVL site's height over the (flat) floor.
+    v = truth.vehicle
+    dvl = driver.config.robot.sites.dvl
+    q = kin.configuration([v.x, v.y, v.z, v.yaw], state.joints)
+    assert state.altitude_m == pytest.approx(kin.named_poses(q, (dvl,))[dvl][2, 3], abs=2e-3)
 
 
 def test_arm_moves_at_the_commanded_speed_and_respects_limits(driver: SimDriver) -> None:

@@ -6,23 +6,75 @@ FastAPI's thread pool (plain `def` handlers), off the event loop.
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
+from server.api.body_limit import limited_body_route
 from server.api.deps import CONTROL, ClientDep, ConsoleDep, SimDep
-from server.api.models import SimDisturb, SimReset, StationKeeping
-from server.errors import NotFoundError
+from server.api.models import SimDisturb, SimReset, SimResetDone, StationKeeping
+from server.console import Console
+from server.errors import InvalidInputError, NotFoundError
 
-router = APIRouter(prefix="/sim", tags=["sim"])
+if TYPE_CHECKING:
+    from server.drivers.sim.assets import ObjectAsset
+
+# The largest body a sim route takes: a mesh of up to 100,000 faces, as JSON [bytes].
+MAX_BODY_BYTES = 4 * 2**20
+# Under the data dir: convex decompositions of the meshes scene "mesh" was given.
+MESH_CACHE_DIR = Path("cache") / "meshes"
+
+router = APIRouter(prefix="/sim", tags=["sim"], route_class=limited_body_route(MAX_BODY_BYTES))
 
 
-@router.post("/reset", dependencies=[CONTROL])
-def reset(body: SimReset, sim: SimDep, console: ConsoleDep, client: ClientDep) -> SimReset:
-    """Rebuild the scene from `seed`: the same seed and scene give the same frames. The robot
-    starts over, holding still, and the console is `idle` again (409 while a scan or an
-    execution runs, or while stopped); plans made before it can no longer be approved."""
-    console.reset_scene(sim.reset, body.seed, body.scene, client)
-    return body
+@router.post(
+    "/reset",
+    dependencies=[CONTROL],
+    response_model_exclude_none=True,
+    responses={413: {"description": "The body is over 4 MiB"}},
+)
+def reset(body: SimReset, sim: SimDep, console: ConsoleDep, client: ClientDep) -> SimResetDone:
+    """Rebuild the scene from `seed`: the same seed, scene, realism and mesh give the same
+    frames. The robot starts over, holding still, and the console is `idle` again (409 while
+    a scan or an execution runs, or while stopped); plans made before it can no longer be
+    approved. `realism` switches the profile from then on. Scene "mesh" lays the caller's
+    `mesh` (its convex decomposition takes seconds the first time a mesh comes; it is cached
+    by the mesh's hash); the answer comes once the new world runs."""
+    mesh = _mesh_asset(body, console)  # here, in the thread pool: the sim thread runs on
+
+    def rebuild(seed: int, scene: str) -> None:
+        sim.reset(seed, scene, realism=body.realism, mesh=mesh)
+
+    console.reset_scene(rebuild, body.seed, body.scene, client)
+    return SimResetDone(
+        seed=body.seed, scene=body.scene, realism=body.realism, mass_kg=body.mass_kg
+    )
+
+
+def _mesh_asset(body: SimReset, console: Console) -> ObjectAsset | None:
+    """The object of scene "mesh", checked and decomposed (None for the other scenes)."""
+    if body.scene != "mesh":
+        if body.mesh is not None:
+            raise InvalidInputError("body.mesh: only scene 'mesh' takes a mesh")
+        if body.mass_kg is not None:
+            raise InvalidInputError("body.mass_kg: only scene 'mesh' takes a mass")
+        return None
+    if body.mesh is None:
+        raise InvalidInputError("body.mesh: scene 'mesh' needs a mesh {vertices, faces}")
+    # The sim's own module (numpy and CoACD, no MuJoCo), loaded when a mesh first comes.
+    from server.drivers.sim.mesh import mesh_asset
+
+    try:
+        return mesh_asset(
+            body.mesh.vertices,
+            body.mesh.faces,
+            body.mass_kg,
+            cache_dir=Path(console.config.server.data_dir) / MESH_CACHE_DIR,
+        )
+    except InvalidInputError as exc:  # "mesh.faces[3]: ..." -> "body.mesh.faces[3]: ..."
+        raise InvalidInputError(f"body.{exc.message}") from None
 
 
 @router.get("/truth")

@@ -1021,3 +1021,98 @@ def floor_texture(seed: int, size_px: int = 2048) -> npt.NDArray[np.uint8]:
         out *= shade
         channels.append(cv2.convertScaleAbs(out))
     return cv2.merge(channels)
+
+
+# Algae patches (dive): their stream, footprint radius [m], the outline's waviness, and how far
+# their colour is from the laser's (desaturation toward grey, then darkening).
+_ALGAE_STREAM = 0xA16AE
+_ALGAE_RADIUS_M = (0.03, 0.12)
+_ALGAE_OUTLINE_VERTICES = 40
+_ALGAE_DESATURATION = (0.3, 0.6)
+_ALGAE_BRIGHTNESS = (0.45, 0.7)
+
+
+def add_algae_patches(
+    texture: npt.NDArray[np.uint8],
+    seed: int,
+    patches_per_m2: float,
+    tile_m: float,
+    laser_rgb: Sequence[int],
+) -> npt.NDArray[np.uint8]:
+    """A copy of a tileable floor texture with green algae patches laid on it: irregular
+    blotchy patches whose colour is the laser's, desaturated and darkened (what a stripe
+    detector may mistake for the stripe), keeping the sand's shading under them.
+
+    Args:
+        texture: (n, n, 3) uint8 RGB, tileable, one tile covering `tile_m` of floor.
+        seed: the patches are a pure function of the seed (their own stream).
+        patches_per_m2: mean patches per square metre of floor (Poisson count per tile).
+        tile_m: side of the floor square one tile of the texture covers [m].
+        laser_rgb: the laser's colour, 8-bit (r, g, b).
+
+    Returns:
+        (n, n, 3) uint8 RGB, tileable.
+    """
+    n = texture.shape[0]
+    rng = np.random.default_rng([seed, _ALGAE_STREAM])
+    count = int(rng.poisson(patches_per_m2 * tile_m * tile_m))
+    texel_m = tile_m / n
+    f32 = np.float32
+    if count == 0:
+        return texture.copy()
+    # Outlines: polygons whose radius wanders with a few angular harmonics, drawn with a
+    # margin and folded back so the texture still tiles; each patch has its own colour.
+    r_max_px = 1.5 * _ALGAE_RADIUS_M[1] / texel_m
+    margin = int(r_max_px) + 4
+    canvas = np.zeros((n + 2 * margin, n + 2 * margin), np.float32)
+    tint_canvas = np.zeros((3, n + 2 * margin, n + 2 * margin), np.float32)
+    theta = np.linspace(0.0, 2.0 * math.pi, _ALGAE_OUTLINE_VERTICES, endpoint=False)
+    grey_weights = np.array([0.30, 0.59, 0.11])
+    laser = np.asarray(laser_rgb, dtype=np.float64)
+    for _ in range(count):
+        cx, cy = rng.uniform(margin, n + margin, 2)
+        radius_px = rng.uniform(*_ALGAE_RADIUS_M) / texel_m
+        k = np.arange(2, 6)
+        amp = rng.uniform(0.0, 0.3, k.size) / k * 2.0
+        phase = rng.uniform(0.0, 2.0 * math.pi, k.size)
+        wobble = 1.0 + (amp[:, None] * np.cos(k[:, None] * theta + phase[:, None])).sum(0)
+        r = radius_px * np.clip(wobble, 0.4, 1.5)
+        pts = np.stack([cx + r * np.cos(theta), cy + r * np.sin(theta)], axis=1)
+        desat = rng.uniform(*_ALGAE_DESATURATION)
+        bright = rng.uniform(*_ALGAE_BRIGHTNESS)
+        colour = bright * ((1.0 - desat) * laser + desat * float(laser @ grey_weights))
+        # Drawn in the patch's bounding box only.
+        x0, y0 = (int(v) for v in np.floor(pts.min(axis=0)) - 1)
+        x1, y1 = (int(v) for v in np.ceil(pts.max(axis=0)) + 2)
+        mask = np.zeros((y1 - y0, x1 - x0), np.float32)
+        local = np.round((pts - (x0, y0)) * 16).astype(np.int32)
+        cv2.fillPoly(mask, [local], 1.0, cv2.LINE_AA, shift=4)
+        box = canvas[y0:y1, x0:x1]
+        np.maximum(box, mask, out=box)
+        inside = mask > 0
+        for c in range(3):
+            # The later patch's colour where patches overlap.
+            tint_canvas[c, y0:y1, x0:x1][inside] = colour[c]
+    cover = np.clip(_fold(canvas, margin), 0.0, 1.0)
+    tints = [np.clip(_fold(tint_canvas[c], margin), 0.0, 255.0) for c in range(3)]
+    del canvas, tint_canvas
+    # Blotches: the patch breaks into clumps and thins out toward its rim.
+    m = n // 4
+    clumps = _upsample_periodic(_normalised(_fractal(rng, m, 8, min(128, m // 4), 1.0, m)), n)
+    density = _smoothstep(-0.6, 0.4, clumps)
+    cover *= density
+    cover = _blur_periodic(cover, 1.0)
+    fine = _upsample_periodic(rng.random((m, m), dtype=np.float32), n)
+    # The sand's shading (its relief) carries over onto the algae.
+    lum = texture.astype(np.float32) @ np.array([0.30, 0.59, 0.11], np.float32)
+    shade = np.clip(lum / f32(max(float(lum.mean()), 1.0)), 0.6, 1.3)
+    shade *= f32(0.85) + f32(0.3) * fine
+    out = []
+    for c in range(3):
+        base = texture[..., c].astype(np.float32)
+        algae = tints[c] * shade
+        algae -= base
+        algae *= cover
+        algae += base
+        out.append(cv2.convertScaleAbs(algae))
+    return cv2.merge(out)

@@ -119,10 +119,14 @@ class FloorConfig(Settings):
     shells_per_m2: float = setting(4.0, unit="1/m^2", ge=0.0, le=100.0)
     # Green algae patches on the floor whose colour is close to the laser's.
     algae_patches_per_m2: float = setting(1.5, unit="1/m^2", ge=0.0, le=50.0)
-    # The height field: sample spacing and the side of the square it covers around the
-    # start pose (MuJoCo's hfield and the truth's heightfield are the same samples).
+    # The truth's heightfield: sample spacing and the side of the square it covers around the
+    # start pose.
     spacing_m: float = setting(0.01, unit="m", ge=0.002, le=0.01)
     extent_m: float = setting(3.0, unit="m", ge=2.0, le=10.0)
+    # MuJoCo's height field (what the camera, the DVL and the physics see), rounded to a whole
+    # multiple of spacing_m: the truth samples its triangles exactly. The renderer's cost
+    # grows with its triangles in view (about 1 us each on a software GL).
+    hfield_spacing_m: float = setting(0.02, unit="m", ge=0.002, le=0.05)
 
 
 @dataclass(frozen=True)
@@ -134,7 +138,8 @@ class VehicleDynamicsConfig(Settings):
     SECTION = "sim.vehicle"
 
     metacentric_height_m: float = setting(0.05, unit="m", gt=0.0, le=1.0)
-    # Roll and pitch inertia, added mass included [kg m^2], and their linear damping [N m s].
+    # (roll, pitch): the water's added inertia over the rigid vehicle's and arm's own [kg m^2]
+    # (armature on the tilt hinges), and the linear damping of the turn [N m s].
     roll_pitch_inertia_kg_m2: tuple[float, float] = setting(
         (8.0, 12.0), unit="kg m^2", gt=0.0, le=1000.0, length=2
     )
@@ -198,7 +203,9 @@ class DvlConfig(Settings):
 
     beam_angle_deg: float = setting(25.0, unit="deg", ge=0.0, le=45.0)
     rate_hz: float = setting(5.0, unit="Hz", gt=0.0, le=50.0)
+    # Noise of each beam's range (the 4-beam altitude's: about noise_m cos(beam) / 2).
     noise_m: float = setting(0.01, unit="m", ge=0.0, le=1.0)
+    # Fraction of samples that are a spurious reading (0.1-2 times the true altitude).
     outlier_fraction: float = setting(0.01, ge=0.0, le=0.5)
     max_range_m: float = setting(50.0, unit="m", gt=0.0)
 

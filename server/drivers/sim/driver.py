@@ -11,6 +11,11 @@ renders the camera at its frame rate, and publishes frames and state under a loc
 `sim.realtime` it paces itself to the wall clock; when the machine cannot keep up the robot
 clock slows (physics is never skipped) and `real_time_factor` drops below 1.
 
+The state's `vehicle` is the navigation's estimate (`navigation.Navigation`: the true pose in
+ideal, a drifting DVL-aided INS under dive) and station keeping runs on it; `altitude_m` is the
+`dvl` site's vertical distance to the floor (`dvl.Dvl`). Under dive the vehicle also rolls and
+pitches, righted by buoyancy (the scene's tilt hinges, the moment applied here).
+
 Stepped (`set_stepped(True)`, for headless scans): after each frame the sim holds until a
 caller asks for a newer one (`wait_frame`), so the robot clock only runs while its user waits
 for it. Every command sent in between lands at the same control tick however long the caller
@@ -43,9 +48,19 @@ from server.drivers.base import (
 )
 from server.drivers.sim.assets import ObjectAsset
 from server.drivers.sim.config import REALISMS, SCENES
+from server.drivers.sim.dvl import Dvl
 from server.drivers.sim.floor import FloorTruth
+from server.drivers.sim.navigation import Navigation
 from server.drivers.sim.render import CameraRenderer, RenderedFrame, T_world_site
-from server.drivers.sim.scene import OBJECT_NAME, BuiltScene, build_scene, start_vehicle_qpos
+from server.drivers.sim.scene import (
+    OBJECT_NAME,
+    VEHICLE_PITCH_JOINT,
+    VEHICLE_ROLL_JOINT,
+    BuiltScene,
+    build_scene,
+    start_vehicle_qpos,
+)
+from server.drivers.sim.settle import settle_on_relief
 from server.errors import DriverError, InvalidInputError, NotFoundError
 from server.pipeline.pose import Pose
 from server.pipeline.transforms import wrap_angle
@@ -284,10 +299,6 @@ class SimDriver(BufferedReads):
         self.robot = config.robot
         # The robot state's joints: the package's arm joints and jaw, in chain order.
         self.joint_names: tuple[str, ...] = config.robot.joint_names
-        cam = config.camera
-        self._camera_info = CameraInfo(
-            cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.distortion
-        )
         self._lock = threading.Lock()
         self._frame_cond = threading.Condition(self._lock)
         self._commands = _Commands()
@@ -357,7 +368,13 @@ class SimDriver(BufferedReads):
 
     @property
     def camera_info(self) -> CameraInfo:
-        return self._camera_info
+        """The camera's calibration under the current profile: under dive its lens is the
+        sim's (`sim.camera.distortion`, what the frames are rendered through), under ideal the
+        config's (`camera.distortion`). A reset that switches the profile switches it."""
+        config = self.config
+        cam = config.camera
+        distortion = config.sim.camera.distortion if config.sim.dive else cam.distortion
+        return CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, distortion)
 
     @property
     def real_time_factor(self) -> float:
@@ -405,7 +422,9 @@ class SimDriver(BufferedReads):
 
     def send_vehicle_setpoint(self, pose: Pose) -> Pose:
         """Move the station-keeping setpoint to `pose` (world), reached at the trajectory
-        generator's speeds. The sim's vehicle is level: roll and pitch are held at 0."""
+        generator's speeds, in the navigation's world. Station keeping controls the vehicle's
+        DOF (`robot.vehicle.dof`) only: roll and pitch are level in ideal, free (righted by
+        buoyancy) under dive."""
         with self._lock:
             self._commands.vehicle_setpoint = pose
         return pose
@@ -498,6 +517,7 @@ class SimDriver(BufferedReads):
             floor=self._built.floor,
             objects=(obj,),
             T_world_camera=T_wc,
+            laser_mount_error=LaserMountError(*self._built.laser_mount_error),
         )
 
     def frame_truth(self, stamp_s: float) -> FrameTruth:
@@ -591,6 +611,21 @@ class SimDriver(BufferedReads):
         self._vehicle_body = int(m.site_bodyid[m.site(self.robot.sites.thrusters).id])
         self._object_body = m.body(OBJECT_NAME).id
         self._floor_geom = m.geom("floor").id
+        # Dive: the vehicle's free roll and pitch (hinges the scene adds; none in ideal), and
+        # the righting moment per unit of sin(tilt) of buoyancy above gravity, m g h [N m].
+        tilt = {"roll": VEHICLE_ROLL_JOINT, "pitch": VEHICLE_PITCH_JOINT}
+        self._tilt_axes = tuple(a for a, j in tilt.items() if _has_joint(m, j))
+        self._tilt_qpos = np.array([m.joint(tilt[a]).qposadr[0] for a in self._tilt_axes], int)
+        self._tilt_dof = np.array([m.joint(tilt[a]).dofadr[0] for a in self._tilt_axes], int)
+        self._righting_Nm = (
+            float(m.body_subtreemass[self._vehicle_body])
+            * float(np.linalg.norm(m.opt.gravity))
+            * self.config.sim.vehicle.metacentric_height_m
+        )
+        self._navigation = Navigation(
+            self.config.sim.navigation, seed, enabled=self.config.sim.dive
+        )
+        self._dvl = Dvl(m, self.config, seed)
         self._station = _StationKeeping(self.config)
         self._current_noise = np.zeros(3)
         self._disturb_until = -1.0
@@ -603,6 +638,9 @@ class SimDriver(BufferedReads):
         self._pose_robot(d)
         for _ in range(round(SETTLE_S / m.opt.timestep)):
             mujoco.mj_step(m, d)
+        if self.config.sim.dive:
+            # On the relief it may come to rest balanced and tip later: jiggle it, wait.
+            settle_on_relief(m, d, self._object_body, seed)
         object_qpos = d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]] :][:7].copy()
         mujoco.mj_resetData(m, d)
         d.qpos[m.jnt_qposadr[m.body_jntadr[self._object_body]] :][:7] = object_qpos
@@ -680,6 +718,8 @@ class SimDriver(BufferedReads):
                 if self.config.sim.lock_vehicle:
                     d.qpos[self._vehicle_qpos] = self._vehicle_ref
                     d.qvel[self._vehicle_dof] = 0.0
+                    d.qpos[self._tilt_qpos] = 0.0
+                    d.qvel[self._tilt_dof] = 0.0
 
     def _hold_for_demand(self) -> bool:
         """Stepped: wait until a frame newer than the last one is wanted. True to step on;
@@ -721,10 +761,24 @@ class SimDriver(BufferedReads):
             delta = self._goal[name] - self._setpoint[name]
             self._setpoint[name] += float(np.clip(delta, -step, step))
             d.ctrl[self._arm_act[name]] = self._setpoint[name]
-        # Vehicle: station keeping on the (true) pose, as the vehicle's own controller would on
-        # its navigation.
-        pose = d.qpos[self._vehicle_qpos]
+        # Vehicle: station keeping on the navigation's estimate (ideal: the true pose), as the
+        # vehicle's own controller does; its velocities are the DVL's, taken as exact.
+        if self._navigation.enabled:
+            estimate = self._navigation.estimate(float(d.time), self._true_vehicle())
+            pose = np.array([getattr(estimate, dof) for dof in self.robot.vehicle.dof])
+        else:
+            pose = d.qpos[self._vehicle_qpos]
         vel = d.qvel[self._vehicle_dof]
+        if self._tilt_dof.size:
+            # Buoyancy rights the tilted vehicle: the generalised forces of the potential
+            # m g h (1 - cos(roll) cos(pitch)) on the roll and pitch hinges.
+            tilt = self._tilt()
+            roll, pitch = tilt.get("roll", 0.0), tilt.get("pitch", 0.0)
+            righting = {
+                "roll": -self._righting_Nm * math.sin(roll) * math.cos(pitch),
+                "pitch": -self._righting_Nm * math.cos(roll) * math.sin(pitch),
+            }
+            d.qfrc_applied[self._tilt_dof] = [righting[a] for a in self._tilt_axes]
         if station_keeping:
             vehicle_step = np.asarray(self.robot.vehicle.max_speed) * dt
             vehicle_delta = self._vehicle_goal - self._vehicle_ref
@@ -751,8 +805,7 @@ class SimDriver(BufferedReads):
 
     def _update_state(self) -> None:
         d = self.data
-        q = d.qpos[self._vehicle_qpos]
-        vehicle = self._vehicle_pose(q)
+        vehicle = self._navigation.estimate(float(d.time), self._true_vehicle())
         names = self.joint_names
         joints = {name: float(d.qpos[self._arm_qpos[name]]) for name in names}
         velocities = {name: float(d.qvel[self._arm_dof[name]]) for name in names}
@@ -763,7 +816,7 @@ class SimDriver(BufferedReads):
             joints=joints,
             joint_velocities=velocities,
             joint_efforts=efforts,
-            altitude_m=self._altitude(),
+            altitude_m=self._dvl.altitude(d),
         )
         with self._lock:
             if self._history and self._history[-1].stamp_s >= state.stamp_s:
@@ -771,20 +824,6 @@ class SimDriver(BufferedReads):
                 self._history.pop()
             self._history.append(state)
             self._state = state
-
-    def _altitude(self) -> float | None:
-        """DVL-like altitude: range from the camera to the floor along its optical axis [m]."""
-        T = T_world_site(self.model, self.data, self.robot.sites.camera)
-        geomid = np.zeros(1, dtype=np.int32)
-        dist = mujoco.mj_ray(
-            self.model, self.data, T[:3, 3], T[:3, 2], None, 1, self._vehicle_body, geomid
-        )
-        if dist < 0 or geomid[0] != self._floor_geom:
-            # Something else (the object, the arm) is in the way: fall back to the floor plane
-            # as a DVL's wide beams would still see it.
-            dz = -T[2, 2]
-            return float(T[2, 3] / dz) if dz > 1e-6 else None
-        return float(dist)
 
     def _publish_frame(self, out: list[CameraFrame] | None = None) -> None:
         m, d = self.model, self.data
@@ -822,16 +861,30 @@ class SimDriver(BufferedReads):
         """The raw truth of this instant; `truth()` builds the rest only when asked."""
         m, d = self.model, self.data
         b = self._object_body
-        q = d.qpos[self._vehicle_qpos]
+        vehicle = self._true_vehicle()
         return (
             float(d.time),
-            self._vehicle_pose(q),
-            self._state.vehicle if self._state is not None else self._vehicle_pose(q),
+            vehicle,
+            self._state.vehicle if self._state is not None else vehicle,
             d.xpos[b].copy(),
             d.xmat[b].reshape(3, 3).copy(),
             d.xquat[b].copy(),
             T_world_site(m, d, self.robot.sites.camera),
         )
+
+    def _tilt(self) -> dict[str, float]:
+        """The vehicle's free roll and pitch hinges' values (dive; none in ideal) [rad]."""
+        q = self.data.qpos[self._tilt_qpos]
+        return {a: float(v) for a, v in zip(self._tilt_axes, q, strict=True)}
+
+    def _true_vehicle(self) -> Pose:
+        """The vehicle's true pose: its joints' values, and under dive its free roll and pitch."""
+        pose = self._vehicle_pose(self.data.qpos[self._vehicle_qpos])
+        if not self._tilt_axes:
+            return pose
+        tilt = self._tilt()
+        roll, pitch = tilt.get("roll", pose.roll), tilt.get("pitch", pose.pitch)
+        return Pose(pose.x, pose.y, pose.z, pose.yaw, roll=roll, pitch=pitch)
 
     def _vehicle_pose(self, q: npt.NDArray[np.float64]) -> Pose:
         """The pose of vehicle joint values `q`, one per controlled DOF (a DOF the vehicle does
@@ -845,6 +898,10 @@ class SimDriver(BufferedReads):
             roll=values.get("roll", 0.0),
             pitch=values.get("pitch", 0.0),
         )
+
+
+def _has_joint(model: mujoco.MjModel, name: str) -> bool:
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) >= 0
 
 
 def _mimic_polynomials(

@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 import cv2
 import numpy as np
 import zenoh
+from scipy.spatial.transform import Rotation
 
 from server.config import Config
 from server.drivers.base import CameraFrame, RobotDriver, RobotState
@@ -166,11 +167,18 @@ class RobotSimNode:
             dt = state.stamp_s - previous.stamp_s
             a, b = previous.vehicle, state.vehicle
             v_world = np.array([b.x - a.x, b.y - a.y, b.z - a.z]) / dt
-            c, s = math.cos(b.yaw), math.sin(b.yaw)
-            v_body = np.array(
-                [c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], v_world[2]]
-            )
-            w_body[2] = wrap_angle(b.yaw - a.yaw) / dt
+            if (a.roll, a.pitch, b.roll, b.pitch) == (0.0, 0.0, 0.0, 0.0):
+                c, s = math.cos(b.yaw), math.sin(b.yaw)
+                v_body = np.array(
+                    [c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], v_world[2]]
+                )
+                w_body[2] = wrap_angle(b.yaw - a.yaw) / dt
+            else:
+                # A tilted vehicle (the dive's): the world velocity in the body axes, and the
+                # body rate of the turn from the previous attitude to this one.
+                R_a, R_b = a.rotation(), b.rotation()
+                v_body = R_b.T @ v_world
+                w_body = Rotation.from_matrix(R_a.T @ R_b).as_rotvec() / dt
         # Navigation first, so the console pairs each joint state with odometry of its stamp.
         self._put(
             "odometry",
