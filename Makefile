@@ -21,6 +21,10 @@ $(VENV)/.stamp-test: $(VENV)/.stamp pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $@
 
+$(VENV)/.stamp-bench: $(VENV)/.stamp-test pyproject.toml
+	$(PY) -m pip install --quiet -e '.[test,bench]'
+	touch $@
+
 setup: system-deps $(VENV)/.stamp
 setup-test: system-deps $(VENV)/.stamp-test
 
@@ -41,7 +45,7 @@ lint: setup-test
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
 
-bench: setup-test
+bench: system-deps $(VENV)/.stamp-bench
 	for b in bench/*.py; do $(PY) $$b || exit 1; done
 
 clean:
