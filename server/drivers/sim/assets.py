@@ -117,7 +117,7 @@ def _translated(mesh: TriMesh, offset: npt.NDArray[np.float64]) -> TriMesh:
     return TriMesh(mesh.vertices + offset, mesh.faces)
 
 
-def _convex_piece(points: npt.NDArray[np.float64]) -> TriMesh:
+def convex_piece(points: npt.NDArray[np.float64]) -> TriMesh:
     """The convex hull of `points` (n, 3) as a mesh of its extreme points, faces outward."""
     hull = ConvexHull(points)
     used = np.unique(hull.simplices)
@@ -378,13 +378,13 @@ def amphora(rng: np.random.Generator | None = None) -> ObjectAsset:
 
     cuts = np.round(np.linspace(0, _HANDLE_RINGS - 1, _HANDLE_PIECES + 1)).astype(int)
     handle_pieces = [
-        _convex_piece(h[c0 : c1 + 1].reshape(-1, 3))
+        convex_piece(h[c0 : c1 + 1].reshape(-1, 3))
         for h in handles
         for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True)
     ]
     slices = _slice_rings(prof, _MAX_PIECES - len(handle_pieces))
     body_pieces = [
-        _convex_piece(np.vstack([ring(i, phi_c), ring(j, phi_c)]))
+        convex_piece(np.vstack([ring(i, phi_c), ring(j, phi_c)]))
         for i, j in zip(slices[:-1], slices[1:], strict=True)
     ]
     pieces = body_pieces + handle_pieces
@@ -499,7 +499,7 @@ def urchin(rng: np.random.Generator | None = None) -> ObjectAsset:
             on_shell(_fibonacci_band(n_lower, uz_flat + 0.05, -0.05, 0.0)),
         ]
     )
-    pieces = [_convex_piece(upper), _convex_piece(lower)]
+    pieces = [convex_piece(upper), convex_piece(lower)]
 
     # Spines: Fibonacci directions over the upper body, none pointing much into the floor.
     u = _fibonacci_band(n_spines, -0.35, 1.0, fib_phase)
@@ -526,7 +526,7 @@ def urchin(rng: np.random.Generator | None = None) -> ObjectAsset:
         spines.append(spine)
         outreach = float(np.linalg.norm(spine.vertices[:, :2], axis=1).max())
         if outreach <= _SPINE_RIGID_RADIUS_M and len(pieces) < _MAX_PIECES:
-            pieces.append(_convex_piece(np.vstack([rim, tip[None]])))
+            pieces.append(convex_piece(np.vstack([rim, tip[None]])))
 
     offset = np.array([0.0, 0.0, -z_flat])
     tint = _uniform(rng, 1.0, 0.85, 1.15)
@@ -701,11 +701,11 @@ def sea_cucumber(rng: np.random.Generator | None = None) -> ObjectAsset:
     step = _CUCUMBER_AROUND // _CUCUMBER_AROUND_COLLISION
     col = rings[:, ::step]
     pieces = [
-        _convex_piece(np.vstack([col[i], col[j]]))
+        convex_piece(np.vstack([col[i], col[j]]))
         for i, j in zip(breaks[:-1], breaks[1:], strict=True)
     ]
-    pieces.insert(0, _convex_piece(np.vstack([front[None], col[0]])))
-    pieces.append(_convex_piece(np.vstack([col[-1], back[None]])))
+    pieces.insert(0, convex_piece(np.vstack([front[None], col[0]])))
+    pieces.append(convex_piece(np.vstack([col[-1], back[None]])))
 
     z_floor = min(float(p.vertices[:, 2].min()) for p in pieces)
     offset = np.array([0.0, 0.0, -z_floor])

@@ -74,8 +74,8 @@ class WaterConfig(Settings):
     # -- dive --
     # Turbidity scales attenuation and backscatter: clear 0.5x, coastal 1x, turbid 2.5x.
     turbidity: Turbidity = setting("coastal", choices=TURBIDITIES)
-    # Marine snow: particles per cubic metre of water in front of the camera, their radius
-    # range, and the fraction of them bright enough to show where the laser sheet lights them.
+    # Marine snow: particles per cubic metre of water and their radius range; the lamps light
+    # them faintly, the laser sheet brightly where it crosses them.
     snow_per_m3: float = setting(400.0, unit="1/m^3", ge=0.0, le=20000.0)
     snow_radius_m: tuple[float, float] = setting(
         (0.0005, 0.002), unit="m", ge=1e-5, le=0.02, length=2

@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import ConvexHull, QhullError
 
-from server.drivers.sim.assets import ObjectAsset, TriMesh
+from server.drivers.sim.assets import ObjectAsset, TriMesh, convex_piece
 from server.errors import InvalidInputError
 
 log = logging.getLogger(__name__)
@@ -276,7 +276,7 @@ def decompose(mesh: TriMesh) -> tuple[TriMesh, ...]:
     pieces = _merge_pieces(point_sets, MAX_HULLS, gap_m=cell_m)
     if not pieces:
         raise InvalidInputError("mesh: degenerate shape: no solid part (is its surface closed?)")
-    return tuple(_outward_hull(p) for p in pieces)
+    return tuple(convex_piece(p) for p in pieces)
 
 
 def _cluster_vertices(
@@ -386,18 +386,3 @@ def _merge_pieces(
             if k != i:
                 cost[(min(i, k), max(i, k))] = pair_cost(i, k)
     return [sets[i] for i in sorted(alive)]
-
-
-def _outward_hull(points: npt.NDArray[np.float64]) -> TriMesh:
-    """The convex hull of `points` as a mesh of its extreme points, faces outward."""
-    hull = ConvexHull(points)
-    used = np.unique(hull.simplices)
-    remap = np.full(len(points), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    vertices = points[used]
-    faces = remap[hull.simplices]
-    tri = vertices[faces]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    inward = np.einsum("ij,ij->i", normal, hull.equations[:, :3]) < 0.0
-    faces[inward] = faces[inward][:, ::-1]
-    return TriMesh(vertices, faces)
