@@ -140,6 +140,11 @@ def plot(scene: str, r: dict[str, object], suffix: str = "") -> Path:
 SECTION = "## Reconstruction (bench/reconstruction.py)"
 
 
+def verdict(value: float, goal: float, at_least: bool = False) -> str:
+    """'met' or 'NOT met' for a figure against its goal (at most `goal`, or at least)."""
+    return "met" if (value >= goal if at_least else value <= goal) else "NOT met"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=3)
@@ -163,7 +168,7 @@ def main() -> None:
         still = scan(scene, args.seed, **{"sim.lock_vehicle": True})
         say(
             f"- [ideal {scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm, median {still['median_mm']:.2f} mm, "
-            f"{still['points']} points (goal RMS <= 1.5 mm)"
+            f"{still['points']} points (goal RMS <= 1.5 mm: {verdict(still['rms_mm'], 1.5)})"
         )
         for realism in ("ideal", "dive"):
             tag = f"{realism} {scene}"
@@ -173,7 +178,7 @@ def main() -> None:
             )
             say(
                 f"- [{tag}] default current and arm coupling: RMS {moving['rms_mm']:.2f} mm, median "
-                f"{moving['median_mm']:.2f} mm (goal <= 3 mm); object points RMS "
+                f"{moving['median_mm']:.2f} mm (goal <= 3 mm: {verdict(moving['rms_mm'], 3.0)}); object points RMS "
                 f"{moving['object_rms_mm']:.2f} mm, floor points RMS {moving['floor_rms_mm']:.2f} mm, "
                 f"{moving['over_5mm_pct']:.1f} % of points > 5 mm off; the vehicle moved up to "
                 f"{moving['max_motion_mm']:.1f} mm; navigation error at scan start "
@@ -182,11 +187,12 @@ def main() -> None:
             say(
                 f"- [{tag}] the same scan without motion compensation: RMS {raw['rms_mm']:.2f} mm, median "
                 f"{raw['median_mm']:.2f} mm: compensation {raw['rms_mm'] / moving['rms_mm']:.1f}x better in RMS, "
-                f"{raw['median_mm'] / moving['median_mm']:.1f}x in median (goal >= 5x)"
+                f"{raw['median_mm'] / moving['median_mm']:.1f}x in median (goal >= 5x in RMS: "
+                f"{verdict(raw['rms_mm'] / moving['rms_mm'], 5.0, at_least=True)})"
             )
             say(
                 f"- [{tag}] camera displacement error of the motion estimate vs truth: RMS "
-                f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm)"
+                f"{moving['disp_rms_mm']:.3f} mm (goal <= 2 mm: {verdict(moving['disp_rms_mm'], 2.0)})"
             )
             suffix = "" if realism == "ideal" else "_dive"
             say(
