@@ -45,6 +45,9 @@ log = logging.getLogger(__name__)
 
 # Joints within this of their targets count as arrived [rad; m for a prismatic joint].
 ARRIVED_RAD = 0.01
+# The window of navigation samples whose mean says where the vehicle is when waiting for it
+# to reach a pose [s, robot time].
+NAV_MEAN_S = 0.5
 ARRIVED_M = 0.002
 ARRIVED: Mapping[JointType, float] = {"revolute": ARRIVED_RAD, "prismatic": ARRIVED_M}
 # A placed object is let go this far above where it was grasped [m]: one that settled a little
@@ -273,7 +276,24 @@ class GraspTask(RobotTask):
         return pose
 
     def _vehicle_error(self, goal: Pose) -> tuple[float, float]:
-        return self.driver.read_state().vehicle.distance_to(goal)
+        """(distance [m], yaw difference [rad]) from `goal` of the navigation's mean over the
+        last `NAV_MEAN_S` of robot time: a real INS's white noise (a dive's is 5 mm per sample)
+        would keep its single samples from ever settling within the tolerance."""
+        now = self.driver.read_state().stamp_s
+        states = [
+            s for s in self.driver.states_between(now - NAV_MEAN_S, now) if s.stamp_s <= now
+        ] or [self.driver.read_state()]
+        poses = [s.vehicle for s in states]
+        mean = Pose(
+            float(np.mean([p.x for p in poses])),
+            float(np.mean([p.y for p in poses])),
+            float(np.mean([p.z for p in poses])),
+            math.atan2(
+                float(np.mean([math.sin(p.yaw) for p in poses])),
+                float(np.mean([math.cos(p.yaw) for p in poses])),
+            ),
+        )
+        return mean.distance_to(goal)
 
     def _vehicle_to(
         self, goal: Pose, what: str, settle: bool = True, within_s: float | None = None
