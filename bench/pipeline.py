@@ -1,13 +1,23 @@
-"""The whole per-frame perception path at 640x480 on one core, in frames per second.
+"""The real per-frame path of a scan at 640x480 on one core, in frames per second.
 
-Per frame: laser peaks, their mask, template tracking with that mask, the camera motion
-0Mt, the laser plane from a given 4x4 CML, triangulation and the transform of the points to
-the scan-start frame, i.e. what a scan does for each camera frame (goal >= 200 frames/s).
-Frames: a 200x200 floor template, a drifting and yawing camera, a laser stripe sweeping the
-image, sensor noise sigma 2. One OpenCV and BLAS thread; the median over 5 passes of 60
-frames, and each stage's median share.
+Per frame: `ScanReconstructor.process`, the live scan's own code (stripe peaks and their
+filter, the tracker's laser mask, template tracking, the camera motion 0Mt, the laser plane
+at the frame's joints, the laser's fan, triangulation, the points in the scan frame), with
+its peaks on this thread (a live scan puts them on a second one). Two profiles, side by
+side: a pinhole camera (no lens: nothing is undistorted) and the sim's dive lens
+(`sim.camera.distortion`: peaks undistorted, the tracker's window resampled through the
+lens) with the vehicle's attitude (an IMU's samples at 100 Hz with each frame: the 6-DOF
+camera motion of a rolling and pitching vehicle, `CameraPath`). Goal >= 150 frames/s for each.
+
+Frames: a textured floor 1 m below the camera drifting and yawing, the stripe where the
+robot's laser plane meets it while its sweep joint turns (so every peak triangulates onto
+the floor), sensor noise sigma 2; the dive profile renders the same frames through the lens.
+One OpenCV and BLAS thread; the median over 5 passes of 60 frames of the wall time and of
+the thread's CPU time (the same on an idle core; on a loaded machine the CPU time is the
+cost, the wall time includes waiting for the core), and what the lens itself costs per
+frame (its share of the tracker's window and of the peaks).
 The figures go to bench/RESULTS.md, section "## Perception: per-frame path (bench/pipeline.py)".
-Run: `.venv/bin/python bench/pipeline.py [--no-write]`
+Run: `.venv/bin/python bench/pipeline.py [--no-write] [--profile pinhole|dive|both]`
 """
 
 from __future__ import annotations
@@ -31,89 +41,167 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
-from server.pipeline.laser import detect_peaks, laser_mask  # noqa: E402
-from server.pipeline.motion import camera_motion  # noqa: E402
-from server.pipeline.reconstruction import laser_plane_in_camera, transform_points, triangulate  # noqa: E402
-from server.pipeline.tracking import TemplateTracker  # noqa: E402
-from server.pipeline.transforms import make_transform, quat_wxyz_to_matrix  # noqa: E402
-from tests.pipeline.synthetic import FloorScene, Similarity, add_stripe, to_uint8, underwater_floor  # noqa: E402
+from server.config import load_config  # noqa: E402
+from server.pipeline.attitude import AttitudeSamples  # noqa: E402
+from server.pipeline.kinematics import RobotKinematics  # noqa: E402
+from server.pipeline.laser import detect_stripe  # noqa: E402
+from server.pipeline.lens import Lens  # noqa: E402
+from server.pipeline.scan import ScanReconstructor  # noqa: E402
+from tests.pipeline.synthetic import (  # noqa: E402
+    FloorScene,
+    Similarity,
+    add_stripe,
+    add_stripe_at,
+    pinhole_coordinates,
+    render_floor_at,
+    to_uint8,
+    underwater_floor,
+)
 
 SECTION = "## Perception: per-frame path (bench/pipeline.py)"
-GOAL_FPS = 200.0
+GOAL_FPS = 150.0
 
 SHAPE = (480, 640)
-ROI = (220, 140, 200, 200)
-K = np.array([[554.3, 0.0, 319.5], [0.0, 554.3, 239.5], [0.0, 0.0, 1.0]])
-ALTITUDE_M = 1.2
+ROI = (420, 20, 200, 200)  # a corner patch the stripe does not cross until late
+FLOOR_Z_M = 1.0
+N_FRAMES = 60
+ELBOW_RAD = (1.45, 1.95)  # the stripe from the right of the image to its left
 
 
-def frames(n: int) -> list[np.ndarray]:
+def _joints(config, elbow: float) -> dict[str, float]:
+    return {**config.robot.postures.scan, config.robot.sweep_joint: float(elbow)}
+
+
+def _stripe_col(kinematics: RobotKinematics, joints, K: np.ndarray):
+    """The stripe's pinhole column per row where the laser plane meets the floor z = FLOOR_Z_M."""
+    plane = kinematics.laser_plane(joints)
+    n, d = plane.normal, float(plane.point @ plane.normal)
+
+    def col(rows):
+        y = (np.asarray(rows, dtype=np.float64) - K[1, 2]) / K[1, 1]
+        return K[0, 0] * (d / FLOOR_Z_M - n[1] * y - n[2]) / n[0] + K[0, 2]
+
+    return col
+
+
+def frames(config, kinematics, K, distortion) -> tuple[list[np.ndarray], list[dict[str, float]]]:
+    """The video (raw frames of a camera with `distortion`) and the joints of each frame."""
     scene = FloorScene(underwater_floor((1400, 1400), np.random.default_rng(2)))
-    out = []
-    for k in range(n):
-        s = k / (n - 1)
+    lens = any(distortion)
+    u, v = pinhole_coordinates(K, distortion, SHAPE) if lens else (None, None)
+    video, joints = [], []
+    for k in range(N_FRAMES):
+        s = k / (N_FRAMES - 1)
         floor = Similarity(
             320.0 + 20.0 * math.sin(2.0 * s),
             240.0 - 15.0 * s,
             math.radians(5.0) * math.sin(1.5 * s),
-            1.0,
         )
-        img = scene.render(floor, SHAPE)
-        add_stripe(
-            img, lambda r, c=60.0 + 520.0 * s: c + 0.15 * (r - 240.0), sigma_px=2.0, strength=0.9
+        q = _joints(config, ELBOW_RAD[0] + s * (ELBOW_RAD[1] - ELBOW_RAD[0]))
+        col = _stripe_col(kinematics, q, K)
+        if lens:
+            img = render_floor_at(scene, floor, u, v)
+            add_stripe_at(img, u, v, col, sigma_px=2.0, strength=0.9)
+        else:
+            img = scene.render(floor, SHAPE)
+            add_stripe(img, col, sigma_px=2.0, strength=0.9)
+        video.append(to_uint8(img, np.random.default_rng(k)))
+        joints.append(q)
+    return video, joints
+
+
+def _imu(t0_s: float, t1_s: float) -> AttitudeSamples:
+    """A level IMU's samples at 100 Hz stamped in (t0_s, t1_s] (the frames' camera is level)."""
+    t = np.arange(math.floor(t0_s * 100.0) + 1, math.floor(t1_s * 100.0 + 1e-6) + 1) / 100.0
+    return AttitudeSamples(t, np.zeros((len(t), 2)))
+
+
+def measure(config, kinematics, K, distortion, attitude: bool = False) -> dict[str, float]:
+    """Median time per frame of `ScanReconstructor.process` [s], its points, and the lens's
+    own costs [s]; `attitude`: with the IMU's samples (the 6-DOF motion)."""
+    video, joints = frames(config, kinematics, K, distortion)
+    totals, cpu, n_points, converged = [], [], [], 0
+    for _ in range(5):
+        recon = ScanReconstructor(
+            video[0],
+            K,
+            ROI,
+            kinematics,
+            FLOOR_Z_M,
+            reference_rgb=config.laser.color_rgb,
+            distortion=distortion,
+            stripe_filter=config.scan.stripe_filter,
+            fan_deg=config.laser.fan_deg,
+            attitude_samples=_imu(-1.0, 0.0) if attitude else None,
         )
-        out.append(to_uint8(img, np.random.default_rng(k)))
-    return out
+        for k, (rgb, q) in enumerate(zip(video, joints, strict=True)):
+            samples = _imu((k - 1) / 15.0, k / 15.0) if attitude and k > 0 else None
+            t0, c0 = time.perf_counter(), time.thread_time()
+            result = recon.process(rgb, k / 15.0, q, None, attitude_samples=samples)
+            totals.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+            n_points.append(len(result.points_cam0))
+            converged += result.converged
+    # The lens's own work, apart: the tracker's window through the lens (gray image and its
+    # remap) and the undistortion of a frame's peaks.
+    lens = Lens(K, distortion, (SHAPE[1], SHAPE[0]))
+    window, peaks_t = [], []
+    peaks = [detect_stripe(rgb, config.laser.color_rgb).peaks for rgb in video]
+    for rgb, p in zip(video, peaks, strict=True):
+        t0 = time.perf_counter()
+        if not lens.identity:
+            gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+            lens.undistort_window(gray, 152, 0, 488, 336)  # a 200 px template's window
+        t1 = time.perf_counter()
+        lens.undistort_peaks(p)
+        t2 = time.perf_counter()
+        window.append(t1 - t0)
+        peaks_t.append(t2 - t1)
+    return {
+        "median_s": statistics.median(totals),
+        "cpu_s": statistics.median(cpu),
+        "p90_s": float(np.percentile(totals, 90)),
+        "points": statistics.median(n_points),
+        "converged": converged / len(totals),
+        "frames": len(totals),
+        "window_s": statistics.median(window),
+        "peaks_s": statistics.median(peaks_t),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--no-write", action="store_true", help="do not update bench/RESULTS.md")
+    parser.add_argument("--profile", choices=("pinhole", "dive", "both"), default="both")
     args = parser.parse_args()
     load_start = os.getloadavg()[0]
     cv2.setNumThreads(1)
-    video = frames(60)
-    T_cam_laser = make_transform(quat_wxyz_to_matrix([0.96, 0.0, 0.28, 0.0]), [-0.25, 0.0, 0.05])
-    stages = {
-        "peaks": [],
-        "mask": [],
-        "track": [],
-        "motion": [],
-        "plane": [],
-        "triangulate": [],
-        "transform": [],
-    }
-    totals, n_points = [], []
-    for _ in range(5):
-        tracker = TemplateTracker(video[0], ROI)
-        track0 = tracker.track(video[0])
-        for rgb in video:
-            t = [time.perf_counter()]
-            peaks = detect_peaks(rgb)
-            t.append(time.perf_counter())
-            ignore = laser_mask(rgb.shape, peaks)
-            t.append(time.perf_counter())
-            track = tracker.track(rgb, ignore)
-            t.append(time.perf_counter())
-            T_cam0_camt = camera_motion(track0, track, K, ALTITUDE_M)
-            t.append(time.perf_counter())
-            plane = laser_plane_in_camera(T_cam_laser)
-            t.append(time.perf_counter())
-            points = triangulate(peaks, K, plane.point, plane.normal)
-            t.append(time.perf_counter())
-            transform_points(T_cam0_camt, points)
-            t.append(time.perf_counter())
-            for name, a, b in zip(stages, t[:-1], t[1:], strict=True):
-                stages[name].append(b - a)
-            totals.append(t[-1] - t[0])
-            n_points.append(len(points))
-    med = statistics.median(totals)
-    stage_text = ", ".join(f"{k} {1e3 * statistics.median(v):.3f}" for k, v in stages.items())
-    print(
-        f"Per-frame path at {SHAPE[1]}x{SHAPE[0]}, one core, {len(totals)} frames ({statistics.median(n_points):.0f} points per frame):"
+    config = load_config().replace(**{"camera.width": SHAPE[1], "camera.height": SHAPE[0]})
+    kinematics = RobotKinematics.from_robot(config.robot)
+    K = np.array(
+        [
+            [config.camera.fx, 0.0, config.camera.cx],
+            [0.0, config.camera.fy, config.camera.cy],
+            [0, 0, 1.0],
+        ]
     )
-    print(f"median {1e3 * med:.2f} ms per frame = {1.0 / med:.0f} frames/s")
-    print("stage medians [ms]: " + stage_text)
+    profiles = {"pinhole": (0.0,) * 5, "dive": tuple(config.sim.camera.distortion)}
+    if args.profile != "both":
+        profiles = {args.profile: profiles[args.profile]}
+    lines = []
+    for name, distortion in profiles.items():
+        r = measure(config, kinematics, K, distortion, attitude=name == "dive")
+        fps = 1.0 / r["median_s"]
+        line = (
+            f"- [{name}] lens {list(distortion)}: median {1e3 * r['median_s']:.2f} ms per frame = "
+            f"{fps:.0f} frames/s (90th percentile {1e3 * r['p90_s']:.2f} ms; goal >= {GOAL_FPS:.0f} "
+            f"frames/s: {'met' if fps >= GOAL_FPS else 'NOT met'}); its CPU time {1e3 * r['cpu_s']:.2f} ms "
+            f"= {1.0 / r['cpu_s']:.0f} frames/s of one core; {r['points']:.0f} points per frame, "
+            f"{100 * r['converged']:.0f} % of {r['frames']} frames tracked; the lens's own share: "
+            f"tracker window {1e3 * r['window_s']:.3f} ms, peaks {1e3 * r['peaks_s']:.3f} ms"
+        )
+        print(line, flush=True)
+        lines.append(line)
     if args.no_write:
         return
     text = (
@@ -123,12 +211,10 @@ def main() -> None:
                 "",
                 f"Machine: {machine()}, load average {load_start:.2f} at the start, {os.getloadavg()[0]:.2f} at the end. "
                 f"Date: {datetime.date.today().isoformat()}. One core (OpenCV and OpenBLAS on one thread).",
-                "Per frame: `detect_peaks`, `laser_mask`, `TemplateTracker.track` with that mask, `camera_motion`, "
-                "`laser_plane_in_camera` from a given 4x4, `triangulate`, `transform_points`; "
-                f"{SHAPE[1]}x{SHAPE[0]}, 200x200 template, {statistics.median(n_points):.0f} points per frame (median), "
-                f"5 passes of {len(video)} frames.",
-                f"Median {1e3 * med:.2f} ms per frame = {1.0 / med:.0f} frames/s (goal >= {GOAL_FPS:.0f} frames/s: "
-                f"{'met' if 1.0 / med >= GOAL_FPS else 'NOT met'}). Stage medians [ms]: {stage_text}.",
+                f"Per frame: `ScanReconstructor.process` (the live scan's code, its peaks on the same thread), "
+                f"{SHAPE[1]}x{SHAPE[0]}, {ROI[2]}x{ROI[3]} template, 5 passes of {N_FRAMES} frames; "
+                "a pinhole camera and the sim's dive lens side by side.",
+                *lines,
             ]
         )
         + "\n"

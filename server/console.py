@@ -42,11 +42,13 @@ from server.events import (
     StopEvent,
 )
 from server.grasps.store import AuditLog, GraspRecord, GraspStore, Point3
+from server.pipeline.grasp import PreparedCloud
 from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.planning import GraspPose, IKSummary, plan_grasp_motion
 from server.pipeline.pose import Pose
 from server.pipeline.scan import ScanFrameResult
+from server.pipeline.suggest import Candidates, Suggestions, find_candidates, suggest_grasps
 from server.recording import RECORDING_FILE, ExecutionRecorder, ScanRecorder
 from server.recording.disk import DataDisk
 from server.robot.model import DescribedJoint, Description, JointType, read_description
@@ -135,6 +137,9 @@ class Console:
         self._ik = VehicleArmIK.from_robot(config.robot, config.ik)
         self._plan_kinematics = self.kinematics.copy()
         self._plan_lock = threading.Lock()
+        # The last scan planned on: its cloud prepared for many plans and, once asked for, the
+        # suggestions' candidates on it (`_prepared_cloud`), under `_plan_lock`.
+        self._prepared: tuple[str, tuple[int, int], PreparedCloud, Candidates | None] | None = None
         # The last task of each kind (the execution's record tells what the jaw holds).
         self._scan: ScanTask | None = None
         self._execution: GraspTask | None = None
@@ -183,6 +188,20 @@ class Console:
                 else:
                     self._enter(_SCAN_OUTCOME[status])
             settle()
+        if isinstance(task, ScanTask) and task.record.points and task.record.T_world_camera:
+            # A plan or suggestions come next: prepare for them meanwhile.
+            threading.Thread(
+                target=self._warm_up, args=(task.record,), name="plan-warm-up", daemon=True
+            ).start()
+
+    def _warm_up(self, scan: ScanRecord) -> None:
+        """Prepare a finished scan's cloud and the suggestions' candidates on it (off the
+        request's time: `POST /api/scans/{id}/suggestions` then only plans)."""
+        try:
+            with self._plan_lock:
+                self._prepared_cloud(scan, candidates=True)
+        except Exception as exc:  # the route does it again, and reports what fails
+            log.warning("scan %s: could not prepare it for planning: %s", scan.id, exc)
 
     def _publish(self, event: Event) -> None:
         if self._events is not None:
@@ -405,13 +424,13 @@ class Console:
             raise ConflictError(f"scan '{scan_id}' is still running")
         if scan.T_world_camera is None or scan.points == 0:
             raise PipelineError(f"scan '{scan_id}' has no points to plan on")
-        points, _ = self.scans.load_cloud(scan_id)
         info = self.driver.camera_info
         nav = self.driver.read_state().vehicle
         with self._plan_lock:
+            prepared = self._prepared_cloud(scan)
             planned = plan_grasp_motion(
-                points,
-                np.array(scan.T_world_camera),
+                prepared.points_world,
+                prepared.T_world_camera,
                 info.K,
                 (info.width, info.height),
                 p1,
@@ -422,6 +441,7 @@ class Console:
                 kinematics=self._plan_kinematics,
                 grasp=self.config.grasp,
                 approach=self.config.execution,
+                prepared=prepared,
             )
         plan, ik, T_G = planned.plan, planned.ik, planned.T_world_grasp
         record = GraspRecord(
@@ -450,6 +470,74 @@ class Console:
             if "planned" in TRANSITIONS[self._phase]:
                 self._enter("planned")
         return record
+
+    def _prepared_cloud(self, scan: ScanRecord, *, candidates: bool = False) -> PreparedCloud:
+        """The scan's cloud and WMC0 prepared for plans (`_plan_lock` held), and with
+        `candidates` the suggestions' candidates on it (`_candidates`): kept for the last scan,
+        so that suggestions and the plans made of them share the work (and the numbers)."""
+        path = self.scans.cloud_path(scan.id)
+        stat = path.stat()
+        stamp = (stat.st_mtime_ns, stat.st_size)
+        if self._prepared is None or self._prepared[:2] != (scan.id, stamp):
+            points, _ = self.scans.load_cloud(scan.id)
+            prepared = PreparedCloud.of(
+                points, np.array(scan.T_world_camera), self.config.grasp.floor_percentile
+            )
+            self._prepared = (scan.id, stamp, prepared, None)
+        if candidates and self._prepared[3] is None:
+            found = find_candidates(
+                self._prepared[2],
+                kinematics=self._plan_kinematics,
+                grasp=self.config.grasp,
+                approach=self.config.execution,
+            )
+            self._prepared = (*self._prepared[:3], found)
+        return self._prepared[2]
+
+    def _candidates(self) -> Candidates | None:
+        """The candidates `_prepared_cloud(..., candidates=True)` made (`_plan_lock` held)."""
+        return self._prepared[3] if self._prepared is not None else None
+
+    def suggest_grasps(
+        self,
+        scan_id: str,
+        k: int,
+        *,
+        weights: Mapping[str, float] | None = None,
+        shuffle: np.random.Generator | None = None,
+    ) -> Suggestions:
+        """Up to `k` ranked grasps on a scan, each one `plan_grasp` accepts with its clicks and
+        slab (`server.pipeline.suggest`); nothing moves and nothing is recorded. Refused as a
+        plan is: 404 for an unknown scan, 409 while it runs or the console scans or executes;
+        a scan without points has nothing to suggest (an empty list with the reason).
+        `weights` and `shuffle` are `suggest_grasps`' (the benchmark's ablation and baseline)."""
+        scan = self.scans.get(scan_id)
+        if scan.status == "running":
+            raise ConflictError(
+                f"scan '{scan_id}' is still running: suggestions come once it has ended"
+            )
+        with self._lock:
+            self._refuse_if_busy("suggest grasps", stopped_too=False)
+        if scan.T_world_camera is None or scan.points == 0:
+            return Suggestions([], f"scan '{scan_id}' has no points to plan on", 0, 0)
+        info = self.driver.camera_info
+        nav = self.driver.read_state().vehicle
+        with self._plan_lock:
+            prepared = self._prepared_cloud(scan, candidates=True)
+            return suggest_grasps(
+                prepared,
+                info.K,
+                (info.width, info.height),
+                (nav.x, nav.y, nav.z, nav.yaw),
+                k=k,
+                ik=self._ik,
+                kinematics=self._plan_kinematics,
+                grasp=self.config.grasp,
+                approach=self.config.execution,
+                weights=weights,
+                shuffle=shuffle,
+                candidates=self._candidates(),
+            )
 
     def approve(self, grasp_id: str, client: str | None) -> GraspRecord:
         record = self.grasps.get(grasp_id)

@@ -1,5 +1,6 @@
-// Rigid transforms as 4x4 row-major nested arrays (as the API sends them), pinhole projection
-// and the binary PLY clouds of the scans.
+// Rigid transforms as 4x4 row-major nested arrays (as the API sends them), pinhole projection,
+// the camera's lens (OpenCV's k1 k2 p1 p2 k3, `/api/camera` distortion) and the binary PLY
+// clouds of the scans.
 
 export function invertRigid(T) {
   const R = [0, 1, 2].map((i) => [T[0][i], T[1][i], T[2][i]]); // R^T
@@ -50,13 +51,39 @@ export function projector(cam, T_world_camera) {
   };
 }
 
+/** The camera has a lens: some of its distortion coefficients are not 0. */
+export function hasLens(cam) {
+  return Array.isArray(cam?.distortion) && cam.distortion.some((k) => k !== 0);
+}
+
+/**
+ * Where the camera's raw image shows the pinhole pixel [u, v] of its K: OpenCV's model
+ * (cv2.projectPoints with k1 k2 p1 p2 k3). The scan's view and every pixel of the API are
+ * pinhole pixels; the live stream is raw, so its overlays go through this.
+ */
+export function distortPixel(cam, [u, v]) {
+  const { fx, fy, cx, cy } = cam;
+  const [k1, k2, p1, p2, k3] = cam.distortion;
+  const x = (u - cx) / fx;
+  const y = (v - cy) / fy;
+  const r2 = x * x + y * y;
+  const radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+  return [
+    fx * (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)) + cx,
+    fy * (y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y) + cy,
+  ];
+}
+
 /**
  * Project many points (Float32Array xyz...) at once into `out` (Float32Array uv..., NaN when
- * behind the camera). Hot path of the overlays: no allocation per point.
+ * behind the camera). Hot path of the overlays: no allocation per point. `raw`: through the
+ * camera's lens, as its raw image shows them (else pinhole pixels of K).
  */
-export function projectAll(cam, T_world_camera, points, out) {
+export function projectAll(cam, T_world_camera, points, out, raw = false) {
   const M = invertRigid(T_world_camera);
   const { fx, fy, cx, cy } = cam;
+  const [k1, k2, p1, p2, k3] = raw && hasLens(cam) ? cam.distortion : [0, 0, 0, 0, 0];
+  const lens = k1 || k2 || p1 || p2 || k3;
   const [a, b, c] = M;
   for (let i = 0, j = 0; i < points.length; i += 3, j += 2) {
     const px = points[i];
@@ -68,8 +95,17 @@ export function projectAll(cam, T_world_camera, points, out) {
       out[j + 1] = NaN;
       continue;
     }
-    out[j] = (fx * (a[0] * px + a[1] * py + a[2] * pz + a[3])) / z + cx;
-    out[j + 1] = (fy * (b[0] * px + b[1] * py + b[2] * pz + b[3])) / z + cy;
+    let x = (a[0] * px + a[1] * py + a[2] * pz + a[3]) / z;
+    let y = (b[0] * px + b[1] * py + b[2] * pz + b[3]) / z;
+    if (lens) {
+      const r2 = x * x + y * y;
+      const radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+      const xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x);
+      y = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y;
+      x = xd;
+    }
+    out[j] = fx * x + cx;
+    out[j + 1] = fy * y + cy;
   }
   return out;
 }

@@ -1,5 +1,6 @@
 // Step 2, the grasp points and the plan: p1 and p2 clicked on the grasp view (or picked in the
-// 3D view), the plan asked for and summarised, and the 2D / 3D tabs of the grasp view.
+// 3D view, or taken from the console's suggestions), the plan asked for and summarised, and the
+// 2D / 3D tabs of the grasp view.
 
 import { post } from "./api.js";
 import { alertMsg } from "./alerts.js";
@@ -8,8 +9,21 @@ import { describe, el, enable, setMsg, setText, show } from "./dom.js";
 import { mayCommand, render, s } from "./state.js";
 import { grasp } from "./widgets.js";
 
+const SUGGESTIONS = 5; // how many to ask for
+
 export function renderGraspPoints({ phase, busy, may, why, scanUsable }) {
   grasp.setEnabled(Boolean(may && scanUsable && !busy));
+  // Asking commands nothing: viewers may too; taking one is picking the points.
+  enable("suggest", s.authed && scanUsable && !busy && !s.pending.has("suggest"),
+    !s.authed ? "no valid token" : !scanUsable ? "needs a finished scan with points" : busy ? `the robot is ${phase}` : "");
+  const list = el("suggestions");
+  if (list.dataset.scan && list.dataset.scan !== (s.scan?.id ?? "")) renderSuggestions(); // another scan's
+  for (const b of list.querySelectorAll("button")) {
+    const on = Boolean(may && scanUsable && !busy);
+    if (b.disabled === on) b.disabled = !on;
+    b.title = on ? "take these two points (still draggable)" : why || (busy ? `the robot is ${phase}` : "");
+    b.classList.toggle("picked", Number(b.dataset.rank) === grasp.picked);
+  }
   const [p1, p2] = [grasp.p1, grasp.p2];
   setText(el("p1"), p1 ? `${p1[0].toFixed(0)}, ${p1[1].toFixed(0)}` : "–");
   setText(el("p2"), p2 ? `${p2[0].toFixed(0)}, ${p2[1].toFixed(0)}` : "–");
@@ -28,7 +42,7 @@ function renderHint(scan, usable, may) {
   else if (!may) text = "watching: another console picks the grasp";
   else if (s.phase === "executing") text = "executing this plan: points locked";
   else if (s.phase === "stopped") text = "stopped: clear the stop, then plan again";
-  else if (!grasp.p1) text = "click p1 on one side of the object";
+  else if (!grasp.p1) text = "click p1 on one side of the object, or Suggest grasps";
   else if (!grasp.p2) text = "click p2 on the other side";
   else text = "drag a point to adjust, then Plan grasp";
   setText(el("grasp-hint"), text);
@@ -80,6 +94,61 @@ export function planFacts(g, full) {
     facts.push(["slab", `${(1000 * g.width_m).toFixed(0)} mm`]);
   }
   return facts;
+}
+
+/** The suggestions of this page's scan, listed best first with their score and reason. */
+export function renderSuggestions() {
+  const list = el("suggestions");
+  const mine = s.suggestions && s.scan && s.suggestions.scanId === s.scan.id ? s.suggestions : null;
+  list.innerHTML = "";
+  list.hidden = !mine || mine.list.length === 0;
+  list.dataset.scan = mine ? mine.scanId : "";
+  if (mine?.error) setMsg("suggest-msg", mine.error, "bad");
+  else if (mine && mine.list.length === 0) setMsg("suggest-msg", `Nothing to suggest: ${mine.reason}`, "warn");
+  else setMsg("suggest-msg", "");
+  if (!mine) return;
+  mine.list.forEach((g, i) => {
+    const item = document.createElement("li");
+    const button = document.createElement("button");
+    button.type = "button";
+    button.className = `suggestion${grasp.picked === i ? " picked" : ""}`;
+    button.dataset.rank = String(i);
+    button.setAttribute("aria-label", `Suggestion ${i + 1}: score ${g.score.toFixed(2)}`);
+    button.innerHTML = "<span class=\"rank\"></span><b></b><span class=\"why\"></span>";
+    button.children[0].textContent = String(i + 1);
+    button.children[1].textContent = g.score.toFixed(2);
+    button.children[2].textContent = `${(100 * g.object_width_m).toFixed(0)} cm · ${g.why}`;
+    button.addEventListener("click", () => pickSuggestion(i));
+    item.append(button);
+    list.append(item);
+  });
+  render();
+}
+
+async function suggestGrasps() {
+  const scanId = s.scan.id;
+  s.pending.add("suggest");
+  render();
+  try {
+    const r = await post(`/api/scans/${scanId}/suggestions`, { k: SUGGESTIONS });
+    if (!s.scan || s.scan.id !== scanId) return; // a newer scan came meanwhile
+    s.suggestions = { scanId, list: r.suggestions, reason: r.reason, error: "" };
+    grasp.setSuggestions(r.suggestions);
+  } catch (err) {
+    s.suggestions = { scanId, list: [], reason: null, error: `No suggestions: ${describe(err)}` };
+    grasp.setSuggestions([]);
+  } finally {
+    s.pending.delete("suggest");
+    renderSuggestions();
+  }
+}
+
+/** Suggestion `i` becomes p1 and p2, with its slab; then plan as usual. */
+function pickSuggestion(i) {
+  const g = s.suggestions.list[i];
+  el("slab").value = String(Number((1000 * g.slab_width_m).toFixed(3)));
+  grasp.pickSuggestion(i);
+  renderSuggestions();
 }
 
 async function planGrasp() {
@@ -154,6 +223,7 @@ function onViewerLoad() {
 export function wireGraspPanel() {
   el("plan").addEventListener("click", planGrasp);
   el("clear-points").addEventListener("click", () => grasp.setPoints(null, null));
+  el("suggest").addEventListener("click", suggestGrasps);
   el("tab-2d").addEventListener("click", () => showTab("2d"));
   el("tab-3d").addEventListener("click", () => showTab("3d"));
   el("viewer").addEventListener("load", onViewerLoad);

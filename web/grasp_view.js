@@ -1,10 +1,12 @@
 // The grasp view: the scan's 2D view, where the operator clicks (and drags) p1 and p2, with
-// the scan's cloud reprojected and the plan (its cropped points, the grasp frame G) drawn.
+// the scan's cloud reprojected, the console's suggested grasps as numbered pairs, and the plan
+// (its cropped points, the grasp frame G) drawn.
 
 import { projector, quatToMatrix } from "./geometry.js";
 import { CloudLayer, ImageCanvas, drawAxes } from "./image_canvas.js";
 
 const HANDLE_CSS_PX = 12; // grab radius of a click marker
+const SUGGESTION_COLOUR = "#f5b83d";
 
 export class GraspView {
   /** `onPick(p1, p2)` is called whenever the operator places or drags a point. */
@@ -19,6 +21,8 @@ export class GraspView {
     this.plan = null;
     this.p1 = null;
     this.p2 = null;
+    this.suggestions = []; // [{p1, p2, ...}] of this scan, best first
+    this.picked = -1; // the suggestion the points came from (drawn as p1 and p2 only)
     this.enabled = false;
     this.showCloud = true;
     this.dragging = null;
@@ -41,6 +45,8 @@ export class GraspView {
       this.p2 = null;
       this.plan = null;
       this.cloud = null;
+      this.suggestions = [];
+      this.picked = -1;
     }
     this.scan = scan;
     if (bitmap !== undefined) {
@@ -67,6 +73,24 @@ export class GraspView {
   setPoints(p1, p2) {
     this.p1 = p1;
     this.p2 = p2;
+    this.picked = -1;
+    this.draw();
+    this.onPick(this.p1, this.p2);
+  }
+
+  /** The console's suggestions for this view's scan, best first (drawn numbered 1, 2, …). */
+  setSuggestions(list) {
+    this.suggestions = list ?? [];
+    this.picked = -1;
+    this.draw();
+  }
+
+  /** Take suggestion `i` as p1 and p2 (still draggable). */
+  pickSuggestion(i) {
+    const g = this.suggestions[i];
+    this.p1 = [...g.p1];
+    this.p2 = [...g.p2];
+    this.picked = i;
     this.draw();
     this.onPick(this.p1, this.p2);
   }
@@ -109,6 +133,7 @@ export class GraspView {
       return;
     }
     this[this.dragging] = this.clamp(this.view.toImage(event));
+    this.picked = -1;
     this.draw();
   }
 
@@ -133,6 +158,7 @@ export class GraspView {
     }
     view.imageSpace();
     if (this.plan && this.cam && T && this.plan.scan_id === this.scan.id) this.drawPlan(T);
+    this.drawSuggestions();
     this.drawClicks();
   }
 
@@ -160,6 +186,47 @@ export class GraspView {
     ctx.fill();
     ctx.font = `${view.px(13)}px system-ui, sans-serif`;
     ctx.fillText("G", origin[0] + view.px(7), origin[1] - view.px(7));
+  }
+
+  /** Each suggestion as a thin line between its two points, its rank at the p1 end. */
+  drawSuggestions() {
+    const { view } = this;
+    const ctx = view.ctx;
+    ctx.font = `bold ${view.px(11)}px system-ui, sans-serif`;
+    ctx.textAlign = "center";
+    ctx.textBaseline = "middle";
+    this.suggestions.forEach((g, i) => {
+      if (i === this.picked) return;
+      const [a, b] = [g.p1, g.p2];
+      ctx.strokeStyle = "rgba(5, 8, 11, 0.7)";
+      ctx.lineWidth = view.px(3.5);
+      ctx.beginPath();
+      ctx.moveTo(a[0], a[1]);
+      ctx.lineTo(b[0], b[1]);
+      ctx.stroke();
+      ctx.strokeStyle = SUGGESTION_COLOUR;
+      ctx.lineWidth = view.px(1.5);
+      ctx.stroke();
+      for (const p of [a, b]) {
+        ctx.fillStyle = SUGGESTION_COLOUR;
+        ctx.beginPath();
+        ctx.arc(p[0], p[1], view.px(2.5), 0, 2 * Math.PI);
+        ctx.fill();
+      }
+      // The rank beside p1, away from the line.
+      const d = [a[0] - b[0], a[1] - b[1]];
+      const n = Math.hypot(d[0], d[1]) || 1;
+      const lx = a[0] + (d[0] / n) * view.px(10);
+      const ly = a[1] + (d[1] / n) * view.px(10);
+      ctx.fillStyle = SUGGESTION_COLOUR;
+      ctx.beginPath();
+      ctx.arc(lx, ly, view.px(7), 0, 2 * Math.PI);
+      ctx.fill();
+      ctx.fillStyle = "#05080b";
+      ctx.fillText(String(i + 1), lx, ly + view.px(0.5));
+    });
+    ctx.textAlign = "start";
+    ctx.textBaseline = "alphabetic";
   }
 
   drawClicks() {

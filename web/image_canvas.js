@@ -115,7 +115,8 @@ export class CloudLayer {
     this.uv = new Float32Array(0);
   }
 
-  render(cam, T_world_camera, cloud, width, height, fade = 1) {
+  /** `raw`: the layer goes over the camera's raw image (its lens applied), else its pinhole view. */
+  render(cam, T_world_camera, cloud, width, height, fade = 1, raw = false) {
     if (this.canvas.width !== width || this.canvas.height !== height) {
       this.canvas.width = width;
       this.canvas.height = height;
@@ -124,7 +125,7 @@ export class CloudLayer {
     const data = this.image.data;
     data.fill(0);
     if (this.uv.length < cloud.count * 2) this.uv = new Float32Array(cloud.count * 2);
-    projectAll(cam, T_world_camera, cloud.points, this.uv);
+    projectAll(cam, T_world_camera, cloud.points, this.uv, raw);
     const { rgba } = cloud;
     for (let i = 0; i < cloud.count; i += 1) {
       const u = Math.round(this.uv[2 * i]);

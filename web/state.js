@@ -26,6 +26,7 @@ export const s = {
   cloudLoading: false,
   grasp: null, // the newest plan on the newest scan
   planError: "",
+  suggestions: null, // {scanId, list, reason, error}: POST /api/scans/{id}/suggestions of a scan
   pending: new Set(), // commands in flight
   lostFrames: 0,
   diskLow: false, // the data disk was below its free-space floor at the last telemetry

@@ -25,6 +25,7 @@ from server.settings import Settings, setting
 __all__ = [
     "GraspConfig",
     "GraspPlan",
+    "PreparedCloud",
     "crop_slab",
     "estimate_floor_z",
     "plan_grasp",
@@ -192,12 +193,16 @@ def _slab_mask(
     """Points within width_m / 2 of the plane of rays r1, r2 (through the origin) and between them."""
     normal = np.cross(r1, r2)
     normal /= np.linalg.norm(normal)
-    # Inside the wedge of the two rays: on r1's positive side towards r2 and on r2's towards r1;
-    # the point's offset along the normal does not change these (it is crossed away).
-    side1 = np.cross(r1, p_cam) @ normal
-    side2 = np.cross(p_cam, r2) @ normal
     # Comparisons with nan are False, so non-finite points drop out.
-    return (np.abs(p_cam @ normal) <= 0.5 * width_m) & (side1 >= 0.0) & (side2 >= 0.0)
+    mask = np.abs(p_cam @ normal) <= 0.5 * width_m
+    # Inside the wedge of the two rays: on r1's positive side towards r2 and on r2's towards r1;
+    # the point's offset along the normal does not change these (it is crossed away). Tested
+    # on the points near the plane only (a few percent of a scan): the same values, row by row.
+    near = p_cam[mask]
+    side1 = np.cross(r1, near) @ normal
+    side2 = np.cross(near, r2) @ normal
+    mask[mask] = (side1 >= 0.0) & (side2 >= 0.0)
+    return mask
 
 
 def crop_slab(
@@ -208,6 +213,8 @@ def crop_slab(
     p1_uv: npt.ArrayLike,
     p2_uv: npt.ArrayLike,
     width_m: float,
+    *,
+    points_camera: npt.NDArray[np.float64] | None = None,
 ) -> npt.NDArray[np.intp]:
     """Indices of the points in the slab the two clicks define (section V-A).
 
@@ -222,6 +229,8 @@ def crop_slab(
         image_size: (width, height) of that image [px].
         p1_uv, p2_uv: the clicks [u, v] [px].
         width_m: total slab thickness [m].
+        points_camera: the cloud in the camera frame, if already computed
+            (`PreparedCloud.points_camera`) [m].
 
     Returns:
         (M,) indices into points_world, ascending.
@@ -237,7 +246,13 @@ def crop_slab(
         raise InvalidInputError(f"width_m must be a positive slab thickness [m], got {width_m}")
     K_inv = np.linalg.inv(k)
     r1, r2 = K_inv @ np.append(uv1, 1.0), K_inv @ np.append(uv2, 1.0)
-    return np.flatnonzero(_slab_mask(_to_camera(T, p), r1, r2, width_m))
+    if points_camera is None:
+        points_camera = _to_camera(T, p)
+    elif points_camera.shape != p.shape:
+        raise InvalidInputError(
+            f"points_camera must have the cloud's shape {p.shape}, got {points_camera.shape}"
+        )
+    return np.flatnonzero(_slab_mask(points_camera, r1, r2, width_m))
 
 
 def remove_outliers(
@@ -327,6 +342,46 @@ def estimate_floor_z(points_world: npt.ArrayLike, percentile: float = 5.0) -> fl
     return float(np.percentile(z, percentile))
 
 
+@dataclass(frozen=True)
+class PreparedCloud:
+    """A scan's cloud with what every plan on it computes from the whole cloud, computed once:
+    for many plans on one scan (suggestions). A plan given it gives the same numbers as one
+    computing them itself (the same functions on the same arrays)."""
+
+    points_world: npt.NDArray[np.float64]  # (N, 3) the cloud, world [m]
+    T_world_camera: npt.NDArray[np.float64]  # (4, 4) WMC0
+    points_camera: npt.NDArray[np.float64]  # (N, 3) the cloud in the scan camera frame [m]
+    floor_z_m: float  # estimate_floor_z at `floor_percentile`, world z [m]
+    floor_percentile: float  # [%]
+
+    @classmethod
+    def of(
+        cls, points_world: npt.ArrayLike, T_world_camera: npt.ArrayLike, floor_percentile: float
+    ) -> PreparedCloud:
+        """Prepare (N, 3) world points seen by the scan camera WMC0 (4, 4)."""
+        p = _points(points_world, "points_world")
+        T = _transform(T_world_camera, "T_world_camera")
+        return cls(p, T, _to_camera(T, p), estimate_floor_z(p, floor_percentile), floor_percentile)
+
+    def check(
+        self,
+        points_world: npt.NDArray[np.float64],
+        T_world_camera: npt.NDArray[np.float64],
+        floor_percentile: float,
+    ) -> None:
+        """InvalidInputError unless this was prepared from these very points, camera and percentile."""
+        same = (
+            (points_world is self.points_world or np.array_equal(points_world, self.points_world))
+            and np.array_equal(T_world_camera, self.T_world_camera)
+            and floor_percentile == self.floor_percentile
+        )
+        if not same:
+            raise InvalidInputError(
+                "the prepared cloud was made from other points, another camera pose or another "
+                "floor percentile than the plan's"
+            )
+
+
 def plan_grasp(
     points_world: npt.ArrayLike,
     T_world_camera: npt.ArrayLike,
@@ -337,6 +392,7 @@ def plan_grasp(
     config: GraspConfig | None = None,
     *,
     width_m: float | None = None,
+    prepared: PreparedCloud | None = None,
 ) -> GraspPlan:
     """The grasp frame G for two clicked antipodal points (section V-B).
 
@@ -356,6 +412,8 @@ def plan_grasp(
         p1_uv, p2_uv: the two clicks [u, v] [px]; the jaw closes along p1 -> p2.
         config: planner settings (GraspConfig() when None).
         width_m: slab thickness overriding `config.slab_width_m` [m].
+        prepared: these points and WMC0 prepared for many plans (`PreparedCloud.of`): the
+            same plan, faster.
 
     Returns:
         GraspPlan.
@@ -383,7 +441,18 @@ def plan_grasp(
             code="grasp_camera_not_down",
         )
 
-    idx = crop_slab(p_world, T_wc, k, image_size, uv1, uv2, slab_width)
+    if prepared is not None:
+        prepared.check(p_world, T_wc, cfg.floor_percentile)
+    idx = crop_slab(
+        p_world,
+        T_wc,
+        k,
+        image_size,
+        uv1,
+        uv2,
+        slab_width,
+        points_camera=prepared.points_camera if prepared is not None else None,
+    )
     in_slab = p_world[idx]
     kept = in_slab[remove_outliers(in_slab, cfg.outlier_radius_m, cfg.outlier_min_neighbours)]
     downsampled = voxel_downsample(kept, cfg.voxel_m)
@@ -409,7 +478,11 @@ def plan_grasp(
     height = float(f[2] - c[2])
 
     # Depth along the camera's Z from c down to where the fingertips would touch the floor.
-    floor_z = estimate_floor_z(p_world, cfg.floor_percentile)
+    floor_z = (
+        prepared.floor_z_m
+        if prepared is not None
+        else estimate_floor_z(p_world, cfg.floor_percentile)
+    )
     c_world_z = float(T_wc[2, :3] @ c + T_wc[2, 3])
     to_floor = (c_world_z - floor_z - cfg.floor_clearance_m) / down - cfg.fingertip_reach_m
     if height < cfg.min_depth_m:

@@ -42,7 +42,14 @@ import numpy.typing as npt
 from server.errors import InvalidInputError
 from server.settings import Settings, setting
 
-__all__ = ["DEFAULT_MAX_DISTANCE", "DEFAULT_MIN_CONTRAST", "detect_peaks", "laser_mask"]
+__all__ = [
+    "DEFAULT_MAX_DISTANCE",
+    "DEFAULT_MIN_CONTRAST",
+    "StripePeaks",
+    "detect_peaks",
+    "detect_stripe",
+    "laser_mask",
+]
 
 # Largest distance [8-bit RGB units] between the reference colour and the stripe's added light
 # scaled to the reference's brightness. A green laser over blue water, saturated or dim,
@@ -110,6 +117,14 @@ class _Scene(NamedTuple):
     max_distance: float
 
 
+class StripePeaks(NamedTuple):
+    """The stripe's peaks of one image and the shape of each row's profile."""
+
+    peaks: npt.NDArray[np.float64]  # (N, 2) [row, col] px, sorted by row
+    sigma_px: npt.NDArray[np.float64]  # (N,) Gaussian sigma of the row's profile [px]
+    contrast: npt.NDArray[np.float64]  # (N,) peak of the profile over its flank [8-bit units]
+
+
 def detect_peaks(
     image: npt.NDArray[np.uint8],
     reference_rgb: tuple[float, float, float] = (0, 255, 0),
@@ -117,7 +132,8 @@ def detect_peaks(
     *,
     min_contrast: float = DEFAULT_MIN_CONTRAST,
 ) -> npt.NDArray[np.float64]:
-    """Sub-pixel centres of a roughly vertical laser stripe, at most one per image row.
+    """Sub-pixel centres of a roughly vertical laser stripe, at most one per image row
+    (`detect_stripe`'s peaks).
 
     Args:
         image: RGB uint8 (H, W, 3).
@@ -130,6 +146,20 @@ def detect_peaks(
 
     Returns:
         float64 (N, 2) of [row, col] [px], sorted by row; rows without a stripe give no entry.
+    """
+    return detect_stripe(image, reference_rgb, max_distance, min_contrast=min_contrast).peaks
+
+
+def detect_stripe(
+    image: npt.NDArray[np.uint8],
+    reference_rgb: tuple[float, float, float] = (0, 255, 0),
+    max_distance: float = DEFAULT_MAX_DISTANCE,
+    *,
+    min_contrast: float = DEFAULT_MIN_CONTRAST,
+) -> StripePeaks:
+    """`detect_peaks` (same arguments, same peaks) with each peak's profile: the sigma of its
+    Gaussian fit [px] (the core's width where the fit fails) and its height over the flank
+    [8-bit units], what tells a stripe from a speck or a blob (`server.pipeline.stripe_filter`).
     """
     _check_image(image)
     channel, ref = _laser_channel(reference_rgb)
@@ -144,9 +174,9 @@ def detect_peaks(
     strong = tophat[rows, pairs] >= min_contrast
     rows, pairs = rows[strong], pairs[strong]
     if rows.size == 0:
-        return np.empty((0, 2))
+        return StripePeaks(np.empty((0, 2)), np.empty(0), np.empty(0))
     cols = _better_of_pair(rows, pairs, scene)
-    centre, ok = _fit_rows(rows, cols, scene)
+    centre, ok, sigma, height = _fit_rows(rows, cols, scene)
 
     # One more look at rows whose strongest run failed: their next strongest run.
     retry = np.flatnonzero(~ok)
@@ -160,10 +190,12 @@ def detect_peaks(
         good = th[np.arange(retry.size), pairs2] >= min_contrast
         if np.any(good):
             retry = retry[good]
-            centre[retry], ok[retry] = _fit_rows(
+            centre[retry], ok[retry], sigma[retry], height[retry] = _fit_rows(
                 rows[retry], _better_of_pair(rows[retry], pairs2[good], scene), scene
             )
-    return np.stack((rows[ok].astype(np.float64), centre[ok]), axis=1)
+    return StripePeaks(
+        np.stack((rows[ok].astype(np.float64), centre[ok]), axis=1), sigma[ok], height[ok]
+    )
 
 
 def _score(
@@ -208,8 +240,14 @@ def _better_of_pair(
 
 def _fit_rows(
     rows: npt.NDArray[np.intp], cols: npt.NDArray[np.intp], scene: _Scene
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
-    """Sub-pixel column and acceptance of one candidate column per row.
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.bool_],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
+    """Sub-pixel column, acceptance, profile sigma [px] and height [8-bit units] of one
+    candidate column per row.
 
     Vectorised over rows with the window offset as the first axis, (2 hw + 1, n), so every
     step is a short loop of long row-wide operations. Candidates closer than the window's
@@ -326,7 +364,7 @@ def _fit_rows(
         & (added[:, ch] > 0.0)
         & colour_ok
     )
-    return cols + mu, ok
+    return cols + mu, ok, sigma.astype(np.float64), peak.astype(np.float64)
 
 
 def laser_mask(

@@ -17,7 +17,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from server.errors import InvalidInputError, PipelineError
-from server.pipeline.grasp import GraspConfig, GraspPlan, crop_slab, plan_grasp, remove_outliers
+from server.pipeline.grasp import GraspConfig, GraspPlan, PreparedCloud, crop_slab, plan_grasp
 from server.pipeline.ik import IKResult, VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.pose import Pose
@@ -173,6 +173,7 @@ def plan_grasp_motion(
     kinematics: RobotKinematics,
     grasp: GraspConfig,
     approach: ApproachSettings,
+    prepared: PreparedCloud | None = None,
 ) -> PlannedGrasp:
     """The whole plan for two clicks: G, the jaw's opening, the IK, the approach checked.
 
@@ -182,13 +183,22 @@ def plan_grasp_motion(
         p1_uv, p2_uv: the clicks [u, v] [px]; width_m: the slab [m] (None: `grasp.slab_width_m`).
         vehicle_seed: the vehicle's pose now (x, y, z [m], yaw [rad]), the IK's seed.
         ik, kinematics: the robot's solver and kinematics (scratch data: one per thread).
+        prepared: the cloud and WMC0 prepared for many plans on one scan (the same plan, faster).
 
     Raises:
         InvalidInputError: bad clicks. PipelineError: no valid grasp, with the reason (too few
         points, too wide, floor, IK, approach path).
     """
     plan = plan_grasp(
-        points_world, T_world_camera, K, image_size, p1_uv, p2_uv, grasp, width_m=width_m
+        points_world,
+        T_world_camera,
+        K,
+        image_size,
+        p1_uv,
+        p2_uv,
+        grasp,
+        width_m=width_m,
+        prepared=prepared,
     )
     result = ik.solve(plan.T_world_grasp, plan.floor_z_m, q_vehicle_seed=vehicle_seed)
     if not result.converged:
@@ -206,7 +216,16 @@ def plan_grasp_motion(
         T_G, result.q_vehicle, approach.pregrasp_offset_m, approach.approach_steps
     )
     slab_m = width_m if width_m is not None else grasp.slab_width_m
-    slab = crop_slab(points_world, T_world_camera, K, image_size, p1_uv, p2_uv, slab_m)
+    slab = crop_slab(
+        points_world,
+        T_world_camera,
+        K,
+        image_size,
+        p1_uv,
+        p2_uv,
+        slab_m,
+        points_camera=prepared.points_camera if prepared is not None else None,
+    )
     check_approach(
         points_world,
         slab,
@@ -276,15 +295,22 @@ def check_approach(
     # The floor is checked by height; the cloud check covers everything standing on it.
     others &= points_world[:, 2] > floor_z_m + floor_clearance_m
     obstacles = points_world[others]
-    if len(obstacles):
-        # An obstacle is a surface: lone points (noise, a glint) and thin sparse ones (an
-        # urchin's spines, weed), which the fingers push aside, are not.
-        obstacles = obstacles[
-            remove_outliers(obstacles, approach.obstacle_radius_m, approach.obstacle_min_neighbours)
-        ]
     tree = cKDTree(obstacles) if len(obstacles) else None
+    # An obstacle is a surface: lone points (noise, a glint) and thin sparse ones (an urchin's
+    # spines, weed), which the fingers push aside, are not: at least `obstacle_min_neighbours`
+    # other points within `obstacle_radius_m` (`remove_outliers`). Decided only for the points
+    # the links come near (1: a surface, 0: not, -1: not asked yet), from the same tree.
+    surface = np.full(len(obstacles), -1 if approach.obstacle_min_neighbours > 0 else 1, np.int8)
+    posed: tuple[npt.NDArray[np.float64], list[str], VehiclePose4] | None = None
     for k, q_vehicle in enumerate(path):
-        pts, names = link_points(kinematics, q_vehicle, arm, jaw_open_rad)
+        if posed is not None and q_vehicle[3] == posed[2][3]:
+            # The vehicle only translates (its heading held, as along the approach): the links
+            # go with it rigidly, so they are posed once and shifted.
+            pts = posed[0] + np.subtract(q_vehicle[:3], posed[2][:3])
+            names = posed[1]
+        else:
+            pts, names = link_points(kinematics, q_vehicle, arm, jaw_open_rad)
+            posed = (pts, names, q_vehicle)
         low = pts[:, 2].min() - floor_z_m
         if low < 0.5 * floor_clearance_m:
             raise PipelineError(
@@ -293,7 +319,19 @@ def check_approach(
                 else "the approach brings the jaw within a few millimetres of the floor"
             )
         if tree is not None:
-            hits = tree.query_ball_point(pts, approach.link_clearance_m, return_length=True)
+            near = tree.query_ball_point(pts, approach.link_clearance_m)
+            sizes = np.fromiter((len(n) for n in near), np.intp, len(near))
+            if not sizes.any():
+                continue
+            flat = np.concatenate([n for n in near if n]).astype(np.intp)
+            ask = np.unique(flat[surface[flat] < 0])
+            if len(ask):
+                counts = tree.query_ball_point(
+                    obstacles[ask], approach.obstacle_radius_m, return_length=True
+                )
+                surface[ask] = counts - 1 >= approach.obstacle_min_neighbours
+            hits = np.zeros(len(pts), np.intp)
+            np.add.at(hits, np.repeat(np.arange(len(pts)), sizes), surface[flat])
             if np.any(hits > 0):
                 first = int(np.flatnonzero(hits > 0)[0])
                 height = 1e3 * (pts[first, 2] - floor_z_m)

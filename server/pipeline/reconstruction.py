@@ -14,7 +14,7 @@ import numpy.typing as npt
 from server.errors import InvalidInputError
 from server.pipeline.transforms import checked_camera_matrix
 
-__all__ = ["LaserPlane", "laser_plane_in_camera", "transform_points", "triangulate"]
+__all__ = ["LaserPlane", "in_laser_fan", "laser_plane_in_camera", "transform_points", "triangulate"]
 
 # Rays closer than this to the plane (|cos| of the angle between ray and plane normal, i.e. a
 # grazing angle under 0.6 deg) are dropped: depth error grows as 1/cos of that angle.
@@ -106,6 +106,33 @@ def triangulate(
     keep = (l_dot_n * l_dot_n > min_ray_plane_cos**2 * (lx * lx + ly * ly + 1.0)) & (depth > 0.0)
     depth = depth[keep]
     return np.stack((lx[keep] * depth, ly[keep] * depth, depth), axis=1)
+
+
+def in_laser_fan(
+    points: npt.ArrayLike, T_cam_laser: npt.ArrayLike, half_fan_rad: float
+) -> npt.NDArray[np.bool_]:
+    """Which points (N, 3) [m, camera frame] the laser can light: in front of the emitter
+    (along the beam's centre, the laser frame's z) and inside the fan (the angle from that
+    axis toward the laser frame's y, within `half_fan_rad`). A point of the plane outside
+    them (a green speck or patch the stripe is not on) was not lit by the laser.
+
+    Args:
+        points: (N, 3) points in the camera frame [m] (on the laser plane).
+        T_cam_laser: (4, 4) pose of the laser frame in the camera frame [m].
+        half_fan_rad: half the fan's opening angle [rad].
+
+    Returns:
+        bool (N,).
+    """
+    T = np.asarray(T_cam_laser, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InvalidInputError(
+            f"T_cam_laser must be a finite (4, 4) transform, got shape {T.shape}"
+        )
+    local = (p - T[:3, 3]) @ T[:3, :3]  # rows: R^T (p - t), the laser frame
+    along, across = local[:, 2], local[:, 1]
+    return (along > 0.0) & (np.abs(across) <= np.tan(half_fan_rad) * along)
 
 
 def transform_points(T_ab: npt.ArrayLike, points_b: npt.ArrayLike) -> npt.NDArray[np.float64]:

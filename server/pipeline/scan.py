@@ -8,6 +8,7 @@ the camera at frame t, `world` the fixed z-up world.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -18,11 +19,20 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import InvalidInputError
+from server.pipeline.attitude import AttitudeSamples
+from server.pipeline.camera_path import CameraPath, PathFrame
 from server.pipeline.kinematics import RobotKinematics
-from server.pipeline.laser import detect_peaks, laser_mask
+from server.pipeline.laser import StripePeaks, detect_stripe, laser_mask
+from server.pipeline.lens import Lens
 from server.pipeline.motion import camera_motion
-from server.pipeline.reconstruction import transform_points, triangulate
-from server.pipeline.tracking import TemplateTracker
+from server.pipeline.reconstruction import (
+    in_laser_fan,
+    laser_plane_in_camera,
+    transform_points,
+    triangulate,
+)
+from server.pipeline.stripe_filter import StripeFilter
+from server.pipeline.tracking import TemplateTracker, TrackResult
 
 # A stripe peak needs a neighbour within this many rows and columns [px]: a lone peak is
 # noise or a highlight, and its ray meets the plane anywhere (often metres away).
@@ -32,6 +42,10 @@ NEIGHBOUR_COLS = 3.0
 # down at a seabed (nothing is seen through it); the margin allows for a sloping or uneven
 # floor around the altitude's point [m].
 FLOOR_MARGIN_M = 0.05
+# With the vehicle's attitude (`CameraPath`) the floor is a plane through the template's floor
+# point, taken as level: the margin grows by this much per metre away from that point, for
+# a floor sloping up to 10 deg.
+FLOOR_SLOPE_MARGIN = 0.18
 MIN_DEPTH_M = 0.1
 # A finished cloud keeps the points whose neighbours within the radius [m] number more than
 # this fraction of the cloud's median.
@@ -45,6 +59,9 @@ STRIPE_CONTINUITY_PX = 1.5
 # leaves out the previous frame's stripe widened by this (scaled with the width), so that
 # peaks and tracking of one frame can run at once.
 STRIPE_MOTION_PX = 12.0
+# The laser lights points this much beyond its nominal fan [deg] (the emitter's mount may be
+# off by a fraction of a degree).
+FAN_MARGIN_DEG = 2.0
 
 
 @dataclass(frozen=True)
@@ -59,6 +76,12 @@ class ScanFrameResult:
     track_theta_rad: float
     T_cam0_camt: npt.NDArray[np.float64]  # (4, 4) camera at t in the scan frame (0Mt)
     points_cam0: npt.NDArray[np.float64]  # (N, 3) [m] in the scan frame
+    # With the vehicle's attitude: the IMU samples this frame brought (the first frame's: all
+    # those the reconstructor was made with), the attitude (roll, pitch) [rad] 0Mt used, and
+    # the fused depth of the floor under the template [m] (z along the optical axis).
+    attitude_samples: AttitudeSamples | None = None
+    attitude_rad: tuple[float, float] | None = None
+    template_depth_m: float | None = None
 
 
 def reject_isolated_peaks(
@@ -98,10 +121,15 @@ def smooth_stripe(
     idx = np.clip(
         np.arange(n)[:, None] + np.arange(-half_window, half_window + 1)[None, :], 0, n - 1
     )
-    window = cols[idx]
+    if k == 1:
+        return np.stack([rows, cols], axis=1)
     same = run[idx] == run[:, None]
-    window = np.where(same, window, np.nan)
-    smoothed = np.nanmedian(window, axis=1) if k > 1 else cols
+    # The median of each row's own run's columns: sorted with the others last (as nanmedian,
+    # a fifth of its time).
+    window = np.sort(np.where(same, cols[idx], np.inf), axis=1)
+    m = same.sum(axis=1)
+    at = np.arange(n)
+    smoothed = (window[at, (m - 1) // 2] + window[at, m // 2]) / 2.0
     return np.stack([rows, smoothed], axis=1)
 
 
@@ -256,16 +284,56 @@ class ScanReconstructor:
         reference_rgb: tuple[int, int, int] = (0, 255, 0),
         executor: Executor | None = None,
         motion_compensation: bool = True,
+        attitude_samples: AttitudeSamples | None = None,
+        distortion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0),
+        stripe_filter: bool = False,
+        fan_deg: float | None = None,
     ) -> None:
+        """`attitude_samples`: the IMU's roll and pitch up to the first frame's stamp; given,
+        the camera motion is 6-DOF (`CameraPath`: the tilt, the fused template depth, and a
+        final pass over the whole sweep, `refined_path`), and every `process` call may bring
+        more. None (a level vehicle) keeps the 4-DOF motion of `camera_motion`.
+
+        `distortion`: the camera's k1 k2 p1 p2 k3 (`CameraInfo.distortion`). Frames are raw;
+        peaks are found on them and mapped to pinhole pixels of K before triangulating, and
+        the tracker reads the pinhole view of its window (`Lens`), so `roi` and the tracked
+        poses are pinhole pixels of K (the scan's view). All 0: no resampling at all.
+        `stripe_filter`: only the peaks `StripeFilter` takes for the stripe make points.
+        `fan_deg`: the laser's fan; given, points outside it or behind the emitter are
+        dropped (`in_laser_fan`, `FAN_MARGIN_DEG` beyond its edges)."""
         self.K = np.asarray(K, dtype=np.float64)
         self.kinematics = kinematics
         self.altitude0_m = float(altitude0_m)
         self.reference_rgb = reference_rgb
         self._executor = executor
         self.motion_compensation = motion_compensation
-        self.tracker = TemplateTracker(first_rgb, roi=roi)
-        self.track0 = self.tracker.track(first_rgb)
-        self._last_peaks = np.empty((0, 2))
+        h, w = first_rgb.shape[:2]
+        self.lens = Lens(self.K, distortion, (w, h))
+        self.tracker = TemplateTracker(
+            self._tracked(first_rgb),
+            roi=roi,
+            read_window=None if self.lens.identity else self.lens.undistort_window,
+        )
+        self.track0 = self.tracker.track(self._tracked(first_rgb))
+        self._last_peaks = np.empty((0, 2))  # pinhole pixels, for the tracker's mask
+        self._stripe_filter = (
+            StripeFilter((w, h), STRIPE_MOTION_PX * w / 640) if stripe_filter else None
+        )
+        self._half_fan_rad = (
+            None if fan_deg is None else math.radians(fan_deg / 2.0 + FAN_MARGIN_DEG)
+        )
+        self._path: CameraPath | None = None
+        self._pending_samples = attitude_samples
+        if attitude_samples is not None:
+            self._path = CameraPath(
+                self.track0,
+                self.K,
+                kinematics.T_world_camera(np.zeros(4))[:3, :3],  # the camera is on the hull
+                floor_margin_m=FLOOR_MARGIN_M,
+                floor_slope=FLOOR_SLOPE_MARGIN,
+                altitude0_m=self.altitude0_m,
+            )
+            self._path.add_attitude(*attitude_samples)
 
     def process(
         self,
@@ -273,20 +341,21 @@ class ScanReconstructor:
         stamp_s: float,
         joints_rad: Mapping[str, float],
         altitude_m: float | None = None,
+        *,
+        attitude_samples: AttitudeSamples | None = None,
     ) -> ScanFrameResult:
-        """Peaks, floor tracking and the frame's points in the scan frame."""
+        """Peaks, floor tracking and the frame's points in the scan frame. `attitude_samples`:
+        the IMU's samples since the last frame (only with a reconstructor made with some)."""
+        samples = self._attitude_in(stamp_s, attitude_samples)
         if self._executor is not None:
-            peaks_future = self._executor.submit(detect_peaks, rgb, self.reference_rgb)
+            peaks_future = self._executor.submit(self._stripe, rgb)
         ignore = laser_mask(
             rgb.shape, self._last_peaks, half_width_px=STRIPE_MOTION_PX * rgb.shape[1] / 640
         )
-        track = self.tracker.track(rgb, ignore=ignore)
-        peaks = (
-            peaks_future.result()
-            if self._executor is not None
-            else detect_peaks(rgb, self.reference_rgb)
-        )
-        self._last_peaks = peaks
+        track = self.tracker.track(self._tracked(rgb), ignore=ignore)
+        stripe, peaks = peaks_future.result() if self._executor is not None else self._stripe(rgb)
+        # The tracker's mask hides all the laser's light (specks too), in its geometry.
+        self._last_peaks = self.lens.undistort_peaks(stripe.peaks)
         if not track.converged:
             return ScanFrameResult(
                 stamp_s,
@@ -297,13 +366,24 @@ class ScanReconstructor:
                 track.theta,
                 np.full((4, 4), np.nan),
                 np.empty((0, 3)),
+                attitude_samples=samples,
             )
-        T_cam0_camt = camera_motion(self.track0, track, self.K, self.altitude0_m, altitude_m)
-        if not self.motion_compensation:
-            T_cam0_camt = np.eye(4)
-        plane = self.kinematics.laser_plane(joints_rad)
+        if self._path is None:
+            T_cam0_camt = camera_motion(self.track0, track, self.K, self.altitude0_m, altitude_m)
+            if not self.motion_compensation:
+                T_cam0_camt = np.eye(4)
+        T_cam_laser = self.kinematics.T_camera_laser(joints_rad)
+        plane = laser_plane_in_camera(T_cam_laser)
         peaks = smooth_stripe(reject_isolated_peaks(peaks))
-        points_camt = triangulate(peaks, self.K, plane.point, plane.normal)
+        points_camt = triangulate(
+            self.lens.undistort_peaks(peaks), self.K, plane.point, plane.normal
+        )
+        if self._half_fan_rad is not None:
+            points_camt = points_camt[in_laser_fan(points_camt, T_cam_laser, self._half_fan_rad)]
+        if self._path is not None:
+            return self._process_6dof(
+                stamp_s, peaks, track, points_camt, joints_rad, altitude_m, samples
+            )
         altitude = altitude_m if altitude_m is not None else self.altitude0_m
         z = points_camt[:, 2]
         points_camt = points_camt[(z >= MIN_DEPTH_M) & (z <= altitude + FLOOR_MARGIN_M)]
@@ -313,4 +393,94 @@ class ScanReconstructor:
         points_cam0 = transform_points(T_cam0_camt, points_camt)
         return ScanFrameResult(
             stamp_s, peaks, True, track.x, track.y, track.theta, T_cam0_camt, points_cam0
+        )
+
+    def _stripe(self, rgb: npt.NDArray[np.uint8]) -> tuple[StripePeaks, npt.NDArray[np.float64]]:
+        """A frame's peaks (raw pixels) and those that are the stripe (all, without the
+        filter). Frames come in order, one at a time: the filter remembers the last."""
+        stripe = detect_stripe(rgb, self.reference_rgb)
+        return stripe, stripe.peaks if self._stripe_filter is None else self._stripe_filter(stripe)
+
+    def _tracked(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        """What the tracker reads a frame from: the frame itself, or with a lens its gray
+        image (the tracker's window is undistorted from it, one channel instead of three)."""
+        if self.lens.identity:
+            return rgb
+        return cast(npt.NDArray[np.uint8], cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+
+    @property
+    def six_dof(self) -> bool:
+        """The motion is 6-DOF (the reconstructor was given the vehicle's attitude)."""
+        return self._path is not None
+
+    def refined_path(self) -> list[PathFrame] | None:
+        """Once the sweep is over: every converged frame's 0Mt and points again, from the whole
+        sweep's attitude record and one template depth (`CameraPath.refined`); None for the
+        4-DOF motion, whose per-frame results are final."""
+        if self._path is None:
+            return None
+        return self._path.refined(self.motion_compensation)
+
+    def refined_attitude0(self) -> tuple[float, float] | None:
+        """The vehicle's (roll, pitch) [rad] at the first frame as the final pass has it (the
+        samples either side of it); None for the 4-DOF motion."""
+        return self._path.refined_attitude0() if self._path is not None else None
+
+    def _attitude_in(self, stamp_s: float, given: AttitudeSamples | None) -> AttitudeSamples | None:
+        """Adds the IMU samples to the path (the first frame processed is cam0), and returns
+        those this frame brought."""
+        if self._path is None:
+            if given is not None:
+                raise InvalidInputError(
+                    "attitude samples for a reconstructor made without: give the first "
+                    "frame's to the constructor"
+                )
+            return None
+        if given is not None:
+            self._path.add_attitude(*given)
+        if not self._path.started:
+            self._path.begin(stamp_s)
+        pending, self._pending_samples = self._pending_samples, None
+        if pending is None:
+            return given
+        if given is None:
+            return pending
+        return AttitudeSamples(
+            np.concatenate([pending.stamps_s, given.stamps_s]),
+            np.concatenate([pending.roll_pitch_rad, given.roll_pitch_rad]),
+        )
+
+    def _process_6dof(
+        self,
+        stamp_s: float,
+        peaks: npt.NDArray[np.float64],
+        track: TrackResult,
+        points_camt: npt.NDArray[np.float64],
+        joints_rad: Mapping[str, float],
+        altitude_m: float | None,
+        samples: AttitudeSamples | None,
+    ) -> ScanFrameResult:
+        """A converged frame with the vehicle's attitude: the stripe's points off the robot
+        and before the floor, 0Mt from `CameraPath`."""
+        path = self._path
+        assert path is not None
+        points_camt = points_camt[points_camt[:, 2] >= MIN_DEPTH_M]
+        points_camt = remove_self_points(
+            points_camt, self.kinematics.link_segments_camera(joints_rad)
+        )
+        step = path.step(stamp_s, track, altitude_m, points_camt)
+        T_cam0_camt = step.T_cam0_camt if self.motion_compensation else np.eye(4)
+        points_cam0 = transform_points(T_cam0_camt, points_camt[step.not_beyond_floor])
+        return ScanFrameResult(
+            stamp_s,
+            peaks,
+            True,
+            track.x,
+            track.y,
+            track.theta,
+            T_cam0_camt,
+            points_cam0,
+            attitude_samples=samples,
+            attitude_rad=step.attitude_rad,
+            template_depth_m=step.template_depth_m,
         )

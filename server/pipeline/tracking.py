@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import cmath
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
@@ -147,6 +148,10 @@ class TemplateTracker:
         scale_range: (min, max) accepted scale; outside it the track is reported lost.
         search_px: margin [px] of frame around the predicted template read on each frame;
             the basin of convergence cannot exceed it.
+        read_window: how the tracker reads pixels [y0, y1) x [x0, x1) of a frame, as
+            `read_window(frame, x0, y0, x1, y1)` (same channels and dtype; e.g.
+            `Lens.undistort_window`, the pinhole view of a raw frame, so that the template
+            and its poses live in the pinhole geometry); by default the frame's slice.
     """
 
     def __init__(
@@ -159,6 +164,7 @@ class TemplateTracker:
         min_visible: float = 0.4,
         scale_range: tuple[float, float] = (0.5, 2.0),
         search_px: int = 64,
+        read_window: Callable[[_Frame, int, int, int, int], _Frame] | None = None,
     ) -> None:
         frame = _check_frame(first_frame, "first_frame")
         fh, fw = frame.shape[:2]
@@ -180,6 +186,7 @@ class TemplateTracker:
         self._min_visible = float(min_visible)
         self._scale_range = (float(scale_range[0]), float(scale_range[1]))
         self._search_px = int(search_px)
+        self._read_window = read_window
         self._size = (w, h)
         self._pose = (x + (w - 1) / 2.0, y + (h - 1) / 2.0, 0.0, 1.0)  # last good pose
         self._photometric = (1.0, 0.0)
@@ -334,7 +341,11 @@ class TemplateTracker:
         y1 = int(min(fh, math.ceil(y + half_y + margin)))
         if x1 - x0 < 8 or y1 - y0 < 8:
             x0, y0, x1, y1 = 0, 0, fw, fh
-        crop = frame[y0:y1, x0:x1]
+        crop = (
+            frame[y0:y1, x0:x1]
+            if self._read_window is None
+            else self._read_window(frame, x0, y0, x1, y1)
+        )
         if crop.ndim == 3:
             crop = cast(_Frame, cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY))
         if crop.dtype == np.float32:

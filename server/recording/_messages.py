@@ -112,7 +112,20 @@ TOPICS: tuple[Topic, ...] = (
     Topic(
         "/seagrasp/scan/altitude",
         codec.RANGE,
-        "altitude interpolated at each processed frame's stamp",
+        "altitude interpolated at each processed frame's stamp: the camera's range along its "
+        "axis from the DVL, taking the floor as level (what reprocess feeds the pipeline)",
+    ),
+    Topic(
+        "/seagrasp/scan/attitude",
+        STRING,
+        "JSON {stamps_s, roll_rad, pitch_rad}: the IMU samples each processed frame brought the "
+        "pipeline (the first frame's: the second before it too); none for a level vehicle",
+    ),
+    Topic(
+        "/seagrasp/scan/altitude_fused",
+        codec.RANGE,
+        "the floor's depth under the tracked template (z along the optical axis) that 0Mt used, "
+        "fused from the DVL, the stripe and the template's scale; only with the attitude",
     ),
     Topic(
         "/seagrasp/scan/track",
@@ -245,6 +258,34 @@ def joints_at(stamp_s: float, joints: Mapping[str, float], joint_names: Sequence
 
 def altitude_at(stamp_s: float, altitude_m: float | None) -> bytes:
     return codec.encode_range(stamp_s, altitude_m, CAMERA_FRAME)
+
+
+def attitude_samples(stamps_s: Sequence[float], roll_pitch_rad: npt.ArrayLike) -> bytes:
+    """IMU samples as JSON (exact float64: the pipeline's input, read back by reprocess)."""
+    rp = np.asarray(roll_pitch_rad, dtype=np.float64).reshape(-1, 2)
+    return json_string(
+        {
+            "stamps_s": [float(t) for t in stamps_s],
+            "roll_rad": rp[:, 0].tolist(),
+            "pitch_rad": rp[:, 1].tolist(),
+        }
+    )
+
+
+def decode_attitude_samples(
+    data: bytes | memoryview,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(stamps (N,) [s], roll and pitch (N, 2) [rad]) of an `attitude_samples` message."""
+    values = decode_json(data)
+    stamps = np.asarray(values["stamps_s"], dtype=np.float64).reshape(-1)
+    rp = np.stack(
+        [
+            np.asarray(values["roll_rad"], dtype=np.float64),
+            np.asarray(values["pitch_rad"], dtype=np.float64),
+        ],
+        axis=1,
+    ).reshape(-1, 2)
+    return stamps, rp
 
 
 decode_joint_state = codec.decode_joint_state

@@ -38,8 +38,10 @@ SCAN_TOPICS = (
     *SENSOR_TOPICS,
     "/tf_static",
     "/seagrasp/scan/meta",
+    "/seagrasp/scan/attitude",
     "/seagrasp/scan/joints",
     "/seagrasp/scan/altitude",
+    "/seagrasp/scan/altitude_fused",
     "/seagrasp/scan/track",
     "/seagrasp/scan/camera_motion",
     "/seagrasp/scan/peaks",
@@ -157,9 +159,9 @@ class ScanRecorder:
     every processed frame (`frame`) and at its end (`finish`), all from the scan thread.
 
     Frames are stored as the pipeline got them (lossless PNG, or the driver's own compressed
-    bytes); with them, the joints and altitude the pipeline used at each frame stamp, so that
-    `server.recording.reprocess` gets the live cloud back. `watch`: the data disk, which may
-    refuse the recording (or stop it) when free space runs low.
+    bytes); with them, the joints, altitude and IMU samples the pipeline used at each frame,
+    so that `server.recording.reprocess` gets the live cloud back. `watch`: the data disk,
+    which may refuse the recording (or stop it) when free space runs low.
     """
 
     def __init__(
@@ -277,7 +279,8 @@ class ScanRecorder:
         result: ScanFrameResult,
     ) -> None:
         """A frame the pipeline processed: the image, the driver states up to its stamp, the
-        joints and altitude it was processed with, and what the pipeline made of it."""
+        joints and altitude it was processed with (and the IMU samples it brought, in
+        `result`), and what the pipeline made of it (the fused altitude too)."""
         s = self._sensors
         sensors = s.frame_item(frame, s.states_until(frame.stamp_s))
         joints = dict(joints)
@@ -291,11 +294,21 @@ class ScanRecorder:
             self._points.append(points_world)
         t = frame.stamp_s
 
+        samples = result.attitude_samples
+        depth_m = result.template_depth_m
+
         def item() -> Encoded:
             out = list(sensors())
             names = self.config.robot.joint_names
+            if samples is not None:
+                # Before the joints: reprocess has a frame's inputs once its joints and
+                # altitude are in, so the samples must be there by then.
+                data = msg.attitude_samples(samples.stamps_s.tolist(), samples.roll_pitch_rad)
+                out.append(("/seagrasp/scan/attitude", t, data))
             out.append(("/seagrasp/scan/joints", t, msg.joints_at(t, joints, names)))
             out.append(("/seagrasp/scan/altitude", t, msg.altitude_at(t, altitude_m)))
+            if depth_m is not None:
+                out.append(("/seagrasp/scan/altitude_fused", t, msg.altitude_at(t, depth_m)))
             out.append(
                 (
                     "/seagrasp/scan/track",

@@ -40,7 +40,9 @@ from mcap.reader import make_reader
 from server.config import DEFAULT_CONFIG_PATH, Config, from_dict, migrate_moved_keys
 from server.drivers.base import CameraInfo
 from server.errors import ConfigError, InvalidInputError
+from server.pipeline.attitude import AttitudeSamples, camera_in_world
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.lens import Lens
 from server.pipeline.scan import ScanReconstructor, clean_cloud, height_colors
 from server.pipeline.sweep import SweepEnd, SweepMonitor, choose_template
 from server.recording import _messages as msg
@@ -54,9 +56,13 @@ DECODE_THREADS = 2
 _FRAME_TOPICS = (
     "/seagrasp/scan/meta",
     "/camera/image_raw/compressed",
+    "/seagrasp/scan/attitude",
     "/seagrasp/scan/joints",
     "/seagrasp/scan/altitude",
 )
+# What a processed frame has in every recording; the attitude comes before them when the
+# vehicle's was recorded (`ScanRecorder.frame`).
+_FRAME_PARTS = {"image", "joints", "altitude"}
 
 
 @dataclass(frozen=True)
@@ -67,6 +73,7 @@ class RecordedFrame:
     rgb: npt.NDArray[np.uint8]
     joints: dict[str, float]
     altitude_m: float | None
+    attitude: AttitudeSamples | None = None  # the IMU samples the frame brought
 
 
 @dataclass(frozen=True)
@@ -196,6 +203,7 @@ class _RawFrame(NamedTuple):
     image: bytes  # the CompressedImage message (CDR)
     joints: dict[str, float]
     altitude_m: float | None
+    attitude: AttitudeSamples | None
 
 
 def _raw_frames(path: str | Path) -> Iterator[_RawFrame]:
@@ -208,18 +216,24 @@ def _raw_frames(path: str | Path) -> Iterator[_RawFrame]:
         elif m.topic == "/seagrasp/scan/joints":
             js = msg.decode_joint_state(m.data)
             part["joints"] = dict(zip(js.names, js.position, strict=True))
+        elif m.topic == "/seagrasp/scan/attitude":
+            part["attitude"] = AttitudeSamples(*msg.decode_attitude_samples(m.data))
         else:
             part["altitude"] = msg.decode_range(m.data).value
-        if len(part) == 3:
+        if _FRAME_PARTS <= part.keys():
             del parts[m.log_time_ns]
-            yield _RawFrame(m.stamp_s, part["image"], part["joints"], part["altitude"])
+            yield _RawFrame(
+                m.stamp_s, part["image"], part["joints"], part["altitude"], part.get("attitude")
+            )
         # Images of frames the pipeline never processed have no joints: forget them.
         for stale in [t for t in parts if t < m.log_time_ns - 1_000_000_000]:
             del parts[stale]
 
 
 def _decoded(raw: _RawFrame) -> RecordedFrame:
-    return RecordedFrame(raw.stamp_s, msg.decode_image(raw.image)[3], raw.joints, raw.altitude_m)
+    return RecordedFrame(
+        raw.stamp_s, msg.decode_image(raw.image)[3], raw.joints, raw.altitude_m, raw.attitude
+    )
 
 
 def recorded_frames(path: str | Path) -> Iterator[RecordedFrame]:
@@ -283,7 +297,8 @@ def reprocess(
     Args:
         path: a scan's recording.mcap (complete or cut short).
         config: None for the recording's own; else the pipeline settings to use ([scan]
-            template_px, max_lost_frames, motion_compensation; [laser] color_rgb), with the
+            template_px, max_lost_frames, motion_compensation, stripe_filter; [laser]
+            color_rgb, fan_deg), with the
             recording's robot package (ConfigError naming both if not).
         robot_dirs: folders searched for the recorded robot package before its recorded
             `robot.dirs` and config/robots.
@@ -327,9 +342,10 @@ def _reprocess(
         raise InvalidInputError(f"recording '{path}' holds no processed frame")
     roi: tuple[int, int, int, int] = tuple(meta["roi"])
     if not meta["roi_given"] and cfg.scan.template_px != recorded_cfg.scan.template_px:
-        roi = choose_template(
-            frame0.rgb, kinematics, K, frame0.joints, sweep_to, cfg.scan.template_px
-        )
+        # On the scan's view, as the live scan chose it: the first frame through the lens.
+        h, w = frame0.rgb.shape[:2]
+        view = Lens(K, info.distortion, (w, h)).undistort_image(frame0.rgb)
+        roi = choose_template(view, kinematics, K, frame0.joints, sweep_to, cfg.scan.template_px)
     points: list[npt.NDArray[np.float64]] = []
     status, error = "done", None
     done = converged = 0
@@ -344,10 +360,21 @@ def _reprocess(
             reference_rgb=cfg.laser.color_rgb,
             executor=pool,
             motion_compensation=cfg.scan.motion_compensation,
+            attitude_samples=frame0.attitude,
+            distortion=info.distortion,  # the recorded calibration
+            stripe_filter=cfg.scan.stripe_filter,
+            fan_deg=cfg.laser.fan_deg,
         )
         monitor = SweepMonitor(sweep_from, sweep_to, cfg.scan.max_lost_frames)
+        taken: list[float] = []
         for i, frame in enumerate(_chain(frame0, frames)):
-            result = recon.process(frame.rgb, frame.stamp_s, frame.joints, frame.altitude_m)
+            result = recon.process(
+                frame.rgb,
+                frame.stamp_s,
+                frame.joints,
+                frame.altitude_m,
+                attitude_samples=frame.attitude if i > 0 else None,
+            )
             done += 1
             if progress is not None:
                 progress(done, total)
@@ -364,9 +391,25 @@ def _reprocess(
                 break
             if result.converged and len(result.points_cam0):
                 points.append(result.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3])
+            if result.converged:
+                taken.append(frame.stamp_s)
             if end is not None:
                 break
+        refined = recon.refined_path()
     frames.close()
+    if refined is not None:
+        # A 6-DOF motion's final pass, as a live scan's (`ScanTask`): WMC0 with the attitude
+        # from both sides of the first frame, and the frames it took, again.
+        attitude0 = recon.refined_attitude0()
+        if attitude0 is not None:
+            T_vehicle_camera = kinematics.T_world_camera(np.zeros(4), meta["joints0"])
+            T_world_cam0 = camera_in_world(meta["vehicle0"], attitude0, T_vehicle_camera)
+        kept = set(taken)
+        points = [
+            f.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3]
+            for f in refined
+            if f.stamp_s in kept and len(f.points_cam0)
+        ]
     pts = np.concatenate(points) if points else np.empty((0, 3))
     pts = pts[clean_cloud(pts)]  # as a live scan's finished cloud
     colors = height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)

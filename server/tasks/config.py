@@ -36,6 +36,10 @@ class ScanConfig(Settings):
     # Transform each frame's points by the estimated camera motion (0Mt). Off only to measure
     # what the compensation is worth.
     motion_compensation: bool = True
+    # Only the peaks that behave like the stripe (width, continuity along the rows and from
+    # frame to frame: `server.pipeline.stripe_filter`) make points, so that marine snow and
+    # algae do not. Off only to measure what it is worth.
+    stripe_filter: bool = True
 
 
 @dataclass(frozen=True)

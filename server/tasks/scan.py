@@ -32,7 +32,14 @@ import numpy.typing as npt
 from server.config import Config
 from server.drivers.base import CameraFrame, RobotDriver, RobotState, Steppable, WaitsForConsumers
 from server.errors import InvalidInputError
+from server.pipeline.attitude import (
+    ATTITUDE_WINDOW_S,
+    AttitudeSamples,
+    AttitudeSeries,
+    camera_in_world,
+)
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.lens import Lens
 from server.pipeline.motion import TrajectorySample
 from server.pipeline.scan import (
     ScanFrameResult,
@@ -72,6 +79,9 @@ START_TIMEOUT_S = 60.0
 # The shortest sweep [the sweep joint's unit], and the speeds a sweep may take [its unit per s].
 MIN_SWEEP = 0.05
 SPEED_RANGE = (0.005, 1.0)
+# A vehicle whose roll and pitch stay within this at the first frame is level (a 4-DOF
+# vehicle, the ideal sim): its scan keeps the 4-DOF motion [rad].
+LEVEL_RAD = 1e-9
 
 
 @dataclass(frozen=True)
@@ -223,6 +233,13 @@ class ScanTask(RobotTask):
         self.sweep_end: SweepEnd | None = None
         # Wall time spent in the per-frame pipeline [s] (for benchmarks).
         self.pipeline_s = 0.0
+        # The reconstructor, and the stamps of the frames the cloud took (the final pass of a
+        # 6-DOF motion redoes those), and the newest IMU sample handed to it [s].
+        self._recon: ScanReconstructor | None = None
+        self._taken_s: list[float] = []
+        self._attitude_until_s = -math.inf
+        # The navigation (x, y, z, yaw) at the first frame and the camera's mount VMC.
+        self._camera0: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None
 
     @property
     def id(self) -> str:
@@ -358,6 +375,22 @@ class ScanTask(RobotTask):
         )
         return joints, altitude, nav
 
+    def _attitude_samples(self, stamp_s: float, since_s: float) -> AttitudeSamples:
+        """The IMU's roll and pitch in the driver's states stamped in (since_s, stamp_s]."""
+        states = [
+            s
+            for s in self.driver.states_between(since_s, stamp_s)
+            if since_s < s.stamp_s <= stamp_s
+        ]
+        if states:
+            self._attitude_until_s = max(self._attitude_until_s, states[-1].stamp_s)
+        return AttitudeSamples(
+            np.array([s.stamp_s for s in states], dtype=np.float64),
+            np.array([[s.vehicle.roll, s.vehicle.pitch] for s in states], dtype=np.float64).reshape(
+                -1, 2
+            ),
+        )
+
     def _first_frame(self) -> tuple[CameraFrame, RobotState]:
         frame = self.driver.latest_frame()
         frame = self.driver.wait_frame(frame.seq if frame else 0, self.cfg.frame_timeout_s)
@@ -406,15 +439,32 @@ class ScanTask(RobotTask):
                 "failed", "the robot reports no altitude, which the motion estimate needs"
             )
         T_world_cam0 = self.kinematics.T_world_camera(nav0, joints0)
+        # The IMU's record up to the first frame: a vehicle that rolls or pitches gets the
+        # 6-DOF motion, and the world sees its camera tilted.
+        samples0: AttitudeSamples | None = self._attitude_samples(
+            frame0.stamp_s, frame0.stamp_s - ATTITUDE_WINDOW_S
+        )
+        if samples0 is not None and (
+            len(samples0.stamps_s) == 0 or np.abs(samples0.roll_pitch_rad).max() <= LEVEL_RAD
+        ):
+            samples0 = None
+        self._camera0 = (nav0, self.kinematics.T_world_camera(np.zeros(4), joints0))
+        if samples0 is not None:
+            series = AttitudeSeries()
+            series.add(*samples0)
+            attitude0 = series.causal_at(frame0.stamp_s)
+            T_world_cam0 = camera_in_world(nav0, attitude0, self._camera0[1])
         rec.T_world_camera = matrix4x4(T_world_cam0)
         rec.started_robot_s = frame0.stamp_s
-        self.store.save_view(rec.id, frame0.rgb)
+        # The scan's view: its first frame in the pinhole geometry of K, where every pixel of
+        # the API lies (roi, p1, p2); the frames themselves stay raw.
+        h, w = frame0.rgb.shape[:2]
+        view = Lens(K, info.distortion, (w, h)).undistort_image(frame0.rgb)
+        self.store.save_view(rec.id, view)
         if self.params.roi is not None:
             roi = self.params.roi
         else:
-            roi = choose_template(
-                frame0.rgb, self.kinematics, K, joints0, self.sweep_to, cfg.template_px
-            )
+            roi = choose_template(view, self.kinematics, K, joints0, self.sweep_to, cfg.template_px)
         rec.roi = list(roi)
         rec.frames = 1
         rec.trajectory = [TrajectorySample(0.0, 0.0, 0.0, 0.0, 0.0)]
@@ -429,7 +479,12 @@ class ScanTask(RobotTask):
                 reference_rgb=self._reference_rgb(),
                 executor=pool,
                 motion_compensation=cfg.motion_compensation,
+                attitude_samples=samples0,
+                distortion=info.distortion,
+                stripe_filter=cfg.stripe_filter,
+                fan_deg=self.config.laser.fan_deg,
             )
+            self._recon = recon
             result0 = recon.process(frame0.rgb, frame0.stamp_s, joints0, altitude0)
             self._add(result0, T_world_cam0, frame0.stamp_s)
             if self.recorder is not None:
@@ -457,8 +512,15 @@ class ScanTask(RobotTask):
             while True:
                 frame = self._next_frame()
                 joints, altitude, _ = self._state_at(frame.stamp_s)
+                samples = (
+                    self._attitude_samples(frame.stamp_s, self._attitude_until_s)
+                    if recon.six_dof
+                    else None
+                )
                 t0 = time.perf_counter()
-                result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
+                result = recon.process(
+                    frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
+                )
                 self.pipeline_s += time.perf_counter() - t0
                 if self.recorder is not None:
                     self.recorder.frame(frame, joints, altitude, result)
@@ -521,6 +583,7 @@ class ScanTask(RobotTask):
         self, result: ScanFrameResult, T_world_cam0: npt.NDArray[np.float64], stamp_s: float
     ) -> None:
         rec = self.record
+        self._taken_s.append(stamp_s)
         if len(result.points_cam0):
             pts = result.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3]
             self._points.append(pts)
@@ -538,8 +601,33 @@ class ScanTask(RobotTask):
             pts, colors = self.cloud()
             self._on_cloud(self.record.id, pts, colors)
 
+    def _refine(self) -> None:
+        """A 6-DOF motion's final pass (`ScanReconstructor.refined_path`): WMC0 with the
+        attitude from both sides of the first frame, and the cloud and the trajectory again,
+        for the frames the cloud took."""
+        if self._recon is None or (refined := self._recon.refined_path()) is None:
+            return
+        rec = self.record
+        taken = set(self._taken_s)
+        attitude0 = self._recon.refined_attitude0()
+        if attitude0 is not None and self._camera0 is not None:
+            nav0, T_vehicle_camera = self._camera0
+            rec.T_world_camera = matrix4x4(camera_in_world(nav0, attitude0, T_vehicle_camera))
+        T_world_cam0 = np.asarray(rec.T_world_camera, dtype=np.float64)
+        t_start = rec.started_robot_s or 0.0
+        frames = [f for f in refined if f.stamp_s in taken]
+        pts = [f.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3] for f in frames]
+        self._points = [p for p in pts if len(p)]
+        rec.points = sum(len(p) for p in self._points)
+        rec.trajectory = [rec.trajectory[0]] + [
+            TrajectorySample.from_transform(f.stamp_s - t_start, f.T_cam0_camt)
+            for f in frames
+            if f.stamp_s > t_start
+        ]
+
     def _clean_cloud(self) -> None:
         """The finished cloud keeps what lies on surfaces (see `clean_cloud`)."""
+        self._refine()
         if self._points:
             pts = np.concatenate(self._points)
             self._points = [pts[clean_cloud(pts)]]

@@ -216,3 +216,50 @@ class FloorScene:
             for c in self._coeffs
         ]
         return np.stack(channels, axis=-1).astype(np.float32)
+
+
+def pinhole_coordinates(
+    K: npt.NDArray[np.float64], distortion: tuple[float, ...], shape: tuple[int, int]
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(u, v) (H, W): the pinhole pixel of K that each raw pixel of a camera with OpenCV's
+    lens `distortion` sees (cv2.undistortPoints to 1e-12 px). A scene rendered at these
+    coordinates is the raw frame of that camera."""
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    raw = np.stack((u.ravel(), v.ravel()), axis=1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-14)
+    pin = cv2.undistortPoints(
+        raw, K, np.asarray(distortion, np.float64), R=None, P=K, criteria=criteria
+    ).reshape(h, w, 2)
+    return pin[..., 0], pin[..., 1]
+
+
+def render_floor_at(
+    scene: FloorScene, pose: Similarity, u: npt.NDArray[np.float64], v: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float32]:
+    """`scene.render(pose, ...)` sampled at pinhole coordinates (u, v) (H, W) instead of the
+    pixel grid: with `pinhole_coordinates`, the raw frame of a camera with a lens."""
+    floor_from_image = np.linalg.inv(pose.matrix())
+    fx = floor_from_image[0, 0] * u + floor_from_image[0, 1] * v + floor_from_image[0, 2]
+    fy = floor_from_image[1, 0] * u + floor_from_image[1, 1] * v + floor_from_image[1, 2]
+    coords = np.stack((fy + (scene.shape[0] - 1) / 2, fx + (scene.shape[1] - 1) / 2))
+    channels = [
+        ndimage.map_coordinates(c, coords, order=3, mode="mirror", prefilter=False)
+        for c in scene._coeffs
+    ]
+    return np.stack(channels, axis=-1).astype(np.float32)
+
+
+def add_stripe_at(
+    img: npt.NDArray[np.float32],
+    u: npt.NDArray[np.float64],
+    v: npt.NDArray[np.float64],
+    centre_col: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
+    *,
+    sigma_px: float = 1.5,
+    strength: float = 0.7,
+) -> None:
+    """`add_stripe` (in place) for an image whose pixels see the pinhole coordinates (u, v)
+    (H, W): the stripe is Gaussian across pinhole columns, centred on `centre_col(v)`."""
+    profile = strength * np.exp(-0.5 * ((u - centre_col(v)) / sigma_px) ** 2)
+    img += (profile[..., None] * LASER_RGB).astype(np.float32)

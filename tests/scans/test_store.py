@@ -56,7 +56,17 @@ def test_a_record_with_every_field_set_survives_its_json() -> None:
     assert ScanRecord.from_dict(json.loads(json.dumps(record.as_dict()))) == record
 
 
-def test_todays_meta_json_loads_as_typed_values_and_is_written_back_unchanged(
+def _with_tilt(scan: dict) -> dict:
+    """The scan's JSON as written today: each trajectory entry with roll and pitch 0."""
+    return scan | {
+        "trajectory": [
+            {k: e[k] for k in ("t", "x", "y", "z")} | {"roll": 0.0, "pitch": 0.0, "yaw": e["yaw"]}
+            for e in scan["trajectory"]
+        ]
+    }
+
+
+def test_a_meta_json_from_before_the_tilt_loads_and_is_written_back_with_roll_and_pitch_0(
     tmp_path: Path,
 ) -> None:
     text = json.dumps(json.loads(SCAN_JSON), indent=1)
@@ -68,12 +78,35 @@ def test_todays_meta_json_loads_as_typed_values_and_is_written_back_unchanged(
     assert record == _full_record()
     assert record.params is not None and record.params.speed == 0.3
     assert record.trajectory[1].t_s == 0.033
+    assert (record.trajectory[1].roll, record.trajectory[1].pitch) == (0.0, 0.0)
     np.testing.assert_array_equal(np.asarray(record.T_world_camera)[:3, 3], [0.5, 0.0, 1.15])
     store.save_meta(record)
-    assert meta.read_text() == text
+    # Every key it had, with its value, and the trajectory's roll and pitch.
+    assert meta.read_text() == json.dumps(_with_tilt(json.loads(SCAN_JSON)), indent=1)
     # And the API shows the same JSON.
     shown = ScanStatus(**record.as_dict()).model_dump(mode="json")
-    assert {k: shown[k] for k in json.loads(SCAN_JSON)} == json.loads(SCAN_JSON)
+    assert {k: shown[k] for k in json.loads(SCAN_JSON)} == _with_tilt(json.loads(SCAN_JSON))
+
+
+def test_a_tilted_trajectory_survives_its_json_and_the_api(tmp_path: Path) -> None:
+    record = _full_record()
+    record.trajectory[1] = TrajectorySample(
+        0.033, 0.0012, -0.0004, 1e-05, -0.002, roll=0.01, pitch=-0.02
+    )
+    store = ScanStore(tmp_path)
+    store.create(record)
+    again = ScanStore(tmp_path).get(record.id)
+    assert again == record
+    shown = ScanStatus(**again.as_dict()).model_dump(mode="json")
+    assert shown["trajectory"][1] == {
+        "t": 0.033,
+        "x": 0.0012,
+        "y": -0.0004,
+        "z": 1e-05,
+        "roll": 0.01,
+        "pitch": -0.02,
+        "yaw": -0.002,
+    }
 
 
 def test_a_scan_before_its_first_frame_writes_empty_params_and_no_camera(tmp_path: Path) -> None:

@@ -26,7 +26,10 @@ Pixel = tuple[StrictFloat | StrictInt, StrictFloat | StrictInt]
 
 class GraspRequest(Body):
     scan_id: str = Field(description="The scan whose 2D view was clicked")
-    p1: Pixel = Field(description="First antipodal point [u, v] (u = column, v = row) [px]")
+    p1: Pixel = Field(
+        description="First antipodal point [u, v] (u = column, v = row) [px] on the scan's view "
+        "(view.jpg: pinhole pixels of the camera's K)"
+    )
     p2: Pixel = Field(description="Second antipodal point [u, v]; the jaw closes along p1 -> p2")
     width_m: StrictFloat | StrictInt | None = Field(
         None, description="Slab thickness [m] (default: config)"

@@ -4,7 +4,9 @@
 object, 503 while the robot's link is lost);
 `GET /api/scans` (oldest first); `GET /api/scans/{id}`; `GET /api/scans/{id}/cloud.ply`;
 `GET /api/scans/{id}/view.jpg`; `GET /api/scans/{id}/recording.mcap` (the scan recorded as
-MCAP with ROS 2 messages); `POST /api/scans/{id}/abort`. Unknown id: 404.
+MCAP with ROS 2 messages); `POST /api/scans/{id}/abort`;
+`POST /api/scans/{id}/suggestions` -> 200 ranked grasps on the scan (viewers too; 409 while it
+runs). Unknown id: 404.
 """
 
 from __future__ import annotations
@@ -16,12 +18,15 @@ from fastapi import APIRouter, Body, status
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field, StrictFloat, StrictInt
 
+from server.api.auth import VIEWERS_MAY
 from server.api.deps import CONTROL, ConsoleDep, RepairsDep
 from server.api.models import Body as _StrictBody
 from server.api.models import Error as ErrorModel
+from server.api.routes.grasps import GraspFrame
 from server.console import Console
 from server.errors import NotFoundError
 from server.pipeline.motion import vehicle_trajectory_world
+from server.pipeline.suggest import MAX_SUGGESTIONS
 from server.recording import RECORDING_FILE, removal_note
 from server.scans import ScanRecord
 from server.tasks import ScanParams
@@ -50,8 +55,35 @@ class ScanStart(_StrictBody):
         None, description="Another name of sweep_to (both given: they must agree)"
     )
     roi: tuple[StrictInt, StrictInt, StrictInt, StrictInt] | None = Field(
-        None, description="Floor template [x, y, w, h] in pixels (default: chosen automatically)"
+        None,
+        description="Floor template [x, y, w, h] in pixels of the scan's view (the first frame "
+        "undistorted to the camera's K, `view.jpg`; default: chosen automatically)",
     )
+
+
+class SuggestRequest(_StrictBody):
+    k: Annotated[StrictInt, Field(ge=1, le=MAX_SUGGESTIONS)] = Field(
+        5, description=f"How many suggestions, at most (1..{MAX_SUGGESTIONS})"
+    )
+
+
+class SuggestedGrasp(BaseModel):
+    """Two clicks that `POST /api/grasps` plans (with `width_m` = `slab_width_m`) into `grasp`."""
+
+    p1: list[float] = Field(description="First point [u, v] on the scan's 2D view [px]")
+    p2: list[float] = Field(description="Second point [u, v]; the jaw closes along p1 -> p2")
+    slab_width_m: float = Field(description="The slab to plan them with (`width_m`) [m]")
+    object_width_m: float = Field(description="The object's width between them, as planned [m]")
+    score: float = Field(description="In [0, 1], higher is better")
+    grasp: GraspFrame = Field(description="G as the plan of these clicks gives it")
+    why: str = Field(description="The dominant reasons, in words")
+
+
+class SuggestionList(BaseModel):
+    """Best first; empty when nothing on the scan is graspable, with the `reason`."""
+
+    suggestions: list[SuggestedGrasp]
+    reason: str | None
 
 
 class ScanCreated(BaseModel):
@@ -59,18 +91,24 @@ class ScanCreated(BaseModel):
 
 
 class TrajectoryPoint(BaseModel):
+    """A pose [m, rad]; its rotation is Rz(yaw) Ry(pitch) Rx(roll) (extrinsic x-y-z angles)."""
+
     t: float = Field(description="Robot time since the scan started [s]")
     x: float
     y: float
     z: float
+    roll: float = Field(0.0, description="Turn about x [rad]; 0 in scans before it was estimated")
+    pitch: float = Field(0.0, description="Turn about y [rad]; 0 in scans before it was estimated")
     yaw: float
 
 
 class ScanStatus(BaseModel):
     """A scan. `T_world_camera` is WMC0, the camera's OpenCV optical frame at scan start in the
     world (a world point projects with K and its inverse); `trajectory` is the estimated
-    camera displacement (0Mt) in the scan frame [m, rad]; `trajectory_world` is the vehicle's
-    path that it implies, in the world (WMC0 0Mt VMC^-1, VMC the camera's mount)."""
+    camera displacement (0Mt) in the scan frame [m, rad], each entry {t, x, y, z, roll, pitch,
+    yaw} (the angles extrinsic x-y-z of 0Mt's rotation in the scan-start optical frame);
+    `trajectory_world` is the vehicle's path that it implies, in the world (WMC0 0Mt VMC^-1,
+    VMC the camera's mount), its roll and pitch the vehicle's (REP 103)."""
 
     id: str
     created_utc: str
@@ -85,8 +123,8 @@ class ScanStatus(BaseModel):
     trajectory_world: list[TrajectoryPoint] = Field(
         default_factory=list,
         description="The vehicle's estimated pose in the world at each trajectory entry: "
-        "t is robot time [s] (started_robot_s + the entry's t), x, y, z [m], yaw [rad]; empty before the "
-        "scan's first frame",
+        "t is robot time [s] (started_robot_s + the entry's t), x, y, z [m], roll, pitch, yaw "
+        "[rad]; empty before the scan's first frame",
     )
     params: dict[str, Any]
     roi: list[int] | None
@@ -164,6 +202,9 @@ def scan_cloud(scan_id: str, console: ConsoleDep) -> FileResponse:
     responses={200: {"content": {"image/jpeg": {}}}},
 )
 def scan_view(scan_id: str, console: ConsoleDep) -> FileResponse:
+    """The scan's 2D view: its first frame undistorted to the camera's K at the same size (the
+    pinhole image of `/api/camera`'s K; its distortion removed). Every pixel of the API
+    (`roi`, `p1`, `p2`, suggestions) is a pixel of this view."""
     return FileResponse(console.scans.view_path(scan_id), media_type="image/jpeg")
 
 
@@ -201,6 +242,24 @@ def scan_recording(scan_id: str, console: ConsoleDep, repairs: RepairsDep) -> Fi
             + ")"
         )
     return FileResponse(path, media_type="application/octet-stream", filename=f"{scan_id}.mcap")
+
+
+@router.post("/{scan_id}/suggestions", openapi_extra=VIEWERS_MAY)
+async def suggest_grasps(
+    scan_id: str,
+    console: ConsoleDep,
+    body: Annotated[SuggestRequest | None, Body()] = None,
+) -> SuggestionList:
+    """Ranked antipodal grasps on a finished scan, each a pair of clicks that `POST
+    /api/grasps` plans. Nothing moves: viewers may ask too. 409 while the scan runs (or the
+    console scans or executes); a failed or aborted scan with points is as plannable as with
+    `POST /api/grasps`."""
+    k = (body or SuggestRequest()).k
+    result = await asyncio.to_thread(console.suggest_grasps, scan_id, k)
+    return SuggestionList(
+        suggestions=[SuggestedGrasp(**s.as_dict()) for s in result.suggestions],
+        reason=result.reason,
+    )
 
 
 @router.post("/{scan_id}/abort", dependencies=[CONTROL])

@@ -1,0 +1,194 @@
+"""Which of a frame's peaks are the laser stripe.
+
+`detect_stripe` finds at most one narrow, laser-coloured peak per image row. Most are the
+stripe; some are not: marine snow the sheet lights in the water (bright specks a few rows
+tall, anywhere along the sheet), green algae and other greenish texture in rows the stripe
+does not reach, the edges of a green blob. Each would triangulate to a point where no
+surface is. `StripeFilter` keeps the peaks that behave like the stripe:
+
+1. Continuity along the rows, and the profile's width: the stripe is a curve, so a peak of
+   it has others near its local line (through it, fitted to the peaks within `SUPPORT_ROWS`
+   rows near it), on whose lines it lies too, and whose profile is about as wide as its own
+   (within `WIDTH_RATIO`). Each peak is linked to the nearest such peak above it; the
+   chains of links are the stripe's pieces, bridging rows where it is dim or broken. A piece is the stripe when it
+   has at least `MIN_SUPPORT` peaks and is longer than `ELONGATION` times its light's width
+   (FWHM): a lit speck of marine snow is a few rows tall and off the stripe's line, a green
+   blob or an algae clump is about as tall as it is wide, and its rows' widths change.
+2. Continuity from frame to frame: the sweep moves the stripe little between frames, so a
+   peak outside the stripe's pieces is still kept when the previous frame had light in its
+   row where the stripe's shift since then puts it (the median column change over the rows
+   with a peak in both frames, within `FRAME_TOL_PX`; within `motion_px` of the previous
+   frame's light when too few rows give that shift). A lit speck is in the sheet for one
+   frame and stays where it is while the stripe moves on; a stone or the edge of an object
+   stays in the stripe frame after frame (the first frame it shows in, its piece is lost).
+
+The plane's geometry (a point must lie inside the fan, in front of the emitter, within the
+depth range) is checked on the triangulated points (`server.pipeline.reconstruction.in_laser_fan`
+and the depth limits of `ScanReconstructor`).
+
+Lengths in rows are given for a 480-row image and scaled with its height; columns are given
+for a 640-column one and scaled up for wider images only (the stripe's noise in pixels does
+not shrink with the image). Peaks are raw pixels [row, col] as `detect_stripe` gives them.
+"""
+
+from __future__ import annotations
+
+from typing import cast
+
+import numpy as np
+import numpy.typing as npt
+from numpy.lib.stride_tricks import as_strided
+
+from server.pipeline.laser import StripePeaks
+
+__all__ = ["StripeFilter"]
+
+REFERENCE_ROWS = 480
+REFERENCE_COLS = 640
+# A peak's local line: through it, fitted to the peaks within this many rows [rows at 480];
+# those within SUPPORT_PX of it [px at 640] (the stripe's noise) and with a
+# profile sigma within WIDTH_RATIO of its own are its neighbours on the stripe. Sigmas under
+# MIN_SIGMA_PX count as that (narrower is not measured: the fit falls back on the core).
+SUPPORT_ROWS = 20
+SUPPORT_PX = 4.0
+WIDTH_RATIO = 2.5
+MIN_SIGMA_PX = 0.5
+# A piece of stripe has at least this many peaks [peaks at 480 rows] and spans at least
+# ELONGATION times its mean FWHM in rows.
+MIN_SUPPORT = 8
+MIN_SUPPORT_FLOOR = 4
+MIN_SUPPORT_ROWS = 5
+ELONGATION = 5.0
+# A peak continues the previous frame's light within this of it, after the stripe's shift
+# between the frames [px at 640]; the shift needs this many rows with a peak in both
+# frames, else the peak needs only to be within `motion_px` of the previous frame's light.
+FRAME_TOL_PX = 4.0
+MIN_SHIFT_ROWS = 5
+_FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
+_LOG_WIDTH_RATIO = np.float32(np.log(WIDTH_RATIO))
+# Pointer-jumping rounds that find each chain's first peak: 2^k >= any chain's length.
+_JUMPS = 10
+
+
+class StripeFilter:
+    """Keeps the peaks of each frame that are the laser stripe (see the module docstring).
+
+    One per scan, fed every frame in order (it remembers the previous frame's light); not
+    thread-safe.
+
+    Args:
+        image_size: (width, height) of the frames [px].
+        motion_px: how far the stripe may move between two frames [px at this image's width]
+            when its shift cannot be measured.
+    """
+
+    def __init__(self, image_size: tuple[int, int], motion_px: float) -> None:
+        w, h = image_size
+        col_scale = max(w / REFERENCE_COLS, 1.0)
+        row_scale = h / REFERENCE_ROWS
+        self.support_rows = max(MIN_SUPPORT_ROWS, round(SUPPORT_ROWS * row_scale))
+        self.min_support = max(MIN_SUPPORT_FLOOR, round(MIN_SUPPORT * row_scale))
+        self.support_px = SUPPORT_PX * col_scale
+        self.frame_tol_px = FRAME_TOL_PX * col_scale
+        self.motion_px = float(motion_px)
+        self._height = h
+        # The previous frame's light: its column per row (NaN: none).
+        self._previous: npt.NDArray[np.float64] | None = None
+
+    def __call__(self, stripe: StripePeaks) -> npt.NDArray[np.float64]:
+        """The stripe's peaks (M, 2) [row, col] among a frame's `stripe` peaks, in order."""
+        peaks = stripe.peaks
+        rows = peaks[:, 0].astype(np.intp)
+        cols = peaks[:, 1]
+        keep = self._pieces(rows, cols, stripe.sigma_px) | self._follows(rows, cols)
+        self._remember(rows, cols)
+        return peaks[keep]
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _pieces(
+        self,
+        rows: npt.NDArray[np.intp],
+        cols: npt.NDArray[np.float64],
+        sigma_px: npt.NDArray[np.float64],
+    ) -> npt.NDArray[np.bool_]:
+        """Which peaks (sorted by row, at most one per row) lie on pieces of stripe."""
+        n = len(rows)
+        if n == 0:
+            return np.zeros(0, dtype=bool)
+        r = self.support_rows
+        # Neighbours by list position: at most one peak per row, so those within r rows
+        # are within r positions. Windows (n, 2r + 1) of the lists padded with peaks too far
+        # to count: r above (nearest last), the peak itself, r below.
+        f32 = np.float32
+        row32, col32 = rows.astype(f32), cols.astype(f32)
+        log_sigma = np.log(np.maximum(sigma_px, MIN_SIGMA_PX)).astype(f32)
+        d_row = _windows(row32, r, -1e6) - row32[:, None]
+        d_col = _windows(col32, r, 0.0) - col32[:, None]
+        near = np.abs(d_row) <= r
+        near[:, r] = False
+        # The local slope: least squares of the line through the peak over its neighbours,
+        # refitted over those near the line (a speck beside a stripe, rows off it above and
+        # below alike, gets a steep line through nothing but itself).
+        w = near * d_row
+        for tol in (3.0 * self.support_px, self.support_px):
+            slope = (w * d_col).sum(axis=1) / np.maximum((w * d_row).sum(axis=1), f32(1e-6))
+            off_line = np.abs(d_col - slope[:, None] * d_row)
+            w = (near & (off_line <= tol)) * d_row
+        d_log_sigma = _windows(log_sigma, r, 0.0) - log_sigma[:, None]
+        linked = near & (off_line <= self.support_px) & (np.abs(d_log_sigma) <= _LOG_WIDTH_RATIO)
+        # Both ways: each lies on the other's line (a line through a speck may pass through
+        # a peak of the stripe, the stripe's line not through the speck). Peak i + o holds
+        # i's link in its column for the offset -o.
+        pad_linked = np.concatenate(
+            (np.zeros((r, 2 * r + 1), bool), linked, np.zeros((r, 2 * r + 1), bool))
+        )
+        for k in range(2 * r + 1):
+            o = k - r
+            if o:
+                linked[:, k] &= pad_linked[r + o : r + o + n, 2 * r - k]
+        # Each peak's link: the nearest linked peak above it (itself when none); the chains
+        # of links are the pieces, named by their first peak.
+        above = linked[:, r - 1 :: -1]  # nearest first
+        first = above.argmax(axis=1)
+        parent = np.where(above[np.arange(n), first], np.arange(n) - 1 - first, np.arange(n))
+        for _ in range(_JUMPS):
+            parent = parent[parent]
+        count = np.bincount(parent, minlength=n)
+        top = rows  # a chain's first peak is its top row (links go up)
+        bottom = np.zeros(n, dtype=np.intp)
+        np.maximum.at(bottom, parent, rows)
+        sigma = np.maximum(sigma_px, MIN_SIGMA_PX)
+        fwhm = np.bincount(parent, weights=sigma, minlength=n) * _FWHM_PER_SIGMA
+        fwhm /= np.maximum(count, 1)
+        piece = (count >= self.min_support) & (bottom - top + 1 >= ELONGATION * fwhm)
+        return piece[parent]
+
+    def _follows(
+        self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.bool_]:
+        """Which peaks have the previous frame's light in their row, moved by the stripe's
+        shift since then (see the module docstring)."""
+        if self._previous is None or len(rows) == 0:
+            return np.zeros(len(rows), dtype=bool)
+        before = self._previous[rows]
+        both = np.isfinite(before)
+        if int(both.sum()) >= MIN_SHIFT_ROWS:
+            shift = float(np.median(cols[both] - before[both]))
+            return np.abs(cols - (before + shift)) <= self.frame_tol_px
+        return np.abs(cols - before) <= self.motion_px
+
+    def _remember(self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64]) -> None:
+        """This frame's light (every peak) for the next frame."""
+        previous = np.full(self._height, np.nan)
+        previous[rows] = cols
+        self._previous = previous
+
+
+def _windows(values: npt.NDArray[np.float32], r: int, fill: float) -> npt.NDArray[np.float32]:
+    """(n, 2r + 1) read-only view: row i holds values[i - r : i + r + 1], `fill` past the ends."""
+    pad = np.full(r, fill, dtype=values.dtype)
+    padded = np.concatenate((pad, values, pad))
+    step = padded.strides[0]
+    view = as_strided(padded, (len(values), 2 * r + 1), (step, step), writeable=False)
+    return cast(npt.NDArray[np.float32], view)
