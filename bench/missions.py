@@ -1,16 +1,30 @@
 """Randomised sim grasp missions (the success-rate part of the grasp benchmark).
 
-Each trial, for each robot package and each scene its jaw can take (`GRASPABLE_SCENES`): a
-fresh scene (the seed sets the object's shape variation, position and heading,
-the seafloor, the current's noise), a random mean current, a full scan at the configured
-resolution, two clicks from the sim's truth with +/-3 px of uniform noise (the operator),
-plan, approve, execute. A refused plan is clicked again on the scene's next graspable part,
-as an operator would after reading the reason (counted as a retry). Success is what the
-console itself reports (jaw holding after the lift), cross-checked against truth: the
-grasped part of the object rose by at least 10 cm.
+Each trial (a robot package, a scene, a seed): a fresh scene (the seed sets the object's
+shape variation, position and heading, the seafloor, the current's noise, the laser's mount
+error, the navigation's drift), a random mean current, a full scan at `--width`, two clicks
+from the sim's truth with +/-3 px of uniform noise (the operator) on the scan's view (pinhole
+pixels of K: the view is undistorted), plan, approve, execute. A refused plan is clicked
+again on the object's next graspable part, as an operator would after reading the reason
+(counted as a retry). Success is what the console itself reports (the jaw holding after the
+lift), cross-checked against the truth: the grasped part of the object rose by at least 10 cm.
 
-    MUJOCO_GL=egl .venv/bin/python bench/missions.py [--trials 20] [--width 640] [--no-write]
-        [--robot arm5e-g500] [--scene urchin]
+Scenes: each robot package's built-in ones (`GRASPABLE_SCENES`) and, for the arm5e-g500
+(whose jaw takes them), scene "mesh" with each of `tests.objects.MESHES` (named
+`mesh:<name>`).
+
+Where the jaw closed, in truth: the hand frame H as the jaw starts closing (the close
+step's first frame; the robot holds still while it closes), through the true camera at that frame and the forward kinematics of the joints, against
+the planned G mapped into the true world through the true camera at the scan's first frame
+(the plan lives in the navigation's world). The navigation's error at the scan's start and at
+the close are reported apart.
+
+Trials go to a log, one JSON line each (`--log`); a trial already in it is not run again, so
+the bench resumes where it stopped.
+
+    MUJOCO_GL=egl .venv/bin/python bench/missions.py [--trials 20] [--width 640]
+        [--realism dive] [--robot arm5e-g500] [--scene urchin --scene mesh:box]
+        [--log bench/missions.jsonl] [--report-only] [--no-write]
 
 Figures go to bench/RESULTS.md, section "## Grasp missions (bench/missions.py)".
 """
@@ -19,12 +33,14 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # The repository's root, for the test helpers that score against the sim's truth (not installed).
@@ -32,12 +48,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
+from results import code_version, code_versions, machine, write_section  # noqa: E402  (bench/ is on sys.path)
 
 from server.config import load_config  # noqa: E402
 from server.console import Console  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
+from server.drivers.sim.assets import ObjectAsset  # noqa: E402
+from server.drivers.sim.mesh import mesh_asset  # noqa: E402
 from server.errors import SeagraspError  # noqa: E402
+from server.pipeline.kinematics import CAMERA_FRAME, HAND_FRAME, RobotKinematics  # noqa: E402
+from server.pipeline.transforms import quat_wxyz_to_matrix  # noqa: E402
 from server.tasks import ScanParams  # noqa: E402
 from tests.evaluation import (  # noqa: E402
     GRASP_PARTS,
@@ -45,138 +65,323 @@ from tests.evaluation import (  # noqa: E402
     clicks_from_truth,
     grasped_point_rise,
 )
+from tests.objects import MESHES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Grasp missions (bench/missions.py)"
+GOAL_SUCCESS = 0.95
+GOAL_TRIALS = 20
+GOAL_CLOSE_M = 0.01
+# The robot package whose jaw takes the meshes.
+MESH_ROBOT = "arm5e-g500"
+MESH_PREFIX = "mesh:"
+Parts = tuple[tuple[tuple[float, float, float], float], ...]
+
+
+def scenes_of(robot: str) -> tuple[str, ...]:
+    """The scenes a robot package's trials run: its built-in ones, then the meshes."""
+    meshes = tuple(MESH_PREFIX + m for m in MESHES) if robot == MESH_ROBOT else ()
+    return GRASPABLE_SCENES[robot] + meshes
+
+
+def _object(scene: str, cache_dir: Path) -> tuple[str, ObjectAsset | None, Parts]:
+    """(the sim's scene, its mesh or None, the grasp parts) of a bench scene name."""
+    if not scene.startswith(MESH_PREFIX):
+        return scene, None, GRASP_PARTS[scene]
+    build, parts = MESHES[scene.removeprefix(MESH_PREFIX)]
+    vertices, faces = build()
+    return "mesh", mesh_asset(vertices, faces, cache_dir=cache_dir), parts
+
+
+def _pose_error_mm(truth: Any) -> list[float]:
+    """The navigation's error (estimate minus truth) x, y, z [mm] and yaw [deg] of a truth."""
+    t, n = truth.vehicle, truth.navigation
+    dyaw = (n.yaw - t.yaw + np.pi) % (2 * np.pi) - np.pi
+    return [round(1e3 * (n.x - t.x), 1), round(1e3 * (n.y - t.y), 1), round(1e3 * (n.z - t.z), 1),
+            round(float(np.degrees(dyaw)), 2)]  # fmt: skip
+
+
+def _hand_at_close(
+    driver: SimDriver,
+    kinematics: RobotKinematics,
+    stamp_s: float,
+    frame_stamps: list[float],
+) -> tuple[np.ndarray, Any] | None:
+    """H in the true world [m] at the frame nearest robot time `stamp_s` (the true camera and
+    the joints there), with that frame's truth; None without a frame within 0.2 s."""
+    if not frame_stamps:
+        return None
+    stamp = min(frame_stamps, key=lambda s: abs(s - stamp_s))
+    if abs(stamp - stamp_s) > 0.2:
+        return None
+    truth = driver.frame_truth(stamp)
+    states = driver.states_between(stamp - 0.05, stamp + 0.05)
+    state = min(states, key=lambda s: abs(s.stamp_s - stamp))
+    poses = kinematics.frame_poses(kinematics.configuration((0, 0, 0, 0), state.joints))
+    T_camera_hand = np.linalg.solve(poses[CAMERA_FRAME], poses[HAND_FRAME])
+    return (truth.T_world_camera @ T_camera_hand)[:3, 3], truth
 
 
 def trial(
-    robot: str, scene: str, seed: int, width: int, data_dir: str, realism: str
-) -> dict[str, object]:
+    robot: str, scene: str, seed: int, width: int, data_dir: str, realism: str, cache_dir: Path
+) -> dict[str, Any]:
+    """One mission; the outcome as a JSON-able dict."""
     rng = np.random.default_rng([seed, 77])
     current = [float(v) for v in rng.uniform(-0.08, 0.08, size=2)] + [0.0]
-    height = width * 3 // 4
     config = load_config(robot=robot).replace(
         **{
             "camera.width": width,
-            "camera.height": height,
+            "camera.height": width * 3 // 4,
             "sim.realtime": False,
             "sim.current.mean_mps": current,
             "sim.realism": realism,
             "server.data_dir": data_dir,
         }
     )
+    sim_scene, mesh, parts = _object(scene, cache_dir)
     t0 = time.perf_counter()
+    out: dict[str, Any] = {"ok": False, "truth_ok": False, "stage": "scan"}
     with SimDriver(config) as driver:
-        driver.reset(seed, scene)
+        driver.reset(seed, sim_scene, mesh=mesh)
         console = Console(config, driver)
         scan = console.start_scan(ScanParams())
         while console.running_scan() is not None:
             time.sleep(0.1)
         scan = console.scans.get(scan.id)
-        if scan.status != "done":
-            return {
-                "ok": False,
+        out["points"] = scan.points
+        if scan.status != "done" or scan.T_world_camera is None:
+            return out | {
                 "why": f"scan {scan.status}: {scan.error}",
                 "wall_s": time.perf_counter() - t0,
             }
-        before = driver.truth()
-        # The operator clicks where the object shows on the view: the true camera at the scan's
-        # first frame took it, through the lens.
         assert scan.started_robot_s is not None
-        camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
+        before = driver.truth()
+        start = driver.frame_truth(scan.started_robot_s)
+        out["nav_error_scan_start"] = _pose_error_mm(start)
+        # The true world from the console's (navigation's) one, at the scan's first frame.
+        T_true_nav = start.T_world_camera @ np.linalg.inv(np.asarray(scan.T_world_camera))
         info = driver.camera_info
-        distortion = info.distortion if any(info.distortion) else None
+        out["stage"] = "plan"
         reasons, plan, part = [], None, 0
-        for part in range(len(GRASP_PARTS[scene])):
-            p1, p2 = clicks_from_truth(before, camera0, info.K, 3.0, rng, part, distortion)
+        for part in range(len(parts)):
+            # The view is the first frame undistorted to K: clicks are pinhole pixels of K.
+            p1, p2 = clicks_from_truth(before, start.T_world_camera, info.K, 3.0, rng, part,
+                                       parts=parts)  # fmt: skip
             try:
                 plan = console.plan_grasp(scan.id, p1, p2, None)
                 break
             except SeagraspError as exc:
                 reasons.append(exc.message)
-        if plan is None:
-            return {
-                "ok": False,
-                "why": f"no plan: {reasons[-1]}",
-                "retries": len(reasons),
-                "wall_s": time.perf_counter() - t0,
-            }
+        out["retries"] = len(reasons)
+        if plan is None or plan.grasp is None:
+            return out | {"why": f"no plan: {reasons[-1]}", "wall_s": time.perf_counter() - t0}
+        T_G = np.eye(4)
+        T_G[:3, :3] = quat_wxyz_to_matrix(plan.grasp.quaternion_wxyz)
+        T_G[:3, 3] = plan.grasp.position_m
+        G_true = (T_true_nav @ T_G)[:3, 3]
+        obj = before.objects[0]
+        part_true = np.asarray(obj.position) + quat_wxyz_to_matrix(
+            obj.quaternion_wxyz
+        ) @ np.asarray(parts[part][0])
+        # Where the plan put G against the clicked part's point, in truth (x, y, z [mm]).
+        out["G_vs_part_mm"] = [round(float(v), 1) for v in 1e3 * (G_true - part_true)]
+        out["stage"] = "execution"
+        kinematics = RobotKinematics.from_robot(config.robot)
         console.approve(plan.id, "bench")
+        frame_stamps: list[float] = []
+        closed: tuple[np.ndarray, Any] | None = None
         while console.phase == "executing":
-            time.sleep(0.2)
-        rise = grasped_point_rise(before, driver.truth(), part)
-        ok = plan.status == "succeeded"
-        return {
-            "ok": ok,
+            frame = driver.latest_frame()
+            if frame is not None and (not frame_stamps or frame.stamp_s != frame_stamps[-1]):
+                frame_stamps = [*frame_stamps[-200:], frame.stamp_s]
+            record = console.grasps.get(plan.id)
+            close = [s for s in record.steps if s.step == "close" and s.robot_time_s is not None]
+            if close and closed is None:
+                closed = _hand_at_close(driver, kinematics, close[0].robot_time_s, frame_stamps)
+            time.sleep(0.02)
+        plan = console.grasps.get(plan.id)
+        if closed is not None:
+            hand_true, truth_close = closed
+            out["hand_vs_G_mm"] = [round(float(v), 1) for v in 1e3 * (hand_true - G_true)]
+            out["nav_error_close"] = _pose_error_mm(truth_close)
+        rise = grasped_point_rise(before, driver.truth(), part, parts=parts)
+        steps = [s.step for s in plan.steps]
+        return out | {
+            "ok": plan.status == "succeeded",
             "truth_ok": rise > 0.10,
+            "stage": "done" if plan.status == "succeeded" else f"execution: {plan.step}",
             "why": plan.error,
-            "retries": len(reasons),
-            "rise_m": rise,
+            "steps": steps,
+            "rise_m": round(rise, 3),
             "wall_s": time.perf_counter() - t0,
             "ik_iterations": plan.ik.iterations if plan.ik is not None else None,
         }
 
 
+def _key(r: dict[str, Any]) -> tuple[Any, ...]:
+    return (r["realism"], r["robot"], r["width"], r["scene"], r["seed"])
+
+
+def _load(log: Path) -> dict[tuple[Any, ...], dict[str, Any]]:
+    done: dict[tuple[Any, ...], dict[str, Any]] = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                done[_key(r)] = r
+    return done
+
+
+def _close_m(r: dict[str, Any]) -> float | None:
+    v = r.get("hand_vs_G_mm")
+    return None if v is None else 1e-3 * float(np.linalg.norm(v))
+
+
+def report(
+    done: dict[tuple[Any, ...], dict[str, Any]], pairs: list[tuple[str, str, str]], trials: int,
+    width: int,
+) -> str:  # fmt: skip
+    """The section of bench/RESULTS.md for the trials in `done` (seeds 100 on)."""
+    lines = [
+        SECTION,
+        "",
+        f"Machine: {machine()}. Date: {datetime.date.today()}. Camera {width}x{width * 3 // 4}, "
+        "each package's sweep, sim unpaced; clicks from truth +/-3 px (projected by the true "
+        "camera at the scan's first frame onto the undistorted view); random mean current up "
+        "to 0.08 m/s per axis; seeds 100 on. `ideal`: the world the method's model describes; "
+        '`dive`: `sim.realism = "dive"` (drifting navigation, tilting vehicle, '
+        "DVL, lens, relief, marine snow, the laser's mount error). Meshes (`mesh:<name>`) are "
+        "`tests/objects.py`'s, in the sim's scene \"mesh\". Success: the console's (the jaw "
+        "holds after the lift); truth: the grasped part rose >= 10 cm. Jaw at closing: the "
+        "hand frame H in truth as the jaw starts closing, against the planned G mapped into the "
+        "true world through the true camera at the scan's first frame.",
+        "",
+        "| profile | robot | scene | trials | succeeded (console) | lifted >= 10 cm (truth) | "
+        "plans needing a re-click | jaw vs G at closing, median [mm] | navigation error at "
+        "closing, median [mm] | median wall per mission [s] | failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    goals: list[tuple[str, str, float, int]] = []
+    closes: list[float] = []
+    reported: list[dict[str, Any]] = []
+    for realism, robot, scene in pairs:
+        rs = [
+            done[k]
+            for k in ((realism, robot, width, scene, 100 + i) for i in range(trials))
+            if k in done
+        ]
+        if not rs:
+            continue
+        reported += rs
+        n = len(rs)
+        ok = sum(bool(r["ok"]) for r in rs)
+        truth_ok = sum(bool(r.get("truth_ok")) for r in rs)
+        retried = sum(1 for r in rs if r.get("retries"))
+        wall = statistics.median(float(r["wall_s"]) for r in rs)
+        close = [c for r in rs if (c := _close_m(r)) is not None]
+        nav = [
+            float(np.linalg.norm(r["nav_error_close"][:3])) for r in rs if r.get("nav_error_close")
+        ]
+        if realism == "dive":
+            closes += close
+        fails = (
+            "; ".join(
+                sorted({f"{r.get('stage')}: {str(r.get('why'))[:90]}" for r in rs if not r["ok"]})
+            )
+            or "-"
+        )
+        lines.append(
+            f"| {realism} | {robot} | {scene} | {n} | {ok} ({100 * ok / n:.0f} %) | {truth_ok} | "
+            f"{retried} | {1e3 * statistics.median(close) if close else float('nan'):.1f} | "
+            f"{statistics.median(nav) if nav else float('nan'):.1f} | {wall:.0f} | {fails} |"
+        )
+        if realism == "dive":
+            goals.append((robot, scene, ok / n, n))
+    met = all(rate >= GOAL_SUCCESS and n >= GOAL_TRIALS for _, _, rate, n in goals)
+    scenes = {s for _, s, _, _ in goals}
+    meshes = {s for s in scenes if s.startswith(MESH_PREFIX)}
+    enough = {"amphora", "urchin"} <= scenes and len(meshes) >= 5
+    close_median = statistics.median(closes) if closes else float("nan")
+    lines += [
+        "",
+        f"Code measured: {code_versions(reported)}.",
+        "",
+        f"Goals on the dive: success >= {100 * GOAL_SUCCESS:.0f} % per scene over >= "
+        f"{GOAL_TRIALS} trials on amphora, urchin and >= 5 meshes: "
+        f"{'met' if met and enough else 'NOT met'} ("
+        + ", ".join(
+            f"{s if robot == MESH_ROBOT else robot + ' ' + s} {100 * r:.0f} % of {n}"
+            for robot, s, r, n in goals
+        )
+        + f"); the jaw at closing within {1e3 * GOAL_CLOSE_M:.0f} mm of the planned G in "
+        f"median: {'met' if close_median <= GOAL_CLOSE_M else 'NOT met'} "
+        f"({1e3 * close_median:.1f} mm over {len(closes)} closes).",
+    ]
+    return "\n".join(lines)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=20, help="trials per scene")
+    parser.add_argument("--trials", type=int, default=GOAL_TRIALS, help="trials per scene")
     parser.add_argument("--width", type=int, default=640, help="camera width (height = 3/4 of it)")
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument(
         "--robot", action="append", choices=sorted(GRASPABLE_SCENES), help="robot package (all)"
     )
-    parser.add_argument("--scene", action="append", help="only these scenes (all each robot takes)")
     parser.add_argument(
-        "--realism", action="append", choices=("ideal", "dive"), help="sim profile (both)"
+        "--scene", action="append", help="only these scenes (all each robot takes; mesh:NAME)"
+    )
+    parser.add_argument(
+        "--realism", action="append", choices=("ideal", "dive"), help="sim profile (dive)"
+    )
+    parser.add_argument("--log", type=Path, default=ROOT / "bench" / "missions.jsonl")
+    parser.add_argument(
+        "--report-only", action="store_true", help="write the figures of the log, run nothing"
     )
     args = parser.parse_args()
     pairs = [
         (realism, robot, scene)
         for robot in args.robot or GRASPABLE_SCENES
-        for scene in GRASPABLE_SCENES[robot]
+        for scene in scenes_of(robot)
         if not args.scene or scene in args.scene
-        for realism in args.realism or ("ideal", "dive")
+        for realism in args.realism or ("dive",)
     ]
-    lines = [
-        SECTION,
-        "",
-        f"Machine: {machine()}. "
-        f"Date: {datetime.date.today()}. Camera {args.width}x{args.width * 3 // 4}, each package's "
-        "sweep, sim unpaced; clicks from truth +/-3 px (projected by the true camera at the "
-        "scan's first frame, through the lens); random mean current up to 0.08 m/s per axis. "
-        '`ideal`: the world the method\'s model describes; `dive`: `sim.realism = "dive"` '
-        "(drifting navigation, tilting vehicle, DVL, lens, relief, marine snow, laser mount "
-        "error; the console does not compensate any of it yet).",
-        "",
-        "| profile | robot | scene | trials | succeeded (console) | lifted >= 10 cm (truth) | plans needing a re-click | median wall per mission [s] | failures |",
-        "|---|---|---|---|---|---|---|---|---|",
+    done = _load(args.log)
+    # CoACD's convex pieces of the meshes, kept across runs (seconds each to make).
+    cache_dir = Path(tempfile.gettempdir()) / "seagrasp-missions-meshes"
+    todo = [
+        (realism, robot, scene, 100 + k)
+        for k in range(args.trials)
+        for realism, robot, scene in pairs
+        if (realism, robot, args.width, scene, 100 + k) not in done
     ]
-    for realism, robot, scene in pairs:
-        results = []
-        with tempfile.TemporaryDirectory() as tmp:
-            for k in range(args.trials):
-                r = trial(robot, scene, 100 + k, args.width, tmp, realism)
-                results.append(r)
-                print(
-                    f"[{realism} {robot} {scene} {k + 1}/{args.trials}] "
-                    f"{'ok' if r['ok'] else 'FAILED'} "
-                    f"{'' if r['ok'] else r['why']} ({r['wall_s']:.0f} s)",
-                    flush=True,
-                )
-        ok = sum(bool(r["ok"]) for r in results)
-        truth_ok = sum(bool(r.get("truth_ok")) for r in results)
-        retried = sum(1 for r in results if r.get("retries"))
-        wall = statistics.median(float(r["wall_s"]) for r in results)
-        fails = "; ".join(sorted({str(r["why"])[:80] for r in results if not r["ok"]})) or "-"
-        line = (
-            f"| {realism} | {robot} | {scene} | {len(results)} | {ok} ({100 * ok / len(results):.0f} %) | {truth_ok} | {retried} | "
-            f"{wall:.0f} | {fails} |"
-        )
-        print(line, flush=True)
-        lines.append(line)
-    lines += ["", "Goal: >= 95 % per robot and scene."]
-    text = "\n".join(lines)
+    if args.report_only:
+        todo = []
+    code = code_version()
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (realism, robot, scene, seed) in enumerate(todo, 1):
+            try:
+                r = trial(robot, scene, seed, args.width, tmp, realism, cache_dir)
+            except Exception as exc:  # noqa: BLE001  the bench could not run it (not the robot)
+                # Not logged: a resumed run tries it again (e.g. a config being edited).
+                print(f"[{i}/{len(todo)} {realism} {robot} {scene} {seed}] not run: "
+                      f"{type(exc).__name__}: {exc}", flush=True)  # fmt: skip
+                time.sleep(30.0)
+                continue
+            r |= {"realism": realism, "robot": robot, "width": args.width, "scene": scene,
+                  "seed": seed, "code": code}  # fmt: skip
+            done[_key(r)] = r
+            with args.log.open("a") as f:
+                f.write(json.dumps(r) + "\n")
+            print(
+                f"[{i}/{len(todo)} {realism} {robot} {scene} {seed}] "
+                f"{'ok' if r['ok'] else 'FAILED ' + str(r.get('stage')) + ': ' + str(r.get('why'))}"
+                f" ({r['wall_s']:.0f} s)",
+                flush=True,
+            )
+            if not args.no_write and i % 5 == 0:
+                write_section(SECTION, report(done, pairs, args.trials, args.width))
+    text = report(done, pairs, args.trials, args.width)
     print(text)
     if not args.no_write:
         write_section(SECTION, text)

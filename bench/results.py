@@ -25,6 +25,31 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+def code_version() -> str:
+    """The commit the bench runs (short hash), with "+dirty" when the work tree differs from
+    it: every trial line of a resumable bench carries it, so a report says what code its
+    trials measured."""
+    try:
+        git = ["git", "-C", str(ROOT)]
+        head = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def code_versions(rows: list[dict[str, object]]) -> str:
+    """The code versions a report's trials ran on, "a1b2c3d (12 trials), ..." (lines
+    written before the stamp existed count as "unrecorded")."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        version = str(r.get("code", "unrecorded"))
+        counts[version] = counts.get(version, 0) + 1
+    return ", ".join(f"{v} ({n} trials)" for v, n in counts.items()) or "none"
+
+
 def write_section(section: str, text: str) -> None:
     """Replace (or append) the section headed `section` of bench/RESULTS.md with `text`,
     leaving the others; the file is read right before it is written (others run too)."""

@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from results import machine, start_console, write_section  # noqa: E402  (bench/ is on sys.path)
+from results import code_version, machine, start_console, write_section  # noqa: E402  (bench/ is on sys.path)
 
 from server.config import load_config  # noqa: E402
 from server.console import Console  # noqa: E402
@@ -116,10 +116,10 @@ def trial(
                 assert scan.started_robot_s is not None
                 camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
                 info = driver.camera_info
-                distortion = info.distortion if any(info.distortion) else None
                 reasons = []
                 for part in range(len(GRASP_PARTS[scene])):
-                    p1, p2 = clicks_from_truth(before, camera0, info.K, 3.0, rng, part, distortion)
+                    # The view is undistorted to K: its clicks are pinhole pixels.
+                    p1, p2 = clicks_from_truth(before, camera0, info.K, 3.0, rng, part)
                     try:
                         plan = console.plan_grasp(scan.id, p1, p2, None)
                         break
@@ -284,6 +284,7 @@ def main() -> int:
         for term in TERMS
         for k in range(args.ablation_trials)
     ]
+    code = code_version()
     with tempfile.TemporaryDirectory() as tmp:
         for n, (scene, seed, method) in enumerate(plan, 1):
             key = (args.realism, args.width, scene, seed, method)
@@ -291,6 +292,7 @@ def main() -> int:
                 continue
             r = trial(scene, seed, method, args.width, args.realism, tmp)
             r.update(zip(("realism", "width", "scene", "seed", "method"), key, strict=True))
+            r["code"] = code
             done[key] = r
             with args.log.open("a") as f:
                 f.write(json.dumps(r) + "\n")

@@ -1,5 +1,5 @@
 """The `seagrasp` command (also `python -m server`): one subcommand per task
-(`serve`, `scan`, `robot-sim`, `reprocess`, `make-cert`, `operators`).
+(`serve`, `scan`, `robot-sim`, `reprocess`, `calibrate`, `make-cert`, `operators`).
 
 Every expected failure (busy port, bad config, no GL backend, ...) ends with one line on
 stderr and exit code 2, never a traceback.
@@ -603,7 +603,54 @@ def _add_reprocess(commands: Any) -> None:
         help="folder searched for the recording's robot package before its recorded "
         "robot.dirs and config/robots (repeatable)",
     )
+    cmd.add_argument(
+        "--calibration",
+        metavar="current|none|FILE",
+        help="the laser calibration to apply (default: the one the scan recorded, which gives "
+        "the live cloud back): current (the one in use in --data-dir for the robot), none (the "
+        "kinematic model alone), or a JSON file (GET /api/calibration/laser's body, laser.json)",
+    )
+    cmd.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="the console's data dir, for --calibration current (default: the config's)",
+    )
     cmd.set_defaults(run=_reprocess)
+
+
+def _laser_calibration_arg(
+    value: str | None, data_dir: str | None, robot_name: str
+) -> dict[str, Any] | None | str:
+    """--calibration's calibration: "recorded" without one, None for `none`, else the GET
+    body of `current` (in use in the data dir) or of a JSON file."""
+    import json
+
+    from server.errors import InvalidInputError
+    from server.tasks.calibration import CalibrationRecord, CalibrationStore
+
+    if value is None:
+        return "recorded"
+    if value == "none":
+        return None
+    if value == "current":
+        root = data_dir if data_dir is not None else str(load_config().server.data_dir)
+        rec = CalibrationStore(root, robot_name).in_use()
+        if rec is None:
+            raise InvalidInputError(
+                f"--calibration current: no laser calibration is in use for robot "
+                f"'{robot_name}' in {root}"
+            )
+        return rec.as_dict(in_use=True)
+    try:
+        body = json.loads(Path(value).read_text())
+        return CalibrationRecord.from_dict(body).as_dict(in_use=True)
+    except OSError as exc:
+        raise InvalidInputError(f"--calibration {value}: {exc.strerror or exc}") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise InvalidInputError(
+            f"--calibration {value}: not a laser calibration (GET /api/calibration/laser's "
+            f"body): {exc}"
+        ) from None
 
 
 def _reprocess(args: argparse.Namespace) -> int:
@@ -628,7 +675,14 @@ def _reprocess(args: argparse.Namespace) -> int:
             bar.total = total
             bar.update(done - bar.n)
 
-        result = reprocess(args.recording, config, robot_dirs=robot_dirs, progress=progress)
+        calibration = _laser_calibration_arg(args.calibration, args.data_dir, config.robot.name)
+        result = reprocess(
+            args.recording,
+            config,
+            robot_dirs=robot_dirs,
+            progress=progress,
+            laser_calibration=calibration,  # type: ignore[arg-type]
+        )
     try:
         with open(args.out, "wb") as fh:
             fh.write(ply_bytes(result.points_world, result.colors))
@@ -642,6 +696,61 @@ def _reprocess(args: argparse.Namespace) -> int:
     )
     if result.status != "done":
         raise SeagraspError(f"the reprocessed scan {result.status}: {result.error}")
+    return 0
+
+
+# --- seagrasp calibrate --------------------------------------------------------------------
+
+
+def _add_calibrate(commands: Any) -> None:
+    cmd = commands.add_parser(
+        "calibrate",
+        help="calibrate the laser from recorded sweeps of one floor patch",
+        description="Fit the laser mount error's observable part (the plane's tilt about the "
+        "laser's y and z, its offset along x) to scan recordings of the same floor from a still "
+        "vehicle, made from configurations that differ (the shoulder angle, or the height by 10 "
+        "cm or more), registered by the floor tracker to the first one. A fit that converges "
+        "within [calibration]'s limits goes in use in DIR (calibration/<robot>/laser.json): "
+        "every later scan of a console on DIR applies it.",
+    )
+    cmd.add_argument("recordings", nargs="+", metavar="RECORDING", help="scan recordings (.mcap)")
+    cmd.add_argument("--data-dir", metavar="DIR", required=True, help="the console's data dir")
+    cmd.add_argument("--config", metavar="FILE", help="TOML file overriding the recording's config")
+    cmd.set_defaults(run=_calibrate)
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from server.pipeline.kinematics import RobotKinematics
+    from server.recording.reprocess import read_meta, scan_config
+    from server.tasks.calibration import (
+        CalibrationRecord,
+        CalibrationStore,
+        calibrate_from_recordings,
+    )
+
+    config = scan_config(read_meta(args.recordings[0]), args.config)
+    store = CalibrationStore(args.data_dir, config.robot.name)
+    record = CalibrationRecord(source=[os.path.basename(p) for p in args.recordings])
+    try:
+        cal, _ = calibrate_from_recordings(
+            args.recordings, RobotKinematics.from_robot(config.robot), config
+        )
+    except SeagraspError as exc:
+        record.status, record.error = "failed", exc.message
+        record.finished_utc = datetime.datetime.now(datetime.UTC).isoformat()
+        store.save_latest(record)
+        raise
+    record.done(cal)
+    record.status = "done"
+    record.finished_utc = datetime.datetime.now(datetime.UTC).isoformat()
+    store.save_latest(record)
+    store.use(record)
+    print(
+        f"seagrasp: calibrate done: ry {cal.ry_deg:+.3f} +/- {cal.sigma_ry_deg:.3f} deg, "
+        f"rz {cal.rz_deg:+.3f} +/- {cal.sigma_rz_deg:.3f} deg, dx {cal.dx_m * 1e3:+.3f} +/- "
+        f"{cal.sigma_dx_m * 1e3:.3f} mm from {cal.points} points (residual "
+        f"{cal.residual_mm:.2f} mm) -> {store.dir / 'laser.json'}"
+    )
     return 0
 
 
@@ -780,6 +889,7 @@ _COMMANDS: tuple[Callable[[Any], None], ...] = (
     _add_scan,
     _add_robot_sim,
     _add_reprocess,
+    _add_calibrate,
     _add_make_cert,
     _add_operators,
 )

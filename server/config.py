@@ -34,7 +34,7 @@ from server.pipeline.laser import LaserConfig
 from server.recording.config import RecordingConfig
 from server.robot.model import check_robot
 from server.robot.package import DEFAULT_ROBOT, RobotConfig, find_package, read_package
-from server.tasks.config import ExecutionConfig, ScanConfig
+from server.tasks.config import CalibrationConfig, ExecutionConfig, ScanConfig
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -60,6 +60,7 @@ class Config:
     laser: LaserConfig = field(default_factory=LaserConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     scan: ScanConfig = field(default_factory=ScanConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
     ik: IKConfig = field(default_factory=IKConfig)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from datetime import UTC, datetime
@@ -27,6 +28,7 @@ from server.errors import (
     ConflictError,
     DriverError,
     InvalidInputError,
+    NotFoundError,
     PipelineError,
     SeagraspError,
 )
@@ -47,6 +49,7 @@ from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.planning import GraspPose, IKSummary, plan_grasp_motion
 from server.pipeline.pose import Pose
+from server.pipeline.relocalisation import Relocalisation, Relocaliser
 from server.pipeline.scan import ScanFrameResult
 from server.pipeline.suggest import Candidates, Suggestions, find_candidates, suggest_grasps
 from server.recording import RECORDING_FILE, ExecutionRecorder, ScanRecorder
@@ -67,6 +70,14 @@ from server.tasks import (
     hand_in_world,
     jaw_holds,
 )
+from server.tasks.calibration import (
+    CalibrationRecord,
+    CalibrationStore,
+    CalibrationTask,
+    calibrate_from_recordings,
+    record_transform,
+)
+from server.tasks.floor_watch import FloorWatch
 
 log = logging.getLogger(__name__)
 
@@ -78,13 +89,22 @@ log = logging.getLogger(__name__)
 # after an e-stop, stays `stopped`; a second e-stop changes nothing; clearing it gives `idle`.
 SETTLED: tuple[Phase, ...] = ("idle", "scanned", "planned", "succeeded", "failed", "aborted")
 TRANSITIONS: Mapping[Phase, frozenset[Phase]] = {
-    **{p: frozenset({"scanning", "planned", "executing", "stopped", "idle"}) for p in SETTLED},
+    **{
+        p: frozenset({"scanning", "calibrating", "planned", "executing", "stopped", "idle"})
+        for p in SETTLED
+    },
     "scanning": frozenset({"scanned", "failed", "aborted", "stopped"}),
+    # A laser calibration ends in the phase it left (or stopped).
+    "calibrating": frozenset({*SETTLED, "stopped"}),
     "executing": frozenset({"succeeded", "failed", "aborted", "stopped", "idle"}),
     "stopped": frozenset({"idle", "stopped"}),
 }
 # The phase a running task of each kind keeps the console in.
-_TASK_PHASE: dict[str, Phase] = {"scan": "scanning", "grasp": "executing"}
+_TASK_PHASE: dict[str, Phase] = {
+    "scan": "scanning",
+    "grasp": "executing",
+    "calibration": "calibrating",
+}
 _SCAN_OUTCOME: dict[str, Phase] = {"done": "scanned", "failed": "failed", "aborted": "aborted"}
 # Largest single jog step of a revolute joint [rad] and of a prismatic one [m].
 MAX_JOG_RAD = 0.2
@@ -130,6 +150,16 @@ class Console:
         self.T_vehicle_camera = self.kinematics.copy().T_world_camera(np.zeros(4))
         self.scans = ScanStore(config.server.data_dir)
         self.grasps = GraspStore(config.server.data_dir)
+        # The laser calibration: the one in use (applied to every scan's kinematics from now
+        # on), the latest attempt and the task that runs one.
+        self.calibrations = CalibrationStore(config.server.data_dir, config.robot.name)
+        self._calibration_in_use: CalibrationRecord | None = self.calibrations.in_use()
+        self._calibration_latest: CalibrationRecord | None = (
+            self.calibrations.latest() or self._calibration_in_use
+        )
+        self._calibration: CalibrationTask | None = None
+        self._calibration_from: Phase = "idle"
+        self.kinematics.laser_correction = record_transform(self._calibration_in_use)
         self.audit = AuditLog(config.server.data_dir)
         # The data dir's usage and free-space floor, and the recordings' retention rule.
         self.disk = DataDisk(config.server.data_dir, config.recording)
@@ -143,6 +173,9 @@ class Console:
         # The last task of each kind (the execution's record tells what the jaw holds).
         self._scan: ScanTask | None = None
         self._execution: GraspTask | None = None
+        # The finished scan whose floor the camera follows (its relocalisation), until the
+        # next scan or a sim reset: None when no scan is being held.
+        self._floor_watch: FloorWatch | None = None
         # Plans made before the last e-stop must be made again.
         self._stop_epoch_utc = ""
         # Plans and scans from before the last sim reset saw another scene.
@@ -180,6 +213,9 @@ class Console:
         if the task is the one the phase is about (not after an e-stop, which stands), and the
         task writes its outcome into its record, both under the lock: whoever reads the phase
         afterwards reads the outcome too, and a record that says it ended comes with its phase."""
+        if isinstance(task, CalibrationTask):
+            self._calibration_ended(task, status, settle)
+            return
         with self._lock:
             current = self._scan if task.kind == "scan" else self._execution
             if task is current and self._phase == _TASK_PHASE[task.kind]:
@@ -188,11 +224,104 @@ class Console:
                 else:
                     self._enter(_SCAN_OUTCOME[status])
             settle()
+        if isinstance(task, ScanTask) and status == "done" and task is self._scan:
+            # Off the task's end: its record is persisted once this returns.
+            threading.Thread(
+                target=self._hold_floor, args=(task,), name="floor-hold", daemon=True
+            ).start()
         if isinstance(task, ScanTask) and task.record.points and task.record.T_world_camera:
             # A plan or suggestions come next: prepare for them meanwhile.
             threading.Thread(
                 target=self._warm_up, args=(task.record,), name="plan-warm-up", daemon=True
             ).start()
+
+    # -- relocalisation ----------------------------------------------------------------------
+
+    def _hold_floor(self, task: ScanTask) -> None:
+        """Follow a finished scan's floor on the live frames from now on (`FloorWatch`); a scan
+        the odometry cannot go on from is held by nothing (its plans run on the navigation).
+        Nothing is held once another scan or a reset has come meanwhile."""
+        rec = task.record
+        anchor = task.floor_anchor()
+        if anchor is None or rec.T_world_camera is None:
+            return
+        try:
+            r, g, b = self.config.laser.color_rgb
+            relocaliser = Relocaliser(
+                anchor,
+                np.asarray(rec.T_world_camera, dtype=np.float64),
+                self.T_vehicle_camera,
+                self.kinematics.copy(),
+                points_world=task.cloud()[0],
+                laser_rgb=(int(r), int(g), int(b)),
+            )
+        except SeagraspError as exc:
+            log.warning("scan %s: its floor cannot be followed: %s", rec.id, exc)
+            return
+        watch = FloorWatch(self.driver, relocaliser, rec.id)
+        with self._lock:
+            if (
+                self._scan is not task
+                or self._phase == "scanning"
+                or self._resetting
+                or rec.created_utc < self._reset_epoch_utc
+            ):
+                return
+            previous, self._floor_watch = self._floor_watch, watch
+            watch.start()
+        # A console dropped without `close` (scripts, tests) does not leave it running.
+        weakref.finalize(self, watch.stop, 0.0)
+        if previous is not None:
+            previous.stop()
+
+    def _release_floor(self) -> None:
+        with self._lock:
+            watch, self._floor_watch = self._floor_watch, None
+        if watch is not None:
+            watch.stop()
+
+    def relocalisation(self, scan_id: str | None = None) -> Relocalisation | None:
+        """The held scan's relocalisation (visual minus navigation, world frame), None when no
+        scan is being held (or, with `scan_id`, when that scan is not the one held) or before
+        its first frame."""
+        watch = self._floor_watch
+        if watch is None or (scan_id is not None and watch.scan_id != scan_id):
+            return None
+        return watch.latest
+
+    def _relocalisation_of(self, scan_id: str) -> Callable[[], Relocalisation | None] | None:
+        """What an execution of a plan on `scan_id` corrects its targets by: the held scan's
+        relocalisation, None (the navigation alone) when that scan's floor is not held."""
+        watch = self._floor_watch
+        if watch is None or watch.scan_id != scan_id:
+            return None
+        return lambda: watch.latest
+
+    def relocalisation_state(self) -> dict[str, float | bool] | None:
+        """`/api/state` `relocalisation`: {ok, dx_m, dy_m, dz_m, dyaw_rad, age_s}, or None when
+        no scan is being held."""
+        watch = self._floor_watch
+        if watch is None:
+            return None
+        latest = watch.latest
+        try:
+            now_s = self.driver.read_state().stamp_s
+        except SeagraspError:
+            now_s = latest.stamp_s if latest is not None else 0.0
+        if latest is None:  # held, not yet seen on a live frame
+            return {
+                "ok": False,
+                "dx_m": 0.0,
+                "dy_m": 0.0,
+                "dz_m": 0.0,
+                "dyaw_rad": 0.0,
+                "age_s": 0.0,
+            }
+        return latest.as_dict(now_s)
+
+    def close(self) -> None:
+        """Stop following the floor (the app's shutdown)."""
+        self._release_floor()
 
     def _warm_up(self, scan: ScanRecord) -> None:
         """Prepare a finished scan's cloud and the suggestions' candidates on it (off the
@@ -218,7 +347,11 @@ class Console:
     # -- refusals ----------------------------------------------------------------------------
 
     def _refuse_if_busy(self, what: str, *, stopped_too: bool = True) -> None:
-        busy = ("scanning", "executing", "stopped") if stopped_too else ("scanning", "executing")
+        busy = (
+            ("scanning", "executing", "calibrating", "stopped")
+            if stopped_too
+            else ("scanning", "executing", "calibrating")
+        )
         if self._resetting:
             raise ConflictError(
                 f"cannot {what} while the scene is being reset: try again in a moment"
@@ -301,6 +434,7 @@ class Console:
             task = self._new_scan(params)
             self._scan = task
             self._enter("scanning")
+        self._release_floor()
         task.start()
         return task.record
 
@@ -318,6 +452,8 @@ class Console:
             on_end=self._task_ended,
             replay=replay,
         )
+        # The calibration the scan's kinematics (a copy) carries, in its meta and recording.
+        task.record.laser_calibration = self.laser_calibration_in_use()
         if self.config.recording.enabled:
             task.recorder = ScanRecorder(
                 self.scans.dir(task.record.id) / RECORDING_FILE,
@@ -350,6 +486,7 @@ class Console:
             task = self._new_scan(params, replay=True)
             self._scan = task
             self._enter("scanning")
+        self._release_floor()
         task.start()
         log.info("replay: recorded scan %s runs as scan %s", meta.get("scan_id"), task.record.id)
         return True
@@ -375,8 +512,8 @@ class Console:
         return task if task is not None and task.running else None
 
     def running_task(self) -> RobotTask | None:
-        """The scan or grasp task that runs now, if any."""
-        for task in (self._scan, self._execution):
+        """The scan, grasp or calibration task that runs now, if any."""
+        for task in (self._scan, self._execution, self._calibration):
             if task is not None and task.running:
                 return task
         return None
@@ -391,6 +528,11 @@ class Console:
         if isinstance(task, GraspTask):
             self.abort_grasp(task.id, client)
             return "grasp", task.id
+        if isinstance(task, CalibrationTask):
+            task.stop("aborted", "aborted by the operator")
+            task.join(10.0)
+            self.audit.append(client, "abort", task.record.status, calibration_id=task.id)
+            return "calibration", task.id
         try:
             record = self.abort_scan(task.id)
         except ConflictError as exc:
@@ -410,6 +552,131 @@ class Console:
         if execution is not None and execution.running:
             execution.stop(status, reason)
             execution.join(10.0)
+        calibration = self._calibration
+        if calibration is not None and calibration.running:
+            calibration.stop(status, reason)
+            calibration.join(10.0)
+
+    # -- the laser calibration ---------------------------------------------------------------
+
+    def laser_calibration(self) -> dict[str, Any]:
+        """The latest calibration attempt as `GET /api/calibration/laser` gives it; 404 before
+        any."""
+        with self._lock:
+            latest, in_use = self._calibration_latest, self._calibration_in_use
+            if latest is None:
+                raise NotFoundError("no laser calibration yet: POST /api/calibration/laser")
+            return latest.as_dict(in_use=in_use is not None and in_use.id == latest.id)
+
+    def laser_calibration_in_use(self) -> dict[str, Any] | None:
+        """The calibration the scans use now (its GET body), or None for the kinematic model."""
+        with self._lock:
+            rec = self._calibration_in_use
+            return rec.as_dict(in_use=True) if rec is not None else None
+
+    def start_calibration(
+        self, scan_ids: list[str] | None = None, client: str | None = None
+    ) -> CalibrationRecord:
+        """Start a laser calibration: new sweeps where the vehicle is (a task, in the phase
+        `calibrating`), or with `scan_ids` the fit on those scans' recordings. 409 while a task
+        runs."""
+        if scan_ids:
+            paths = []
+            for sid in scan_ids:
+                self.scans.get(sid)  # 404 for an unknown scan
+                path = self.scans.dir(sid) / RECORDING_FILE
+                if not path.exists():
+                    raise InvalidInputError(f"scan '{sid}' has no recording to calibrate from")
+                paths.append(path)
+            if len(paths) < 2:
+                raise InvalidInputError(
+                    f"scan_ids: calibration needs at least 2 scans of the same floor, got "
+                    f"{len(paths)}"
+                )
+            with self._lock:
+                self._refuse_if_busy("calibrate the laser")
+                if self._calibration is not None and self._calibration.running:
+                    raise ConflictError("a laser calibration runs already")
+                record = CalibrationRecord(source=list(scan_ids))
+                self._calibration_latest = record
+            threading.Thread(
+                target=self._calibrate_from_scans,
+                args=(record, paths),
+                name=f"calibration-{record.id}",
+                daemon=True,
+            ).start()
+            self.audit.append(client, "calibrate", "started", calibration_id=record.id)
+            return record
+        self._refuse_on_replay("calibrate the laser")
+        self._require_link("calibrate the laser")
+        with self._lock:
+            self._refuse_if_busy("calibrate the laser")
+            self._refuse_if_holding(
+                "calibrate the laser", " (it would hide the floor patch the sweeps track)"
+            )
+            task = CalibrationTask(
+                self.driver, self.kinematics.copy(), self.config, on_end=self._task_ended
+            )
+            self._calibration = task
+            self._calibration_latest = task.record
+            self._calibration_from = self._phase
+            self._enter("calibrating")
+        task.start()
+        self.audit.append(client, "calibrate", "started", calibration_id=task.id)
+        return task.record
+
+    def _calibrate_from_scans(self, record: CalibrationRecord, paths: list[Any]) -> None:
+        """The fit on recorded sweeps, on its own thread (nothing moves)."""
+        try:
+            cal, _ = calibrate_from_recordings(paths, self.kinematics.copy(), self.config)
+            record.done(cal)
+            status, error = "done", None
+        except SeagraspError as exc:
+            status, error = "failed", exc.message
+        except Exception as exc:  # a bug must not leave the attempt running
+            log.exception("calibration %s failed", record.id)
+            status, error = "failed", f"internal error: {exc}"
+        with self._lock:
+            record.status, record.error = status, error
+            record.finished_utc = datetime.now(UTC).isoformat()
+            self._calibration_done(record)
+
+    def _calibration_ended(
+        self, task: CalibrationTask, status: str, settle: Callable[[], None]
+    ) -> None:
+        """A calibration task's end: back to the phase it left (an e-stop's stands), its
+        outcome settled, and a done one in use."""
+        with self._lock:
+            if task is self._calibration and self._phase == "calibrating":
+                self._enter(self._calibration_from)
+            settle()
+            self._calibration_done(task.record)
+
+    def _calibration_done(self, record: CalibrationRecord) -> None:
+        """Store an ended attempt (the lock held); a done one goes in use."""
+        try:
+            self.calibrations.save_latest(record)
+            if record.status == "done":
+                self.calibrations.use(record)
+        except OSError as exc:
+            log.warning("calibration %s: could not store it: %s", record.id, exc)
+        if record.status == "done":
+            self._calibration_in_use = record
+            self.kinematics.laser_correction = record_transform(record)
+
+    def delete_calibration(self, client: str | None = None) -> None:
+        """Back to the kinematic model (the in-use calibration forgotten); 409 while one runs."""
+        with self._lock:
+            running = self._calibration is not None and self._calibration.running
+            if running or (
+                self._calibration_latest is not None
+                and self._calibration_latest.status == "running"
+            ):
+                raise ConflictError("a laser calibration runs: wait for it or POST /api/abort")
+            self.calibrations.clear()
+            self._calibration_in_use = None
+            self.kinematics.laser_correction = np.eye(4)
+        self.audit.append(client, "calibration", "deleted")
 
     # -- grasps ----------------------------------------------------------------------------
 
@@ -599,6 +866,7 @@ class Console:
                     on_update=self._grasp_update,
                     recorder=recorder,
                     on_end=self._task_ended,
+                    relocalisation=self._relocalisation_of(record.scan_id),
                 )
                 self._execution = task
                 self._enter("executing")
@@ -828,6 +1096,7 @@ class Console:
                 client, "sim_reset", f"refused: {exc.message}", seed=seed, scene=scene
             )
             raise
+        self._release_floor()  # the floor it follows is gone with the world
         try:
             rebuild(seed, scene)
         except Exception as exc:

@@ -49,6 +49,7 @@ Phase = Literal[
     "failed",
     "aborted",
     "stopped",
+    "calibrating",
 ]
 
 

@@ -10,7 +10,8 @@ the page address them):
 
     /world, /floor_grid                    the world frame and the floor grid (z = 0)
     /scan/cloud, /scan/camera              the newest scan's cloud and its camera at start
-    /robot/<geom>, /robot/camera           the robot as it is now, and its live camera
+    /robot/<geom>, /robot/camera           the robot as it is now (with the vehicle's roll and
+                                           pitch from its IMU), and its live camera
     /laser/plane                           the laser's fan of light, cut at the floor
     /grasp/slab, /grasp/frame, /grasp/points, /grasp/ghost/<geom>
                                            the newest plan on the newest scan
@@ -40,6 +41,7 @@ from server.drivers.base import CameraInfo, RobotDriver, RobotState
 from server.errors import PortBusyError
 from server.events import Event, Pick3DEvent
 from server.pipeline.kinematics import RobotKinematics
+from server.pipeline.pose import Pose
 from server.pipeline.transforms import matrix_to_quat_wxyz
 from server.robot.package import RobotConfig
 
@@ -192,6 +194,23 @@ def geom_mesh(
 # -- the robot's pose from its joint states ------------------------------------------------
 
 
+def vehicle_tilt(
+    vehicle_xyz_yaw: npt.ArrayLike, roll_rad: float, pitch_rad: float
+) -> npt.NDArray[np.float64]:
+    """(4, 4) world-frame transform that tilts a level robot's poses by the vehicle's roll and
+    pitch [rad] about the vehicle's origin: Pose(x, y, z, yaw, roll, pitch) @ Pose(x, y, z,
+    yaw)^-1. The robot's model carries only x, y, z and yaw, so a pose from its forward
+    kinematics T_world_geom (level vehicle at x, y, z [m], yaw [rad]) becomes the tilted
+    vehicle's `vehicle_tilt(...) @ T_world_geom`: the console's convention for the camera
+    (`server.pipeline.attitude.camera_in_world`, REP 103 R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    x, y, z, yaw = (float(v) for v in np.asarray(vehicle_xyz_yaw, dtype=np.float64).ravel())
+    if roll_rad == 0.0 and pitch_rad == 0.0:
+        return np.eye(4)  # level: the kinematics' own poses, exactly
+    tilted = Pose(x, y, z, yaw, roll=float(roll_rad), pitch=float(pitch_rad)).as_matrix()
+    level = Pose(x, y, z, yaw).as_matrix()
+    return tilted @ np.linalg.inv(level)
+
+
 class RobotPoser:
     """The robot MJCF's geoms and sites posed by the pipeline's kinematics: a private
     `RobotKinematics` (pinocchio model and scratch data) and the geoms of the same file as a
@@ -213,28 +232,36 @@ class RobotPoser:
         ]
         self.meshes = {g: geom_mesh(o.geometry, o.meshScale) for g, o in enumerate(objects)}
         self.colors = [_rgb255(o.meshColor) for o in objects]
+        self._tilt = np.eye(4)
 
-    def pose(self, vehicle_xyz_yaw: npt.ArrayLike, joints_rad: Mapping[str, float]) -> None:
-        """Forward kinematics for a vehicle pose (x, y, z [m], yaw [rad]) and arm joints [rad]:
-        `geom_T`, `geom_pose` and `site_T` follow (mimic fingers follow the jaw, as in the sim)."""
+    def pose(
+        self,
+        vehicle_xyz_yaw: npt.ArrayLike,
+        joints_rad: Mapping[str, float],
+        attitude_rad: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        """Forward kinematics for a vehicle pose (x, y, z [m], yaw [rad]), its (roll, pitch)
+        [rad] and arm joints [rad]: `geom_T`, `geom_pose` and `site_T` follow (mimic fingers
+        follow the jaw, as in the sim; roll and pitch tilt it all by `vehicle_tilt`)."""
         kin = self.kinematics
         q = kin.configuration(vehicle_xyz_yaw, joints_rad)
         pin.framesForwardKinematics(kin.model, kin.data, q)
         pin.updateGeometryPlacements(kin.model, kin.data, self.geometry, self._geometry_data)
+        self._tilt = vehicle_tilt(vehicle_xyz_yaw, *attitude_rad)
 
     def geom_T(self, geom: int) -> npt.NDArray[np.float64]:
         """4x4 world pose T_world_geom of a geom, after `pose`."""
-        return self._geometry_data.oMg[geom].homogeneous.copy()
+        return self._tilt @ self._geometry_data.oMg[geom].homogeneous
 
     def geom_pose(self, geom: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(position (3,) [m], wxyz (4,)) of a geom in the world, after `pose`."""
-        T = self._geometry_data.oMg[geom]
-        return T.translation.copy(), matrix_to_quat_wxyz(T.rotation)
+        T = self.geom_T(geom)
+        return T[:3, 3].copy(), matrix_to_quat_wxyz(T[:3, :3])
 
     def site_T(self, name: str) -> npt.NDArray[np.float64]:
         """4x4 world pose of a site (a pinocchio frame), after `pose`."""
         kin = self.kinematics
-        return kin.data.oMf[kin.model.getFrameId(name)].homogeneous.copy()
+        return self._tilt @ kin.data.oMf[kin.model.getFrameId(name)].homogeneous
 
 
 def _geom_name(body: str, name: str, index: int) -> str:
@@ -537,10 +564,17 @@ class SceneViewer:
 
     # -- the robot -------------------------------------------------------------------------
 
-    def set_robot(self, vehicle_xyz_yaw: npt.ArrayLike, joints_rad: Mapping[str, float]) -> bool:
-        """Pose the robot, its live camera and the laser fan; False if nothing moved enough to send."""
+    def set_robot(
+        self,
+        vehicle_xyz_yaw: npt.ArrayLike,
+        joints_rad: Mapping[str, float],
+        attitude_rad: tuple[float, float] = (0.0, 0.0),
+    ) -> bool:
+        """Pose the robot, its live camera and the laser fan at a vehicle pose (x, y, z [m],
+        yaw [rad]) with (roll, pitch) [rad]; False if nothing moved enough to send."""
         v = [float(x) for x in np.asarray(vehicle_xyz_yaw, dtype=np.float64)]
-        key = (*v, *(float(joints_rad.get(n, 0.0)) for n in self.robot.joint_names))
+        tilt = (float(attitude_rad[0]), float(attitude_rad[1]))
+        key = (*v, *tilt, *(float(joints_rad.get(n, 0.0)) for n in self.robot.joint_names))
         if (
             self._pose is not None
             and max(abs(a - b) for a, b in zip(key, self._pose, strict=True)) < POSE_EPS
@@ -549,7 +583,7 @@ class SceneViewer:
         with self._lock:
             self._pose = key
             p = self.poser
-            p.pose(v, joints_rad)
+            p.pose(v, joints_rad, tilt)
             for g, handle in self._robot.items():
                 pos, wxyz = p.geom_pose(g)
                 handle.position, handle.wxyz = pos, wxyz
@@ -721,7 +755,7 @@ class SceneViewer:
     def update(self, console: ConsoleView, state: RobotState) -> None:
         """One refresh: robot pose, scan camera (and cloud after a restart), plan."""
         v = state.vehicle
-        self.set_robot((v.x, v.y, v.z, v.yaw), state.joints)
+        self.set_robot((v.x, v.y, v.z, v.yaw), state.joints, (v.roll, v.pitch))
         scan = console.current_scan()
         info = self._camera
         if info is None:

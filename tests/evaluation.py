@@ -121,6 +121,7 @@ def clicks_from_truth(
     rng: np.random.Generator | None = None,
     part: int = 0,
     distortion: npt.ArrayLike | None = None,
+    parts: tuple[tuple[tuple[float, float, float], float], ...] | None = None,
 ) -> tuple[list[float], list[float]]:
     """The two antipodal clicks [u, v] an operator would make on the scan's 2D view, from the
     true object pose (tests and benchmarks stand in for the operator with this). `part`
@@ -128,11 +129,13 @@ def clicks_from_truth(
 
     `T_world_camera` is the camera that took the view: the true one at the scan's first frame
     wherever the navigation is not the truth. With `distortion` (OpenCV k1 k2 p1 p2 k3) the
-    clicks are where the lens shows the points on a raw view."""
+    clicks are where the lens shows the points on a raw view (the scan's view is undistorted:
+    its clicks take none). `parts` stands for `GRASP_PARTS[name]` of an object with none
+    there (scene "mesh": `tests.objects.MESHES`)."""
     from server.pipeline.transforms import quat_wxyz_to_matrix
 
     obj = truth.objects[0]
-    centre_obj, half = GRASP_PARTS[obj.name][part]
+    centre_obj, half = (parts or GRASP_PARTS[obj.name])[part]
     R = quat_wxyz_to_matrix(obj.quaternion_wxyz)
     p = np.asarray(obj.position)
     centre = p + R @ np.asarray(centre_obj)
@@ -154,12 +157,18 @@ def clicks_from_truth(
     return out[0], out[1]
 
 
-def grasped_point_rise(before: SimTruth, after: SimTruth, part: int = 0) -> float:
-    """How far the grasped part of the object rose between two instants [m]."""
+def grasped_point_rise(
+    before: SimTruth,
+    after: SimTruth,
+    part: int = 0,
+    parts: tuple[tuple[tuple[float, float, float], float], ...] | None = None,
+) -> float:
+    """How far the grasped part of the object rose between two instants [m] (`parts`: as
+    for `clicks_from_truth`)."""
     from server.pipeline.transforms import quat_wxyz_to_matrix
 
     o0, o1 = before.objects[0], after.objects[0]
-    p_object = np.asarray(GRASP_PARTS[o0.name][part][0])
+    p_object = np.asarray((parts or GRASP_PARTS[o0.name])[part][0])
     z0 = (np.asarray(o0.position) + quat_wxyz_to_matrix(o0.quaternion_wxyz) @ p_object)[2]
     z1 = (np.asarray(o1.position) + quat_wxyz_to_matrix(o1.quaternion_wxyz) @ p_object)[2]
     return float(z1 - z0)

@@ -35,12 +35,15 @@ PHASES = (
     "failed",
     "aborted",
     "stopped",
+    "calibrating",
 )
 SETTLED = ("idle", "scanned", "planned", "succeeded", "failed", "aborted")
 # Today's behaviour, written down by hand (see the console's docstring).
 EXPECTED = {
-    **{p: {"scanning", "planned", "executing", "stopped", "idle"} for p in SETTLED},
+    **{p: {"scanning", "calibrating", "planned", "executing", "stopped", "idle"} for p in SETTLED},
     "scanning": {"scanned", "failed", "aborted", "stopped"},
+    # A laser calibration ends in the phase it left, or stopped.
+    "calibrating": {*SETTLED, "stopped"},
     "executing": {"succeeded", "failed", "aborted", "stopped", "idle"},
     "stopped": {"idle", "stopped"},
 }

@@ -6,6 +6,7 @@
 // the websocket's events reach their handlers through one table (events.js).
 
 import { token } from "./api.js";
+import { renderCalibration, wireCalibration } from "./calibration.js";
 import { el, setText } from "./dom.js";
 import { HANDLERS } from "./events.js";
 import { renderExecute, wireExecute } from "./execute_panel.js";
@@ -13,6 +14,7 @@ import { onFrameBlob, wireCamera } from "./frames.js";
 import { renderGraspPoints, wireGraspPanel } from "./grasp_panel.js";
 import { wireKeys } from "./keys.js";
 import { renderManual, wireManual } from "./manual.js";
+import { renderRelocalisation } from "./relocalisation.js";
 import { renderScan, wireScan } from "./scan_panel.js";
 import { renderSim, wireSim } from "./sim.js";
 import { connect, setLink } from "./socket.js";
@@ -22,11 +24,13 @@ import { onTelemetry } from "./telemetry.js";
 import { emergencyStop, renderTopbar, wireTopbar } from "./topbar.js";
 import { chart } from "./widgets.js";
 
-for (const fn of [renderTopbar, renderSim, renderScan, renderGraspPoints, renderExecute, renderManual]) onRender(fn);
+for (const fn of [renderTopbar, renderSim, renderScan, renderCalibration, renderGraspPoints, renderExecute,
+  renderRelocalisation, renderManual]) onRender(fn);
 
 wireTopbar();
 wireCamera();
 wireScan();
+wireCalibration();
 wireGraspPanel();
 wireExecute();
 wireManual();

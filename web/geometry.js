@@ -18,9 +18,22 @@ export function rotZ(yaw) {
   return [[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]];
 }
 
-/** The vehicle pose (x, y, z [m], yaw [rad]) as T_world_vehicle. */
+/**
+ * The vehicle pose (x, y, z [m]; REP 103 roll, pitch, yaw [rad], roll and pitch 0 when not
+ * given) as T_world_vehicle: R = Rz(yaw) Ry(pitch) Rx(roll), as the console's `Pose`.
+ */
 export function vehicleTransform(v) {
-  const T = rotZ(v.yaw);
+  const roll = v.roll ?? 0;
+  const pitch = v.pitch ?? 0;
+  let T = rotZ(v.yaw);
+  if (roll !== 0 || pitch !== 0) {
+    const cr = Math.cos(roll);
+    const sr = Math.sin(roll);
+    const cp = Math.cos(pitch);
+    const sp = Math.sin(pitch);
+    const tilt = [[cp, sp * sr, sp * cr, 0], [0, cr, -sr, 0], [-sp, cp * sr, cp * cr, 0], [0, 0, 0, 1]];
+    T = multiply(T, tilt);
+  }
   T[0][3] = v.x;
   T[1][3] = v.y;
   T[2][3] = v.z;

@@ -2,6 +2,7 @@
 // console's settings for the page (GET /api/ui), the robot (GET /api/robot), the camera, and the newest scan with its newest plan.
 
 import { get } from "./api.js";
+import { loadCalibration } from "./calibration.js";
 import { el } from "./dom.js";
 import { showPlan } from "./grasps.js";
 import { setUpManual } from "./manual.js";
@@ -27,6 +28,7 @@ export async function setUp() {
   setUpJoints(robot);
   setUpManual(ui, robot);
   setUpSim(ui);
+  loadCalibration(); // not awaited: a console without calibration answers 404, said as such
   const last = scans.at(-1);
   if (last) {
     await loadScan(last.id);

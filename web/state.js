@@ -3,7 +3,7 @@
 
 import { clientId } from "./api.js";
 
-const BUSY = new Set(["scanning", "executing"]);
+const BUSY = new Set(["scanning", "executing", "calibrating"]);
 export const HOLDING_WHY = "the jaw holds an object: put it down first (Place back or Release here) or open the jaw";
 export const NO_ROBOT = "replaying a recording: there is no robot to command";
 
@@ -30,6 +30,10 @@ export const s = {
   pending: new Set(), // commands in flight
   lostFrames: 0,
   diskLow: false, // the data disk was below its free-space floor at the last telemetry
+  calibration: null, // GET /api/calibration/laser (null: 404, none attempted yet)
+  calibrationRead: false, // it has been read once (else the page does not know yet)
+  calibrationError: "", // why it could not be read (not a 404)
+  relocLost: false, // the telemetry's relocalisation said the visual estimate is lost
 };
 
 export const mine = () => s.holder === clientId;

@@ -2,6 +2,7 @@
 // and data disk in the telemetry panel, the phase and the lease, and what a new phase starts.
 
 import { alertMsg } from "./alerts.js";
+import { loadCalibration } from "./calibration.js";
 import { el, fixed, setText } from "./dom.js";
 import { closeApproval } from "./execute_panel.js";
 import { multiply, vehicleTransform } from "./geometry.js";
@@ -23,6 +24,8 @@ export function onTelemetry(t) {
   setText(el("veh-y"), fixed(t.vehicle.y, 3));
   setText(el("veh-z"), fixed(t.vehicle.z, 3));
   setText(el("veh-yaw"), fixed((t.vehicle.yaw * 180) / Math.PI, 1));
+  setText(el("veh-roll"), fixed(((t.vehicle.roll ?? 0) * 180) / Math.PI, 2));
+  setText(el("veh-pitch"), fixed(((t.vehicle.pitch ?? 0) * 180) / Math.PI, 2));
   setText(el("rtf"), fixed(t.real_time_factor, 2));
   const link = t.link ? (t.link.alive ? " · link ok" : " · LINK LOST") : "";
   setText(el("driver"), `${t.driver.kind} · ${t.driver.connected ? "connected" : "disconnected"}${link}`);
@@ -37,6 +40,8 @@ export function onTelemetry(t) {
 }
 
 function onPhase(phase) {
+  // A calibration starts or ends with the phase `calibrating` (from any page or script).
+  if (s.authed) loadCalibration();
   // A plan made by another console shows here too.
   if (phase === "planned" && (!s.grasp || s.grasp.status !== "planned")) loadLatestGrasp();
   if (phase === "stopped") {

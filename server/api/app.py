@@ -23,6 +23,7 @@ from server.api.errors import install_error_handlers
 from server.api.lease import ControlLease
 from server.api.models import ERROR_RESPONSES
 from server.api.routes import (
+    calibration,
     camera,
     control,
     grasps,
@@ -97,6 +98,7 @@ def create_app(
         camera.router,
         scans.router,
         grasps.router,
+        calibration.router,
         control.router,
         lease.router,
         sim.router,
@@ -148,6 +150,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
         holder_name=lambda: app.state.lease.holder_name,
         disk=console.disk.usage,
         holding=lambda: console.holding,
+        relocalisation=console.relocalisation_state,
     )
     app.state.stream = stream
     lease: ControlLease = app.state.lease
@@ -175,6 +178,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     finally:
         watcher.cancel()
         await asyncio.to_thread(console.stop_all, "aborted: the console is shutting down")
+        await asyncio.to_thread(console.close)
         await asyncio.to_thread(repairs.stop)
         await asyncio.to_thread(stream.stop)
         await app.state.viser_upstream.aclose()

@@ -5,7 +5,7 @@ Pydantic lives here, at the edge; the rest of the console uses frozen dataclasse
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
@@ -81,6 +81,20 @@ class Vehicle(BaseModel):
     pitch: float = 0.0
 
 
+class RelocalisationState(BaseModel):
+    """The camera's estimate of the vehicle's pose in the held scan's frame (its floor,
+    followed since the scan ended) minus the navigation's, world frame [m, rad]: what the
+    execution corrects its targets by. `ok` while the floor is tracked on the latest frame;
+    `age_s` robot seconds since the last good fix (the offsets are that fix's)."""
+
+    ok: bool
+    dx_m: float
+    dy_m: float
+    dz_m: float
+    dyaw_rad: float
+    age_s: float
+
+
 class Control(BaseModel):
     """The control lease: the client id that holds control, null when nobody does, and the
     name of the person who took it (`GET /api/me` `name`)."""
@@ -137,6 +151,8 @@ class State(BaseModel):
     # The jaw holds an object, by the console's own sensing (fingers stopped short of
     # closed, pressing): a scan is refused until it is put down.
     holding: bool = False
+    # Visual minus navigation in the held scan's frame (null when no scan is being held).
+    relocalisation: RelocalisationState | None = None
 
     @classmethod
     def of(
@@ -149,6 +165,7 @@ class State(BaseModel):
         holder_name: str | None = None,
         holding: bool = False,
         joint_names: Sequence[str] = (),
+        relocalisation: Mapping[str, float | bool] | None = None,
     ) -> State:
         """Snapshot `driver` (blocks briefly on the driver's lock: call it off the event loop);
         `disk`: the console's cached data-disk figures; `joint_names`: the joints, in order
@@ -167,6 +184,11 @@ class State(BaseModel):
             control=Control(holder=holder, holder_name=holder_name),
             disk=Disk(**disk.as_dict()) if disk is not None else None,
             holding=holding,
+            relocalisation=(
+                RelocalisationState.model_validate(dict(relocalisation))
+                if relocalisation is not None
+                else None
+            ),
         )
 
 

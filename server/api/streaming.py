@@ -12,7 +12,7 @@ import asyncio
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import cv2
@@ -96,6 +96,7 @@ class LiveStream:
         holder_name: Callable[[], str | None] = lambda: None,
         disk: Callable[[], DiskUsage | None] = lambda: None,
         holding: Callable[[], bool] = lambda: False,
+        relocalisation: Callable[[], Mapping[str, float | bool] | None] = lambda: None,
     ) -> None:
         self._driver = driver
         # The telemetry's joints, in this order (the robot's chain; empty: the driver's order).
@@ -106,6 +107,7 @@ class LiveStream:
         # The data disk's cached figures (`DataDisk.usage`: never a directory walk per tick).
         self._disk = disk
         self._holding = holding
+        self._relocalisation = relocalisation
         self._telemetry_period_s = 1.0 / telemetry_hz
         self.jpeg = JpegEncoder(jpeg_quality)
         self._outboxes: set[Outbox] = set()
@@ -186,6 +188,7 @@ class LiveStream:
                             holder_name=self._holder_name(),
                             holding=self._holding(),
                             joint_names=self._joint_names,
+                            relocalisation=self._relocalisation(),
                         )
                         self._post("telemetry", (event.model_dump_json(), None))
             except Exception:  # a driver hiccup must not end the stream for good

@@ -104,6 +104,9 @@ class RobotKinematics:
         self.robot = robot
         self.description = desc = read_description(robot.description_path)
         self.data = model.createData()
+        # The calibrated laser frame in the modelled one (4x4; identity: the kinematic model
+        # alone), from the laser self-calibration in use (`server.pipeline.laser_calibration`).
+        self.laser_correction: npt.NDArray[np.float64] = np.eye(4)
         self._joint_q: dict[str, int] = {}
         for name in robot.joint_names:
             if not model.existJointName(name):
@@ -172,8 +175,11 @@ class RobotKinematics:
         return cls(pin.buildModelFromMJCF(str(robot.description_path)), robot)
 
     def copy(self) -> RobotKinematics:
-        """Another instance on the same model and robot, with its own scratch data."""
-        return RobotKinematics(self.model, self.robot)
+        """Another instance on the same model and robot, with its own scratch data (and the
+        same laser correction)."""
+        other = RobotKinematics(self.model, self.robot)
+        other.laser_correction = self.laser_correction.copy()
+        return other
 
     def joint_limits(self, name: str) -> tuple[float, float]:
         """(low, high) position limits of one of the robot's joints [rad or m], from
@@ -298,13 +304,22 @@ class RobotKinematics:
         down = -float(R[2] @ self._camera_axis_body)
         return height_m / down if down > 1e-6 and height_m > 0.0 else None
 
-    def T_camera_laser(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
-        """CML = CMB * BMF(q) * FML: the laser frame in the camera's optical frame (eq. in sec. IV)."""
+    def T_camera_laser_model(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
+        """CML = CMB * BMF(q) * FML of the kinematic model alone: the modelled laser frame in
+        the camera's optical frame (eq. in sec. IV), without `laser_correction`."""
         poses = self.frame_poses(self.configuration(np.zeros(VEHICLE_DOF), joints_rad))
         # numpy's stubs widen solve's result to any float; both operands are float64.
         return cast(
             npt.NDArray[np.float64], np.linalg.solve(poses[CAMERA_FRAME], poses[LASER_FRAME])
         )
+
+    def T_camera_laser(self, joints_rad: Mapping[str, float]) -> npt.NDArray[np.float64]:
+        """The laser frame in the camera's optical frame: the model's CML composed with the
+        calibration's `laser_correction` (the identity leaves the model's, bit for bit)."""
+        T = self.T_camera_laser_model(joints_rad)
+        if np.array_equal(self.laser_correction, np.eye(4)):
+            return T
+        return T @ self.laser_correction
 
     def laser_plane(self, joints_rad: Mapping[str, float]) -> LaserPlane:
         """The laser plane in the camera frame at these joint angles (n = CRL (1 0 0)^T, P0 = CtL)."""

@@ -32,6 +32,7 @@ Pixel convention: integer coordinates are pixel centres, as in OpenCV. Peaks clo
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import NamedTuple, cast
 
@@ -74,6 +75,10 @@ _ROW_NEIGHBOURS = np.ones((3, 1), np.uint8)
 _POWERS = (
     np.arange(-_HALF_WINDOW, _HALF_WINDOW + 1, dtype=np.float32) ** np.arange(5)[:, None]
 ).astype(np.float32)
+
+
+# Per-thread scratch of `_score` (the live scan finds peaks on a thread of its own).
+_SCRATCH = threading.local()
 
 
 def _check_image(image: npt.NDArray[np.uint8]) -> None:
@@ -214,8 +219,7 @@ def _score(
     lo, hi = (k for k in range(3) if k != channel)
     n = 3 * w - 2
     pairs_w = (w + 1) // 2
-    other = np.empty((h, 3 * w), np.uint8)
-    score = np.empty((h, 6 * pairs_w), np.uint8)  # an odd width gets one empty pixel
+    other, score = _scratch((h, 3 * w), (h, 6 * pairs_w))  # an odd width gets one empty pixel
     other[:, n:] = 0
     score[:, n:] = 0
     cv2.max(flat[:, lo : lo + n], flat[:, hi : hi + n], dst=other[:, :n])  # at 3 * pixel
@@ -228,6 +232,20 @@ def _score(
     return scene, cast(
         npt.NDArray[np.uint8], cv2.max(cv2.extractChannel(pairs, 0), cv2.extractChannel(pairs, 3))
     )
+
+
+def _scratch(
+    other_shape: tuple[int, int], score_shape: tuple[int, int]
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
+    """This thread's two image-sized uint8 buffers of `_score`, reused from frame to frame:
+    where the allocator hands freed memory back to the system between frames, allocating a
+    megabyte twice a frame costs more in page faults than the score itself. Each call of
+    `detect_stripe` uses them only until it returns."""
+    cached = getattr(_SCRATCH, "arrays", None)
+    if cached is None or cached[0].shape != other_shape or cached[1].shape != score_shape:
+        cached = (np.empty(other_shape, np.uint8), np.empty(score_shape, np.uint8))
+        _SCRATCH.arrays = cached
+    return cached
 
 
 def _better_of_pair(
@@ -308,11 +326,14 @@ def _fit_rows(
     for i in range(1, hw + 1):
         np.minimum(lowest[i - 1], lowest[i], out=lowest[i])
     unimodal = halves_sat | (halves <= lowest + (np.float32(0.1) * peak2 + np.float32(6.0)))
-    core_halves = unimodal & (halves_sat | (halves > thr))
-    fit_halves = unimodal & (halves_sat | (halves > thr_fit))
+    # Core and fit halves side by side, (hw + 1, 4n), so one pass walks out both.
+    core_fit = unimodal[:, None] & (
+        halves_sat[:, None] | (halves[:, None] > np.stack((thr, thr_fit)))
+    )
+    core_fit = core_fit.reshape(hw + 1, 4 * n)
     for i in range(1, hw + 1):
-        core_halves[i] &= core_halves[i - 1]
-        fit_halves[i] &= fit_halves[i - 1]
+        core_fit[i] &= core_fit[i - 1]
+    core_halves, fit_halves = core_fit[:, : 2 * n], core_fit[:, 2 * n :]
     too_wide = core_halves[hw, :n] | core_halves[hw, n:]  # the core fills the window on a side
     core = np.concatenate((core_halves[:0:-1, n:], core_halves[:, :n]))
     fit = np.concatenate((fit_halves[:0:-1, n:], fit_halves[:, :n])) & ~sat

@@ -192,3 +192,57 @@ class Lens:
             borderMode=cv2.BORDER_REPLICATE,
         )
         return cast(Image, out)
+
+    def gray_window_reader(self) -> GrayWindows:
+        """A reader of the pinhole view's gray windows from raw RGB frames (a tracker's
+        `read_window`); one per caller, as it keeps a gray frame of its own."""
+        return GrayWindows(self)
+
+
+class GrayWindows:
+    """`read(frame, x0, y0, x1, y1)`: pixels [y0, y1) x [x0, x1) of the pinhole view of the
+    gray image of a raw frame, as `Lens.undistort_window(cv2.cvtColor(frame, RGB2GRAY), ...)`
+    gives them, bit for bit, with only the raw pixels that window reads turned gray.
+
+    The bilinear remap reads raw pixels X..X + 1, Y..Y + 1 (clamped to the image) for map
+    entry (X, Y); the extremes of X over each pinhole column and of Y over each pinhole row,
+    taken once, bound the raw rectangle any window reads. Those pixels are converted into a
+    gray frame kept from call to call (the rest of it is never read). Gray frames pass
+    straight to `Lens.undistort_window`, float32 RGB ones are made gray whole first. Not
+    thread-safe: one per tracker.
+    """
+
+    def __init__(self, lens: Lens) -> None:
+        self.lens = lens
+        w, h = lens.size
+        self._gray = np.zeros((h, w), np.uint8)
+        if lens.identity:
+            self._x_range = self._y_range = None
+        else:
+            map1, _ = lens._fixed_maps()
+            x, y = map1[..., 0], map1[..., 1]
+            self._x_range = (x.min(axis=0).astype(np.intp), x.max(axis=0).astype(np.intp))
+            self._y_range = (y.min(axis=1).astype(np.intp), y.max(axis=1).astype(np.intp))
+
+    def __call__(self, frame: Image, x0: int, y0: int, x1: int, y1: int) -> Image:
+        lens = self.lens
+        if (
+            frame.ndim == 2
+            or frame.dtype != np.uint8
+            or self._x_range is None
+            or self._y_range is None
+        ):
+            if frame.ndim == 3:
+                frame = cast(Image, cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY))
+            return lens.undistort_window(frame, x0, y0, x1, y1)
+        lens._check_image(frame)
+        w, h = lens.size
+        bx0 = min(max(int(self._x_range[0][x0:x1].min()), 0), w - 1)
+        bx1 = min(max(int(self._x_range[1][x0:x1].max()) + 2, bx0 + 1), w)
+        by0 = min(max(int(self._y_range[0][y0:y1].min()), 0), h - 1)
+        by1 = min(max(int(self._y_range[1][y0:y1].max()) + 2, by0 + 1), h)
+        region = self._gray[by0:by1, bx0:bx1]
+        out = cv2.cvtColor(frame[by0:by1, bx0:bx1], cv2.COLOR_RGB2GRAY, dst=region)
+        if out is not region and not np.shares_memory(out, region):
+            region[...] = out  # OpenCV made a new array: copy it in
+        return lens.undistort_window(self._gray, x0, y0, x1, y1)

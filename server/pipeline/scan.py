@@ -47,6 +47,8 @@ FLOOR_MARGIN_M = 0.05
 # a floor sloping up to 10 deg.
 FLOOR_SLOPE_MARGIN = 0.18
 MIN_DEPTH_M = 0.1
+# A point farther than this beyond a link capsule's bounding box is not measured against it [m].
+_CAPSULE_BOX_MARGIN_M = 1e-6
 # A finished cloud keeps the points whose neighbours within the radius [m] number more than
 # this fraction of the cloud's median.
 CLOUD_RADIUS_M = 0.01
@@ -155,13 +157,28 @@ def remove_self_points(
     segments: Sequence[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]],
 ) -> npt.NDArray[np.float64]:
     """Drop the points (N, 3) inside any capsule (a, b, radius) of the robot's own links: the
-    stripe falls on the forearm and the jaw too, and they are not part of the scene."""
+    stripe falls on the forearm and the jaw too, and they are not part of the scene.
+
+    Only the points inside a capsule's bounding box (grown by `_CAPSULE_BOX_MARGIN_M`, and
+    any non-finite point) are measured against it; the others are farther from its axis
+    than its radius by more than any rounding could make up."""
     keep = np.ones(len(points), dtype=bool)
-    for a, b, r in segments:
+    if len(points) == 0 or not segments:
+        return points[keep]
+    ends = np.array([(a, b) for a, b, _ in segments], dtype=np.float64)  # (S, 2, 3)
+    reach = np.array([r for _, _, r in segments], dtype=np.float64)[:, None] + _CAPSULE_BOX_MARGIN_M
+    lo, hi = ends.min(axis=1) - reach, ends.max(axis=1) + reach
+    near = ((points[:, None, :] >= lo) & (points[:, None, :] <= hi)).all(axis=2)  # (N, S)
+    near |= ~np.all(np.isfinite(points), axis=1, keepdims=True)
+    for k, (a, b, r) in enumerate(segments):
+        at = np.flatnonzero(near[:, k])
+        if at.size == 0:
+            continue
+        p = points[at]
         ab = b - a
-        t = np.clip((points - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        d2 = np.sum((points - (a + t[:, None] * ab)) ** 2, axis=1)
-        keep &= d2 > r * r
+        t = np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d2 = np.sum((p - (a + t[:, None] * ab)) ** 2, axis=1)
+        keep[at[~(d2 > r * r)]] = False
     return points[keep]
 
 
@@ -312,7 +329,7 @@ class ScanReconstructor:
         self.tracker = TemplateTracker(
             self._tracked(first_rgb),
             roi=roi,
-            read_window=None if self.lens.identity else self.lens.undistort_window,
+            read_window=None if self.lens.identity else self.lens.gray_window_reader(),
         )
         self.track0 = self.tracker.track(self._tracked(first_rgb))
         self._last_peaks = np.empty((0, 2))  # pinhole pixels, for the tracker's mask
@@ -402,11 +419,9 @@ class ScanReconstructor:
         return stripe, stripe.peaks if self._stripe_filter is None else self._stripe_filter(stripe)
 
     def _tracked(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
-        """What the tracker reads a frame from: the frame itself, or with a lens its gray
-        image (the tracker's window is undistorted from it, one channel instead of three)."""
-        if self.lens.identity:
-            return rgb
-        return cast(npt.NDArray[np.uint8], cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        """What the tracker reads a frame from: the frame itself (with a lens, the tracker's
+        reader turns only the raw pixels its window needs gray, `GrayWindows`)."""
+        return rgb
 
     @property
     def six_dof(self) -> bool:

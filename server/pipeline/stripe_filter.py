@@ -37,7 +37,6 @@ from typing import cast
 
 import numpy as np
 import numpy.typing as npt
-from numpy.lib.stride_tricks import as_strided
 
 from server.pipeline.laser import StripePeaks
 
@@ -130,9 +129,12 @@ class StripeFilter:
         # The local slope: least squares of the line through the peak over its neighbours,
         # refitted over those near the line (a speck beside a stripe, rows off it above and
         # below alike, gets a steep line through nothing but itself).
+        # Both sums of each least-squares fit in one reduction over (column, row) offsets.
+        d_col_row = np.stack((d_col, d_row))
         w = near * d_row
         for tol in (3.0 * self.support_px, self.support_px):
-            slope = (w * d_col).sum(axis=1) / np.maximum((w * d_row).sum(axis=1), f32(1e-6))
+            sums = (w * d_col_row).sum(axis=2)
+            slope = sums[0] / np.maximum(sums[1], f32(1e-6))
             off_line = np.abs(d_col - slope[:, None] * d_row)
             w = (near & (off_line <= tol)) * d_row
         d_log_sigma = _windows(log_sigma, r, 0.0) - log_sigma[:, None]
@@ -140,13 +142,7 @@ class StripeFilter:
         # Both ways: each lies on the other's line (a line through a speck may pass through
         # a peak of the stripe, the stripe's line not through the speck). Peak i + o holds
         # i's link in its column for the offset -o.
-        pad_linked = np.concatenate(
-            (np.zeros((r, 2 * r + 1), bool), linked, np.zeros((r, 2 * r + 1), bool))
-        )
-        for k in range(2 * r + 1):
-            o = k - r
-            if o:
-                linked[:, k] &= pad_linked[r + o : r + o + n, 2 * r - k]
+        linked = _both_ways(linked, r)
         # Each peak's link: the nearest linked peak above it (itself when none); the chains
         # of links are the pieces, named by their first peak.
         above = linked[:, r - 1 :: -1]  # nearest first
@@ -185,10 +181,25 @@ class StripeFilter:
         self._previous = previous
 
 
+def _both_ways(linked: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:
+    """Links (n, 2r + 1) by offset (column k: peak i to peak i + k - r) kept only where the
+    other peak links back: linked[i, k] and linked[i + k - r, 2r - k], False past the ends.
+
+    All offsets at once: a strided view of the padded links whose (i, k) is
+    padded[i + k, 2r - k] (flat (i + k)(2r + 1) + 2r - k = i (2r + 1) + 2r k + 2r)."""
+    n, width = linked.shape
+    pad = np.zeros((r, width), bool)
+    padded = np.ascontiguousarray(np.concatenate((pad, linked, pad)))
+    back = np.ndarray((n, width), bool, padded, offset=2 * r, strides=(width, 2 * r))
+    return linked & back
+
+
 def _windows(values: npt.NDArray[np.float32], r: int, fill: float) -> npt.NDArray[np.float32]:
     """(n, 2r + 1) read-only view: row i holds values[i - r : i + r + 1], `fill` past the ends."""
     pad = np.full(r, fill, dtype=values.dtype)
     padded = np.concatenate((pad, values, pad))
     step = padded.strides[0]
-    view = as_strided(padded, (len(values), 2 * r + 1), (step, step), writeable=False)
+    # np.ndarray over the buffer: the same view as `as_strided`, without its Python overhead.
+    view = np.ndarray((len(values), 2 * r + 1), padded.dtype, padded, strides=(step, step))
+    view.flags.writeable = False
     return cast(npt.NDArray[np.float32], view)

@@ -105,12 +105,37 @@ class _Level:
     template: npt.NDArray[np.float32]  # (h, w)
     template_range: tuple[float, float]  # (min, max) of the template [gray levels]
     interior: npt.NDArray[np.float32]  # (n,) template values of the sampled interior pixels
+    interior64: npt.NDArray[np.float64]  # (n,) the same in float64, for the correlation
     half_grad_template: npt.NDArray[np.float32]  # (2, n) half of d/du, d/dv at the sampled pixels
-    px: npt.NDArray[np.float32]  # (n,) template-centred x of the sampled pixels [level px]
-    py: npt.NDArray[np.float32]  # (n,) template-centred y
+    pxy: npt.NDArray[np.float32]  # (2, n) template-centred x, y of the sampled pixels [level px]
     radius: float  # half-diagonal [level px], to express angle steps as pixel motion
     max_iterations: int
     tolerance_px: float  # stop when the update moves no template corner further [level px]
+
+
+class _Work:
+    """Scratch arrays for the iterations at one level of (w, h) = `size` sampled every
+    `stride`-th pixel: each frame's iterations reuse them instead of allocating images."""
+
+    def __init__(self, size: tuple[int, int], stride: int) -> None:
+        lw, lh = size
+        sampled = (len(range(1, lh - 1, stride)), len(range(1, lw - 1, stride)))
+        n = sampled[0] * sampled[1]
+        self.warped = np.empty((lh, lw), np.float32)
+        self.warped_mask = np.empty((lh, lw), np.uint8)
+        self.jac = np.empty((6, n), np.float32)
+        self.jac[5] = 1.0
+        self.jw = np.empty((6, n), np.float32)
+        self.values_2d = self.jac[4].reshape(sampled)
+        self.grad = np.empty((2, n), np.float32)
+        self.du_2d = self.grad[0].reshape(sampled)
+        self.dv_2d = self.grad[1].reshape(sampled)
+        self.by_u = np.empty((2, n), np.float32)
+        self.by_v = np.empty((2, n), np.float32)
+        self.tmp = np.empty(n, np.float32)
+        self.residual = np.empty(n, np.float32)
+        self.abs_res = np.empty(n, np.float32)
+        self.weight = np.empty(n, np.float32)
 
 
 # A frame the tracker accepts: RGB or gray, uint8 or float32 (checked by `_check_frame`).
@@ -152,6 +177,10 @@ class TemplateTracker:
             `read_window(frame, x0, y0, x1, y1)` (same channels and dtype; e.g.
             `Lens.undistort_window`, the pinhole view of a raw frame, so that the template
             and its poses live in the pinhole geometry); by default the frame's slice.
+        fine_tolerance_px, fine_iterations: the finest level stops once an update moves no
+            template corner further than this [px], after at most this many iterations; a
+            frame where it does not is a lost track. A camera that keeps moving (a vehicle
+            on its way to a grasp, not a scan's hovering one) needs a looser tolerance.
     """
 
     def __init__(
@@ -165,6 +194,8 @@ class TemplateTracker:
         scale_range: tuple[float, float] = (0.5, 2.0),
         search_px: int = 64,
         read_window: Callable[[_Frame, int, int, int, int], _Frame] | None = None,
+        fine_tolerance_px: float = 0.005,
+        fine_iterations: int = 10,
     ) -> None:
         frame = _check_frame(first_frame, "first_frame")
         fh, fw = frame.shape[:2]
@@ -190,6 +221,7 @@ class TemplateTracker:
         self._size = (w, h)
         self._pose = (x + (w - 1) / 2.0, y + (h - 1) / 2.0, 0.0, 1.0)  # last good pose
         self._photometric = (1.0, 0.0)
+        self._scratch: dict[tuple[tuple[int, int], int], _Work] = {}
 
         # The template keeps made-up border values where the roi touches the frame's edge
         # rather than outside markers.
@@ -207,6 +239,8 @@ class TemplateTracker:
             stride = 2 if (lw - 2) * (lh - 2) > _MAX_SAMPLES else 1
             du, dv = _differences(template, stride)
             vv, uu = np.mgrid[1 : lh - 1 : stride, 1 : lw - 1 : stride].astype(np.float32)
+            interior = np.ascontiguousarray(template[1 : lh - 1 : stride, 1 : lw - 1 : stride])
+            interior = interior.ravel()
             self._levels.append(
                 _Level(
                     factor=factor,
@@ -215,15 +249,15 @@ class TemplateTracker:
                     stride=stride,
                     template=template,
                     template_range=(float(template.min()), float(template.max())),
-                    interior=np.ascontiguousarray(
-                        template[1 : lh - 1 : stride, 1 : lw - 1 : stride]
-                    ).ravel(),
+                    interior=interior,
+                    interior64=interior.astype(np.float64),
                     half_grad_template=0.25 * np.stack((du, dv)),
-                    px=(uu - np.float32(centre[0])).ravel(),
-                    py=(vv - np.float32(centre[1])).ravel(),
+                    pxy=np.stack(
+                        ((uu - np.float32(centre[0])).ravel(), (vv - np.float32(centre[1])).ravel())
+                    ),
                     radius=math.hypot(centre[0], centre[1]),
-                    max_iterations=10 if lvl == 0 else 15,
-                    tolerance_px=0.005 if lvl == 0 else 0.1,
+                    max_iterations=int(fine_iterations) if lvl == 0 else 15,
+                    tolerance_px=float(fine_tolerance_px) if lvl == 0 else 0.1,
                 )
             )
         if float(np.std(self._levels[0].interior)) < 1.0:
@@ -469,6 +503,15 @@ class TemplateTracker:
         )
         return cast(npt.NDArray[np.float32], warped)
 
+    def _work(self, level: _Level) -> _Work:
+        """The scratch arrays of a level's iterations (made on first use, kept for later frames)."""
+        key = (level.size, level.stride)
+        work = self._scratch.get(key)
+        if work is None:
+            work = _Work(level.size, level.stride)
+            self._scratch[key] = work
+        return work
+
     def _solve_level(
         self,
         level: _Level,
@@ -483,29 +526,44 @@ class TemplateTracker:
         """ESM iterations at one level; returns the pose, photometry and fit statistics.
 
         The statistics (rms, correlation) are 0 unless `statistics`: only the coarsest level
-        (to decide on a search) and the finest (to report) need them.
+        (to decide on a search) and the finest (to report) need them. The arrays of an
+        iteration live in the level's scratch (`_Work`), so no iteration allocates an image.
         """
         x, y, theta, scale = pose
         lw, lh = level.size
         st = level.stride
         n = level.interior.size
         half_grad_t = level.half_grad_template
-        px, py = level.px, level.py
         rows, cols = slice(1, lh - 1, st), slice(1, lw - 1, st)
-        jac = np.empty((6, n), np.float32)  # d residual / d (tx, ty, rot, log-scale, gain, bias)
-        jac[5] = 1.0
+        work = self._work(level)
+        jac = work.jac  # d residual / d (tx, ty, rot, log-scale, gain, bias); jac[5] is 1
+        values = jac[4]  # the warped frame at the sampled pixels (the gain's column)
+        grad, tmp = work.grad, work.tmp  # (2, n) twice d/du and d/dv
+        residual, abs_res, weight = work.residual, work.abs_res, work.weight
         # Gain and bias only at the two finest levels: far from the solution a coarse level
         # could otherwise lower the residual by dropping the contrast instead of aligning.
         n_params = 6 if level.factor <= 2 else 4
+        jw = work.jw[:n_params]
         converged = False
         visible = 0.0
-        weight = values = residual = None
+        solved = False  # the arrays hold an iteration's residual and weights
         free: npt.NDArray[np.bool_] | None = None
         mask_at = (0.0, 0.0)
         iterations = 0
         for iterations in range(1, level.max_iterations + 1):  # noqa: B007 - count is returned
             affine = self._affine((x, y, theta, scale), level.factor, level.centre, origin)
-            warped = self._warp(image, affine, (lw, lh))
+            warped = cast(
+                npt.NDArray[np.float32],
+                cv2.warpAffine(
+                    image,
+                    affine,
+                    (lw, lh),
+                    dst=work.warped,
+                    flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                    borderMode=cv2.BORDER_CONSTANT,
+                    borderValue=_SENTINEL,
+                ),
+            )
             # A pixel is usable when it and its four gradient neighbours are inside the crop
             # and not ignored.
             valid = None
@@ -520,27 +578,35 @@ class TemplateTracker:
                     or abs(affine[0, 2] - mask_at[0]) + abs(affine[1, 2] - mask_at[1]) > 0.5
                 ):
                     warped_mask = cv2.warpAffine(
-                        mask, affine, (lw, lh), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+                        mask,
+                        affine,
+                        (lw, lh),
+                        dst=work.warped_mask,
+                        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                     )
                     free = warped_mask[rows, cols] == 0
                     mask_at = (affine[0, 2], affine[1, 2])
                 valid = free if valid is None else valid & free
-            values = warped[rows, cols].ravel()
-            du, dv = _differences(warped, st)  # twice the gradients
+            np.copyto(work.values_2d, warped[rows, cols])
+            # Central differences: twice the gradients.
+            np.subtract(warped[rows, 2:lw:st], warped[rows, 0 : lw - 2 : st], out=work.du_2d)
+            np.subtract(warped[2:lh:st, cols], warped[0 : lh - 2 : st, cols], out=work.dv_2d)
             if valid is None:
-                weight = np.ones(n, np.float32)
+                weight.fill(1.0)
                 visible = 1.0
             else:
-                weight = valid.ravel().astype(np.float32)
-                visible = float(weight.sum()) / n
+                np.copyto(weight, valid.ravel())
+                visible = np.count_nonzero(valid) / n  # the weights' sum, exactly
                 if visible < self._min_visible:
                     break
                 # Sentinel values must not reach the sums, even with weight 0.
                 values *= weight
-                du *= weight
-                dv *= weight
-            residual = np.float32(gain) * values + np.float32(bias) - level.interior
-            abs_res = np.abs(residual)
+                grad *= weight
+            np.multiply(values, np.float32(gain), out=residual)
+            residual += np.float32(bias)
+            residual -= level.interior
+            np.abs(residual, out=abs_res)
+            solved = True
             # Robust scale from the median of a subsample: light the model cannot explain
             # (an unmasked stripe, glints) must not inflate it.
             sample = (
@@ -556,37 +622,39 @@ class TemplateTracker:
             if level.factor == 1:
                 # Tukey's biweight at the finest level: gross outliers (an unmasked stripe)
                 # get no weight at all, so they cannot pull the photometric bias either.
-                tukey = np.maximum(
-                    np.float32(0.0),
-                    np.float32(1.0) - (abs_res * np.float32(1.0 / (_TUKEY_C * sigma))) ** 2,
-                )
-                weight *= tukey * tukey
+                np.multiply(abs_res, np.float32(1.0 / (_TUKEY_C * sigma)), out=tmp)
+                np.square(tmp, out=tmp)
+                np.subtract(np.float32(1.0), tmp, out=tmp)
+                np.maximum(np.float32(0.0), tmp, out=tmp)
+                np.square(tmp, out=tmp)
             else:
-                weight *= np.minimum(
-                    np.float32(1.0),
-                    np.float32(_HUBER_K * sigma) / np.maximum(abs_res, np.float32(1e-6)),
-                )
+                np.maximum(abs_res, np.float32(1e-6), out=tmp)
+                np.divide(np.float32(_HUBER_K * sigma), tmp, out=tmp)
+                np.minimum(np.float32(1.0), tmp, out=tmp)
+            weight *= tmp
             # ESM: mean of the current and template gradients times the group Jacobian at the
             # identity, J = [du, dv, -py du + px dv, px du + py dv] for (tx, ty, rot, log-scale).
-            g_u = np.multiply(du, np.float32(0.25 * gain), out=jac[0])
-            g_u += half_grad_t[0]
-            g_v = np.multiply(dv, np.float32(0.25 * gain), out=jac[1])
-            g_v += half_grad_t[1]
-            np.subtract(px * g_v, py * g_u, out=jac[2])
-            np.add(px * g_u, py * g_v, out=jac[3])
-            jac[4] = values
-            jw = jac[:n_params] * weight
+            g_uv = np.multiply(grad, np.float32(0.25 * gain), out=jac[:2])
+            g_uv += half_grad_t
+            g_u, g_v = g_uv
+            # Rows (px g_v, py g_v) and (py g_u, px g_u): rot = px g_v - py g_u and
+            # log-scale = px g_u + py g_v, two products and two sums of pairs.
+            by_v = np.multiply(level.pxy, g_v, out=work.by_v)
+            by_u = np.multiply(level.pxy[::-1], g_u, out=work.by_u)
+            np.subtract(by_v[0], by_u[0], out=jac[2])
+            np.add(by_v[1], by_u[1], out=jac[3])
+            np.multiply(jac[:n_params], weight, out=jw)
             hessian = (jw @ jac[:n_params].T).astype(np.float64)
             rhs = (jw @ residual).astype(np.float64)
-            hessian[np.diag_indices(n_params)] *= 1.0 + 1e-9
+            hessian.reshape(-1)[:: n_params + 1] *= 1.0 + 1e-9
             try:
-                step = -np.linalg.solve(hessian, rhs)
+                step = (-np.linalg.solve(hessian, rhs)).tolist()
             except np.linalg.LinAlgError:
                 break
-            if not np.all(np.isfinite(step)):
+            if not all(map(math.isfinite, step)):
                 break
-            tx, ty, rot, log_scale = (float(v) for v in step[:4])
-            d_gain, d_bias = (float(step[4]), float(step[5])) if n_params == 6 else (0.0, 0.0)
+            tx, ty, rot, log_scale = step[:4]
+            d_gain, d_bias = (step[4], step[5]) if n_params == 6 else (0.0, 0.0)
             # Compose H <- H exp(step): the sim(2) exponential, as complex numbers.
             a = complex(log_scale, rot)
             v = (cmath.exp(a) - 1.0) / a if abs(a) > 1e-9 else 1.0 + 0.5 * a
@@ -602,20 +670,14 @@ class TemplateTracker:
                 converged = True
                 break
         rms = correlation = 0.0
-        if (
-            statistics
-            and weight is not None
-            and residual is not None
-            and values is not None
-            and visible >= self._min_visible
-        ):
+        if statistics and solved and visible >= self._min_visible:
             # Statistics of the inliers (residual under twice the Huber threshold), so light
             # the fit rightly ignored does not read as loss of track.
             inliers = weight >= 0.5
             rms = math.sqrt(
                 float(np.dot(weight, residual * residual)) / max(float(weight.sum()), 1.0)
             )
-            correlation = _correlation(values, level.interior, inliers)
+            correlation = _correlation(values, level.interior64, inliers)
         return x, y, theta, scale, gain, bias, iterations, converged, rms, correlation, visible
 
 
@@ -658,13 +720,14 @@ def _differences(
 
 
 def _correlation(
-    a: npt.NDArray[np.float32], b: npt.NDArray[np.float32], use: npt.NDArray[np.bool_]
+    a: npt.NDArray[np.float32], b: npt.NDArray[np.float64], use: npt.NDArray[np.bool_]
 ) -> float:
     """Zero-mean normalised cross-correlation of a and b over `use`."""
-    a = a[use].astype(np.float64)
-    b = b[use].astype(np.float64)
-    if a.size < max(16, use.size // 4):  # too few inliers to call it a match
+    count = int(np.count_nonzero(use))
+    if count < max(16, use.size // 4):  # too few inliers to call it a match
         return 0.0
+    a = a[use].astype(np.float64)
+    b = b[use]
     a -= a.mean()
     b -= b.mean()
     denom = math.sqrt(float((a * a).sum()) * float((b * b).sum()))

@@ -219,6 +219,7 @@ class ScanRecorder:
         reference_rgb: tuple[int, int, int],
         motion_compensation: bool,
         may_wait: bool = False,
+        laser_calibration: Mapping[str, Any] | None = None,
     ) -> None:
         """The scan's set-up, at its first frame (before `frame` is called with that frame).
 
@@ -227,6 +228,8 @@ class ScanRecorder:
             T_world_cam0: WMC0, the camera's optical frame at the first frame, in the world.
             may_wait: the robot waits for the pipeline (an unpaced sim, a replay), so `frame`
                 may wait for the writer rather than drop a frame when the disk is behind.
+            laser_calibration: the laser calibration the scan uses (its GET body), None for
+                the kinematic model alone; `seagrasp reprocess` applies it again.
         """
         self._frame_wait_s = ESSENTIAL_WAIT_S if may_wait else 0.0
         self._T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
@@ -248,6 +251,7 @@ class ScanRecorder:
             "T_world_camera": self._T_world_cam0.tolist(),
             "reference_rgb": list(reference_rgb),
             "motion_compensation": motion_compensation,
+            "laser_calibration": dict(laser_calibration) if laser_calibration else None,
             "robot": {
                 "name": self.config.robot.name,
                 "package_hash": self.config.robot.package_hash,

@@ -30,7 +30,7 @@ from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -291,6 +291,7 @@ def reprocess(
     *,
     robot_dirs: Sequence[str | Path] = (),
     progress: Callable[[int, int | None], None] | None = None,
+    laser_calibration: Mapping[str, Any] | None | Literal["recorded"] = "recorded",
 ) -> ReprocessResult:
     """Run the scan pipeline again on a recording.
 
@@ -303,11 +304,14 @@ def reprocess(
         robot_dirs: folders searched for the recorded robot package before its recorded
             `robot.dirs` and config/robots.
         progress: called after each frame with (frames done, frames in the recording or None).
+        laser_calibration: "recorded" for the one the scan used (its meta's, so that the
+            cloud comes back bit for bit), None for the kinematic model alone, or another
+            (a `GET /api/calibration/laser` body).
     """
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # process-wide: see the module docstring
     try:
-        return _reprocess(path, config, robot_dirs, progress)
+        return _reprocess(path, config, robot_dirs, progress, laser_calibration)
     finally:
         cv2.setNumThreads(threads)
 
@@ -317,6 +321,7 @@ def _reprocess(
     config: Config | None,
     robot_dirs: Sequence[str | Path],
     progress: Callable[[int, int | None], None] | None,
+    laser_calibration: Mapping[str, Any] | None | Literal["recorded"] = "recorded",
 ) -> ReprocessResult:
     t_start = time.perf_counter()
     meta = read_meta(path)
@@ -336,6 +341,12 @@ def _reprocess(
     sweep_to = params.get("sweep_to", params.get("elbow_to"))
     sweep_joint = cfg.robot.sweep_joint
     kinematics = RobotKinematics.from_robot(cfg.robot)
+    from server.tasks.calibration import record_transform
+
+    calibration = (
+        meta.get("laser_calibration") if laser_calibration == "recorded" else laser_calibration
+    )
+    kinematics.laser_correction = record_transform(calibration)
     frames = _prefetched(path)
     frame0 = next(frames, None)
     if frame0 is None:

@@ -123,6 +123,9 @@ class ScanRecord:
     params: SweepParams | None = None
     roi: list[int] | None = None
     started_robot_s: float | None = None
+    # The laser calibration the scan used (`GET /api/calibration/laser`'s body), or None for
+    # the kinematic model alone.
+    laser_calibration: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The record as JSON types, keys in field order (the API's and the files' shape)."""

@@ -21,7 +21,7 @@ from server.errors import SeagraspError
 
 log = logging.getLogger(__name__)
 
-TaskKind = Literal["scan", "grasp"]
+TaskKind = Literal["scan", "grasp", "calibration"]
 # (task, status, settle): the task has ended with `status`; `settle()` writes that outcome into
 # its record. The callee calls `settle()` exactly once (under its own lock, with whatever it
 # changes because of the end).

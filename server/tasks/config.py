@@ -43,6 +43,30 @@ class ScanConfig(Settings):
 
 
 @dataclass(frozen=True)
+class CalibrationConfig(Settings):
+    """Laser self-calibration (`server.pipeline.laser_calibration`): sweeps of the floor under
+    a still vehicle from arm configurations that differ, and what the fit may conclude."""
+
+    SECTION = "calibration"
+
+    # Sweep k's shoulder (the joint before the sweep joint) and slew (the first arm joint)
+    # as offsets from the scan posture's [rad], the two lists of one length: at least two
+    # configurations that differ. Turning the slew turns the stripe on the floor, which the
+    # plane's tilt about the laser's z needs to be seen; the shoulder alone sees it poorly.
+    shoulder_offsets_rad: tuple[float, ...] = setting((-0.15, 0.15, -0.15, 0.15, 0.0), unit="rad")
+    slew_offsets_rad: tuple[float, ...] = setting((-0.25, -0.25, 0.25, 0.25, 0.0), unit="rad")
+    # The sweep joint's speed in the calibration sweeps [rad/s or m/s]: slower than a scan's,
+    # for more stripes on the floor (the offset along the plane's normal is seen weakly).
+    speed: float = setting(0.05, unit="rad/s or m/s", gt=0.0, le=1.0)
+    # The largest correction that is plausible: beyond it the calibration fails [deg, m].
+    max_rotation_deg: float = setting(2.0, unit="deg", gt=0.0, le=10.0)
+    max_offset_m: float = setting(0.01, unit="m", gt=0.0, le=0.05)
+    # A parameter whose standard deviation is over these is unobservable [deg, m].
+    max_sigma_deg: float = setting(0.05, unit="deg", gt=0.0)
+    max_sigma_m: float = setting(0.0005, unit="m", gt=0.0)
+
+
+@dataclass(frozen=True)
 class ExecutionConfig(Settings):
     """Executing an approved grasp: vehicle move, pre-grasp, approach along G's Z, close, lift."""
 
@@ -63,6 +87,11 @@ class ExecutionConfig(Settings):
     # Drift of the vehicle from the planned pose beyond which the execution stops [m, rad].
     correction_tolerance_m: float = setting(0.05, unit="m", gt=0.0)
     correction_tolerance_rad: float = setting(0.1, unit="rad", gt=0.0)
+    # The pre-grasp and the approach go by the camera's estimate of the vehicle's pose in the
+    # scan's frame (the scan's floor, followed since); while it is lost they hold the robot
+    # where it is, and after this long the execution fails rather than trust the drifting
+    # navigation [s, robot time].
+    visual_lost_timeout_s: float = setting(10.0, unit="s", gt=0.0)
     # The jaw: opening for the approach beyond the object's width, and the grip-force limit at
     # the fingertips (for fragile finds) [m, N]. Its closed command and effort per newton are
     # the robot's (`robot.jaw`).

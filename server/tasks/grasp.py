@@ -19,7 +19,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -32,6 +34,7 @@ from server.grasps.store import ExecutionStep, GraspRecord, GraspStore, Point3
 from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import HAND_FRAME, RobotKinematics
 from server.pipeline.pose import Pose
+from server.pipeline.relocalisation import Relocalisation
 from server.pipeline.transforms import wrap_angle
 from server.robot.model import JointType, read_description
 from server.robot.package import RobotConfig
@@ -68,6 +71,20 @@ JAW_STILL: Mapping[JointType, float] = {"revolute": 0.01, "prismatic": 0.002}
 # The unit of a joint's value and of its actuator's effort, by the joint's type.
 VALUE_UNIT: Mapping[JointType, str] = {"revolute": "rad", "prismatic": "m"}
 EFFORT_UNIT: Mapping[JointType, str] = {"revolute": "N m", "prismatic": "N"}
+
+# The execution's step while the visual estimate is lost (the robot holds where it is).
+HOLDING_STEP = "holding: visual estimate lost"
+# The visual estimate counts as lost once the frames it has seen have had no good fix for
+# this long [s, robot time]: a few frames without one (the arm swinging over the floor patch)
+# are no reason to stop, the offset drifting by the navigation's millimetres per second
+# meanwhile. An estimate that has seen no frame for `VISUAL_STALL_S` is lost too (a worker
+# merely behind the camera is not).
+VISUAL_FIX_MAX_AGE_S = 0.5
+VISUAL_STALL_S = 2.0
+# The vehicle's setpoint follows the visual estimate once it moves it by more than these
+# [m, rad].
+RESEND_M = 0.001
+RESEND_RAD = 0.001
 
 PutDownMode = Literal["place", "release"]
 PUT_DOWN_MODES: tuple[str, ...] = ("place", "release")
@@ -114,6 +131,14 @@ class GraspTask(RobotTask):
 
     `ik`: the solver for the drift correction (not thread-safe: the console plans only while
     no task runs); `kinematics`: the robot's model, of which the task keeps its own scratch data.
+
+    `relocalisation` (optional): the plan's scan's relocalisation now (visual minus navigation,
+    `server.pipeline.relocalisation`), or None before any. Given, the vehicle's targets of the
+    pre-grasp, the approach and the arm's drift correction are the plan's (in the scan's
+    frame) corrected by it, so that the hand reaches G where the scan saw it however the
+    navigation drifted; while it is lost those steps hold the robot where it is (step
+    `HOLDING_STEP`) and fail after `visual_lost_timeout_s` of robot time. Without it the
+    execution trusts the navigation.
     """
 
     kind = "grasp"
@@ -132,9 +157,20 @@ class GraspTask(RobotTask):
         on_update: Callable[[GraspRecord], None] | None = None,
         recorder: ExecutionRecorder | None = None,
         on_end: EndCallback | None = None,
+        relocalisation: Callable[[], Relocalisation | None] | None = None,
     ) -> None:
         super().__init__(driver, on_end=on_end)
         self.recorder = recorder
+        self._relocalisation = relocalisation
+        # The steps that need the visual estimate are running, the vehicle's target there (the
+        # scan's frame) and the setpoint last sent for it (the navigation's), the arm's last
+        # targets and speeds: what a hold stops and a recovery sends again.
+        self._visual = False
+        self._goal: Pose | None = None
+        self._sent: Pose | None = None
+        self._arm_sent: tuple[dict[str, float], dict[str, float]] | None = None
+        # The visual fixes of the last `NAV_MEAN_S`, whose mean offset the targets take.
+        self._fixes: deque[Relocalisation] = deque()
         self.ik = ik
         self.cfg = config.execution
         self.robot = config.robot
@@ -256,6 +292,14 @@ class GraspTask(RobotTask):
             if frame is None:
                 raise TaskStopped("failed", "no camera frame for 2 s: lost the robot")
             seq = frame.seq
+            held_s = self._keep_on_target()
+            if held_s is not None:
+                # It held meanwhile: the wait starts over, and its wall time does not count.
+                deadline += held_s
+                since = None
+                frame = self.driver.latest_frame()
+                seq = frame.seq if frame else seq
+                continue
             now = self.driver.read_state().stamp_s
             if done():
                 since = now if since is None else since
@@ -279,12 +323,16 @@ class GraspTask(RobotTask):
         """(distance [m], yaw difference [rad]) from `goal` of the navigation's mean over the
         last `NAV_MEAN_S` of robot time: a real INS's white noise (a dive's is 5 mm per sample)
         would keep its single samples from ever settling within the tolerance."""
+        return self._navigation_mean().distance_to(goal)
+
+    def _navigation_mean(self) -> Pose:
+        """The navigation's mean pose over the last `NAV_MEAN_S` of robot time (x, y, z, yaw)."""
         now = self.driver.read_state().stamp_s
         states = [
             s for s in self.driver.states_between(now - NAV_MEAN_S, now) if s.stamp_s <= now
         ] or [self.driver.read_state()]
         poses = [s.vehicle for s in states]
-        mean = Pose(
+        return Pose(
             float(np.mean([p.x for p in poses])),
             float(np.mean([p.y for p in poses])),
             float(np.mean([p.z for p in poses])),
@@ -293,22 +341,135 @@ class GraspTask(RobotTask):
                 float(np.mean([math.cos(p.yaw) for p in poses])),
             ),
         )
-        return mean.distance_to(goal)
 
     def _vehicle_to(
         self, goal: Pose, what: str, settle: bool = True, within_s: float | None = None
     ) -> bool:
-        """Station keeping to `goal`; see `_wait` for `within_s` and the result."""
-        self.driver.send_vehicle_setpoint(goal)
+        """Station keeping to `goal`; see `_wait` for `within_s` and the result. In the
+        steps that need the visual estimate `goal` is in the scan's frame and the setpoint is
+        it corrected by the relocalisation (followed as that changes)."""
+        if self._visual and self._relocalisation is not None:
+            self._goal = goal
+            self._sent = None
+            self._keep_on_target()
+        else:
+            self.driver.send_vehicle_setpoint(goal)
         tol = self.cfg.vehicle_tolerance_m if settle else 3 * self.cfg.vehicle_tolerance_m
 
         def there() -> bool:
-            d, dyaw = self._vehicle_error(goal)
+            d, dyaw = self._vehicle_error(self._sent if self._visual and self._sent else goal)
             return d < tol and dyaw < self.cfg.vehicle_yaw_tolerance_rad
 
         return self._wait(
             there, what, settle_s=self.cfg.settle_s if settle else 0.0, within_s=within_s
         )
+
+    def _keep_on_target(self) -> float | None:
+        """In the steps that need the visual estimate: the vehicle's setpoint follows the
+        relocalisation; while it is lost the robot holds where it is (step `HOLDING_STEP`)
+        until it is back (the step resumes, its commands sent again) or, after
+        `visual_lost_timeout_s` of robot time, the execution fails. Returns the wall time
+        it held [s], None when it did not."""
+        if not self._visual or self._relocalisation is None:
+            return None
+        if self._relocalisation() is None:
+            self._first_fix()
+        estimate = self._fresh_fix()
+        if estimate is not None:
+            self._follow(estimate)
+            return None
+        resumed = self.record.step
+        state = self.driver.read_state()
+        lost_at_s = state.stamp_s
+        wall0 = time.monotonic()
+        self._step(HOLDING_STEP)
+        self.driver.send_joint_targets({n: state.joints[n] for n in self.robot.arm_joints})
+        self.driver.send_vehicle_setpoint(replace(state.vehicle, roll=0.0, pitch=0.0))
+        frame = self.driver.latest_frame()
+        seq = frame.seq if frame else 0
+        while True:
+            self._check_stop()
+            frame = self.driver.wait_frame(seq, 2.0)
+            if frame is None:
+                raise TaskStopped("failed", "no camera frame for 2 s: lost the robot")
+            seq = frame.seq
+            estimate = self._fresh_fix()
+            if estimate is not None:
+                break
+            lost_s = self.driver.read_state().stamp_s - lost_at_s
+            if lost_s >= self.cfg.visual_lost_timeout_s:
+                raise TaskStopped(
+                    "failed",
+                    f"the visual estimate of the vehicle's pose was lost for {lost_s:.1f} s "
+                    "(the floor the scan saw is out of view or hidden): the navigation alone "
+                    "drifts too far to finish the grasp; scan again",
+                )
+        self._step(resumed or "approach")
+        if self._arm_sent is not None:
+            self.driver.send_joint_targets(*self._arm_sent)
+        self._sent = None
+        self._follow(estimate)
+        return time.monotonic() - wall0
+
+    def _first_fix(self) -> None:
+        """Wait, frame by frame, up to `VISUAL_STALL_S` of robot time for the relocalisation's
+        first frame (the console may have begun following the floor a moment ago)."""
+        assert self._relocalisation is not None
+        t0 = self.driver.read_state().stamp_s
+        frame = self.driver.latest_frame()
+        seq = frame.seq if frame else 0
+        while self._relocalisation() is None:
+            self._check_stop()
+            frame = self.driver.wait_frame(seq, 2.0)
+            if frame is None:
+                raise TaskStopped("failed", "no camera frame for 2 s: lost the robot")
+            seq = frame.seq
+            if self.driver.read_state().stamp_s - t0 > VISUAL_STALL_S:
+                return
+
+    def _fresh_fix(self) -> Relocalisation | None:
+        """The relocalisation, its offsets those of its last good fix, or None when it is
+        lost (`VISUAL_FIX_MAX_AGE_S`, `VISUAL_STALL_S`)."""
+        assert self._relocalisation is not None
+        estimate = self._relocalisation()
+        if estimate is None or estimate.stamp_s - estimate.fix_stamp_s > VISUAL_FIX_MAX_AGE_S:
+            return None
+        if self.driver.read_state().stamp_s - estimate.stamp_s > VISUAL_STALL_S:
+            return None
+        return self._smoothed(estimate)
+
+    def _smoothed(self, estimate: Relocalisation) -> Relocalisation:
+        """`estimate` with the mean offsets of the fixes of the last `NAV_MEAN_S` of robot
+        time. Each fix is the camera's pose minus one navigation sample, so it carries that
+        sample's white noise (a dive's 5 mm per axis): a setpoint following single fixes, and
+        the check of the navigation's mean against it, would chase that noise frame by frame
+        and never settle within the tolerance."""
+        fixes = self._fixes
+        if not fixes or estimate.fix_stamp_s > fixes[-1].fix_stamp_s:
+            fixes.append(estimate)
+        while fixes[0].fix_stamp_s < estimate.fix_stamp_s - NAV_MEAN_S:
+            fixes.popleft()
+        yaw = math.atan2(
+            sum(math.sin(f.dyaw_rad) for f in fixes), sum(math.cos(f.dyaw_rad) for f in fixes)
+        )
+        return replace(
+            estimate,
+            dx_m=float(np.mean([f.dx_m for f in fixes])),
+            dy_m=float(np.mean([f.dy_m for f in fixes])),
+            dz_m=float(np.mean([f.dz_m for f in fixes])),
+            dyaw_rad=yaw,
+        )
+
+    def _follow(self, estimate: Relocalisation) -> None:
+        """Send the vehicle's target corrected by `estimate` when it moved the setpoint."""
+        if self._goal is None:
+            return
+        target = estimate.to_navigation(self._goal)
+        if self._sent is not None:
+            d, dyaw = target.distance_to(self._sent)
+            if d <= RESEND_M and dyaw <= RESEND_RAD:
+                return
+        self._sent = self.driver.send_vehicle_setpoint(target)
 
     def _hand_world(self) -> npt.NDArray[np.float64]:
         return hand_in_world(self._kinematics, self.driver.read_state())
@@ -322,9 +483,9 @@ class GraspTask(RobotTask):
         if jaw is not None:
             targets[self.jaw] = jaw
         fraction = self.cfg.arm_speed_fraction
-        return self.driver.send_joint_targets(
-            targets, {n: fraction * self.robot.max_speed[n] for n in targets}
-        )
+        speeds = {n: fraction * self.robot.max_speed[n] for n in targets}
+        self._arm_sent = (dict(targets), speeds)
+        return self.driver.send_joint_targets(targets, speeds)
 
     def _arm_arrived(self, sent: Mapping[str, float]) -> bool:
         q = self.driver.read_state().joints
@@ -333,6 +494,7 @@ class GraspTask(RobotTask):
     def _to_pregrasp(self) -> None:
         """Vehicle to the pre-grasp pose (H above G) while the arm takes its grasp posture."""
         self._step("pre_grasp")
+        self._visual = self._relocalisation is not None
         sent = self._arm_targets(self.record.arm_joints, jaw=self.record.jaw_open_rad)
         self._vehicle_to(self._pose("pregrasp_vehicle_pose"), "the vehicle to reach the pre-grasp")
         self._wait(lambda: self._arm_arrived(sent), "the arm to reach its grasp posture")
@@ -356,8 +518,18 @@ class GraspTask(RobotTask):
             self._vehicle_to(goal, "the vehicle on the approach", settle=(i == steps))
         self._correct_arm(planned)
 
-    def _check_drift(self, planned: Pose) -> None:
+    def _vehicle_now(self) -> Pose:
+        """The vehicle's pose now: in the steps that need the visual estimate the scan's
+        frame's (the navigation corrected by it), else the navigation's."""
         v = self.driver.read_state().vehicle
+        estimate = self._relocalisation() if self._relocalisation is not None else None
+        if self._visual and estimate is not None:
+            # The navigation's mean and the fixes' (`_smoothed`): single samples are noisy.
+            return self._smoothed(estimate).to_scan(self._navigation_mean())
+        return v
+
+    def _check_drift(self, planned: Pose) -> None:
+        v = self._vehicle_now()
         pre = self._pose("pregrasp_vehicle_pose")
         # Distance from the approach line (pre-grasp -> planned), and heading error.
         a = np.array([pre.x, pre.y, pre.z])
@@ -376,7 +548,7 @@ class GraspTask(RobotTask):
     def _correct_arm(self, planned: Pose) -> None:
         """Re-solve the arm for the same G from where the vehicle really is."""
         self._check_drift(planned)
-        v = self.driver.read_state().vehicle
+        v = self._vehicle_now()
         r = self.ik.solve_arm(self.T_G, (v.x, v.y, v.z, v.yaw), arm_seed_rad=self.record.arm_joints)
         if r.converged or (r.position_error_m < 0.005 and r.orientation_error_rad < 0.05):
             sent = self._arm_targets(r.arm_joints)
@@ -386,6 +558,8 @@ class GraspTask(RobotTask):
             )
 
     def _close(self) -> None:
+        # From here on every move is relative to where the jaw closed: the navigation's.
+        self._visual = False
         self._step("close")
         jaw, effort = self.jaw, grip_effort(self.robot, self.cfg)
         self.driver.send_joint_targets(
@@ -412,8 +586,10 @@ class GraspTask(RobotTask):
         self._step("lift", hand_world_m=(x, y, z))
         up = self.cfg.lift_m * lift_dir
         v = self.driver.read_state().vehicle
+        estimate = self._relocalisation() if self._relocalisation is not None else None
+        yaw = estimate.to_navigation(planned).yaw if estimate is not None else planned.yaw
         arrived = self._vehicle_to(
-            Pose(v.x + up[0], v.y + up[1], v.z + up[2], planned.yaw),
+            Pose(v.x + up[0], v.y + up[1], v.z + up[2], yaw),
             "the lift",
             within_s=self.cfg.lift_timeout_s,
         )

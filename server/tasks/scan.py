@@ -37,7 +37,9 @@ from server.pipeline.attitude import (
     AttitudeSamples,
     AttitudeSeries,
     camera_in_world,
+    tilt_rotation,
 )
+from server.pipeline.floor_odometry import FloorAnchor
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.lens import Lens
 from server.pipeline.motion import TrajectorySample
@@ -240,6 +242,11 @@ class ScanTask(RobotTask):
         self._attitude_until_s = -math.inf
         # The navigation (x, y, z, yaw) at the first frame and the camera's mount VMC.
         self._camera0: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None
+        # What the floor odometry goes on from once the scan is over (`floor_anchor`): the
+        # first frame, the template's last tracked pose and the final pass's template depth.
+        self._frame0_rgb: npt.NDArray[np.uint8] | None = None
+        self._last_track: tuple[float, float, float, float] | None = None
+        self._refined_depth0_m: float | None = None
 
     @property
     def id(self) -> str:
@@ -456,6 +463,7 @@ class ScanTask(RobotTask):
             T_world_cam0 = camera_in_world(nav0, attitude0, self._camera0[1])
         rec.T_world_camera = matrix4x4(T_world_cam0)
         rec.started_robot_s = frame0.stamp_s
+        self._frame0_rgb = frame0.rgb
         # The scan's view: its first frame in the pinhole geometry of K, where every pixel of
         # the API lies (roi, p1, p2); the frames themselves stay raw.
         h, w = frame0.rgb.shape[:2]
@@ -502,6 +510,7 @@ class ScanTask(RobotTask):
                     reference_rgb=recon.reference_rgb,
                     motion_compensation=cfg.motion_compensation,
                     may_wait=self.lockstep,
+                    laser_calibration=rec.laser_calibration,
                 )
                 self.recorder.frame(frame0, joints0, altitude0, result0)
             sweep = self.sweep_joint.name
@@ -533,6 +542,12 @@ class ScanTask(RobotTask):
                     raise TaskStopped("failed", end.message or end.reason)
                 if result.converged:
                     self._add(result, T_world_cam0, frame.stamp_s)
+                    self._last_track = (
+                        result.track_x_px,
+                        result.track_y_px,
+                        result.track_theta_rad,
+                        1.0,
+                    )
                 rec.progress = monitor.progress
                 now = time.monotonic()
                 if now - last_publish >= cfg.publish_interval_s:
@@ -616,6 +631,8 @@ class ScanTask(RobotTask):
         T_world_cam0 = np.asarray(rec.T_world_camera, dtype=np.float64)
         t_start = rec.started_robot_s or 0.0
         frames = [f for f in refined if f.stamp_s in taken]
+        if refined:  # the first frame's template depth is the final pass's d0
+            self._refined_depth0_m = refined[0].template_depth_m
         pts = [f.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3] for f in frames]
         self._points = [p for p in pts if len(p)]
         rec.points = sum(len(p) for p in self._points)
@@ -624,6 +641,36 @@ class ScanTask(RobotTask):
             for f in frames
             if f.stamp_s > t_start
         ]
+
+    def floor_anchor(self) -> FloorAnchor | None:
+        """Where the floor odometry goes on from after the scan (`server.pipeline.floor_odometry`):
+        its first frame and template, the template's floor depth and the camera's tilt at the
+        first frame as the scan's motion took them (a 6-DOF motion's final pass); None for a
+        scan that never tracked its template."""
+        recon, rec = self._recon, self.record
+        if recon is None or self._frame0_rgb is None or rec.roi is None or self._camera0 is None:
+            return None
+        info = self.driver.camera_info
+        R_vc = self._camera0[1][:3, :3]
+        if recon.six_dof:
+            attitude0 = recon.refined_attitude0() or (0.0, 0.0)
+            R_g_cam0 = tilt_rotation(*attitude0) @ R_vc
+            depth0 = self._refined_depth0_m
+        else:
+            R_g_cam0, depth0 = R_vc, recon.altitude0_m
+        if depth0 is None:
+            return None
+        x, y, w, h = rec.roi
+        return FloorAnchor(
+            self._frame0_rgb,
+            (int(x), int(y), int(w), int(h)),
+            info.K,
+            info.distortion,
+            float(depth0),
+            R_g_cam0,
+            R_vc,
+            self._last_track,
+        )
 
     def _clean_cloud(self) -> None:
         """The finished cloud keeps what lies on surfaces (see `clean_cloud`)."""

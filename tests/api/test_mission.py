@@ -81,9 +81,13 @@ def _scan(client: httpx.Client, **body: object) -> dict:
 
 
 def _clicks(client: httpx.Client, scan: dict, part: int = 0) -> tuple[list[float], list[float]]:
+    """Where the operator clicks the part on the scan's view: the true object through the true
+    camera at the scan's first frame (the navigation's is off on a dive), as pinhole pixels of
+    K (the view is undistorted)."""
     cam = client.get("/api/camera").json()
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
-    return clicks_from_truth(_truth(client), np.array(scan["T_world_camera"]), K, part=part)
+    camera0 = client.get(f"/api/sim/truth/scans/{scan['id']}").json()["T_world_camera"]
+    return clicks_from_truth(_truth(client), np.array(camera0), K, part=part)
 
 
 def _plan(client: httpx.Client, scan: dict, scene: str) -> tuple[dict, int]:
@@ -141,12 +145,14 @@ def _full_mission(client: httpx.Client, config: Config, scene: str) -> None:
     done = _wait(client, f"/api/grasps/{plan['id']}", ("succeeded", "failed", "aborted"))
     assert done["status"] == "succeeded", done["error"]
     assert client.get("/api/state").json()["phase"] == "succeeded"
-    assert [s["step"] for s in done["steps"]][:4] == [
+    # In order (a hold while the camera lost the scan's floor resumes the step it stopped).
+    steps = [s["step"] for s in done["steps"] if not s["step"].startswith("holding")]
+    steps = [s for i, s in enumerate(steps) if i == 0 or s != steps[i - 1]]
+    assert steps[:4] == ["start", "pre_grasp", "approach", "correction"] or steps[:3] == [
         "start",
         "pre_grasp",
         "approach",
-        "correction",
-    ] or [s["step"] for s in done["steps"]][:3] == ["start", "pre_grasp", "approach"]
+    ]
     after = _truth(client)
     from tests.evaluation import grasped_point_rise
 

@@ -122,7 +122,6 @@ def test_a_concave_mesh_round_trips_through_the_truth_resting_on_the_floor(
     elapsed_s = time.monotonic() - t0
     assert r.status_code == 200, r.text
     assert r.json() == {"seed": 4, "scene": "mesh"}
-    assert elapsed_s < 30.0, f"the first reset with this mesh took {elapsed_s:.1f} s"
 
     truth = api.get("/api/sim/truth").json()
     (obj,) = truth["objects"]

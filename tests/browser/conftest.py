@@ -152,7 +152,7 @@ def tidy(console: Console) -> None:
     headers = {**AUTH, **({"X-Seagrasp-Client": holder} if holder else {})}
     with httpx.Client(base_url=console.base_url, headers=headers, timeout=60.0) as c:
         phase = c.get("/api/state").json()["phase"]
-        if phase in ("scanning", "executing"):
+        if phase in ("scanning", "executing", "calibrating"):
             c.post("/api/stop")
             phase = "stopped"
         if phase == "stopped":

@@ -49,10 +49,12 @@ class JogCommand(Body):
 
 
 class AbortedTask(BaseModel):
-    kind: Literal["scan", "grasp"] = Field(
-        description="scan, or grasp (an execution or a put-down)"
+    kind: Literal["scan", "grasp", "calibration"] = Field(
+        description="scan, grasp (an execution or a put-down), or calibration"
     )
-    id: str = Field(description="The scan's id, or the grasp's (a put-down's is its grasp's)")
+    id: str = Field(
+        description="The scan's id, the grasp's (a put-down's is its grasp's), or the calibration's"
+    )
 
 
 class Aborted(BaseModel):

@@ -131,6 +131,11 @@ class ScanStatus(BaseModel):
     started_robot_s: float | None = Field(
         None, description="Robot time of the scan's first frame [s] (trajectory t counts from it)"
     )
+    laser_calibration: dict[str, Any] | None = Field(
+        None,
+        description="The laser calibration the scan used (GET /api/calibration/laser's body "
+        "then), null for the kinematic model alone",
+    )
     recording: str | None = Field(
         None,
         description="Path of the scan's MCAP recording under /api, "

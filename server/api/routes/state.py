@@ -23,4 +23,5 @@ def read_state(driver: DriverDep, console: ConsoleDep, lease: LeaseDep) -> State
         holder_name=holder_name,
         holding=console.holding,
         joint_names=console.robot.joint_names,
+        relocalisation=console.relocalisation_state(),
     )

@@ -232,6 +232,8 @@ class _Commands:
     vehicle_setpoint: Pose | None = None
     station_keeping: bool = True
     disturb: tuple[npt.NDArray[np.float64], float] | None = None  # (wrench (6,), duration_s)
+    # An injected navigation drift: (vx, vy, vz [m/s], yaw rate [rad/s]).
+    navigation_drift: tuple[float, float, float, float] | None = None
 
 
 def _wrap_rotations(v: npt.NDArray[np.float64], rotations: npt.NDArray[np.bool_]) -> None:
@@ -561,6 +563,17 @@ class SimDriver(BufferedReads):
         with self._lock:
             self._commands.station_keeping = bool(enabled)
 
+    def drift_navigation(
+        self, velocity_mps: tuple[float, float, float], yaw_rate_rad_s: float = 0.0
+    ) -> None:
+        """From the next control tick on, the navigation estimate drifts off the truth at this
+        world-frame velocity [m/s] and yaw rate [rad/s] (`Navigation.inject_drift`; station
+        keeping follows the estimate, so the true vehicle drifts the other way). Tests and
+        benchmarks only; a reset ends it."""
+        vx, vy, vz = (float(v) for v in velocity_mps)
+        with self._lock:
+            self._commands.navigation_drift = (vx, vy, vz, float(yaw_rate_rad_s))
+
     # -- the sim thread --------------------------------------------------------------------
 
     def _run(self) -> None:
@@ -751,6 +764,9 @@ class SimDriver(BufferedReads):
                 self._disturb_wrench, duration = cmd.disturb
                 self._disturb_until = d.time + duration
                 cmd.disturb = None
+            drift, cmd.navigation_drift = cmd.navigation_drift, None
+        if drift is not None:
+            self._navigation.inject_drift(float(d.time), drift[:3], drift[3])
         for name, effort in efforts.items():
             act = self._arm_act[name]
             limit = min(effort, self._effort_limits[name])
@@ -763,7 +779,7 @@ class SimDriver(BufferedReads):
             d.ctrl[self._arm_act[name]] = self._setpoint[name]
         # Vehicle: station keeping on the navigation's estimate (ideal: the true pose), as the
         # vehicle's own controller does; its velocities are the DVL's, taken as exact.
-        if self._navigation.enabled:
+        if self._navigation.enabled or self._navigation.drifting:
             estimate = self._navigation.estimate(float(d.time), self._true_vehicle())
             pose = np.array([getattr(estimate, dof) for dof in self.robot.vehicle.dof])
         else:

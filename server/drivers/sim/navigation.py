@@ -88,6 +88,10 @@ class Navigation:
         self.walk = np.zeros(3)
         self._white = np.zeros(4)
         self._imu = np.zeros(2)
+        # An injected drift (`inject_drift`): its start [s] and (vx, vy, vz, yaw rate), and
+        # the offset it had reached then (x, y, z, yaw).
+        self._drift: tuple[float, npt.NDArray[np.float64]] | None = None
+        self._drift_base = np.zeros(4)
 
     @property
     def error(self) -> NavigationError:
@@ -102,19 +106,52 @@ class Navigation:
             yaw=float(white[3] + walk[2]),
         )
 
+    def inject_drift(
+        self, t_s: float, velocity_mps: tuple[float, float, float], yaw_rate_rad_s: float
+    ) -> None:
+        """From robot time `t_s` [s] on, the estimate drifts off the truth at a constant
+        world-frame velocity [m/s] and yaw rate [rad/s] (in any profile, on top of the dive's
+        error; the truth is untouched): tests and benchmarks give the navigation a known drift.
+        A later call starts again from the offset reached."""
+        offset = self._injected(t_s)
+        self._drift = (float(t_s), np.array([*velocity_mps, yaw_rate_rad_s], dtype=np.float64))
+        self._drift_base = offset
+
+    @property
+    def drifting(self) -> bool:
+        """A drift was injected (`inject_drift`): the estimate is not the truth."""
+        return self._drift is not None
+
+    def _injected(self, t_s: float) -> npt.NDArray[np.float64]:
+        """The injected drift's (x, y, z, yaw) offset at `t_s` [m, rad]."""
+        if self._drift is None:
+            return np.zeros(4)
+        t0, rate = self._drift
+        return self._drift_base + rate * max(0.0, float(t_s) - t0)
+
     def estimate(self, t_s: float, truth: Pose) -> Pose:
         """The estimate at robot time `t_s` [s since the reset] of a vehicle at `truth`: runs
-        the updates due by then (at the truth's heading), then adds their error. Asking twice
-        at the same instant gives the same estimate."""
-        if not self.enabled:
+        the updates due by then (at the truth's heading), then adds their error (and any
+        injected drift). Asking twice at the same instant gives the same estimate."""
+        if not self.enabled and self._drift is None:
             return truth
+        drift = self._injected(t_s)
+        if not self.enabled:
+            return Pose(
+                truth.x + float(drift[0]),
+                truth.y + float(drift[1]),
+                truth.z + float(drift[2]),
+                truth.yaw + float(drift[3]),
+                roll=truth.roll,
+                pitch=truth.pitch,
+            )
         self._advance(t_s, truth.yaw)
         e = self.error
         return Pose(
-            truth.x + e.x,
-            truth.y + e.y,
-            truth.z + e.z,
-            truth.yaw + e.yaw,
+            truth.x + e.x + float(drift[0]),
+            truth.y + e.y + float(drift[1]),
+            truth.z + e.z + float(drift[2]),
+            truth.yaw + e.yaw + float(drift[3]),
             roll=truth.roll + e.roll,
             pitch=truth.pitch + e.pitch,
         )

@@ -1,0 +1,229 @@
+"""Laser self-calibration on the dive sim against the truth (the calibration part of the
+figures).
+
+Each trial (a seed): the default dive (`sim.realism = "dive"`: the laser mounted off its
+model by the seed's error, speckle, marine snow, the lens) at `--width`, the vehicle held
+still (`sim.lock_vehicle`), the calibration sweeps of `CalibrationTask` (the config's
+`[calibration]` configurations), the fit. Against the sim's true `laser_mount_error`:
+
+- the plane's tilt error [deg]: the angle between the true plane's normal and the model's
+  (before) or the calibrated one's (after);
+- its offset error [mm]: the distance along the true normal between the true plane and the
+  model's (before) or the calibrated one's (after), at the laser's origin;
+- what it is worth on the cloud: the median signed height [mm] of the sweeps' floor points
+  over the true floor (points within 2 cm of it), triangulated with the model (before) and
+  with the calibration (after), each sweep's frames through the true camera.
+
+Trials go to a log, one JSON line each (`--log`); a trial already in it is not run again, so
+the bench resumes where it stopped.
+
+    MUJOCO_GL=egl .venv/bin/python bench/calibration.py [--seeds 10] [--width 640]
+        [--log bench/calibration.jsonl] [--report-only] [--no-write]
+
+Figures go to bench/RESULTS.md, section "## Laser self-calibration (bench/calibration.py)".
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from results import ROOT, code_version, code_versions, machine, write_section  # noqa: E402  (bench/ is on sys.path)
+
+from server.config import load_config  # noqa: E402
+from server.drivers.sim import SimDriver  # noqa: E402
+from server.pipeline import laser_calibration as lc  # noqa: E402
+from server.pipeline.kinematics import RobotKinematics  # noqa: E402
+from server.tasks.calibration import CalibrationTask  # noqa: E402
+from tests.evaluation import TruthSurfaces  # noqa: E402
+
+SECTION = "## Laser self-calibration (bench/calibration.py)"
+GOAL_TILT_DEG = 0.05
+GOAL_OFFSET_MM = 0.3
+SCENE = "amphora"
+
+
+def plane_errors(T_true: np.ndarray, T_used: np.ndarray) -> tuple[float, float]:
+    """(tilt [deg], offset [mm]) of the plane of laser frame `T_used` against `T_true`'s,
+    both in the modelled laser frame: the angle between their normals and the distance along
+    the true normal between the planes at the laser's origin."""
+    n_true, n_used = T_true[:3, 0], T_used[:3, 0]
+    tilt = math.degrees(math.acos(min(1.0, abs(float(n_true @ n_used)))))
+    # Where the used plane meets the line through the true origin along the true normal.
+    offset = abs(float(n_used @ (T_used[:3, 3] - T_true[:3, 3])) / float(n_used @ n_true))
+    return tilt, offset * 1e3
+
+
+def trial(seed: int, width: int) -> dict[str, Any]:
+    config = load_config().replace(
+        **{
+            "camera.width": width,
+            "camera.height": width * 3 // 4,
+            "sim.realtime": False,
+            "sim.realism": "dive",
+            "sim.lock_vehicle": True,
+            "scan.frame_timeout_s": 60.0,
+        }
+    )
+    t0 = time.monotonic()
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with SimDriver(config) as driver:
+            driver.set_stepped(True)
+            driver.reset(seed, SCENE)
+            truth = driver.truth()
+            task = CalibrationTask(driver, RobotKinematics.from_robot(config.robot), config)
+            task.start()
+            task.join(3600)
+            K = driver.camera_info.K
+    finally:
+        cv2.setNumThreads(threads)
+    E = lc.correction_transform(
+        truth.laser_mount_error.rotation_deg, truth.laser_mount_error.offset_m
+    )
+    tilt0, off0 = plane_errors(E, np.eye(4))
+    out: dict[str, Any] = {
+        "status": task.record.status,
+        "error": task.record.error,
+        "mount_error": truth.laser_mount_error.as_dict(),
+        "tilt_before_deg": tilt0,
+        "offset_before_mm": off0,
+        "wall_s": time.monotonic() - t0,
+        "time_utc": datetime.datetime.now(datetime.UTC).isoformat(),
+    }
+    cal = task.result
+    if cal is None:
+        return out
+    tilt1, off1 = plane_errors(E, cal.transform())
+    surfaces = TruthSurfaces(truth)
+    problem = lc._Problem(task.sweep_frames, K)
+    T_wc = truth.T_world_camera  # the vehicle is held still: the camera of every frame
+    heights = {}
+    for name, x in (
+        ("before", np.zeros(3)),
+        ("after", np.array([math.radians(cal.ry_deg), math.radians(cal.rz_deg), cal.dx_m])),
+    ):
+        p = problem.points(x)
+        p = p[np.all(np.isfinite(p), axis=1)]
+        pw = p @ T_wc[:3, :3].T + T_wc[:3, 3]
+        h = pw[:, 2] - surfaces.floor.height_at(pw[:, 0], pw[:, 1])
+        heights[name] = float(np.median(h[np.abs(h) < 0.02]) * 1e3)
+    out |= {
+        "tilt_after_deg": tilt1,
+        "offset_after_mm": off1,
+        "sigma": task.record.sigma,
+        "residual_mm": cal.residual_mm,
+        "points": cal.points,
+        "floor_before_mm": heights["before"],
+        "floor_after_mm": heights["after"],
+    }
+    return out
+
+
+def _load(path: Path) -> dict[tuple[int, int], dict[str, Any]]:
+    done: dict[tuple[int, int], dict[str, Any]] = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                done[(r["width"], r["seed"])] = r
+    return done
+
+
+def report(done: dict[tuple[int, int], dict[str, Any]], seeds: list[int], width: int) -> str:
+    rows = [done[(width, s)] for s in seeds if (width, s) in done]
+    lines = [
+        SECTION,
+        "",
+        f"Default dive ({SCENE}, {width}x{width * 3 // 4}, the vehicle held still), "
+        f"{len(rows)} of {len(seeds)} seeds; {machine()}. Code: {code_versions(rows)}.",
+        "",
+        "| seed | status | tilt before [deg] | tilt after [deg] | offset before [mm] | "
+        "offset after [mm] | floor before [mm] | floor after [mm] | sigma ry, rz [deg], dx [mm] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r["status"] == "done":
+            sig = r["sigma"]
+            lines.append(
+                f"| {r['seed']} | done | {r['tilt_before_deg']:.3f} | {r['tilt_after_deg']:.3f} | "
+                f"{r['offset_before_mm']:.2f} | {r['offset_after_mm']:.3f} | "
+                f"{r['floor_before_mm']:+.2f} | {r['floor_after_mm']:+.2f} | "
+                f"{sig['ry_deg']:.3f}, {sig['rz_deg']:.3f}, {sig['dx_m'] * 1e3:.3f} |"
+            )
+        else:
+            lines.append(
+                f"| {r['seed']} | {r['status']}: {r['error']} | {r['tilt_before_deg']:.3f} | - | "
+                f"{r['offset_before_mm']:.2f} | - | - | - | - |"
+            )
+    ok = [r for r in rows if r["status"] == "done"]
+    if rows:
+        lines.append("")
+        if len(ok) < len(rows) or len(rows) < len(seeds):
+            lines.append(
+                f"Calibrations done: {len(ok)} of {len(rows)} run ({len(seeds)} wanted): "
+                "NOT met (every seed must calibrate)."
+            )
+        if ok:
+            tilt = max(r["tilt_after_deg"] for r in ok)
+            off = max(r["offset_after_mm"] for r in ok)
+            lines += [
+                f"Worst tilt error after: {tilt:.3f} deg (before: "
+                f"{max(r['tilt_before_deg'] for r in rows):.3f}); goal <= {GOAL_TILT_DEG} deg: "
+                f"{'met' if tilt <= GOAL_TILT_DEG and len(ok) == len(seeds) else 'NOT met'}.",
+                f"Worst offset error after: {off:.3f} mm (before: "
+                f"{max(r['offset_before_mm'] for r in rows):.2f}); goal <= {GOAL_OFFSET_MM} mm: "
+                f"{'met' if off <= GOAL_OFFSET_MM and len(ok) == len(seeds) else 'NOT met'}.",
+                f"Floor points' median height over the true floor, worst seed: "
+                f"{max(abs(r['floor_before_mm']) for r in ok):.2f} mm before, "
+                f"{max(abs(r['floor_after_mm']) for r in ok):.2f} mm after.",
+            ]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--width", type=int, default=640, help="camera width (height = 3/4)")
+    parser.add_argument("--log", type=Path, default=ROOT / "bench" / "calibration.jsonl")
+    parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    seeds = list(range(args.seeds))
+    done = _load(args.log)
+    todo = [] if args.report_only else [s for s in seeds if (args.width, s) not in done]
+    code = code_version()
+    for i, seed in enumerate(todo, 1):
+        r = trial(seed, args.width) | {"seed": seed, "width": args.width, "code": code}
+        done[(args.width, seed)] = r
+        with args.log.open("a") as f:
+            f.write(json.dumps(r) + "\n")
+        after = (
+            f"tilt {r['tilt_after_deg']:.3f} deg, offset {r['offset_after_mm']:.3f} mm"
+            if r["status"] == "done"
+            else f"{r['status']}: {r['error']}"
+        )
+        print(f"[{i}/{len(todo)} seed {seed}] {after} ({r['wall_s']:.0f} s)", flush=True)
+        if not args.no_write:
+            write_section(SECTION, report(done, seeds, args.width))
+    text = report(done, seeds, args.width)
+    print(text)
+    if not args.no_write:
+        write_section(SECTION, text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

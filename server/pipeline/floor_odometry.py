@@ -1,0 +1,427 @@
+"""The camera's pose relative to a scan's first camera frame, on live frames, from the floor.
+
+A scan tracks one floor template from its first frame (cam0). Once the vehicle moves away
+(to a grasp, to another sweep) that template leaves the image, is hidden by the arm, or
+changes too much for a similarity to fit. `FloorOdometry` keeps the estimate going with a
+chain of templates ("keyframes"): each is a floor patch cut from a live frame whose camera
+pose in cam0 is known at that moment, tracked the way the scan tracks its own
+(`TemplateTracker`, in the pinhole view of the lens), and its motion from its keyframe camera
+is `TiltedFloor`'s (the IMU's roll and pitch, the floor plane). So
+
+    0Mt = 0Mk kMt,      kMt = TiltedFloor(track_k0, K, R_g_camk, n_k).motion(track_t, R_g_camt)
+
+with a chained template's depth at its keyframe from the scan's own floor points where the
+scan has them (`floor_points_cam0`: the median depth of those that show in the template's
+middle), else from the scan's floor plane (level, through the scan template's floor point at
+the depth d0 the scan measured). A wrong depth costs only a fraction of itself: it scales
+kMt, which is a small motion (the camera's position errs by the depth's error times the
+change of its distance to the floor since the keyframe, relative to that distance).
+
+A later sweep over the same floor (a multi-sweep scan) gets its camera poses in the first
+sweep's cam0 from the same odometry, fed that sweep's frames.
+
+A new template is taken (re-anchored) when the current one nears the image border, is partly
+hidden (`occluded`, e.g. by the arm, and whatever `ignore` holds, e.g. the laser), its
+correlation drops, or its scale has changed by more than a similarity bears. It is chosen
+on the frame's pinhole view: textured, away from the border, the occluded pixels and the
+points given as not floor (`not_floor_cam0`, e.g. the scanned object). A lost track (the
+tracker does not lock) leaves the estimate lost (`OdometryStep.ok` False) until the current
+template is found again.
+
+Frames: `cam0` the scan's first camera frame, `camk` a keyframe's camera, `camt` the camera
+at the frame (OpenCV optical frames, m); `g` a heading-free gravity frame, z up
+(`server.pipeline.attitude`). Pixels are pinhole pixels of K (`server.pipeline.lens`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import cast
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import InvalidInputError, SeagraspError
+from server.pipeline.attitude import tilt_rotation
+from server.pipeline.lens import Lens
+from server.pipeline.motion import TiltedFloor
+from server.pipeline.tracking import TemplateTracker, TrackResult
+
+__all__ = ["FloorAnchor", "FloorOdometry", "OdometryStep", "choose_floor_template"]
+
+_DOWN_G = np.array([0.0, 0.0, -1.0])
+# Re-anchor when the template's corners come this close to the image border [fraction of the
+# image width], less of it than this is visible, its correlation drops under this, or its
+# scale leaves this range (relative to its keyframe).
+BORDER_FRACTION = 0.03
+REANCHOR_VISIBLE = 0.8
+REANCHOR_CORRELATION = 0.85
+REANCHOR_SCALE = (0.85, 1.18)
+# A chained template's depth comes from the scan's floor points when this many show in it.
+MIN_FLOOR_POINTS = 30
+# After a frame where no new template could be taken, the next try waits this many frames.
+RETRY_FRAMES = 3
+# A chained template's side relative to the scan's [1].
+TEMPLATE_FRACTION = 0.75
+# Not-floor points are kept out of a new template by this margin [px at 640 px width]: wide,
+# since the scan sees an object's top, not its flanks, and a template that takes in some of
+# the object measures the object's scale, not the floor's, as the camera heaves.
+NOT_FLOOR_MARGIN_PX = 32.0
+# The trackers' finest level (`TemplateTracker`): a moving camera's track settles to this [px]
+# in this many iterations (a scan's hovering one to 0.005 px in 10).
+FINE_TOLERANCE_PX = 0.02
+FINE_ITERATIONS = 20
+
+
+@dataclass(frozen=True)
+class FloorAnchor:
+    """Where the odometry starts: a scan's floor template and the geometry of its first frame.
+
+    Attributes:
+        first_rgb: the scan's first frame, raw (H, W, 3) uint8.
+        roi: the template (x, y, w, h) [px] in that frame's pinhole view (the scan's `roi`).
+        K: (3, 3) camera matrix [px]; `distortion` its k1 k2 p1 p2 k3.
+        depth0_m: the floor's depth under the template at the first frame (z along the
+            optical axis) [m].
+        R_g_cam0: (3, 3) the camera's orientation at the first frame in the gravity frame
+            (`tilt_rotation(roll, pitch) @ R_vehicle_camera`).
+        R_vehicle_camera: (3, 3) the camera's mount on the hull.
+        last_track: the template's pose (x, y [px], theta [rad], scale) in the scan's last
+            tracked frame, where the odometry's search starts; None: where it was cut.
+    """
+
+    first_rgb: npt.NDArray[np.uint8]
+    roi: tuple[int, int, int, int]
+    K: npt.NDArray[np.float64]
+    distortion: tuple[float, float, float, float, float]
+    depth0_m: float
+    R_g_cam0: npt.NDArray[np.float64]
+    R_vehicle_camera: npt.NDArray[np.float64]
+    last_track: tuple[float, float, float, float] | None = None
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        h, w = self.first_rgb.shape[:2]
+        return int(w), int(h)
+
+
+@dataclass(frozen=True)
+class OdometryStep:
+    """One frame's estimate: `ok` when the current template is tracked; `T_cam0_camt` (4, 4)
+    the camera in cam0 [m] (the last good one when not `ok`); `keyframe` the index of the
+    template tracked (0: the scan's), `reanchored` whether this frame started a new one."""
+
+    stamp_s: float
+    ok: bool
+    T_cam0_camt: npt.NDArray[np.float64]
+    keyframe: int
+    reanchored: bool
+    correlation: float
+    visible: float
+
+
+@dataclass
+class _Keyframe:
+    index: int
+    tracker: TemplateTracker
+    floor: TiltedFloor
+    T_cam0_camk: npt.NDArray[np.float64]
+    depth_m: float
+    size: tuple[int, int]
+
+
+def choose_floor_template(
+    gray: npt.NDArray[np.uint8],
+    size_px: int,
+    exclude: npt.NDArray[np.bool_] | None,
+    margin_px: int,
+) -> tuple[int, int, int, int] | None:
+    """A textured square patch (x, y, w, h) [px] of a gray pinhole view for a new template:
+    inside the image by `margin_px`, clear of `exclude` (bool (H, W)), with the strongest
+    texture (mean minimum eigenvalue of the structure tensor) weighed by its distance from the
+    border (a patch far from it lasts longer). None when no candidate is free."""
+    h, w = gray.shape[:2]
+    size = int(size_px)
+    lo = int(margin_px)
+    if size < 16 or w - 2 * lo < size or h - 2 * lo < size:
+        return None
+    eig = cast(npt.NDArray[np.float32], cv2.cornerMinEigenVal(gray, blockSize=5, ksize=3))
+    # Sums over any rectangle from the integral images.
+    eig_sum = cv2.integral(eig.astype(np.float64))
+    bad = (
+        cv2.integral(exclude.astype(np.uint8)) if exclude is not None else None
+    )  # counts of excluded pixels
+    step = max(4, size // 6)
+    best, best_score = None, 0.0
+    for y in range(lo, h - lo - size + 1, step):
+        for x in range(lo, w - lo - size + 1, step):
+            if bad is not None:
+                n_bad = bad[y + size, x + size] - bad[y, x + size] - bad[y + size, x] + bad[y, x]
+                if n_bad > 0:
+                    continue
+            s = eig_sum[y + size, x + size] - eig_sum[y, x + size] - eig_sum[y + size, x]
+            s += eig_sum[y, x]
+            clearance = min(x, y, w - x - size, h - y - size) - lo
+            score = float(s) / (size * size) * math.sqrt(min(1.0, (clearance + 1) / size))
+            if score > best_score:
+                best, best_score = (int(x), int(y), size, size), score
+    return best
+
+
+class FloorOdometry:
+    """0Mt on live frames from a scan's floor (module docstring). Not thread-safe: one caller.
+
+    `update` takes each raw frame with the IMU's (roll, pitch) at its stamp, and optional
+    masks in the pinhole view: `ignore` (light to leave out of the fit: the laser),
+    `occluded` (what hides the floor: the arm; left out of the fit, and no template is taken
+    on it), and `not_floor_cam0` (N, 3) points in cam0 [m] that are not floor (no template on
+    them). `floor_points_cam0` (N, 3): the scan's floor points in cam0 [m], which give a
+    chained template its depth (None: the floor plane does).
+    """
+
+    def __init__(
+        self, anchor: FloorAnchor, floor_points_cam0: npt.NDArray[np.float64] | None = None
+    ) -> None:
+        self.K = np.asarray(anchor.K, dtype=np.float64)
+        self.K_inv = np.linalg.inv(self.K)
+        w, h = anchor.image_size
+        self.size = (w, h)
+        self.lens = Lens(self.K, anchor.distortion, self.size)
+        self.R_vc = np.asarray(anchor.R_vehicle_camera, dtype=np.float64)
+        R_g0 = np.asarray(anchor.R_g_cam0, dtype=np.float64)
+        first = self._tracked(anchor.first_rgb)
+        tracker = self._tracker(first, anchor.roi)
+        # The template's pose in the first frame, as the scan's reconstructor takes it.
+        track0 = tracker.track(first)
+        if not track0.converged:
+            raise InvalidInputError("the scan's template does not track in its own first frame")
+        # The first live frame's search starts where the scan last saw the template.
+        self._start = anchor.last_track
+        # The floor plane in cam0, n0 . P = h0: level, through the template's floor point.
+        self.n0 = R_g0.T @ _DOWN_G
+        m0 = self.K_inv @ (track0.x, track0.y, 1.0)
+        self.h0 = float(anchor.depth0_m) * float(self.n0 @ m0)
+        if not (math.isfinite(self.h0) and self.h0 > 0.0):
+            raise InvalidInputError("the scan's template does not look at the floor")
+        self.template_px = max(16, int(round(anchor.roi[2] * TEMPLATE_FRACTION)))
+        self.border_px = max(2.0, BORDER_FRACTION * w)
+        self._keyframe = _Keyframe(
+            0,
+            tracker,
+            TiltedFloor(track0, self.K, R_g0, self.n0),
+            np.eye(4),
+            float(anchor.depth0_m),
+            tracker.size,
+        )
+        self._keyframes = 1
+        self.floor_points_cam0 = (
+            None if floor_points_cam0 is None else np.asarray(floor_points_cam0, np.float64)
+        )
+        # Frames to wait before trying again after no new template could be taken.
+        self._retry_in = 0
+        self.T_cam0_camt = np.eye(4)
+        self.ok = True
+
+    def _tracker(
+        self, frame: npt.NDArray[np.uint8], roi: tuple[int, int, int, int]
+    ) -> TemplateTracker:
+        return TemplateTracker(
+            frame,
+            roi=roi,
+            read_window=None if self.lens.identity else self.lens.undistort_window,
+            fine_tolerance_px=FINE_TOLERANCE_PX,
+            fine_iterations=FINE_ITERATIONS,
+        )
+
+    @property
+    def keyframes(self) -> int:
+        """How many templates the odometry has tracked (the scan's included)."""
+        return self._keyframes
+
+    def _tracked(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        """As the scan's tracker reads a frame: itself, or with a lens its gray image."""
+        if self.lens.identity:
+            return rgb
+        return cast(npt.NDArray[np.uint8], cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+
+    def update(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        stamp_s: float,
+        roll_pitch_rad: tuple[float, float],
+        *,
+        ignore: npt.NDArray[np.bool_] | None = None,
+        occluded: npt.NDArray[np.bool_] | None = None,
+        not_floor_cam0: npt.NDArray[np.float64] | None = None,
+    ) -> OdometryStep:
+        """The camera's pose in cam0 at this frame (see the class docstring)."""
+        kf = self._keyframe
+        frame = self._tracked(rgb)
+        hidden = _union(ignore, occluded)
+        R_g_camt = tilt_rotation(*roll_pitch_rad) @ self.R_vc
+        start, self._start = self._start, None
+        try:
+            track = kf.tracker.track(frame, ignore=hidden, start=start)
+        except SeagraspError:
+            track = None
+        if track is None or not track.converged:
+            self.ok = False
+            return OdometryStep(
+                stamp_s,
+                False,
+                self.T_cam0_camt.copy(),
+                kf.index,
+                False,
+                track.correlation if track is not None else 0.0,
+                track.visible if track is not None else 0.0,
+            )
+        try:
+            motion = kf.floor.motion(track, R_g_camt)
+        except SeagraspError:
+            self.ok = False
+            return OdometryStep(stamp_s, False, self.T_cam0_camt.copy(), kf.index, False, 0.0, 0.0)
+        self.T_cam0_camt = kf.T_cam0_camk @ motion.transform(kf.depth_m)
+        self.ok = True
+        reanchored = False
+        if self._retry_in > 0:
+            self._retry_in -= 1
+        elif self._wants_new_template(track, kf, hidden):
+            reanchored = self._reanchor(frame, rgb, R_g_camt, occluded, ignore, not_floor_cam0)
+            if not reanchored:
+                self._retry_in = RETRY_FRAMES
+        return OdometryStep(
+            stamp_s,
+            True,
+            self.T_cam0_camt.copy(),
+            self._keyframe.index,
+            reanchored,
+            track.correlation,
+            track.visible,
+        )
+
+    # -- re-anchoring ----------------------------------------------------------------------
+
+    def _wants_new_template(
+        self, track: TrackResult, kf: _Keyframe, hidden: npt.NDArray[np.bool_] | None
+    ) -> bool:
+        """The template nears the border, is partly hidden, correlates less, or has scaled."""
+        w, h = self.size
+        tw, th = kf.size
+        corners = np.array(
+            [
+                [-(tw - 1) / 2, -(th - 1) / 2, 1.0],
+                [(tw - 1) / 2, -(th - 1) / 2, 1.0],
+                [(tw - 1) / 2, (th - 1) / 2, 1.0],
+                [-(tw - 1) / 2, (th - 1) / 2, 1.0],
+            ]
+        )
+        uv = corners @ track.matrix().T
+        b = self.border_px
+        near_border = bool(
+            (uv[:, 0] < b).any()
+            or (uv[:, 0] > w - 1 - b).any()
+            or (uv[:, 1] < b).any()
+            or (uv[:, 1] > h - 1 - b).any()
+        )
+        return (
+            near_border
+            or track.visible < REANCHOR_VISIBLE
+            or track.correlation < REANCHOR_CORRELATION
+            or not (REANCHOR_SCALE[0] <= track.scale <= REANCHOR_SCALE[1])
+        )
+
+    def _reanchor(
+        self,
+        frame: npt.NDArray[np.uint8],
+        rgb: npt.NDArray[np.uint8],
+        R_g_camt: npt.NDArray[np.float64],  # noqa: N803
+        occluded: npt.NDArray[np.bool_] | None,
+        ignore: npt.NDArray[np.bool_] | None,
+        not_floor_cam0: npt.NDArray[np.float64] | None,
+    ) -> bool:
+        """A new template on this frame, its keyframe the current pose; False (the current one
+        goes on) when no patch is free or textured enough."""
+        view = self.lens.undistort_image(rgb)
+        gray = cast(npt.NDArray[np.uint8], cv2.cvtColor(view, cv2.COLOR_RGB2GRAY))
+        exclude = _union(occluded, ignore)
+        if not_floor_cam0 is not None and len(not_floor_cam0):
+            exclude = _union(exclude, self._not_floor_mask(not_floor_cam0))
+        margin = int(math.ceil(self.border_px)) + max(2, self.template_px // 8)
+        roi = choose_floor_template(gray, self.template_px, exclude, margin)
+        if roi is None:
+            return False
+        T = self.T_cam0_camt
+        x, y, tw, th = roi
+        centre = np.array([x + (tw - 1) / 2.0, y + (th - 1) / 2.0, 1.0])
+        m = self.K_inv @ centre
+        R, c = T[:3, :3], T[:3, 3]
+        along = float(self.n0 @ (R @ m))
+        depth = (self.h0 - float(self.n0 @ c)) / along if along > 1e-6 else -1.0
+        measured = self._floor_depth(roi)
+        if measured is not None:
+            depth = measured
+        if not (math.isfinite(depth) and depth > 0.05):
+            return False
+        try:
+            tracker = self._tracker(frame, roi)
+            track0 = tracker.track(frame, ignore=ignore)
+        except SeagraspError:
+            return False
+        if not track0.converged:
+            return False
+        floor = TiltedFloor(track0, self.K, R_g_camt, R.T @ self.n0)
+        self._keyframe = _Keyframe(self._keyframes, tracker, floor, T.copy(), depth, (tw, th))
+        self._keyframes += 1
+        return True
+
+    def _floor_depth(self, roi: tuple[int, int, int, int]) -> float | None:
+        """The median depth [m] at the current pose of the floor points that show in `roi`
+        (the middle half of it), None with fewer than `MIN_FLOOR_POINTS`."""
+        if self.floor_points_cam0 is None or not len(self.floor_points_cam0):
+            return None
+        T_t0 = np.linalg.inv(self.T_cam0_camt)
+        p = self.floor_points_cam0 @ T_t0[:3, :3].T + T_t0[:3, 3]
+        p = p[p[:, 2] > 0.05]
+        if not len(p):
+            return None
+        uv = (p[:, :2] / p[:, 2:3]) @ self.K[:2, :2].T + self.K[:2, 2]
+        x, y, w, h = roi
+        inside = (np.abs(uv[:, 0] - (x + (w - 1) / 2)) <= w / 4) & (
+            np.abs(uv[:, 1] - (y + (h - 1) / 2)) <= h / 4
+        )
+        if int(inside.sum()) < MIN_FLOOR_POINTS:
+            return None
+        return float(np.median(p[inside, 2]))
+
+    def _not_floor_mask(self, points_cam0: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        """Pixels where the points (N, 3) in cam0 show at the current pose, grown by a margin."""
+        w, h = self.size
+        T_t0 = np.linalg.inv(self.T_cam0_camt)
+        p = np.asarray(points_cam0, dtype=np.float64) @ T_t0[:3, :3].T + T_t0[:3, 3]
+        p = p[p[:, 2] > 0.05]
+        mask = np.zeros((h, w), np.uint8)
+        if len(p):
+            uv = (p[:, :2] / p[:, 2:3]) @ self.K[:2, :2].T + self.K[:2, 2]
+            inside = (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5)
+            inside &= uv[:, 1] < h - 0.5
+            ij = np.rint(uv[inside]).astype(np.intp)
+            mask[ij[:, 1], ij[:, 0]] = 1
+            r = max(1, int(round(NOT_FLOOR_MARGIN_PX * w / 640)))
+            mask = cast(
+                npt.NDArray[np.uint8],
+                cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)),
+            )
+        return mask.astype(bool)
+
+
+def _union(*masks: npt.NDArray[np.bool_] | None) -> npt.NDArray[np.bool_] | None:
+    given: Sequence[npt.NDArray[np.bool_]] = [m for m in masks if m is not None]
+    if not given:
+        return None
+    out = given[0].copy()
+    for m in given[1:]:
+        out |= m
+    return out

@@ -1,0 +1,316 @@
+"""The vehicle's pose in a scan's world frame from the camera, and its offset from the navigation.
+
+A scan's cloud and every plan on it live in the scan's world frame: the navigation's estimate
+at the scan's first frame (WMC0, the scan's `T_world_camera`). The navigation drifts after
+it; the floor does not. `Relocaliser` follows the scan's floor on live frames
+(`FloorOdometry`, from the scan's end state), so the vehicle's pose in the scan's frame is
+
+    WMV_visual(t) = WMC0 0Mt VMC^-1
+
+and the relocalisation is that minus the navigation's estimate at the same stamp, in the
+world frame: `Relocalisation` (dx, dy, dz [m], dyaw [rad]; `ok` while the floor is tracked;
+the age of the last good fix). A target the plan gives in the scan's frame is reached by
+commanding it minus that offset (the navigation's frame, where station keeping runs).
+
+Per frame, the arm's silhouette (its capsules projected at the frame's joints) is what hides
+the floor, the laser's light (its colour well above the water's) is left out, and the scan's
+points above the floor
+(the object) are no place for a new template.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import cast
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from server.pipeline.attitude import AttitudeSamples, AttitudeSeries
+from server.pipeline.floor_odometry import FloorAnchor, FloorOdometry, OdometryStep
+from server.pipeline.kinematics import CAMERA_FRAME, RobotKinematics
+from server.pipeline.pose import Pose
+from server.pipeline.transforms import wrap_angle, yaw_from_rotation
+
+__all__ = ["Relocalisation", "Relocaliser", "arm_silhouette", "floor_heights"]
+
+# The arm's silhouette is grown by this for its shading and the tracker's window [px at 640].
+ARM_MARGIN_PX = 10.0
+# The laser's light is masked this far either side [px at 640].
+STRIPE_HALF_WIDTH_PX = 10.0
+# A pixel is the laser's where the laser colour's channel leads the others by this [8-bit].
+LASER_LEAD = 40
+# Scan points this far above the floor plane are not floor (the object) [m].
+NOT_FLOOR_HEIGHT_M = 0.015
+# The live attitude's line fit looks back this far [s]: a tilt error of e rad moves the
+# visual position by e times the altitude, so the fit trades the IMU's noise for its lag.
+ATTITUDE_WINDOW_S = 0.3
+
+
+@dataclass(frozen=True)
+class Relocalisation:
+    """Visual minus navigation, world frame: position [m] and heading [rad] of the vehicle, at
+    the last good fix (robot time `fix_stamp_s` [s]); `ok` when the latest frame gave one."""
+
+    ok: bool
+    dx_m: float
+    dy_m: float
+    dz_m: float
+    dyaw_rad: float
+    fix_stamp_s: float
+    stamp_s: float
+
+    def age_s(self, now_s: float) -> float:
+        """Robot seconds since the last good fix."""
+        return max(0.0, float(now_s) - self.fix_stamp_s)
+
+    def as_dict(self, now_s: float) -> dict[str, float | bool]:
+        """The `/api/state` `relocalisation` object at robot time `now_s`."""
+        return {
+            "ok": self.ok,
+            "dx_m": self.dx_m,
+            "dy_m": self.dy_m,
+            "dz_m": self.dz_m,
+            "dyaw_rad": self.dyaw_rad,
+            "age_s": self.age_s(now_s),
+        }
+
+    def to_navigation(self, goal: Pose) -> Pose:
+        """The navigation-frame pose that puts the vehicle at `goal` of the scan's frame."""
+        return Pose(
+            goal.x - self.dx_m,
+            goal.y - self.dy_m,
+            goal.z - self.dz_m,
+            wrap_angle(goal.yaw - self.dyaw_rad),
+            roll=goal.roll,
+            pitch=goal.pitch,
+        )
+
+    def to_scan(self, navigation: Pose) -> Pose:
+        """The scan-frame pose of a vehicle the navigation puts at `navigation`."""
+        return Pose(
+            navigation.x + self.dx_m,
+            navigation.y + self.dy_m,
+            navigation.z + self.dz_m,
+            wrap_angle(navigation.yaw + self.dyaw_rad),
+            roll=navigation.roll,
+            pitch=navigation.pitch,
+        )
+
+
+def arm_silhouette(
+    kinematics: RobotKinematics,
+    K: npt.NDArray[np.float64],  # noqa: N803
+    image_size: tuple[int, int],
+    joints: Mapping[str, float],
+    margin_px: float,
+) -> npt.NDArray[np.bool_]:
+    """Where the arm's capsules show in the pinhole view at `joints` (bool (H, W)), each grown
+    by `margin_px`. The camera is on the hull: the vehicle's pose does not matter."""
+    w, h = image_size
+    mask = np.zeros((h, w), np.uint8)
+    q = kinematics.configuration(np.zeros(4), joints)
+    capsules = kinematics.link_capsules_world(q)
+    T_cw = np.linalg.inv(kinematics.frame_poses(q)[CAMERA_FRAME])
+    f = float(K[0, 0])
+    for capsule, a_w, b_w in capsules:
+        ends = np.array([a_w, b_w]) @ T_cw[:3, :3].T + T_cw[:3, 3]
+        # Samples along the axis: each a disc of the capsule's radius at its depth.
+        for s in np.linspace(0.0, 1.0, 9):
+            p = ends[0] + s * (ends[1] - ends[0])
+            if p[2] <= 0.02:
+                continue
+            u = f * p[0] / p[2] + K[0, 2]
+            v = float(K[1, 1]) * p[1] / p[2] + K[1, 2]
+            r = f * capsule.radius_m / p[2] + margin_px
+            if -r < u < w + r and -r < v < h + r:
+                cv2.circle(mask, (int(round(u)), int(round(v))), int(math.ceil(r)), 1, -1)
+        # The segment between the samples, at the wider end's radius.
+        front = ends[ends[:, 2] > 0.02]
+        if len(front) == 2:
+            uv = front[:, :2] / front[:, 2:3] * [f, float(K[1, 1])] + K[:2, 2]
+            r = f * capsule.radius_m / float(front[:, 2].min()) + margin_px
+            if np.all(np.abs(uv) < 1e5):
+                cv2.line(
+                    mask,
+                    (int(round(uv[0, 0])), int(round(uv[0, 1]))),
+                    (int(round(uv[1, 0])), int(round(uv[1, 1]))),
+                    1,
+                    max(1, int(math.ceil(2 * r))),
+                )
+    return mask.astype(bool)
+
+
+def floor_heights(
+    points: npt.NDArray[np.float64], down: npt.NDArray[np.float64], iterations: int = 4
+) -> npt.NDArray[np.float64]:
+    """Each point's height [m] above the floor under it: a plane fitted to the points (N, 3)
+    (`down` (3,) the gravity's direction in their frame), refitted to those within
+    `NOT_FLOOR_HEIGHT_M` of it, so that the object above and a sloping floor do not bias it."""
+    d = np.asarray(down, dtype=np.float64) / float(np.linalg.norm(down))
+    a = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(d, a)
+    up = -(points @ d)  # height along the vertical, up
+    A = np.column_stack([points @ a, points @ b, np.ones(len(points))])
+    keep = np.ones(len(points), dtype=bool)
+    residual = up - float(np.median(up))
+    for _ in range(iterations):
+        if int(keep.sum()) < 3:
+            break
+        coef, *_ = np.linalg.lstsq(A[keep], up[keep], rcond=None)
+        residual = up - A @ coef
+        keep = np.abs(residual) <= NOT_FLOOR_HEIGHT_M
+    return residual
+
+
+class Relocaliser:
+    """The vehicle's visual pose in a scan's world frame, frame by frame (module docstring).
+    Not thread-safe: one caller.
+
+    Args:
+        anchor: the scan's end state (`FloorAnchor`).
+        T_world_cam0: (4, 4) WMC0, the scan's `T_world_camera`.
+        T_vehicle_camera: (4, 4) VMC, the camera's mount on the hull.
+        kinematics: the robot's model (its own copy: not thread-safe).
+        points_world: (N, 3) the scan's cloud [m], world frame (its points above the floor
+            are kept out of new templates), or None.
+        laser_rgb: the laser's colour, for its stripe's mask.
+    """
+
+    def __init__(
+        self,
+        anchor: FloorAnchor,
+        T_world_cam0: npt.ArrayLike,  # noqa: N803
+        T_vehicle_camera: npt.ArrayLike,  # noqa: N803
+        kinematics: RobotKinematics,
+        *,
+        points_world: npt.NDArray[np.float64] | None = None,
+        laser_rgb: tuple[int, int, int] = (0, 255, 0),
+    ) -> None:
+        self.odometry = FloorOdometry(anchor)
+        self.T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
+        self.T_camera_vehicle = np.linalg.inv(np.asarray(T_vehicle_camera, dtype=np.float64))
+        self.kinematics = kinematics
+        self.K = np.asarray(anchor.K, dtype=np.float64)
+        self.image_size = anchor.image_size
+        self.laser_rgb = laser_rgb
+        scale = anchor.image_size[0] / 640.0
+        self._arm_margin_px = ARM_MARGIN_PX * scale
+        self._stripe_px = STRIPE_HALF_WIDTH_PX * scale
+        self.not_floor_cam0: npt.NDArray[np.float64] | None = None
+        if points_world is not None and len(points_world):
+            T_0w = np.linalg.inv(self.T_world_cam0)
+            p = np.asarray(points_world, dtype=np.float64) @ T_0w[:3, :3].T + T_0w[:3, 3]
+            height = floor_heights(p, self.odometry.n0)
+            self.not_floor_cam0 = p[height > NOT_FLOOR_HEIGHT_M]
+            # The floor's own points give a chained template its depth.
+            self.odometry.floor_points_cam0 = p[np.abs(height) <= NOT_FLOOR_HEIGHT_M]
+        self.latest: Relocalisation | None = None
+        self.last_step: OdometryStep | None = None
+        # The arm's silhouette for the joints it was last drawn at (the arm is often still).
+        self._arm: tuple[tuple[float, ...], npt.NDArray[np.bool_]] | None = None
+        self._laser_channel = int(np.argmax(laser_rgb))
+        self._stripe_kernel = cv2.getStructuringElement(
+            cv2.MORPH_RECT, (2 * max(1, round(self._stripe_px)) + 1, 3)
+        )
+        # The IMU's roll and pitch, smoothed by a line through the last `ATTITUDE_WINDOW_S`:
+        # shorter than a scan's second, since a vehicle under way tilts by degrees in one.
+        self.attitude = AttitudeSeries(ATTITUDE_WINDOW_S)
+
+    def _arm_mask(self, joints: Mapping[str, float]) -> npt.NDArray[np.bool_]:
+        """The arm's silhouette at `joints`, drawn again once a joint has moved."""
+        key = tuple(round(float(joints[n]), 3) for n in sorted(joints))
+        if self._arm is None or self._arm[0] != key:
+            mask = arm_silhouette(
+                self.kinematics, self.K, self.image_size, joints, self._arm_margin_px
+            )
+            self._arm = (key, mask)
+        return self._arm[1]
+
+    def _laser_light(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
+        """Pixels the laser lights (its colour's channel well above the others: the stripe
+        and the snow it lights), widened, in the pinhole view."""
+        c = self._laser_channel
+        others = [k for k in range(3) if k != c]
+        lead = rgb[:, :, c].astype(np.int16) - np.maximum(
+            rgb[:, :, others[0]], rgb[:, :, others[1]]
+        )
+        mask = cast(
+            npt.NDArray[np.uint8],
+            cv2.dilate((lead > LASER_LEAD).astype(np.uint8), self._stripe_kernel),
+        )
+        lens = self.odometry.lens
+        if not lens.identity:
+            mask = lens.undistort_image(mask)
+        return mask.astype(bool)
+
+    def vehicle_pose(self, T_cam0_camt: npt.NDArray[np.float64]) -> Pose:  # noqa: N803
+        """The vehicle's pose in the scan's world frame for the camera at `T_cam0_camt`."""
+        T = self.T_world_cam0 @ T_cam0_camt @ self.T_camera_vehicle
+        R = T[:3, :3]
+        pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
+        roll = math.atan2(R[2, 1], R[2, 2])
+        return Pose(
+            float(T[0, 3]),
+            float(T[1, 3]),
+            float(T[2, 3]),
+            float(yaw_from_rotation(R)),
+            roll=roll,
+            pitch=pitch,
+        )
+
+    def update(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        stamp_s: float,
+        navigation: Pose,
+        joints: Mapping[str, float],
+        attitude_samples: AttitudeSamples | None = None,
+    ) -> Relocalisation:
+        """One raw frame stamped `stamp_s` [s], with the navigation's estimate (x, y, z, yaw
+        and the IMU's roll and pitch) and the joints at that stamp, and the IMU's samples since
+        the last frame (`attitude_samples`; without, the navigation's roll and pitch alone)."""
+        if attitude_samples is not None:
+            self.attitude.add(*attitude_samples)
+        self.attitude.add([stamp_s], [[navigation.roll, navigation.pitch]])
+        roll_pitch = self.attitude.causal_at(stamp_s)
+        occluded = self._arm_mask(joints)
+        ignore = self._laser_light(rgb)
+        step = self.odometry.update(
+            rgb,
+            stamp_s,
+            roll_pitch,
+            ignore=ignore,
+            occluded=occluded,
+            not_floor_cam0=self.not_floor_cam0,
+        )
+        self.last_step = step
+        previous = self.latest
+        if step.ok:
+            visual = self.vehicle_pose(step.T_cam0_camt)
+            self.latest = Relocalisation(
+                True,
+                visual.x - navigation.x,
+                visual.y - navigation.y,
+                visual.z - navigation.z,
+                float(wrap_angle(visual.yaw - navigation.yaw)),
+                float(stamp_s),
+                float(stamp_s),
+            )
+        elif previous is not None:
+            self.latest = Relocalisation(
+                False,
+                previous.dx_m,
+                previous.dy_m,
+                previous.dz_m,
+                previous.dyaw_rad,
+                previous.fix_stamp_s,
+                float(stamp_s),
+            )
+        else:
+            self.latest = Relocalisation(False, 0.0, 0.0, 0.0, 0.0, float(stamp_s), float(stamp_s))
+        return self.latest

@@ -1,0 +1,155 @@
+"""Following a finished scan's floor on the live frames, in its own thread.
+
+From the end of a scan until the next one (or a sim reset), the console keeps estimating the
+vehicle's pose in the scan's world frame from the camera (`Relocaliser`): while the operator
+plans and approves, and during the execution, which corrects its targets by it. Frames come
+from the driver's frame listener; the worker takes the newest (a robot whose clock holds for
+its consumers, the unpaced sim or a replay, waits for it: every frame is taken). A frame the
+worker fails on leaves the estimate lost, never the console broken.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections.abc import Callable
+
+import numpy as np
+
+from server.drivers.base import CameraFrame, RobotDriver, RobotState, WaitsForConsumers
+from server.pipeline.attitude import AttitudeSamples
+from server.pipeline.relocalisation import Relocalisation, Relocaliser
+
+log = logging.getLogger(__name__)
+
+# A frame listener of a robot that waits for its consumers holds it at most this long [s, wall].
+_HOLD_S = 0.5
+# The worker looks for a stop this often [s, wall].
+_POLL_S = 0.25
+
+
+class FloorWatch:
+    """Runs `relocaliser` on every frame of `driver` (the newest, when it falls behind) until
+    `stop`. `latest` is the newest estimate (None before the first frame); `on_update` (optional)
+    is called with each, from the worker thread."""
+
+    def __init__(
+        self,
+        driver: RobotDriver,
+        relocaliser: Relocaliser,
+        scan_id: str,
+        *,
+        on_update: Callable[[Relocalisation], None] | None = None,
+    ) -> None:
+        self.driver = driver
+        self.relocaliser = relocaliser
+        self.scan_id = scan_id
+        self._on_update = on_update
+        self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=1)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._latest: Relocalisation | None = None
+        self._remove: Callable[[], None] | None = None
+        self._thread = threading.Thread(target=self._run, name="floor-watch", daemon=True)
+        # The newest IMU sample handed to the relocaliser [s].
+        self._attitude_s: float | None = None
+        # Frames processed, and those a busy worker dropped.
+        self.frames = 0
+        self.dropped = 0
+
+    @property
+    def latest(self) -> Relocalisation | None:
+        with self._lock:
+            return self._latest
+
+    def start(self) -> None:
+        self._thread.start()
+        self._remove = self.driver.add_frame_listener(self._on_frame)
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._remove is not None:
+            self._remove()
+            self._remove = None
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout_s)
+
+    def _on_frame(self, frame: CameraFrame) -> None:
+        if self._stop.is_set():
+            return
+        waits = isinstance(self.driver, WaitsForConsumers) and self.driver.waits_for_consumers
+        try:
+            if waits:
+                self._frames.put(frame, timeout=_HOLD_S)
+                return
+            self._frames.put_nowait(frame)
+        except queue.Full:
+            try:
+                self._frames.get_nowait()
+                self.dropped += 1
+            except queue.Empty:
+                pass
+            try:
+                self._frames.put_nowait(frame)
+            except queue.Full:
+                self.dropped += 1
+
+    def _state_at(self, stamp_s: float) -> RobotState:
+        """The driver's state stamped nearest to `stamp_s` [s]."""
+        states = self.driver.states_between(stamp_s - 0.05, stamp_s + 0.05)
+        if not states:
+            return self.driver.read_state()
+        return min(states, key=lambda s: abs(s.stamp_s - stamp_s))
+
+    def _attitude_until(self, stamp_s: float) -> AttitudeSamples:
+        """The IMU's (roll, pitch) in the states since the last frame's, up to `stamp_s`."""
+        since = self._attitude_s if self._attitude_s is not None else stamp_s - 1.0
+        states = [
+            s for s in self.driver.states_between(since, stamp_s) if since < s.stamp_s <= stamp_s
+        ]
+        if states:
+            self._attitude_s = states[-1].stamp_s
+        return AttitudeSamples(
+            np.array([s.stamp_s for s in states], dtype=np.float64),
+            np.array([[s.vehicle.roll, s.vehicle.pitch] for s in states], dtype=np.float64).reshape(
+                -1, 2
+            ),
+        )
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self._frames.get(timeout=_POLL_S)
+            except queue.Empty:
+                continue
+            try:
+                state = self._state_at(frame.stamp_s)
+                estimate = self.relocaliser.update(
+                    frame.rgb,
+                    frame.stamp_s,
+                    state.vehicle,
+                    state.joints,
+                    self._attitude_until(frame.stamp_s),
+                )
+            except Exception:  # the estimate is lost, the console goes on
+                log.exception("scan %s: the floor watch failed on a frame", self.scan_id)
+                previous = self.latest
+                estimate = (
+                    Relocalisation(
+                        False,
+                        previous.dx_m,
+                        previous.dy_m,
+                        previous.dz_m,
+                        previous.dyaw_rad,
+                        previous.fix_stamp_s,
+                        frame.stamp_s,
+                    )
+                    if previous is not None
+                    else Relocalisation(False, 0.0, 0.0, 0.0, 0.0, frame.stamp_s, frame.stamp_s)
+                )
+            self.frames += 1
+            with self._lock:
+                self._latest = estimate
+            if self._on_update is not None:
+                self._on_update(estimate)

@@ -1,0 +1,277 @@
+"""The re-anchoring floor odometry and the relocalisation, against known answers.
+
+Synthetic: a textured floor plane seen by a pinhole camera at known poses (each image the
+floor texture warped by the camera's exact homography), moved so that the scan's template
+leaves the image, scales past what a similarity bears, or is hidden; the odometry's 0Mt
+against the poses that made the images. Sim: a scan at 320x240, then the vehicle moved and
+turned, the visual pose against `SimDriver.frame_truth`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from server.pipeline.attitude import AttitudeSamples, tilt_rotation
+from server.pipeline.floor_odometry import FloorAnchor, FloorOdometry, choose_floor_template
+from server.pipeline.pose import Pose
+from server.pipeline.relocalisation import Relocalisation
+from tests.pipeline.synthetic import texture
+
+W, H = 320, 240
+F_PX = 277.0
+K = np.array([[F_PX, 0.0, (W - 1) / 2], [0.0, F_PX, (H - 1) / 2], [0.0, 0.0, 1.0]])
+NO_LENS = (0.0, 0.0, 0.0, 0.0, 0.0)
+# The camera looks straight down from the vehicle (x right = the vehicle's x, z down).
+R_VC = np.diag([1.0, -1.0, -1.0])
+# The floor texture: 1 mm per pixel, 3 m square, centred on the origin (world z = 0).
+FLOOR_MM = 1.0
+FLOOR_PX = 3000
+
+
+@pytest.fixture(scope="module")
+def floor() -> npt.NDArray[np.uint8]:
+    rng = np.random.default_rng(14)
+    lum = 110.0 + 32.0 * texture((FLOOR_PX, FLOOR_PX), rng, (3.0, 9.0, 27.0))
+    gray = np.clip(lum, 0, 255).astype(np.uint8)
+    return np.repeat(gray[:, :, None], 3, axis=2)
+
+
+def camera(x: float, y: float, height: float, yaw: float, roll: float = 0.0, pitch: float = 0.0):
+    """T_world_camera (4, 4) of a camera at (x, y, height) [m] on a vehicle with these angles."""
+    T = np.eye(4)
+    T[:3, :3] = Pose(0.0, 0.0, 0.0, yaw, roll=roll, pitch=pitch).rotation() @ R_VC
+    T[:3, 3] = (x, y, height)
+    return T
+
+
+def render(
+    floor: npt.NDArray[np.uint8], T_world_camera: npt.NDArray[np.float64]
+) -> npt.NDArray[np.uint8]:
+    """The image the camera takes of the floor plane z = 0 (exact homography, bilinear)."""
+    R, c = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    s = FLOOR_MM / 1000.0
+    x0 = -0.5 * FLOOR_PX * s
+    S = np.array([[s, 0.0, x0], [0.0, s, x0], [0.0, 0.0, 1.0]])  # texture px -> floor (x, y, 1)
+    H_img = K @ R.T @ np.column_stack([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], -c]) @ S
+    img = cv2.warpPerspective(floor, H_img, (W, H), flags=cv2.INTER_AREA)
+    return np.ascontiguousarray(img)
+
+
+def anchor_at(
+    floor: npt.NDArray[np.uint8],
+    T0: npt.NDArray[np.float64],
+    roi: tuple[int, int, int, int],
+    roll_pitch: tuple[float, float] = (0.0, 0.0),
+) -> FloorAnchor:
+    """The odometry's start at camera T0 with the scan's template at `roi`: depth from the pose."""
+    x, y, w, h = roi
+    m = np.linalg.solve(K, [x + (w - 1) / 2, y + (h - 1) / 2, 1.0])
+    ray = T0[:3, :3] @ m
+    depth = -T0[2, 3] / ray[2]  # z of the floor point along the optical axis (m has z = 1)
+    return FloorAnchor(
+        render(floor, T0), roi, K, NO_LENS, depth, tilt_rotation(*roll_pitch) @ R_VC, R_VC
+    )
+
+
+def pose_error(
+    T_est: npt.NDArray[np.float64], T_true: npt.NDArray[np.float64]
+) -> tuple[float, float]:
+    """(translation error [m], rotation error [deg]) of an estimated transform."""
+    dR = T_est[:3, :3].T @ T_true[:3, :3]
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(dR) - 1.0) / 2.0))))
+    return float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3])), angle
+
+
+def test_chained_templates_follow_a_long_move(floor: npt.NDArray[np.uint8]) -> None:
+    """The camera moves 12 cm, heaves 20 cm down and turns 15 deg: the scan's corner template
+    leaves the image and scales past a similarity's reach, so the odometry re-anchors, and
+    0Mt stays on the truth within a millimetre and 0.05 deg."""
+    T0 = camera(0.0, 0.0, 1.0, 0.0)
+    odo = FloorOdometry(anchor_at(floor, T0, (12, 12, 100, 100)))
+    n = 60
+    for k in range(1, n + 1):
+        s = k / n
+        Tt = camera(0.12 * s, 0.04 * s, 1.0 - 0.2 * s, math.radians(15.0) * s)
+        step = odo.update(render(floor, Tt), 0.1 * k, (0.0, 0.0))
+        assert step.ok, f"lost at frame {k}"
+        err_m, err_deg = pose_error(step.T_cam0_camt, np.linalg.inv(T0) @ Tt)
+        assert err_m < 1e-3 and err_deg < 0.05, (k, err_m, err_deg)
+    assert odo.keyframes >= 3  # the corner, then at least one re-anchor for the move and scale
+
+
+def test_a_tilting_camera_is_followed_with_its_attitude(floor: npt.NDArray[np.uint8]) -> None:
+    """Roll and pitch of a few degrees (the IMU's, given per frame), start tilted: the floor's
+    motion with the attitude stays within a millimetre of the truth."""
+    roll0, pitch0 = math.radians(2.0), math.radians(-1.5)
+    T0 = camera(0.0, 0.0, 1.0, 0.2, roll0, pitch0)
+    odo = FloorOdometry(anchor_at(floor, T0, (110, 70, 100, 100), (roll0, pitch0)))
+    n = 40
+    for k in range(1, n + 1):
+        s = k / n
+        roll = roll0 + math.radians(-3.0) * s
+        pitch = pitch0 + math.radians(2.5) * s
+        Tt = camera(-0.08 * s, 0.06 * s, 1.0 + 0.1 * s, 0.2 - 0.2 * s, roll, pitch)
+        step = odo.update(render(floor, Tt), 0.1 * k, (roll, pitch))
+        assert step.ok, f"lost at frame {k}"
+    err_m, err_deg = pose_error(step.T_cam0_camt, np.linalg.inv(T0) @ Tt)
+    assert err_m < 1.5e-3 and err_deg < 0.05, (err_m, err_deg)
+
+
+def test_a_hidden_template_is_replaced_by_one_off_the_occluder(
+    floor: npt.NDArray[np.uint8],
+) -> None:
+    """The camera holds still while an occluder (the arm) slides over the template: the
+    odometry takes a new template clear of it, and 0Mt stays the identity."""
+    T0 = camera(0.3, -0.2, 0.9, 0.5)
+    odo = FloorOdometry(anchor_at(floor, T0, (110, 70, 100, 100)))
+    image = render(floor, T0)
+    keyframes = []
+    for k in range(1, 21):
+        occluded = np.zeros((H, W), bool)
+        occluded[:, : 8 * k] = True  # its edge sweeps from the left to mid-image
+        shown = image.copy()
+        shown[occluded] = (200, 120, 40)
+        step = odo.update(shown, 0.1 * k, (0.0, 0.0), occluded=occluded)
+        assert step.ok, f"lost at frame {k}"
+        err_m, err_deg = pose_error(step.T_cam0_camt, np.eye(4))
+        assert err_m < 5e-4 and err_deg < 0.02, (k, err_m, err_deg)
+        keyframes.append(step.keyframe)
+    # The scan's template (columns 110-209) is kept while the occluder is off it, then
+    # replaced: the last one sees only floor, and still gives the identity.
+    assert keyframes[:13] == [0] * 13 and keyframes[-1] >= 1
+
+
+def test_a_blank_view_is_lost_until_the_floor_comes_back(floor: npt.NDArray[np.uint8]) -> None:
+    """Frames without texture (the view blocked) are lost, keeping the last pose; once the
+    floor shows again the template is found and 0Mt is right."""
+    T0 = camera(0.0, 0.0, 1.0, 0.0)
+    odo = FloorOdometry(anchor_at(floor, T0, (110, 70, 100, 100)))
+    T1 = camera(0.005, 0.003, 1.0, 0.01)
+    assert odo.update(render(floor, T1), 0.1, (0.0, 0.0)).ok
+    blank = np.full((H, W, 3), 90, np.uint8)
+    for k in range(2, 5):
+        step = odo.update(blank, 0.1 * k, (0.0, 0.0))
+        assert not step.ok
+        assert pose_error(step.T_cam0_camt, np.linalg.inv(T0) @ T1)[0] < 5e-4
+    T2 = camera(0.008, 0.004, 1.0, 0.012)
+    step = odo.update(render(floor, T2), 0.5, (0.0, 0.0))
+    assert step.ok
+    assert pose_error(step.T_cam0_camt, np.linalg.inv(T0) @ T2)[0] < 5e-4
+
+
+def test_a_new_template_keeps_clear_of_what_is_excluded(floor: npt.NDArray[np.uint8]) -> None:
+    gray = cv2.cvtColor(render(floor, camera(0.0, 0.0, 1.0, 0.0)), cv2.COLOR_RGB2GRAY)
+    exclude = np.zeros((H, W), bool)
+    exclude[:, 100:] = True
+    roi = choose_floor_template(gray, 75, exclude, 10)
+    assert roi is not None
+    x, y, w, h = roi
+    assert x >= 10 and y >= 10 and x + w <= 100 and y + h <= H - 10 and w == h == 75
+    exclude[:] = True
+    assert choose_floor_template(gray, 75, exclude, 10) is None
+
+
+def test_the_offset_maps_scan_targets_to_navigation_setpoints() -> None:
+    """Visual minus navigation: a scan-frame goal minus the offset is the navigation's
+    setpoint, and a navigation pose plus it is the scan frame's."""
+    r = Relocalisation(True, 0.03, -0.02, 0.005, 0.01, 5.0, 5.0)
+    goal = Pose(1.0, 2.0, 1.5, 0.3)
+    nav = r.to_navigation(goal)
+    assert (nav.x, nav.y, nav.z) == pytest.approx((0.97, 2.02, 1.495))
+    assert nav.yaw == pytest.approx(0.29)
+    back = r.to_scan(nav)
+    assert (back.x, back.y, back.z, back.yaw) == pytest.approx((1.0, 2.0, 1.5, 0.3))
+    assert r.as_dict(7.5) == {
+        "ok": True,
+        "dx_m": 0.03,
+        "dy_m": -0.02,
+        "dz_m": 0.005,
+        "dyaw_rad": 0.01,
+        "age_s": 2.5,
+    }
+
+
+@pytest.mark.parametrize("realism", ["ideal", "dive"])
+def test_the_sim_vehicle_is_followed_after_its_scan(realism: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A scan at 320x240, then the vehicle moves 7 cm, rises 8 cm and turns 11 deg with the arm
+    in its grasp posture (in view): the odometry from the scan's end state follows the true
+    camera (`frame_truth`, in the true camera at the scan's first frame) within 2 mm in the
+    ideal world, 1 cm on the dive (its lens, tilt, IMU noise, snow and relief)."""
+    from server.config import load_config
+    from server.drivers.sim import SimDriver
+    from server.pipeline.kinematics import RobotKinematics
+    from server.pipeline.relocalisation import Relocaliser
+    from server.tasks.headless import run_sim_scan
+
+    config = load_config().replace(
+        **{
+            "camera.width": 320,
+            "camera.height": 240,
+            "sim.realtime": False,
+            "sim.realism": realism,
+            "scan.speed": 0.3,
+        }
+    )
+    kin = RobotKinematics.from_robot(config.robot)
+    with SimDriver(config) as driver:
+        runner = run_sim_scan(config, "amphora", 3, tmp_path, driver=driver)
+        rec = runner.record
+        assert rec.status == "done", rec.error
+        anchor = runner.floor_anchor()
+        assert anchor is not None
+        T_vc = kin.T_world_camera(np.zeros(4))
+        reloc = Relocaliser(
+            anchor,
+            np.array(rec.T_world_camera),
+            T_vc,
+            kin.copy(),
+            points_world=runner.cloud()[0],
+            laser_rgb=(40, 255, 60),
+        )
+        C0 = driver.frame_truth(rec.started_robot_s).T_world_camera
+        driver.set_stepped(True)
+        state = driver.read_state()
+        v = state.vehicle
+        driver.send_joint_targets(dict(config.robot.postures.equilibrium))
+        driver.send_vehicle_setpoint(Pose(v.x + 0.05, v.y - 0.05, v.z + 0.08, v.yaw + 0.2))
+        frame = driver.latest_frame()
+        seq = frame.seq if frame else 0
+        errors, lost = [], 0
+        since_s = state.stamp_s - 1.0
+        for _ in range(60):
+            frame = driver.wait_frame(seq, 10.0)
+            assert frame is not None
+            seq = frame.seq
+            state = driver.read_state()
+            states = driver.states_between(since_s, frame.stamp_s)
+            states = [s for s in states if since_s < s.stamp_s <= frame.stamp_s]
+            since_s = frame.stamp_s
+            samples = AttitudeSamples(
+                np.array([s.stamp_s for s in states]),
+                np.array([[s.vehicle.roll, s.vehicle.pitch] for s in states]).reshape(-1, 2),
+            )
+            reloc.update(frame.rgb, frame.stamp_s, state.vehicle, state.joints, samples)
+            step = reloc.last_step
+            assert step is not None
+            if not step.ok:
+                lost += 1
+                continue
+            truth = np.linalg.solve(C0, driver.frame_truth(frame.stamp_s).T_world_camera)
+            errors.append(pose_error(step.T_cam0_camt, truth))
+        moved = np.linalg.solve(C0, driver.frame_truth(frame.stamp_s).T_world_camera)
+        driver.set_stepped(False)
+    assert np.linalg.norm(moved[:3, 3]) > 0.08  # it did move
+    assert lost <= 6, lost  # a few frames while the arm swings in over the template
+    worst_m = max(e[0] for e in errors)
+    worst_deg = max(e[1] for e in errors)
+    # The dive's IMU (0.1 deg a sample) tilts the camera by its noise, which moves the
+    # visual position by as much times the altitude (2 mm per 0.1 deg at 1 m).
+    # On the dive the error is largest along the optical axis (up to 7 mm in the runs seen).
+    limit_m, limit_deg = (2e-3, 0.1) if realism == "ideal" else (0.01, 0.3)
+    assert worst_m < limit_m and worst_deg < limit_deg, (worst_m, worst_deg)
+    assert reloc.odometry.keyframes >= 2
