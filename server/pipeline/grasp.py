@@ -19,6 +19,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from server.errors import InvalidInputError, PipelineError
+from server.pipeline.floor_model import FloorModel, fit_floor
 from server.pipeline.transforms import checked_camera_matrix, make_transform, matrix_to_quat_wxyz
 from server.settings import Settings, setting
 
@@ -28,6 +29,7 @@ __all__ = [
     "PreparedCloud",
     "crop_slab",
     "estimate_floor_z",
+    "floor_under_jaw",
     "plan_grasp",
     "remove_outliers",
     "surface_clusters",
@@ -61,9 +63,10 @@ class GraspConfig(Settings):
         fingertip_reach_m: how far the fingertips reach past H along its Z. In the MJCF the
             0.11 m fingers hinge 0.07 m behind H, so the tips are 0.04 m past it with the
             fingers parallel (jaw at 0) and less when open [m].
-        floor_clearance_m: lowest the fingertips may go over the estimated floor [m].
-        floor_percentile: the floor is this percentile of the whole cloud's world z (the
-            scan sees mostly floor; a low percentile ignores the few points below it) [%].
+        floor_clearance_m: lowest the fingertips may go over the floor under them [m].
+        floor_percentile: the floor model (`floor_model.fit_floor`) starts from this
+            percentile of the whole cloud's world z (the scan sees mostly floor; a low
+            percentile ignores the few points below it) [%].
         limit_depth_by_floor: True: the grasp depth is also limited to keep the fingertips
             `floor_clearance_m` over the floor, and the plan fails only when that leaves
             less than `min_depth_m`; False: the paper's gd = min(h, e), and the plan fails
@@ -120,8 +123,9 @@ class GraspPlan:
     points_world: npt.NDArray[np.float64]  # (points_used, 3) those points, world [m]
     closest_world: npt.NDArray[np.float64]  # (3,) c, world [m]
     farthest_world: npt.NDArray[np.float64]  # (3,) f, world [m]
-    floor_z_m: float  # floor height estimated from the whole cloud, world z [m]
-    fingertip_clearance_m: float  # lowest fingertip height over that floor at G [m]
+    floor_z_m: float  # the floor model's highest z under the jaw at G (`floor_under_jaw`) [m]
+    fingertip_clearance_m: float  # G's fingertip height over that floor [m]
+    floor: FloorModel  # the floor model the plan used (the approach check's too)
 
     @property
     def position(self) -> npt.NDArray[np.float64]:
@@ -342,6 +346,26 @@ def estimate_floor_z(points_world: npt.ArrayLike, percentile: float = 5.0) -> fl
     return float(np.percentile(z, percentile))
 
 
+def floor_under_jaw(
+    floor: FloorModel, centre_xy: npt.ArrayLike, closing_xy: npt.ArrayLike, opening_m: float
+) -> npt.NDArray[np.float64]:
+    """The floor's z [m] under a jaw at world `centre_xy` (..., 2) [m] closing along the
+    horizontal world direction `closing_xy` (..., 2): the highest of the floor model at the
+    centre and `opening_m` / 2 either side along it (the planner's `max_opening_m`: where the
+    fingertips close on the widest object the jaw takes)."""
+    centre = np.asarray(centre_xy, dtype=np.float64)
+    u = np.asarray(closing_xy, dtype=np.float64)
+    u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-12)
+    half = 0.5 * opening_m * u
+    return np.asarray(
+        np.maximum(
+            floor.height_at(centre),
+            np.maximum(floor.height_at(centre - half), floor.height_at(centre + half)),
+        ),
+        np.float64,
+    )
+
+
 @dataclass(frozen=True)
 class PreparedCloud:
     """A scan's cloud with what every plan on it computes from the whole cloud, computed once:
@@ -353,6 +377,7 @@ class PreparedCloud:
     points_camera: npt.NDArray[np.float64]  # (N, 3) the cloud in the scan camera frame [m]
     floor_z_m: float  # estimate_floor_z at `floor_percentile`, world z [m]
     floor_percentile: float  # [%]
+    floor: FloorModel  # fit_floor from floor_z_m
 
     @classmethod
     def of(
@@ -361,7 +386,8 @@ class PreparedCloud:
         """Prepare (N, 3) world points seen by the scan camera WMC0 (4, 4)."""
         p = _points(points_world, "points_world")
         T = _transform(T_world_camera, "T_world_camera")
-        return cls(p, T, _to_camera(T, p), estimate_floor_z(p, floor_percentile), floor_percentile)
+        floor_z = estimate_floor_z(p, floor_percentile)
+        return cls(p, T, _to_camera(T, p), floor_z, floor_percentile, fit_floor(p, floor_z))
 
     def check(
         self,
@@ -477,13 +503,21 @@ def plan_grasp(
     f = p_cam[i_f]
     height = float(f[2] - c[2])
 
-    # Depth along the camera's Z from c down to where the fingertips would touch the floor.
-    floor_z = (
-        prepared.floor_z_m
+    # Orientation: Z along the camera's Z, Y along p1 -> p2 in the camera's XY plane.
+    y_axis = np.linalg.solve(k, np.array([uv2[0] - uv1[0], uv2[1] - uv1[1], 0.0]))
+    y_axis[2] = 0.0
+    y_axis /= np.linalg.norm(y_axis)
+
+    # Depth along the camera's Z from c down to where the fingertips would touch the floor,
+    # the floor's local height under the jaw (a sloping, rippled seabed is not one height).
+    floor = (
+        prepared.floor
         if prepared is not None
-        else estimate_floor_z(p_world, cfg.floor_percentile)
+        else fit_floor(p_world, estimate_floor_z(p_world, cfg.floor_percentile))
     )
-    c_world_z = float(T_wc[2, :3] @ c + T_wc[2, 3])
+    c_world = T_wc[:3, :3] @ c + T_wc[:3, 3]
+    floor_z = float(floor_under_jaw(floor, c_world[:2], T_wc[:2, :3] @ y_axis, cfg.max_opening_m))
+    c_world_z = float(c_world[2])
     to_floor = (c_world_z - floor_z - cfg.floor_clearance_m) / down - cfg.fingertip_reach_m
     if height < cfg.min_depth_m:
         raise PipelineError(
@@ -504,16 +538,12 @@ def plan_grasp(
         )
         raise PipelineError(
             f"the jaw's fingertips would go below the floor: the object top is {c_world_z - floor_z:.3f} m "
-            f"over the floor (z = {floor_z:.3f} m, estimated from the cloud), the fingertips reach "
+            f"over the floor under the jaw (z = {floor_z:.3f} m, modelled from the cloud), the fingertips reach "
             f"{cfg.fingertip_reach_m:.3f} m past the grasp point and must stay {cfg.floor_clearance_m:.3f} m "
             f"over the floor; {shortfall}; choose a higher part of the object",
             code="grasp_fingertips_below_floor",
         )
 
-    # Orientation: Z along the camera's Z, Y along p1 -> p2 in the camera's XY plane.
-    y_axis = np.linalg.solve(k, np.array([uv2[0] - uv1[0], uv2[1] - uv1[1], 0.0]))
-    y_axis[2] = 0.0
-    y_axis /= np.linalg.norm(y_axis)
     z_axis = np.array([0.0, 0.0, 1.0])
     x_axis = np.cross(y_axis, z_axis)
     t_cg = np.array([c[0], c[1], c[2] + depth])
@@ -545,4 +575,5 @@ def plan_grasp(
         farthest_world=to_world @ f + T_wc[:3, 3],
         floor_z_m=floor_z,
         fingertip_clearance_m=tip_z - floor_z,
+        floor=floor,
     )

@@ -17,6 +17,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from server.errors import InvalidInputError, PipelineError
+from server.pipeline.floor_model import FloorModel
 from server.pipeline.grasp import GraspConfig, GraspPlan, PreparedCloud, crop_slab, plan_grasp
 from server.pipeline.ik import IKResult, VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
@@ -229,7 +230,7 @@ def plan_grasp_motion(
     check_approach(
         points_world,
         slab,
-        plan.floor_z_m,
+        plan.floor,
         path,
         result.arm_joints,
         jaw_open,
@@ -279,7 +280,7 @@ def link_points(
 def check_approach(
     points_world: npt.NDArray[np.float64],
     slab: npt.NDArray[np.intp],
-    floor_z_m: float,
+    floor: FloorModel | float,
     path: list[VehiclePose4],
     arm: dict[str, float],
     jaw_open_rad: float,
@@ -289,11 +290,18 @@ def check_approach(
     approach: ApproachSettings,
 ) -> None:
     """Raise PipelineError if the forearm or the fingers, along the vehicle's `path`, come near
-    the floor or run through scanned surfaces outside the grasp slab (`slab`: its indices)."""
+    the floor or run through scanned surfaces outside the grasp slab (`slab`: its indices).
+
+    `floor`: the floor model (`PreparedCloud.floor`), or a level floor's z [m]. An obstacle is
+    what stands more than `floor_clearance_m` over the floor under it, not over one height:
+    on a sloping, rippled seabed the floor's own bumps are floor."""
+    model = floor if isinstance(floor, FloorModel) else FloorModel.level(floor)
     others = np.ones(len(points_world), dtype=bool)
     others[slab] = False
     # The floor is checked by height; the cloud check covers everything standing on it.
-    others &= points_world[:, 2] > floor_z_m + floor_clearance_m
+    finite = np.isfinite(points_world).all(axis=1)
+    others &= finite
+    others[finite] &= model.over(points_world[finite]) > floor_clearance_m
     obstacles = points_world[others]
     tree = cKDTree(obstacles) if len(obstacles) else None
     # An obstacle is a surface: lone points (noise, a glint) and thin sparse ones (an urchin's
@@ -311,7 +319,7 @@ def check_approach(
         else:
             pts, names = link_points(kinematics, q_vehicle, arm, jaw_open_rad)
             posed = (pts, names, q_vehicle)
-        low = pts[:, 2].min() - floor_z_m
+        low = float(model.over(pts).min())
         if low < 0.5 * floor_clearance_m:
             raise PipelineError(
                 f"the approach puts the jaw {1e3 * -low:.0f} mm below the floor"
@@ -334,7 +342,7 @@ def check_approach(
             np.add.at(hits, np.repeat(np.arange(len(pts)), sizes), surface[flat])
             if np.any(hits > 0):
                 first = int(np.flatnonzero(hits > 0)[0])
-                height = 1e3 * (pts[first, 2] - floor_z_m)
+                height = 1e3 * float(model.over(pts[first : first + 1])[0])
                 raise PipelineError(
                     f"the approach path runs the {names[first]} through {int(hits.sum())} scanned points "
                     f"outside the grasp slab, {height:.0f} mm over the floor, "

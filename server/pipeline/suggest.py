@@ -48,7 +48,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from server.errors import InvalidInputError, SeagraspError
-from server.pipeline.grasp import GraspConfig, PreparedCloud, voxel_downsample
+from server.pipeline.floor_model import FloorModel
+from server.pipeline.grasp import GraspConfig, PreparedCloud, floor_under_jaw, voxel_downsample
 from server.pipeline.ik import IKResult, VehicleArmIK
 from server.pipeline.kinematics import HAND_FRAME, RobotKinematics
 from server.pipeline.planning import (
@@ -110,8 +111,6 @@ END_SEEN_M = 0.015
 # points than `FLOATING_MAX_POINTS`, floats: it is no object [m].
 FLOATING_M = 0.12
 FLOATING_MAX_POINTS = 200
-# Points the floor plane is fitted to, about.
-FLOOR_FIT_POINTS = 4000
 # Neighbours for the normals (PCA of the k nearest), and the radius of the outline normal's
 # neighbourhood in the horizontal plane [m].
 NORMAL_NEIGHBOURS = 10
@@ -411,29 +410,15 @@ class _Objects:
         return np.where(total > 0, np.linalg.norm(g_xy - centre, axis=1), 0.0)
 
 
-def _floor_height(points_world: Array, floor_z_m: float) -> tuple[Array, float, Array]:
-    """Height of each point over a plane fitted to the floor, and the floor's roughness.
+def _floor_height(points_world: Array, floor: FloorModel) -> tuple[Array, float, Array]:
+    """Height of each point over the floor model's plane, and the floor's roughness.
 
-    The plane is a least-squares fit to the points near the low-percentile floor height,
-    refitted twice to those within three robust deviations of it (a sloping floor: its low
-    percentile is its low end). Returns the heights (N,) [m], the object threshold (at
-    least `OBJECT_MIN_HEIGHT_M`, and three robust deviations of the floor points: ripples),
-    and the plane (a, b, c): z = a x + b y + c, world [m].
+    The plane is the prepared cloud's floor model's (`floor_model.fit_floor`). Returns the
+    heights (N,) [m], the object threshold (at least `OBJECT_MIN_HEIGHT_M`, and three robust
+    deviations of the floor points: ripples), and the plane (a, b, c): z = a x + b y + c,
+    world [m].
     """
-    # Fitted to a regular subsample (a few thousand points pin a plane down).
-    sample = points_world[:: max(1, len(points_world) // FLOOR_FIT_POINTS)]
-    z = sample[:, 2]
-    near = np.abs(z - floor_z_m) < 0.03
-    coef = np.array([0.0, 0.0, floor_z_m])
-    sigma = 0.002
-    for _ in range(3):
-        if near.sum() < 50:
-            break
-        A = np.column_stack((sample[near, :2], np.ones(near.sum())))
-        coef = np.linalg.lstsq(A, z[near], rcond=None)[0]
-        resid = z - sample[:, :2] @ coef[:2] - coef[2]
-        sigma = max(1.4826 * float(np.median(np.abs(resid[near]))), 5e-4)
-        near = np.abs(resid) < max(3.0 * sigma, 0.004)
+    coef, sigma = floor.plane, floor.sigma_m
     height = points_world[:, 2] - points_world[:, :2] @ coef[:2] - coef[2]
     return height, max(OBJECT_MIN_HEIGHT_M, 3.0 * sigma), np.asarray(coef, dtype=np.float64)
 
@@ -442,7 +427,7 @@ def _objects(prepared: PreparedCloud, grasp: GraspConfig) -> _Objects | None:
     """The object points of the scan (over the floor, on patches big enough to count)."""
     finite = np.isfinite(prepared.points_world).all(axis=1)
     world = prepared.points_world[finite]
-    height, threshold, plane = _floor_height(world, prepared.floor_z_m)
+    height, threshold, plane = _floor_height(world, prepared.floor)
     camera = prepared.points_camera[finite]
     above = camera[height > threshold]
     if len(above) < MIN_RUN_POINTS:
@@ -581,13 +566,18 @@ def _runs(
     T = prepared.T_world_camera
     down = -float(T[2, 2])
     c_world_z = c @ T[2, :3] + T[2, 3]
-    # h: down to the run's lowest point, or to the floor the clicks take in beyond its ends.
-    height = np.maximum(
-        np.maximum.reduceat(pz, start) - top, (c_world_z - prepared.floor_z_m) / down
+    # The planner's floor under the jaw: the floor model at c and at the open fingertips
+    # along the closing line (`grasp.floor_under_jaw`).
+    u_start = us[direction[start]]
+    floor_z = floor_under_jaw(
+        prepared.floor,
+        c @ T[:2, :3].T + T[:2, 3],
+        u_start @ T[:2, :2].T,
+        grasp.max_opening_m,
     )
-    to_floor = (
-        c_world_z - prepared.floor_z_m - grasp.floor_clearance_m
-    ) / down - grasp.fingertip_reach_m
+    # h: down to the run's lowest point, or to the floor the clicks take in beyond its ends.
+    height = np.maximum(np.maximum.reduceat(pz, start) - top, (c_world_z - floor_z) / down)
+    to_floor = (c_world_z - floor_z - grasp.floor_clearance_m) / down - grasp.fingertip_reach_m
     depth = np.minimum(height, grasp.envelope_m)
     if grasp.limit_depth_by_floor:
         depth = np.minimum(depth, np.maximum(to_floor, min(grasp.min_depth_m, 0.0)))
@@ -597,7 +587,7 @@ def _runs(
     g = c.copy()
     g[:, 2] += depth
     # Width along the closing line of everything from the top down to the fingertips.
-    u_run = us[direction[start]]
+    u_run = u_start
     a = (p[:, :2] @ us.T)[point, direction]
     reach = pz <= (g[:, 2] + grasp.fingertip_reach_m)[run]
     a_lo = np.minimum.reduceat(np.where(reach, a, np.inf), start)
@@ -877,14 +867,19 @@ def find_candidates(
     opening = np.minimum(runs.width[sel] + approach.jaw_margin_m, o_max)
     nearest = _nearest_to_fingers(obj, runs, sel, opening, slab_m, grasp, approach)
     T = prepared.T_world_camera
-    tip_world_z = (runs.g[sel] + np.array([0.0, 0.0, grasp.fingertip_reach_m])) @ T[2, :3] + T[2, 3]
+    tip_z = (runs.g[sel] + np.array([0.0, 0.0, grasp.fingertip_reach_m])) @ T[2, :3] + T[2, 3]
+    # The fingertips' height over the floor under the jaw, as the planner measures it.
+    tip_floor_m = tip_z - floor_under_jaw(
+        prepared.floor,
+        runs.g[sel] @ T[:2, :3].T + T[:2, 3],
+        runs.u[sel] @ T[:2, :2].T,
+        grasp.max_opening_m,
+    )
     dw, dz = _shifted(runs, sel)
     terms: dict[str, Array] = {
         "antipodal": _contact_terms(obj, runs, sel),
         "fit": jaw_fit(runs.width[sel], runs.side[sel], opening, max_open),
-        "clearance": approach_clearance(
-            nearest, tip_world_z - prepared.floor_z_m, approach.link_clearance_m
-        ),
+        "clearance": approach_clearance(nearest, tip_floor_m, approach.link_clearance_m),
         "reach": np.ones(len(sel)),
         "robust": landing_robustness(dw, dz, 0.5 * opening - runs.side[sel] - LANDING_ERROR_M),
         "bulk": bulk_proximity(obj.bulk_distance(runs.g[sel, :2])),
@@ -897,9 +892,7 @@ def find_candidates(
         else f"no antipodal grasp on the scan: of {len(sel)} cuts that fit the jaw, none has "
         "two contacts facing the closing line with a clear way down for the fingers"
     )
-    return Candidates(
-        obj, runs, sel, terms, pool, reason, nearest, tip_world_z - prepared.floor_z_m
-    )
+    return Candidates(obj, runs, sel, terms, pool, reason, nearest, tip_floor_m)
 
 
 def suggest_grasps(

@@ -20,7 +20,10 @@ of the group at identity. The template's part is computed once per pyramid level
 - Loss of track: the result is `converged=False` (and the tracker keeps its last good pose)
   when the finest level does not converge, its correlation with the template (over inliers)
   drops under `min_correlation`, too little of the template is visible, or the scale leaves
-  its range.
+  its range. A frame lost that way is tried once more, from the warm start with no
+  search and three times the finest level's iterations, so that a mask covering most of
+  the coarse template (the stripe over green algae) cannot send the search astray; frames
+  the first try locks are unchanged.
 
 Pixel convention: integer coordinates are pixel centres (OpenCV). Template coordinates are
 centred on the template: p = (u - (w - 1) / 2, v - (h - 1) / 2) for template pixel (u, v).
@@ -54,6 +57,8 @@ _SQUARE3 = np.ones((3, 3), np.uint8)
 _BLUR_SIGMA_PX = 0.7
 _SCALE_SUBSAMPLE = 5  # every 5th residual gives the median for the robust scale
 _MAX_SAMPLES = 12000  # levels with more interior pixels sample every second row and column
+# A frame the usual path loses is tried again with this many times the finest level's iterations.
+_RETRY_ITERATIONS_FACTOR = 3
 
 
 @dataclass(frozen=True)
@@ -303,6 +308,69 @@ class TemplateTracker:
             else None
         )
 
+        fit = self._coarse_to_fine(pyramid, masks, origin, pose, gain, bias, search=True)
+        iterations = fit[6]
+        if not self._locked(fit):
+            # Lost by the usual path: a second, slower try, only for such frames (so a frame
+            # the usual path keeps is unchanged, and costs no more). Where the stripe's light
+            # crosses a patch that also lights up (green algae), the mask covers most of the
+            # coarse template: a correlation search there locks onto the wrong floor, while
+            # the previous frame's pose is still within the finer levels' basin. So the retry
+            # starts from the warm start, searches nothing, and gives the finest level more
+            # iterations to settle its robust weights.
+            retry = self._coarse_to_fine(
+                pyramid,
+                masks,
+                origin,
+                pose,
+                gain,
+                bias,
+                search=False,
+                fine_iterations=_RETRY_ITERATIONS_FACTOR * self._levels[0].max_iterations,
+            )
+            iterations += retry[6]
+            if self._locked(retry):
+                fit = retry
+        x, y, theta, scale, gain, bias, _, converged, rms, correlation, visible = fit
+        if self._locked(fit):
+            self._pose = (x, y, theta, scale)
+            self._photometric = (gain, bias)
+            return TrackResult(
+                x, y, theta, scale, True, iterations, rms, correlation, visible, gain, bias
+            )
+        lx, ly, lt, ls = self._pose
+        g0, b0 = self._photometric
+        return TrackResult(lx, ly, lt, ls, False, iterations, rms, correlation, visible, g0, b0)
+
+    def _locked(
+        self, fit: tuple[float, float, float, float, float, float, int, bool, float, float, float]
+    ) -> bool:
+        """Whether a `_coarse_to_fine` fit is a lock (else the frame is a lost track)."""
+        scale, converged, correlation, visible = fit[3], fit[7], fit[9], fit[10]
+        return (
+            converged
+            and correlation >= self._min_correlation
+            and visible >= self._min_visible
+            and self._scale_range[0] <= scale <= self._scale_range[1]
+        )
+
+    def _coarse_to_fine(
+        self,
+        pyramid: list[npt.NDArray[np.float32]],
+        masks: list[npt.NDArray[np.uint8]] | None,
+        origin: tuple[int, int],
+        pose: tuple[float, float, float, float],
+        gain: float,
+        bias: float,
+        *,
+        search: bool,
+        fine_iterations: int | None = None,
+    ) -> tuple[float, float, float, float, float, float, int, bool, float, float, float]:
+        """The levels coarse to fine from `pose`: the finest level's fit (pose [px, rad],
+        gain, bias, converged, rms, correlation, visible) with the iterations of all levels.
+
+        `search`: a coarsest level that does not lock may restart from a correlation search;
+        `fine_iterations`: the finest level's budget instead of its own."""
         iterations = 0
         rms = correlation = visible = 0.0
         converged = False
@@ -311,10 +379,19 @@ class TemplateTracker:
         for lvl in range(top, -1, -1):
             level = self._levels[lvl]
             mask = None if masks is None else masks[lvl]
+            budget = fine_iterations if lvl == 0 else None
             fit = self._solve_level(
-                level, pyramid[lvl], mask, origin, (x, y, theta, scale), gain, bias, lvl in (0, top)
+                level,
+                pyramid[lvl],
+                mask,
+                origin,
+                (x, y, theta, scale),
+                gain,
+                bias,
+                lvl in (0, top),
+                budget,
             )
-            if lvl == top and not (fit[7] and fit[9] >= self._min_correlation):
+            if search and lvl == top and not (fit[7] and fit[9] >= self._min_correlation):
                 # The warm start is out of the coarsest level's basin: search exhaustively
                 # and refit from the best match, keeping whichever correlates better.
                 found = self._coarse_search(pyramid[lvl], mask, origin, (x, y, theta, scale))
@@ -336,21 +413,7 @@ class TemplateTracker:
             ):
                 converged = False
                 break
-        locked = (
-            converged
-            and correlation >= self._min_correlation
-            and visible >= self._min_visible
-            and self._scale_range[0] <= scale <= self._scale_range[1]
-        )
-        if locked:
-            self._pose = (x, y, theta, scale)
-            self._photometric = (gain, bias)
-            return TrackResult(
-                x, y, theta, scale, True, iterations, rms, correlation, visible, gain, bias
-            )
-        lx, ly, lt, ls = self._pose
-        g0, b0 = self._photometric
-        return TrackResult(lx, ly, lt, ls, False, iterations, rms, correlation, visible, g0, b0)
+        return x, y, theta, scale, gain, bias, iterations, converged, rms, correlation, visible
 
     # -- internals -------------------------------------------------------------------------
 
@@ -522,6 +585,7 @@ class TemplateTracker:
         gain: float,
         bias: float,
         statistics: bool = True,
+        max_iterations: int | None = None,
     ) -> tuple[float, float, float, float, float, float, int, bool, float, float, float]:
         """ESM iterations at one level; returns the pose, photometry and fit statistics.
 
@@ -550,7 +614,8 @@ class TemplateTracker:
         free: npt.NDArray[np.bool_] | None = None
         mask_at = (0.0, 0.0)
         iterations = 0
-        for iterations in range(1, level.max_iterations + 1):  # noqa: B007 - count is returned
+        budget = level.max_iterations if max_iterations is None else max_iterations
+        for iterations in range(1, budget + 1):  # noqa: B007 - count is returned
             affine = self._affine((x, y, theta, scale), level.factor, level.centre, origin)
             warped = cast(
                 npt.NDArray[np.float32],

@@ -299,6 +299,10 @@ class ScanTask(RobotTask):
         # The cloud is final and on disk before the status says so: whoever sees "done"
         # gets the finished cloud.
         self._clean_cloud()
+        # So does what the recording already knows went wrong (no recording on a full disk):
+        # the record's error is written with it, not after the status says "done".
+        if self.recorder is not None and self.recorder.error is not None:
+            self.record.error = self.record.error or self.recorder.error
         self._persist(final=False)
 
     def _settle(self, status: str, error: str | None) -> None:

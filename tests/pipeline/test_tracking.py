@@ -12,7 +12,7 @@ from server.errors import InvalidInputError
 from server.pipeline.laser import detect_peaks, laser_mask
 from server.pipeline.tracking import TemplateTracker, TrackResult
 
-from .synthetic import FloorScene, Similarity, add_stripe, to_uint8, underwater_floor
+from .synthetic import FloorScene, Similarity, add_blob, add_stripe, to_uint8, underwater_floor
 
 SHAPE = (240, 320)  # frame (H, W)
 ROI = (112, 72, 96, 96)  # template (x, y, w, h): centred in the frame
@@ -180,3 +180,32 @@ def test_roi_on_the_frame_edge(scene: FloorScene) -> None:
     result = tracker.track(_frame(scene, pose, 20))
     assert result.converged
     assert (result.x, result.y, result.theta) == pytest.approx((x, y, 0.01), abs=0.02)
+
+
+@pytest.mark.parametrize("radius_px", [28.0, 32.0])
+def test_stripe_over_a_lit_green_patch_keeps_the_track(scene: FloorScene, radius_px: float) -> None:
+    # The stripe crosses a bright green patch (algae in the laser's light) in the template,
+    # and the mask hides both: 38 % or 46 % of the template, but most of the coarsest level
+    # once pyrDown spreads the mask. There the true offset has too little overlap for the
+    # correlation search, which locks elsewhere; the tracker must still find the known pose
+    # from the previous one.
+    tracker = TemplateTracker(_frame(scene, CAMERA0, 1), ROI)
+    pose = Similarity(163.0, 118.5, 0.01, 1.005)
+    img = scene.render(pose, SHAPE)
+    centre_rc = (120.0, 160.0)
+    add_blob(img, centre_rc, radius_px, rgb=(60.0, 230.0, 90.0))
+    add_stripe(img, lambda r: 150.0 + 0.1 * (r - 120.0), sigma_px=2.0, strength=0.9)
+    frame = to_uint8(img, np.random.default_rng(2))
+    yy, xx = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    ignore = np.hypot(yy - centre_rc[0], xx - centre_rc[1]) < radius_px + 3.0
+    ignore |= laser_mask(frame.shape, detect_peaks(frame))
+    # The usual coarse-to-fine path alone (what the tracker did before its retry) loses it.
+    pyramid, origin = tracker._pyramid(frame, (*CENTRE0, 0.0, 1.0), 3)
+    masks = tracker._mask_pyramid(ignore, origin, [p.shape for p in pyramid])
+    usual = tracker._coarse_to_fine(
+        pyramid, masks, origin, (*CENTRE0, 0.0, 1.0), 1.0, 0.0, search=True
+    )
+    assert not tracker._locked(usual)
+    result = tracker.track(frame, ignore)
+    assert result.converged and result.correlation > 0.99
+    assert _corner_error(result, _truth(pose)) < 0.05
