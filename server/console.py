@@ -560,13 +560,17 @@ class Console:
     # -- the laser calibration ---------------------------------------------------------------
 
     def laser_calibration(self) -> dict[str, Any]:
-        """The latest calibration attempt as `GET /api/calibration/laser` gives it; 404 before
-        any."""
+        """The latest calibration attempt as `GET /api/calibration/laser` gives it, with the
+        one in use as `current` when that is an earlier one; 404 before any."""
         with self._lock:
             latest, in_use = self._calibration_latest, self._calibration_in_use
             if latest is None:
                 raise NotFoundError("no laser calibration yet: POST /api/calibration/laser")
-            return latest.as_dict(in_use=in_use is not None and in_use.id == latest.id)
+            latest_in_use = in_use is not None and in_use.id == latest.id
+            current = (
+                in_use.as_dict(in_use=True) if in_use is not None and not latest_in_use else None
+            )
+            return latest.as_dict(in_use=latest_in_use) | {"current": current}
 
     def laser_calibration_in_use(self) -> dict[str, Any] | None:
         """The calibration the scans use now (its GET body), or None for the kinematic model."""

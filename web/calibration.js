@@ -29,9 +29,12 @@ export function ageText(isoUtc, nowMs = Date.now()) {
  */
 export function calibrationText(cal, nowMs = Date.now()) {
   if (cal?.status === "running") return { text: "calibrating…", level: "warn", title: `calibration ${cal.id} running` };
-  if (!cal || cal.status !== "done" || !cal.in_use) {
+  // The latest attempt, or the earlier one still in use after it (`current`: it failed).
+  const used = cal?.in_use ? cal : cal?.current;
+  if (!used || used.status !== "done") {
     return { text: "kinematic model", level: "", title: "the laser's mount as the robot's description gives it (not calibrated)" };
   }
+  cal = used;
   const [, ry, rz] = cal.rotation_deg ?? [];
   const [dx] = cal.offset_m ?? [];
   const sg = cal.sigma ?? {};

@@ -79,7 +79,9 @@ def test_calibrating_is_a_phase_that_abort_ends_where_it_began(
         "error",
         "finished_utc",
         "in_use",
+        "current",
     }
+    assert body["current"] is None  # none was in use before: the kinematic model
     assert api.get("/api/state").json()["phase"] == before
     # A failed attempt changes nothing: the kinematic model is still the one in use.
     assert (console.app.state.console.kinematics.laser_correction == np.eye(4)).all()
@@ -169,7 +171,11 @@ def test_a_calibration_on_the_dive_finds_the_mount_error_and_goes_in_use(dive: C
         assert rx == dy == dz == 0.0
         assert abs(ry - math.degrees(-math.asin(n[2]))) < 0.1, (body, truth)
         assert abs(rz - math.degrees(math.atan2(n[1], n[0]))) < 0.1, (body, truth)
-        assert abs(dx - float(n @ E[:3, 3]) / float(n[0])) < 0.001, (body, truth)
+        # dx is the weakly seen one (the plane's distance from the camera changes by a few per
+        # cent across the arm's configurations): here it must agree with the truth within 4 of
+        # its own standard deviations; its accuracy goal is bench/calibration.py's.
+        dx_error_m = abs(dx - float(n @ E[:3, 3]) / float(n[0]))
+        assert dx_error_m < 4.0 * body["sigma"]["dx_m"], (dx_error_m, body, truth)
         assert set(body["sigma"]) == {"ry_deg", "rz_deg", "dx_m"}
         assert 0 < body["sigma"]["ry_deg"] < 0.05 and 0 < body["sigma"]["dx_m"] < 0.0005
         assert body["residual_mm"] > 0 and body["points"] > 1000
@@ -181,10 +187,26 @@ def test_a_calibration_on_the_dive_finds_the_mount_error_and_goes_in_use(dive: C
             console.kinematics.laser_correction,
             correction_transform(body["rotation_deg"], body["offset_m"]),
         )
-        assert console.laser_calibration_in_use() == body
+        assert body["current"] is None  # this one is in use
+        assert console.laser_calibration_in_use() == {
+            k: v for k, v in body.items() if k != "current"
+        }
+        # A failed attempt after it (aborted) leaves it in use, and says so as `current`.
+        r = api.post("/api/calibration/laser", headers=CLIENT)
+        assert r.status_code == 202, r.text
+        assert api.post("/api/abort", headers=CLIENT).status_code == 200
+        failed = _wait_status(api)
+        assert failed["id"] == r.json()["id"] and failed["status"] == "failed", failed
+        assert failed["in_use"] is False and failed["current"]["id"] == cal_id
+        assert failed["current"]["in_use"] is True
+        assert np.allclose(
+            console.kinematics.laser_correction,
+            correction_transform(body["rotation_deg"], body["offset_m"]),
+        )
         # Back to the kinematic model.
         assert api.delete("/api/calibration/laser", headers=CLIENT).status_code == 204
         after = api.get("/api/calibration/laser").json()
-        assert after["id"] == cal_id and after["in_use"] is False
+        assert after["id"] == failed["id"] and after["in_use"] is False
+        assert after["current"] is None
         assert not stored.exists()
         assert np.array_equal(console.kinematics.laser_correction, np.eye(4))

@@ -57,12 +57,14 @@ def test_a_record_with_every_field_set_survives_its_json() -> None:
 
 
 def _with_tilt(scan: dict) -> dict:
-    """The scan's JSON as written today: each trajectory entry with roll and pitch 0."""
+    """The scan's JSON as written today: each trajectory entry with roll and pitch 0, and no
+    laser calibration (the kinematic model, all there was before it)."""
     return scan | {
         "trajectory": [
             {k: e[k] for k in ("t", "x", "y", "z")} | {"roll": 0.0, "pitch": 0.0, "yaw": e["yaw"]}
             for e in scan["trajectory"]
-        ]
+        ],
+        "laser_calibration": None,
     }
 
 
@@ -81,11 +83,12 @@ def test_a_meta_json_from_before_the_tilt_loads_and_is_written_back_with_roll_an
     assert (record.trajectory[1].roll, record.trajectory[1].pitch) == (0.0, 0.0)
     np.testing.assert_array_equal(np.asarray(record.T_world_camera)[:3, 3], [0.5, 0.0, 1.15])
     store.save_meta(record)
-    # Every key it had, with its value, and the trajectory's roll and pitch.
-    assert meta.read_text() == json.dumps(_with_tilt(json.loads(SCAN_JSON)), indent=1)
+    # Every key it had, with its value, the trajectory's roll and pitch, and no calibration.
+    today = _with_tilt(json.loads(SCAN_JSON))
+    assert meta.read_text() == json.dumps(today, indent=1)
     # And the API shows the same JSON.
     shown = ScanStatus(**record.as_dict()).model_dump(mode="json")
-    assert {k: shown[k] for k in json.loads(SCAN_JSON)} == _with_tilt(json.loads(SCAN_JSON))
+    assert {k: shown[k] for k in today} == today
 
 
 def test_a_tilted_trajectory_survives_its_json_and_the_api(tmp_path: Path) -> None:

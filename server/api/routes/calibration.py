@@ -38,8 +38,8 @@ class CalibrationSigma(BaseModel):
     dx_m: float | None = None
 
 
-class LaserCalibrationStatus(BaseModel):
-    """The latest attempt, in the convention of the sim truth's `laser_mount_error` (the true
+class LaserCalibrationAttempt(BaseModel):
+    """One attempt, in the convention of the sim truth's `laser_mount_error` (the true
     laser frame in the modelled one: R = Rz Ry Rx of extrinsic x-y-z angles, then the offset
     in the modelled frame); rx, dy and dz, which no stripe observes, are 0."""
 
@@ -53,6 +53,16 @@ class LaserCalibrationStatus(BaseModel):
     error: str | None
     finished_utc: str | None
     in_use: bool = Field(description="Scans use this calibration now")
+
+
+class LaserCalibrationStatus(LaserCalibrationAttempt):
+    """The latest attempt; `current` is the one the scans use when that is an earlier one (the
+    latest failed, or runs), so a failure after a good calibration does not hide it."""
+
+    current: LaserCalibrationAttempt | None = Field(
+        description="The calibration in use when it is not this attempt; null when this one is "
+        "in use or none is (the kinematic model)"
+    )
 
 
 @router.get("/laser")
