@@ -139,6 +139,9 @@ def dive(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
             "sim.realism": "dive",
             "sim.lock_vehicle": True,
             "sim.seed": 3,
+            # Unpaced: the sim waits for the console, so the sweeps' frames do not depend on
+            # how busy the machine is.
+            "sim.realtime": False,
             # Three of the default configurations, faster: a short test.
             "calibration.speed": 0.15,
             "calibration.shoulder_offsets_rad": (-0.15, 0.15, -0.15),
