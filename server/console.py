@@ -44,6 +44,7 @@ from server.events import (
     StopEvent,
 )
 from server.grasps.store import AuditLog, GraspRecord, GraspStore, Point3
+from server.pipeline.coverage import CoverageMap, later_sweeps_of, scan_coverage
 from server.pipeline.grasp import PreparedCloud
 from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
@@ -809,6 +810,58 @@ class Console:
                 shuffle=shuffle,
                 candidates=self._candidates(),
             )
+
+    def scan_coverage(self, scan_id: str) -> tuple[CoverageMap, ScanRecord, Any]:
+        """A scan's coverage map (`server.pipeline.coverage.scan_coverage`), the record it
+        was made from and the floor it used (a `FloorModel` or None): from the cloud so far
+        while the scan runs. The view's swept region is the first sweep's, up to where its
+        progress has taken the sweep joint, and each registered later sweep's, mapped into
+        the first view. 404 for an unknown scan; nothing moves."""
+        record = self.scans.get(scan_id)
+        task = self._scan
+        running = task is not None and task.record.id == scan_id and task.running
+        if running and task is not None:
+            points = task.cloud()[0]
+        else:
+            try:
+                points = self.scans.load_cloud(scan_id)[0]
+            except NotFoundError:
+                points = np.empty((0, 3))
+        info = self.driver.camera_info
+        size = (info.width, info.height)
+        if record.T_world_camera is None:  # before the first frame: nothing seen yet
+            return CoverageMap((0, 0, *size), "view", 1, np.zeros((0, 0), np.uint8)), record, None
+        sweep = None
+        if record.params is not None:
+            a, b = record.params.sweep_from, record.params.sweep_to
+            if running:
+                # Progress covers every planned sweep (and the moves between them).
+                n = max(1, len(getattr(record, "planned_sweeps", []) or []))
+                b = a + min(1.0, record.progress * n) * (b - a)
+            sweep = (a, b)
+        state = self.driver.read_state()
+        v = state.vehicle
+        range_m = self.kinematics.camera_range_m(state.altitude_m, v.roll, v.pitch)
+        roi_object = getattr(record, "roi_object", None)
+        # The first sweep's frames (a multi-sweep scan's `frames` counts them all).
+        sweeps = getattr(record, "sweeps", None) or []
+        frames = int(sweeps[0].get("frames", record.frames)) if sweeps else record.frames
+        with self._plan_lock:
+            cmap, floor = scan_coverage(
+                points,
+                np.asarray(record.T_world_camera, dtype=np.float64),
+                info.K,
+                size,
+                self._plan_kinematics,
+                sweep,
+                frames=frames,
+                roi_object=roi_object,
+                fan_deg=self.config.laser.fan_deg,
+                floor_percentile=self.config.grasp.floor_percentile,
+                camera_range_m=range_m,
+                later_sweeps=later_sweeps_of(sweeps),
+            )
+        return cmap, record, floor
 
     def approve(self, grasp_id: str, client: str | None) -> GraspRecord:
         record = self.grasps.get(grasp_id)

@@ -16,6 +16,9 @@ the page address them):
     /grasp/slab, /grasp/frame, /grasp/points, /grasp/ghost/<geom>
                                            the newest plan on the newest scan
     /scan/picks                            points picked in 3D (the "Pick grasp in 3D" button)
+    /scan/coverage                         the newest finished scan's shadow: the cells of its
+                                           box the stripe swept but left no point in
+                                           (`server.pipeline.coverage`), on its floor
 
 Picking two points in 3D is an alternative to clicking the page's grasp view: each pick is
 projected into the scan's 2D view and sent to the pages as a `pick_3d` event, which fills in
@@ -40,6 +43,8 @@ import viser
 from server.drivers.base import CameraInfo, RobotDriver, RobotState
 from server.errors import PortBusyError
 from server.events import Event, Pick3DEvent
+from server.pipeline.coverage import CoverageMap, shadow_cells_world
+from server.pipeline.floor_model import FloorModel
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.pose import Pose
 from server.pipeline.transforms import matrix_to_quat_wxyz
@@ -50,6 +55,11 @@ log = logging.getLogger(__name__)
 CLOUD_NODE = "/scan/cloud"
 SCAN_CAMERA_NODE = "/scan/camera"
 PICKS_NODE = "/scan/picks"
+COVERAGE_NODE = "/scan/coverage"
+# The shadow cells' colour (magenta: apart from the cloud's height colours, the laser's
+# green, the slab's orange) and opacity.
+COVERAGE_RGB = (235, 40, 200)
+COVERAGE_OPACITY = 0.55
 ROBOT_PREFIX = "/robot"
 LIVE_CAMERA_NODE = "/robot/camera"
 LASER_NODE = "/laser/plane"
@@ -430,6 +440,10 @@ class SceneViewer:
         self._thread: threading.Thread | None = None
         self._picks: list[npt.NDArray[np.float64]] = []
         self._picking = False
+        # The scan whose coverage is drawn (or was tried: a failure is not retried), and how
+        # many shadow cells it has.
+        self.coverage_scan_id: str | None = None
+        self.coverage_cells = 0
         self._add_gui()
 
     def close(self) -> None:
@@ -547,10 +561,45 @@ class SceneViewer:
                 position=T_world_camera[:3, 3],
             )
 
+    def set_coverage(
+        self,
+        scan_id: str,
+        coverage: CoverageMap | None,
+        K: npt.NDArray[np.float64] | None = None,
+        T_world_camera: npt.NDArray[np.float64] | None = None,
+        floor: FloorModel | None = None,
+    ) -> None:
+        """Show a scan's shadow cells (`coverage`, made in the view of the camera at
+        `T_world_camera` with K) on its `floor` (`shadow_cells_world`); None hides them."""
+        with self._lock:
+            self.coverage_scan_id = scan_id
+            handle = self.server.scene.get_handle_by_name(COVERAGE_NODE)
+            if handle is not None:
+                handle.remove()
+            self.coverage_cells = 0
+            if coverage is None or K is None or T_world_camera is None or floor is None:
+                return
+            vertices, faces = shadow_cells_world(coverage, K, T_world_camera, floor)
+            if not len(faces):
+                return
+            self.server.scene.add_mesh_simple(
+                COVERAGE_NODE,
+                vertices=vertices,
+                faces=faces,
+                color=COVERAGE_RGB,
+                opacity=COVERAGE_OPACITY,
+                side="double",
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            self.coverage_cells = len(faces) // 2
+
     def clear_scan(self) -> None:
         """Remove the scan's cloud, camera and plan from the view (a reset scene has none)."""
         self.set_plan(None)
+        self.set_coverage("", None)
         with self._lock:
+            self.coverage_scan_id = None
             for name in (CLOUD_NODE, SCAN_CAMERA_NODE):
                 handle = self.server.scene.get_handle_by_name(name)
                 if handle is not None:
@@ -752,6 +801,29 @@ class SceneViewer:
                 log.exception("3D view: update failed; retrying")
                 self._stop.wait(1.0)
 
+    def _update_coverage(self, console: ConsoleView, scan: Any | None, info: CameraInfo) -> None:
+        """A new scan hides the last one's coverage; a scan that has ended shows its own
+        (`console.scan_coverage`, once: a failure is logged, not retried)."""
+        if scan is None or scan.id == self.coverage_scan_id:
+            return
+        if scan.status == "running":
+            if self.coverage_scan_id is not None:
+                self.set_coverage("", None)
+                self.coverage_scan_id = None  # drawn once the scan has ended
+            return
+        compute = getattr(console, "scan_coverage", None)
+        if compute is None or not scan.points or scan.T_world_camera is None:
+            self.set_coverage(scan.id, None)
+            return
+        try:
+            coverage, record, floor = compute(scan.id)
+        except Exception:  # the view goes on without it
+            log.exception("3D view: no coverage for scan %s", scan.id)
+            self.set_coverage(scan.id, None)
+            return
+        T = np.asarray(record.T_world_camera, dtype=np.float64)
+        self.set_coverage(scan.id, coverage, info.K, T, floor)
+
     def update(self, console: ConsoleView, state: RobotState) -> None:
         """One refresh: robot pose, scan camera (and cloud after a restart), plan."""
         v = state.vehicle
@@ -768,6 +840,7 @@ class SceneViewer:
             self.set_scan_camera(self._scan_T, info.fx, info.width, info.height)
             if scan.status != "running" and self.cloud_scan_id != scan.id and scan.points:
                 self.set_cloud(scan.id, *console.scans.load_cloud(scan.id))
+        self._update_coverage(console, scan, info)
         # Only a plan on the newest scan is shown (a new scan hides the old plan at once).
         plans = [g for g in console.grasps.list() if scan is not None and g.scan_id == scan.id]
         plan = plans[-1] if plans else None

@@ -6,11 +6,14 @@ densely, point-to-plane at the nearest sample) and the floor's height field.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from server.drivers.sim.driver import SimTruth
+from server.drivers.sim.floor import FloorTruth
 
 # Spacing of the surface samples [m]; point-to-plane at the nearest sample makes the error
 # second order in it.
@@ -172,3 +175,108 @@ def grasped_point_rise(
     z0 = (np.asarray(o0.position) + quat_wxyz_to_matrix(o0.quaternion_wxyz) @ p_object)[2]
     z1 = (np.asarray(o1.position) + quat_wxyz_to_matrix(o1.quaternion_wxyz) @ p_object)[2]
     return float(z1 - z0)
+
+
+# The upper surface of an object (coverage): faces whose outward normal has a world z above
+# this (steeper than about 72.5 deg from the vertical), which a camera looking down can see.
+UPPER_NORMAL_Z = 0.3
+# A true surface sample counts as covered with a cloud point within this [m].
+COVERED_WITHIN_M = 0.003
+
+
+@dataclass(frozen=True)
+class SurfaceSamples:
+    """Points spread uniformly by area over part of a true surface, world frame [m].
+
+    Each sample stands for `area_m2 / len(points)` of the surface, so the fraction of samples
+    with some property is the fraction of the area that has it."""
+
+    points: npt.NDArray[np.float64]  # (N, 3) [m]
+    normals: npt.NDArray[np.float64]  # (N, 3) outward unit normals of their faces
+    area_m2: float  # the area the samples cover [m^2]
+
+
+def upper_surface_samples(
+    vertices_world: npt.ArrayLike,
+    faces: npt.ArrayLike,
+    spacing_m: float = 0.001,
+    *,
+    min_normal_z: float = UPPER_NORMAL_Z,
+    floor: FloorTruth | None = None,
+    seed: int = 0,
+) -> SurfaceSamples:
+    """Samples of a closed mesh's upper surface (faces with outward normal z >
+    `min_normal_z` in the world), area-weighted: about one per `spacing_m`^2 of area, each
+    face chosen with probability proportional to its area, uniform inside it.
+
+    `floor` (the true seafloor): samples below it are
+    dropped (a face sunk into the sediment cannot be seen) and `area_m2` shrinks in
+    proportion."""
+    v = np.asarray(vertices_world, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    a, b, c = (v[f[:, k]] for k in range(3))
+    cross = np.cross(b - a, c - a)
+    double_area = np.linalg.norm(cross, axis=1)
+    normals = cross / np.maximum(double_area, 1e-18)[:, None]
+    upper = (normals[:, 2] > min_normal_z) & (double_area > 0)
+    area = 0.5 * double_area[upper]
+    total = float(area.sum())
+    n = int(round(total / spacing_m**2))
+    if n == 0:
+        return SurfaceSamples(np.empty((0, 3)), np.empty((0, 3)), 0.0)
+    rng = np.random.default_rng(seed)
+    tri = rng.choice(np.flatnonzero(upper), size=n, p=area / total)
+    u, w = rng.random(n), rng.random(n)
+    flip = u + w > 1
+    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+    pts = a[tri] + u[:, None] * (b - a)[tri] + w[:, None] * (c - a)[tri]
+    nrm = normals[tri]
+    if floor is not None:
+        above = pts[:, 2] >= floor.height_at(pts[:, 0], pts[:, 1])
+        total *= float(np.mean(above))
+        pts, nrm = pts[above], nrm[above]
+    return SurfaceSamples(pts, nrm, total)
+
+
+def true_object_upper_surface(
+    truth: SimTruth, spacing_m: float = 0.001, *, seed: int = 0
+) -> SurfaceSamples:
+    """`upper_surface_samples` of every object of a sim truth (their visual meshes in the
+    world), above the true floor."""
+    parts = [
+        upper_surface_samples(o.vertices_world, o.faces, spacing_m, floor=truth.floor, seed=seed)
+        for o in truth.objects
+    ]
+    if not parts:
+        return SurfaceSamples(np.empty((0, 3)), np.empty((0, 3)), 0.0)
+    return SurfaceSamples(
+        np.concatenate([s.points for s in parts]),
+        np.concatenate([s.normals for s in parts]),
+        sum(s.area_m2 for s in parts),
+    )
+
+
+def covered(
+    samples: SurfaceSamples | npt.ArrayLike,
+    cloud_world: npt.ArrayLike,
+    within_m: float = COVERED_WITHIN_M,
+) -> npt.NDArray[np.bool_]:
+    """Per surface sample: whether a cloud point (N, 3), in the same (true) world frame [m],
+    lies within `within_m` of it. `covered(...).mean()` is the covered fraction of the area."""
+    pts = samples.points if isinstance(samples, SurfaceSamples) else np.asarray(samples, float)
+    cloud = np.asarray(cloud_world, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0 or len(cloud) == 0:
+        return np.zeros(len(pts), dtype=bool)
+    d, _ = cKDTree(cloud).query(pts.reshape(-1, 3), k=1, distance_upper_bound=within_m)
+    return np.isfinite(d)
+
+
+def navigation_to_truth(
+    T_true_world_cam0: npt.ArrayLike, T_est_world_cam0: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
+    """The (4, 4) map from the console's (navigation's) world to the true world through a
+    scan's first frame: the true camera there and the scan's WMC0 (`T_world_camera`), so
+    that a cloud point p maps as `T_true_wc0 @ inv(T_est_wc0) @ p`."""
+    return np.asarray(T_true_world_cam0, dtype=np.float64) @ np.linalg.inv(
+        np.asarray(T_est_world_cam0, dtype=np.float64)
+    )

@@ -147,6 +147,13 @@ TOPICS: tuple[Topic, ...] = (
     ),
     Topic("/seagrasp/scan/cloud", POINT_CLOUD2, "the whole cloud so far, world [m], float32 + rgb"),
     Topic("/seagrasp/scan/status", STRING, "JSON: the scan record when it ended"),
+    Topic(
+        "/seagrasp/scan/sweep",
+        STRING,
+        "JSON: each later sweep of a multi-sweep scan, at its first frame (index, "
+        "vehicle_offset, sweep_from, sweep_to, roi, altitude0_m, started_robot_s, the floor "
+        "odometry's T_cam0_camk) and once registered (registered, T_cam0_camk or null)",
+    ),
     Topic("/seagrasp/grasp/plan", STRING, "JSON: the approved grasp plan"),
     Topic("/seagrasp/grasp/step", STRING, "JSON: each execution step as it starts"),
     Topic("/seagrasp/grasp/status", STRING, "JSON: the grasp record when the execution ended"),

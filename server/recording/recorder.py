@@ -48,6 +48,7 @@ SCAN_TOPICS = (
     "/seagrasp/scan/points",
     "/seagrasp/scan/cloud",
     "/seagrasp/scan/status",
+    "/seagrasp/scan/sweep",
 )
 EXECUTION_TOPICS = (
     *SENSOR_TOPICS,
@@ -281,14 +282,16 @@ class ScanRecorder:
         joints: Mapping[str, float],
         altitude_m: float | None,
         result: ScanFrameResult,
+        T_world_camk: npt.NDArray[np.float64] | None = None,  # noqa: N803
     ) -> None:
         """A frame the pipeline processed: the image, the driver states up to its stamp, the
         joints and altitude it was processed with (and the IMU samples it brought, in
-        `result`), and what the pipeline made of it (the fused altitude too)."""
+        `result`), and what the pipeline made of it (the fused altitude too). A later sweep's
+        frame (`sweep`) gives its points in its own first camera, at `T_world_camk`."""
         s = self._sensors
         sensors = s.frame_item(frame, s.states_until(frame.stamp_s))
         joints = dict(joints)
-        T_wc0 = self._T_world_cam0
+        T_wc0 = self._T_world_cam0 if T_world_camk is None else T_world_camk
         points_world = (
             result.points_cam0 @ T_wc0[:3, :3].T + T_wc0[:3, 3]
             if result.converged and len(result.points_cam0)
@@ -362,6 +365,12 @@ class ScanRecorder:
         if now - self._last_cloud >= self.config.recording.cloud_interval_s:
             self._last_cloud = now
             self._log.submit(self._cloud_item(t), wait_s=self._frame_wait_s)
+
+    def sweep(self, stamp_s: float, info: Mapping[str, Any]) -> None:
+        """A later sweep of a multi-sweep scan (`/seagrasp/scan/sweep`): at its first frame,
+        before `frame` is called with it, and once it is registered."""
+        text = msg.json_string(dict(info))
+        self._log.submit(lambda: [("/seagrasp/scan/sweep", stamp_s, text)], wait_s=ESSENTIAL_WAIT_S)
 
     def _cloud_item(
         self, stamp_s: float, points_world: npt.NDArray[np.float64] | None = None

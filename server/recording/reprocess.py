@@ -407,6 +407,11 @@ def _reprocess(
             if end is not None:
                 break
         refined = recon.refined_path()
+        later = _later_sweeps(
+            path, frames, K, info.distortion, kinematics, cfg, T_world_cam0, pool, progress, total
+        )
+    done += later.frames
+    converged += later.converged
     frames.close()
     if refined is not None:
         # A 6-DOF motion's final pass, as a live scan's (`ScanTask`): WMC0 with the attitude
@@ -422,6 +427,9 @@ def _reprocess(
             if f.stamp_s in kept and len(f.points_cam0)
         ]
     pts = np.concatenate(points) if points else np.empty((0, 3))
+    if later.points_world:
+        # A multi-sweep scan's: every sweep's points cleaned together (`fuse_later_sweeps`).
+        pts = np.concatenate([pts, *later.points_world])
     pts = pts[clean_cloud(pts)]  # as a live scan's finished cloud
     colors = height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
     return ReprocessResult(
@@ -440,6 +448,104 @@ def _reprocess(
     )
 
 
+@dataclass
+class _Later:
+    """What the later sweeps of a multi-sweep recording gave: their points in the world, one
+    array per sweep, and the frames processed and converged."""
+
+    points_world: list[npt.NDArray[np.float64]]
+    frames: int = 0
+    converged: int = 0
+
+
+def recorded_sweeps(path: str | Path) -> list[dict[str, Any]]:
+    """The later sweeps of a multi-sweep scan recording (`/seagrasp/scan/sweep`), in order:
+    each its start's document with the registration's `registered` and `T_cam0_camk` (the
+    registered pose, None when the sweep was not registered or the recording ends first)."""
+    starts: dict[int, dict[str, Any]] = {}
+    for m in Recording(path).messages(["/seagrasp/scan/sweep"]):
+        doc = msg.decode_json(m.data)
+        if "registered" in doc:
+            if doc["index"] in starts:
+                starts[doc["index"]]["registered"] = bool(doc["registered"])
+                starts[doc["index"]]["T_cam0_camk"] = doc["T_cam0_camk"]
+        else:
+            starts[doc["index"]] = {**doc, "registered": False, "T_cam0_camk": None}
+    return [starts[i] for i in sorted(starts)]
+
+
+def _later_sweeps(
+    path: str | Path,
+    frames: Iterator[RecordedFrame],
+    K: npt.NDArray[np.float64],  # noqa: N803
+    distortion: tuple[float, float, float, float, float],
+    kinematics: RobotKinematics,
+    cfg: Config,
+    T_world_cam0: npt.NDArray[np.float64],  # noqa: N803
+    pool: ThreadPoolExecutor,
+    progress: Callable[[int, int | None], None] | None,
+    total: int | None,
+) -> _Later:
+    """The later sweeps of a multi-sweep recording on the frames after the first sweep's, as
+    the live scan ran them (`server.tasks.multi_sweep`): each from its recorded first frame
+    with its recorded template, its range and the live stop rules, its points through its
+    recorded registration into cam0 (a sweep the live scan did not register adds none)."""
+    out = _Later([])
+    sweep_joint = cfg.robot.sweep_joint
+    for spec in recorded_sweeps(path):
+        frame0 = next((f for f in frames if abs(f.stamp_s - spec["started_robot_s"]) < 1e-9), None)
+        if frame0 is None:
+            break
+        recon = ScanReconstructor(
+            frame0.rgb,
+            K,
+            tuple(spec["roi"]),
+            kinematics,
+            spec["altitude0_m"],
+            reference_rgb=cfg.laser.color_rgb,
+            executor=pool,
+            motion_compensation=cfg.scan.motion_compensation,
+            distortion=distortion,
+            stripe_filter=cfg.scan.stripe_filter,
+            fan_deg=cfg.laser.fan_deg,
+        )
+        result0 = recon.process(frame0.rgb, frame0.stamp_s, frame0.joints, frame0.altitude_m)
+        out.frames += 1
+        points = [result0.points_cam0] if len(result0.points_cam0) else []
+        taken = [frame0.stamp_s]
+        monitor = SweepMonitor(spec["sweep_from"], spec["sweep_to"], cfg.scan.max_lost_frames)
+        for frame in frames:
+            result = recon.process(frame.rgb, frame.stamp_s, frame.joints, frame.altitude_m)
+            out.frames += 1
+            out.converged += result.converged
+            if progress is not None:
+                progress(out.frames, total)
+            end = monitor.update(frame.joints[sweep_joint], result.converged, len(result.peaks))
+            if end is not None and end.status == "failed":
+                break
+            if result.converged:
+                taken.append(frame.stamp_s)
+                if len(result.points_cam0):
+                    points.append(result.points_cam0)
+            if end is not None:
+                break
+        if not spec["registered"] or spec["T_cam0_camk"] is None:
+            continue
+        refined = recon.refined_path()
+        if refined is not None:
+            kept = set(taken)
+            points = [f.points_cam0 for f in refined if f.stamp_s in kept and len(f.points_cam0)]
+        camk = np.concatenate(points) if points else np.empty((0, 3))
+        T = np.asarray(spec["T_cam0_camk"], dtype=np.float64)
+        # As the live scan maps them: into cam0, then into the world.
+        cam0 = camk @ T[:3, :3].T + T[:3, 3]
+        out.points_world.append(cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3])
+    return out
+
+
 def _chain(first: RecordedFrame, rest: Iterator[RecordedFrame]) -> Iterator[RecordedFrame]:
     yield first
-    yield from rest
+    # Not `yield from`: closing this (the first sweep's loop ending) must leave `rest` open
+    # for a multi-sweep recording's later sweeps.
+    for frame in rest:  # noqa: UP028
+        yield frame

@@ -126,6 +126,15 @@ class ScanRecord:
     # The laser calibration the scan used (`GET /api/calibration/laser`'s body), or None for
     # the kinematic model alone.
     laser_calibration: dict[str, Any] | None = None
+    # "single" or "auto" (the console chose the later sweeps), and one entry per sweep run so
+    # far: {frames, points (in the fused cloud), residual_mm, reason, vehicle_offset}.
+    coverage: str = "single"
+    sweeps: list[dict[str, Any]] = field(default_factory=list)
+    # The object's box [x, y, w, h] the operator marked (pixels of K), or None; the sweeps
+    # planned at the start and since (`PlannedSweep.as_dict`: vehicle_offset, sweep_from,
+    # sweep_to, speed, reason).
+    roi_object: list[int] | None = None
+    planned_sweeps: list[dict[str, Any]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         """The record as JSON types, keys in field order (the API's and the files' shape)."""
@@ -139,6 +148,8 @@ class ScanRecord:
             "trajectory": [s.as_dict() for s in self.trajectory],
             "params": self.params.as_dict() if self.params is not None else {},
             "roi": list(self.roi) if self.roi is not None else None,
+            "roi_object": list(self.roi_object) if self.roi_object is not None else None,
+            "planned_sweeps": [dict(p) for p in self.planned_sweeps],
         }
         return out
 

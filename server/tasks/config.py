@@ -40,6 +40,23 @@ class ScanConfig(Settings):
     # frame to frame: `server.pipeline.stripe_filter`) make points, so that marine snow and
     # algae do not. Off only to measure what it is worth.
     stripe_filter: bool = True
+    # A scan over a marked box (`roi_object`, `server.pipeline.sweep_plan`): the sweep's first
+    # and last stripes lie this far outside the box [px]; the stripe steps at most this far
+    # across the box from frame to frame, which sets the sweep's speed [px]; the object in
+    # the box is at most this tall over the floor, so its top is swept too [m].
+    plan_margin_px: int = setting(12, unit="px", ge=0, le=200)
+    plan_px_per_frame: float = setting(3.0, unit="px", gt=0.0, le=50.0)
+    plan_object_height_m: float = setting(0.3, unit="m", ge=0.0, le=2.0)
+    # Coverage "auto": at most this many sweeps in all, the first included.
+    coverage_max_sweeps: int = setting(3, ge=1, le=4)
+    # Coverage "auto": no further sweep once less than this share of the box is in shadow
+    # (`server.pipeline.coverage.choose_viewpoint`).
+    coverage_min_shadow: float = setting(0.1, ge=0.0, le=1.0)
+    # A multi-sweep scan's vehicle offsets: each of x, y within this [m] (a yaw about an
+    # object ahead of the vehicle's origin moves the origin by up to twice its distance).
+    max_vehicle_offset_m: float = setting(1.6, unit="m", gt=0.0, le=5.0)
+    # A multi-sweep scan's vehicle moves: the longest one may take [s, robot time].
+    vehicle_move_timeout_s: float = setting(120.0, unit="s", gt=0.0, le=1200.0)
 
 
 @dataclass(frozen=True)

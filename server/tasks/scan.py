@@ -22,7 +22,7 @@ import queue
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING
 
@@ -52,6 +52,7 @@ from server.pipeline.scan import (
     interpolate_joints,
 )
 from server.pipeline.sweep import SweepEnd, SweepMonitor, choose_template
+from server.pipeline.sweep_plan import VehicleOffset
 from server.robot.model import read_description
 from server.scans.store import (
     ScanRecord,
@@ -63,9 +64,19 @@ from server.scans.store import (
 )
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 from server.tasks.config import ScanConfig
+from server.tasks.multi_sweep import (
+    fuse_later_sweeps,
+    later_planned_sweeps,
+    later_sweeps,
+    planned_stages,
+    replay_later_sweeps,
+    sweep_entry,
+)
+from server.tasks.sweep_planning import first_planned_sweep
 
 if TYPE_CHECKING:
     from server.recording import ScanRecorder
+    from server.tasks.multi_sweep import LaterSweep
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +92,9 @@ START_TIMEOUT_S = 60.0
 # The shortest sweep [the sweep joint's unit], and the speeds a sweep may take [its unit per s].
 MIN_SWEEP = 0.05
 SPEED_RANGE = (0.005, 1.0)
+# A multi-sweep scan: at most this many sweeps; the coverage modes.
+MAX_SWEEPS = 4
+COVERAGES = ("single", "auto")
 # A vehicle whose roll and pitch stay within this at the first frame is level (a 4-DOF
 # vehicle, the ideal sim): its scan keeps the 4-DOF motion [rad].
 LEVEL_RAD = 1e-9
@@ -105,6 +119,63 @@ def sweep_joint(kinematics: RobotKinematics) -> SweepJoint:
 
 
 @dataclass(frozen=True)
+class SweepSpec:
+    """One sweep of a multi-sweep scan: the vehicle at `vehicle_offset` (from its navigation
+    pose at the scan's first frame, in that body frame), the sweep joint from `sweep_from` to
+    `sweep_to` [its unit] (None: planned from `roi_object` when given, else the config's)."""
+
+    vehicle_offset: VehicleOffset
+    sweep_from: float | None = None
+    sweep_to: float | None = None
+
+
+def check_sweeps(
+    sweeps: tuple[SweepSpec, ...] | None,
+    coverage: str,
+    given_range: tuple[str, ...],
+    max_offset_m: float = 0.5,
+) -> None:
+    """The rules of `ScanParams.sweeps` and `coverage` (InvalidInputError naming the bad value):
+    1..`MAX_SWEEPS` sweeps, the first at the zero offset, each offset's x, y within
+    `max_offset_m` [m] and its yaw within pi; `sweeps` alone (without a top-level range, the
+    names given in `given_range`, and without "auto" coverage)."""
+    if coverage not in COVERAGES:
+        raise InvalidInputError(f"coverage '{coverage}' is unknown: allowed {', '.join(COVERAGES)}")
+    if sweeps is None:
+        return
+    if given_range:
+        raise InvalidInputError(
+            f"sweeps and {', '.join(given_range)} do not go together: give each sweep's range in "
+            "its own sweep_from, sweep_to"
+        )
+    if coverage != "single":
+        raise InvalidInputError(
+            "sweeps and coverage do not go together: coverage 'auto' chooses the sweeps itself"
+        )
+    if not 1 <= len(sweeps) <= MAX_SWEEPS:
+        raise InvalidInputError(f"sweeps must hold 1 to {MAX_SWEEPS} sweeps, got {len(sweeps)}")
+    for i, spec in enumerate(sweeps):
+        o = spec.vehicle_offset
+        values = (o.x_m, o.y_m, o.yaw_rad)
+        if not all(math.isfinite(v) for v in values):
+            raise InvalidInputError(f"sweeps[{i}].vehicle_offset must be finite, got {o.as_dict()}")
+        if abs(o.x_m) > max_offset_m or abs(o.y_m) > max_offset_m:
+            raise InvalidInputError(
+                f"sweeps[{i}].vehicle_offset x, y = {o.x_m:g}, {o.y_m:g} m: each must be within "
+                f"+/-{max_offset_m:g} m (scan.max_vehicle_offset_m)"
+            )
+        if abs(o.yaw_rad) > math.pi:
+            raise InvalidInputError(
+                f"sweeps[{i}].vehicle_offset yaw = {o.yaw_rad:g} rad must be within +/-pi"
+            )
+    if not sweeps[0].vehicle_offset.is_zero:
+        raise InvalidInputError(
+            "sweeps[0].vehicle_offset must be zero: the first sweep is taken from where the scan "
+            f"starts, got {sweeps[0].vehicle_offset.as_dict()}"
+        )
+
+
+@dataclass(frozen=True)
 class ScanParams:
     """Per-scan overrides of the sweep (None: the config's value), in the sweep joint's unit
     (`robot.sweep_joint`: rad and rad/s for a revolute joint, m and m/s for a prismatic one).
@@ -117,8 +188,14 @@ class ScanParams:
     sweep_to: float | None = None
     speed: float | None = None
     roi: tuple[int, int, int, int] | None = None
+    # The object's box [x, y, w, h] on the camera's current frame, in pixels of K: the sweep
+    # (its range and speed where not given) is planned to put the stripe over it.
+    roi_object: tuple[int, int, int, int] | None = None
     elbow_from: float | None = None
     elbow_to: float | None = None
+    # Sweeps from several places (None: one, from here) and "auto" coverage (see `SweepSpec`).
+    sweeps: tuple[SweepSpec, ...] | None = None
+    coverage: str = "single"
 
     def _given(self, name: str, alias: str) -> tuple[str, float | None]:
         """(the name it was given as, the value) of `name` or its `alias`."""
@@ -138,23 +215,21 @@ class ScanParams:
         """(sweep_from, sweep_to [the joint's unit], speed [its unit per s]) for this scan,
         checked against the sweep joint's limits. Raises InvalidInputError naming the bad
         value as it was given."""
+        given = ("sweep_from", "sweep_to", "elbow_from", "elbow_to")
+        check_sweeps(
+            self.sweeps,
+            self.coverage,
+            tuple(n for n in given if getattr(self, n) is not None),
+            cfg.max_vehicle_offset_m,
+        )
         from_name, a = self._given("sweep_from", "elbow_from")
         to_name, b = self._given("sweep_to", "elbow_to")
-        a = cfg.sweep_from if a is None else a
-        b = cfg.sweep_to if b is None else b
+        if self.sweeps is not None:
+            from_name, a = "sweeps[0].sweep_from", self.sweeps[0].sweep_from
+            to_name, b = "sweeps[0].sweep_to", self.sweeps[0].sweep_to
+        a, b = _check_range(from_name, a, to_name, b, cfg, joint)
         speed = cfg.speed if self.speed is None else self.speed
-        unit, (lo, hi) = joint.unit, joint.limits
-        for name, v in ((from_name, a), (to_name, b)):
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise InvalidInputError(
-                    f"{name} = {v} {unit} is outside the range of the sweep joint "
-                    f"'{joint.name}', {lo:g}..{hi:g} {unit}"
-                )
-        if abs(b - a) < MIN_SWEEP:
-            raise InvalidInputError(
-                f"{to_name} must be at least {MIN_SWEEP:g} {unit} away from {from_name} "
-                f"(the sweep joint '{joint.name}')"
-            )
+        unit = joint.unit
         if not (math.isfinite(speed) and SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]):
             raise InvalidInputError(
                 f"speed = {speed} {unit}/s is outside {SPEED_RANGE[0]:g}..{SPEED_RANGE[1]:g} "
@@ -167,7 +242,59 @@ class ScanParams:
                 raise InvalidInputError(
                     f"roi {list(self.roi)} must be at least 16x16 px inside the {W}x{H} image"
                 )
+        if self.roi_object is not None:
+            x, y, w, h = self.roi_object
+            W, H = image_size
+            if w < 16 or h < 16 or x < 0 or y < 0 or x + w > W or y + h > H:
+                raise InvalidInputError(
+                    f"roi_object {list(self.roi_object)} must be at least 16x16 px inside the "
+                    f"{W}x{H} image"
+                )
         return a, b, speed
+
+    def sweep_range(self, i: int, cfg: ScanConfig, joint: SweepJoint) -> tuple[float, float] | None:
+        """`sweeps[i]`'s range [the joint's unit], checked (the config's where it gives none);
+        None when it gives none and `roi_object` is there to plan it from."""
+        assert self.sweeps is not None
+        spec = self.sweeps[i]
+        planned = getattr(self, "roi_object", None) is not None
+        if (spec.sweep_from is None or spec.sweep_to is None) and planned:
+            return None
+        return _check_range(
+            f"sweeps[{i}].sweep_from",
+            spec.sweep_from,
+            f"sweeps[{i}].sweep_to",
+            spec.sweep_to,
+            cfg,
+            joint,
+        )
+
+
+def _check_range(
+    from_name: str,
+    a: float | None,
+    to_name: str,
+    b: float | None,
+    cfg: ScanConfig,
+    joint: SweepJoint,
+) -> tuple[float, float]:
+    """(a, b), the config's range where None, checked against the sweep joint's limits and
+    `MIN_SWEEP` (InvalidInputError naming the bad value as it was given)."""
+    a = cfg.sweep_from if a is None else a
+    b = cfg.sweep_to if b is None else b
+    unit, (lo, hi) = joint.unit, joint.limits
+    for name, v in ((from_name, a), (to_name, b)):
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise InvalidInputError(
+                f"{name} = {v} {unit} is outside the range of the sweep joint "
+                f"'{joint.name}', {lo:g}..{hi:g} {unit}"
+            )
+    if abs(b - a) < MIN_SWEEP:
+        raise InvalidInputError(
+            f"{to_name} must be at least {MIN_SWEEP:g} {unit} away from {from_name} "
+            f"(the sweep joint '{joint.name}')"
+        )
+    return a, b
 
 
 class ScanTask(RobotTask):
@@ -214,11 +341,28 @@ class ScanTask(RobotTask):
         self.sweep_from, self.sweep_to, self.speed = self.params.resolve(
             self.cfg, (info.width, info.height), self.sweep_joint
         )
+        # Over a marked object, what the request leaves out is planned from the robot's state
+        # now (`server.tasks.sweep_planning`); else the sweep as resolved, with no reason.
+        self.planned_sweep = first_planned_sweep(
+            driver,
+            kinematics,
+            config,
+            self.params,
+            self.sweep_joint,
+            (self.sweep_from, self.sweep_to, self.speed),
+        )
+        planned = self.planned_sweep
+        self.sweep_from, self.sweep_to = planned.sweep_from, planned.sweep_to
+        self.speed = planned.speed
         self.record = ScanRecord(
             id=new_scan_id(),
             created_utc=datetime.now(UTC).isoformat(),
             params=SweepParams(self.sweep_from, self.sweep_to, self.speed, self.sweep_joint.name),
+            roi_object=list(self.params.roi_object) if self.params.roi_object else None,
+            planned_sweeps=[planned.as_dict()],
         )
+        # The later sweeps asked for, planned now (`server.tasks.multi_sweep`).
+        self.record.planned_sweeps.extend(p.as_dict() for p in later_planned_sweeps(self))
         self._on_progress = on_progress
         self._on_cloud = on_cloud
         # Each swept frame's result, for live overlays (called on the scan thread: keep it short).
@@ -247,6 +391,19 @@ class ScanTask(RobotTask):
         self._frame0_rgb: npt.NDArray[np.uint8] | None = None
         self._last_track: tuple[float, float, float, float] | None = None
         self._refined_depth0_m: float | None = None
+        # A multi-sweep scan (`server.tasks.multi_sweep`): the sweeps after the first, what
+        # they added, and the progress of the stages before the current one over all of them.
+        self.record.coverage = self.params.coverage
+        self._later: list[LaterSweep] = []
+        self._vehicle_commanded = False
+        # A replayed multi-sweep scan: its later sweeps' frames are played (the listener
+        # takes every frame from the first of them on).
+        self._replay_gate = False
+        # Each vehicle move's robot time, first setpoint to arrived and settled [s].
+        self.vehicle_moves_s: list[float] = []
+        self._stage_done = 0.0
+        self._stage_weight = 1.0
+        self._stages_total = planned_stages(self.params, self.cfg)
 
     @property
     def id(self) -> str:
@@ -254,7 +411,8 @@ class ScanTask(RobotTask):
 
     def cloud(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8]]:
         """Points so far (N, 3) in the world [m] and their height colours."""
-        pts = np.concatenate(self._points) if self._points else np.empty((0, 3))
+        parts = self._points + [s.points_world for s in self._later if s.points_world is not None]
+        pts = np.concatenate(parts) if parts else np.empty((0, 3))
         return pts, height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
 
     # -- the task's life -------------------------------------------------------------------
@@ -278,7 +436,13 @@ class ScanTask(RobotTask):
             self._last_seq = frame0.seq
             if not self._stepped:
                 self._remove_listener = self._listen()
+        self.record.sweeps.append(sweep_entry(VehicleOffset()))
         self._sweep(frame0, state0)
+        self.record.sweeps[0]["frames"] = self.record.frames
+        if self.replay:
+            replay_later_sweeps(self)
+        elif self._stages_total > 1.0:
+            later_sweeps(self)
         return "done"
 
     def _release(self) -> None:
@@ -292,6 +456,9 @@ class ScanTask(RobotTask):
         try:
             state = self.driver.read_state()
             self.driver.send_joint_targets({n: state.joints[n] for n in self.robot.arm_joints})
+            if self._vehicle_commanded and status != "done":
+                # A multi-sweep scan stopped during a move or a later sweep: the vehicle too.
+                self.driver.send_vehicle_setpoint(replace(state.vehicle, roll=0.0, pitch=0.0))
         except Exception as exc:  # the scan must end whatever the driver does
             log.warning("scan %s: could not command the arm to hold: %s", self.record.id, exc)
 
@@ -413,7 +580,11 @@ class ScanTask(RobotTask):
         lockstep = self.lockstep
 
         def on_frame(frame: CameraFrame) -> None:
-            if self._sweep_over:
+            if (
+                self._sweep_over
+                and not self._replay_gate
+                and not self._replayed_sweep_starts(frame)
+            ):
                 return  # frames after the sweep's end are not the scan's
             self.record.frames_received += 1
             try:
@@ -432,6 +603,20 @@ class ScanTask(RobotTask):
                 self._frames.put_nowait(frame)
 
         return self.driver.add_frame_listener(on_frame)
+
+    def _replayed_sweep_starts(self, frame: CameraFrame) -> bool:
+        """Replaying a multi-sweep scan: `frame` starts one of its later sweeps, so it and
+        every frame after it are the scan's again, its sweeps' (the recording holds no other):
+        `server.tasks.multi_sweep.replay_later_sweeps` takes them."""
+        if not self.replay or not getattr(self.driver, "has_later_sweeps", False):
+            return False
+        docs = self.driver.sweep_documents()  # type: ignore[attr-defined]
+        if any(
+            "registered" not in d and abs(d["started_robot_s"] - frame.stamp_s) < 1e-9 for d in docs
+        ):
+            self._replay_gate = True
+            return True
+        return False
 
     @property
     def lockstep(self) -> bool:
@@ -552,7 +737,7 @@ class ScanTask(RobotTask):
                         result.track_theta_rad,
                         1.0,
                     )
-                rec.progress = monitor.progress
+                rec.progress = self._progress(monitor.progress)
                 now = time.monotonic()
                 if now - last_publish >= cfg.publish_interval_s:
                     last_publish = now
@@ -612,6 +797,11 @@ class ScanTask(RobotTask):
             rec.trajectory.append(
                 TrajectorySample.from_transform(stamp_s - (rec.started_robot_s or 0.0), T)
             )
+
+    def _progress(self, fraction: float) -> float:
+        """The scan's progress with the current stage (a sweep, a vehicle move) `fraction` done:
+        a single sweep's is the sweep's own."""
+        return (self._stage_done + fraction * self._stage_weight) / self._stages_total
 
     def _publish(self) -> None:
         if self._on_progress is not None:
@@ -679,10 +869,14 @@ class ScanTask(RobotTask):
     def _clean_cloud(self) -> None:
         """The finished cloud keeps what lies on surfaces (see `clean_cloud`)."""
         self._refine()
-        if self._points:
+        if self._later:
+            fuse_later_sweeps(self)
+        elif self._points:
             pts = np.concatenate(self._points)
             self._points = [pts[clean_cloud(pts)]]
             self.record.points = len(self._points[0])
+        if len(self.record.sweeps) == 1:
+            self.record.sweeps[0]["points"] = self.record.points
 
     def _persist(self, final: bool) -> None:
         try:

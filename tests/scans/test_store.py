@@ -56,15 +56,41 @@ def test_a_record_with_every_field_set_survives_its_json() -> None:
     assert ScanRecord.from_dict(json.loads(json.dumps(record.as_dict()))) == record
 
 
+def test_a_marked_box_and_its_planned_sweeps_survive_the_json_and_the_api(tmp_path: Path) -> None:
+    record = _full_record()
+    record.roi_object = [100, 80, 100, 80]
+    record.planned_sweeps = [
+        {
+            "vehicle_offset": {"x": 0.0, "y": 0.0, "yaw": 0.0},
+            "sweep_from": 1.27,
+            "sweep_to": 2.12,
+            "speed": 0.15,
+            "reason": "the stripe starts and ends 12 px outside the box",
+        }
+    ]
+    store = ScanStore(tmp_path)
+    store.create(record)
+    again = ScanStore(tmp_path).get(record.id)
+    assert again == record
+    shown = ScanStatus(**again.as_dict()).model_dump(mode="json")
+    assert shown["roi_object"] == [100, 80, 100, 80]
+    assert shown["planned_sweeps"] == record.planned_sweeps
+
+
 def _with_tilt(scan: dict) -> dict:
-    """The scan's JSON as written today: each trajectory entry with roll and pitch 0, and no
-    laser calibration (the kinematic model, all there was before it)."""
+    """The scan's JSON as written today: each trajectory entry with roll and pitch 0, no
+    laser calibration (the kinematic model, all there was before it), one sweep's coverage
+    with no sweeps recorded, and no marked object nor planned sweeps."""
     return scan | {
         "trajectory": [
             {k: e[k] for k in ("t", "x", "y", "z")} | {"roll": 0.0, "pitch": 0.0, "yaw": e["yaw"]}
             for e in scan["trajectory"]
         ],
         "laser_calibration": None,
+        "coverage": "single",
+        "sweeps": [],
+        "roi_object": None,
+        "planned_sweeps": [],
     }
 
 

@@ -6,13 +6,14 @@ object, 503 while the robot's link is lost);
 `GET /api/scans/{id}/view.jpg`; `GET /api/scans/{id}/recording.mcap` (the scan recorded as
 MCAP with ROS 2 messages); `POST /api/scans/{id}/abort`;
 `POST /api/scans/{id}/suggestions` -> 200 ranked grasps on the scan (viewers too; 409 while it
-runs). Unknown id: 404.
+runs); `GET /api/scans/{id}/coverage` -> 200 which cells of its box the laser lit (viewers
+too; while it runs as well). Unknown id: 404.
 """
 
 from __future__ import annotations
 
 import asyncio
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, status
 from fastapi.responses import FileResponse
@@ -24,14 +25,39 @@ from server.api.models import Body as _StrictBody
 from server.api.models import Error as ErrorModel
 from server.api.routes.grasps import GraspFrame
 from server.console import Console
-from server.errors import NotFoundError
+from server.errors import InvalidInputError, NotFoundError
 from server.pipeline.motion import vehicle_trajectory_world
 from server.pipeline.suggest import MAX_SUGGESTIONS
+from server.pipeline.sweep_plan import VehicleOffset
 from server.recording import RECORDING_FILE, removal_note
 from server.scans import ScanRecord
 from server.tasks import ScanParams
+from server.tasks.scan import SweepSpec
 
 router = APIRouter(prefix="/scans", tags=["scans"])
+
+
+class VehicleOffsetBody(_StrictBody):
+    """The vehicle's pose relative to its navigation pose at the scan's first frame, in that
+    body frame (x forward, y left, z up) [m, m, rad]."""
+
+    x: StrictFloat | StrictInt = Field(0.0, description="Forward [m], within +/-max offset")
+    y: StrictFloat | StrictInt = Field(0.0, description="Left [m], within +/-max offset")
+    yaw: StrictFloat | StrictInt = Field(0.0, description="Turn about up [rad], within +/-pi")
+
+
+class SweepBody(_StrictBody):
+    """One sweep of a multi-sweep scan."""
+
+    vehicle_offset: VehicleOffsetBody = Field(
+        default_factory=VehicleOffsetBody, description="Where the vehicle is for this sweep"
+    )
+    sweep_from: StrictFloat | StrictInt | None = Field(
+        None, description="The sweep joint at this sweep's start [rad or m] (null: planned)"
+    )
+    sweep_to: StrictFloat | StrictInt | None = Field(
+        None, description="The sweep joint at this sweep's end [rad or m] (null: planned)"
+    )
 
 
 class ScanStart(_StrictBody):
@@ -58,6 +84,22 @@ class ScanStart(_StrictBody):
         None,
         description="Floor template [x, y, w, h] in pixels of the scan's view (the first frame "
         "undistorted to the camera's K, `view.jpg`; default: chosen automatically)",
+    )
+    roi_object: tuple[StrictInt, StrictInt, StrictInt, StrictInt] | None = Field(
+        None,
+        description="The object's box [x, y, w, h] in pixels of K on the camera's current "
+        "frame (at least 16x16, inside the image): the sweep range and speed not given are "
+        "planned to put the stripe over it (`planned_sweeps`)",
+    )
+    sweeps: list[SweepBody] | None = Field(
+        None,
+        description="Sweeps from several places (1..4; the first at the zero offset), fused "
+        "into one cloud; not with sweep_from, sweep_to, elbow_from, elbow_to or coverage",
+    )
+    coverage: Literal["single", "auto"] | None = Field(
+        None,
+        description="'single' (default): the sweeps asked for; 'auto': after the first sweep "
+        "the console chooses up to scan.coverage_max_sweeps - 1 more viewpoints",
     )
 
 
@@ -86,8 +128,24 @@ class SuggestionList(BaseModel):
     reason: str | None
 
 
+class PlannedSweepModel(BaseModel):
+    """A sweep as planned: where the vehicle is, the sweep joint's range and speed (its
+    unit), and why (null: the request's or the config's range, not planned)."""
+
+    vehicle_offset: dict[str, float] = Field(
+        description="{x, y, yaw} from the scan's start pose, in that body frame [m, m, rad]"
+    )
+    sweep_from: float = Field(description="The sweep joint at the sweep's start [rad or m]")
+    sweep_to: float = Field(description="The sweep joint at the sweep's end [rad or m]")
+    speed: float = Field(description="The sweep joint's speed [rad/s or m/s]")
+    reason: str | None = Field(description="Why this range and speed, in words")
+
+
 class ScanCreated(BaseModel):
     id: str
+    planned_sweeps: list[PlannedSweepModel] = Field(
+        default_factory=list, description="The sweeps planned at the start"
+    )
 
 
 class TrajectoryPoint(BaseModel):
@@ -128,6 +186,14 @@ class ScanStatus(BaseModel):
     )
     params: dict[str, Any]
     roi: list[int] | None
+    roi_object: list[int] | None = Field(
+        None, description="The object's box [x, y, w, h] the sweep was planned over [px of K]"
+    )
+    planned_sweeps: list[PlannedSweepModel] = Field(
+        default_factory=list,
+        description="The sweeps planned at the start and since (a scan without roi_object: "
+        "its sweep, reason null)",
+    )
     started_robot_s: float | None = Field(
         None, description="Robot time of the scan's first frame [s] (trajectory t counts from it)"
     )
@@ -135,6 +201,13 @@ class ScanStatus(BaseModel):
         None,
         description="The laser calibration the scan used (GET /api/calibration/laser's body "
         "then), null for the kinematic model alone",
+    )
+    coverage: str = Field("single", description="single | auto")
+    sweeps: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description="One entry per sweep run so far: {frames, points (in the fused cloud), "
+        "residual_mm (RMS of its floor points to the first sweep's floor where they overlap, "
+        "null for the first and where none), reason, vehicle_offset {x, y, yaw}}",
     )
     recording: str | None = Field(
         None,
@@ -162,6 +235,26 @@ def _status(console: Console, record: ScanRecord) -> ScanStatus:
     )
 
 
+def _sweeps(body: ScanStart) -> tuple[SweepSpec, ...] | None:
+    """The body's sweeps as the task takes them (422 for `sweeps` with `coverage`)."""
+    if body.sweeps is None:
+        return None
+    if body.coverage is not None:
+        raise InvalidInputError(
+            "sweeps and coverage do not go together: coverage 'auto' chooses the sweeps itself"
+        )
+    return tuple(
+        SweepSpec(
+            VehicleOffset(
+                float(s.vehicle_offset.x), float(s.vehicle_offset.y), float(s.vehicle_offset.yaw)
+            ),
+            None if s.sweep_from is None else float(s.sweep_from),
+            None if s.sweep_to is None else float(s.sweep_to),
+        )
+        for s in body.sweeps
+    )
+
+
 @router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[CONTROL])
 def start_scan(
     console: ConsoleDep, body: Annotated[ScanStart | None, Body()] = None
@@ -172,10 +265,14 @@ def start_scan(
         sweep_to=body.sweep_to,
         speed=body.speed,
         roi=body.roi,
+        roi_object=body.roi_object,
         elbow_from=body.elbow_from,
         elbow_to=body.elbow_to,
+        sweeps=_sweeps(body),
+        coverage=body.coverage or "single",
     )
-    return ScanCreated(id=console.start_scan(params).id)
+    record = console.start_scan(params)
+    return ScanCreated(id=record.id, planned_sweeps=list(record.planned_sweeps))
 
 
 @router.get("")
@@ -265,6 +362,35 @@ async def suggest_grasps(
         suggestions=[SuggestedGrasp(**s.as_dict()) for s in result.suggestions],
         reason=result.reason,
     )
+
+
+class Coverage(BaseModel):
+    """Which cells of the box the laser lit, in the scan's view (pinhole pixels of K)."""
+
+    box: list[int] = Field(description="[x, y, w, h] the cells cover [px]")
+    box_source: str = Field(
+        description="roi_object (the operator's box) | object (the box of the cloud's points "
+        "over the floor, grown by the shadow joined to it) | view (the whole view)"
+    )
+    cell_px: int = Field(description="A cell's edge [px], from the box's corner")
+    rows: int
+    cols: int
+    cells: list[str] = Field(
+        description="`rows` strings of `cols` letters: L lit (a cloud point projects into the "
+        "cell), S shadow (the stripe swept over it but left no point: hidden from the laser or "
+        "the camera), U unswept (the stripe never reached it)"
+    )
+    lit_fraction: float
+    shadow_fraction: float
+    unswept_fraction: float
+
+
+@router.get("/{scan_id}/coverage")
+async def scan_coverage(scan_id: str, console: ConsoleDep) -> Coverage:
+    """The scan's coverage map over its `roi_object` (else its object's box, else the whole
+    view), from its cloud so far while it runs. Nothing moves: viewers may ask (a GET)."""
+    cmap, _, _ = await asyncio.to_thread(console.scan_coverage, scan_id)
+    return Coverage(**cmap.as_dict())
 
 
 @router.post("/{scan_id}/abort", dependencies=[CONTROL])

@@ -54,6 +54,9 @@ log = logging.getLogger(__name__)
 
 # Robot time of state history kept for interpolation at frame stamps [s].
 STATE_HISTORY_S = 20.0
+# A multi-sweep scan's: its vehicle moves between sweeps play as states alone, which playback
+# runs through ahead of the frames the scan has yet to take [s].
+LATER_SWEEPS_HISTORY_S = 300.0
 # How long a recorded scan's first frame waits for the scan to listen [s, wall time].
 LISTENER_WAIT_S = 10.0
 # Compressed bytes kept for the newest frames (for `encoded_frame`).
@@ -110,6 +113,10 @@ class ReplayDriver(BufferedReads):
         self._scan_handler: ScanHandler | None = None
         self._scan_consumed = False
         self._listener_seen = False
+        # The current recorded scan's later sweeps (`/seagrasp/scan/sweep`) played so far,
+        # and whether the recording holds any.
+        self._sweep_documents: list[dict[str, Any]] = []
+        self.has_later_sweeps = False
         self._seq = 0
         self._rtf = 1.0 if self.speed is None else self.speed
         # (wall, robot) times of the latest frames, for the real-time factor.
@@ -145,6 +152,10 @@ class ReplayDriver(BufferedReads):
             self.recorded_robot, self.config.robot, f"recording '{self.path.name}'", "replay"
         )
         self._prime(recording)
+        # A multi-sweep scan's later sweeps are in it: its replayed scan waits for them.
+        self.has_later_sweeps = (
+            next(iter(recording.messages(["/seagrasp/scan/sweep"])), None) is not None
+        )
         self._running = True
         self._thread = threading.Thread(
             target=self._play, args=(recording,), name="replay", daemon=True
@@ -223,6 +234,17 @@ class ReplayDriver(BufferedReads):
         )
 
     # -- replay-only -----------------------------------------------------------------------
+
+    def sweep_documents(self) -> list[dict[str, Any]]:
+        """The later sweeps of the recorded scan playing, as far as played: each
+        `/seagrasp/scan/sweep` document (a sweep's start, then its registration)."""
+        with self._lock:
+            return list(self._sweep_documents)
+
+    @property
+    def scan_playing(self) -> bool:
+        """A recorded scan the console took is playing (its end, the status, not yet)."""
+        return self._scan_consumed and not self.finished.is_set()
 
     def set_scan_handler(self, handler: ScanHandler | None) -> None:
         """`handler(meta)` is called from the replay thread when playback reaches a recorded
@@ -358,6 +380,9 @@ class ReplayDriver(BufferedReads):
                     self._camera_info = msg.decode_camera_info(m.data)
                 elif m.topic == "/seagrasp/scan/meta":
                     self._begin_scan(msg.decode_json(m.data))
+                elif m.topic == "/seagrasp/scan/sweep":
+                    with self._lock:
+                        self._sweep_documents.append(msg.decode_json(m.data))
                 elif m.topic == "/seagrasp/scan/status":
                     self._scan_consumed = False
                 else:
@@ -423,12 +448,15 @@ class ReplayDriver(BufferedReads):
             if self._history and state.stamp_s < self._history[-1].stamp_s:
                 return  # out of order by a hair (writer order): the history stays sorted
             self._history.append(state)
-            while self._history and self._history[0].stamp_s < state.stamp_s - STATE_HISTORY_S:
+            keep_s = LATER_SWEEPS_HISTORY_S if self.has_later_sweeps else STATE_HISTORY_S
+            while self._history and self._history[0].stamp_s < state.stamp_s - keep_s:
                 self._history.popleft()
             self._state = state
 
     def _begin_scan(self, meta: dict[str, Any]) -> None:
         self._listener_seen = False
+        with self._lock:
+            self._sweep_documents = []
         self.scans_played += 1
         handler = self._scan_handler
         accepted = False
