@@ -7,6 +7,7 @@
 
 import { token } from "./api.js";
 import { renderCalibration, wireCalibration } from "./calibration.js";
+import { wireCoverage } from "./coverage.js";
 import { el, setText } from "./dom.js";
 import { HANDLERS } from "./events.js";
 import { renderExecute, wireExecute } from "./execute_panel.js";
@@ -14,22 +15,26 @@ import { onFrameBlob, wireCamera } from "./frames.js";
 import { renderGraspPoints, wireGraspPanel } from "./grasp_panel.js";
 import { wireKeys } from "./keys.js";
 import { renderManual, wireManual } from "./manual.js";
+import { renderMarking, wireMarking } from "./marking.js";
 import { renderRelocalisation } from "./relocalisation.js";
 import { renderScan, wireScan } from "./scan_panel.js";
 import { renderSim, wireSim } from "./sim.js";
 import { connect, setLink } from "./socket.js";
 import { setUp } from "./startup.js";
 import { onRender, render } from "./state.js";
+import { renderSweeps } from "./sweeps_panel.js";
 import { onTelemetry } from "./telemetry.js";
 import { emergencyStop, renderTopbar, wireTopbar } from "./topbar.js";
 import { chart } from "./widgets.js";
 
-for (const fn of [renderTopbar, renderSim, renderScan, renderCalibration, renderGraspPoints, renderExecute,
-  renderRelocalisation, renderManual]) onRender(fn);
+for (const fn of [renderTopbar, renderSim, renderScan, renderMarking, renderSweeps, renderCalibration,
+  renderGraspPoints, renderExecute, renderRelocalisation, renderManual]) onRender(fn);
 
 wireTopbar();
 wireCamera();
 wireScan();
+wireMarking();
+wireCoverage();
 wireCalibration();
 wireGraspPanel();
 wireExecute();

@@ -19,6 +19,7 @@ export class CameraView {
     this.cloud = null;
     this.T_world_camera = null; // the live camera pose (from navigation), for the cloud
     this.scanFrame = null; // the newest `scan_frame` event
+    this.layers = []; // more overlays, each `draw(view)`, over the rest (the marked box)
     this.view.onLayout = () => this.draw();
   }
 
@@ -46,14 +47,16 @@ export class CameraView {
       ctx.drawImage(this.layer.render(this.cam, this.T_world_camera, this.cloud, view.width, view.height, 0.85, true), 0, 0);
     }
     const f = this.scanFrame;
-    if (!f) return;
-    view.imageSpace();
-    if (this.overlays.peaks && f.peaks.length) {
-      ctx.fillStyle = "#ff3df0";
-      const r = view.px(1.6);
-      for (const [u, v] of f.peaks) ctx.fillRect(u - r, v - r, 2 * r, 2 * r);
+    if (f) {
+      view.imageSpace();
+      if (this.overlays.peaks && f.peaks.length) {
+        ctx.fillStyle = "#ff3df0";
+        const r = view.px(1.6);
+        for (const [u, v] of f.peaks) ctx.fillRect(u - r, v - r, 2 * r, 2 * r);
+      }
+      if (this.overlays.template && f.template && f.template.w) this.drawTemplate(f);
     }
-    if (this.overlays.template && f.template && f.template.w) this.drawTemplate(f);
+    for (const layer of this.layers) layer.draw(view);
   }
 
   /** The tracked floor patch (its pose in pinhole pixels of K) where the raw image shows it. */

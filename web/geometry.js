@@ -87,6 +87,35 @@ export function distortPixel(cam, [u, v]) {
   ];
 }
 
+const UNDISTORT_ITERATIONS = 40; // fixed-point steps at most (OpenCV's default is 5)
+const UNDISTORT_TOL_PX = 1e-6; // stop once the pixel goes back through the lens this close
+
+/**
+ * The pinhole pixel of K that the camera's raw image shows at [u, v]: `distortPixel`
+ * inverted by OpenCV's fixed-point iteration (cv2.undistortPoints with P = K), run until
+ * the result maps back through the lens within 1e-6 px.
+ */
+export function undistortPixel(cam, [u, v]) {
+  if (!hasLens(cam)) return [u, v];
+  const { fx, fy, cx, cy } = cam;
+  const [k1, k2, p1, p2, k3] = cam.distortion;
+  const x0 = (u - cx) / fx;
+  const y0 = (v - cy) / fy;
+  let x = x0;
+  let y = y0;
+  for (let i = 0; i < UNDISTORT_ITERATIONS; i += 1) {
+    const r2 = x * x + y * y;
+    const icdist = 1 / (1 + r2 * (k1 + r2 * (k2 + r2 * k3)));
+    const dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x);
+    const dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y;
+    x = (x0 - dx) * icdist;
+    y = (y0 - dy) * icdist;
+    const [du, dv] = distortPixel(cam, [fx * x + cx, fy * y + cy]);
+    if (Math.hypot(du - u, dv - v) < UNDISTORT_TOL_PX) break;
+  }
+  return [fx * x + cx, fy * y + cy];
+}
+
 /**
  * Project many points (Float32Array xyz...) at once into `out` (Float32Array uv..., NaN when
  * behind the camera). Hot path of the overlays: no allocation per point. `raw`: through the

@@ -26,6 +26,7 @@ export class GraspView {
     this.enabled = false;
     this.showCloud = true;
     this.dragging = null;
+    this.layers = []; // more overlays, each `draw(view)`, between the cloud and the clicks (coverage)
     this.view.onLayout = () => this.draw();
     canvas.addEventListener("pointerdown", (e) => this.pointerDown(e));
     canvas.addEventListener("pointermove", (e) => this.pointerMove(e));
@@ -156,6 +157,7 @@ export class GraspView {
       ctx.imageSmoothingEnabled = false;
       ctx.drawImage(this.layer.render(this.cam, T, this.cloud, view.width, view.height), 0, 0);
     }
+    for (const layer of this.layers) layer.draw(view);
     view.imageSpace();
     if (this.plan && this.cam && T && this.plan.scan_id === this.scan.id) this.drawPlan(T);
     this.drawSuggestions();

@@ -4,10 +4,13 @@
 import { ApiError, fetchBinary, get, post } from "./api.js";
 import { alertMsg } from "./alerts.js";
 import { command } from "./commands.js";
+import { forgetCoverage, loadCoverage } from "./coverage.js";
 import { describe, el, enable, reason, setMsg, setText } from "./dom.js";
 import { parsePly, subsample } from "./geometry.js";
 import { renderPlanSummary } from "./grasp_panel.js";
 import { colourByHeight } from "./image_canvas.js";
+import { onScanStarted, scanRequest } from "./marking.js";
+import { onScanCreated } from "./sweeps_panel.js";
 import { HOLDING_WHY, NO_ROBOT, render, s } from "./state.js";
 import { camera, chart, grasp } from "./widgets.js";
 
@@ -19,6 +22,7 @@ export function renderScan({ phase, stopped, busy, may, why, replaying, holding 
     why || (replaying ? `${NO_ROBOT}; the recorded scans run by themselves when playback reaches them`
       : busy ? `the robot is ${phase}` : stopped ? "clear the stop first" : holding ? HOLDING_WHY : ""));
   el("speed").disabled = !may || busy;
+  el("coverage-auto").disabled = !may || busy;
   const scan = s.scan;
   const scanRunning = scan?.status === "running";
   const progress = el("scan-progress");
@@ -92,6 +96,7 @@ async function readScan(id) {
     renderPlanSummary();
   }
   grasp.setScan(scan);
+  loadCoverage(scan);
   if (scan.T_world_camera && s.viewFor !== scan.id) {
     try {
       const bitmap = await createImageBitmap(await fetchBinary(`/api/scans/${scan.id}/view.jpg`));
@@ -173,6 +178,7 @@ export function forgetScan() {
   camera.scanFrame = null;
   camera.cloud = null;
   grasp.setScan(null, null);
+  forgetCoverage();
   chart.setScan(null, []);
   setMsg("exec-msg", "");
   renderPlanSummary();
@@ -191,9 +197,12 @@ export function setUpScan(ui, robot) {
 
 async function startScan() {
   const speed = Number(el("speed").value);
-  const body = Number.isFinite(speed) && speed > 0 ? { speed } : {};
+  const body = { ...(Number.isFinite(speed) && speed > 0 ? { speed } : {}), ...scanRequest() };
   const r = await command("scan", "scan-msg", () => post("/api/scans", body));
-  if (r) loadScan(r.id);
+  if (!r) return;
+  onScanCreated(r);
+  onScanStarted();
+  loadScan(r.id);
 }
 
 export function wireScan() {
