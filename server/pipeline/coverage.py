@@ -31,15 +31,27 @@ floor behind it is in its shadow), else the whole view. `box_source` says which
 
 `choose_viewpoint` proposes the next sweep's vehicle offset from the side of the object the
 shadow lies on and the side the laser's light comes from (the emitter's position at the
-sweep joint value whose plane passes through the object's centre). A candidate offset is
-scored by the cosine between the light's direction at the object and the shadow side's
-outward normal (its direction from the object, tilted `SHADOW_SIDE_ELEVATION_DEG` up),
-both in the start's body frame. First the yaws about the object's vertical axis
-(p = o - R(yaw) o: the object stays at its pixel) within the offset limits, then a grid of
-x, y and yaw; the stripe must be able to reach the object and the object and the shadow's
-centre must stay in view. Frames: the body frame at the scan's first frame (x forward,
-y left, z up, REP 103) through `T_vehicle_camera` (the camera's optical frame in the body
-frame), the floor level at `camera_range_m` along the optical axis.
+sweep joint value whose plane passes through the object's centre). The candidates are the
+yaws about the object's vertical axis (p = o - R(yaw) o: the object stays at its pixel) and a
+grid of x, y and yaw, all within the config's `scan.max_vehicle_offset_m` (the robot's camera
+is about 0.77 m ahead of the vehicle's origin: a yaw of 180 deg about an object under it
+moves the origin about 1.54 m); the stripe must be able to reach the object, the object and
+the shadow's centre must stay in view, and a viewpoint already taken (the object where it
+was in the vehicle's frame, the vehicle as turned) is not proposed again. A candidate must
+light the shadow's side: the cosine between the light's direction at the object and the
+shadow side's outward normal (its direction from the object, tilted
+`SHADOW_SIDE_ELEVATION_DEG` up) at least `MIN_LIGHT_COS`, and `MIN_LIGHT_GAIN` over the
+start's. Of those, the one predicted to light the most of the shadow is taken: each shadow
+cell's ray from the first camera where it passes under the object's points (a height map:
+the object's unlit side) or meets the floor, lit when the candidate's laser and camera both
+see it over the height map and it is in the candidate's view; within `LIT_TIE` of the most,
+a yaw about the object (its box stays at its pixels) with the steepest light, else the least
+move. Frames: the body frame at the scan's first frame (x forward, y left, z up, REP 103)
+through `T_vehicle_camera` (the camera's optical frame in the body frame), the floor level
+at `camera_range_m` along the optical axis.
+
+`box_seen_from` gives the box the object would fill from another viewpoint (its points'
+extent projected), for the next sweep's plan over it.
 """
 
 from __future__ import annotations
@@ -104,9 +116,10 @@ MAX_YAW_RAD = math.pi
 # The candidate offsets: x, y on this grid [m], yaws in these steps [deg].
 GRID_STEP_M = 0.05
 YAW_STEP_DEG = 15.0
-# An offset this near one already taken is that one [m, deg].
+# A viewpoint is one already taken when the object is this near where it was in the
+# vehicle's frame and the vehicle this near as turned [m, deg].
 SAME_OFFSET_M = 0.1
-SAME_YAW_DEG = 20.0
+SAME_YAW_DEG = 30.0
 # The light must fall on the shadow's side at least this steeply (cosine of its angle to
 # the side's outward normal) and this much more steeply than it did, to be worth a sweep.
 MIN_LIGHT_COS = 0.25
@@ -268,8 +281,8 @@ def _stripe_columns(
             Xk = (X[ok] - T_k[:3, 3]) @ T_k[:3, :3]  # in the later sweep's camera
             with np.errstate(divide="ignore", invalid="ignore"):
                 uk = (Xk @ Kc.T)[:, :2] / Xk[:, 2:3]
-            ok[ok] = (Xk[:, 2] > 0.0) & (uk[:, 0] >= 0) & (uk[:, 0] <= W - 1)
-            ok[ok] &= (uk[:, 1] >= 0) & (uk[:, 1] <= H - 1)
+            seen_k = (Xk[:, 2] > 0.0) & (uk[:, 0] >= 0) & (uk[:, 0] <= W - 1)
+            ok[ok] = seen_k & (uk[:, 1] >= 0) & (uk[:, 1] <= H - 1)
         out[i, ok] = u[ok]
     return out
 
@@ -292,13 +305,15 @@ def swept_rows(
     *,
     fan_deg: float | None = None,
     samples: int = SWEEP_SAMPLES,
+    T_cam0_camk: npt.ArrayLike | None = None,
 ) -> Array:
     """(H, 2) for each image row the first and last column [px] the stripe covered on the
     floor `floor_cam0` ((n, d) in cam0, `floor_plane_in_camera`) while the sweep joint went
     from `sweep_from` to `sweep_to` [rad or m] with the arm in `posture` (the other joints
     [rad]); NaN for a row it never crossed. `fan_deg`: the laser's fan (None: unbounded).
     The stripe is sampled at `samples` joint values; the vehicle's drift during the sweep is
-    left out (a few pixels)."""
+    left out (a few pixels). `T_cam0_camk`: a later sweep's first camera in cam0 (4, 4)
+    (None: the first sweep's): its stripe, where its own camera saw it, in the first view."""
     u = _stripe_columns(
         kinematics,
         K,
@@ -308,6 +323,7 @@ def swept_rows(
         _sweep_values(sweep_from, sweep_to, samples),
         floor_cam0,
         fan_deg,
+        T_cam0_camk,
     )
     return _rows_of(u)
 
@@ -729,8 +745,11 @@ def plan_viewpoint(
             usable &= (C[:, 2] > 0) & (u >= 0) & (u <= W) & (v >= 0) & (v <= H)
         limits = (np.abs(xs) <= limit_m + 1e-9) & (np.abs(ys) <= limit_m + 1e-9)
         usable &= limits & (np.abs(yaws) <= MAX_YAW_RAD + 1e-9)
+        # The same viewpoint as one taken: as far turned, the object as far from where it
+        # was in the vehicle's frame (yaws about the object a few degrees apart are one).
         for t in (VehicleOffset(), *taken):
-            same = (np.hypot(xs - t.x_m, ys - t.y_m) < SAME_OFFSET_M) & (
+            o_t = _rot_z(t.yaw_rad).T @ (o_xy - [t.x_m, t.y_m])
+            same = (np.linalg.norm(o_new - o_t, axis=1) < SAME_OFFSET_M) & (
                 np.abs(_wrap(yaws - t.yaw_rad)) < math.radians(SAME_YAW_DEG)
             )
             usable &= ~same

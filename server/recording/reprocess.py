@@ -407,25 +407,26 @@ def _reprocess(
             if end is not None:
                 break
         refined = recon.refined_path()
+        if refined is not None:
+            # A 6-DOF motion's final pass, as a live scan's (`ScanTask._refine`, before its
+            # later sweeps): WMC0 with the attitude from both sides of the first frame, and
+            # the frames it took, again.
+            attitude0 = recon.refined_attitude0()
+            if attitude0 is not None:
+                T_vehicle_camera = kinematics.T_world_camera(np.zeros(4), meta["joints0"])
+                T_world_cam0 = camera_in_world(meta["vehicle0"], attitude0, T_vehicle_camera)
+            kept = set(taken)
+            points = [
+                f.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3]
+                for f in refined
+                if f.stamp_s in kept and len(f.points_cam0)
+            ]
         later = _later_sweeps(
             path, frames, K, info.distortion, kinematics, cfg, T_world_cam0, pool, progress, total
         )
     done += later.frames
     converged += later.converged
     frames.close()
-    if refined is not None:
-        # A 6-DOF motion's final pass, as a live scan's (`ScanTask`): WMC0 with the attitude
-        # from both sides of the first frame, and the frames it took, again.
-        attitude0 = recon.refined_attitude0()
-        if attitude0 is not None:
-            T_vehicle_camera = kinematics.T_world_camera(np.zeros(4), meta["joints0"])
-            T_world_cam0 = camera_in_world(meta["vehicle0"], attitude0, T_vehicle_camera)
-        kept = set(taken)
-        points = [
-            f.points_cam0 @ T_world_cam0[:3, :3].T + T_world_cam0[:3, 3]
-            for f in refined
-            if f.stamp_s in kept and len(f.points_cam0)
-        ]
     pts = np.concatenate(points) if points else np.empty((0, 3))
     if later.points_world:
         # A multi-sweep scan's: every sweep's points cleaned together (`fuse_later_sweeps`).

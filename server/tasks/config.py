@@ -48,10 +48,10 @@ class ScanConfig(Settings):
     plan_px_per_frame: float = setting(3.0, unit="px", gt=0.0, le=50.0)
     plan_object_height_m: float = setting(0.3, unit="m", ge=0.0, le=2.0)
     # Coverage "auto": at most this many sweeps in all, the first included.
-    coverage_max_sweeps: int = setting(3, ge=1, le=4)
+    coverage_max_sweeps: int = setting(4, ge=1, le=4)
     # Coverage "auto": no further sweep once less than this share of the box is in shadow
     # (`server.pipeline.coverage.choose_viewpoint`).
-    coverage_min_shadow: float = setting(0.1, ge=0.0, le=1.0)
+    coverage_min_shadow: float = setting(0.02, ge=0.0, le=1.0)
     # A multi-sweep scan's vehicle offsets: each of x, y within this [m] (a yaw about an
     # object ahead of the vehicle's origin moves the origin by up to twice its distance).
     max_vehicle_offset_m: float = setting(1.6, unit="m", gt=0.0, le=5.0)

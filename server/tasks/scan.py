@@ -391,6 +391,8 @@ class ScanTask(RobotTask):
         self._frame0_rgb: npt.NDArray[np.uint8] | None = None
         self._last_track: tuple[float, float, float, float] | None = None
         self._refined_depth0_m: float | None = None
+        # The final pass runs once: before a multi-sweep scan's later sweeps, else at the end.
+        self._refined = False
         # A multi-sweep scan (`server.tasks.multi_sweep`): the sweeps after the first, what
         # they added, and the progress of the stages before the current one over all of them.
         self.record.coverage = self.params.coverage
@@ -440,8 +442,13 @@ class ScanTask(RobotTask):
         self._sweep(frame0, state0)
         self.record.sweeps[0]["frames"] = self.record.frames
         if self.replay:
+            self._refine()
             replay_later_sweeps(self)
         elif self._stages_total > 1.0:
+            # A 6-DOF first sweep's final pass comes first: the floor odometry that registers
+            # the later sweeps starts from its depth and attitude (`floor_anchor`), and their
+            # points map into the world through its WMC0.
+            self._refine()
             later_sweeps(self)
         return "done"
 
@@ -814,7 +821,10 @@ class ScanTask(RobotTask):
         """A 6-DOF motion's final pass (`ScanReconstructor.refined_path`): WMC0 with the
         attitude from both sides of the first frame, and the cloud and the trajectory again,
         for the frames the cloud took."""
-        if self._recon is None or (refined := self._recon.refined_path()) is None:
+        if self._refined or self._recon is None:
+            return
+        self._refined = True
+        if (refined := self._recon.refined_path()) is None:
             return
         rec = self.record
         taken = set(self._taken_s)

@@ -65,6 +65,7 @@ def browser_config(tmp_path_factory: pytest.TempPathFactory) -> Config:
             "sim.realtime": False,
             "sim.realism": "ideal",  # the method's exact world: the tests check known answers
             "scan.speed": 0.3,
+            "scan.coverage_max_sweeps": 2,  # an auto scan's second sweep is what the page shows
             "server.viser_port": 0,
             "server.data_dir": str(tmp_path_factory.mktemp("browser-data")),
         }

@@ -22,12 +22,15 @@ from server.pipeline.coverage import (
     LIT,
     SHADOW,
     UNSWEPT,
+    LaterSweep,
     box_seen_from,
     choose_viewpoint,
     coverage_map,
     default_cell_px,
+    later_sweeps_of,
     level_floor_in_camera,
     plan_viewpoint,
+    scan_coverage,
     shadow_cells_world,
     swept_rows,
 )
@@ -43,7 +46,9 @@ K = np.array([[F, 0.0, 159.5], [0.0, F, 119.5], [0.0, 0.0, 1.0]])
 RANGE_M = 1.0
 # The camera looking straight down 1 m over the world's floor z = 0 (x along the world's x).
 T_WORLD_CAM0 = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, RANGE_M], [0, 0, 0, 1.0]])
-CONFIG = load_config()
+# The synthetic scenes' shadows are sized around a 10 % threshold for another sweep (the
+# default is lower, for real scans whose steep faces leave few shadowed cells).
+CONFIG = load_config().replace(**{"scan.coverage_min_shadow": 0.1})
 
 
 @pytest.fixture(scope="module")
@@ -264,6 +269,71 @@ def test_cells_the_stripe_never_reached_are_unswept(kinematics: RobotKinematics)
     # Only cells the stripe's first or last line or the fan's edge cuts are in between,
     # and those without a point are unswept too: there is no shadow on a bare floor.
     assert cmap.fraction(SHADOW) == 0.0
+
+
+def test_a_later_sweeps_stripe_is_mapped_into_the_first_view(kinematics: RobotKinematics) -> None:
+    robot = kinematics.robot
+    floor = level_floor_in_camera(np.eye(4), RANGE_M)
+    sweep = (CONFIG.scan.sweep_from, CONFIG.scan.sweep_to)
+    args = (kinematics, K, (W, H), robot.postures.scan, robot.sweep_joint, *sweep, floor)
+    first = swept_rows(*args, fan_deg=CONFIG.laser.fan_deg)
+    # The same sweep from a camera 0.1 m along cam0's x (over the level floor RANGE_M away):
+    # by hand its stripe lies F 0.1 / RANGE_M = 27.7 px further along every row, and it
+    # only counts where that camera saw it (from column 27.7 of the first view on).
+    T = np.eye(4)
+    T[0, 3] = 0.1
+    later = swept_rows(*args, fan_deg=CONFIG.laser.fan_deg, T_cam0_camk=T)
+    shift = F * 0.1 / RANGE_M
+    both = np.isfinite(first).all(axis=1) & np.isfinite(later).all(axis=1)
+    assert both.sum() > H // 2
+    inner = both & (first[:, 1] + shift < W - 2) & (first[:, 0] + shift > shift + 1)
+    assert inner.sum() > H // 4
+    assert np.allclose(later[inner] - first[inner], shift, atol=1.0)
+    assert np.nanmin(later[:, 0]) >= shift - 1.0
+
+
+def test_a_multi_sweep_scans_map_counts_every_sweeps_swept_region(
+    kinematics: RobotKinematics,
+) -> None:
+    # No cloud (the level floor at the camera's range): every cell is SHADOW where a sweep
+    # swept all of it, else UNSWEPT. The first half of the range and, from the same place,
+    # the second half as a later sweep cover what the whole range does, but for the cells
+    # the seam between them cuts.
+    lo, hi = CONFIG.scan.sweep_from, CONFIG.scan.sweep_to
+    mid = 0.5 * (lo + hi)
+    kw = {"roi_object": (0, 0, W, H), "fan_deg": CONFIG.laser.fan_deg, "camera_range_m": RANGE_M}
+    empty = np.empty((0, 3))
+
+    def shadow(sweep: tuple[float, float], later: list[LaterSweep]) -> npt.NDArray[np.bool_]:
+        cmap, _ = scan_coverage(
+            empty, T_WORLD_CAM0, K, (W, H), kinematics, sweep, later_sweeps=later, **kw
+        )
+        return cmap.cells == SHADOW
+
+    whole = shadow((lo, hi), [])
+    one = shadow((lo, mid), [])
+    two = shadow((lo, mid), [LaterSweep(np.eye(4), mid, hi)])
+    second = shadow((mid, mid), [LaterSweep(np.eye(4), mid, hi)])
+    assert one.sum() < two.sum() and second.sum() < two.sum()
+    # (The stripe is sampled at 240 joint values a sweep: the halves' edges, sampled twice
+    # as finely, may reach a cell or two further where the fan's edge cuts a row.)
+    assert (two & ~whole).sum() <= 0.002 * whole.sum()
+    assert ((one | second) == two).all()
+    assert two.sum() >= whole.sum() - 2 * whole.shape[0]  # the seam: a column of cells
+
+
+def test_a_records_registered_later_sweeps_are_read_from_its_entries() -> None:
+    T = np.eye(4)
+    T[:3, 3] = 0.01, 0.02, 0.03
+    entries = [
+        {"frames": 50, "points": 10, "vehicle_offset": {"x": 0, "y": 0, "yaw": 0}},
+        {"frames": 40, "T_cam0_camk": T.tolist(), "swept": [1.4, 2.0]},
+        {"frames": 30, "T_cam0_camk": None, "swept": [1.4, 1.9]},  # not registered
+        {"frames": 20},  # an older record's entry
+    ]
+    [later] = later_sweeps_of(entries)
+    assert np.array_equal(later.T_cam0_camk, T)
+    assert (later.sweep_from, later.sweep_to, later.frames) == (1.4, 2.0, 40)
 
 
 def test_a_box_that_is_not_in_the_image_is_refused() -> None:

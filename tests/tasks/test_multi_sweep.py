@@ -386,6 +386,51 @@ def test_auto_coverage_chooses_a_second_viewpoint_that_covers_more_of_the_amphor
     assert covered(surface, two).mean() > covered(surface, one).mean() + 0.05
 
 
+def test_auto_coverage_yaws_about_the_wedge_and_lights_its_far_face(
+    config, driver, asset, scans, tmp_path
+) -> None:
+    # With the default offset limit (1.6 m) the chooser may circle the wedge: its centre is
+    # about 0.77 m ahead of the vehicle's origin, so a yaw of 180 deg about it moves the
+    # origin about 1.54 m. The shadowed sloped face is lit only with the laser brought round
+    # to its side. (At 320 px the face and the floor it shadows are 5 % of the box's cells:
+    # the scan asks for a second sweep from 2 %.)
+    cfg = config.replace(
+        **{
+            "scan.max_vehicle_offset_m": 1.6,
+            "scan.coverage_max_sweeps": 2,
+            "scan.coverage_min_shadow": 0.02,
+        }
+    )
+    task, _ = run_scan(driver, cfg, asset, ScanParams(coverage="auto"), tmp_path)
+    rec = task.record
+    assert rec.status == "done", rec.error
+    start = driver.frame_truth(rec.started_robot_s).navigation
+    obj = driver.truth().objects[0]
+    _, second = rec.planned_sweeps
+    x_m, y_m, yaw_rad = (second["vehicle_offset"][k] for k in ("x", "y", "yaw"))
+    assert abs(math.degrees(yaw_rad)) >= 120.0, second
+    assert "about the object" in second["reason"], second["reason"]
+    # A yaw about the wedge: p = o - R(yaw) o, o its true centre in the start's body frame.
+    d = np.array(obj.position[:2]) - [start.x, start.y]
+    c, s = math.cos(start.yaw), math.sin(start.yaw)
+    o = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    p = o - np.array([[c, -s], [s, c]]) @ o
+    assert np.allclose([x_m, y_m], p, atol=0.03), (x_m, y_m, p)
+    # Its range and speed are planned over the box: slower than the scan's (the config's).
+    assert second["speed"] < cfg.scan.speed
+    assert rec.sweeps[1]["frames"] > 30 and rec.sweeps[1]["residual_mm"] < 2.0
+    # The far face: no points after one sweep (the fixture's), lit after the auto sweep.
+    R, pos = quat_wxyz_to_matrix(obj.quaternion_wxyz), np.asarray(obj.position)
+    one, _ = read_ply(scans["data"] / "scans" / scans["single"].record.id / "cloud.ply")
+    two, _ = read_ply(tmp_path / "scans" / rec.id / "cloud.ply")
+    assert sloped_face_points(one, pos, R) <= 2
+    assert sloped_face_points(two, pos, R) >= 20
+    # The coverage of the scan counts the second sweep's swept region too: the entry keeps
+    # its registration and the range it swept.
+    assert rec.sweeps[1]["T_cam0_camk"] is not None and rec.sweeps[1]["swept"] is not None
+
+
 def test_a_later_sweep_that_does_not_register_keeps_the_first_sweeps_cloud(
     config, driver, asset, tmp_path, monkeypatch
 ) -> None:
