@@ -506,6 +506,7 @@ def _later_sweeps(
             reference_rgb=cfg.laser.color_rgb,
             executor=pool,
             motion_compensation=cfg.scan.motion_compensation,
+            attitude_samples=frame0.attitude,
             distortion=distortion,
             stripe_filter=cfg.scan.stripe_filter,
             fan_deg=cfg.laser.fan_deg,
@@ -516,7 +517,13 @@ def _later_sweeps(
         taken = [frame0.stamp_s]
         monitor = SweepMonitor(spec["sweep_from"], spec["sweep_to"], cfg.scan.max_lost_frames)
         for frame in frames:
-            result = recon.process(frame.rgb, frame.stamp_s, frame.joints, frame.altitude_m)
+            result = recon.process(
+                frame.rgb,
+                frame.stamp_s,
+                frame.joints,
+                frame.altitude_m,
+                attitude_samples=frame.attitude,
+            )
             out.frames += 1
             out.converged += result.converged
             if progress is not None:

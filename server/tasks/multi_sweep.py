@@ -350,6 +350,8 @@ class _Sweeps:
                 reference_rgb=task._reference_rgb(),
                 executor=pool,
                 motion_compensation=cfg.motion_compensation,
+                # A tilting vehicle's sweep gets the 6-DOF motion, as the first sweep does.
+                attitude_samples=task._attitude_before(frame0.stamp_s),
                 distortion=info.distortion,
                 stripe_filter=cfg.stripe_filter,
                 fan_deg=task.config.laser.fan_deg,
@@ -388,8 +390,11 @@ class _Sweeps:
                 frame = task._next_frame()
                 self.track(frame)
                 joints, altitude, _ = task._state_at(frame.stamp_s)
+                samples = task._attitude_since(frame.stamp_s) if recon.six_dof else None
                 t = time.perf_counter()
-                result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
+                result = recon.process(
+                    frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
+                )
                 task.pipeline_s += time.perf_counter() - t
                 if recorder is not None:
                     recorder.frame(frame, joints, altitude, result, T_world_camk)
@@ -763,6 +768,7 @@ def replay_later_sweeps(task: ScanTask) -> None:
                 reference_rgb=task._reference_rgb(),
                 executor=pool,
                 motion_compensation=cfg.motion_compensation,
+                attitude_samples=task._attitude_before(frame0.stamp_s),
                 distortion=info.distortion,
                 stripe_filter=cfg.stripe_filter,
                 fan_deg=task.config.laser.fan_deg,
@@ -778,7 +784,10 @@ def replay_later_sweeps(task: ScanTask) -> None:
             while True:
                 frame = task._next_frame()
                 joints, altitude, _ = task._state_at(frame.stamp_s)
-                result = recon.process(frame.rgb, frame.stamp_s, joints, altitude)
+                samples = task._attitude_since(frame.stamp_s) if recon.six_dof else None
+                result = recon.process(
+                    frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
+                )
                 rec.frames += 1
                 entry["frames"] += 1
                 end = monitor.update(joints[sweep], result.converged, len(result.peaks))

@@ -576,6 +576,18 @@ class ScanTask(RobotTask):
             ),
         )
 
+    def _attitude_before(self, stamp_s: float) -> AttitudeSamples | None:
+        """The IMU's record over the window before a sweep's first frame at `stamp_s`, for its
+        reconstructor: None for a level vehicle (a 4-DOF motion), or with no record."""
+        samples = self._attitude_samples(stamp_s, stamp_s - ATTITUDE_WINDOW_S)
+        if len(samples.stamps_s) == 0 or np.abs(samples.roll_pitch_rad).max() <= LEVEL_RAD:
+            return None
+        return samples
+
+    def _attitude_since(self, stamp_s: float) -> AttitudeSamples:
+        """The IMU's samples after the newest one a reconstructor has had, up to `stamp_s`."""
+        return self._attitude_samples(stamp_s, self._attitude_until_s)
+
     def _first_frame(self) -> tuple[CameraFrame, RobotState]:
         frame = self.driver.latest_frame()
         frame = self.driver.wait_frame(frame.seq if frame else 0, self.cfg.frame_timeout_s)
@@ -644,13 +656,7 @@ class ScanTask(RobotTask):
         T_world_cam0 = self.kinematics.T_world_camera(nav0, joints0)
         # The IMU's record up to the first frame: a vehicle that rolls or pitches gets the
         # 6-DOF motion, and the world sees its camera tilted.
-        samples0: AttitudeSamples | None = self._attitude_samples(
-            frame0.stamp_s, frame0.stamp_s - ATTITUDE_WINDOW_S
-        )
-        if samples0 is not None and (
-            len(samples0.stamps_s) == 0 or np.abs(samples0.roll_pitch_rad).max() <= LEVEL_RAD
-        ):
-            samples0 = None
+        samples0 = self._attitude_before(frame0.stamp_s)
         self._camera0 = (nav0, self.kinematics.T_world_camera(np.zeros(4), joints0))
         if samples0 is not None:
             series = AttitudeSeries()
