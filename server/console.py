@@ -508,6 +508,13 @@ class Console:
         task.join(10.0)
         return task.record
 
+    def wait_scan_wrapped_up(self, scan_id: str, timeout_s: float = 10.0) -> None:
+        """Once a scan's status has left "running", its task still closes its recording:
+        wait (up to `timeout_s`, wall) for that, so its files are whole when read."""
+        task = self._scan
+        if task is not None and task.record.id == scan_id and task.record.status != "running":
+            task.join(timeout_s)
+
     def running_scan(self) -> ScanTask | None:
         task = self._scan
         return task if task is not None and task.running else None

@@ -328,6 +328,8 @@ def scan_recording(scan_id: str, console: ConsoleDep, repairs: RepairsDep) -> Fi
     scan has ended; a running scan's file reads up to its last flush. A recording a crash cut
     short is rewritten whole at start-up: until then it is refused with 503 and `Retry-After`."""
     record = console.scans.get(scan_id)
+    # A scan that has just said "done" may still be closing its recording.
+    console.wait_scan_wrapped_up(scan_id)
     path = console.scans.dir(scan_id) / RECORDING_FILE
     repairs.check(path)
     if not path.is_file():
