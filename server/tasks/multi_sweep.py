@@ -47,7 +47,6 @@ from server.pipeline.relocalisation import NOT_FLOOR_HEIGHT_M, Relocaliser, floo
 from server.pipeline.scan import ScanReconstructor, clean_cloud
 from server.pipeline.sweep import SweepMonitor, choose_template
 from server.pipeline.sweep_fusion import (
-    MIN_MATCHES,
     arc_waypoints,
     floor_residual_mm,
     refine_registration,
@@ -453,13 +452,12 @@ class _Sweeps:
         rec.points -= int(entry["points"])
         entry["points"] = 0
         reg = refine_registration(self.ref_cam0, pts, T_cam0_camk0)
-        if not reg.refined and reg.matches >= MIN_MATCHES:
+        if not reg.refined:
+            # Too little overlap to check the floor odometry's pose is no registration either: a
+            # pose gone wrong on the way (a lost or mistaken template) puts the sweep anywhere.
             entry["reason"] = f"not registered: {reg.reason}"
             later.points_camk = []
             return
-        if not reg.refined:
-            note = f"registered by the floor odometry alone ({reg.reason})"
-            entry["reason"] = note if entry["reason"] is None else f"{entry['reason']}; {note}"
         T = reg.T_cam0_camk
         later.T_cam0_camk = T
         # For the coverage map's swept region (`Console.scan_coverage`).
