@@ -481,7 +481,10 @@ class ScanTask(RobotTask):
 
     def _settle(self, status: str, error: str | None) -> None:
         rec = self.record
-        rec.status, rec.error = status, error  # type: ignore[assignment]
+        # A "done" keeps what `_before_settle` found (the disk, the recording): no moment shows
+        # the scan done without it.
+        rec.status = status  # type: ignore[assignment]
+        rec.error = error if error is not None else rec.error
         if status == "done":
             rec.progress = 1.0
 
