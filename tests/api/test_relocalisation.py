@@ -7,6 +7,7 @@ robot and, past `execution.visual_lost_timeout_s` of robot time, fails the execu
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Iterator
 
@@ -179,12 +180,14 @@ def test_a_lost_visual_estimate_holds_the_robot_then_fails(
     assert resumed["status"] == "executing" and resumed["step"] in ("pre_grasp", "approach")
     # Lost again, for good: it fails once the timeout has run out on the robot's clock.
     monkeypatch.setattr(watch.relocaliser, "update", lost)
-    _wait(client, path, lambda b: b["step"] == HOLDING_STEP)
-    lost_s = client.get("/api/state").json()["robot_time_s"]
     failed = _wait(client, path, lambda b: b["status"] != "executing")
-    ended_s = client.get("/api/state").json()["robot_time_s"]
     assert failed["status"] == "failed" and "visual estimate" in failed["error"], failed
-    assert LOST_TIMEOUT_S - 0.2 <= ended_s - lost_s
+    # Timed on the robot's clock from the hold's own step (a poll's lag would shorten it).
+    ended_s = client.get("/api/state").json()["robot_time_s"]
+    assert failed["steps"][-1]["step"] == HOLDING_STEP
+    assert ended_s - failed["steps"][-1]["robot_time_s"] >= LOST_TIMEOUT_S - 0.01
+    held_s = float(re.search(r"lost for ([0-9.]+) s", failed["error"]).group(1))  # type: ignore[union-attr]
+    assert LOST_TIMEOUT_S <= held_s <= LOST_TIMEOUT_S + 0.2, failed["error"]
     steps = [s["step"] for s in failed["steps"]]
     assert steps.count(HOLDING_STEP) == 2 and held["steps"][-1]["step"] == HOLDING_STEP
     assert client.get("/api/state").json()["phase"] == "failed"
