@@ -22,7 +22,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -117,11 +117,37 @@ def jaw_holds(state: RobotState, robot: RobotConfig, cfg: ExecutionConfig) -> bo
 
 
 def hand_in_world(kinematics: RobotKinematics, state: RobotState) -> npt.NDArray[np.float64]:
-    """Where the hand frame H is, world [m] (3,): the navigation estimate and the joint
-    states through the forward kinematics (the console's own sensing)."""
+    """Where the hand frame H is, world [m] (3,): the navigation estimate (its attitude
+    included) and the joint states through the forward kinematics (the console's own
+    sensing)."""
     v = state.vehicle
-    q = kinematics.configuration((v.x, v.y, v.z, v.yaw), state.joints)
-    return kinematics.frame_poses(q)[HAND_FRAME][:3, 3]
+    if v.roll == 0.0 and v.pitch == 0.0:
+        q = kinematics.configuration((v.x, v.y, v.z, v.yaw), state.joints)
+        return kinematics.frame_poses(q)[HAND_FRAME][:3, 3]
+    q = kinematics.configuration((0.0, 0.0, 0.0, 0.0), state.joints)
+    return (v.as_matrix() @ kinematics.frame_poses(q)[HAND_FRAME])[:3, 3]
+
+
+def _shifted(pose: Pose, by_m: npt.NDArray[np.float64]) -> Pose:
+    """`pose` moved by `by_m` (3,) [m, world], its heading kept."""
+    return replace(
+        pose, x=pose.x + float(by_m[0]), y=pose.y + float(by_m[1]), z=pose.z + float(by_m[2])
+    )
+
+
+def level_equivalent_target(
+    T_world_target: npt.NDArray[np.float64], vehicle: Pose
+) -> npt.NDArray[np.float64]:
+    """The target (4, 4, world) that a level vehicle at `vehicle`'s x, y, z and yaw must bring
+    H to so that the same arm joints put H on `T_world_target` with the vehicle at its real
+    roll and pitch: T_level @ T_tilted^-1 @ T_target (the arm sees G in the vehicle's body
+    frame). The identity map for a level vehicle."""
+    if vehicle.roll == 0.0 and vehicle.pitch == 0.0:
+        return T_world_target
+    level = Pose(vehicle.x, vehicle.y, vehicle.z, vehicle.yaw).as_matrix()
+    return cast(
+        npt.NDArray[np.float64], level @ np.linalg.solve(vehicle.as_matrix(), T_world_target)
+    )
 
 
 class GraspTask(RobotTask):
@@ -171,6 +197,8 @@ class GraspTask(RobotTask):
         self._arm_sent: tuple[dict[str, float], dict[str, float]] | None = None
         # The visual fixes of the last `NAV_MEAN_S`, whose mean offset the targets take.
         self._fixes: deque[Relocalisation] = deque()
+        # The approach's (pre-grasp, planned) vehicle poses, shifted for the vehicle's tilt.
+        self._approach_line: tuple[Pose, Pose] | None = None
         self.ik = ik
         self.cfg = config.execution
         self.robot = config.robot
@@ -326,7 +354,8 @@ class GraspTask(RobotTask):
         return self._navigation_mean().distance_to(goal)
 
     def _navigation_mean(self) -> Pose:
-        """The navigation's mean pose over the last `NAV_MEAN_S` of robot time (x, y, z, yaw)."""
+        """The navigation's mean pose over the last `NAV_MEAN_S` of robot time (x, y, z, yaw,
+        and the attitude's roll and pitch)."""
         now = self.driver.read_state().stamp_s
         states = [
             s for s in self.driver.states_between(now - NAV_MEAN_S, now) if s.stamp_s <= now
@@ -340,6 +369,8 @@ class GraspTask(RobotTask):
                 float(np.mean([math.sin(p.yaw) for p in poses])),
                 float(np.mean([math.cos(p.yaw) for p in poses])),
             ),
+            roll=float(np.mean([p.roll for p in poses])),
+            pitch=float(np.mean([p.pitch for p in poses])),
         )
 
     def _vehicle_to(
@@ -503,8 +534,14 @@ class GraspTask(RobotTask):
         """Down G's Z: the vehicle heaves along it with the arm held (the arm alone moves the
         hand on an arc), then the arm corrects for the vehicle's remaining drift."""
         self._step("approach")
-        planned = self._pose("vehicle_pose")
-        pre = self._pose("pregrasp_vehicle_pose")
+        # The plan's vehicle is level; a floating one trims under the arm (a degree or two
+        # swings H by centimetres at the arm's reach). The vehicle, not the four-joint arm,
+        # makes up that shift: the approach line moves by it, from the attitude now, with the
+        # arm in its grasp posture.
+        shift = self._tilt_shift(self.record.arm_joints)
+        planned = _shifted(self._pose("vehicle_pose"), -shift)
+        pre = _shifted(self._pose("pregrasp_vehicle_pose"), -shift)
+        self._approach_line = (pre, planned)
         steps = self.cfg.approach_steps
         for i in range(1, steps + 1):
             s = i / steps
@@ -528,9 +565,21 @@ class GraspTask(RobotTask):
             return self._smoothed(estimate).to_scan(self._navigation_mean())
         return v
 
+    def _tilt_shift(self, arm_joints: Mapping[str, float]) -> npt.NDArray[np.float64]:
+        """How far the vehicle's roll and pitch (the navigation's mean attitude) move H from
+        where the same arm joints put it on a level vehicle, world [m] (3,)."""
+        attitude = self._navigation_mean()
+        if attitude.roll == 0.0 and attitude.pitch == 0.0:
+            return np.zeros(3)
+        q = self._kinematics.configuration((0.0, 0.0, 0.0, 0.0), arm_joints)
+        hand_body = self._kinematics.frame_poses(q)[HAND_FRAME][:3, 3]
+        level = Pose(0.0, 0.0, 0.0, attitude.yaw)
+        tilted = Pose(0.0, 0.0, 0.0, attitude.yaw, roll=attitude.roll, pitch=attitude.pitch)
+        return cast(npt.NDArray[np.float64], (tilted.rotation() - level.rotation()) @ hand_body)
+
     def _check_drift(self, planned: Pose) -> None:
         v = self._vehicle_now()
-        pre = self._pose("pregrasp_vehicle_pose")
+        pre = self._approach_line[0] if self._approach_line else self._pose("pregrasp_vehicle_pose")
         # Distance from the approach line (pre-grasp -> planned), and heading error.
         a = np.array([pre.x, pre.y, pre.z])
         b = np.array([planned.x, planned.y, planned.z])
@@ -546,11 +595,23 @@ class GraspTask(RobotTask):
             )
 
     def _correct_arm(self, planned: Pose) -> None:
-        """Re-solve the arm for the same G from where the vehicle really is."""
+        """Re-solve the arm for the same G from where the vehicle really is, tilt included:
+        the plan's vehicle is level, but a floating one trims under the arm's weight (a
+        degree or two of pitch swings H by centimetres at the arm's reach)."""
         self._check_drift(planned)
         v = self._vehicle_now()
-        r = self.ik.solve_arm(self.T_G, (v.x, v.y, v.z, v.yaw), arm_seed_rad=self.record.arm_joints)
-        if r.converged or (r.position_error_m < 0.005 and r.orientation_error_rad < 0.05):
+        target = level_equivalent_target(self.T_G, v)
+        r = self.ik.solve_arm(target, (v.x, v.y, v.z, v.yaw), arm_seed_rad=self.record.arm_joints)
+        # Four joints cannot always hold G's full pose from a drifted vehicle: the arm's best
+        # is taken when it puts H nearer G than the plan's joints do (within the orientation
+        # the jaw tolerates), rather than closing where the drift left the hand.
+        q = self._kinematics.configuration((v.x, v.y, v.z, v.yaw), self.record.arm_joints)
+        uncorrected_m = float(
+            np.linalg.norm(self._kinematics.frame_poses(q)[HAND_FRAME][:3, 3] - target[:3, 3])
+        )
+        if r.converged or (
+            r.position_error_m < max(0.005, uncorrected_m) and r.orientation_error_rad < 0.05
+        ):
             sent = self._arm_targets(r.arm_joints)
             self._wait(lambda: self._arm_arrived(sent), "the arm's drift correction", settle_s=0.3)
             self.record.steps.append(

@@ -19,6 +19,7 @@ from server.config import Config
 from server.drivers.sim import SimDriver
 from server.pipeline.kinematics import RobotKinematics
 from server.scans.store import ScanRecord, ScanStore
+from server.tasks.calibration import CalibrationRecord, record_transform
 from server.tasks.scan import ScanParams, ScanTask
 
 # Longest wait for an interrupted scan to save its cloud and finish its recording [s, wall].
@@ -45,12 +46,16 @@ def run_sim_scan(
     on_frame: Callable[[SimDriver], None] | None = None,
     progress: Callable[[ScanRecord], None] | None = None,
     record: bool = False,
+    calibration: CalibrationRecord | None = None,
     timeout_s: float = 600.0,
 ) -> ScanTask:
     """Reset the sim to (scene, seed), run one scan to its end and return the finished task.
 
     The scan is stored under `<data_dir>/scans/<id>/` (meta.json, cloud.ply, view.jpg, and
     with `record` its recording.mcap, as the console stores it).
+
+    `calibration`: a done laser calibration to scan with (as the console's in use: applied to
+    the laser plane and kept in the scan's meta); None scans with the kinematic model.
 
     `driver`: an already connected sim to reuse (else one is made and closed here).
     `on_frame(driver)`: called from the sim thread after every frame (tests record truth).
@@ -75,9 +80,12 @@ def run_sim_scan(
         if on_frame is not None:
             remove = drv.add_frame_listener(lambda _frame: on_frame(drv))
         kin = RobotKinematics.from_robot(config.robot)
+        kin.laser_correction = record_transform(calibration)
         # Only this scan is added: a console may be running a scan in the same folder.
         store = ScanStore(data_dir, load=False)
         runner = ScanTask(drv, kin, config, store, params)
+        if calibration is not None:
+            runner.record.laser_calibration = calibration.as_dict(in_use=True)
         if record:
             from server.recording import RECORDING_FILE, ScanRecorder
 
