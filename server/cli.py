@@ -404,6 +404,21 @@ def _add_scan(commands: Any) -> None:
         metavar="SPEED",
         help="the sweep joint's speed [rad/s or m/s] (default: scan.speed)",
     )
+    cmd.add_argument(
+        "--roi-object",
+        type=int,
+        nargs=4,
+        metavar=("X", "Y", "W", "H"),
+        help="the object's box on the camera's first frame [px of K, as the scan's view.jpg]: "
+        "the sweep's range and speed, where not given, are planned to put the stripe over it",
+    )
+    cmd.add_argument(
+        "--coverage",
+        choices=("single", "auto"),  # server.tasks.scan.COVERAGES (not imported to parse)
+        default="single",
+        help="'auto': after the first sweep the vehicle moves to light what it left in shadow, "
+        "up to scan.coverage_max_sweeps sweeps (default: single)",
+    )
     # Their first names, still taken (both given: they must agree).
     cmd.add_argument("--elbow-from", type=float, help=argparse.SUPPRESS)
     cmd.add_argument("--elbow-to", type=float, help=argparse.SUPPRESS)
@@ -431,6 +446,8 @@ def _scan(args: argparse.Namespace) -> int:
         speed=args.speed,
         elbow_from=args.elbow_from,
         elbow_to=args.elbow_to,
+        roi_object=tuple(args.roi_object) if args.roi_object else None,
+        coverage=args.coverage,
     )
     # The sweep is checked against the sweep joint's limits now, before the sim starts.
     image_size = (config.camera.width, config.camera.height)

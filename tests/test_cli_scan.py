@@ -253,3 +253,38 @@ def test_the_sweep_flags_set_the_sweep_joints_range_and_the_elbow_ones_are_alias
     run = _seagrasp("scan", "--elbow-to", "2.5", "--out", str(out), cwd=tmp_path, timeout_s=60)
     assert run.returncode == 2
     assert "elbow_to = 2.5 rad is outside the range of the sweep joint 'Elbow'" in run.stderr
+
+
+def test_roi_object_plans_the_sweep_over_the_box_and_a_box_off_the_image_is_refused(
+    tmp_path: Path,
+) -> None:
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL + f"[server]\ndata_dir = '{tmp_path / 'store'}'\n")
+    out = tmp_path / "cloud.ply"
+    box = ("--roi-object", "120", "80", "80", "60")
+    run = _seagrasp("scan", "--config", str(cfg), *box, "--out", str(out), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    scan_dir, _ = _kept(run.stdout)
+    meta = json.loads((scan_dir / "meta.json").read_text())
+    assert meta["roi_object"] == [120, 80, 80, 60]
+    (planned,) = meta["planned_sweeps"]
+    # The planned range is what the scan swept: a box 60 px high takes less of the sweep joint
+    # than the default sweep (0.95..2.0 rad) over the whole view.
+    params = meta["params"]
+    assert (params["sweep_from"], params["sweep_to"]) == (
+        planned["sweep_from"],
+        planned["sweep_to"],
+    )
+    assert 0.1 < abs(planned["sweep_to"] - planned["sweep_from"]) < 0.8 * (2.0 - 0.95)
+    # Off the 320x240 image: one line naming it, before the sim starts.
+    off = ("--roi-object", "300", "80", "80", "60")
+    run = _seagrasp(
+        "scan", "--config", str(cfg), *off, "--out", str(out), cwd=tmp_path, timeout_s=60
+    )
+    assert run.returncode == 2 and run.stderr.count("\n") == 1, run.stderr
+    assert (
+        "roi_object [300, 80, 80, 60] must be at least 16x16 px inside the 320x240 image"
+        in run.stderr
+    )
+    help_text = _seagrasp("scan", "--help", cwd=tmp_path, timeout_s=60).stdout
+    assert "--roi-object" in help_text and "--coverage" in help_text
