@@ -178,7 +178,7 @@ def test_a_calibration_on_the_dive_finds_the_mount_error_and_goes_in_use(dive: C
         # cent across the arm's configurations), and at this test's 320x240 and three sweeps
         # on a served (not stepped) sim it has come out up to 4.8 of its own standard
         # deviations off (2.2 mm): the check here is for a broken fit (anywhere in the
-        # +-10 mm it may take), 6 of them; its accuracy goal is bench/calibration.py's.
+        # +-5 mm it may take), 6 of them; its accuracy goal is bench/calibration.py's.
         dx_error_m = abs(dx - float(n @ E[:3, 3]) / float(n[0]))
         assert dx_error_m < 6.0 * body["sigma"]["dx_m"], (dx_error_m, body, truth)
         assert set(body["sigma"]) == {"ry_deg", "rz_deg", "dx_m"}
