@@ -75,6 +75,8 @@ GOAL_CLOSE_M = 0.01
 # The robot package whose jaw takes the meshes.
 MESH_ROBOT = "arm5e-g500"
 MESH_PREFIX = "mesh:"
+# Where the meshes' convex decompositions are kept between runs.
+MESH_CACHE_DIR = Path(tempfile.gettempdir()) / "seagrasp-missions-meshes"
 Parts = tuple[tuple[tuple[float, float, float], float], ...]
 
 
@@ -84,7 +86,7 @@ def scenes_of(robot: str) -> tuple[str, ...]:
     return GRASPABLE_SCENES[robot] + meshes
 
 
-def _object(scene: str, cache_dir: Path) -> tuple[str, ObjectAsset | None, Parts]:
+def scene_object(scene: str, cache_dir: Path) -> tuple[str, ObjectAsset | None, Parts]:
     """(the sim's scene, its mesh or None, the grasp parts) of a bench scene name."""
     if not scene.startswith(MESH_PREFIX):
         return scene, None, GRASP_PARTS[scene]
@@ -138,7 +140,7 @@ def trial(
             "server.data_dir": data_dir,
         }
     )
-    sim_scene, mesh, parts = _object(scene, cache_dir)
+    sim_scene, mesh, parts = scene_object(scene, cache_dir)
     t0 = time.perf_counter()
     out: dict[str, Any] = {"ok": False, "truth_ok": False, "stage": "scan"}
     with SimDriver(config) as driver:
@@ -348,7 +350,7 @@ def main() -> int:
     ]
     done = _load(args.log)
     # CoACD's convex pieces of the meshes, kept across runs (seconds each to make).
-    cache_dir = Path(tempfile.gettempdir()) / "seagrasp-missions-meshes"
+    cache_dir = MESH_CACHE_DIR
     todo = [
         (realism, robot, scene, 100 + k)
         for k in range(args.trials)

@@ -1,7 +1,8 @@
 """Suggested grasps on the sim: the top suggestion executed, against a random antipodal pair of
 the same candidates and the truth clicks; each ranking term left out; the route's time.
 
-Each trial (robot arm5e-g500, a scene, a seed): a fresh scene (the seed sets the object's
+Each trial (robot arm5e-g500, a scene: a built-in one or one of `tests.objects.MESHES` in
+the sim's scene "mesh" as `mesh:<name>`, a seed): a fresh scene (the seed sets the object's
 shape variation, pose, the floor and the current's noise), a random mean current, a full
 scan at `--width`, then one method picks the two clicks, the console plans them
 (`Console.plan_grasp`, what `POST /api/grasps` runs), approves and executes:
@@ -47,7 +48,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from results import code_version, machine, start_console, write_section  # noqa: E402  (bench/ is on sys.path)
+from missions import MESH_CACHE_DIR, MESH_PREFIX, scene_object  # noqa: E402  (bench/ is on sys.path)
+from results import code_version, machine, start_console, write_section  # noqa: E402
 
 from server.config import load_config  # noqa: E402
 from server.console import Console  # noqa: E402
@@ -57,12 +59,15 @@ from server.errors import SeagraspError  # noqa: E402
 from server.pipeline.suggest import TERMS, WEIGHTS  # noqa: E402
 from server.pipeline.transforms import quat_wxyz_to_matrix  # noqa: E402
 from server.tasks import ScanParams  # noqa: E402
-from tests.evaluation import GRASP_PARTS, clicks_from_truth  # noqa: E402
+from tests.evaluation import clicks_from_truth  # noqa: E402
+from tests.objects import MESHES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Suggested grasps (bench/suggestions.py)"
 ROBOT = "arm5e-g500"
-SCENES = ("amphora", "urchin", "sea_cucumber")
+# The built-in scenes, then the meshes (primitives and rocks) in the sim's scene "mesh".
+BUILTIN = ("amphora", "urchin", "sea_cucumber")
+SCENES = BUILTIN + tuple(MESH_PREFIX + m for m in MESHES)
 METHODS = ("suggest", "random", "truth")
 GOAL_SUCCESS = 0.95
 GOAL_ROUTE_MS = 300.0
@@ -94,10 +99,11 @@ def trial(
             "server.data_dir": data_dir,
         }
     )
+    sim_scene, mesh, parts = scene_object(scene, MESH_CACHE_DIR)
     t0 = time.perf_counter()
     out: dict[str, Any] = {"ok": False, "truth_ok": False}
     with SimDriver(config) as driver:
-        driver.reset(seed, scene)
+        driver.reset(seed, sim_scene, mesh=mesh)
         console = Console(config, driver)
         scan = console.start_scan(ScanParams())
         while console.running_scan() is not None:
@@ -117,9 +123,9 @@ def trial(
                 camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
                 info = driver.camera_info
                 reasons = []
-                for part in range(len(GRASP_PARTS[scene])):
+                for part in range(len(parts)):
                     # The view is undistorted to K: its clicks are pinhole pixels.
-                    p1, p2 = clicks_from_truth(before, camera0, info.K, 3.0, rng, part)
+                    p1, p2 = clicks_from_truth(before, camera0, info.K, 3.0, rng, part, parts=parts)
                     try:
                         plan = console.plan_grasp(scan.id, p1, p2, None)
                         break
@@ -301,7 +307,8 @@ def main() -> int:
                 f"{'ok' if r['ok'] else 'FAILED ' + str(r.get('why'))} ({r['wall_s']:.0f} s)",
                 flush=True,
             )
-    timing = route_timing(args.timing_calls, scenes) if args.timing_calls > 0 else []
+    timed = tuple(s for s in scenes if s in BUILTIN)
+    timing = route_timing(args.timing_calls, timed) if args.timing_calls > 0 and timed else []
 
     def rows(scene: str, method: str, n: int) -> list[dict[str, Any]]:
         return [
@@ -391,7 +398,7 @@ def main() -> int:
             if not timing
             else f"{'met' if worst_ms <= GOAL_ROUTE_MS else 'NOT met'} (worst {worst_ms:.0f} ms)"
         )
-        + ". Scenes beyond these three (primitives, rocks: the sim's `mesh` scene) are not yet in it.",
+        + ".",
     ]
     text = "\n".join(lines)
     print(text)
