@@ -3,7 +3,8 @@ figures).
 
 Each trial (a seed): the default dive (`sim.realism = "dive"`: the laser mounted off its
 model by the seed's error, speckle, marine snow, the lens) at `--width`, the vehicle held
-still (`sim.lock_vehicle`), the calibration sweeps of `CalibrationTask` (the config's
+still (`sim.lock_vehicle`), or with `--drifting` free to drift under the current as where the
+console calibrates on a dive, the calibration sweeps of `CalibrationTask` (the config's
 `[calibration]` configurations), the fit. Against the sim's true `laser_mount_error`:
 
 - the plane's tilt error [deg]: the angle between the true plane's normal and the model's
@@ -12,15 +13,17 @@ still (`sim.lock_vehicle`), the calibration sweeps of `CalibrationTask` (the con
   model's (before) or the calibrated one's (after), at the laser's origin;
 - what it is worth on the cloud: the median signed height [mm] of the sweeps' floor points
   over the true floor (points within 2 cm of it), triangulated with the model (before) and
-  with the calibration (after), each sweep's frames through the true camera.
+  with the calibration (after), each sweep's frames through the true camera (held still
+  only: the figure takes one camera for every frame).
 
 Trials go to a log, one JSON line each (`--log`); a trial already in it is not run again, so
 the bench resumes where it stopped.
 
     MUJOCO_GL=egl .venv/bin/python bench/calibration.py [--seeds 10] [--width 640]
-        [--log bench/calibration.jsonl] [--report-only] [--no-write]
+        [--drifting] [--log bench/calibration.jsonl] [--report-only] [--no-write]
 
-Figures go to bench/RESULTS.md, section "## Laser self-calibration (bench/calibration.py)".
+Figures go to bench/RESULTS.md, section "## Laser self-calibration (bench/calibration.py)"
+(`--drifting`: "## Laser self-calibration on a drifting vehicle ...").
 """
 
 from __future__ import annotations
@@ -49,6 +52,9 @@ from server.tasks.calibration import CalibrationTask  # noqa: E402
 from tests.evaluation import TruthSurfaces  # noqa: E402
 
 SECTION = "## Laser self-calibration (bench/calibration.py)"
+DRIFTING_SECTION = (
+    "## Laser self-calibration on a drifting vehicle (bench/calibration.py --drifting)"
+)
 GOAL_TILT_DEG = 0.05
 GOAL_OFFSET_MM = 0.3
 SCENE = "amphora"
@@ -65,14 +71,14 @@ def plane_errors(T_true: np.ndarray, T_used: np.ndarray) -> tuple[float, float]:
     return tilt, offset * 1e3
 
 
-def trial(seed: int, width: int) -> dict[str, Any]:
+def trial(seed: int, width: int, drifting: bool = False) -> dict[str, Any]:
     config = load_config().replace(
         **{
             "camera.width": width,
             "camera.height": width * 3 // 4,
             "sim.realtime": False,
             "sim.realism": "dive",
-            "sim.lock_vehicle": True,
+            "sim.lock_vehicle": not drifting,
             "scan.frame_timeout_s": 60.0,
         }
     )
@@ -107,6 +113,15 @@ def trial(seed: int, width: int) -> dict[str, Any]:
     if cal is None:
         return out
     tilt1, off1 = plane_errors(E, cal.transform())
+    out |= {
+        "tilt_after_deg": tilt1,
+        "offset_after_mm": off1,
+        "sigma": task.record.sigma,
+        "residual_mm": cal.residual_mm,
+        "points": cal.points,
+    }
+    if drifting:
+        return out  # the floor heights below take one camera for every frame: a still one
     surfaces = TruthSurfaces(truth)
     problem = lc._Problem(task.sweep_frames, K)
     T_wc = truth.T_world_camera  # the vehicle is held still: the camera of every frame
@@ -120,34 +135,41 @@ def trial(seed: int, width: int) -> dict[str, Any]:
         pw = p @ T_wc[:3, :3].T + T_wc[:3, 3]
         h = pw[:, 2] - surfaces.floor.height_at(pw[:, 0], pw[:, 1])
         heights[name] = float(np.median(h[np.abs(h) < 0.02]) * 1e3)
-    out |= {
-        "tilt_after_deg": tilt1,
-        "offset_after_mm": off1,
-        "sigma": task.record.sigma,
-        "residual_mm": cal.residual_mm,
-        "points": cal.points,
-        "floor_before_mm": heights["before"],
-        "floor_after_mm": heights["after"],
-    }
+    out |= {"floor_before_mm": heights["before"], "floor_after_mm": heights["after"]}
     return out
 
 
-def _load(path: Path) -> dict[tuple[int, int], dict[str, Any]]:
-    done: dict[tuple[int, int], dict[str, Any]] = {}
+def _load(path: Path) -> dict[tuple[int, int, bool], dict[str, Any]]:
+    done: dict[tuple[int, int, bool], dict[str, Any]] = {}
     if path.exists():
         for line in path.read_text().splitlines():
             if line.strip():
                 r = json.loads(line)
-                done[(r["width"], r["seed"])] = r
+                done[(r["width"], r["seed"], bool(r.get("drifting", False)))] = r
     return done
 
 
-def report(done: dict[tuple[int, int], dict[str, Any]], seeds: list[int], width: int) -> str:
-    rows = [done[(width, s)] for s in seeds if (width, s) in done]
+def _height(r: dict[str, Any], key: str) -> str:
+    """A floor height figure [mm], '-' where the trial has none (a drifting vehicle's)."""
+    return f"{r[key]:+.2f}" if key in r else "-"
+
+
+def report(
+    done: dict[tuple[int, int, bool], dict[str, Any]],
+    seeds: list[int],
+    width: int,
+    drifting: bool = False,
+) -> str:
+    rows = [done[(width, s, drifting)] for s in seeds if (width, s, drifting) in done]
+    vehicle = (
+        "the vehicle drifting under the current, where the console calibrates on a dive"
+        if drifting
+        else "the vehicle held still"
+    )
     lines = [
-        SECTION,
+        DRIFTING_SECTION if drifting else SECTION,
         "",
-        f"Default dive ({SCENE}, {width}x{width * 3 // 4}, the vehicle held still), "
+        f"Default dive ({SCENE}, {width}x{width * 3 // 4}, {vehicle}), "
         f"{len(rows)} of {len(seeds)} seeds; {machine()}. Code: {code_versions(rows)}.",
         "",
         "| seed | status | tilt before [deg] | tilt after [deg] | offset before [mm] | "
@@ -160,7 +182,7 @@ def report(done: dict[tuple[int, int], dict[str, Any]], seeds: list[int], width:
             lines.append(
                 f"| {r['seed']} | done | {r['tilt_before_deg']:.3f} | {r['tilt_after_deg']:.3f} | "
                 f"{r['offset_before_mm']:.2f} | {r['offset_after_mm']:.3f} | "
-                f"{r['floor_before_mm']:+.2f} | {r['floor_after_mm']:+.2f} | "
+                f"{_height(r, 'floor_before_mm')} | {_height(r, 'floor_after_mm')} | "
                 f"{sig['ry_deg']:.3f}, {sig['rz_deg']:.3f}, {sig['dx_m'] * 1e3:.3f} |"
             )
         else:
@@ -186,10 +208,13 @@ def report(done: dict[tuple[int, int], dict[str, Any]], seeds: list[int], width:
                 f"Worst offset error after: {off:.3f} mm (before: "
                 f"{max(r['offset_before_mm'] for r in rows):.2f}); goal <= {GOAL_OFFSET_MM} mm: "
                 f"{'met' if off <= GOAL_OFFSET_MM and len(ok) == len(seeds) else 'NOT met'}.",
-                f"Floor points' median height over the true floor, worst seed: "
-                f"{max(abs(r['floor_before_mm']) for r in ok):.2f} mm before, "
-                f"{max(abs(r['floor_after_mm']) for r in ok):.2f} mm after.",
             ]
+            if not drifting:
+                lines.append(
+                    f"Floor points' median height over the true floor, worst seed: "
+                    f"{max(abs(r['floor_before_mm']) for r in ok):.2f} mm before, "
+                    f"{max(abs(r['floor_after_mm']) for r in ok):.2f} mm after."
+                )
     return "\n".join(lines) + "\n"
 
 
@@ -198,16 +223,28 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--width", type=int, default=640, help="camera width (height = 3/4)")
     parser.add_argument("--log", type=Path, default=ROOT / "bench" / "calibration.jsonl")
+    parser.add_argument(
+        "--drifting",
+        action="store_true",
+        help="the vehicle free to drift under the current (as on a dive), not held still",
+    )
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     seeds = list(range(args.seeds))
     done = _load(args.log)
-    todo = [] if args.report_only else [s for s in seeds if (args.width, s) not in done]
+    mode = bool(args.drifting)
+    section = DRIFTING_SECTION if mode else SECTION
+    todo = [] if args.report_only else [s for s in seeds if (args.width, s, mode) not in done]
     code = code_version()
     for i, seed in enumerate(todo, 1):
-        r = trial(seed, args.width) | {"seed": seed, "width": args.width, "code": code}
-        done[(args.width, seed)] = r
+        r = trial(seed, args.width, mode) | {
+            "seed": seed,
+            "width": args.width,
+            "drifting": mode,
+            "code": code,
+        }
+        done[(args.width, seed, mode)] = r
         with args.log.open("a") as f:
             f.write(json.dumps(r) + "\n")
         after = (
@@ -217,11 +254,11 @@ def main() -> int:
         )
         print(f"[{i}/{len(todo)} seed {seed}] {after} ({r['wall_s']:.0f} s)", flush=True)
         if not args.no_write:
-            write_section(SECTION, report(done, seeds, args.width))
-    text = report(done, seeds, args.width)
+            write_section(section, report(done, seeds, args.width, mode))
+    text = report(done, seeds, args.width, mode)
     print(text)
     if not args.no_write:
-        write_section(SECTION, text)
+        write_section(section, text)
     return 0
 
 
