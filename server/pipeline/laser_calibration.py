@@ -79,9 +79,11 @@ class CalibrationLimits:
     standard deviation that still counts as observed [deg, m]."""
 
     max_rotation_deg: float = 2.0
-    max_offset_m: float = 0.01
+    max_offset_m: float = 0.005
     max_sigma_deg: float = 0.05
     max_sigma_m: float = 0.0005
+    # The farthest the camera may move over the sweeps (the floor tracker's) [m].
+    max_motion_m: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -388,6 +390,16 @@ def calibrate_laser(
     if len(sweeps) < 2:
         raise CalibrationError(
             f"calibration needs at least 2 sweeps of the same floor, got {len(sweeps)}"
+        )
+    # The fit is sound from a still vehicle only: on the dive sim, sweeps whose camera the
+    # current moved by centimetres (station keeping) gave fits 4-5.5 mm off along the plane's
+    # normal, worse than the kinematic model, with standard deviations that did not say so.
+    motion_m = max(float(np.linalg.norm(fr.T_cam0_camt[:3, 3])) for fr in frames)
+    if motion_m > limits.max_motion_m:
+        raise CalibrationError(
+            f"the camera moved {1e3 * motion_m:.0f} mm over the calibration sweeps (the floor "
+            f"tracker's), over calibration.max_motion_m = {1e3 * limits.max_motion_m:g} mm: "
+            "calibrate with the vehicle still (landed, or held), as a drifting one biases the fit"
         )
     problem = _Problem(frames, np.asarray(K, dtype=np.float64))
     # The residuals of an even subset of the points (every k-th), all of them spanning the

@@ -55,6 +55,7 @@ def calibration_limits(config: Config) -> CalibrationLimits:
         max_offset_m=c.max_offset_m,
         max_sigma_deg=c.max_sigma_deg,
         max_sigma_m=c.max_sigma_m,
+        max_motion_m=c.max_motion_m,
     )
 
 

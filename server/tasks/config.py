@@ -78,6 +78,8 @@ class CalibrationConfig(Settings):
     # The largest correction that is plausible: beyond it the calibration fails [deg, m].
     max_rotation_deg: float = setting(2.0, unit="deg", gt=0.0, le=10.0)
     max_offset_m: float = setting(0.005, unit="m", gt=0.0, le=0.05)
+    # The farthest the camera may move over the sweeps: the fit needs a still vehicle [m].
+    max_motion_m: float = setting(0.01, unit="m", gt=0.0, le=1.0)
     # A parameter whose standard deviation is over these is unobservable [deg, m].
     max_sigma_deg: float = setting(0.05, unit="deg", gt=0.0)
     max_sigma_m: float = setting(0.0005, unit="m", gt=0.0)

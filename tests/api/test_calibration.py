@@ -100,7 +100,8 @@ def test_calibrating_from_scans_names_what_is_wrong(api: httpx.Client) -> None:
 def test_a_calibration_from_scans_that_cannot_see_the_error_fails_and_changes_nothing(
     api: httpx.Client, console: Console
 ) -> None:
-    """Two scans from the scan posture: one configuration, so the fit refuses them."""
+    """Two scans from the scan posture: one configuration, so the fit refuses them (or, as
+    this console's vehicle drifts under the current, the sweeps' motion does first)."""
     ids = []
     for _ in range(2):
         r = api.post("/api/scans", json={"speed": 0.3})
@@ -118,7 +119,7 @@ def test_a_calibration_from_scans_that_cannot_see_the_error_fails_and_changes_no
     assert r.status_code == 202, r.text
     body = _wait_status(api, deadline_s=300.0)
     assert body["id"] == r.json()["id"] and body["status"] == "failed", body
-    assert "unobservable" in body["error"] or "overlap" in body["error"], body
+    assert any(why in body["error"] for why in ("unobservable", "overlap", "camera moved")), body
     assert body["in_use"] is False
     assert np.array_equal(console.app.state.console.kinematics.laser_correction, np.eye(4))
     assert api.get("/api/state").json()["phase"] == "scanned"  # no phase of its own

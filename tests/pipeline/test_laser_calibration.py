@@ -6,6 +6,7 @@ and z, its offset along x) and refuse sweeps that leave it unobservable."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -132,6 +133,20 @@ def test_sweeps_from_one_configuration_are_refused(kin: RobotKinematics) -> None
         calibrate_laser([f for f in frames if f.sweep == 0], K)
 
 
+def test_sweeps_from_a_moving_camera_are_refused(kin: RobotKinematics) -> None:
+    # The same sweeps with the floor tracker saying the camera was 12 mm off in the last one:
+    # over the 10 mm a still vehicle keeps to, refused before any fit, naming the setting.
+    frames = sweeps(kin, CONFIGURATIONS)
+    last = max(f.sweep for f in frames)
+    moved = np.eye(4)
+    moved[:3, 3] = (0.012, 0.0, 0.0)
+    frames = [replace(f, T_cam0_camt=moved) if f.sweep == last else f for f in frames]
+    with pytest.raises(
+        CalibrationError, match=r"camera moved 12 mm .*calibration\.max_motion_m = 10 mm"
+    ):
+        calibrate_laser(frames, K, max_points=FIT_POINTS)
+
+
 def test_a_correction_over_the_limits_is_refused(kin: RobotKinematics) -> None:
     limits = CalibrationLimits(max_rotation_deg=0.2)
     with pytest.raises(CalibrationError, match="max_rotation_deg = 0.2 deg: implausible"):
@@ -192,6 +207,8 @@ def test_a_scan_records_its_calibration_and_reprocesses_with_it(tmp_path) -> Non
             "camera.height": 120,
             "sim.realtime": False,
             "sim.realism": "ideal",
+            # Still: the calibration of the two recordings below takes a still vehicle's.
+            "sim.lock_vehicle": True,
             "scan.speed": 0.3,
             "server.viser_port": 0,
         }
