@@ -294,7 +294,9 @@ def test_the_3d_view_over_https_and_wss(tls: tuple[Console, ssl.SSLContext]) -> 
         assert c.get("/api/state", headers={"Cookie": cookie}).status_code == 401
     wss = console.base_url.replace("https://", "wss://")
     with pytest.raises(InvalidStatus) as refused:
-        connect(wss + "/viser", subprotocols=[SUBPROTOCOL], ssl=trusting)
+        # As long as the accepted one below may take: a loaded machine has taken over the
+        # default 10 s to answer the TLS handshake and its refusal.
+        connect(wss + "/viser", subprotocols=[SUBPROTOCOL], ssl=trusting, open_timeout=30)
     assert refused.value.response.status_code == 401
     with connect(
         wss + "/viser",

@@ -485,5 +485,10 @@ def test_a_console_without_sweeps_or_coverage_shows_a_plain_scan(open_page) -> N
     expect(page.locator("#sweeps-box")).to_be_hidden()
     expect(page.locator("#coverage-toggle")).to_be_hidden()
     expect(page.locator("#coverage-text")).to_have_text("")
-    assert len(asked) == 1, asked
+    # Once per page: the page opened before these routes may have asked too (the routes
+    # catch its request when they land before it), the reloaded one asks once and not again.
+    assert 1 <= len(asked) <= 2, asked
+    settled = len(asked)
+    page.wait_for_timeout(1000)  # a page that polled a missing route would ask again by now
+    assert len(asked) == settled, asked
     expect(page.get_by_label("Alerts")).not_to_contain_text("overage")
