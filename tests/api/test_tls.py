@@ -5,6 +5,7 @@ CAs."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import socket
 import ssl
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from websockets.asyncio.client import connect as aconnect
 from websockets.sync.client import connect
 
 from server.config import Config
@@ -53,12 +55,19 @@ def test_the_console_serves_https_to_a_client_that_trusts_the_ca(
 
 def test_the_websocket_runs_over_wss(tls_console: Console, trusting: ssl.SSLContext) -> None:
     assert tls_console.ws_url.startswith("wss://127.0.0.1:")
-    with connect(f"{tls_console.ws_url}?token={TOKEN}", ssl=trusting, open_timeout=10) as ws:
+    message = asyncio.run(_first_text_over_wss(f"{tls_console.ws_url}?token={TOKEN}", trusting))
+    assert "type" in json.loads(message)
+
+
+async def _first_text_over_wss(url: str, trusting: ssl.SSLContext) -> str:
+    """The first text event (the hello or telemetry), decoded from the TLS stream. With
+    websockets' asyncio client: its sync one has lost its upgrade request over TLS about
+    once in 250 connections (tests/api/test_viser_proxy.py)."""
+    async with aconnect(url, ssl=trusting, open_timeout=30) as ws:
         assert ws.protocol.state.name == "OPEN"
-        # A text event first (the hello or telemetry), decoded from the TLS stream.
-        while isinstance(message := ws.recv(timeout=10), bytes):
+        while isinstance(message := await asyncio.wait_for(ws.recv(), timeout=30), bytes):
             pass
-        assert "type" in json.loads(message)
+        return message
 
 
 def test_a_client_that_does_not_trust_the_ca_is_refused(tls_console: Console) -> None:

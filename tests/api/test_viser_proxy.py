@@ -4,6 +4,7 @@ behind the operator token (a Bearer header, or the cookie the page sets when ope
 
 from __future__ import annotations
 
+import asyncio
 import gzip
 import secrets
 import ssl
@@ -16,6 +17,7 @@ import msgspec
 import pytest
 import viser
 import zstandard
+from websockets.asyncio.client import connect as aconnect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
@@ -294,17 +296,46 @@ def test_the_3d_view_over_https_and_wss(tls: tuple[Console, ssl.SSLContext]) -> 
         assert c.get("/api/state", headers={"Cookie": cookie}).status_code == 401
     wss = console.base_url.replace("https://", "wss://")
     with pytest.raises(InvalidStatus) as refused:
-        # As long as the accepted one below may take: a loaded machine has taken over the
-        # default 10 s to answer the TLS handshake and its refusal.
-        connect(wss + "/viser", subprotocols=[SUBPROTOCOL], ssl=trusting, open_timeout=30)
+        asyncio.run(_open_over_wss(wss + "/viser", trusting))
     assert refused.value.response.status_code == 401
-    with connect(
-        wss + "/viser",
-        subprotocols=[SUBPROTOCOL],
-        additional_headers={"Cookie": cookie},
-        origin=console.base_url,  # type: ignore[arg-type]
+    subprotocol, names = asyncio.run(
+        _open_over_wss(
+            wss + "/viser",
+            trusting,
+            {"Cookie": cookie},
+            console.base_url,
+            {"/world", "/floor_grid"},
+        )
+    )
+    assert subprotocol == SUBPROTOCOL
+    assert {"/world", "/floor_grid"} <= names
+
+
+async def _open_over_wss(
+    url: str,
+    trusting: ssl.SSLContext,
+    headers: dict[str, str] | None = None,
+    origin: str | None = None,
+    wanted: frozenset[str] | set[str] = frozenset(),
+) -> tuple[str | None, set[str]]:
+    """Open the 3D view's websocket over TLS with websockets' asyncio client; its subprotocol
+    and the scene names seen until `wanted` are all there. Not the sync client: over TLS it
+    has lost its upgrade request about once in 250 connections, against a bare uvicorn too
+    (the server never sees the request and the client waits out its timeout); its asyncio
+    client, and the same request written by hand, lost none in 3,000."""
+    async with aconnect(
+        url,
+        subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
+        additional_headers=headers,
+        origin=origin,  # type: ignore[arg-type]
         ssl=trusting,
         open_timeout=30,
     ) as ws:
-        assert ws.subprotocol == SUBPROTOCOL
-        assert {"/world", "/floor_grid"} <= _scene_names(ws, {"/world", "/floor_grid"})
+        seen: set[str] = set()
+        for _ in range(200):
+            if wanted <= seen:
+                break
+            message = await asyncio.wait_for(ws.recv(), timeout=30)
+            assert isinstance(message, bytes), "viser sends binary messages"
+            seen |= _names(message)
+        return ws.subprotocol, seen
