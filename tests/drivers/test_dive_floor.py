@@ -31,7 +31,7 @@ from server.drivers.sim.scene import (
     start_vehicle_qpos,
 )
 
-SMALL = {"camera.width": 160, "camera.height": 120, "sim.realtime": False}
+SMALL = {"camera.width": 160, "camera.height": 120, "sim.realtime": False, "sim.realism": "ideal"}
 # A pinhole output frame, so that the depth of an output pixel back-projects with K alone.
 PINHOLE = {"sim.camera.distortion": (0.0,) * 5}
 DIVE = {"sim.realism": "dive"}

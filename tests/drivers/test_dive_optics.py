@@ -196,7 +196,9 @@ def test_the_default_lens_is_monotonic_and_a_folding_one_is_refused() -> None:
     config = _dive()
     view = render_camera(config)
     assert view.fx < 0.95 * config.camera.fx
-    ideal = load_config().replace(**{"camera.width": 160, "camera.height": 120})
+    ideal = load_config().replace(
+        **{"camera.width": 160, "camera.height": 120, "sim.realism": "ideal"}
+    )
     assert render_camera(ideal).fovy_deg == ideal.camera.fovy_deg
 
 

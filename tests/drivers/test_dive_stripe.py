@@ -414,7 +414,7 @@ def test_snow_stays_in_the_water_as_the_camera_moves_and_drifts_with_it() -> Non
 
 
 def test_turbidity_scales_the_dive_water_only() -> None:
-    config = load_config()
+    config = load_config().replace(**{"sim.realism": "ideal"})
     base = config.sim
     assert water_optics(base) == (base.water.attenuation_per_m, base.water.backscatter_rgb)
     ideal_turbid = config.replace(**{"sim.water.turbidity": "turbid"}).sim
@@ -429,7 +429,7 @@ def test_turbidity_scales_the_dive_water_only() -> None:
 
 # -- the renderer ------------------------------------------------------------------------
 
-SMALL = {"camera.width": 160, "camera.height": 120, "sim.realtime": False}
+SMALL = {"camera.width": 160, "camera.height": 120, "sim.realtime": False, "sim.realism": "ideal"}
 DIVE = {**SMALL, "sim.realism": "dive", "sim.water.noise_sigma": 0.0}
 Scene = tuple[mujoco.MjModel, mujoco.MjData]
 

@@ -21,7 +21,13 @@ from server.drivers.sim.scene import VEHICLE_PITCH_JOINT, VEHICLE_ROLL_JOINT, bu
 from server.pipeline.pose import Pose
 from server.ros import _codec as codec
 
-SMALL = {"camera.width": 160, "camera.height": 120, "camera.fps": 10.0, "sim.realtime": False}
+SMALL = {
+    "camera.width": 160,
+    "camera.height": 120,
+    "camera.fps": 10.0,
+    "sim.realtime": False,
+    "sim.realism": "ideal",
+}
 DIVE = {**SMALL, "sim.realism": "dive"}
 
 
@@ -147,7 +153,7 @@ def test_dvl_beams_are_at_the_beam_angle_and_give_the_height_over_a_flat_floor()
     np.testing.assert_allclose(azimuths, [45.0, 135.0, 225.0, 315.0], atol=1e-9)
     # Tilted, every beam's vertical component still reaches the plane z = 0: the site height.
     assert dvl.altitude(d) == pytest.approx(d.site_xpos[dvl.site][2], abs=1e-9)
-    ideal = Dvl(m, load_config(), seed=0)
+    ideal = Dvl(m, load_config().replace(**{"sim.realism": "ideal"}), seed=0)
     assert ideal.altitude(d) == pytest.approx(d.site_xpos[dvl.site][2], abs=1e-12)
 
 
@@ -156,7 +162,9 @@ def test_dvl_sees_the_object_under_a_beam_and_the_ideal_ray_sees_only_the_floor(
     m, d = _dvl_world(config, Pose(0.0, 0.0, 1.0, 0.0), boxes=True)
     # The first beam meets the 0.2 m box under it: (1 + 1 + 1 + 0.8) / 4.
     assert Dvl(m, config, seed=0).altitude(d) == pytest.approx(0.95, abs=1e-9)
-    assert Dvl(m, load_config(), seed=0).altitude(d) == pytest.approx(1.0, abs=1e-12)
+    assert Dvl(m, load_config().replace(**{"sim.realism": "ideal"}), seed=0).altitude(
+        d
+    ) == pytest.approx(1.0, abs=1e-12)
     # Nothing within range: no altitude.
     short = _dive(**{"sim.dvl.max_range_m": 0.5})
     assert Dvl(m, short, seed=0).altitude(d) is None

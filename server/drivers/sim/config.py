@@ -218,7 +218,7 @@ class SimConfig(Settings):
 
     scene: BuiltinScene = setting("amphora", choices=BUILTIN_SCENES)
     seed: int = 0
-    realism: Realism = setting("ideal", choices=REALISMS)
+    realism: Realism = setting("dive", choices=REALISMS)
     timestep_s: float = setting(0.002, unit="s", ge=1e-4, le=0.01)
     # Run the physics at wall-clock speed (serve) or as fast as possible (headless tools).
     realtime: bool = True
