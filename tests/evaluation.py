@@ -142,9 +142,14 @@ def clicks_from_truth(
     R = quat_wxyz_to_matrix(obj.quaternion_wxyz)
     p = np.asarray(obj.position)
     centre = p + R @ np.asarray(centre_obj)
+    # Across the part as the operator sees it from above: the object's y made horizontal. An
+    # object that rolled on a sloping floor (a bottle on its side) has its y tilted by the
+    # roll, which would put both clicks near the part's middle.
+    across = np.array([R[0, 1], R[1, 1], 0.0])
+    across /= np.linalg.norm(across)
     out = []
     for sign in (1.0, -1.0):
-        w = centre + sign * half * R[:, 1]
+        w = centre + sign * half * across
         pc = np.linalg.solve(T_world_camera, np.append(w, 1.0))[:3]
         if distortion is None:
             uv = (K @ (pc / pc[2]))[:2]
