@@ -126,7 +126,7 @@ def scan(
         points_nav, _ = read_ply(Path(tmp) / "scans" / rec.id / "cloud.ply")
         surfaces = TruthSurfaces(driver.truth())
         start = driver.frame_truth(rec.started_robot_s)
-        path = runner._recon.refined_path() if runner._recon is not None else None
+        path = runner.refined_path()
         T_vehicle_camera = RobotKinematics.from_robot(config.robot).T_world_camera(np.zeros(4))
     T_wc0 = truth.at(rec.started_robot_s)
     # Navigation world -> true world, through the scan frame.

@@ -39,6 +39,7 @@ from server.pipeline.attitude import (
     camera_in_world,
     tilt_rotation,
 )
+from server.pipeline.camera_path import PathFrame
 from server.pipeline.floor_odometry import FloorAnchor
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.lens import Lens
@@ -416,6 +417,12 @@ class ScanTask(RobotTask):
         parts = self._points + [s.points_world for s in self._later if s.points_world is not None]
         pts = np.concatenate(parts) if parts else np.empty((0, 3))
         return pts, height_colors(pts[:, 2]) if len(pts) else np.empty((0, 3), np.uint8)
+
+    def refined_path(self) -> list[PathFrame] | None:
+        """The first sweep's 6-DOF final pass over every converged frame, the cloud's clean-up
+        not applied (`ScanReconstructor.refined_path`); None for a 4-DOF motion or before the
+        sweep began."""
+        return self._recon.refined_path() if self._recon is not None else None
 
     # -- the task's life -------------------------------------------------------------------
 
@@ -833,7 +840,7 @@ class ScanTask(RobotTask):
         if self._refined or self._recon is None:
             return
         self._refined = True
-        if (refined := self._recon.refined_path()) is None:
+        if (refined := self.refined_path()) is None:
             return
         rec = self.record
         taken = set(self._taken_s)
