@@ -45,7 +45,7 @@ class LinkCapsule:
     """A geom of the arm as a capsule in its body's frame (see `server.robot.model`).
 
     `label` names it in messages: "forearm" (the sweep joint's body), "finger" (a body the
-    jaw moves), else "wrist".
+    jaw moves), "wrist" (the others after the forearm), "upper arm" (those before it).
     """
 
     body: str
@@ -136,22 +136,29 @@ class RobotKinematics:
         self.finger_bodies = tuple(b for b in desc.parents if b in jaw_bodies)
         forearm = desc.joints[robot.sweep_joint].body
         self.link_bodies = desc.subtree(forearm)
-        self.capsules = tuple(
+        arm_bodies = desc.subtree(desc.joints[robot.arm_joints[0]].body)
+        # Every geom of the arm, from its first joint's body on: what of the robot the camera
+        # may see. `capsules` are those from the sweep joint's body on, which the laser and the
+        # grasp can reach.
+        self.arm_capsules = tuple(
             LinkCapsule(
                 body=g.body,
                 label="forearm"
                 if g.body == forearm
                 else "finger"
                 if g.body in jaw_bodies
-                else "wrist",
+                else "wrist"
+                if g.body in self.link_bodies
+                else "upper arm",
                 a_body_m=np.array(g.a_body_m),
                 b_body_m=np.array(g.b_body_m),
                 radius_m=g.radius_m,
                 round=g.kind in ("capsule", "cylinder"),
             )
             for g in desc.geoms
-            if g.body in self.link_bodies
+            if g.body in arm_bodies
         )
+        self.capsules = tuple(c for c in self.arm_capsules if c.body in self.link_bodies)
         # The palm: from the hand site's body (the wrist) to the hand, as thick as that body's
         # round links. The fingers' boxes alone leave the jaw's base between them uncovered,
         # where the stripe lights the robot itself during a sweep.
@@ -159,9 +166,7 @@ class RobotKinematics:
         radii = [c.radius_m for c in self.capsules if c.body == wrist and c.round]
         self._palm_radius_m = max(radii, default=0.0)
         self._wrist_body = wrist
-        self._body_frames = {
-            b: model.getFrameId(b) for b in self.link_bodies if model.existFrame(b)
-        }
+        self._body_frames = {b: model.getFrameId(b) for b in arm_bodies if model.existFrame(b)}
         self.jaw = _jaw_geometry(desc, self.finger_bodies)
         if robot.jaw.opening == "hinged" and self.jaw is None:
             raise InvalidInputError(
@@ -241,12 +246,13 @@ class RobotKinematics:
         }
 
     def link_capsules_world(
-        self, q: npt.NDArray[np.float64]
+        self, q: npt.NDArray[np.float64], *, whole_arm: bool = False
     ) -> list[tuple[LinkCapsule, npt.NDArray[np.float64], npt.NDArray[np.float64]]]:
-        """Each of the arm's capsules (`capsules`) with its end points a, b in the world [m] at q."""
+        """Each of the arm's capsules (`capsules`, or with `whole_arm` `arm_capsules`) with its
+        end points a, b in the world [m] at q."""
         pin.framesForwardKinematics(self.model, self.data, q)
         out = []
-        for c in self.capsules:
+        for c in self.arm_capsules if whole_arm else self.capsules:
             T = self.data.oMf[self._body_frames[c.body]]
             R, t = T.rotation, T.translation
             out.append((c, R @ c.a_body_m + t, R @ c.b_body_m + t))

@@ -20,6 +20,7 @@ points above the floor
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -37,14 +38,31 @@ from server.pipeline.transforms import wrap_angle, yaw_from_rotation
 
 __all__ = ["Relocalisation", "Relocaliser", "arm_silhouette", "floor_heights"]
 
+log = logging.getLogger(__name__)
+
 # The arm's silhouette is grown by this for its shading and the tracker's window [px at 640].
 ARM_MARGIN_PX = 10.0
+# The arm's links are drawn from this far in front of the camera on [m].
+NEAR_M = 0.02
 # The laser's light is masked this far either side [px at 640].
 STRIPE_HALF_WIDTH_PX = 10.0
 # A pixel is the laser's where the laser colour's channel leads the others by this [8-bit].
 LASER_LEAD = 40
 # Scan points this far above the floor plane are not floor (the object) [m].
 NOT_FLOOR_HEIGHT_M = 0.015
+# How far the navigation may drift from the floor [m, m/s]: a fix whose offset from the
+# navigation has moved more than DRIFT_M + DRIFT_RATE_MPS * t from the first fix's, t the
+# robot time since it, or more than DRIFT_M within JUMP_WINDOW_S, is refused (the fix counts
+# as lost). A template on something that moves with the camera (the robot itself) tracks
+# perfectly and says the camera stands still while the navigation says it moves: trusted,
+# the execution chased that offset and drove the vehicle over a metre away. The dive sim's
+# navigation drifts by 0.2 mm/s of bias and a 3 cm/min random walk; a DVL-aided INS by
+# 0.1-1 % of the distance it travels.
+DRIFT_M = 0.03
+DRIFT_RATE_MPS = 0.002
+DRIFT_RAD = 0.035
+DRIFT_RATE_RAD_S = 0.0005
+JUMP_WINDOW_S = 2.0
 # The live attitude's line fit looks back this far [s]: a tilt error of e rad moves the
 # visual position by e times the altitude, so the fit trades the IMU's noise for its lag.
 ATTITUDE_WINDOW_S = 0.3
@@ -108,39 +126,45 @@ def arm_silhouette(
     joints: Mapping[str, float],
     margin_px: float,
 ) -> npt.NDArray[np.bool_]:
-    """Where the arm's capsules show in the pinhole view at `joints` (bool (H, W)), each grown
-    by `margin_px`. The camera is on the hull: the vehicle's pose does not matter."""
+    """Where the arm's capsules, the whole arm's from its first joint on, show in the pinhole
+    view at `joints` (bool (H, W)), each grown by `margin_px`. The camera is on the hull: the
+    vehicle's pose does not matter. A link that reaches behind the camera is drawn up to
+    `NEAR_M` in front of it (the upper arm passes beside the lens when the arm reaches down:
+    dropping it left a template on the arm, which moves with the camera)."""
     w, h = image_size
     mask = np.zeros((h, w), np.uint8)
     q = kinematics.configuration(np.zeros(4), joints)
-    capsules = kinematics.link_capsules_world(q)
+    capsules = kinematics.link_capsules_world(q, whole_arm=True)
     T_cw = np.linalg.inv(kinematics.frame_poses(q)[CAMERA_FRAME])
-    f = float(K[0, 0])
+    fx, fy = float(K[0, 0]), float(K[1, 1])
+    # Pixel coordinates drawn are kept within this of the image (OpenCV draws in int32).
+    reach = 4.0 * (w + h)
     for capsule, a_w, b_w in capsules:
-        ends = np.array([a_w, b_w]) @ T_cw[:3, :3].T + T_cw[:3, 3]
-        # Samples along the axis: each a disc of the capsule's radius at its depth.
-        for s in np.linspace(0.0, 1.0, 9):
-            p = ends[0] + s * (ends[1] - ends[0])
-            if p[2] <= 0.02:
-                continue
-            u = f * p[0] / p[2] + K[0, 2]
-            v = float(K[1, 1]) * p[1] / p[2] + K[1, 2]
-            r = f * capsule.radius_m / p[2] + margin_px
-            if -r < u < w + r and -r < v < h + r:
-                cv2.circle(mask, (int(round(u)), int(round(v))), int(math.ceil(r)), 1, -1)
-        # The segment between the samples, at the wider end's radius.
-        front = ends[ends[:, 2] > 0.02]
-        if len(front) == 2:
-            uv = front[:, :2] / front[:, 2:3] * [f, float(K[1, 1])] + K[:2, 2]
-            r = f * capsule.radius_m / float(front[:, 2].min()) + margin_px
-            if np.all(np.abs(uv) < 1e5):
-                cv2.line(
-                    mask,
-                    (int(round(uv[0, 0])), int(round(uv[0, 1]))),
-                    (int(round(uv[1, 0])), int(round(uv[1, 1]))),
-                    1,
-                    max(1, int(math.ceil(2 * r))),
-                )
+        a, b = np.array([a_w, b_w]) @ T_cw[:3, :3].T + T_cw[:3, 3]
+        if a[2] < NEAR_M and b[2] < NEAR_M:
+            continue  # wholly behind the camera
+        # The part in front of the near plane.
+        if a[2] < NEAR_M:
+            a = a + (NEAR_M - a[2]) / (b[2] - a[2]) * (b - a)
+        elif b[2] < NEAR_M:
+            b = b + (NEAR_M - b[2]) / (a[2] - b[2]) * (a - b)
+        # Samples along the axis, each a disc of the capsule's radius at its depth, and the
+        # segments between them at the nearer sample's radius.
+        ps = a + np.linspace(0.0, 1.0, 9)[:, None] * (b - a)
+        uv = np.column_stack(
+            [fx * ps[:, 0] / ps[:, 2] + K[0, 2], fy * ps[:, 1] / ps[:, 2] + K[1, 2]]
+        )
+        uv = np.clip(uv, -reach, reach)
+        r = fx * capsule.radius_m / ps[:, 2] + margin_px
+        for i in range(len(ps)):
+            if -r[i] < uv[i, 0] < w + r[i] and -r[i] < uv[i, 1] < h + r[i]:
+                centre = (int(round(uv[i, 0])), int(round(uv[i, 1])))
+                cv2.circle(mask, centre, int(math.ceil(min(r[i], reach))), 1, -1)
+            if i:
+                thick = int(math.ceil(2.0 * min(max(r[i - 1], r[i]), reach)))
+                start = (int(round(uv[i - 1, 0])), int(round(uv[i - 1, 1])))
+                end = (int(round(uv[i, 0])), int(round(uv[i, 1])))
+                cv2.line(mask, start, end, 1, max(1, thick))
     return mask.astype(bool)
 
 
@@ -179,6 +203,8 @@ class Relocaliser:
         points_world: (N, 3) the scan's cloud [m], world frame (its points above the floor
             are kept out of new templates), or None.
         laser_rgb: the laser's colour, for its stripe's mask.
+        drift_m, drift_rate_mps: how far the navigation may drift from the floor (see
+            `DRIFT_M`): a fix that puts it further is refused.
     """
 
     def __init__(
@@ -190,8 +216,18 @@ class Relocaliser:
         *,
         points_world: npt.NDArray[np.float64] | None = None,
         laser_rgb: tuple[int, int, int] = (0, 255, 0),
+        drift_m: float = DRIFT_M,
+        drift_rate_mps: float = DRIFT_RATE_MPS,
     ) -> None:
         self.odometry = FloorOdometry(anchor)
+        self.drift_m = float(drift_m)
+        self.drift_rate_mps = float(drift_rate_mps)
+        # The first fix (stamp, offset (dx, dy, dz, dyaw)) and the recent accepted ones.
+        self._first_fix: tuple[float, npt.NDArray[np.float64]] | None = None
+        self._recent: list[tuple[float, npt.NDArray[np.float64]]] = []
+        # Fixes refused as implausible (`refused_reason` says why the last one was).
+        self.refused = 0
+        self.refused_reason: str | None = None
         self.T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
         self.T_camera_vehicle = np.linalg.inv(np.asarray(T_vehicle_camera, dtype=np.float64))
         self.kinematics = kinematics
@@ -290,17 +326,28 @@ class Relocaliser:
         )
         self.last_step = step
         previous = self.latest
+        offset: npt.NDArray[np.float64] | None = None
         if step.ok:
             visual = self.vehicle_pose(step.T_cam0_camt)
-            self.latest = Relocalisation(
-                True,
-                visual.x - navigation.x,
-                visual.y - navigation.y,
-                visual.z - navigation.z,
-                float(wrap_angle(visual.yaw - navigation.yaw)),
-                float(stamp_s),
-                float(stamp_s),
+            offset = np.array(
+                [
+                    visual.x - navigation.x,
+                    visual.y - navigation.y,
+                    visual.z - navigation.z,
+                    float(wrap_angle(visual.yaw - navigation.yaw)),
+                ]
             )
+            reason = self._implausible(float(stamp_s), offset)
+            if reason is not None:
+                if self.refused_reason is None:  # once per streak
+                    log.warning("relocalisation: fix refused at %.2f s: %s", stamp_s, reason)
+                self.refused += 1
+                offset = None
+            self.refused_reason = reason
+        if offset is not None:
+            self._accept(float(stamp_s), offset)
+            dx, dy, dz, dyaw = (float(v) for v in offset)
+            self.latest = Relocalisation(True, dx, dy, dz, dyaw, float(stamp_s), float(stamp_s))
         elif previous is not None:
             self.latest = Relocalisation(
                 False,
@@ -314,3 +361,34 @@ class Relocaliser:
         else:
             self.latest = Relocalisation(False, 0.0, 0.0, 0.0, 0.0, float(stamp_s), float(stamp_s))
         return self.latest
+
+    def _implausible(self, stamp_s: float, offset: npt.NDArray[np.float64]) -> str | None:
+        """Why a fix's offset from the navigation (dx, dy, dz [m], dyaw [rad]) cannot be the
+        navigation's drift (see `DRIFT_M`), None when it can."""
+        if self._first_fix is None:
+            return None
+        checks = [(self._first_fix, self.drift_rate_mps, DRIFT_RATE_RAD_S, "the first fix")]
+        window = [f for f in self._recent if stamp_s - f[0] <= JUMP_WINDOW_S]
+        if window:
+            checks.append((window[0], 0.0, 0.0, f"{stamp_s - window[0][0]:.1f} s before"))
+        for (t0, o0), rate_m, rate_rad, since in checks:
+            dt = max(0.0, stamp_s - t0)
+            moved = float(np.linalg.norm(offset[:3] - o0[:3]))
+            turned = abs(float(wrap_angle(offset[3] - o0[3])))
+            if moved > self.drift_m + rate_m * dt:
+                return (
+                    f"the camera's fix moved {moved:.3f} m from the navigation since {since}, "
+                    f"more than it can drift ({self.drift_m + rate_m * dt:.3f} m)"
+                )
+            if turned > DRIFT_RAD + rate_rad * dt:
+                return (
+                    f"the camera's fix turned {math.degrees(turned):.1f} deg from the "
+                    f"navigation since {since}, more than it can drift"
+                )
+        return None
+
+    def _accept(self, stamp_s: float, offset: npt.NDArray[np.float64]) -> None:
+        if self._first_fix is None:
+            self._first_fix = (stamp_s, offset.copy())
+        self._recent = [f for f in self._recent if stamp_s - f[0] <= JUMP_WINDOW_S]
+        self._recent.append((stamp_s, offset.copy()))

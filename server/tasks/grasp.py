@@ -432,7 +432,8 @@ class GraspTask(RobotTask):
                 raise TaskStopped(
                     "failed",
                     f"the visual estimate of the vehicle's pose was lost for {lost_s:.1f} s "
-                    "(the floor the scan saw is out of view or hidden): the navigation alone "
+                    "(the floor the scan saw is out of view or hidden, or what the camera "
+                    "followed moved with it, away from the navigation): the navigation alone "
                     "drifts too far to finish the grasp; scan again",
                 )
         self._step(resumed or "approach")

@@ -275,3 +275,90 @@ def test_the_sim_vehicle_is_followed_after_its_scan(realism: str, tmp_path) -> N
     limit_m, limit_deg = (2e-3, 0.1) if realism == "ideal" else (0.01, 0.3)
     assert worst_m < limit_m and worst_deg < limit_deg, (worst_m, worst_deg)
     assert reloc.odometry.keyframes >= 2
+
+
+def _still_view_relocaliser(floor: npt.NDArray[np.uint8]):  # type: ignore[no-untyped-def]
+    """A Relocaliser from a camera 1 m over the floor (the vehicle's frame is the camera's,
+    turned by R_VC), and the view it takes from there."""
+    from server.config import load_config
+    from server.pipeline.kinematics import RobotKinematics
+    from server.pipeline.relocalisation import Relocaliser
+
+    T0 = camera(0.0, 0.0, 1.0, 0.0)
+    T_vc = np.eye(4)
+    T_vc[:3, :3] = R_VC
+    robot = load_config().robot
+    reloc = Relocaliser(
+        anchor_at(floor, T0, (110, 70, 100, 100)),
+        T0,
+        T_vc,
+        RobotKinematics.from_robot(robot),
+        laser_rgb=(40, 255, 60),
+    )
+    return reloc, render(floor, T0), dict(robot.postures.stow)
+
+
+@pytest.mark.parametrize(("speed_mps", "refused_after_s"), [(0.001, None), (0.05, 0.6)])
+def test_a_fix_that_stands_still_while_the_navigation_moves_is_refused(
+    floor: npt.NDArray[np.uint8], speed_mps: float, refused_after_s: float | None
+) -> None:
+    """The camera's view does not change (a template on something that moves with it) while
+    the navigation moves along x: at 1 mm/s, within what the navigation may drift, every fix
+    counts; at 5 cm/s the offset passes DRIFT_M (3 cm) plus DRIFT_RATE_MPS times the time at
+    0.6-0.7 s, and from then on the fix is refused: lost, its offset the last good one's."""
+    from server.pipeline.relocalisation import DRIFT_M, DRIFT_RATE_MPS
+
+    reloc, view, joints = _still_view_relocaliser(floor)
+    first_refused = None
+    for k in range(31):
+        t = 0.1 * k
+        fix = reloc.update(view, t, Pose(speed_mps * t, 0.0, 1.0, 0.0), joints)
+        assert reloc.last_step is not None and reloc.last_step.ok  # the view itself tracks
+        if not fix.ok and first_refused is None:
+            first_refused = t
+            assert reloc.refused_reason is not None and "more than it can drift" in (
+                reloc.refused_reason
+            )
+        if fix.ok:
+            assert fix.dx_m == pytest.approx(-speed_mps * t, abs=1e-3)
+        else:  # held at the last good fix, which was within the bound
+            assert abs(fix.dx_m) <= DRIFT_M + DRIFT_RATE_MPS * fix.fix_stamp_s + 1e-3
+    if refused_after_s is None:
+        assert first_refused is None and reloc.refused == 0
+    else:
+        assert first_refused == pytest.approx(refused_after_s, abs=0.15)
+        assert reloc.refused == 31 - round(first_refused / 0.1)
+
+
+def test_the_arm_silhouette_covers_the_upper_arm_beside_the_lens() -> None:
+    """At the pose where the arm reaches down (the IK's equilibrium posture), the upper arm
+    passes beside the camera, one end behind the lens: every pixel where its axis shows, out
+    to the image's edge, is inside the silhouette (it was drawn from the forearm on only)."""
+    from server.config import load_config
+    from server.pipeline.kinematics import CAMERA_FRAME, RobotKinematics
+    from server.pipeline.relocalisation import arm_silhouette
+
+    robot = load_config().robot
+    kin = RobotKinematics.from_robot(robot)
+    size = (640, 480)
+    Kc = np.array([[554.0, 0.0, 319.5], [0.0, 554.0, 239.5], [0.0, 0.0, 1.0]])
+    joints = dict(robot.postures.equilibrium)
+    mask = arm_silhouette(kin, Kc, size, joints, margin_px=0.0)
+    q = kin.configuration(np.zeros(4), joints)
+    T_cw = np.linalg.inv(kin.frame_poses(q)[CAMERA_FRAME])
+    upper = [
+        (a, b) for c, a, b in kin.link_capsules_world(q, whole_arm=True) if c.label == "upper arm"
+    ]
+    assert upper, "the arm's capsules before the forearm"
+    shown = 0
+    for a_w, b_w in upper:
+        a, b = np.array([a_w, b_w]) @ T_cw[:3, :3].T + T_cw[:3, 3]
+        for s in np.linspace(0.0, 1.0, 41):
+            p = a + s * (b - a)
+            if p[2] < 0.05:
+                continue
+            u, v = (Kc @ (p / p[2]))[:2]
+            if 0 <= u < size[0] and 0 <= v < size[1]:
+                shown += 1
+                assert mask[int(v), int(u)], (u, v, p)
+    assert shown >= 5, "the upper arm shows in this view"
