@@ -52,13 +52,15 @@ LASER_LEAD = 40
 NOT_FLOOR_HEIGHT_M = 0.015
 # How far the navigation may drift from the floor [m, m/s]: a fix whose offset from the
 # navigation has moved more than DRIFT_M + DRIFT_RATE_MPS * t from the first fix's, t the
-# robot time since it, or more than DRIFT_M within JUMP_WINDOW_S, is refused (the fix counts
-# as lost). A template on something that moves with the camera (the robot itself) tracks
+# robot time since it, or more than DRIFT_M from the median of the fixes of the last
+# JUMP_WINDOW_S, is refused (the fix counts as lost). DRIFT_M also bears the navigation's
+# white noise: with the dive sim's (5 mm per axis and sample) the offset moved 3.0-3.5 cm
+# from the oldest fix of the last 2 s three or four times in a 50 s mission. A template on something that moves with the camera (the robot itself) tracks
 # perfectly and says the camera stands still while the navigation says it moves: trusted,
 # the execution chased that offset and drove the vehicle over a metre away. The dive sim's
 # navigation drifts by 0.2 mm/s of bias and a 3 cm/min random walk; a DVL-aided INS by
 # 0.1-1 % of the distance it travels.
-DRIFT_M = 0.03
+DRIFT_M = 0.05
 DRIFT_RATE_MPS = 0.002
 DRIFT_RAD = 0.035
 DRIFT_RATE_RAD_S = 0.0005
@@ -368,9 +370,10 @@ class Relocaliser:
         if self._first_fix is None:
             return None
         checks = [(self._first_fix, self.drift_rate_mps, DRIFT_RATE_RAD_S, "the first fix")]
-        window = [f for f in self._recent if stamp_s - f[0] <= JUMP_WINDOW_S]
+        window = [o for t, o in self._recent if stamp_s - t <= JUMP_WINDOW_S]
         if window:
-            checks.append((window[0], 0.0, 0.0, f"{stamp_s - window[0][0]:.1f} s before"))
+            median = np.median(np.array(window), axis=0)
+            checks.append(((stamp_s, median), 0.0, 0.0, f"the last {JUMP_WINDOW_S:g} s"))
         for (t0, o0), rate_m, rate_rad, since in checks:
             dt = max(0.0, stamp_s - t0)
             moved = float(np.linalg.norm(offset[:3] - o0[:3]))

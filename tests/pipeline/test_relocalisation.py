@@ -298,14 +298,15 @@ def _still_view_relocaliser(floor: npt.NDArray[np.uint8]):  # type: ignore[no-un
     return reloc, render(floor, T0), dict(robot.postures.stow)
 
 
-@pytest.mark.parametrize(("speed_mps", "refused_after_s"), [(0.001, None), (0.05, 0.6)])
+@pytest.mark.parametrize(("speed_mps", "refused_after_s"), [(0.001, None), (0.05, 1.0)])
 def test_a_fix_that_stands_still_while_the_navigation_moves_is_refused(
     floor: npt.NDArray[np.uint8], speed_mps: float, refused_after_s: float | None
 ) -> None:
     """The camera's view does not change (a template on something that moves with it) while
     the navigation moves along x: at 1 mm/s, within what the navigation may drift, every fix
-    counts; at 5 cm/s the offset passes DRIFT_M (3 cm) plus DRIFT_RATE_MPS times the time at
-    0.6-0.7 s, and from then on the fix is refused: lost, its offset the last good one's."""
+    counts; at 5 cm/s the offset passes DRIFT_M (5 cm) plus DRIFT_RATE_MPS times the time
+    from the first fix, and DRIFT_M from the last 2 s's median, at about 1 s, and from then on
+    the fix is refused: lost, its offset the last good one's."""
     from server.pipeline.relocalisation import DRIFT_M, DRIFT_RATE_MPS
 
     reloc, view, joints = _still_view_relocaliser(floor)
