@@ -144,8 +144,11 @@ def clicks_from_truth(
     centre = p + R @ np.asarray(centre_obj)
     # Across the part as the operator sees it from above: the object's y made horizontal. An
     # object that rolled on a sloping floor (a bottle on its side) has its y tilted by the
-    # roll, which would put both clicks near the part's middle.
+    # roll, which would put both clicks near the part's middle; one that fell over (a can
+    # lying on its side) may have it upright, and then its x is the horizontal across it.
     across = np.array([R[0, 1], R[1, 1], 0.0])
+    if np.linalg.norm(across) < 0.5:
+        across = np.array([R[0, 0], R[1, 0], 0.0])
     across /= np.linalg.norm(across)
     out = []
     for sign in (1.0, -1.0):
