@@ -17,7 +17,9 @@ Where the jaw closed, in truth: the hand frame H as the jaw starts closing (the 
 step's first frame; the robot holds still while it closes), through the true camera at that frame and the forward kinematics of the joints, against
 the planned G mapped into the true world through the true camera at the scan's first frame
 (the plan lives in the navigation's world). The navigation's error at the scan's start and at
-the close are reported apart.
+the close are reported apart, and so is how far the object had moved from where the scan saw
+it when the jaw started closing (`object_moved_at_close_mm`: an arm that brushes it on the way
+moves it).
 
 Trials go to a log, one JSON line each (`--log`); a trial already in it is not run again, so
 the bench resumes where it stopped.
@@ -200,6 +202,13 @@ def trial(
             close = [s for s in record.steps if s.step == "close" and s.robot_time_s is not None]
             if close and closed is None:
                 closed = _hand_at_close(driver, kinematics, close[0].robot_time_s, frame_stamps)
+                if closed is not None:
+                    # Whether the object was where the plan saw it when the jaw closed (an arm
+                    # that brushes it on the way moves it).
+                    moved = np.asarray(driver.truth().objects[0].position) - np.asarray(
+                        obj.position
+                    )
+                    out["object_moved_at_close_mm"] = [round(float(v), 1) for v in 1e3 * moved]
             time.sleep(0.02)
         plan = console.grasps.get(plan.id)
         if closed is not None:
