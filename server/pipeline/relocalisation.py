@@ -53,13 +53,14 @@ NOT_FLOOR_HEIGHT_M = 0.015
 # How far the navigation may drift from the floor [m, m/s]: a fix whose offset from the
 # navigation has moved more than DRIFT_M + DRIFT_RATE_MPS * t from the first fix's, t the
 # robot time since it, or more than DRIFT_M from the median of the fixes of the last
-# JUMP_WINDOW_S, is refused (the fix counts as lost). DRIFT_M also bears the navigation's
-# white noise: with the dive sim's (5 mm per axis and sample) the offset moved 3.0-3.5 cm
-# from the oldest fix of the last 2 s three or four times in a 50 s mission. A template on something that moves with the camera (the robot itself) tracks
-# perfectly and says the camera stands still while the navigation says it moves: trusted,
-# the execution chased that offset and drove the vehicle over a metre away. The dive sim's
-# navigation drifts by 0.2 mm/s of bias and a 3 cm/min random walk; a DVL-aided INS by
-# 0.1-1 % of the distance it travels.
+# JUMP_WINDOW_S, is refused (the fix counts as lost). A template on something that moves
+# with the camera (the robot itself) tracks perfectly and says the camera stands still while
+# the navigation says it moves: trusted, the execution chased that offset and drove the
+# vehicle over a metre away. The dive sim's navigation drifts by 0.2 mm/s of bias and a
+# 3 cm/min random walk, a DVL-aided INS by 0.1-1 % of the distance it travels. DRIFT_M also
+# bears the navigation's white noise: with the dive sim's (5 mm per axis and sample) the
+# offset moved 3.0-3.5 cm from the oldest fix of the last 2 s three or four times in a 50 s
+# mission.
 DRIFT_M = 0.05
 DRIFT_RATE_MPS = 0.002
 DRIFT_RAD = 0.035
@@ -369,24 +370,24 @@ class Relocaliser:
         navigation's drift (see `DRIFT_M`), None when it can."""
         if self._first_fix is None:
             return None
-        checks = [(self._first_fix, self.drift_rate_mps, DRIFT_RATE_RAD_S, "the first fix")]
+        checks = [(self._first_fix, self.drift_rate_mps, DRIFT_RATE_RAD_S, "since the first fix")]
         window = [o for t, o in self._recent if stamp_s - t <= JUMP_WINDOW_S]
         if window:
             median = np.median(np.array(window), axis=0)
-            checks.append(((stamp_s, median), 0.0, 0.0, f"the last {JUMP_WINDOW_S:g} s"))
+            checks.append(((stamp_s, median), 0.0, 0.0, f"against the last {JUMP_WINDOW_S:g} s"))
         for (t0, o0), rate_m, rate_rad, since in checks:
             dt = max(0.0, stamp_s - t0)
             moved = float(np.linalg.norm(offset[:3] - o0[:3]))
             turned = abs(float(wrap_angle(offset[3] - o0[3])))
             if moved > self.drift_m + rate_m * dt:
                 return (
-                    f"the camera's fix moved {moved:.3f} m from the navigation since {since}, "
+                    f"the camera's fix moved {moved:.3f} m from the navigation {since}, "
                     f"more than it can drift ({self.drift_m + rate_m * dt:.3f} m)"
                 )
             if turned > DRIFT_RAD + rate_rad * dt:
                 return (
                     f"the camera's fix turned {math.degrees(turned):.1f} deg from the "
-                    f"navigation since {since}, more than it can drift"
+                    f"navigation {since}, more than it can drift"
                 )
         return None
 
