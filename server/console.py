@@ -255,6 +255,8 @@ class Console:
                 self.kinematics.copy(),
                 points_world=task.cloud()[0],
                 laser_rgb=(int(r), int(g), int(b)),
+                drift_m=self.config.execution.navigation_drift_m,
+                drift_rate_mps=self.config.execution.navigation_drift_mps,
             )
         except SeagraspError as exc:
             log.warning("scan %s: its floor cannot be followed: %s", rec.id, exc)

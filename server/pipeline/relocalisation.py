@@ -50,7 +50,8 @@ STRIPE_HALF_WIDTH_PX = 10.0
 LASER_LEAD = 40
 # Scan points this far above the floor plane are not floor (the object) [m].
 NOT_FLOOR_HEIGHT_M = 0.015
-# How far the navigation may drift from the floor [m, m/s]: a fix whose offset from the
+# How far the navigation may drift from the floor [m, m/s] (the defaults of the console's
+# `execution.navigation_drift_m` and `navigation_drift_mps`): a fix whose offset from the
 # navigation has moved more than DRIFT_M + DRIFT_RATE_MPS * t from the first fix's, t the
 # robot time since it, or more than DRIFT_M from the median of the fixes of the last
 # JUMP_WINDOW_S, is refused (the fix counts as lost). A template on something that moves

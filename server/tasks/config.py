@@ -111,6 +111,12 @@ class ExecutionConfig(Settings):
     # where it is, and after this long the execution fails rather than trust the drifting
     # navigation [s, robot time].
     visual_lost_timeout_s: float = setting(10.0, unit="s", gt=0.0)
+    # How far the navigation may drift from the scan's floor: a camera fix that puts it
+    # further (more than navigation_drift_m + navigation_drift_mps times the time since the
+    # first fix, or navigation_drift_m within 2 s) is refused as lost
+    # (`server.pipeline.relocalisation`) [m, m/s].
+    navigation_drift_m: float = setting(0.05, unit="m", gt=0.0)
+    navigation_drift_mps: float = setting(0.002, unit="m/s", ge=0.0)
     # The jaw: opening for the approach beyond the object's width, and the grip-force limit at
     # the fingertips (for fragile finds) [m, N]. Its closed command and effort per newton are
     # the robot's (`robot.jaw`).
