@@ -33,6 +33,7 @@ not shrink with the image). Peaks are raw pixels [row, col] as `detect_stripe` g
 
 from __future__ import annotations
 
+import math
 from typing import cast
 
 import numpy as np
@@ -63,6 +64,10 @@ ELONGATION = 5.0
 # frames, else the peak needs only to be within `motion_px` of the previous frame's light.
 FRAME_TOL_PX = 4.0
 MIN_SHIFT_ROWS = 5
+# Static light: the frames remembered, and how far the stripe must have moved since one of
+# them for its light at a peak's pixel to say the pixel is lit whatever the laser does [px at 640].
+STATIC_FRAMES = 12
+STATIC_BASELINE_PX = 3.0 * FRAME_TOL_PX
 _FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
 _LOG_WIDTH_RATIO = np.float32(np.log(WIDTH_RATIO))
 # Pointer-jumping rounds that find each chain's first peak: 2^k >= any chain's length.
@@ -89,18 +94,23 @@ class StripeFilter:
         self.min_support = max(MIN_SUPPORT_FLOOR, round(MIN_SUPPORT * row_scale))
         self.support_px = SUPPORT_PX * col_scale
         self.frame_tol_px = FRAME_TOL_PX * col_scale
+        self.static_baseline_px = STATIC_BASELINE_PX * col_scale
         self.motion_px = float(motion_px)
         self._height = h
-        # The previous frame's light: its column per row (NaN: none).
-        self._previous: npt.NDArray[np.float64] | None = None
+        # The last frames' light, newest first: its column per row (NaN: none), and the
+        # stripe's shift from each of them to the newest [px] (NaN: not measured).
+        self._light = np.full((0, h), np.nan)
+        self._moved = np.zeros(0)
 
     def __call__(self, stripe: StripePeaks) -> npt.NDArray[np.float64]:
         """The stripe's peaks (M, 2) [row, col] among a frame's `stripe` peaks, in order."""
         peaks = stripe.peaks
         rows = peaks[:, 0].astype(np.intp)
         cols = peaks[:, 1]
-        keep = self._pieces(rows, cols, stripe.sigma_px) | self._follows(rows, cols)
-        self._remember(rows, cols)
+        shift = self._shift(rows, cols)
+        keep = self._pieces(rows, cols, stripe.sigma_px) | self._follows(rows, cols, shift)
+        keep &= ~self._static(rows, cols, shift)
+        self._remember(rows, cols, shift)
         return peaks[keep]
 
     # -- internals -------------------------------------------------------------------------
@@ -160,25 +170,55 @@ class StripeFilter:
         piece = (count >= self.min_support) & (bottom - top + 1 >= ELONGATION * fwhm)
         return piece[parent]
 
+    def _shift(self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64]) -> float:
+        """The stripe's column shift since the previous frame [px]: the median change over
+        the rows with light in both (NaN: fewer than `MIN_SHIFT_ROWS` such rows)."""
+        if len(self._light) == 0 or len(rows) == 0:
+            return math.nan
+        before = self._light[0, rows]
+        both = np.isfinite(before)
+        if int(both.sum()) < MIN_SHIFT_ROWS:
+            return math.nan
+        return float(np.median(cols[both] - before[both]))
+
     def _follows(
-        self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64]
+        self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64], shift: float
     ) -> npt.NDArray[np.bool_]:
         """Which peaks have the previous frame's light in their row, moved by the stripe's
-        shift since then (see the module docstring)."""
-        if self._previous is None or len(rows) == 0:
+        `shift` since then, and are nearer there than where it was (see the module docstring)."""
+        if len(self._light) == 0 or len(rows) == 0:
             return np.zeros(len(rows), dtype=bool)
-        before = self._previous[rows]
-        both = np.isfinite(before)
-        if int(both.sum()) >= MIN_SHIFT_ROWS:
-            shift = float(np.median(cols[both] - before[both]))
-            return np.abs(cols - (before + shift)) <= self.frame_tol_px
-        return np.abs(cols - before) <= self.motion_px
+        before = self._light[0, rows]
+        if math.isnan(shift):
+            return np.abs(cols - before) <= self.motion_px
+        off = np.abs(cols - (before + shift))
+        # Strictly nearer where the stripe went: a patch that stays put, its peak a pixel or
+        # two from where it was, is within the tolerance of a stripe moving 3 px as well.
+        return (off <= self.frame_tol_px) & (off < np.abs(cols - before))
 
-    def _remember(self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64]) -> None:
-        """This frame's light (every peak) for the next frame."""
-        previous = np.full(self._height, np.nan)
-        previous[rows] = cols
-        self._previous = previous
+    def _static(
+        self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64], shift: float
+    ) -> npt.NDArray[np.bool_]:
+        """Which peaks sit where a remembered frame had light while the stripe was at least
+        `static_baseline_px` away (see the module docstring)."""
+        moved = self._moved + shift
+        far = np.abs(moved) >= self.static_baseline_px  # NaN (not measured) is never far
+        if len(rows) == 0 or not far.any():
+            return np.zeros(len(rows), dtype=bool)
+        then = self._light[far][:, rows]
+        return cast(
+            npt.NDArray[np.bool_], (np.abs(then - cols) <= self.frame_tol_px).any(axis=0)
+        )
+
+    def _remember(
+        self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64], shift: float
+    ) -> None:
+        """This frame's light (every peak) for the next frames, and the shifts to it."""
+        light = np.full((1, self._height), np.nan)
+        light[0, rows] = cols
+        keep = STATIC_FRAMES - 1
+        self._light = np.concatenate((light, self._light[:keep]))
+        self._moved = np.concatenate(([0.0], (self._moved + shift)[:keep]))
 
 
 def _both_ways(linked: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:

@@ -158,6 +158,30 @@ def test_a_short_piece_is_kept_when_it_follows_the_stripe_from_frame_to_frame() 
     assert len(kept_rows[2]) == 480 - 4
 
 
+def test_a_patch_that_stays_put_while_the_stripe_sweeps_is_dropped() -> None:
+    # Green algae in rows the stripe is not in: its peaks at one column (the patch's greenest
+    # pixel, 1 px of noise, the vehicle's drift moving it 0.2 px per frame), 40 rows tall and
+    # as narrow as the stripe, so a piece by its shape; the stripe sweeps 2.6 px per frame,
+    # within the frame-to-frame tolerance of standing still.
+    rng = np.random.default_rng(5)
+    filt = StripeFilter((640, 480), MOTION_PX)
+    patch_rows, stripe_rows = np.arange(100, 140), np.arange(200, 480)
+    patch_kept, stripe_kept = [], []
+    for k in range(30):
+        stripe_cols = 500.0 - 2.6 * k + 0.05 * stripe_rows
+        patch_cols = 300.0 + 0.2 * k + rng.normal(0.0, 1.0, patch_rows.size)
+        kept = filt(_peaks(np.r_[patch_rows, stripe_rows], np.r_[patch_cols, stripe_cols]))
+        rows = kept[:, 0].astype(int)
+        patch_kept.append(int(np.isin(rows, patch_rows).sum()))
+        stripe_kept.append(int(np.isin(rows, stripe_rows).sum()))
+    assert stripe_kept == [stripe_rows.size] * 30  # every stripe peak, every frame
+    # Until the stripe is 12 px from where it was, nothing tells the patch from the stripe ...
+    assert patch_kept[0] == patch_rows.size
+    # ... from then on (5 frames at 2.6 px) the patch makes (almost) no peak.
+    assert patch_kept[5] <= 2
+    assert patch_kept[6:] == [0] * 24
+
+
 def test_no_peaks_and_lone_frames() -> None:
     filt = StripeFilter((320, 240), 6.0)
     assert filt(_peaks([], [])).shape == (0, 2)
