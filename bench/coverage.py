@@ -77,6 +77,7 @@ from tests.evaluation import (  # noqa: E402
     TruthSurfaces,
     covered,
     navigation_to_truth,
+    object_box_px,
     true_object_upper_surface,
 )
 from tests.objects import MESHES  # noqa: E402
@@ -121,28 +122,6 @@ def _scan_params(mode: str, roi_object: tuple[int, int, int, int] | None) -> Sca
     if coverage == "single":
         return ScanParams(roi_object=roi_object)
     return ScanParams(coverage=coverage, roi_object=roi_object)
-
-
-def object_box_px(
-    truth: SimTruth, K: npt.NDArray[np.float64], size: tuple[int, int], margin_px: int = 8
-) -> tuple[int, int, int, int] | None:
-    """The box (x, y, w, h) [px of K] an operator would drag around the object on the live
-    view now: the true object meshes projected through the true camera (pinhole pixels of K,
-    as `roi_object` takes them), widened by `margin_px` and clipped to the image; None when
-    the object is not in view (under 16 px a side)."""
-    T_cw = np.linalg.inv(truth.T_world_camera)
-    pts = np.concatenate([o.vertices_world for o in truth.objects])
-    pc = pts @ T_cw[:3, :3].T + T_cw[:3, 3]
-    pc = pc[pc[:, 2] > 0.01]
-    if not len(pc):
-        return None
-    uv = (pc[:, :2] / pc[:, 2:3]) @ K[:2, :2].T + K[:2, 2]
-    w, h = size
-    x0, y0 = np.clip(np.floor(uv.min(axis=0)) - margin_px, 0, [w, h]).astype(int)
-    x1, y1 = np.clip(np.ceil(uv.max(axis=0)) + margin_px, 0, [w, h]).astype(int)
-    if x1 - x0 < 16 or y1 - y0 < 16:
-        return None
-    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
 
 
 def _offset_in_start_frame(

@@ -6,7 +6,9 @@ error, the navigation's drift), a random mean current, a full scan at `--width`,
 from the sim's truth with +/-3 px of uniform noise (the operator) on the scan's view (pinhole
 pixels of K: the view is undistorted), plan, approve, execute. A refused plan is clicked
 again on the object's next graspable part, as an operator would after reading the reason
-(counted as a retry). Success is what the console itself reports (the jaw holding after the
+(counted as a retry); when no part plans because the scan holds too few points on it (the
+default sweep missed it, or lit it too thinly), the operator marks the object on the live
+view (`roi_object`, the console plans the sweep over it) and scans again, once. Success is what the console itself reports (the jaw holding after the
 lift), cross-checked against the truth: the grasped part of the object rose by at least 10 cm.
 
 Scenes: each robot package's built-in ones (`GRASPABLE_SCENES`) and, for the arm5e-g500
@@ -66,6 +68,8 @@ from tests.evaluation import (  # noqa: E402
     GRASPABLE_SCENES,
     clicks_from_truth,
     grasped_point_rise,
+    object_box_px,
+    part_in_world,
 )
 from tests.objects import MESHES  # noqa: E402
 
@@ -148,34 +152,47 @@ def trial(
     with SimDriver(config) as driver:
         driver.reset(seed, sim_scene, mesh=mesh)
         console = Console(config, driver)
-        scan = console.start_scan(ScanParams())
-        while console.running_scan() is not None:
-            time.sleep(0.1)
-        scan = console.scans.get(scan.id)
-        out["points"] = scan.points
-        if scan.status != "done" or scan.T_world_camera is None:
-            return out | {
-                "why": f"scan {scan.status}: {scan.error}",
-                "wall_s": time.perf_counter() - t0,
-            }
-        assert scan.started_robot_s is not None
-        before = driver.truth()
-        start = driver.frame_truth(scan.started_robot_s)
-        out["nav_error_scan_start"] = _pose_error_mm(start)
-        # The true world from the console's (navigation's) one, at the scan's first frame.
-        T_true_nav = start.T_world_camera @ np.linalg.inv(np.asarray(scan.T_world_camera))
         info = driver.camera_info
-        out["stage"] = "plan"
-        reasons, plan, part = [], None, 0
-        for part in range(len(parts)):
-            # The view is the first frame undistorted to K: clicks are pinhole pixels of K.
-            p1, p2 = clicks_from_truth(before, start.T_world_camera, info.K, 3.0, rng, part,
-                                       parts=parts)  # fmt: skip
-            try:
-                plan = console.plan_grasp(scan.id, p1, p2, None)
+        scan, plan, part, reasons = None, None, 0, []
+        # The operator scans with the default sweep, clicks the parts in turn; when none of
+        # them was scanned well enough to plan (the sweep missed it, or lit it too thinly),
+        # marks the object on the live view (`roi_object`: its true meshes through the true
+        # camera, as `bench/coverage.py`'s marked mode) and scans again, once.
+        for marked in (False, True):
+            roi_object = (
+                object_box_px(driver.truth(), info.K, (info.width, info.height)) if marked else None
+            )
+            if marked and roi_object is None:
                 break
-            except SeagraspError as exc:
-                reasons.append(exc.message)
+            scan = console.start_scan(ScanParams(roi_object=roi_object))
+            while console.running_scan() is not None:
+                time.sleep(0.1)
+            scan = console.scans.get(scan.id)
+            out["points"] = scan.points
+            out["rescanned"] = marked
+            if scan.status != "done" or scan.T_world_camera is None:
+                return out | {
+                    "why": f"scan {scan.status}: {scan.error}",
+                    "wall_s": time.perf_counter() - t0,
+                }
+            assert scan.started_robot_s is not None
+            before = driver.truth()
+            start = driver.frame_truth(scan.started_robot_s)
+            out["nav_error_scan_start"] = _pose_error_mm(start)
+            # The true world from the console's (navigation's) one, at the scan's first frame.
+            T_true_nav = start.T_world_camera @ np.linalg.inv(np.asarray(scan.T_world_camera))
+            out["stage"] = "plan"
+            for part in range(len(parts)):
+                # The view is the first frame undistorted to K: clicks are pinhole pixels of K.
+                p1, p2 = clicks_from_truth(before, start.T_world_camera, info.K, 3.0, rng, part,
+                                           parts=parts)  # fmt: skip
+                try:
+                    plan = console.plan_grasp(scan.id, p1, p2, None)
+                    break
+                except SeagraspError as exc:
+                    reasons.append(exc.message)
+            if plan is not None or not all(_unscanned(r) for r in reasons):
+                break
         out["retries"] = len(reasons)
         if plan is None or plan.grasp is None:
             return out | {"why": f"no plan: {reasons[-1]}", "wall_s": time.perf_counter() - t0}
@@ -184,9 +201,7 @@ def trial(
         T_G[:3, 3] = plan.grasp.position_m
         G_true = (T_true_nav @ T_G)[:3, 3]
         obj = before.objects[0]
-        part_true = np.asarray(obj.position) + quat_wxyz_to_matrix(
-            obj.quaternion_wxyz
-        ) @ np.asarray(parts[part][0])
+        part_true, _ = part_in_world(obj, part, parts)
         # Where the plan put G against the clicked part's point, in truth (x, y, z [mm]).
         out["G_vs_part_mm"] = [round(float(v), 1) for v in 1e3 * (G_true - part_true)]
         out["stage"] = "execution"
@@ -229,6 +244,13 @@ def trial(
         }
 
 
+def _unscanned(reason: str) -> bool:
+    """Whether a plan's refusal says the clicked part was not scanned (too few points in the
+    slab, or only the floor's: the fingertips would go below it), not that it cannot be
+    grasped."""
+    return "too few points" in reason or "would go below the floor" in reason
+
+
 def _key(r: dict[str, Any]) -> tuple[Any, ...]:
     return (r["realism"], r["robot"], r["width"], r["scene"], r["seed"])
 
@@ -263,14 +285,18 @@ def report(
         '`dive`: `sim.realism = "dive"` (drifting navigation, tilting vehicle, '
         "DVL, lens, relief, marine snow, the laser's mount error). Meshes (`mesh:<name>`) are "
         "`tests/objects.py`'s, in the sim's scene \"mesh\". Success: the console's (the jaw "
-        "holds after the lift); truth: the grasped part rose >= 10 cm. Jaw at closing: the "
+        "holds after the lift); truth: the grasped part rose >= 10 cm. When no part of the default "
+        "scan plans for want of points (the sweep missed the part), the operator marks the "
+        "object on the live view (`roi_object`: the true meshes through the true camera, +8 px) "
+        "and scans again, once. Jaw at closing: the "
         "hand frame H in truth as the jaw starts closing, against the planned G mapped into the "
         "true world through the true camera at the scan's first frame.",
         "",
         "| profile | robot | scene | trials | succeeded (console) | lifted >= 10 cm (truth) | "
-        "plans needing a re-click | jaw vs G at closing, median [mm] | navigation error at "
-        "closing, median [mm] | median wall per mission [s] | failures |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "plans needing a re-click | scans again with the object marked | jaw vs G at closing, "
+        "median [mm] | navigation error at closing, median [mm] | median wall per mission [s] | "
+        "failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     goals: list[tuple[str, str, float, int]] = []
     closes: list[float] = []
@@ -288,6 +314,7 @@ def report(
         ok = sum(bool(r["ok"]) for r in rs)
         truth_ok = sum(bool(r.get("truth_ok")) for r in rs)
         retried = sum(1 for r in rs if r.get("retries"))
+        rescanned = sum(1 for r in rs if r.get("rescanned"))
         wall = statistics.median(float(r["wall_s"]) for r in rs)
         close = [c for r in rs if (c := _close_m(r)) is not None]
         nav = [
@@ -303,7 +330,7 @@ def report(
         )
         lines.append(
             f"| {realism} | {robot} | {scene} | {n} | {ok} ({100 * ok / n:.0f} %) | {truth_ok} | "
-            f"{retried} | {1e3 * statistics.median(close) if close else float('nan'):.1f} | "
+            f"{retried} | {rescanned} | {1e3 * statistics.median(close) if close else float('nan'):.1f} | "
             f"{statistics.median(nav) if nav else float('nan'):.1f} | {wall:.0f} | {fails} |"
         )
         if realism == "dive":

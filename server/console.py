@@ -706,7 +706,8 @@ class Console:
         if scan.T_world_camera is None or scan.points == 0:
             raise PipelineError(f"scan '{scan_id}' has no points to plan on")
         info = self.driver.camera_info
-        nav = self.driver.read_state().vehicle
+        state = self.driver.read_state()
+        nav = state.vehicle
         with self._plan_lock:
             prepared = self._prepared_cloud(scan)
             planned = plan_grasp_motion(
@@ -723,6 +724,8 @@ class Console:
                 grasp=self.config.grasp,
                 approach=self.config.execution,
                 prepared=prepared,
+                # The swing to the grasp posture starts where the arm is now (it holds there).
+                arm_start={n: state.joints[n] for n in self.config.robot.joint_names},
             )
         plan, ik, T_G = planned.plan, planned.ik, planned.T_world_grasp
         record = GraspRecord(
@@ -741,6 +744,7 @@ class Console:
             ik=IKSummary.of(ik),
             jaw_open_rad=planned.jaw_open_rad,
             pregrasp_vehicle_pose=planned.pregrasp_vehicle,
+            staging_vehicle_pose=planned.staging_vehicle,
             floor_z_m=plan.floor_z_m,
             planned_from_vehicle=replace(nav, roll=0.0, pitch=0.0),
             cropped_points=tuple((x, y, z) for x, y, z in plan.points_world.tolist()),

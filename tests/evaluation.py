@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
-from server.drivers.sim.driver import SimTruth
+from server.drivers.sim.driver import ObjectTruth, SimTruth
 from server.drivers.sim.floor import FloorTruth
 
 # Spacing of the surface samples [m]; point-to-plane at the nearest sample makes the error
@@ -91,10 +91,11 @@ class TruthSurfaces:
 # the half-width of the two clicks across it: the amphora by the lip band or the neck (the jaw
 # cannot span the belly and the foot lies in the laser's shadow; the handles, rolled by the
 # seed, may be in the way of one of them), the urchin and the sea cucumber across their bodies.
+# The points are the nominal shape's; a seeded one's come from `part_in_world`.
 GRASP_PARTS: dict[str, tuple[tuple[tuple[float, float, float], float], ...]] = {
     "amphora": (
-        ((0.222, 0.0, 0.11), 0.05),
-        ((0.215, 0.0, 0.11), 0.045),
+        ((0.216, 0.0, 0.11), 0.05),  # the lip band's middle (it spans 0.206-0.226)
+        ((0.211, 0.0, 0.11), 0.045),
         ((0.19, 0.0, 0.11), 0.045),
         ((0.17, 0.0, 0.11), 0.05),
     ),
@@ -106,6 +107,56 @@ GRASP_PARTS: dict[str, tuple[tuple[tuple[float, float, float], float], ...]] = {
         ((0.02, 0.0, 0.012), 0.03),
     ),
 }
+
+
+# The nominal half-length along x [m] of the objects whose seeded shapes are longer or shorter
+# (the amphora by 0.92-1.06): a part given for the nominal shape is that share of the way
+# along a seeded one (the amphora's lip band stays the last 20 mm of its length, scaled; at
+# the nominal x, a short amphora's part would be off its mouth, in the water).
+NOMINAL_HALF_LENGTH_M: dict[str, float] = {"amphora": 0.23}  # `assets.amphora(None)`
+
+
+def part_in_world(
+    obj: ObjectTruth,
+    part: int = 0,
+    parts: tuple[tuple[tuple[float, float, float], float], ...] | None = None,
+) -> tuple[npt.NDArray[np.float64], float]:
+    """(the centre of `obj`'s grasp part `part` in the world [m] (3,), the clicks' half-width
+    across it [m]): `GRASP_PARTS[obj.name]` (or `parts`), scaled along x with a seeded shape's
+    length (`NOMINAL_HALF_LENGTH_M`)."""
+    from server.pipeline.transforms import quat_wxyz_to_matrix
+
+    centre_obj, half = (parts or GRASP_PARTS[obj.name])[part]
+    R = quat_wxyz_to_matrix(obj.quaternion_wxyz)
+    p = np.asarray(obj.position)
+    local = np.array(centre_obj, dtype=np.float64)
+    nominal = NOMINAL_HALF_LENGTH_M.get(obj.name)
+    if nominal is not None:
+        half_length = float(((obj.vertices_world - p) @ R[:, 0]).max())
+        local[0] *= half_length / nominal
+    return p + R @ local, half
+
+
+def object_box_px(
+    truth: SimTruth, K: npt.NDArray[np.float64], size: tuple[int, int], margin_px: int = 8
+) -> tuple[int, int, int, int] | None:
+    """The box (x, y, w, h) [px of K] an operator would drag around the object on the live
+    view now: the true object meshes projected through the true camera (pinhole pixels of K,
+    as `roi_object` takes them), widened by `margin_px` and clipped to the image; None when
+    the object is not in view (under 16 px a side)."""
+    T_cw = np.linalg.inv(truth.T_world_camera)
+    pts = np.concatenate([o.vertices_world for o in truth.objects])
+    pc = pts @ T_cw[:3, :3].T + T_cw[:3, 3]
+    pc = pc[pc[:, 2] > 0.01]
+    if not len(pc):
+        return None
+    uv = (pc[:, :2] / pc[:, 2:3]) @ K[:2, :2].T + K[:2, 2]
+    w, h = size
+    x0, y0 = np.clip(np.floor(uv.min(axis=0)) - margin_px, 0, [w, h]).astype(int)
+    x1, y1 = np.clip(np.ceil(uv.max(axis=0)) + margin_px, 0, [w, h]).astype(int)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
 
 
 # The scenes each robot package's jaw can take (the Alpha 5's opens 0.05 m: only the sea
@@ -138,10 +189,8 @@ def clicks_from_truth(
     from server.pipeline.transforms import quat_wxyz_to_matrix
 
     obj = truth.objects[0]
-    centre_obj, half = (parts or GRASP_PARTS[obj.name])[part]
+    centre, half = part_in_world(obj, part, parts)
     R = quat_wxyz_to_matrix(obj.quaternion_wxyz)
-    p = np.asarray(obj.position)
-    centre = p + R @ np.asarray(centre_obj)
     # Across the part as the operator sees it from above: the object's y made horizontal. An
     # object that rolled on a sloping floor (a bottle on its side) has its y tilted by the
     # roll, which would put both clicks near the part's middle; one that fell over (a can
@@ -179,10 +228,11 @@ def grasped_point_rise(
     from server.pipeline.transforms import quat_wxyz_to_matrix
 
     o0, o1 = before.objects[0], after.objects[0]
-    p_object = np.asarray((parts or GRASP_PARTS[o0.name])[part][0])
-    z0 = (np.asarray(o0.position) + quat_wxyz_to_matrix(o0.quaternion_wxyz) @ p_object)[2]
-    z1 = (np.asarray(o1.position) + quat_wxyz_to_matrix(o1.quaternion_wxyz) @ p_object)[2]
-    return float(z1 - z0)
+    centre0, _ = part_in_world(o0, part, parts)
+    # The same material point later: the object's motion since, applied to it.
+    R0, R1 = quat_wxyz_to_matrix(o0.quaternion_wxyz), quat_wxyz_to_matrix(o1.quaternion_wxyz)
+    centre1 = np.asarray(o1.position) + R1 @ R0.T @ (centre0 - np.asarray(o0.position))
+    return float(centre1[2] - centre0[2])
 
 
 # The upper surface of an object (coverage): faces whose outward normal has a world z above

@@ -111,6 +111,10 @@ class GraspRecord:
     # The vehicle pose that puts H at the pre-grasp above G (the approach runs from it along
     # G's Z), and the jaw opening for the approach [rad].
     pregrasp_vehicle_pose: Pose | None = None
+    # The vehicle pose the arm swings to its grasp posture from, over the pre-grasp high
+    # enough for the swing to clear the scanned surfaces (None: the pre-grasp's, as older
+    # plans have it).
+    staging_vehicle_pose: Pose | None = None
     jaw_open_rad: float = 0.6
     floor_z_m: float = 0.0
     # Vehicle navigation pose when the plan was made (a plan is stale once it drifted away).
@@ -159,7 +163,12 @@ class GraspRecord:
         return cls(**{**values, **poses, **typed})
 
 
-_POSE_FIELDS = ("vehicle_pose", "pregrasp_vehicle_pose", "planned_from_vehicle")
+_POSE_FIELDS = (
+    "vehicle_pose",
+    "pregrasp_vehicle_pose",
+    "staging_vehicle_pose",
+    "planned_from_vehicle",
+)
 
 
 def _pixel(values: Any, what: str) -> Pixel:

@@ -26,6 +26,14 @@ from server.pipeline.transforms import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 
 # Points along the forearm and jaw checked on the approach, per metre of link.
 _LINK_SAMPLES_PER_M = 100
+# The arm's swing to its grasp posture is checked every this much of its longest joint
+# travel [rad] (about 1 cm at the hand).
+_SWING_STEP_RAD = 0.02
+# The heights over the pre-grasp tried for the swing: steps of, up to [m].
+SWING_RAISE_STEP_M = 0.02
+SWING_RAISE_MAX_M = 0.30
+# The descent from the swing's height to the pre-grasp is checked every [m].
+_DESCENT_STEP_M = 0.015
 
 VehiclePose4 = tuple[float, float, float, float]  # x, y, z [m], yaw [rad], world
 
@@ -46,6 +54,8 @@ class ApproachSettings(Protocol):
     def obstacle_min_neighbours(self) -> int: ...
     @property
     def link_clearance_m(self) -> float: ...
+    @property
+    def arm_speed_fraction(self) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -135,6 +145,10 @@ class PlannedGrasp:
     T_world_grasp: npt.NDArray[np.float64]
     pregrasp_vehicle: Pose  # vehicle with H at the pre-grasp, world frame
     jaw_open_rad: float
+    # The vehicle pose the arm swings to its grasp posture from (the pre-grasp's, raised
+    # until the swing clears the cloud: `staging_vehicle_pose`); the pre-grasp's without
+    # the arm's start joints.
+    staging_vehicle: Pose | None = None
 
 
 def jaw_opening_for(width_m: float, margin_m: float, kinematics: RobotKinematics) -> float:
@@ -175,6 +189,7 @@ def plan_grasp_motion(
     grasp: GraspConfig,
     approach: ApproachSettings,
     prepared: PreparedCloud | None = None,
+    arm_start: Mapping[str, float] | None = None,
 ) -> PlannedGrasp:
     """The whole plan for two clicks: G, the jaw's opening, the IK, the approach checked.
 
@@ -185,10 +200,12 @@ def plan_grasp_motion(
         vehicle_seed: the vehicle's pose now (x, y, z [m], yaw [rad]), the IK's seed.
         ik, kinematics: the robot's solver and kinematics (scratch data: one per thread).
         prepared: the cloud and WMC0 prepared for many plans on one scan (the same plan, faster).
+        arm_start: the arm's and the jaw's joints now [rad or m]; given, the plan holds the
+            height its swing to the grasp posture clears the cloud from (`staging_vehicle_pose`).
 
     Raises:
         InvalidInputError: bad clicks. PipelineError: no valid grasp, with the reason (too few
-        points, too wide, floor, IK, approach path).
+        points, too wide, floor, IK, approach path, no height the arm's swing clears).
     """
     plan = plan_grasp(
         points_world,
@@ -227,11 +244,26 @@ def plan_grasp_motion(
         slab_m,
         points_camera=prepared.points_camera if prepared is not None else None,
     )
+    staging = None
+    if arm_start is not None:
+        speeds = {n: approach.arm_speed_fraction * kinematics.robot.max_speed[n] for n in arm_start}
+        goal = {**result.arm_joints, kinematics.robot.jaw_joint: jaw_open}
+        staging = staging_vehicle_pose(
+            points_world,
+            plan.floor,
+            path[0],
+            arm_start,
+            goal,
+            speeds,
+            kinematics=kinematics,
+            floor_clearance_m=grasp.floor_clearance_m,
+            approach=approach,
+        )
     check_approach(
         points_world,
         slab,
         plan.floor,
-        path,
+        descent_vehicle_poses(staging, path[0]) + path if staging is not None else path,
         result.arm_joints,
         jaw_open,
         kinematics=kinematics,
@@ -244,7 +276,95 @@ def plan_grasp_motion(
         T_world_grasp=T_G,
         pregrasp_vehicle=Pose(*path[0]),
         jaw_open_rad=jaw_open,
+        staging_vehicle=Pose(*staging) if staging is not None else None,
     )
+
+
+def swing_configurations(
+    start: Mapping[str, float], goal: Mapping[str, float], speeds: Mapping[str, float]
+) -> list[dict[str, float]]:
+    """The joints along a move from `start` to `goal` [rad or m], each joint at its own
+    constant `speeds` (the drivers' ramps): they arrive at different times, so the path is
+    not the straight line in joint space (a shoulder that arrives first leaves the forearm
+    pointing down while the elbow still turns). Sampled every `_SWING_STEP_RAD` of the
+    longest travel, both ends included; the joints of `goal` only."""
+    delta = {n: float(goal[n]) - float(start[n]) for n in goal}
+    longest = max((abs(d) for d in delta.values()), default=0.0)
+    if longest == 0.0:
+        return [dict(goal)]
+    duration = max(abs(d) / max(float(speeds[n]), 1e-9) for n, d in delta.items())
+    out = []
+    for t in np.linspace(0.0, duration, max(2, math.ceil(longest / _SWING_STEP_RAD) + 1)):
+        out.append(
+            {
+                n: float(goal[n])
+                if abs(d) <= speeds[n] * t
+                else float(start[n]) + math.copysign(speeds[n] * t, d)
+                for n, d in delta.items()
+            }
+        )
+    return out
+
+
+def staging_vehicle_pose(
+    points_world: npt.NDArray[np.float64],
+    floor: FloorModel | float,
+    pregrasp: VehiclePose4,
+    arm_from: Mapping[str, float],
+    arm_to: Mapping[str, float],
+    speeds: Mapping[str, float],
+    *,
+    kinematics: RobotKinematics,
+    floor_clearance_m: float,
+    approach: ApproachSettings,
+) -> VehiclePose4:
+    """Where the vehicle waits while the arm swings from `arm_from` to `arm_to` (the arm's
+    joints and the jaw's, at `speeds`, `swing_configurations`): the pre-grasp pose raised by
+    the least multiple of `SWING_RAISE_STEP_M` at which the forearm and the fingers keep
+    `link_clearance_m` from every scanned surface (the grasped part's too: the swing must not
+    brush the object it is about to take) and clear the floor. An arm that swung at the
+    pre-grasp height would sweep the fingers through an object taller than its grasped
+    part (an amphora's belly beside its lip), and push it away before the approach.
+
+    Raises:
+        PipelineError: no height up to `SWING_RAISE_MAX_M` over the pre-grasp clears it.
+    """
+    model = floor if isinstance(floor, FloorModel) else FloorModel.level(floor)
+    obstacles = _Obstacles(points_world, np.arange(0), model, floor_clearance_m, approach)
+    jaw = kinematics.robot.jaw_joint
+    pts = np.concatenate(
+        [
+            link_points(
+                kinematics,
+                pregrasp,
+                {n: v for n, v in q.items() if n != jaw},
+                q.get(jaw, float(arm_to.get(jaw, 0.0))),
+            )[0]
+            for q in swing_configurations(arm_from, arm_to, speeds)
+        ]
+    )
+    over = model.over(pts)
+    for k in range(round(SWING_RAISE_MAX_M / SWING_RAISE_STEP_M) + 1):
+        dz = k * SWING_RAISE_STEP_M
+        if float(over.min()) + dz < 0.5 * floor_clearance_m:
+            continue
+        if not obstacles.hits(pts + np.array([0.0, 0.0, dz])).any():
+            x, y, z, yaw = pregrasp
+            return (x, y, z + dz, yaw)
+    raise PipelineError(
+        "the arm cannot swing to its grasp posture clear of the scanned surfaces from up to "
+        f"{100 * SWING_RAISE_MAX_M:.0f} cm over the pre-grasp: choose another part, or move the "
+        "arm nearer its grasp posture first"
+    )
+
+
+def descent_vehicle_poses(staging: VehiclePose4, pregrasp: VehiclePose4) -> list[VehiclePose4]:
+    """Vehicle poses from `staging` down to (not including) `pregrasp`, every `_DESCENT_STEP_M`,
+    the arm held in its grasp posture (checked as the approach is)."""
+    gap = float(np.linalg.norm(np.subtract(staging[:3], pregrasp[:3])))
+    n = math.ceil(gap / _DESCENT_STEP_M)
+    a, b = np.asarray(staging, dtype=np.float64), np.asarray(pregrasp, dtype=np.float64)
+    return [tuple(float(v) for v in a + (b - a) * (i / n)) for i in range(n)]  # type: ignore[misc]
 
 
 _FINGER_NAMES = ("first finger", "second finger", "third finger", "finger")
@@ -296,19 +416,7 @@ def check_approach(
     what stands more than `floor_clearance_m` over the floor under it, not over one height:
     on a sloping, rippled seabed the floor's own bumps are floor."""
     model = floor if isinstance(floor, FloorModel) else FloorModel.level(floor)
-    others = np.ones(len(points_world), dtype=bool)
-    others[slab] = False
-    # The floor is checked by height; the cloud check covers everything standing on it.
-    finite = np.isfinite(points_world).all(axis=1)
-    others &= finite
-    others[finite] &= model.over(points_world[finite]) > floor_clearance_m
-    obstacles = points_world[others]
-    tree = cKDTree(obstacles) if len(obstacles) else None
-    # An obstacle is a surface: lone points (noise, a glint) and thin sparse ones (an urchin's
-    # spines, weed), which the fingers push aside, are not: at least `obstacle_min_neighbours`
-    # other points within `obstacle_radius_m` (`remove_outliers`). Decided only for the points
-    # the links come near (1: a surface, 0: not, -1: not asked yet), from the same tree.
-    surface = np.full(len(obstacles), -1 if approach.obstacle_min_neighbours > 0 else 1, np.int8)
+    obstacles = _Obstacles(points_world, slab, model, floor_clearance_m, approach)
     posed: tuple[npt.NDArray[np.float64], list[str], VehiclePose4] | None = None
     for k, q_vehicle in enumerate(path):
         if posed is not None and q_vehicle[3] == posed[2][3]:
@@ -326,26 +434,64 @@ def check_approach(
                 if low < 0
                 else "the approach brings the jaw within a few millimetres of the floor"
             )
-        if tree is not None:
-            near = tree.query_ball_point(pts, approach.link_clearance_m)
-            sizes = np.fromiter((len(n) for n in near), np.intp, len(near))
-            if not sizes.any():
-                continue
-            flat = np.concatenate([n for n in near if n]).astype(np.intp)
-            ask = np.unique(flat[surface[flat] < 0])
-            if len(ask):
-                counts = tree.query_ball_point(
-                    obstacles[ask], approach.obstacle_radius_m, return_length=True
-                )
-                surface[ask] = counts - 1 >= approach.obstacle_min_neighbours
-            hits = np.zeros(len(pts), np.intp)
-            np.add.at(hits, np.repeat(np.arange(len(pts)), sizes), surface[flat])
-            if np.any(hits > 0):
-                first = int(np.flatnonzero(hits > 0)[0])
-                height = 1e3 * float(model.over(pts[first : first + 1])[0])
-                raise PipelineError(
-                    f"the approach path runs the {names[first]} through {int(hits.sum())} scanned points "
-                    f"outside the grasp slab, {height:.0f} mm over the floor, "
-                    f"{100 * k // max(len(path) - 1, 1)} % of the way down (another part of the object "
-                    "or a rock): choose another part or widen the slab"
-                )
+        hits = obstacles.hits(pts)
+        if np.any(hits > 0):
+            first = int(np.flatnonzero(hits > 0)[0])
+            height = 1e3 * float(model.over(pts[first : first + 1])[0])
+            raise PipelineError(
+                f"the approach path runs the {names[first]} through {int(hits.sum())} scanned points "
+                f"outside the grasp slab, {height:.0f} mm over the floor, "
+                f"{100 * k // max(len(path) - 1, 1)} % of the way down (another part of the object "
+                "or a rock): choose another part or widen the slab"
+            )
+
+
+class _Obstacles:
+    """The scanned surfaces standing on the floor that the links keep clear of: the cloud's
+    points (but `exclude`, indices) more than `floor_clearance_m` over the floor model under
+    them (on a sloping, rippled seabed the floor's own bumps are floor), and of those only
+    the surfaces: lone points (noise, a glint) and thin sparse ones (an urchin's spines, weed),
+    which the fingers push aside, are not (at least `obstacle_min_neighbours` other points
+    within `obstacle_radius_m`, as `remove_outliers`). Which points are surface is decided only
+    for those the links come near, once, from the same tree."""
+
+    def __init__(
+        self,
+        points_world: npt.NDArray[np.float64],
+        exclude: npt.NDArray[np.intp],
+        model: FloorModel,
+        floor_clearance_m: float,
+        approach: ApproachSettings,
+    ) -> None:
+        others = np.ones(len(points_world), dtype=bool)
+        others[exclude] = False
+        finite = np.isfinite(points_world).all(axis=1)
+        others &= finite
+        others[finite] &= model.over(points_world[finite]) > floor_clearance_m
+        self.points = points_world[others]
+        self._tree = cKDTree(self.points) if len(self.points) else None
+        self._approach = approach
+        # 1: a surface point, 0: not, -1: not asked yet.
+        self._surface = np.full(
+            len(self.points), -1 if approach.obstacle_min_neighbours > 0 else 1, np.int8
+        )
+
+    def hits(self, pts: npt.NDArray[np.float64]) -> npt.NDArray[np.intp]:
+        """(K,) how many surface points are within `link_clearance_m` of each of the (K, 3)
+        link points, world [m]."""
+        out = np.zeros(len(pts), np.intp)
+        if self._tree is None:
+            return out
+        near = self._tree.query_ball_point(pts, self._approach.link_clearance_m)
+        sizes = np.fromiter((len(n) for n in near), np.intp, len(near))
+        if not sizes.any():
+            return out
+        flat = np.concatenate([n for n in near if n]).astype(np.intp)
+        ask = np.unique(flat[self._surface[flat] < 0])
+        if len(ask):
+            counts = self._tree.query_ball_point(
+                self.points[ask], self._approach.obstacle_radius_m, return_length=True
+            )
+            self._surface[ask] = counts - 1 >= self._approach.obstacle_min_neighbours
+        np.add.at(out, np.repeat(np.arange(len(pts)), sizes), self._surface[flat])
+        return out

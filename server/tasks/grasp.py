@@ -524,11 +524,20 @@ class GraspTask(RobotTask):
         return all(abs(q[n] - sent[n]) < ARRIVED[self._types[n]] for n in self.robot.arm_joints)
 
     def _to_pregrasp(self) -> None:
-        """Vehicle to the pre-grasp pose (H above G) while the arm takes its grasp posture."""
+        """Vehicle to the pre-grasp pose (H above G), the arm to its grasp posture: the
+        vehicle first to the plan's staging pose over the pre-grasp with the arm held, the arm
+        swings there (high enough to clear what the scan saw), then the vehicle down. A plan
+        without a staging pose (an older one) moves both at once."""
         self._step("pre_grasp")
         self._visual = self._relocalisation is not None
+        pre = self._pose("pregrasp_vehicle_pose")
+        staging = self.record.staging_vehicle_pose
+        if staging is not None:
+            self._vehicle_to(staging, "the vehicle to reach the height the arm swings from")
         sent = self._arm_targets(self.record.arm_joints, jaw=self.record.jaw_open_rad)
-        self._vehicle_to(self._pose("pregrasp_vehicle_pose"), "the vehicle to reach the pre-grasp")
+        if staging is not None:
+            self._wait(lambda: self._arm_arrived(sent), "the arm to reach its grasp posture")
+        self._vehicle_to(pre, "the vehicle to reach the pre-grasp")
         self._wait(lambda: self._arm_arrived(sent), "the arm to reach its grasp posture")
 
     def _approach(self) -> None:

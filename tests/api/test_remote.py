@@ -107,11 +107,14 @@ def _plan_over_the_link(remote: Remote, scan: dict[str, Any]) -> dict[str, Any]:
     assert remote.api is not None
     built = build_scene(load_config(remote.config_path), 0, "amphora")
     yaw = built.object_yaw_rad
+    R = np.array(
+        [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1]]
+    )
     obj = ObjectTruth(
         built.asset.name,
         tuple(built.object_pos_world),
         (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)),
-        built.asset.visual.vertices,
+        built.asset.visual.vertices @ R.T + np.asarray(built.object_pos_world),
         built.asset.visual.faces,
     )
     level = Pose(0.0, 0.0, 0.0, 0.0)

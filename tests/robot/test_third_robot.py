@@ -21,13 +21,12 @@ from server.errors import PipelineError
 from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.planning import plan_grasp_motion
-from server.pipeline.transforms import quat_wxyz_to_matrix
 from server.robot.fk_check import fk_disagreement_m
 from server.robot.model import read_description
 from server.robot.package import ROBOTS_DIR
 from server.scans.store import read_ply
 from server.tasks.headless import run_sim_scan
-from tests.evaluation import GRASP_PARTS, TruthSurfaces, clicks_from_truth
+from tests.evaluation import GRASP_PARTS, TruthSurfaces, clicks_from_truth, part_in_world
 
 HERE = Path(__file__).resolve().parent
 # The package's name is its folder's: tests/robot/urdf-arm, found through robot_dirs=[HERE].
@@ -195,10 +194,7 @@ def test_a_headless_scan_of_the_amphora_gives_a_cloud_that_plans_a_grasp(
     assert planned.ik.converged and planned.ik.position_error_m < 1e-4
     assert planned.plan.points_used >= config.grasp.min_points
     # G is on the clicked part, and the planned vehicle pose and arm put H on it.
-    obj = truth.objects[0]
-    part_world = np.asarray(obj.position) + quat_wxyz_to_matrix(obj.quaternion_wxyz) @ np.asarray(
-        GRASP_PARTS["amphora"][part][0]
-    )
+    part_world, _ = part_in_world(truth.objects[0], part)
     assert np.linalg.norm(planned.T_world_grasp[:2, 3] - part_world[:2]) < 0.03
     q = kinematics.configuration(planned.ik.q_vehicle, planned.ik.arm_joints)
     np.testing.assert_allclose(kinematics.frame_poses(q)["hand"], planned.T_world_grasp, atol=1e-4)
