@@ -67,6 +67,8 @@ DRIFT_RATE_MPS = 0.002
 DRIFT_RAD = 0.035
 DRIFT_RATE_RAD_S = 0.0005
 JUMP_WINDOW_S = 2.0
+# Refused fixes are logged at most once per this much robot time [s].
+REFUSED_LOG_S = 10.0
 # The live attitude's line fit looks back this far [s]: a tilt error of e rad moves the
 # visual position by e times the altitude, so the fit trades the IMU's noise for its lag.
 ATTITUDE_WINDOW_S = 0.3
@@ -232,6 +234,8 @@ class Relocaliser:
         # Fixes refused as implausible (`refused_reason` says why the last one was).
         self.refused = 0
         self.refused_reason: str | None = None
+        # The last warning of a refusal: (its stamp [s], `refused` then).
+        self._logged: tuple[float, int] | None = None
         self.T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
         self.T_camera_vehicle = np.linalg.inv(np.asarray(T_vehicle_camera, dtype=np.float64))
         self.kinematics = kinematics
@@ -343,9 +347,18 @@ class Relocaliser:
             )
             reason = self._implausible(float(stamp_s), offset)
             if reason is not None:
-                if self.refused_reason is None:  # once per streak
-                    log.warning("relocalisation: fix refused at %.2f s: %s", stamp_s, reason)
                 self.refused += 1
+                # At most once per `REFUSED_LOG_S`: a template that stays off refuses frame
+                # after frame, between the odd fix that passes.
+                if self._logged is None or stamp_s - self._logged[0] >= REFUSED_LOG_S:
+                    since = self.refused - (self._logged[1] if self._logged else 0)
+                    log.warning(
+                        "relocalisation: fix refused at %.2f s (%d since the last warning): %s",
+                        stamp_s,
+                        since,
+                        reason,
+                    )
+                    self._logged = (float(stamp_s), self.refused)
                 offset = None
             self.refused_reason = reason
         if offset is not None:
