@@ -89,8 +89,11 @@ def _wait(
 
 
 # Where an operator clicks on each scene's object, in the object's frame (x along the
-# amphora's axis, z up): the middle of the part to grasp [m] and half its width across (its y).
-DEMO_PARTS = {"amphora": ((0.222, 0.0, 0.11), 0.05), "urchin": ((0.0, 0.0, 0.045), 0.05)}
+# amphora's axis, z up): the middle of the part to grasp [m] and half its width across (its y),
+# for the nominal shape (the amphora's lip band; 0.23 m its half-length, which a seeded
+# amphora scales by 0.92-1.06, and its lip band with it).
+DEMO_PARTS = {"amphora": ((0.216, 0.0, 0.11), 0.05), "urchin": ((0.0, 0.0, 0.045), 0.05)}
+NOMINAL_HALF_LENGTH_M = {"amphora": 0.23}
 
 
 def sim_demo_clicks(client: ConsoleClient, scan: dict) -> tuple[list[float], list[float]]:
@@ -104,11 +107,19 @@ def sim_demo_clicks(client: ConsoleClient, scan: dict) -> tuple[list[float], lis
     cam = client.get("/api/camera", "reading the camera")
     centre_obj, half_m = DEMO_PARTS[obj["name"]]
     R, p = quat_wxyz_to_matrix(obj["quaternion_wxyz"]), np.asarray(obj["position"])
+    if obj["name"] in NOMINAL_HALF_LENGTH_M:
+        half_length = float(((np.asarray(obj["mesh"]["vertices"]) - p) @ R[:, 0]).max())
+        scale = half_length / NOMINAL_HALF_LENGTH_M[obj["name"]]
+        centre_obj = (centre_obj[0] * scale, *centre_obj[1:])
     K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
-    T_camera_world = np.linalg.inv(np.asarray(scan["T_world_camera"]))
+    # The view is the true camera's at the scan's first frame, the object's pose the true
+    # world's: the scan's own `T_world_camera` is the navigation's (centimetres and a degree
+    # or two off on a dive), so the clicks go through the true one.
+    start = client.get(f"/api/sim/truth/scans/{scan['id']}", "reading the scan's true camera")
+    T_camera_world = np.linalg.inv(np.asarray(start["T_world_camera"]))
     clicks = []
     for sign in (1.0, -1.0):
-        p_world = p + R @ (np.asarray(centre_obj) + [0.0, sign * half_m, 0.0])
+        p_world = p + R @ (np.asarray(centre_obj, dtype=float) + [0.0, sign * half_m, 0.0])
         p_cam = T_camera_world[:3, :3] @ p_world + T_camera_world[:3, 3]
         u, v = (K @ (p_cam / p_cam[2]))[:2]
         clicks.append([float(u), float(v)])
