@@ -26,14 +26,18 @@ def machine() -> str:
 
 
 def code_version() -> str:
-    """The commit the bench runs (short hash), with "+dirty" when the work tree differs from
-    it: every trial line of a resumable bench carries it, so a report says what code its
+    """The commit the bench runs (short hash), with "+dirty" when the work tree's code differs
+    from it (the benches' outputs aside): every trial line of a resumable bench carries it, so a report says what code its
     trials measured."""
     try:
         git = ["git", "-C", str(ROOT)]
         head = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True,
                               text=True, check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"],
+        # The benches' own outputs (this file's RESULTS.md, their logs and figures) change as
+        # they run: they are not the code measured.
+        outputs = [":!bench/RESULTS.md", ":!bench/*.jsonl", ":!bench/figures"]
+        dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", *outputs],
                                capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
