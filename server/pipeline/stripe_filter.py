@@ -21,11 +21,7 @@ surface is. `StripeFilter` keeps the peaks that behave like the stripe:
    was; within `motion_px` of the previous frame's light when too few rows give that shift).
    A lit speck is in the sheet for one frame and stays where it is while the stripe moves
    on; a stone or the edge of an object stays in the stripe frame after frame (the first
-   frame it shows in, its piece is lost). A chain of rule 1's links too short or too wide
-   for a piece (the stripe on a small bright object: saturated, wide, its centre wandering by
-   more than the tolerance in some rows) is kept whole when it has `MIN_SUPPORT_FOLLOW`
-   peaks and most of those whose rows had light in the previous frame follow it (the rows it
-   has grown onto do not vote).
+   frame it shows in, its piece is lost).
 3. Light that stays put is not the stripe: a peak whose pixel (within `FRAME_TOL_PX`) was
    lit in its row in one of the last `STATIC_FRAMES` frames, when the stripe was at least
    `STATIC_BASELINE_PX` away from where it is now (the median shifts between them added up),
@@ -70,9 +66,6 @@ MIN_SIGMA_PX = 0.5
 MIN_SUPPORT = 8
 MIN_SUPPORT_FLOOR = 4
 MIN_SUPPORT_ROWS = 5
-# A chain too short or too wide for a piece is kept whole when it has at least this many
-# peaks [peaks at 480 rows] and most of them follow the previous frame's light (rule 2).
-MIN_SUPPORT_FOLLOW = 6
 ELONGATION = 5.0
 # A peak continues the previous frame's light within this of it, after the stripe's shift
 # between the frames [px at 640]; the shift needs this many rows with a peak in both
@@ -107,7 +100,6 @@ class StripeFilter:
         row_scale = h / REFERENCE_ROWS
         self.support_rows = max(MIN_SUPPORT_ROWS, round(SUPPORT_ROWS * row_scale))
         self.min_support = max(MIN_SUPPORT_FLOOR, round(MIN_SUPPORT * row_scale))
-        self.min_support_follow = max(MIN_SUPPORT_FLOOR, round(MIN_SUPPORT_FOLLOW * row_scale))
         self.support_px = SUPPORT_PX * col_scale
         self.frame_tol_px = FRAME_TOL_PX * col_scale
         self.static_baseline_px = STATIC_BASELINE_PX * col_scale
@@ -124,16 +116,7 @@ class StripeFilter:
         rows = peaks[:, 0].astype(np.intp)
         cols = peaks[:, 1]
         shift = self._shift(rows, cols)
-        piece, chain = self._pieces(rows, cols, stripe.sigma_px)
-        follows = self._follows(rows, cols, shift)
-        had_light = (
-            np.isfinite(self._light[0, rows]) if len(self._light) else np.zeros(len(rows), bool)
-        )
-        keep = (
-            piece
-            | follows
-            | _chains_that_follow(chain, follows, had_light, self.min_support_follow)
-        )
+        keep = self._pieces(rows, cols, stripe.sigma_px) | self._follows(rows, cols, shift)
         keep &= ~self._static(rows, cols, shift)
         self._remember(rows, cols, shift)
         return peaks[keep]
@@ -145,12 +128,11 @@ class StripeFilter:
         rows: npt.NDArray[np.intp],
         cols: npt.NDArray[np.float64],
         sigma_px: npt.NDArray[np.float64],
-    ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
-        """Which peaks (sorted by row, at most one per row) lie on pieces of stripe, and each
-        peak's chain (the index of its first peak)."""
+    ) -> npt.NDArray[np.bool_]:
+        """Which peaks (sorted by row, at most one per row) lie on pieces of stripe."""
         n = len(rows)
         if n == 0:
-            return np.zeros(0, dtype=bool), np.zeros(0, dtype=np.intp)
+            return np.zeros(0, dtype=bool)
         r = self.support_rows
         # Neighbours by list position: at most one peak per row, so those within r rows
         # are within r positions. Windows (n, 2r + 1) of the lists padded with peaks too far
@@ -194,7 +176,7 @@ class StripeFilter:
         fwhm = np.bincount(parent, weights=sigma, minlength=n) * _FWHM_PER_SIGMA
         fwhm /= np.maximum(count, 1)
         piece = (count >= self.min_support) & (bottom - top + 1 >= ELONGATION * fwhm)
-        return piece[parent], parent
+        return piece[parent]
 
     def _shift(self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64]) -> float:
         """The stripe's column shift since the previous frame [px]: the median change over
@@ -243,25 +225,6 @@ class StripeFilter:
         keep = STATIC_FRAMES - 1
         self._light = np.concatenate((light, self._light[:keep]))
         self._moved = np.concatenate(([0.0], (self._moved + shift)[:keep]))
-
-
-def _chains_that_follow(
-    chain: npt.NDArray[np.intp],
-    follows: npt.NDArray[np.bool_],
-    had_light: npt.NDArray[np.bool_],
-    min_peaks: int,
-) -> npt.NDArray[np.bool_]:
-    """Which peaks are on a chain of at least `min_peaks` peaks most of which, of those whose
-    row had light in the previous frame (`had_light`), follow it (`follows`, rule 2); `chain`:
-    each peak's chain. Rows new to the stripe (its light grows onto them) do not vote."""
-    if len(chain) == 0:
-        return np.zeros(0, dtype=bool)
-    n = len(chain)
-    size = np.bincount(chain, minlength=n)
-    voters = np.bincount(chain, weights=had_light, minlength=n)
-    following = np.bincount(chain, weights=follows & had_light, minlength=n)
-    kept = (size >= min_peaks) & (2 * following > voters) & (voters > 0)
-    return cast(npt.NDArray[np.bool_], kept[chain])
 
 
 def _both_ways(linked: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:

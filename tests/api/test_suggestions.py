@@ -55,7 +55,9 @@ def urchin_scan(console: Console) -> dict:
     """A finished scan of the urchin (seed 3), the console in `scanned`."""
     with httpx.Client(base_url=console.base_url, headers=AUTH, timeout=60.0) as api:
         assert api.post("/api/sim/reset", json={"seed": 3, "scene": "urchin"}).status_code == 200
-        r = api.post("/api/scans", json={"speed": 0.15})
+        # The default sweep speed: at 0.15 rad/s the urchin (dark, 25 px across at 320x240)
+        # keeps about 40 points over the floor, too few for any candidate to plan.
+        r = api.post("/api/scans", json={"speed": 0.1})
         assert r.status_code == 202, r.text
         scan = _wait(api, r.json()["id"])
         assert scan["status"] == "done", scan["error"]

@@ -182,33 +182,6 @@ def test_a_patch_that_stays_put_while_the_stripe_sweeps_is_dropped() -> None:
     assert patch_kept[6:] == [0] * 24
 
 
-def test_a_short_wide_piece_moving_with_the_stripe_is_kept_whole() -> None:
-    # A bright object under the sweep: the stripe on it saturates (sigma 3.5 px, too wide for
-    # a 25-row piece), its rows come and go from frame to frame and its centre wanders by up
-    # to 5 px, beyond the frame-to-frame tolerance; most of it follows the stripe's shift.
-    rng = np.random.default_rng(11)
-    filt = StripeFilter((640, 480), MOTION_PX)
-    stripe_rows, object_rows = np.arange(330, 480), np.arange(280, 305)
-    kept_object = []
-    for k in range(4):
-        present = object_rows[rng.random(object_rows.size) < 0.8]
-        wander = rng.uniform(-3.5, 3.5, present.size) * (rng.random(present.size) < 0.3)
-        rows = np.r_[present, stripe_rows]
-        cols = np.r_[360.0 - 3.0 * k + wander, 320.0 - 3.0 * k + 0.0 * stripe_rows]
-        sigma = np.r_[np.full(present.size, 3.5), np.full(stripe_rows.size, 1.5)]
-        order = np.argsort(rows)
-        peaks = StripePeaks(
-            np.stack((rows[order], cols[order]), axis=1).astype(float),
-            sigma[order],
-            np.full(rows.size, 40.0),
-        )
-        out = filt(peaks)
-        kept_object.append((int(np.isin(out[:, 0], present).sum()), present.size))
-    assert kept_object[0][0] == 0  # too wide for a piece, and nothing to follow yet
-    for kept, present in kept_object[1:]:
-        assert kept == present  # then all of it, the rows that wander and the new ones too
-
-
 def test_no_peaks_and_lone_frames() -> None:
     filt = StripeFilter((320, 240), 6.0)
     assert filt(_peaks([], [])).shape == (0, 2)
