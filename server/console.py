@@ -724,8 +724,13 @@ class Console:
                 grasp=self.config.grasp,
                 approach=self.config.execution,
                 prepared=prepared,
-                # The swing to the grasp posture starts where the arm is now (it holds there).
-                arm_start={n: state.joints[n] for n in self.config.robot.joint_names},
+                # The swing to the grasp posture starts where the arm is now (it holds there);
+                # a driver that has not reported every joint yet gives a plan without one.
+                arm_start=(
+                    {n: state.joints[n] for n in self.config.robot.joint_names}
+                    if all(n in state.joints for n in self.config.robot.joint_names)
+                    else None
+                ),
             )
         plan, ik, T_G = planned.plan, planned.ik, planned.T_world_grasp
         record = GraspRecord(
