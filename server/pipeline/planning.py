@@ -362,9 +362,13 @@ def descent_vehicle_poses(staging: VehiclePose4, pregrasp: VehiclePose4) -> list
     """Vehicle poses from `staging` down to (not including) `pregrasp`, every `_DESCENT_STEP_M`,
     the arm held in its grasp posture (checked as the approach is)."""
     gap = float(np.linalg.norm(np.subtract(staging[:3], pregrasp[:3])))
-    n = math.ceil(gap / _DESCENT_STEP_M)
+    n = math.ceil(gap / _DESCENT_STEP_M - 1e-9)  # a raise of whole steps, less rounding
     a, b = np.asarray(staging, dtype=np.float64), np.asarray(pregrasp, dtype=np.float64)
-    return [tuple(float(v) for v in a + (b - a) * (i / n)) for i in range(n)]  # type: ignore[misc]
+    out: list[VehiclePose4] = []
+    for i in range(n):
+        x, y, z, yaw = (float(v) for v in a + (b - a) * (i / n))
+        out.append((x, y, z, yaw))
+    return out
 
 
 _FINGER_NAMES = ("first finger", "second finger", "third finger", "finger")

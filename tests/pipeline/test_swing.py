@@ -17,6 +17,7 @@ from server.pipeline.planning import (
     SWING_RAISE_MAX_M,
     SWING_RAISE_STEP_M,
     approach_vehicle_poses,
+    descent_vehicle_poses,
     link_points,
     staging_vehicle_pose,
     swing_configurations,
@@ -130,3 +131,13 @@ def test_a_swing_that_no_height_clears_is_refused() -> None:
     )
     with pytest.raises(PipelineError, match="cannot swing to its grasp posture"):
         _stage(np.vstack((_floor(rng), column)), kinematics, approach, pre, goal, speeds)
+
+
+def test_the_descent_from_the_staging_height_is_checked_every_15_mm() -> None:
+    pre = (0.5, -0.2, 1.30, 0.4)
+    poses = descent_vehicle_poses((0.5, -0.2, 1.36, 0.4), pre)
+    # From the staging pose down to (not including) the pre-grasp, the approach's first pose.
+    np.testing.assert_allclose(
+        poses, [(0.5, -0.2, z, 0.4) for z in (1.36, 1.345, 1.33, 1.315)], atol=1e-12
+    )
+    assert descent_vehicle_poses(pre, pre) == []
