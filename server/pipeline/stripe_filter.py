@@ -214,7 +214,7 @@ class StripeFilter:
         if len(rows) == 0 or not far.any():
             return np.zeros(len(rows), dtype=bool)
         then = self._light[far][:, rows]
-        return cast(npt.NDArray[np.bool_], (np.abs(then - cols) <= self.frame_tol_px).any(axis=0))
+        return cast("npt.NDArray[np.bool_]", (np.abs(then - cols) <= self.frame_tol_px).any(axis=0))
 
     def _remember(
         self, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.float64], shift: float
