@@ -124,7 +124,13 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect_phase(page, "executing", 15_000)
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Executing|Grasp succeeded"))
     shot(page, "06-executing")
-    expect_phase(page, "succeeded", MISSION_TIMEOUT_MS)
+    try:
+        expect_phase(page, "succeeded", MISSION_TIMEOUT_MS)
+    except AssertionError:
+        record = api.get(f"/api/grasps/{grasp['id']}").json()
+        raise AssertionError(
+            f"the execution ended {record['status']}: {record['error']} (steps {record['steps']})"
+        ) from None
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Grasp succeeded"))
     shot(page, "07-succeeded")
     assert api.get(f"/api/grasps/{grasp['id']}").json()["status"] == "succeeded"
