@@ -85,6 +85,12 @@ VISUAL_STALL_S = 2.0
 # [m, rad].
 RESEND_M = 0.001
 RESEND_RAD = 0.001
+# A heave of the hand with a load (the lift) has stalled when the hand moved less than
+# HAND_STALL_M [m] along it over the last HAND_STALL_S [s, robot time]; then the vehicle's
+# setpoint moves on by the integral of what the hand lacks, at HAND_STEER_GAIN_PER_S [1/s].
+HAND_STALL_S = 1.0
+HAND_STALL_M = 0.01
+HAND_STEER_GAIN_PER_S = 0.5
 
 PutDownMode = Literal["place", "release"]
 PUT_DOWN_MODES: tuple[str, ...] = ("place", "release")
@@ -304,10 +310,12 @@ class GraspTask(RobotTask):
         what: str,
         settle_s: float | None = None,
         within_s: float | None = None,
+        each_frame: Callable[[], None] | None = None,
     ) -> bool:
         """Wait, frame by frame, until `done()` holds for `settle_s` of robot time (True).
         Past `move_timeout_s` [s, wall] the task fails; with `within_s` [s, robot time], a
-        wait that runs out of either returns False instead (a slow move that is no failure)."""
+        wait that runs out of either returns False instead (a slow move that is no failure).
+        `each_frame`, when given, runs on every frame before `done()` (e.g. to steer)."""
         settle = self.cfg.settle_s if settle_s is None else settle_s
         deadline = time.monotonic() + self.cfg.move_timeout_s
         since: float | None = None
@@ -328,6 +336,8 @@ class GraspTask(RobotTask):
                 frame = self.driver.latest_frame()
                 seq = frame.seq if frame else seq
                 continue
+            if each_frame is not None:
+                each_frame()
             now = self.driver.read_state().stamp_s
             if done():
                 since = now if since is None else since
@@ -506,6 +516,66 @@ class GraspTask(RobotTask):
     def _hand_world(self) -> npt.NDArray[np.float64]:
         return hand_in_world(self._kinematics, self.driver.read_state())
 
+    def _hand_mean_world(self) -> npt.NDArray[np.float64]:
+        """H in the world [m] at the navigation's mean pose (`_navigation_mean`): a single
+        sample's white noise would take it in and out of a tolerance."""
+        state = self.driver.read_state()
+        return hand_in_world(self._kinematics, replace(state, vehicle=self._navigation_mean()))
+
+    def _heave_hand(self, move_m: npt.NDArray[np.float64], what: str, within_s: float) -> bool:
+        """Move the hand by `move_m` (world [m], (3,)) with the vehicle, the arm held: done
+        when H has moved `move_m`'s length along it, within `vehicle_tolerance_m`, for
+        `settle_s`; see `_wait` for `within_s` and the result.
+
+        A load hanging from the jaw makes the vehicle's station keeping sag under it by
+        centimetres, which its own integral may take tens of seconds to wind out (its
+        controller knows nothing of the load). So while H stalls short of its goal (it moved
+        less than `HAND_STALL_M` along `move_m` over the last `HAND_STALL_S`), the setpoint is
+        moved on along `move_m` by the integral of what H lacks (`HAND_STEER_GAIN_PER_S`, at
+        most `move_m`'s length): not while the vehicle is still on its way, which would
+        overshoot. Sideways the vehicle keeps station as it would."""
+        state = self.driver.read_state()
+        v = state.vehicle
+        length = float(np.linalg.norm(move_m))
+        direction = move_m / max(length, 1e-9)
+        start = self._hand_mean_world()
+        base = np.array([v.x, v.y, v.z]) + move_m
+        correction = 0.0
+        history: deque[tuple[float, float]] = deque()  # (robot time [s], H's travel [m])
+
+        def at(extra_m: float) -> Pose:
+            p = base + extra_m * direction
+            return Pose(float(p[0]), float(p[1]), float(p[2]), v.yaw)
+
+        sent = self.driver.send_vehicle_setpoint(at(0.0))
+
+        def travel() -> float:
+            return float((self._hand_mean_world() - start) @ direction)
+
+        def steer() -> None:
+            nonlocal correction, sent
+            now, moved = self.driver.read_state().stamp_s, travel()
+            history.append((now, moved))
+            while len(history) > 1 and history[1][0] <= now - HAND_STALL_S:
+                history.popleft()
+            then_s, then_m = history[0]
+            if now - then_s < HAND_STALL_S or moved - then_m >= HAND_STALL_M:
+                return  # on its way, or too soon to tell
+            dt = now - history[-2][0] if len(history) > 1 else 0.0
+            correction = float(
+                np.clip(correction + HAND_STEER_GAIN_PER_S * dt * (length - moved), 0.0, length)
+            )
+            goal = at(correction)
+            if goal.distance_to(sent)[0] > RESEND_M:
+                sent = self.driver.send_vehicle_setpoint(goal)
+
+        return self._wait(
+            lambda: abs(length - travel()) < self.cfg.vehicle_tolerance_m,
+            what,
+            within_s=within_s,
+            each_frame=steer,
+        )
+
     def _arm_targets(
         self, joints: Mapping[str, float], jaw: float | None = None
     ) -> dict[str, float]:
@@ -645,24 +715,18 @@ class GraspTask(RobotTask):
         self._check_holding("the jaw closed on nothing")
 
     def _lift(self) -> str:
-        """Recovery: the vehicle rises along -G's Z with the arm and jaw held. A load that
+        """Recovery: the vehicle rises along -G's Z with the arm and jaw held, until the hand
+        is `lift_m` up (`_heave_hand`, which steers it past the sag of a load). A load that
         keeps the lift short of `lift_m` for `lift_timeout_s` of robot time ends it where it
         got: held, if the hand rose `min_lift_m`. Returns the final step ("done", or how far
         a slow lift got)."""
-        planned = self._pose("vehicle_pose")
         lift_dir = -self.T_G[:3, 2]
         # H where the jaw closed: a put-down brings the object back to it.
         hand_0 = self._hand_world()
         x, y, z = (float(c) for c in hand_0)
         self._step("lift", hand_world_m=(x, y, z))
-        up = self.cfg.lift_m * lift_dir
-        v = self.driver.read_state().vehicle
-        estimate = self._relocalisation() if self._relocalisation is not None else None
-        yaw = estimate.to_navigation(planned).yaw if estimate is not None else planned.yaw
-        arrived = self._vehicle_to(
-            Pose(v.x + up[0], v.y + up[1], v.z + up[2], yaw),
-            "the lift",
-            within_s=self.cfg.lift_timeout_s,
+        arrived = self._heave_hand(
+            self.cfg.lift_m * lift_dir, "the lift", within_s=self.cfg.lift_timeout_s
         )
         self._check_holding("the object slipped out of the jaw during the lift")
         rise = float((self._hand_world() - hand_0) @ lift_dir)

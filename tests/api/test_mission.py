@@ -103,6 +103,10 @@ def _plan(client: httpx.Client, scan: dict, scene: str) -> tuple[dict, int]:
     raise AssertionError(f"no part of the {scene} could be planned: {reasons}")
 
 
+# The lift's 0.15 m at the setpoint's 0.1 m/s, a stall or two under the load, the 1 s settle and
+# the 2 s hold up [s, robot time]; waiting out the vehicle's own integral took 30 s and more.
+LIFT_ROBOT_S = 20.0
+
 # Every scene each robot's jaw takes; the default robot's cases keep their scene as their id.
 MISSIONS = [
     pytest.param(robot, scene, id=scene if robot == "arm5e-g500" else f"{robot}-{scene}")
@@ -153,6 +157,13 @@ def _full_mission(client: httpx.Client, config: Config, scene: str) -> None:
         "pre_grasp",
         "approach",
     ]
+    # The lift gets the hand its `lift_m` up, however heavy the find, in seconds of robot time
+    # (the vehicle's station keeping sags under a load: its setpoint is steered by the hand).
+    ex = config.execution
+    lift = next(s for s in done["steps"] if s["step"] == "lift")
+    lifted = next(s for s in done["steps"] if s["step"] == "lifted")
+    assert not lifted["slow"] and lifted["rise_m"] >= ex.lift_m - ex.vehicle_tolerance_m, lifted
+    assert lifted["robot_time_s"] - lift["robot_time_s"] < LIFT_ROBOT_S, (lift, lifted)
     after = _truth(client)
     from tests.evaluation import grasped_point_rise
 

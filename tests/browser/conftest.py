@@ -14,6 +14,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
 
 import shutil
 import subprocess
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -41,6 +42,11 @@ CHROMIUM_ARGS = [
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "browser"
 # Long enough for a scan or an execution on a busy 2-core machine [ms].
 MISSION_TIMEOUT_MS = 90_000
+# An execution's budget on the robot's clock [s] (the sim runs at whatever pace the machine
+# allows: a wall-time budget would fail a slow run), and the wall time after which a robot
+# clock that stopped counts as lost [s].
+EXECUTION_ROBOT_S = 300.0
+ROBOT_CLOCK_WALL_S = 900.0
 
 expect.set_options(timeout=15_000)
 
@@ -169,6 +175,53 @@ def reset_sim(api: httpx.Client, scene: str = "amphora", seed: int = 0) -> None:
 
 def expect_phase(page: Page, phase: str, timeout_ms: float = MISSION_TIMEOUT_MS) -> None:
     expect(page.get_by_label("Phase")).to_have_text(phase, timeout=timeout_ms)
+
+
+def wait_on_robot_clock(
+    api: httpx.Client, done: Callable[[], bool], what: str, robot_s: float = EXECUTION_ROBOT_S
+) -> None:
+    """Poll `done()` until it holds, within `robot_s` of the robot's clock [s]."""
+    start = api.get("/api/state").json()["robot_time_s"]
+    wall_deadline = time.monotonic() + ROBOT_CLOCK_WALL_S
+    while not done():
+        elapsed = api.get("/api/state").json()["robot_time_s"] - start
+        assert elapsed < robot_s, f"{what}: not done after {elapsed:.0f} s of robot time"
+        assert time.monotonic() < wall_deadline, f"{what}: the robot's clock stopped"
+        time.sleep(0.2)
+
+
+def expect_phase_on_robot_clock(
+    page: Page, api: httpx.Client, phase: str, robot_s: float = EXECUTION_ROBOT_S
+) -> None:
+    """Wait, on the robot's clock, for the console to enter `phase` (a scan's end, say), then
+    for the page to show it; the console ending failed, aborted or stopped instead fails."""
+    state: dict = {}
+
+    def entered() -> bool:
+        state.update(api.get("/api/state").json())
+        assert state["phase"] == phase or state["phase"] not in ("failed", "aborted", "stopped"), (
+            f"the console went {state['phase']}, not {phase}"
+        )
+        return state["phase"] == phase
+
+    wait_on_robot_clock(api, entered, f"phase {phase}", robot_s)
+    expect_phase(page, phase, 15_000)
+
+
+def expect_execution_succeeded(page: Page, api: httpx.Client, grasp_id: str) -> None:
+    """Wait, on the robot's clock, for the execution of grasp `grasp_id` to end; assert it
+    succeeded (else say why, from its record), then that the page shows it."""
+    record: dict = {}
+
+    def ended() -> bool:
+        record.update(api.get(f"/api/grasps/{grasp_id}").json())
+        return record["status"] not in ("planned", "executing")
+
+    wait_on_robot_clock(api, ended, "the execution")
+    assert record["status"] == "succeeded", (
+        f"the execution ended {record['status']}: {record['error']} (steps {record['steps']})"
+    )
+    expect_phase(page, "succeeded", 15_000)
 
 
 def click_points_from_truth(api: httpx.Client, scan_id: str) -> tuple[np.ndarray, np.ndarray]:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import Browser, Page, Route, expect
 
-from .conftest import MISSION_TIMEOUT_MS, expect_phase, reset_sim, shot
+from .conftest import expect_phase_on_robot_clock, reset_sim, shot
 
 WEB = Path(__file__).resolve().parents[2] / "web"
 ORIGIN = "http://marking.test"
@@ -215,7 +215,7 @@ def test_a_marked_object_is_scanned_and_its_coverage_drawn(open_page, api: httpx
         expect(sweeps).to_contain_text(planned[0]["reason"])
 
     # The scan's end, on the page's state.
-    expect_phase(page, "scanned", MISSION_TIMEOUT_MS)
+    expect_phase_on_robot_clock(page, api, "scanned")
     scan = api.get(f"/api/scans/{scan_id}").json()
     assert scan["status"] == "done" and scan["points"] > 0, scan
     assert scan["roi_object"] == box
@@ -280,7 +280,7 @@ def test_auto_coverage_scans_more_sweeps_and_the_panel_follows_them(
     assert response.value.request.post_data_json["coverage"] == "auto"
     assert response.value.status == 202, response.value.text()
     scan_id = response.value.json()["id"]
-    expect_phase(page, "scanned", MISSION_TIMEOUT_MS)
+    expect_phase_on_robot_clock(page, api, "scanned")
     scan = api.get(f"/api/scans/{scan_id}").json()
     assert scan["status"] == "done" and scan["coverage"] == "auto", scan
     runs, planned = scan["sweeps"], scan["planned_sweeps"]

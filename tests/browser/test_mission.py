@@ -16,9 +16,12 @@ from .conftest import (
     MISSION_TIMEOUT_MS,
     click_on_image,
     click_points_from_truth,
+    expect_execution_succeeded,
     expect_phase,
+    expect_phase_on_robot_clock,
     reset_sim,
     shot,
+    wait_on_robot_clock,
     watch_clicks,
 )
 
@@ -91,7 +94,7 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     viewer = console.app.state.viewer
     growing = _cloud_part_way(api, viewer)
     shot(page, "02-scanning")
-    expect_phase(page, "scanned")
+    expect_phase_on_robot_clock(page, api, "scanned")
     expect(page.locator("#scan-msg")).to_contain_text("Done:")
     assert viewer.cloud_points > growing > 0, "the 3D cloud did not grow during the scan"
     shot(page, "03-scanned")
@@ -124,13 +127,7 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect_phase(page, "executing", 15_000)
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Executing|Grasp succeeded"))
     shot(page, "06-executing")
-    try:
-        expect_phase(page, "succeeded", MISSION_TIMEOUT_MS)
-    except AssertionError:
-        record = api.get(f"/api/grasps/{grasp['id']}").json()
-        raise AssertionError(
-            f"the execution ended {record['status']}: {record['error']} (steps {record['steps']})"
-        ) from None
+    expect_execution_succeeded(page, api, grasp["id"])
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Grasp succeeded"))
     shot(page, "07-succeeded")
     assert api.get(f"/api/grasps/{grasp['id']}").json()["status"] == "succeeded"
@@ -142,7 +139,13 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect(page.get_by_role("button", name="Stow", exact=True)).to_be_enabled()
     assert _lip_z(api) > lip_z + 0.1
     page.get_by_role("button", name="Place back").click()
-    expect(page.locator("#exec-msg")).to_contain_text("Placed back", timeout=MISSION_TIMEOUT_MS)
+    # The put-down runs as phase `executing`, then `idle`.
+    wait_on_robot_clock(
+        api,
+        lambda: api.get("/api/state").json()["phase"] not in ("succeeded", "executing"),
+        "the put-down",
+    )
+    expect(page.locator("#exec-msg")).to_contain_text("Placed back")
     expect_phase(page, "idle")
     expect(page.get_by_role("button", name="Scan", exact=True)).to_be_enabled()
     expect(page.get_by_role("button", name="Place back")).to_be_hidden()

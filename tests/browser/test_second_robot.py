@@ -17,7 +17,14 @@ from server.pipeline.transforms import quat_wxyz_to_matrix
 from tests.api.live import Console, running_console
 from tests.evaluation import GRASP_PARTS
 
-from .conftest import MISSION_TIMEOUT_MS, click_on_image, expect_phase, reset_sim, shot
+from .conftest import (
+    click_on_image,
+    expect_execution_succeeded,
+    expect_phase,
+    expect_phase_on_robot_clock,
+    reset_sim,
+    shot,
+)
 
 IMAGE = (320, 240)
 ROBOT = "bluerov2-alpha5"
@@ -87,7 +94,7 @@ def test_a_full_mission_on_the_second_robot_by_clicking(open_page, api, console)
     expect(page.get_by_text("You have control")).to_be_visible()
     page.get_by_role("button", name="Scan", exact=True).click()
     expect_phase(page, "scanning")
-    expect_phase(page, "scanned", MISSION_TIMEOUT_MS)
+    expect_phase_on_robot_clock(page, api, "scanned")
     shot(page, "alpha-01-scanned")
     scan = api.get("/api/scans").json()[-1]
     assert scan["status"] == "done" and scan["points"] > 0
@@ -104,7 +111,7 @@ def test_a_full_mission_on_the_second_robot_by_clicking(open_page, api, console)
     page.get_by_role("button", name="Approve").click()
     page.get_by_role("button", name="Confirm").click()
     expect_phase(page, "executing", 15_000)
-    expect_phase(page, "succeeded", MISSION_TIMEOUT_MS)
+    expect_execution_succeeded(page, api, grasp["id"])
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Grasp succeeded"))
     shot(page, "alpha-03-succeeded")
     assert api.get("/api/state").json()["holding"] is True

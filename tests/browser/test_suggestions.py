@@ -11,7 +11,13 @@ from playwright.sync_api import expect
 
 from server.pipeline.transforms import quat_wxyz_to_matrix
 
-from .conftest import MISSION_TIMEOUT_MS, expect_phase, reset_sim, shot
+from .conftest import (
+    expect_execution_succeeded,
+    expect_phase,
+    expect_phase_on_robot_clock,
+    reset_sim,
+    shot,
+)
 
 
 def test_a_mission_on_a_suggested_grasp(open_page, api) -> None:
@@ -25,7 +31,7 @@ def test_a_mission_on_a_suggested_grasp(open_page, api) -> None:
 
     page.get_by_label("Sweep speed (rad/s)").fill("0.1")
     page.get_by_role("button", name="Scan", exact=True).click()
-    expect_phase(page, "scanned", MISSION_TIMEOUT_MS)
+    expect_phase_on_robot_clock(page, api, "scanned")
     expect(suggest).to_be_enabled()
 
     with page.expect_response(re.compile(r"/api/scans/[^/]+/suggestions$")) as answer:
@@ -67,7 +73,7 @@ def test_a_mission_on_a_suggested_grasp(open_page, api) -> None:
     page.get_by_role("button", name="Approve").click()
     expect(page.get_by_role("dialog")).to_be_visible()
     page.get_by_role("button", name="Confirm").click()
-    expect_phase(page, "succeeded", MISSION_TIMEOUT_MS)
+    expect_execution_succeeded(page, api, plan["id"])
     shot(page, "suggested-03-succeeded")
     assert api.get(f"/api/grasps/{plan['id']}").json()["status"] == "succeeded"
     assert api.get("/api/sim/truth").json()["objects"][0]["position"][2] > before + 0.02
