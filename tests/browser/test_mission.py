@@ -181,6 +181,7 @@ def test_stop_works_from_every_phase_and_clear_returns_to_idle(open_page, api) -
     page = open_page()
     watch_clicks(page)
     page.get_by_role("button", name="Take control").click()
+    expect(page.get_by_text("You have control")).to_be_visible()
     # Stop is enabled whatever the page may do; it is the one button never disabled.
     expect(page.get_by_role("button", name="Stop", exact=True)).to_be_enabled()
 
@@ -231,6 +232,8 @@ def test_a_refused_plan_says_why_in_words_and_points_can_be_adjusted(
     # Two clicks on bare floor far from the object: the planner finds no object to grasp.
     page = open_page()
     page.get_by_role("button", name="Take control").click()
+    # The lease's line changes the layout: clicks on the view wait for it.
+    expect(page.get_by_text("You have control")).to_be_visible()
     scans = api.get("/api/scans").json()
     if not scans or scans[-1]["status"] != "done":
         _scan(page)
