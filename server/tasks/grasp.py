@@ -534,8 +534,7 @@ class GraspTask(RobotTask):
         moved on along `move_m` by the integral of what H lacks (`HAND_STEER_GAIN_PER_S`, at
         most `move_m`'s length): not while the vehicle is still on its way, which would
         overshoot. Sideways the vehicle keeps station as it would."""
-        state = self.driver.read_state()
-        v = state.vehicle
+        v = self.driver.read_state().vehicle
         length = float(np.linalg.norm(move_m))
         direction = move_m / max(length, 1e-9)
         start = self._hand_mean_world()
@@ -549,19 +548,17 @@ class GraspTask(RobotTask):
 
         sent = self.driver.send_vehicle_setpoint(at(0.0))
 
-        def travel() -> float:
-            return float((self._hand_mean_world() - start) @ direction)
-
         def steer() -> None:
             nonlocal correction, sent
-            now, moved = self.driver.read_state().stamp_s, travel()
+            now = self.driver.read_state().stamp_s
+            moved = float((self._hand_mean_world() - start) @ direction)
             history.append((now, moved))
             while len(history) > 1 and history[1][0] <= now - HAND_STALL_S:
                 history.popleft()
             then_s, then_m = history[0]
             if now - then_s < HAND_STALL_S or moved - then_m >= HAND_STALL_M:
                 return  # on its way, or too soon to tell
-            dt = now - history[-2][0] if len(history) > 1 else 0.0
+            dt = now - history[-2][0]  # a second ago is older than the last frame
             correction = float(
                 np.clip(correction + HAND_STEER_GAIN_PER_S * dt * (length - moved), 0.0, length)
             )
@@ -569,8 +566,9 @@ class GraspTask(RobotTask):
             if goal.distance_to(sent)[0] > RESEND_M:
                 sent = self.driver.send_vehicle_setpoint(goal)
 
+        # `steer` runs before `done` on every frame: its latest travel is the hand's now.
         return self._wait(
-            lambda: abs(length - travel()) < self.cfg.vehicle_tolerance_m,
+            lambda: abs(length - history[-1][1]) < self.cfg.vehicle_tolerance_m,
             what,
             within_s=within_s,
             each_frame=steer,
