@@ -15,12 +15,17 @@ them, and they are reported as 0. The correction `C` is the calibrated laser fra
 modelled one, in the convention of the sim's `mount_error_transform` (R = Rz Ry Rx of extrinsic
 x-y-z angles, then the offset in the modelled frame): T_camera_laser = T_model(q) @ C.
 
-The cost: every point of one sweep against the local surface (a weighted plane) that the
-other sweeps' points nearest to it span, along the scan-start camera's optical axis, with a
-robust loss. The neighbours are chosen at the current estimate and held while
-`scipy.optimize.least_squares` moves the three parameters, then chosen again, until the
-estimate stops moving. Frames: `cam0` is the camera's optical frame at the first sweep's first
-frame, `camt` the camera at a frame.
+The cost: every point's depth along cam0's optical axis against one surface fitted to all the
+sweeps' points at once (`_Surface`: a grid in the view's coordinates, where a still camera
+keeps each point whatever the correction), only where two sweeps or more light the same cell;
+each residual in the noise's scale at the model (a correction that brought the points nearer
+would shrink the noise, not the disagreement). The surface, its basis and the inliers
+(within `TRIM_SIGMAS` robust standard deviations: an object's flank, a wrong peak fall out)
+are held while `scipy.optimize.least_squares` moves the three parameters, then taken again
+at the new estimate, until it stops moving. The standard deviations are the larger of the
+residuals' own and the spread of the fits that leave each sweep out in turn: a sweep's peaks
+carry biases of their own, which the residuals' scatter does not show. Frames: `cam0` is the
+camera's optical frame at the first sweep's first frame, `camt` the camera at a frame.
 """
 
 from __future__ import annotations
@@ -28,29 +33,34 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from server.errors import PipelineError
 
-# The local surface around a point: its nearest neighbours among the other sweeps' points,
-# at most this many, within this radius [m] (or a sweep's stripe spacing on the floor, if
-# wider), at least this many of them.
-NEIGHBOURS = 16
-NEIGHBOUR_RADIUS_M = 0.008
-MIN_NEIGHBOURS = 6
-# Rounds of choosing the neighbours again; the estimate has stopped moving when a round moves
-# it by less than these [rad, m].
+# The common surface's grid [m]: fine enough for the floor's ripples and a stone's flank
+# between its nodes, coarse enough that each cell holds several points of each sweep that
+# lights it (a calibration sweep's stripes lie 2-3 mm apart on the floor, its points 1-2 mm
+# apart along a stripe). The smoothing (per unit of a point's weight) only fills the nodes
+# between the points.
+GRID_CELL_M = 0.005
+SMOOTHING = 1e-3
+# A cell counts where two sweeps or more light it with at least this many points each.
+MIN_CELL_POINTS = 3
+# Rounds of holding the surface's basis and the inliers; the estimate has stopped moving when
+# a round moves it by less than these [rad, m].
 MAX_ROUNDS = 8
 STOP_RAD = math.radians(2e-4)
 STOP_M = 2e-6
-# The robust loss's scale [m]: residuals beyond it (an object's side, a wrong peak) count less.
-LOSS_SCALE_M = 0.001
+# Inliers: residuals within this many robust standard deviations (an object's flank, a
+# stone's edge, a wrong peak fall out).
+TRIM_SIGMAS = 2.5
 # Fewer points than this leave nothing to fit; of more than MAX_POINTS, an even subset
 # gives the residuals (all of them span the surfaces).
 MIN_POINTS = 300
-MAX_POINTS = 60000
+MAX_POINTS = 400000
 
 
 class CalibrationError(PipelineError):
@@ -175,25 +185,6 @@ class _Problem:
         self.R0t = T0t[:, :3, :3]
         self.t0t = T0t[:, :3, 3]
 
-    def stripe_spacing_m(self, x: npt.NDArray[np.float64]) -> float:
-        """The median distance [m] from a frame's points to the next frame's of the same
-        sweep (every 4th pair of frames): how far apart a sweep's stripes lie on the floor."""
-        from scipy.spatial import cKDTree
-
-        pts = self.points(x)
-        gaps = []
-        for s in np.unique(self.sweep):
-            frames = np.unique(self.frame[self.sweep == s])
-            for f, g in zip(frames[:-1:4], frames[1::4], strict=False):
-                a, b = pts[self.frame == f], pts[self.frame == g]
-                a, b = a[np.all(np.isfinite(a), axis=1)], b[np.all(np.isfinite(b), axis=1)]
-                if len(a) and len(b):
-                    gaps.append(cKDTree(b).query(a)[0])
-        if not gaps:
-            return 0.0
-        gap = float(np.median(np.concatenate(gaps)))
-        return gap if math.isfinite(gap) else 0.0
-
     def depths(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """(N,) each point's depth in its frame [m] for parameters x (nan where a ray misses
         its plane)."""
@@ -214,27 +205,6 @@ class _Problem:
             gain = np.abs(depth * n[:, 0] / l_dot_n)
         return np.where(depth > 0.0, depth, np.nan), gain
 
-    def along_spacing_m(self, x: npt.NDArray[np.float64]) -> float:
-        """The median distance [m] between consecutive points of one frame (along a stripe)."""
-        pts = self.points(x)
-        same = self.frame[1:] == self.frame[:-1]
-        step = np.linalg.norm(np.diff(pts, axis=0), axis=1)[same]
-        step = step[np.isfinite(step)]
-        return float(np.median(step)) if len(step) else 0.0
-
-    def neighbour_pool(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-        """(N,) the points the local surfaces are fitted to: every m-th of each frame, m
-        such that they lie about half a stripe spacing apart along a stripe, so that a
-        point's nearest neighbours span several stripes rather than one (a fine image puts
-        many points along each stripe)."""
-        along, across = self.along_spacing_m(x), self.stripe_spacing_m(x)
-        m = max(1, round(across / (2.0 * along))) if along > 0.0 else 1
-        first = np.concatenate([[0], np.flatnonzero(np.diff(self.frame)) + 1])
-        index_in_frame = np.arange(len(self.frame)) - np.repeat(
-            first, np.diff(np.append(first, len(self.frame)))
-        )
-        return np.asarray(index_in_frame % m == 0)
-
     def points(
         self, x: npt.NDArray[np.float64], depth: npt.NDArray[np.float64] | None = None
     ) -> npt.NDArray[np.float64]:
@@ -244,129 +214,217 @@ class _Problem:
         return np.einsum("nij,nj->ni", self.R0t[self.frame], p_camt) + self.t0t[self.frame]
 
 
-def _neighbours(
-    points: npt.NDArray[np.float64],
-    sweep: npt.NDArray[np.int_],
-    probes: npt.NDArray[np.int_],
-    radius_m: float,
-    pool: npt.NDArray[np.bool_],
-) -> tuple[npt.NDArray[np.int_], npt.NDArray[np.bool_]]:
-    """For each probe (an index into `points`), the indices (P, NEIGHBOURS) of its nearest
-    points of the other sweeps in `pool` within `radius_m`, and which of them are real."""
-    from scipy.spatial import cKDTree
-
-    idx = np.zeros((len(probes), NEIGHBOURS), dtype=np.int64)
-    valid = np.zeros((len(probes), NEIGHBOURS), dtype=bool)
-    finite = np.all(np.isfinite(points), axis=1)
-    for s in np.unique(sweep):
-        mine = np.flatnonzero((sweep[probes] == s) & finite[probes])
-        others = np.flatnonzero((sweep != s) & finite & pool)
-        if len(mine) == 0 or len(others) < NEIGHBOURS:
-            continue
-        dist, j = cKDTree(points[others]).query(
-            points[probes[mine]], k=NEIGHBOURS, distance_upper_bound=radius_m
-        )
-        ok = np.isfinite(dist)
-        idx[mine] = np.where(ok, others[np.minimum(j, len(others) - 1)], 0)
-        valid[mine] = ok
-    return idx, valid
+def view_coordinates(points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """(N, 2) where cam0 sees each point (x / z, y / z, its normalised image coordinates): for
+    a still camera a point stays there whatever the laser's correction, which moves it along
+    its ray only."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return points[:, :2] / points[:, 2:3]
 
 
-def _spanned(
-    probe_points: npt.NDArray[np.float64],
-    points: npt.NDArray[np.float64],
-    idx: npt.NDArray[np.int_],
-    valid: npt.NDArray[np.bool_],
-    radius_m: float,
+class _Surface:
+    """The one surface the sweeps must agree on: depths along cam0's z over a grid in the
+    view's coordinates (`view_coordinates`) of `cell` (`GRID_CELL_M` at the points' median
+    depth), bilinear between the nodes, fitted by weighted least squares to the points (a
+    little smoothing fills the nodes no point reaches). The basis (which nodes each point
+    falls between) and the weights are held for a round, and the normal equations factorised
+    with them, so that the surface fitted to the points at any x is one solve."""
+
+    def __init__(
+        self, view: npt.NDArray[np.float64], cell: float, weights: npt.NDArray[np.float64]
+    ) -> None:
+        import scipy.sparse as sparse
+        from scipy.sparse.linalg import factorized
+
+        finite = np.all(np.isfinite(view), axis=1)
+        weights = np.where(finite, weights, 0.0)
+        lo = view[finite].min(axis=0) - cell
+        g = (np.where(finite[:, None], view, lo) - lo) / cell
+        nx, ny = (int(v) + 3 for v in g.max(axis=0))
+        i = np.clip(np.floor(g).astype(np.int64), 0, [nx - 2, ny - 2])
+        f = g - i
+        node = i[:, 1] * nx + i[:, 0]
+        cols = np.stack([node, node + 1, node + nx, node + nx + 1], axis=1).ravel()
+        vals = np.stack(
+            [
+                (1 - f[:, 0]) * (1 - f[:, 1]),
+                f[:, 0] * (1 - f[:, 1]),
+                (1 - f[:, 0]) * f[:, 1],
+                f[:, 0] * f[:, 1],
+            ],
+            axis=1,
+        ).ravel()
+        rows = np.repeat(np.arange(len(view)), 4)
+        self.B = sparse.csr_matrix((vals, (rows, cols)), shape=(len(view), nx * ny))
+        dx = sparse.diags([-1.0, 1.0], [0, 1], shape=(nx - 1, nx))
+        dy = sparse.diags([-1.0, 1.0], [0, 1], shape=(ny - 1, ny))
+        gx, gy = sparse.kron(sparse.eye(ny), dx), sparse.kron(dy, sparse.eye(nx))
+        self.BtW = (self.B.T @ sparse.diags(weights)).tocsr()
+        normal = self.BtW @ self.B + SMOOTHING * (gx.T @ gx + gy.T @ gy)
+        self._solve = factorized(normal.tocsc())
+        # The nodes the points pin down: the surface's degrees of freedom.
+        self.nodes = int(np.count_nonzero(np.asarray(self.BtW.sum(axis=1)).ravel() > 0.5))
+
+    def heights(self, z: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """(N,) the surface fitted to the points' z [m] (in the basis's order), at them."""
+        return np.asarray(self.B @ self._solve(self.BtW @ z))
+
+
+def grid_cell(view: npt.NDArray[np.float64], sweep: npt.NDArray[np.int_], depth_m: float) -> float:
+    """The surface grid's cell in the view's coordinates: `GRID_CELL_M` at `depth_m`, or
+    wider, by half each time, until each sweep puts a median of MIN_CELL_POINTS points or
+    more in the cells it lights (a coarse image or a fast sweep spaces the stripes wider)."""
+    cell = GRID_CELL_M / depth_m
+    finite = np.all(np.isfinite(view), axis=1)
+    for _ in range(8):
+        fill = []
+        for s in np.unique(sweep):
+            ij = np.floor(view[finite & (sweep == s)] / cell).astype(np.int64)
+            if len(ij):
+                fill.append(float(np.median(np.unique(ij, axis=0, return_counts=True)[1])))
+        if not fill or min(fill) >= MIN_CELL_POINTS:
+            break
+        cell *= 1.5
+    return cell
+
+
+def overlap(
+    view: npt.NDArray[np.float64], cell: float, sweep: npt.NDArray[np.int_]
 ) -> npt.NDArray[np.bool_]:
-    """Which probes have a surface around them: at least MIN_NEIGHBOURS neighbours that spread
-    in both directions (the smaller axis of their x, y spread over a quarter of the radius:
-    not all on one stripe) and surround it (their centroid within half the radius)."""
-    d = points[idx] - probe_points[:, None, :]
-    ok = valid & np.all(np.isfinite(d), axis=-1)
-    n = ok.sum(axis=1)
-    uv = np.where(ok[..., None], d[..., :2], 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        mean = uv.sum(axis=1) / n[:, None]
-        c = uv - mean[:, None, :]
-        c = np.where(ok[..., None], c, 0.0)
-        cov = np.einsum("nki,nkj->nij", c, c) / n[:, None, None]
-    tr, det = cov[:, 0, 0] + cov[:, 1, 1], cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] ** 2
-    smaller = tr / 2 - np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
-    return (
-        (n >= MIN_NEIGHBOURS)
-        & (smaller > (0.25 * radius_m) ** 2)
-        & (np.hypot(mean[:, 0], mean[:, 1]) < 0.5 * radius_m)
-        & np.all(np.isfinite(probe_points), axis=1)
-    )
-
-
-def _surface_residuals(
-    probe_points: npt.NDArray[np.float64],
-    points: npt.NDArray[np.float64],
-    idx: npt.NDArray[np.int_],
-    valid: npt.NDArray[np.bool_],
-    radius_m: float,
-) -> npt.NDArray[np.float64]:
-    """Each probe's height [m] along cam0's z over the plane z = a + b u + c v fitted, with
-    Gaussian weights of the distance, to its neighbours (u, v: their x, y offsets from it)."""
-    d = (points[idx] - probe_points[:, None, :]) * 1e3  # (N, k, 3) [mm], for the conditioning
-    ok = valid & np.all(np.isfinite(d), axis=-1)
-    d = np.where(ok[..., None], d, 0.0)
-    u, v, z = d[..., 0], d[..., 1], d[..., 2]
-    w = np.where(ok, np.exp(-(u * u + v * v) / (500.0 * radius_m) ** 2), 0.0)
-    # The weighted normal equations of (a, b, c), solved in closed form (Cramer's rule).
-    s0, su, sv = w.sum(1), (w * u).sum(1), (w * v).sum(1)
-    suu, suv, svv = (w * u * u).sum(1), (w * u * v).sum(1), (w * v * v).sum(1)
-    sz, suz, svz = (w * z).sum(1), (w * u * z).sum(1), (w * v * z).sum(1)
-    m00, m01, m02 = suu * svv - suv * suv, su * svv - suv * sv, su * suv - suu * sv
-    det = s0 * m00 - su * m01 + sv * m02
-    num = sz * m00 - su * (suz * svv - suv * svz) + sv * (suz * suv - suu * svz)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = num / det
-    return np.where(np.abs(det) > 1e-9, -1e-3 * a, np.nan)  # the point's z minus the plane's [m]
+    """(N,) the points in grid cells (`cell` wide in the view's coordinates) that at least two
+    sweeps light with at least MIN_CELL_POINTS points each: where the sweeps can disagree (a
+    cell one sweep alone lights fits it exactly, whatever the laser)."""
+    finite = np.all(np.isfinite(view), axis=1)
+    cell_ij = np.floor(view[finite] / cell).astype(np.int64)
+    _, cell_id = np.unique(cell_ij, axis=0, return_inverse=True)
+    cell_id = cell_id.ravel()
+    sweeps = np.unique(sweep)
+    counts = np.zeros((cell_id.max() + 1, len(sweeps)), dtype=np.int64)
+    np.add.at(counts, (cell_id, np.searchsorted(sweeps, sweep[finite])), 1)
+    shared = (counts >= MIN_CELL_POINTS).sum(axis=1) >= 2
+    out = np.zeros(len(view), dtype=bool)
+    out[finite] = shared[cell_id]
+    return out
 
 
 class _Residuals:
-    """The residuals (P,) [m] at parameters x, with the probes' neighbours held."""
+    """The residuals (P,) [m] at parameters x, the surface held: each probe's z in cam0 minus
+    the surface all the probes' points at x give, times its inlier weight's root."""
 
     def __init__(
         self,
         problem: _Problem,
         probes: npt.NDArray[np.int_],
-        idx: npt.NDArray[np.int_],
-        valid: npt.NDArray[np.bool_],
-        radius_m: float,
+        weights: npt.NDArray[np.float64],
+        x: npt.NDArray[np.float64],
+        cell: float,
     ) -> None:
-        self.problem, self.probes, self.idx, self.valid = problem, probes, idx, valid
-        self.radius_m = radius_m
+        self.problem, self.probes = problem, probes
+        self.root_w = np.sqrt(weights)
+        self.surface = _Surface(view_coordinates(problem.points(x)[probes]), cell, weights)
         self.gain0 = problem.depths_and_gains(np.zeros(3))[1][probes]
 
     def __call__(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         depth, gain = self.problem.depths_and_gains(x)
-        pts = self.problem.points(x, depth)
-        res = _surface_residuals(pts[self.probes], pts, self.idx, self.valid, self.radius_m)
+        z = self.problem.points(x, depth)[self.probes, 2]
+        res = self.root_w * (z - self.surface.heights(z))
         # In the model's noise scale: the peaks' noise reaches a point through its gain, and a
         # correction that lowered the gains (brought the points closer, or turned the plane)
-        # would shrink the noise and so the cost, whether or not the sweeps agreed better.
+        # would shrink the noise and so the cost, whether or not the sweeps agreed better
+        # (unscaled, the fit on the dive sim slid 4 mm along dx for a 0.2 % smaller cost).
         res = res * self.gain0 / gain[self.probes]
         return np.where(np.isfinite(res), res, 0.0)
 
 
 def _sigma(
-    jac: npt.NDArray[np.float64], residuals: npt.NDArray[np.float64]
+    jac: npt.NDArray[np.float64], residuals: npt.NDArray[np.float64], dof: int
 ) -> npt.NDArray[np.float64]:
     """Standard deviations (3,) [rad, rad, m] of the parameters from the Jacobian of the
-    residuals within 3 loss scales and their variance; inf where the Jacobian is singular."""
-    inlier = np.abs(residuals) < 3.0 * LOSS_SCALE_M
-    J = jac[inlier]
-    dof = max(int(inlier.sum()) - 3, 1)
-    s2 = float(residuals[inlier] @ residuals[inlier]) / dof
+    inliers' residuals and their variance over `dof` degrees of freedom; inf where the
+    Jacobian is singular."""
+    s2 = float(residuals @ residuals) / max(dof, 1)
     try:
-        sigma = np.sqrt(np.maximum(np.diag(s2 * np.linalg.inv(J.T @ J)), 0.0))
+        sigma = np.sqrt(np.maximum(np.diag(s2 * np.linalg.inv(jac.T @ jac)), 0.0))
     except np.linalg.LinAlgError:
         return np.full(3, np.inf)
     return np.where(np.isfinite(sigma), sigma, np.inf)
+
+
+def _fit(
+    problem: _Problem,
+    probes: npt.NDArray[np.int_],
+    weights: npt.NDArray[np.float64],
+    x: npt.NDArray[np.float64],
+    cell: float,
+    bound: npt.NDArray[np.float64],
+) -> tuple[Any, int]:
+    """One round: the parameters that minimise the residuals from x with the surface's basis
+    and the weights held; scipy's result and the surface's degrees of freedom."""
+    from scipy.optimize import least_squares
+
+    fun = _Residuals(problem, probes, weights, x, cell)
+    result = least_squares(
+        fun,
+        x,
+        bounds=(-bound, bound),
+        x_scale=np.full(3, 1e-3),
+        diff_step=1e-4,
+        xtol=1e-10,
+        ftol=1e-12,
+        max_nfev=200,
+    )
+    if result.status <= 0:
+        raise CalibrationError(f"the calibration fit did not converge: {result.message}")
+    return result, fun.surface.nodes
+
+
+def _jackknife_sigma(
+    problem: _Problem,
+    inliers: npt.NDArray[np.int_],
+    x: npt.NDArray[np.float64],
+    cell: float,
+    bound: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """Standard deviations (3,) [rad, rad, m] from the fits that leave one sweep out in turn
+    (from x, on the inliers): what the residuals' own scatter cannot show. Each sweep's peaks
+    carry biases of their own (on the dive sim, up to 0.3 mm where the stripe crosses a
+    given part of the view), which the fit reads as a correction; the formal standard
+    deviations then said 0.1-0.2 mm for dx where the fit was 0.4-2.5 mm off, and the
+    leave-one-out spread said 0.4-5.5 mm. Zeros with fewer than three sweeps (none to leave)."""
+    sweeps = np.unique(problem.sweep[inliers])
+    if len(sweeps) < 3:
+        return np.zeros(3)
+    estimates = []
+    for s in sweeps:
+        rest = inliers[problem.sweep[inliers] != s]
+        pts = problem.points(x)[rest]
+        rest = rest[overlap(view_coordinates(pts), cell, problem.sweep[rest])]
+        if len(rest) < MIN_POINTS:
+            return np.full(3, np.inf)  # a sweep the others cannot do without: not observed
+        estimates.append(_fit(problem, rest, np.ones(len(rest)), x, cell, bound)[0].x)
+    e = np.array(estimates)
+    k = len(e)
+    return np.sqrt((k - 1) / k * ((e - e.mean(axis=0)) ** 2).sum(axis=0))
+
+
+def _check_observed(sigma: npt.NDArray[np.float64], limits: CalibrationLimits, what: str) -> None:
+    """CalibrationError naming the first parameter whose standard deviation (3,) [rad, rad,
+    m] is over the limits."""
+    sigma_deg = np.degrees(sigma[:2])
+    hint = (
+        "sweep from configurations that differ (the shoulder angle, or the height by 10 cm or more)"
+    )
+    for k, name in enumerate(("ry", "rz")):
+        if not sigma_deg[k] <= limits.max_sigma_deg:
+            raise CalibrationError(
+                f"the sweeps leave {name} unobservable ({what} {sigma_deg[k]:.3g} deg over "
+                f"calibration.max_sigma_deg = {limits.max_sigma_deg} deg): {hint}"
+            )
+    if not sigma[2] <= limits.max_sigma_m:
+        raise CalibrationError(
+            f"the sweeps leave dx unobservable ({what} {sigma[2] * 1e3:.3g} mm over "
+            f"calibration.max_sigma_m = {limits.max_sigma_m * 1e3:g} mm): {hint}"
+        )
 
 
 def calibrate_laser(
@@ -384,8 +442,6 @@ def calibrate_laser(
             unobservable (its standard deviation over the limits: sweeps from one
             configuration); no convergence; a correction over the limits.
     """
-    from scipy.optimize import least_squares
-
     sweeps = sorted({fr.sweep for fr in frames})
     if len(sweeps) < 2:
         raise CalibrationError(
@@ -412,75 +468,48 @@ def calibrate_laser(
     max_rot = math.radians(limits.max_rotation_deg)
     # Room beyond the limits so that a correction over them is reported as such.
     bound = np.array([1.5 * max_rot, 1.5 * max_rot, 1.5 * limits.max_offset_m])
-    scale = np.array([1e-3, 1e-3, 1e-3])
     x = np.zeros(3)
-    radius_m = max(NEIGHBOUR_RADIUS_M, problem.stripe_spacing_m(x))
-    pool = problem.neighbour_pool(x)
+    pts = problem.points(x)[probes]
+    view = view_coordinates(pts)
+    cell = grid_cell(view, problem.sweep[probes], float(np.nanmedian(pts[:, 2])))
+    probes = probes[overlap(view, cell, problem.sweep[probes])]
+    if len(probes) < MIN_POINTS:
+        raise CalibrationError(
+            f"the sweeps overlap on {len(probes)} points, fewer than {MIN_POINTS}: "
+            "sweep the same patch of floor"
+        )
+    weights = np.ones(len(probes))
     rounds = 0
-    result = None
-    keep = np.zeros(0, dtype=bool)
     for round_ in range(1, MAX_ROUNDS + 1):
         rounds = round_
-        pts = problem.points(x)
-        idx, valid = _neighbours(pts, problem.sweep, probes, radius_m, pool)
-        keep = _spanned(pts[probes], pts, idx, valid, radius_m)
-        if keep.sum() < MIN_POINTS:
-            raise CalibrationError(
-                f"the sweeps overlap on {int(keep.sum())} points, fewer than {MIN_POINTS}: "
-                "sweep the same patch of floor"
-            )
-
-        fun = _Residuals(problem, probes[keep], idx[keep], valid[keep], radius_m)
-        result = least_squares(
-            fun,
-            x,
-            bounds=(-bound, bound),
-            x_scale=scale,
-            loss="soft_l1",
-            f_scale=LOSS_SCALE_M,
-            diff_step=1e-4,
-            xtol=1e-10,
-            ftol=1e-12,
-            max_nfev=200,
-        )
-        if result.status <= 0:
-            raise CalibrationError(f"the calibration fit did not converge: {result.message}")
+        result, nodes = _fit(problem, probes, weights, x, cell, bound)
         step = np.abs(result.x - x)
         x = result.x
+        used = weights > 0
+        formal = _sigma(result.jac[used], result.fun[used], int(used.sum()) - nodes - 3)
+        residuals = result.fun[used]
+        # The inliers again, from every probe's residual at the new estimate (a robust
+        # standard deviation: the median absolute residual's).
+        everyone = _Residuals(problem, probes, np.ones(len(probes)), x, cell)(x)
+        spread = 1.4826 * float(np.median(np.abs(everyone)))
+        weights = (np.abs(everyone) < TRIM_SIGMAS * spread).astype(np.float64)
         # Settled: the last round moved each parameter by less than the tolerance or a tenth
-        # of its standard deviation (choosing the neighbours again jitters by about that).
-        tol = np.maximum([STOP_RAD, STOP_RAD, STOP_M], 0.1 * _sigma(result.jac, result.fun))
-        if np.all(step < tol):
+        # of its standard deviation.
+        if np.all(step < np.maximum([STOP_RAD, STOP_RAD, STOP_M], 0.1 * formal)):
             break
     else:
         raise CalibrationError(
-            f"the calibration did not settle in {MAX_ROUNDS} rounds of choosing neighbours"
+            f"the calibration did not settle in {MAX_ROUNDS} rounds of holding the surface"
         )
-    assert result is not None
-    residuals = result.fun
-    inlier = np.abs(residuals) < 3.0 * LOSS_SCALE_M
-    sigma = _sigma(result.jac, residuals)
-    names = ("ry", "rz", "dx")
-    sigma_deg = np.degrees(sigma[:2])
-    for k in range(2):
-        if not sigma_deg[k] <= limits.max_sigma_deg:
-            raise CalibrationError(
-                f"the sweeps leave {names[k]} unobservable (standard deviation "
-                f"{sigma_deg[k]:.3g} deg over calibration.max_sigma_deg = "
-                f"{limits.max_sigma_deg} deg): sweep from configurations that differ (the "
-                "shoulder angle, or the height by 10 cm or more)"
-            )
-    if not sigma[2] <= limits.max_sigma_m:
-        raise CalibrationError(
-            f"the sweeps leave dx unobservable (standard deviation {sigma[2] * 1e3:.3g} mm "
-            f"over calibration.max_sigma_m = {limits.max_sigma_m * 1e3:g} mm): sweep from "
-            "configurations that differ (the shoulder angle, or the height by 10 cm or more)"
-        )
+    # The residuals' own scatter first (a design that cannot see a parameter), then the
+    # plausibility of the estimate, then how far leaving a sweep out moves it (a design that
+    # leans on one sweep's biases): the first that fails says why.
+    _check_observed(formal, limits, "standard deviation")
     rot_deg = np.degrees(x[:2])
-    for k in range(2):
+    for k, name in enumerate(("ry", "rz")):
         if abs(rot_deg[k]) > limits.max_rotation_deg:
             raise CalibrationError(
-                f"the correction's {names[k]} = {rot_deg[k]:.3f} deg is over "
+                f"the correction's {name} = {rot_deg[k]:.3f} deg is over "
                 f"calibration.max_rotation_deg = {limits.max_rotation_deg} deg: implausible"
             )
     if abs(x[2]) > limits.max_offset_m:
@@ -488,6 +517,9 @@ def calibrate_laser(
             f"the correction's dx = {x[2] * 1e3:.2f} mm is over calibration.max_offset_m = "
             f"{limits.max_offset_m * 1e3:g} mm: implausible"
         )
+    sigma = np.maximum(formal, _jackknife_sigma(problem, probes[used], x, cell, bound))
+    _check_observed(sigma, limits, "standard deviation, leaving each sweep out in turn,")
+    sigma_deg = np.degrees(sigma[:2])
     return LaserCalibration(
         ry_deg=float(rot_deg[0]),
         rz_deg=float(rot_deg[1]),
@@ -495,7 +527,7 @@ def calibrate_laser(
         sigma_ry_deg=float(sigma_deg[0]),
         sigma_rz_deg=float(sigma_deg[1]),
         sigma_dx_m=float(sigma[2]),
-        residual_mm=float(np.sqrt(np.mean(residuals[inlier] ** 2)) * 1e3) if inlier.any() else 0.0,
-        points=int(keep.sum()),
+        residual_mm=float(np.sqrt(np.mean(residuals**2)) * 1e3) if len(residuals) else 0.0,
+        points=int(used.sum()),
         rounds=rounds,
     )

@@ -143,10 +143,8 @@ def dive(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
             # Unpaced: the sim waits for the console, so the sweeps' frames do not depend on
             # how busy the machine is.
             "sim.realtime": False,
-            # Three of the default configurations, faster: a short test.
-            "calibration.speed": 0.15,
-            "calibration.shoulder_offsets_rad": (-0.15, 0.15, -0.15),
-            "calibration.slew_offsets_rad": (-0.25, 0.0, 0.25),
+            # The default configurations, twice as fast: a shorter test.
+            "calibration.speed": 0.1,
             "server.viser_port": 0,
             "server.data_dir": str(tmp_path_factory.mktemp("calibration")),
         }
@@ -176,12 +174,11 @@ def test_a_calibration_on_the_dive_finds_the_mount_error_and_goes_in_use(dive: C
         assert abs(ry - math.degrees(-math.asin(n[2]))) < 0.1, (body, truth)
         assert abs(rz - math.degrees(math.atan2(n[1], n[0]))) < 0.1, (body, truth)
         # dx is the weakly seen one (the plane's distance from the camera changes by a few per
-        # cent across the arm's configurations), and at this test's 320x240 and three sweeps
-        # on a served (not stepped) sim it has come out up to 4.8 of its own standard
-        # deviations off (2.2 mm): the check here is for a broken fit (anywhere in the
-        # +-5 mm it may take), 6 of them; its accuracy goal is bench/calibration.py's.
+        # cent across the arm's configurations): its standard deviation, which takes in how
+        # far leaving each sweep out moves it, must cover its error; its accuracy goal is
+        # bench/calibration.py's.
         dx_error_m = abs(dx - float(n @ E[:3, 3]) / float(n[0]))
-        assert dx_error_m < 6.0 * body["sigma"]["dx_m"], (dx_error_m, body, truth)
+        assert dx_error_m < 3.0 * body["sigma"]["dx_m"], (dx_error_m, body, truth)
         assert set(body["sigma"]) == {"ry_deg", "rz_deg", "dx_m"}
         assert 0 < body["sigma"]["ry_deg"] < 0.05 and 0 < body["sigma"]["dx_m"] < 0.0005
         assert body["residual_mm"] > 0 and body["points"] > 1000

@@ -31,8 +31,12 @@ ERROR_OFFSET_M = (0.0016, -0.0012, 0.0018)
 # 15 frames/s at 0.1 rad/s, the package's elbow sweep.
 ELBOW_STEP_RAD = 0.1 / 15.0
 PEAK_NOISE_PX = 0.2
-# (slew, shoulder) of each sweep [rad]: the config's default offsets from the scan posture.
-CONFIGURATIONS = ((-0.25, 0.05), (0.0, 0.35), (0.25, 0.05))
+# (slew, shoulder) of each sweep [rad]: the config's, its offsets from the scan posture's.
+_CAL = load_config().calibration
+CONFIGURATIONS = tuple(
+    (slew, 0.2 + shoulder)
+    for slew, shoulder in zip(_CAL.slew_offsets_rad, _CAL.shoulder_offsets_rad, strict=True)
+)
 # Residuals of about a third of the points, for the tests' time.
 FIT_POINTS = 20000
 
@@ -104,7 +108,7 @@ def observable_truth() -> tuple[float, float, float]:
     )
 
 
-def test_three_configurations_recover_a_known_mount_error(kin: RobotKinematics) -> None:
+def test_the_configurations_recover_a_known_mount_error(kin: RobotKinematics) -> None:
     cal = calibrate_laser(sweeps(kin, CONFIGURATIONS), K, max_points=FIT_POINTS)
     ry, rz, dx = observable_truth()
     # The issue's goal: tilt within 0.05 deg, offset within 0.3 mm.
@@ -122,6 +126,45 @@ def test_three_configurations_recover_a_known_mount_error(kin: RobotKinematics) 
     C = cal.transform()
     E = correction_transform(ERROR_ROTATION_DEG, ERROR_OFFSET_M)
     assert math.degrees(math.acos(min(1.0, float(C[:3, 0] @ E[:3, 0])))) < 0.05
+
+
+def test_a_sweep_with_a_bias_of_its_own_widens_the_standard_deviations(
+    kin: RobotKinematics,
+) -> None:
+    """One sweep's peaks 0.1 px off to one side (a bias of its own, as a stripe crossing a
+    part of the view differently gives on the dive): the fit moves off the truth by more than
+    the residuals' scatter says, and the standard deviations (leaving each sweep out in turn)
+    still cover the error."""
+    frames = sweeps(kin, CONFIGURATIONS)
+    biased = [
+        replace(f, peaks_px=f.peaks_px + np.array([0.0, 0.1])) if f.sweep == 1 else f
+        for f in frames
+    ]
+    loose = CalibrationLimits(max_sigma_deg=1.0, max_sigma_m=0.01, max_offset_m=0.02)
+    clean = calibrate_laser(frames, K, loose, max_points=FIT_POINTS)
+    cal = calibrate_laser(biased, K, loose, max_points=FIT_POINTS)
+    ry, rz, dx = observable_truth()
+    error = np.abs([cal.ry_deg - ry, cal.rz_deg - rz, 1e3 * (cal.dx_m - dx)])
+    sigma = np.array([cal.sigma_ry_deg, cal.sigma_rz_deg, 1e3 * cal.sigma_dx_m])
+    clean_sigma = np.array([clean.sigma_ry_deg, clean.sigma_rz_deg, 1e3 * clean.sigma_dx_m])
+    assert error.max() > 3 * clean_sigma.max()  # the bias moved the fit
+    assert np.all(error <= 3 * sigma), (error, sigma)
+    assert np.all(sigma > clean_sigma)
+
+
+def test_only_cells_that_two_sweeps_light_take_part() -> None:
+    from server.pipeline.laser_calibration import MIN_CELL_POINTS, overlap
+
+    cell = 0.01
+    # Sweep 0 lights cells (0, 0) and (1, 0), sweep 1 cell (0, 0) and, too thinly, (1, 0).
+    a = np.full((MIN_CELL_POINTS, 2), 0.005)
+    b = a + [0.01, 0.0]
+    view = np.concatenate([a, b, a, b[:1]])
+    sweep = np.repeat([0, 0, 1, 1], [len(a), len(b), len(a), 1])
+    shared = overlap(view, cell, sweep)
+    assert shared.tolist() == [True] * len(a) + [False] * len(b) + [True] * len(a) + [False]
+    view[0] = np.nan  # a ray that misses its plane takes no part
+    assert not overlap(view, cell, sweep)[0]
 
 
 def test_sweeps_from_one_configuration_are_refused(kin: RobotKinematics) -> None:
@@ -254,8 +297,8 @@ def test_a_scan_records_its_calibration_and_reprocesses_with_it(tmp_path) -> Non
 
 def test_the_calibration_sweeps_recover_the_dive_sims_mount_error() -> None:
     """The task on the dive sim (a still vehicle over the amphora's rippled floor, speckled
-    stripe, marine snow): three sweeps registered by the floor tracker give the sim's true
-    mount error's observable part within the issue's goal."""
+    stripe, marine snow): the configured sweeps registered by the floor tracker give the sim's
+    true mount error's observable part within the issue's goal."""
     import cv2
 
     from server.drivers.sim import SimDriver
@@ -268,10 +311,9 @@ def test_the_calibration_sweeps_recover_the_dive_sims_mount_error() -> None:
             "sim.realtime": False,
             "sim.realism": "dive",
             "sim.lock_vehicle": True,
-            # Three of the default configurations, faster: a short test.
-            "calibration.speed": 0.15,
-            "calibration.shoulder_offsets_rad": (-0.15, 0.15, -0.15),
-            "calibration.slew_offsets_rad": (-0.25, 0.0, 0.25),
+            # The default configurations, twice as fast: a shorter test (at 0.15 rad/s the
+            # sweeps hold too few points to observe dx, and the fit says so).
+            "calibration.speed": 0.1,
             "scan.frame_timeout_s": 30.0,
         }
     )
