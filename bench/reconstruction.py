@@ -6,8 +6,9 @@ Prints, per scene:
   same with the default current and arm coupling (goal <= 3 mm), and the same scan without
   motion compensation, as a ratio (goal: compensation >= 5x better);
 - dive (drifting vehicle, the laser off its model by the seed's mount error): the console's
-  own laser self-calibration where the vehicle is, then the same scan before it (the
-  kinematic model) and after it. Each: the cloud against the true surfaces split into object
+  own laser self-calibration with the vehicle held still (landed: the calibration refuses
+  sweeps from a vehicle the current moves by more than `calibration.max_motion_m`), then the
+  same drifting scan before it (the kinematic model) and after it. Each: the cloud against the true surfaces split into object
   and floor points (goals RMS <= 2 mm each, median <= 0.5 mm, <= 1 % of points over 5 mm
   off); the same frames' points moved by the navigation estimate instead of the floor
   tracker, a console without the paper's idea (goal: >= 5x our RMS, both without the final
@@ -80,8 +81,8 @@ class _Truth:
 
 
 def calibrate(config: Config, scene: str, seed: int) -> CalibrationRecord:
-    """The console's laser self-calibration on (scene, seed) where the vehicle is, drifting."""
-    with SimDriver(config) as driver:
+    """The console's laser self-calibration on (scene, seed), the vehicle held still (landed)."""
+    with SimDriver(config.replace(**{"sim.lock_vehicle": True})) as driver:
         driver.set_stepped(True)
         driver.reset(seed, scene)
         task = CalibrationTask(driver, RobotKinematics.from_robot(config.robot), config)
@@ -279,7 +280,7 @@ def main() -> None:
         cal = calibrate(load_config().replace(**{"sim.realtime": False, **dive}), scene, args.seed)
         if cal.status == "done":
             say(
-                f"- [dive {scene}] laser self-calibration where the vehicle drifts: done, rotation "
+                f"- [dive {scene}] laser self-calibration with the vehicle held still: done, rotation "
                 f"{', '.join(f'{v:+.3f}' for v in cal.rotation_deg)} deg, offset dx "
                 f"{1e3 * cal.offset_m[0]:+.2f} mm (sigma ry {cal.sigma['ry_deg']:.3f} deg, rz "
                 f"{cal.sigma['rz_deg']:.3f} deg, dx {1e3 * cal.sigma['dx_m']:.2f} mm), residual "
@@ -287,7 +288,7 @@ def main() -> None:
             )
         else:
             say(
-                f"- [dive {scene}] laser self-calibration where the vehicle drifts: {cal.status}: {cal.error}"
+                f"- [dive {scene}] laser self-calibration with the vehicle held still: {cal.status}: {cal.error}"
             )
         runs = [("before calibration", None)]
         if cal.status == "done":
