@@ -407,13 +407,12 @@ def _jackknife_sigma(
     return np.sqrt((k - 1) / k * ((e - e.mean(axis=0)) ** 2).sum(axis=0))
 
 
-def _check_observed(sigma: npt.NDArray[np.float64], limits: CalibrationLimits, what: str) -> None:
+def _check_observed(
+    sigma: npt.NDArray[np.float64], limits: CalibrationLimits, what: str, hint: str
+) -> None:
     """CalibrationError naming the first parameter whose standard deviation (3,) [rad, rad,
-    m] is over the limits."""
+    m] is over the limits, `what` that deviation is and `hint` what to do."""
     sigma_deg = np.degrees(sigma[:2])
-    hint = (
-        "sweep from configurations that differ (the shoulder angle, or the height by 10 cm or more)"
-    )
     for k, name in enumerate(("ry", "rz")):
         if not sigma_deg[k] <= limits.max_sigma_deg:
             raise CalibrationError(
@@ -504,7 +503,13 @@ def calibrate_laser(
     # The residuals' own scatter first (a design that cannot see a parameter), then the
     # plausibility of the estimate, then how far leaving a sweep out moves it (a design that
     # leans on one sweep's biases): the first that fails says why.
-    _check_observed(formal, limits, "standard deviation")
+    _check_observed(
+        formal,
+        limits,
+        "standard deviation",
+        "sweep from configurations that differ (the shoulder angle, or the height by 10 cm or "
+        "more)",
+    )
     rot_deg = np.degrees(x[:2])
     for k, name in enumerate(("ry", "rz")):
         if abs(rot_deg[k]) > limits.max_rotation_deg:
@@ -518,7 +523,14 @@ def calibrate_laser(
             f"{limits.max_offset_m * 1e3:g} mm: implausible"
         )
     sigma = np.maximum(formal, _jackknife_sigma(problem, probes[used], x, cell, bound))
-    _check_observed(sigma, limits, "standard deviation, leaving each sweep out in turn,")
+    _check_observed(
+        sigma,
+        limits,
+        "standard deviation, leaving each sweep out in turn,",
+        "the sweeps disagree with one another beyond their noise (each sweep's peaks carry "
+        "biases of their own); sweep more slowly (calibration.speed) or from more "
+        "configurations",
+    )
     sigma_deg = np.degrees(sigma[:2])
     return LaserCalibration(
         ry_deg=float(rot_deg[0]),

@@ -150,6 +150,11 @@ def test_a_sweep_with_a_bias_of_its_own_widens_the_standard_deviations(
     assert error.max() > 3 * clean_sigma.max()  # the bias moved the fit
     assert np.all(error <= 3 * sigma), (error, sigma)
     assert np.all(sigma > clean_sigma)
+    # Under the default limits it is refused, saying the sweeps disagree.
+    with pytest.raises(
+        CalibrationError, match=r"leaving each sweep out in turn.*disagree with one another"
+    ):
+        calibrate_laser(biased, K, max_points=FIT_POINTS)
 
 
 def test_only_cells_that_two_sweeps_light_take_part() -> None:
