@@ -243,14 +243,16 @@ def main() -> None:
         lines.append(line)
 
     for scene in ("amphora", "urchin"):
-        still = scan(scene, args.seed, **{"sim.lock_vehicle": True})
+        # The ideal world is asked for by name: the sim's default is the dive.
+        ideal = {"sim.realism": "ideal"}
+        still = scan(scene, args.seed, **ideal, **{"sim.lock_vehicle": True})
         say(
             f"- [ideal {scene}] vehicle held still: RMS {still['rms_mm']:.2f} mm, median {still['median_mm']:.2f} mm, "
             f"{still['points']} points (goal RMS <= 1.5 mm: {verdict(still['rms_mm'], 1.5)})"
         )
         tag = f"ideal {scene}"
-        moving = scan(scene, args.seed)
-        raw = scan(scene, args.seed, **{"scan.motion_compensation": False})
+        moving = scan(scene, args.seed, **ideal)
+        raw = scan(scene, args.seed, **ideal, **{"scan.motion_compensation": False})
         say(
             f"- [{tag}] default current and arm coupling: RMS {moving['rms_mm']:.2f} mm, median "
             f"{moving['median_mm']:.2f} mm (goal <= 3 mm: {verdict(moving['rms_mm'], 3.0)}); object points RMS "
