@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -297,17 +296,26 @@ class CalibrationTask(RobotTask):
         near = {n: AT_START_RAD if joints[n].type == "revolute" else AT_START_M for n in sent}
         sweep_unit = joints[robot.sweep_joint].type
         still_below = STILL_RAD_S if sweep_unit == "revolute" else STILL_M_S
-        deadline = time.monotonic() + START_TIMEOUT_S
         frame: CameraFrame | None = None
+        deadline_s: float | None = None  # on the robot's clock, as the scan's (START_TIMEOUT_S)
         settled = 0
         while settled < 3:
             frame = self._frame(frame)
+            if deadline_s is None:
+                deadline_s = frame.stamp_s + START_TIMEOUT_S
             state: RobotState = self.driver.read_state()
-            there = all(abs(state.joints[n] - sent[n]) < near[n] for n in sent)
+            errors = {n: abs(state.joints[n] - sent[n]) for n in sent}
+            there = all(errors[n] < near[n] for n in sent)
             still = all(abs(state.joint_velocities.get(n, 0.0)) < still_below for n in sent)
             settled = settled + 1 if there and still else 0
-            if time.monotonic() > deadline:
-                raise TaskStopped("failed", "the arm did not reach the calibration posture")
+            if settled < 3 and frame.stamp_s > deadline_s:
+                worst = max(errors, key=lambda n: errors[n] / near[n])
+                unit = "rad" if joints[worst].type == "revolute" else "m"
+                raise TaskStopped(
+                    "failed",
+                    f"the arm did not reach the calibration posture ({worst} "
+                    f"{errors[worst]:.3f} {unit} off after {START_TIMEOUT_S:g} s)",
+                )
 
     def _state_at(
         self, stamp_s: float

@@ -84,7 +84,9 @@ log = logging.getLogger(__name__)
 # Frames waiting for the pipeline; beyond this the oldest is dropped (and counted).
 FRAME_QUEUE = 64
 # Joint within this of the sweep start counts as there [rad; m for a prismatic joint], and
-# still below this speed [rad/s; m/s]; and the wait for it [s, wall].
+# still below this speed [rad/s; m/s]; and the wait for it [s of the robot's clock, the camera
+# frames' stamps: a sim slowed by a busy machine gets the same time to move; a robot whose
+# frames stop is caught by scan.frame_timeout_s].
 AT_START_RAD = 0.004
 AT_START_M = 0.001
 STILL_RAD_S = 0.01
@@ -514,9 +516,9 @@ class ScanTask(RobotTask):
         joints = read_description(robot.description_path).joints
         near = {n: AT_START_RAD if joints[n].type == "revolute" else AT_START_M for n in sent}
         still_below = STILL_RAD_S if self.sweep_joint.unit == "rad" else STILL_M_S
-        deadline = time.monotonic() + START_TIMEOUT_S
         frame = self.driver.latest_frame()
         seq = frame.seq if frame else 0
+        deadline_s: float | None = None
         settled = 0
         while True:
             self._check_stop()
@@ -524,6 +526,8 @@ class ScanTask(RobotTask):
             if frame is None:
                 raise TaskStopped("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s")
             seq = frame.seq
+            if deadline_s is None:
+                deadline_s = frame.stamp_s + START_TIMEOUT_S
             state = self.driver.read_state()
             errors = {n: abs(state.joints[n] - sent[n]) for n in sent}
             there = all(errors[n] < near[n] for n in sent)
@@ -531,7 +535,7 @@ class ScanTask(RobotTask):
             settled = settled + 1 if there and still else 0
             if settled >= 3:
                 return
-            if time.monotonic() > deadline:
+            if frame.stamp_s > deadline_s:
                 worst = max(errors, key=lambda n: errors[n] / near[n])
                 unit = "rad" if joints[worst].type == "revolute" else "m"
                 raise TaskStopped(
