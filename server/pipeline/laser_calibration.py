@@ -394,11 +394,11 @@ def _jackknife_sigma(
     sweeps = np.unique(problem.sweep[inliers])
     if len(sweeps) < 3:
         return np.zeros(3)
+    view = view_coordinates(problem.points(x))
     estimates = []
     for s in sweeps:
         rest = inliers[problem.sweep[inliers] != s]
-        pts = problem.points(x)[rest]
-        rest = rest[overlap(view_coordinates(pts), cell, problem.sweep[rest])]
+        rest = rest[overlap(view[rest], cell, problem.sweep[rest])]
         if len(rest) < MIN_POINTS:
             return np.full(3, np.inf)  # a sweep the others cannot do without: not observed
         estimates.append(_fit(problem, rest, np.ones(len(rest)), x, cell, bound)[0].x)

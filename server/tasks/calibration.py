@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import Config
-from server.drivers.base import CameraFrame, RobotDriver, RobotState
+from server.drivers.base import CameraFrame, RobotDriver
 from server.errors import InvalidInputError, SeagraspError
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.laser_calibration import (
@@ -39,7 +39,7 @@ from server.pipeline.sweep import SweepMonitor, arm_exclusion_mask, choose_templ
 from server.pipeline.sweep_registration import SweepRegistration
 from server.robot.model import read_description
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
-from server.tasks.scan import AT_START_M, AT_START_RAD, START_TIMEOUT_S, STILL_M_S, STILL_RAD_S
+from server.tasks.scan import STILL_M_S, STILL_RAD_S, wait_at_posture
 
 log = logging.getLogger(__name__)
 
@@ -292,30 +292,23 @@ class CalibrationTask(RobotTask):
         robot = self.config.robot
         speeds = {n: robot.max_speed[n] for n in posture}
         sent = self.driver.send_joint_targets(dict(posture), speeds)
-        joints = read_description(robot.description_path).joints
-        near = {n: AT_START_RAD if joints[n].type == "revolute" else AT_START_M for n in sent}
-        sweep_unit = joints[robot.sweep_joint].type
+        sweep_unit = read_description(robot.description_path).joints[robot.sweep_joint].type
         still_below = STILL_RAD_S if sweep_unit == "revolute" else STILL_M_S
         frame: CameraFrame | None = None
-        deadline_s: float | None = None  # on the robot's clock, as the scan's (START_TIMEOUT_S)
-        settled = 0
-        while settled < 3:
+
+        def next_frame() -> CameraFrame:
+            nonlocal frame
             frame = self._frame(frame)
-            if deadline_s is None:
-                deadline_s = frame.stamp_s + START_TIMEOUT_S
-            state: RobotState = self.driver.read_state()
-            errors = {n: abs(state.joints[n] - sent[n]) for n in sent}
-            there = all(errors[n] < near[n] for n in sent)
-            still = all(abs(state.joint_velocities.get(n, 0.0)) < still_below for n in sent)
-            settled = settled + 1 if there and still else 0
-            if settled < 3 and frame.stamp_s > deadline_s:
-                worst = max(errors, key=lambda n: errors[n] / near[n])
-                unit = "rad" if joints[worst].type == "revolute" else "m"
-                raise TaskStopped(
-                    "failed",
-                    f"the arm did not reach the calibration posture ({worst} "
-                    f"{errors[worst]:.3f} {unit} off after {START_TIMEOUT_S:g} s)",
-                )
+            return frame
+
+        wait_at_posture(
+            next_frame,
+            self.driver.read_state,
+            sent,
+            robot.description_path,
+            lambda state: all(abs(state.joint_velocities.get(n, 0.0)) < still_below for n in sent),
+            "the calibration posture",
+        )
 
     def _state_at(
         self, stamp_s: float

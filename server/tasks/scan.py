@@ -20,10 +20,11 @@ import logging
 import math
 import queue
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -84,9 +85,8 @@ log = logging.getLogger(__name__)
 # Frames waiting for the pipeline; beyond this the oldest is dropped (and counted).
 FRAME_QUEUE = 64
 # Joint within this of the sweep start counts as there [rad; m for a prismatic joint], and
-# still below this speed [rad/s; m/s]; and the wait for it [s of the robot's clock, the camera
-# frames' stamps: a sim slowed by a busy machine gets the same time to move; a robot whose
-# frames stop is caught by scan.frame_timeout_s].
+# still below this speed [rad/s; m/s]; and the wait for it [s of the robot's clock]
+# (`wait_at_posture`).
 AT_START_RAD = 0.004
 AT_START_M = 0.001
 STILL_RAD_S = 0.01
@@ -298,6 +298,41 @@ def _check_range(
             f"(the sweep joint '{joint.name}')"
         )
     return a, b
+
+
+def wait_at_posture(
+    next_frame: Callable[[], CameraFrame],
+    read_state: Callable[[], RobotState],
+    sent: Mapping[str, float],
+    description_path: Path,
+    is_still: Callable[[RobotState], bool],
+    what: str,
+) -> None:
+    """Return once the joints are within AT_START_RAD (AT_START_M) of their targets `sent`
+    [rad; m] and `is_still` holds, three camera frames in a row (`next_frame` gives the next,
+    or raises). TaskStopped("failed") naming the joint furthest off when START_TIMEOUT_S of
+    the robot's clock (the frames' stamps) pass first: a sim slowed by a busy machine gets the
+    same time to move, and a robot whose frames stop is `next_frame`'s to catch."""
+    joints = read_description(description_path).joints
+    near = {n: AT_START_RAD if joints[n].type == "revolute" else AT_START_M for n in sent}
+    deadline_s: float | None = None
+    settled = 0
+    while settled < 3:
+        frame = next_frame()
+        if deadline_s is None:
+            deadline_s = frame.stamp_s + START_TIMEOUT_S
+        state = read_state()
+        errors = {n: abs(state.joints[n] - sent[n]) for n in sent}
+        there = all(errors[n] < near[n] for n in sent)
+        settled = settled + 1 if there and is_still(state) else 0
+        if settled < 3 and frame.stamp_s > deadline_s:
+            worst = max(errors, key=lambda n: errors[n] / near[n])
+            unit = "rad" if joints[worst].type == "revolute" else "m"
+            raise TaskStopped(
+                "failed",
+                f"the arm did not reach {what} ({worst} {errors[worst]:.3f} {unit} off after "
+                f"{START_TIMEOUT_S:g} s)",
+            )
 
 
 class ScanTask(RobotTask):
@@ -513,36 +548,27 @@ class ScanTask(RobotTask):
         start = {**robot.postures.scan, sweep: self.sweep_from}
         speeds = {n: robot.max_speed[n] for n in start}
         sent = self.driver.send_joint_targets(start, speeds)
-        joints = read_description(robot.description_path).joints
-        near = {n: AT_START_RAD if joints[n].type == "revolute" else AT_START_M for n in sent}
         still_below = STILL_RAD_S if self.sweep_joint.unit == "rad" else STILL_M_S
-        frame = self.driver.latest_frame()
-        seq = frame.seq if frame else 0
-        deadline_s: float | None = None
-        settled = 0
-        while True:
+        latest = self.driver.latest_frame()
+        seq = latest.seq if latest else 0
+
+        def next_frame() -> CameraFrame:
+            nonlocal seq
             self._check_stop()
             frame = self.driver.wait_frame(seq, self.cfg.frame_timeout_s)
             if frame is None:
                 raise TaskStopped("failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s")
             seq = frame.seq
-            if deadline_s is None:
-                deadline_s = frame.stamp_s + START_TIMEOUT_S
-            state = self.driver.read_state()
-            errors = {n: abs(state.joints[n] - sent[n]) for n in sent}
-            there = all(errors[n] < near[n] for n in sent)
-            still = abs(state.joint_velocities.get(sweep, 0.0)) < still_below
-            settled = settled + 1 if there and still else 0
-            if settled >= 3:
-                return
-            if frame.stamp_s > deadline_s:
-                worst = max(errors, key=lambda n: errors[n] / near[n])
-                unit = "rad" if joints[worst].type == "revolute" else "m"
-                raise TaskStopped(
-                    "failed",
-                    f"the arm did not reach the sweep start ({worst} {errors[worst]:.3f} {unit} "
-                    "off)",
-                )
+            return frame
+
+        wait_at_posture(
+            next_frame,
+            self.driver.read_state,
+            sent,
+            robot.description_path,
+            lambda state: abs(state.joint_velocities.get(sweep, 0.0)) < still_below,
+            "the sweep start",
+        )
 
     def _state_at(
         self, stamp_s: float
