@@ -32,9 +32,10 @@ ERROR_OFFSET_M = (0.0016, -0.0012, 0.0018)
 ELBOW_STEP_RAD = 0.1 / 15.0
 PEAK_NOISE_PX = 0.2
 # (slew, shoulder) of each sweep [rad]: the config's, its offsets from the scan posture's.
-_CAL = load_config().calibration
+_CONFIG = load_config()
+_CAL, _SCAN = _CONFIG.calibration, _CONFIG.robot.postures.scan
 CONFIGURATIONS = tuple(
-    (slew, 0.2 + shoulder)
+    (_SCAN["Slew"] + slew, _SCAN["Shoulder"] + shoulder)
     for slew, shoulder in zip(_CAL.slew_offsets_rad, _CAL.shoulder_offsets_rad, strict=True)
 )
 # Residuals of about a third of the points, for the tests' time.
