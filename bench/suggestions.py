@@ -22,7 +22,7 @@ resumes where it stopped (`--log`). The route's time is measured on `seagrasp se
 robot's full camera size (640x480), k = 5, over HTTP on loopback, after a scan of each scene.
 
     MUJOCO_GL=egl .venv/bin/python bench/suggestions.py [--trials 10] [--width 640]
-        [--realism ideal|dive] [--scene amphora] [--ablation-trials 5]
+        [--realism ideal|dive] [--scene amphora] [--method suggest] [--ablation-trials 5]
         [--ablation-scene amphora] [--timing-calls 20] [--log bench/suggestions.jsonl]
         [--no-write]
 
@@ -265,6 +265,9 @@ def main() -> int:
         help="sim profile (default: the config's)",
     )
     parser.add_argument("--scene", action="append", choices=SCENES, help="only these (all)")
+    parser.add_argument(
+        "--method", action="append", choices=METHODS, help="only these methods (all three)"
+    )
     parser.add_argument("--ablation-trials", type=int, default=5, help="trials per term left out")
     parser.add_argument(
         "--ablation-scene", action="append", choices=SCENES, help="the ablation's scenes (amphora)"
@@ -278,11 +281,13 @@ def main() -> int:
     scenes = tuple(args.scene or SCENES)
     ablation_scenes = tuple(args.ablation_scene or ("amphora",))
     done = _load(args.log)
+    methods = tuple(args.method or METHODS)
+    # Seed by seed, so that a run stopped early has every scene and method to the same depth.
     plan: list[tuple[str, int, str]] = [
         (scene, 100 + k, method)
-        for scene in scenes
-        for method in METHODS
         for k in range(args.trials)
+        for scene in scenes
+        for method in methods
     ]
     plan += [
         (scene, 100 + k, f"no-{term}")
