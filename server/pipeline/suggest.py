@@ -10,7 +10,7 @@ is that plan's.
 How, in two stages:
 
 1. A model of the planner on the whole scan at once (cheap, vectorised). The object points
-   (over a plane fitted to the floor, downsampled) are cut by slabs: for each of
+   (over the floor model, downsampled) are cut by slabs: for each of
    `DIRECTIONS` closing directions, a family of parallel slabs `LINE_SPACING_M` apart, the
    very slabs the planner cuts for a pair of clicks on that image line (the plane through
    the camera centre). Along each slab the object splits into runs where the camera sees the
@@ -26,7 +26,8 @@ How, in two stages:
    the plan found (its width, G and IK) and returned best first.
 
 The ranking terms, each in [0, 1] (1 best), are named functions below: `antipodality`,
-`jaw_fit`, `approach_clearance`, `reachability`, `landing_robustness`, `bulk_proximity`.
+`jaw_fit`, `approach_clearance`, `reachability`, `landing_robustness`, `bulk_proximity`,
+`prominence`.
 The score is their weighted mean (`WEIGHTS`), so it is in [0, 1] too.
 
 Frames: camera = the scan camera's OpenCV optical frame (x right, y down, z along the axis)
@@ -73,6 +74,7 @@ __all__ = [
     "antipodality",
     "approach_clearance",
     "bulk_proximity",
+    "prominence",
     "find_candidates",
     "jaw_fit",
     "landing_robustness",
@@ -128,12 +130,17 @@ CLEAR_FLOOR_M = 0.02
 # Joint margin (fraction of the joint's range from its nearer limit) with full marks: the
 # IK's own limit zone (`ik.limit_zone_fraction`, 0.1).
 JOINT_MARGIN_FRACTION = 0.1
-# The object's bulk around a grasp: the centroid of the object points within this of it (a
-# laser shadow often splits one object into patches), in cells of `BULK_CELL_M`; a grasp
-# `BULK_SCALE_M` from it gets no marks [m].
-BULK_RADIUS_M = 0.3
-BULK_CELL_M = 0.02
+# Objects: the object points' cells of `PATCH_CELL_M`, in patches of cells linked within
+# `PATCH_LINK_M` (a laser shadow's gap on one object is narrower, the floor between two
+# objects wider) [m].
+PATCH_CELL_M = 0.02
+PATCH_LINK_M = 0.06
+# The object's bulk is its patch's centroid; a grasp `BULK_SCALE_M` from it gets no marks [m].
 BULK_SCALE_M = 0.3
+# A patch this fraction of the scan's most salient one gets full marks for prominence, none
+# at the lower fraction or less (see `prominence`).
+PROMINENT_FRACTION = 0.8
+LOW_FRACTION = 0.4
 # Landing error tried, and the width and top-height changes that lose all marks [m].
 LANDING_ERROR_M = LINE_SPACING_M
 LANDING_TOLERANCE_M = 0.02
@@ -149,15 +156,18 @@ DISTINCT_DEG = 15.0
 # The ranking terms and their weights (sum 1). Antipodal contacts and a grasp near the
 # object's bulk decide whether a lift holds (a grasp far from the bulk pivots the object out
 # of the fingers); fit, clearance and robustness decide whether the execution gets there;
-# the IK's joint margins least (a converged IK reaches, margins only ease the corrections).
-TERMS = ("antipodal", "fit", "clearance", "reach", "robust", "bulk")
+# prominence whether it is the object the vehicle hovers over rather than a stone beside it
+# (which may be part of the seabed); the IK's joint margins least (a converged IK reaches,
+# margins only ease the corrections).
+TERMS = ("antipodal", "fit", "clearance", "reach", "robust", "bulk", "prominence")
 WEIGHTS: Mapping[str, float] = {
-    "antipodal": 0.20,
-    "fit": 0.15,
-    "clearance": 0.15,
-    "reach": 0.10,
-    "robust": 0.15,
-    "bulk": 0.25,
+    "antipodal": 0.18,
+    "fit": 0.12,
+    "clearance": 0.12,
+    "reach": 0.08,
+    "robust": 0.12,
+    "bulk": 0.23,
+    "prominence": 0.15,
 }
 
 
@@ -285,8 +295,8 @@ def landing_robustness(
 
 def bulk_proximity(distance_m: Array) -> Array:
     """How near the grasp is to the object's bulk: `distance_m`, in the horizontal plane, from
-    G to the centroid of the object points within `BULK_RADIUS_M` of it (one object's
-    patches, split by a laser shadow, count together). An object lifted far from its bulk
+    G to the centroid of the object patch it is on (its parts split by a laser shadow count
+    together: `PATCH_LINK_M`). An object lifted far from its bulk
     pivots in the fingers (the amphora by its lip on its belly). 1 at the centroid, 0 at
     `BULK_SCALE_M`.
 
@@ -294,6 +304,32 @@ def bulk_proximity(distance_m: Array) -> Array:
         (N,) in [0, 1].
     """
     return np.clip(1.0 - distance_m / BULK_SCALE_M, 0.0, 1.0)
+
+
+def prominence(peak_m: Array, off_axis: Array) -> Array:
+    """Whether an object patch is the object the vehicle hovers over, per patch.
+
+    The operator parks the vehicle over the object they came for, so it stands in the middle
+    of the view and out of the seabed; a stone, a shell or a ripple crest beside it also
+    stands out of the floor model, fits the jaw and may grip squarely (and a stone may be part
+    of the seabed), but lower and nearer the edge. A patch's salience is its highest point over
+    the floor times (1 - r)^2, r its centroid's angle off the camera axis against the scanned
+    field's (tangents); the term is its salience against the most salient patch's: full marks
+    from `PROMINENT_FRACTION` of it, none at `LOW_FRACTION` or less, linear between.
+
+    Args:
+        peak_m: (P,) each patch's highest point over the floor [m].
+        off_axis: (P,) r, in [0, 1].
+
+    Returns:
+        (P,) in [0, 1].
+    """
+    salience = np.asarray(peak_m, np.float64) * (1.0 - np.clip(off_axis, 0.0, 1.0)) ** 2
+    top = float(salience.max(initial=0.0))
+    if not top > 0.0:
+        return np.ones(salience.shape)
+    ratio = salience / top
+    return np.clip((ratio - LOW_FRACTION) / (PROMINENT_FRACTION - LOW_FRACTION), 0.0, 1.0)
 
 
 # ----------------------------------------------------------------------------- results
@@ -348,9 +384,10 @@ class _Objects:
     floor_q: cKDTree  # the floor points' normalised image coordinates (x / z, y / z)
     tree: cKDTree  # on p
     tree_xy: cKDTree  # on p[:, :2]
-    cells_xy: Array  # (C, 2) centroids of the points in `BULK_CELL_M` cells, camera XY [m]
-    cells_n: Array  # (C,) their point counts
-    cells_tree: cKDTree  # on cells_xy
+    cells_tree: cKDTree  # on the centroids of the points in `PATCH_CELL_M` cells, camera XY
+    cell_patch: npt.NDArray[np.intp]  # (C,) each cell's patch
+    patch_xy: Array  # (P, 2) each patch's centroid, camera XY [m]
+    patch_prominence: Array  # (P,) `prominence` of each patch
 
     def normals(self, i: npt.NDArray[np.intp]) -> tuple[Array, Array]:
         """The normals at points `i` (K,): (K, 3) unit, the smallest principal axis of the
@@ -385,49 +422,37 @@ class _Objects:
         )
         return normal, outline
 
+    def patch_under(self, g_xy: Array) -> npt.NDArray[np.intp]:
+        """(N,) the patch nearest each (N, 2) point of the camera's XY plane (the one G is on)."""
+        _, cell = self.cells_tree.query(g_xy)
+        return np.asarray(self.cell_patch[cell], dtype=np.intp)
+
     def bulk_distance(self, g_xy: Array) -> Array:
         """(N,) distance [m] from each (N, 2) point of the camera's XY plane to the centroid of
-        the object points within `BULK_RADIUS_M` of it."""
-        near = self.cells_tree.query_ball_point(g_xy, BULK_RADIUS_M)
-        sizes = np.fromiter((len(n) for n in near), np.intp, len(near))
-        flat: npt.NDArray[np.intp] = (
-            np.concatenate([np.asarray(n, np.intp) for n in near])
-            if len(near)
-            else np.zeros(0, np.intp)
-        )
-        owner = np.repeat(np.arange(len(g_xy)), sizes)
-        w = self.cells_n[flat]
-        total = np.bincount(owner, weights=w, minlength=len(g_xy))
-        centre = (
-            np.column_stack(
-                [
-                    np.bincount(owner, weights=w * self.cells_xy[flat, a], minlength=len(g_xy))
-                    for a in (0, 1)
-                ]
-            )
-            / np.maximum(total, 1e-12)[:, None]
-        )
-        return np.where(total > 0, np.linalg.norm(g_xy - centre, axis=1), 0.0)
+        the object patch under it."""
+        return np.linalg.norm(g_xy - self.patch_xy[self.patch_under(g_xy)], axis=1)
+
+    def prominence(self, g_xy: Array) -> Array:
+        """(N,) `prominence` of the patch under each (N, 2) point of the camera's XY plane."""
+        return np.asarray(self.patch_prominence[self.patch_under(g_xy)], dtype=np.float64)
 
 
-def _floor_height(points_world: Array, floor: FloorModel) -> tuple[Array, float, Array]:
-    """Height of each point over the floor model's plane, and the floor's roughness.
+def _floor_height(points_world: Array, floor: FloorModel) -> tuple[Array, float]:
+    """Height of each point over the floor model (its plane and relief, `FloorModel.over`),
+    and the object threshold.
 
-    The plane is the prepared cloud's floor model's (`floor_model.fit_floor`). Returns the
-    heights (N,) [m], the object threshold (at least `OBJECT_MIN_HEIGHT_M`, and three robust
-    deviations of the floor points: ripples), and the plane (a, b, c): z = a x + b y + c,
-    world [m].
+    The floor model is the prepared cloud's (`floor_model.fit_floor`). Returns the heights
+    (N,) [m] and the object threshold: at least `OBJECT_MIN_HEIGHT_M`, and three robust
+    deviations of the floor points from the plane (ripples) [m].
     """
-    coef, sigma = floor.plane, floor.sigma_m
-    height = points_world[:, 2] - points_world[:, :2] @ coef[:2] - coef[2]
-    return height, max(OBJECT_MIN_HEIGHT_M, 3.0 * sigma), np.asarray(coef, dtype=np.float64)
+    return floor.over(points_world), max(OBJECT_MIN_HEIGHT_M, 3.0 * floor.sigma_m)
 
 
 def _objects(prepared: PreparedCloud, grasp: GraspConfig) -> _Objects | None:
     """The object points of the scan (over the floor, on patches big enough to count)."""
     finite = np.isfinite(prepared.points_world).all(axis=1)
     world = prepared.points_world[finite]
-    height, threshold, plane = _floor_height(world, prepared.floor)
+    height, threshold = _floor_height(world, prepared.floor)
     camera = prepared.points_camera[finite]
     above = camera[height > threshold]
     if len(above) < MIN_RUN_POINTS:
@@ -442,24 +467,50 @@ def _objects(prepared: PreparedCloud, grasp: GraspConfig) -> _Objects | None:
     # Objects rest on the floor: a small patch floating higher than `FLOATING_M` over it,
     # nothing under it, is something in the water (marine snow lit by the laser) or the robot.
     T = prepared.T_world_camera
-    w = p @ T[:3, :3].T + T[:3, 3]
-    over = w[:, 2] - w[:, :2] @ plane[:2] - plane[2]
+    over = prepared.floor.over(p @ T[:3, :3].T + T[:3, 3])
     lowest = np.full(len(sizes), np.inf)
     np.minimum.at(lowest, labels, over)
     resting = (lowest <= FLOATING_M) | (sizes >= FLOATING_MAX_POINTS)
     keep = (sizes[labels] >= grasp.cluster_min_points) & resting[labels]
     if keep.sum() < MIN_RUN_POINTS:
         return None
-    p = p[keep]
+    p, over = p[keep], over[keep]
     tree_xy = cKDTree(p[:, :2])
-    cells = np.floor(p[:, :2] / BULK_CELL_M).astype(np.int64)
+    cells = np.floor(p[:, :2] / PATCH_CELL_M).astype(np.int64)
     _, cell, cells_n = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
     cell = cell.reshape(-1)
     cells_xy = (
         np.column_stack([np.bincount(cell, weights=p[:, a]) for a in (0, 1)]) / cells_n[:, None]
     )
+    cells_tree = cKDTree(cells_xy)
+    links = cells_tree.query_pairs(PATCH_LINK_M, output_type="ndarray")
+    n_cells = len(cells_xy)
+    n_patches, cell_patch = connected_components(
+        coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n_cells, n_cells)),
+        directed=False,
+    )
+    patch = cell_patch[cell]
+    count = np.bincount(patch, minlength=n_patches)
+    patch_xy = (
+        np.column_stack([np.bincount(patch, weights=p[:, a], minlength=n_patches) for a in (0, 1)])
+        / count[:, None]
+    )
+    patch_z = np.bincount(patch, weights=p[:, 2], minlength=n_patches) / count
+    peak = np.zeros(n_patches)
+    np.maximum.at(peak, patch, over)
+    # The scanned field's reach off the camera axis (tangents): the patches' r against it.
+    q = prepared.points_camera[finite]
+    field_r = float(np.percentile(np.hypot(q[:, 0], q[:, 1]) / q[:, 2], 98.0))
+    off_axis = np.hypot(patch_xy[:, 0], patch_xy[:, 1]) / patch_z / max(field_r, 1e-6)
     return _Objects(
-        p, floor_q, cKDTree(p), tree_xy, cells_xy, cells_n.astype(np.float64), cKDTree(cells_xy)
+        p,
+        floor_q,
+        cKDTree(p),
+        tree_xy,
+        cells_tree,
+        cell_patch.astype(np.intp),
+        patch_xy,
+        prominence(peak, off_axis),
     )
 
 
@@ -767,6 +818,7 @@ def _why(
         "reach": "the arm reaches it well inside its joint limits",
         "robust": "still holds if the hand lands 1 cm off",
         "bulk": f"{100 * facts['bulk_m']:.0f} cm from the object's bulk: lifts without pivoting",
+        "prominence": "on the object the vehicle hovers over",
     }
     weak = {
         "antipodal": "the sides slope away from the closing line",
@@ -780,6 +832,7 @@ def _why(
         "reach": "the arm works near a joint limit",
         "robust": "a 1 cm landing error changes the grip",
         "bulk": f"{100 * facts['bulk_m']:.0f} cm from the object's bulk: it may pivot when lifted",
+        "prominence": "on something lower and off-centre beside the scan's main object",
     }
     active = [t for t in TERMS if weights[t] > 0.0]
     best = sorted(active, key=lambda t: -weights[t] * terms[t])[:2]
@@ -883,6 +936,7 @@ def find_candidates(
         "reach": np.ones(len(sel)),
         "robust": landing_robustness(dw, dz, 0.5 * opening - runs.side[sel] - LANDING_ERROR_M),
         "bulk": bulk_proximity(obj.bulk_distance(runs.g[sel, :2])),
+        "prominence": obj.prominence(runs.g[sel, :2]),
     }
     # The antipodal pool: contacts that grip, nothing in the fingers' way.
     pool = np.flatnonzero((terms["antipodal"] > 0.0) & (nearest > approach.link_clearance_m))
@@ -1151,4 +1205,5 @@ def _final_terms(
         "reach": reachability(planned.ik, limits),
         "robust": float(terms["robust"][j]),
         "bulk": float(bulk_proximity(bulk_d)[0]),
+        "prominence": float(obj.prominence(T_cg[None, :2, 3])[0]),
     }

@@ -1,6 +1,7 @@
 """Suggested grasps on synthetic scans with answers known by hand: a box is taken across its
-short side at its middle, a standing cylinder across its diameter, a bare floor has nothing
-to take; every suggestion is what the route's own plan makes of its clicks."""
+short side at its middle, a standing cylinder across its diameter, a stone near the view's
+edge is not what the vehicle came for, a bare floor has nothing to take; every suggestion is
+what the route's own plan makes of its clicks."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from server.pipeline.suggest import (
     bulk_proximity,
     jaw_fit,
     landing_robustness,
+    prominence,
     suggest_grasps,
 )
 from server.pipeline.transforms import quat_wxyz_to_matrix, rot_z
@@ -85,11 +87,11 @@ def _box_hit(size: tuple[float, float, float], yaw_rad: float):  # noqa: ANN202
     return hit
 
 
-def _cylinder_hit(radius: float, height: float):  # noqa: ANN202
-    """Ray parameter of an upright cylinder standing on the floor at CENTRE."""
+def _cylinder_hit(radius: float, height: float, centre: npt.NDArray = CENTRE):  # noqa: ANN202
+    """Ray parameter of an upright cylinder standing on the floor at `centre` (world x, y)."""
 
     def hit(o: npt.NDArray, d: npt.NDArray) -> npt.NDArray:
-        oc = o[:2] - CENTRE
+        oc = o[:2] - centre
         a = d[:, 0] ** 2 + d[:, 1] ** 2
         b = 2 * (d[:, :2] @ oc)
         c = oc @ oc - radius**2
@@ -100,14 +102,19 @@ def _cylinder_hit(radius: float, height: float):  # noqa: ANN202
             side = np.where((disc >= 0) & (z_side >= 0) & (z_side <= height), t_side, np.inf)
             t_top = (height - o[2]) / d[:, 2]
         xy = o[:2] + t_top[:, None] * d[:, :2]
-        top = np.where(np.linalg.norm(xy - CENTRE, axis=1) <= radius, t_top, np.inf)
+        top = np.where(np.linalg.norm(xy - centre, axis=1) <= radius, t_top, np.inf)
         return np.minimum(side, top)
 
     return hit
 
 
 def _suggest(
-    points: npt.NDArray, T_wc: npt.NDArray, robot: tuple, config: Config, k: int = 5
+    points: npt.NDArray,
+    T_wc: npt.NDArray,
+    robot: tuple,
+    config: Config,
+    k: int = 5,
+    weights: dict[str, float] | None = None,
 ) -> Suggestions:
     ik, kinematics, _ = robot
     return suggest_grasps(
@@ -120,6 +127,7 @@ def _suggest(
         kinematics=kinematics,
         grasp=config.grasp,
         approach=config.execution,
+        weights=weights,
     )
 
 
@@ -210,6 +218,29 @@ def test_a_standing_cylinder_is_taken_across_its_diameter(robot, config) -> None
     _check_round_trip(result, points, T_wc, robot, config)
 
 
+def test_a_stone_near_the_edge_of_the_view_is_not_suggested(robot, config) -> None:
+    # A 6 cm box under the camera and a stone (a 3 cm high, 6 cm wide cylinder: it fits the
+    # jaw as well) 0.4 m off it, near the view's edge: the vehicle came for the box.
+    stone_xy = np.array([1.10, 0.40])
+    box, stone = _box_hit((0.16, 0.06, 0.06), 0.0), _cylinder_hit(0.03, 0.03, stone_xy)
+    T_wc = robot[2]
+    points = _scan(T_wc, lambda o, d: np.minimum(box(o, d), stone(o, d)))
+
+    def on_stone(result: Suggestions) -> list[bool]:
+        return [
+            bool(np.linalg.norm(np.asarray(s.grasp.position_m)[:2] - stone_xy) < 0.05)
+            for s in result.suggestions
+        ]
+
+    result = _suggest(points, T_wc, robot, config)
+    assert len(result.suggestions) == 5 and not any(on_stone(result))
+    assert all(s.terms["prominence"] == 1.0 for s in result.suggestions)
+    # Without the term the stone grips as well as the box does: it is in the list.
+    blind = _suggest(points, T_wc, robot, config, weights={**WEIGHTS, "prominence": 0.0})
+    stone_ones = [s for s, on in zip(blind.suggestions, on_stone(blind), strict=True) if on]
+    assert stone_ones and all(s.terms["prominence"] == 0.0 for s in stone_ones)
+
+
 def test_a_bare_floor_has_nothing_to_grasp_and_says_so(robot, config) -> None:
     T_wc = robot[2]
     points = _scan(T_wc, lambda o, d: np.full(len(d), np.inf))
@@ -266,3 +297,7 @@ def test_the_terms_score_the_hand_computed_cases() -> None:
     )
     assert rob.tolist() == pytest.approx([1.0, 0.5, 0.75, 1.0])
     assert bulk_proximity(np.array([0.0, 0.15, 0.6])).tolist() == pytest.approx([1.0, 0.5, 0.0])
+    # Salience = peak x (1 - r)^2: 6 cm on the axis (the most salient), 3 cm on the axis (half
+    # of it: a quarter of the way from 0.4 to 0.8), 6 cm halfway to the field's edge (a quarter).
+    prom = prominence(np.array([0.06, 0.03, 0.06]), np.array([0.0, 0.0, 0.5]))
+    assert prom.tolist() == pytest.approx([1.0, 0.25, 0.0])
