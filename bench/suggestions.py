@@ -391,6 +391,19 @@ def main() -> int:
                 f"{t['median_ms']:.0f} | {t['max_ms']:.0f} | {t['load']:.1f} |"
             )
         worst_ms = max(max(t["max_ms"], t["first_ms"]) for t in timing)
+    used = [
+        r
+        for scene in set(scenes) | set(ablation_scenes)
+        for method in (*METHODS, *(f"no-{t}" for t in TERMS))
+        for r in rows(scene, method, max(args.trials, args.ablation_trials))
+    ]
+    versions = sorted({str(r.get("code")) for r in used})
+    lines += [
+        "",
+        f"Code of the trials above ({len(used)}): "
+        + ", ".join(f"{v} ({sum(r.get('code') == v for r in used)})" for v in versions)
+        + ".",
+    ]
     met = all(rate >= GOAL_SUCCESS and n >= 10 for _, rate, n in goals)
     lines += [
         "",
