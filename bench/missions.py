@@ -4,7 +4,7 @@ Each trial (a robot package, a scene, a seed): a fresh scene (the seed sets the 
 shape variation, position and heading, the seafloor, the current's noise, the laser's mount
 error, the navigation's drift), a random mean current, a full scan at `--width`, two clicks
 from the sim's truth with +/-3 px of uniform noise (the operator) on the scan's view (pinhole
-pixels of K: the view is undistorted), plan, approve, execute. A refused plan is clicked
+pixels of K: the view is undistorted; a click beyond the view on its edge), plan, approve, execute. A refused plan is clicked
 again on the object's next graspable part, as an operator would after reading the reason
 (counted as a retry); when no part plans because the scan holds too few points on it (the
 default sweep missed it, or lit it too thinly), the operator marks the object on the live
@@ -185,7 +185,7 @@ def trial(
             for part in range(len(parts)):
                 # The view is the first frame undistorted to K: clicks are pinhole pixels of K.
                 p1, p2 = clicks_from_truth(before, start.T_world_camera, info.K, 3.0, rng, part,
-                                           parts=parts)  # fmt: skip
+                                           parts=parts, image_size=(info.width, info.height))  # fmt: skip
                 try:
                     plan = console.plan_grasp(scan.id, p1, p2, None)
                     break
@@ -280,7 +280,8 @@ def report(
         "",
         f"Machine: {machine()}. Date: {datetime.date.today()}. Camera {width}x{width * 3 // 4}, "
         "each package's sweep, sim unpaced; clicks from truth +/-3 px (projected by the true "
-        "camera at the scan's first frame onto the undistorted view); random mean current up "
+        "camera at the scan's first frame onto the undistorted view, a click beyond it on its "
+        "edge); random mean current up "
         "to 0.08 m/s per axis; seeds 100 on. `ideal`: the world the method's model describes; "
         '`dive`: `sim.realism = "dive"` (drifting navigation, tilting vehicle, '
         "DVL, lens, relief, marine snow, the laser's mount error). Meshes (`mesh:<name>`) are "

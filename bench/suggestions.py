@@ -11,8 +11,8 @@ scan at `--width`, then one method picks the two clicks, the console plans them
   returns first);
 - `random`: a random pair of the same antipodal candidates, the first of them that plans
   (`suggest_grasps(shuffle=...)`): what the ranking is worth;
-- `truth`: the two clicks from the sim's truth that `bench/missions.py` makes (+/-3 px, the
-  next graspable part after a refusal);
+- `truth`: the two clicks from the sim's truth that `bench/missions.py` makes (+/-3 px, on
+  the view's edge when beyond it, the next graspable part after a refusal);
 - `no-<term>`: the suggestion ranked with that term left out (weight 0), for the ablation.
 
 Success is the console's (the jaw holds after the lift), cross-checked against the truth:
@@ -125,7 +125,16 @@ def trial(
                 reasons = []
                 for part in range(len(parts)):
                     # The view is undistorted to K: its clicks are pinhole pixels.
-                    p1, p2 = clicks_from_truth(before, camera0, info.K, 3.0, rng, part, parts=parts)
+                    p1, p2 = clicks_from_truth(
+                        before,
+                        camera0,
+                        info.K,
+                        3.0,
+                        rng,
+                        part,
+                        parts=parts,
+                        image_size=(info.width, info.height),
+                    )
                     try:
                         plan = console.plan_grasp(scan.id, p1, p2, None)
                         break

@@ -176,6 +176,7 @@ def clicks_from_truth(
     part: int = 0,
     distortion: npt.ArrayLike | None = None,
     parts: tuple[tuple[tuple[float, float, float], float], ...] | None = None,
+    image_size: tuple[int, int] | None = None,
 ) -> tuple[list[float], list[float]]:
     """The two antipodal clicks [u, v] an operator would make on the scan's 2D view, from the
     true object pose (tests and benchmarks stand in for the operator with this). `part`
@@ -185,7 +186,9 @@ def clicks_from_truth(
     wherever the navigation is not the truth. With `distortion` (OpenCV k1 k2 p1 p2 k3) the
     clicks are where the lens shows the points on a raw view (the scan's view is undistorted:
     its clicks take none). `parts` stands for `GRASP_PARTS[name]` of an object with none
-    there (scene "mesh": `tests.objects.MESHES`)."""
+    there (scene "mesh": `tests.objects.MESHES`). With `image_size` (width, height) [px] a
+    click beyond the view is made on its edge, as an operator's would be (the part's other
+    side is in view, or the plan refuses the pair and the operator tries another part)."""
     from server.pipeline.transforms import quat_wxyz_to_matrix
 
     obj = truth.objects[0]
@@ -213,6 +216,8 @@ def clicks_from_truth(
             )[0].reshape(2)
         if noise_px and rng is not None:
             uv = uv + rng.uniform(-noise_px, noise_px, size=2)
+        if image_size is not None:
+            uv = np.clip(uv, 0.0, np.asarray(image_size, dtype=np.float64) - 1.0)
         out.append([float(uv[0]), float(uv[1])])
     return out[0], out[1]
 
