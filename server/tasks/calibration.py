@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import Config
-from server.drivers.base import CameraFrame, RobotDriver
+from server.drivers.base import CameraFrame, RobotDriver, Steppable
 from server.errors import InvalidInputError, SeagraspError
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.laser_calibration import (
@@ -39,7 +39,8 @@ from server.pipeline.sweep import SweepMonitor, arm_exclusion_mask, choose_templ
 from server.pipeline.sweep_registration import SweepRegistration
 from server.robot.model import read_description
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
-from server.tasks.scan import STILL_M_S, STILL_RAD_S, wait_at_posture
+from server.tasks.frames import FrameQueue
+from server.tasks.scan import FRAME_QUEUE, STILL_M_S, STILL_RAD_S, wait_at_posture
 
 log = logging.getLogger(__name__)
 
@@ -172,6 +173,21 @@ def calibration_postures(kinematics: RobotKinematics, config: Config) -> list[di
     return postures
 
 
+@dataclass
+class _SweepFrames:
+    """A calibration sweep's frames, every one: a stepped sim is asked for each in turn
+    (`next(after)`: the frame after `after`, None for the latest's next); any other robot's
+    come through a `FrameQueue` (one that waits for its consumers waits for the
+    registration, so a sweep gives the same frames whatever the machine's load)."""
+
+    next: Callable[[CameraFrame | None], CameraFrame]
+    stop_listening: Callable[[], None] | None
+
+    def close(self) -> None:
+        if self.stop_listening is not None:
+            self.stop_listening()
+
+
 class CalibrationTask(RobotTask):
     """Runs the calibration sweeps where the vehicle is, then the fit. `result`: the fit's
     (None unless it ended "done")."""
@@ -207,25 +223,29 @@ class CalibrationTask(RobotTask):
         sweep = robot.sweep_joint
         for s, posture in enumerate(self.postures):
             self._move_to(posture)
-            frame = self._frame(None)
-            joints, altitude, _ = self._state_at(frame.stamp_s)
-            if registration is None:
-                registration = self._registration(frame, joints, altitude)
-            else:
-                registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
-            speed = self.config.calibration.speed
-            self.driver.send_joint_targets({sweep: cfg.sweep_to}, {sweep: speed})
-            monitor = SweepMonitor(cfg.sweep_from, cfg.sweep_to, cfg.max_lost_frames)
-            while True:
-                frame = self._frame(frame)
+            frames = self._sweep_frames()
+            try:
+                frame = frames.next(None)
                 joints, altitude, _ = self._state_at(frame.stamp_s)
-                tracked = registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
-                self.frames_processed += 1
-                end = monitor.update(joints[sweep], tracked, 1)
-                if end is not None and end.status == "failed":
-                    raise TaskStopped("failed", f"sweep {s + 1}: {end.message or end.reason}")
-                if end is not None:
-                    break
+                if registration is None:
+                    registration = self._registration(frame, joints, altitude)
+                else:
+                    registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
+                speed = self.config.calibration.speed
+                self.driver.send_joint_targets({sweep: cfg.sweep_to}, {sweep: speed})
+                monitor = SweepMonitor(cfg.sweep_from, cfg.sweep_to, cfg.max_lost_frames)
+                while True:
+                    frame = frames.next(frame)
+                    joints, altitude, _ = self._state_at(frame.stamp_s)
+                    tracked = registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
+                    self.frames_processed += 1
+                    end = monitor.update(joints[sweep], tracked, 1)
+                    if end is not None and end.status == "failed":
+                        raise TaskStopped("failed", f"sweep {s + 1}: {end.message or end.reason}")
+                    if end is not None:
+                        break
+            finally:
+                frames.close()
         assert registration is not None
         self.sweep_frames = registration.frames()
         try:
@@ -271,6 +291,21 @@ class CalibrationTask(RobotTask):
         )
         registration.add(0, frame.rgb, frame.stamp_s, joints, altitude)
         return registration
+
+    def _sweep_frames(self) -> _SweepFrames:
+        """Every frame of a sweep from now on (see `_SweepFrames`)."""
+        if isinstance(self.driver, Steppable) and self.driver.stepped:
+            return _SweepFrames(self._frame, None)
+        frames = FrameQueue(self.driver, maxsize=FRAME_QUEUE, hold_s=1.0)
+        timeout = self.config.scan.frame_timeout_s
+
+        def queued(_after: CameraFrame | None) -> CameraFrame:
+            frame = frames.next(timeout, self._check_stop)
+            if frame is None:
+                raise TaskStopped("failed", f"no camera frame for {timeout:.1f} s: lost the robot")
+            return frame
+
+        return _SweepFrames(queued, frames.listen())
 
     def _frame(self, after: CameraFrame | None) -> CameraFrame:
         """The next camera frame after `after` (or the latest's next)."""

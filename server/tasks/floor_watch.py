@@ -11,15 +11,15 @@ worker fails on leaves the estimate lost, never the console broken.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 from collections.abc import Callable
 
 import numpy as np
 
-from server.drivers.base import CameraFrame, RobotDriver, RobotState, WaitsForConsumers
+from server.drivers.base import RobotDriver, RobotState
 from server.pipeline.attitude import AttitudeSamples
 from server.pipeline.relocalisation import Relocalisation, Relocaliser
+from server.tasks.frames import FrameQueue
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +46,9 @@ class FloorWatch:
         self.relocaliser = relocaliser
         self.scan_id = scan_id
         self._on_update = on_update
-        self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=1)
+        self._frames = FrameQueue(
+            driver, maxsize=1, hold_s=_HOLD_S, accept=lambda _: not self._stop.is_set()
+        )
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._latest: Relocalisation | None = None
@@ -54,9 +56,8 @@ class FloorWatch:
         self._thread = threading.Thread(target=self._run, name="floor-watch", daemon=True)
         # The newest IMU sample handed to the relocaliser [s].
         self._attitude_s: float | None = None
-        # Frames processed, and those a busy worker dropped.
+        # Frames processed.
         self.frames = 0
-        self.dropped = 0
 
     @property
     def latest(self) -> Relocalisation | None:
@@ -65,7 +66,7 @@ class FloorWatch:
 
     def start(self) -> None:
         self._thread.start()
-        self._remove = self.driver.add_frame_listener(self._on_frame)
+        self._remove = self._frames.listen()
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
@@ -74,26 +75,6 @@ class FloorWatch:
             self._remove = None
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout_s)
-
-    def _on_frame(self, frame: CameraFrame) -> None:
-        if self._stop.is_set():
-            return
-        waits = isinstance(self.driver, WaitsForConsumers) and self.driver.waits_for_consumers
-        try:
-            if waits:
-                self._frames.put(frame, timeout=_HOLD_S)
-                return
-            self._frames.put_nowait(frame)
-        except queue.Full:
-            try:
-                self._frames.get_nowait()
-                self.dropped += 1
-            except queue.Empty:
-                pass
-            try:
-                self._frames.put_nowait(frame)
-            except queue.Full:
-                self.dropped += 1
 
     def _state_at(self, stamp_s: float) -> RobotState:
         """The driver's state stamped nearest to `stamp_s` [s]."""
@@ -119,9 +100,8 @@ class FloorWatch:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            try:
-                frame = self._frames.get(timeout=_POLL_S)
-            except queue.Empty:
+            frame = self._frames.get(_POLL_S)
+            if frame is None:
                 continue
             try:
                 state = self._state_at(frame.stamp_s)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -708,12 +707,10 @@ def _replayed_frame(task: ScanTask) -> CameraFrame | None:
     playing = getattr(task.driver, "scan_playing", False)
     while True:
         task._check_stop()
-        try:
-            return task._frames.get(timeout=0.1)
-        except queue.Empty:
-            if not playing:
-                return None
-            playing = getattr(task.driver, "scan_playing", False)
+        frame = task._frames.get(0.1)
+        if frame is not None or not playing:
+            return frame
+        playing = getattr(task.driver, "scan_playing", False)
 
 
 def _recorded_registration(task: ScanTask, index: int) -> dict[str, Any] | None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -31,7 +30,14 @@ import numpy as np
 import numpy.typing as npt
 
 from server.config import Config
-from server.drivers.base import CameraFrame, RobotDriver, RobotState, Steppable, WaitsForConsumers
+from server.drivers.base import (
+    CameraFrame,
+    Playback,
+    RobotDriver,
+    RobotState,
+    Steppable,
+    WaitsForConsumers,
+)
 from server.errors import InvalidInputError
 from server.pipeline.attitude import (
     ATTITUDE_WINDOW_S,
@@ -66,6 +72,7 @@ from server.scans.store import (
 )
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 from server.tasks.config import ScanConfig
+from server.tasks.frames import POLL_S, FrameQueue
 from server.tasks.multi_sweep import (
     fuse_later_sweeps,
     later_planned_sweeps,
@@ -406,9 +413,8 @@ class ScanTask(RobotTask):
         # Each swept frame's result, for live overlays (called on the scan thread: keep it short).
         self._on_frame = on_frame
         self._points: list[npt.NDArray[np.float64]] = []
-        self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=FRAME_QUEUE)
+        self._frames = FrameQueue(driver, maxsize=FRAME_QUEUE, hold_s=1.0, accept=self._takes)
         self._remove_listener: Callable[[], None] | None = None
-        self.dropped_frames = 0
         # A stepped sim: the next frame is asked for (wait_frame after `_last_seq`), not listened to.
         self._stepped = isinstance(driver, Steppable) and driver.stepped and not replay
         self._last_seq = 0
@@ -635,33 +641,20 @@ class ScanTask(RobotTask):
             raise TaskStopped("failed", "no camera frame at the sweep start")
         return frame, self.driver.read_state()
 
+    @property
+    def dropped_frames(self) -> int:
+        """Frames a live robot sent while the pipeline was behind: dropped, oldest first."""
+        return self._frames.dropped
+
     def _listen(self) -> Callable[[], None]:
-        lockstep = self.lockstep
+        return self._frames.listen()
 
-        def on_frame(frame: CameraFrame) -> None:
-            if (
-                self._sweep_over
-                and not self._replay_gate
-                and not self._replayed_sweep_starts(frame)
-            ):
-                return  # frames after the sweep's end are not the scan's
-            self.record.frames_received += 1
-            try:
-                if lockstep:
-                    self._frames.put(frame, timeout=1.0)
-                else:
-                    self._frames.put_nowait(frame)
-            except queue.Full:
-                # Behind the camera: drop the oldest, which the status shows as frames <
-                # frames_received.
-                try:
-                    self._frames.get_nowait()
-                    self.dropped_frames += 1
-                except queue.Empty:
-                    pass
-                self._frames.put_nowait(frame)
-
-        return self.driver.add_frame_listener(on_frame)
+    def _takes(self, frame: CameraFrame) -> bool:
+        """Whether a frame from the listener is the scan's (from the driver's thread)."""
+        if self._sweep_over and not self._replay_gate and not self._replayed_sweep_starts(frame):
+            return False  # frames after the sweep's end are not the scan's
+        self.record.frames_received += 1
+        return True
 
     def _replayed_sweep_starts(self, frame: CameraFrame) -> bool:
         """Replaying a multi-sweep scan: `frame` starts one of its later sweeps, so it and
@@ -804,20 +797,28 @@ class ScanTask(RobotTask):
                     return
 
     def _next_frame(self) -> CameraFrame:
-        """The next frame, checking for stop and link loss at least four times a second."""
+        """The next frame, checking for stop and link loss at least four times a second.
+
+        A robot that sends none for `frame_timeout_s` is lost. A recording is not: it plays as
+        fast as the machine decodes it (a multi-sweep scan's vehicle move, which the scan does
+        not take, plays through first), so it has no frame rate to miss; only its end before
+        the scan's frames came is."""
         if self._stepped:
             return self._step_frame()
         deadline = time.monotonic() + self.cfg.frame_timeout_s
         while True:
             self._check_stop()
-            try:
-                return self._frames.get(timeout=0.25)
-            except queue.Empty:
-                if time.monotonic() > deadline:
-                    raise TaskStopped(
-                        "failed",
-                        f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot",
-                    ) from None
+            frame = self._frames.get(POLL_S)
+            if frame is not None:
+                return frame
+            if isinstance(self.driver, Playback):
+                if self.driver.playback.ended and self._frames.empty():
+                    raise TaskStopped("failed", "the recording ended before the scan's frames did")
+            elif time.monotonic() > deadline:
+                raise TaskStopped(
+                    "failed",
+                    f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot",
+                )
 
     def _step_frame(self) -> CameraFrame:
         """A stepped sim's next frame: it steps on to it only now, so none is missed."""
