@@ -7,8 +7,10 @@ import platform
 import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from typing import IO
 
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,6 +68,12 @@ def write_section(section: str, text: str) -> None:
     RESULTS.write_text(new.rstrip("\n") + "\n")
 
 
+def _drain(stream: IO[str], path: Path) -> None:
+    with path.open("w") as f:
+        for line in stream:
+            f.write(line)
+
+
 def start_console(token: str, log: Path, *args: str) -> tuple[subprocess.Popen[str], str]:
     """`seagrasp serve` on free ports (console and 3D view) with its data next to `log` (its
     stderr), plus `args`; returns the process and its base URL once /api/health answers."""
@@ -96,6 +104,10 @@ def start_console(token: str, log: Path, *args: str) -> tuple[subprocess.Popen[s
         proc.kill()
         raise SystemExit(f"the console did not start:\n{line}{log.read_text()}")
     base = match.group(1)
+    # The rest of its stdout (uvicorn's access log) must be read: a full pipe would block the
+    # server's event loop on its next log line.
+    out = log.with_suffix(".stdout")
+    threading.Thread(target=_drain, args=(proc.stdout, out), daemon=True).start()
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:

@@ -224,7 +224,7 @@ def route_timing(calls: int, scenes: tuple[str, ...]) -> list[dict[str, Any]]:
             ) as c:
                 for scene in scenes:
                     # A full answer is the one to time: the first seed whose scan gives the 5.
-                    for seed in range(1, 4):
+                    for seed in range(100, 105):
                         r = c.post("/api/sim/reset", json={"seed": seed, "scene": scene})
                         assert r.status_code == 200, r.text
                         sid = c.post("/api/scans", json={}).json()["id"]
@@ -388,7 +388,7 @@ def main() -> int:
             f"on loopback to `seagrasp serve` (640x480, sim in real time, a scan at the package's "
             f"sweep first), the first call as soon as the scan reads `done` (the console prepares "
             f"the scan for it meanwhile), then {args.timing_calls} more, on the first of seeds "
-            "1-3 whose scan gives all 5.",
+            "100-104 (the trials' first five) whose scan gives all 5.",
             "",
             "| scene | seed | points | suggestions | first [ms] | median [ms] | max [ms] | load average |",
             "|---|---|---|---|---|---|---|---|",
