@@ -109,7 +109,7 @@ def _pose_error_mm(truth: Any) -> list[float]:
             round(float(np.degrees(dyaw)), 2)]  # fmt: skip
 
 
-def _hand_at_close(
+def hand_at_close(
     driver: SimDriver,
     kinematics: RobotKinematics,
     stamp_s: float,
@@ -214,9 +214,13 @@ def trial(
             if frame is not None and (not frame_stamps or frame.stamp_s != frame_stamps[-1]):
                 frame_stamps = [*frame_stamps[-200:], frame.stamp_s]
             record = console.grasps.get(plan.id)
-            close = [s for s in record.steps if s.step == "close" and s.robot_time_s is not None]
+            close = [
+                s.robot_time_s
+                for s in record.steps
+                if s.step == "close" and s.robot_time_s is not None
+            ]
             if close and closed is None:
-                closed = _hand_at_close(driver, kinematics, close[0].robot_time_s, frame_stamps)
+                closed = hand_at_close(driver, kinematics, close[0], frame_stamps)
                 if closed is not None:
                     # Whether the object was where the plan saw it when the jaw closed (an arm
                     # that brushes it on the way moves it).

@@ -16,7 +16,12 @@ scan at `--width`, then one method picks the two clicks, the console plans them
 - `no-<term>`: the suggestion ranked with that term left out (weight 0), for the ablation.
 
 Success is the console's (the jaw holds after the lift), cross-checked against the truth:
-the grasped point of the object (G, in the object's frame at the grasp) rose 10 cm or more.
+the grasped point of the object (G in truth, in the object's frame at the grasp) rose 10 cm
+or more. Each trial also says where the plan put G in truth (`G_surface_mm`: its distance to
+the object's true surface; `G_floor_mm`: its height over the true floor) and where the jaw
+closed against it (`hand_vs_G_mm`, x, y, z in the true world, as `bench/missions.py` measures
+it): a jaw that closed on nothing near G was let down by the plan, one far from it by the
+execution.
 Trials go to a log, one JSON line each; a trial already in it is not run again, so the bench
 resumes where it stopped (`--log`). The route's time is measured on `seagrasp serve` at the
 robot's full camera size (640x480), k = 5, over HTTP on loopback, after a scan of each scene.
@@ -48,7 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from missions import MESH_CACHE_DIR, MESH_PREFIX, scene_object  # noqa: E402  (bench/ is on sys.path)
+from missions import MESH_CACHE_DIR, MESH_PREFIX, hand_at_close, scene_object  # noqa: E402  (bench/ is on sys.path)
 from results import code_version, machine, start_console, write_section  # noqa: E402
 
 from server.config import load_config  # noqa: E402
@@ -56,10 +61,11 @@ from server.console import Console  # noqa: E402
 from server.drivers.sim import SimDriver  # noqa: E402
 from server.drivers.sim.driver import SimTruth  # noqa: E402
 from server.errors import SeagraspError  # noqa: E402
+from server.pipeline.kinematics import RobotKinematics  # noqa: E402
 from server.pipeline.suggest import TERMS, WEIGHTS  # noqa: E402
 from server.pipeline.transforms import quat_wxyz_to_matrix  # noqa: E402
 from server.tasks import ScanParams  # noqa: E402
-from tests.evaluation import clicks_from_truth  # noqa: E402
+from tests.evaluation import TruthSurfaces, clicks_from_truth  # noqa: E402
 from tests.objects import MESHES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -178,11 +184,36 @@ def trial(
         except SeagraspError as exc:
             return out | {"why": f"no plan: {exc.message}", "wall_s": time.perf_counter() - t0}
         assert plan.grasp is not None
+        # Where the plan put G in truth (through the true camera at the scan's first frame):
+        # its distance to the object's true surface and its height over the true floor.
+        assert scan.started_robot_s is not None
+        T_true_nav = driver.frame_truth(scan.started_robot_s).T_world_camera @ np.linalg.inv(
+            np.asarray(scan.T_world_camera)
+        )
+        G_true = (T_true_nav @ np.r_[plan.grasp.position_m, 1.0])[:3]
+        surfaces = TruthSurfaces(before)
+        out["G_surface_mm"] = round(1e3 * float(surfaces.object_distance(G_true[None])[0]), 1)
+        out["G_floor_mm"] = round(1e3 * float(surfaces.floor_distance(G_true[None])[0]), 1)
+        kinematics = RobotKinematics.from_robot(config.robot)
         console.approve(plan.id, "bench")
+        frame_stamps: list[float] = []
+        closed = None
         while console.phase == "executing":
-            time.sleep(0.2)
+            frame = driver.latest_frame()
+            if frame is not None and (not frame_stamps or frame.stamp_s != frame_stamps[-1]):
+                frame_stamps = [*frame_stamps[-200:], frame.stamp_s]
+            close = [
+                s.robot_time_s
+                for s in console.grasps.get(plan.id).steps
+                if s.step == "close" and s.robot_time_s is not None
+            ]
+            if close and closed is None:
+                closed = hand_at_close(driver, kinematics, close[0], frame_stamps)
+            time.sleep(0.02)
         plan = console.grasps.get(plan.id)
-        rise = _rise(before, driver.truth(), np.asarray(plan.grasp.position_m))
+        if closed is not None:
+            out["hand_vs_G_mm"] = [round(float(v), 1) for v in 1e3 * (closed[0] - G_true)]
+        rise = _rise(before, driver.truth(), G_true)
         return out | {
             "ok": plan.status == "succeeded",
             "truth_ok": rise >= RISE_M,
