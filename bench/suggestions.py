@@ -294,6 +294,13 @@ def _rate(rows: list[dict[str, Any]], key: str) -> str:
     return f"{n}/{len(rows)} ({100 * n / len(rows):.0f} %)" if rows else "-"
 
 
+def _median(rows: list[dict[str, Any]], key: str) -> str:
+    """The median of a trial figure (a vector's length) over the trials that have it, with
+    how many do: "4.2 (7)"; "-" when none does."""
+    values = [float(np.linalg.norm(r[key])) for r in rows if r.get(key) is not None]
+    return f"{statistics.median(values):.1f} ({len(values)})" if values else "-"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=10, help="trials per scene and method")
@@ -371,7 +378,11 @@ def main() -> int:
         f"(the jaw holds after the lift); truth: the grasped point rose >= {100 * RISE_M:.0f} cm. "
         "`suggest`: the best suggestion; `random`: a random antipodal candidate of the same "
         "model, the first that plans; `truth`: the mission bench's clicks from the truth "
-        "(+/-3 px, the next part after a refusal). The time to suggest in a trial is "
+        "(+/-3 px, on the view's edge when beyond it, the next part after a refusal). G off the "
+        "true surface: the planned G in truth (through the true camera at the scan's first "
+        "frame), its distance to the object's true surface; jaw vs G: the hand frame H in truth "
+        "as the jaw starts closing, against that G (trials measured since both were recorded). "
+        "The time to suggest in a trial is "
         "`Console.suggest_grasps` right after the scan, in the trial's process beside its "
         "unpaced sim (which takes a core); the route's time on a served console is below.",
     ]
@@ -382,8 +393,8 @@ def main() -> int:
         ]
     lines += [
         "",
-        "| scene | method | trials | succeeded (console) | lifted (truth) | median suggest in the trial [ms] | failures |",
-        "|---|---|---|---|---|---|---|",
+        "| scene | method | trials | succeeded (console) | lifted (truth) | median suggest in the trial [ms] | G off the true surface, median [mm] | jaw vs G at closing, median [mm] | failures |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     goals = []
     for scene in scenes:
@@ -393,7 +404,8 @@ def main() -> int:
             fails = "; ".join(sorted({str(r.get("why"))[:70] for r in rs if not r["ok"]})) or "-"
             lines.append(
                 f"| {scene} | {method} | {len(rs)} | {_rate(rs, 'ok')} | {_rate(rs, 'truth_ok')} | "
-                f"{statistics.median(ms) if ms else float('nan'):.0f} | {fails} |"
+                f"{statistics.median(ms) if ms else float('nan'):.0f} | "
+                f"{_median(rs, 'G_surface_mm')} | {_median(rs, 'hand_vs_G_mm')} | {fails} |"
             )
             if method == "suggest":
                 rate = sum(bool(r["ok"]) for r in rs) / max(len(rs), 1)
