@@ -5,18 +5,27 @@ Prints, on synthetic frames whose stripe centre is known in every row:
   without and with sensor noise;
 - the same on textured blue-green underwater floors with noise, some with a greenish blob
   next to the stripe (goal <= 0.1 px), and on dim stripes (reported, no goal);
+- on a pale surface with the stripe saturated as the dive sim renders it (its full well at
+  235, blooming into the neighbours, the water's gain, blur and noise: the green channel's top
+  flat under 255; `tests.pipeline.synthetic.saturated_stripe_scene`; reported, no goal);
 - false rows: peaks on rows without stripe or more than 1 px from it, per row searched
   (goal <= 1 %), and missed stripe rows;
 - median time per frame, and its ratio to a plain OpenCV version of the paper's steps
   (Euclidean RGB distance to the reference under a threshold over the whole frame, then
   the centroid of each row's segmented pixels) timed on the same frames (goal < 1).
 
-One OpenCV thread; stripes span rows 40-439, so 80 rows per frame have none.
-Run: `.venv/bin/python bench/laser.py`
+One OpenCV thread; stripes span rows 40-439 (the saturated ones 48-431), so 80 rows per frame
+or more have none. Figures go to bench/RESULTS.md, section "## Perception: laser peaks
+(bench/laser.py)".
+
+Run: `.venv/bin/python bench/laser.py [--no-write]`
 """
 
 from __future__ import annotations
 
+import argparse
+import datetime
+import os
 import statistics
 import sys
 import time
@@ -27,8 +36,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from results import machine, write_section  # noqa: E402  (bench/ is on sys.path)
+
+import server.pipeline.laser as laser_module  # noqa: E402
 from server.pipeline.laser import DEFAULT_MAX_DISTANCE, detect_peaks  # noqa: E402
-from tests.pipeline.synthetic import StripeScene, stripe_scene  # noqa: E402
+from tests.pipeline.synthetic import (  # noqa: E402
+    StripeScene,
+    saturated_stripe_scene,
+    stripe_scene,
+)
+
+SECTION = "## Perception: laser peaks (bench/laser.py)"
 
 SHAPE = (480, 640)
 ROWS = (40, 440)
@@ -57,6 +75,7 @@ def scenes() -> dict[str, list[StripeScene]]:
         "clean + noise": [],
         "textured": [],
         "dim": [],
+        "saturated, pale": [],
     }
     seed = 0
     for sigma in (1.0, 1.5, 2.0, 3.0):
@@ -90,6 +109,16 @@ def scenes() -> dict[str, list[StripeScene]]:
                 SHAPE, 1000 + seed, sigma_px=sigma, strength=0.3, brightness=0.6, rows=ROWS
             )
         )
+    for k in range(8):
+        out["saturated, pale"].append(
+            saturated_stripe_scene(
+                SHAPE,
+                2000 + k,
+                peak=float(rng.uniform(150.0, 250.0)),
+                sigma_px=float(rng.choice([1.5, 2.0, 3.0])),
+                slope=float(rng.uniform(-0.4, 0.4)),
+            )
+        )
     return out
 
 
@@ -106,17 +135,15 @@ def score(peaks: np.ndarray, scene: StripeScene) -> tuple[list[float], int, int]
     return errors, false, len(truth) - len(errors)
 
 
-def main() -> None:
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--no-write", action="store_true", help="do not update bench/RESULTS.md")
+    args = parser.parse_args()
     cv2.setNumThreads(1)
-    print(
-        f"Laser peaks, {SHAPE[1]}x{SHAPE[0]}, stripes on rows {ROWS[0]}-{ROWS[1] - 1}, reference RGB {REFERENCE}"
-    )
+    load0 = os.getloadavg()[0]
     sets = scenes()
-    print(
-        f"{'set':15s} {'frames':>6s} | ours: {'RMS [px]':>8s} {'false':>9s} {'missed':>7s} | paper: {'RMS [px]':>8s} {'false':>9s} {'missed':>7s}"
-    )
+    table = {}
     for name, frames in sets.items():
-        results = {}
         for method in (detect_peaks, paper_peaks):
             errors, false, missed = [], 0, 0
             for scene in frames:
@@ -126,13 +153,21 @@ def main() -> None:
                 missed += m
             rms = float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
             rows = len(frames) * SHAPE[0]
-            stripe_rows = len(frames) * (ROWS[1] - ROWS[0])
-            results[method] = (
-                f"{rms:8.4f} {100 * false / rows:8.2f}% {100 * missed / stripe_rows:6.2f}%"
-            )
-        print(
-            f"{name:15s} {len(frames):6d} |     {results[detect_peaks]} |        {results[paper_peaks]}"
-        )
+            stripe_rows = sum(len(scene.truth) for scene in frames)
+            table[name, method] = (rms, 100 * false / rows, 100 * missed / stripe_rows)
+
+    # What the flat-top centring is worth: the same detector with it left out, same frames.
+    flat_top = laser_module._plateau_rows
+    laser_module._plateau_rows = lambda *args: None
+    try:
+        bare = [score(detect_peaks(scene.image), scene) for scene in sets["saturated, pale"]]
+    finally:
+        laser_module._plateau_rows = flat_top
+    bare_errors = [e for errors, _, _ in bare for e in errors]
+    bare_rms = float(np.sqrt(np.mean(np.square(bare_errors)))) if bare_errors else float("nan")
+    pale = sets["saturated, pale"]
+    bare_false = 100 * sum(f for _, f, _ in bare) / (len(pale) * SHAPE[0])
+    bare_missed = 100 * sum(m for _, _, m in bare) / sum(len(sc.truth) for sc in pale)
 
     # Timing: both methods on the same frames, interleaved frame by frame, medians.
     frames = [s.image for s in sets["textured"] + sets["clean + noise"]]
@@ -150,10 +185,67 @@ def main() -> None:
             ours_t.append(t1 - t0)
             paper_t.append(t2 - t1)
     a, b = statistics.median(ours_t), statistics.median(paper_t)
-    print(
-        f"time per frame (median of {len(ours_t)}): detect_peaks {1e3 * a:.3f} ms, paper's two steps {1e3 * b:.3f} ms, ratio {a / b:.2f}"
-    )
+
+    def cell(name: str, method: object) -> str:
+        rms, false, missed = table[name, method]
+        return f"{rms:.4f} | {false:.2f} % | {missed:.2f} %"
+
+    ours = {n: table[n, detect_peaks] for n in sets}
+    lines = [
+        SECTION,
+        "",
+        f"Machine: {machine()}, OpenCV {cv2.__version__} on one thread, load average "
+        f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end. Date: "
+        f"{datetime.date.today()}.",
+        f"Synthetic {SHAPE[1]}x{SHAPE[0]} frames with the stripe centre known per row: Gaussian "
+        "cross-profiles of sigma 1, 1.5, 2 and 3 px, strengths 0.5-1.2 of RGB (40, 255, 60) "
+        "(1.2 clips the green channel), slopes up to 0.4 px/row, curved and straight; stripes "
+        f'on rows {ROWS[0]}-{ROWS[1] - 1}. "Textured": blue-green sand with luminance and hue '
+        "texture, light falloff, sensor noise sigma 2, a third of the frames with a greenish "
+        'blob beside the stripe. "Dim": strength 0.3 on water at 0.6 brightness. "Saturated, '
+        'pale": a pale surface, the stripe (peak 150-250 in green, sigma 1.5-3 px) through the '
+        "dive sim's saturation (full well 235, blooming), the water's gain 0.92, a 1 px blur "
+        "and noise sigma 2: the green channel tops out flat under 255. False rows: peaks on "
+        "rows without stripe or > 1 px from it, per row searched. Paper: RGB distance to "
+        "(0, 255, 0) under 180, centroid of each row's segmented pixels, OpenCV over the whole "
+        "frame, timed on the same frames interleaved with ours.",
+        "",
+        "| set | frames | RMS column error [px] | false rows | missed rows | paper: RMS [px] "
+        "| paper: false | paper: missed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, frames_ in sets.items():
+        lines.append(
+            f"| {name} | {len(frames_)} | {cell(name, detect_peaks)} | {cell(name, paper_peaks)} |"
+        )
+    worst_false = max(v[1] for v in ours.values())
+    goals = [
+        ("clean <= 0.05 px", max(ours["clean"][0], ours["clean + noise"][0]) <= 0.05,
+         f"{ours['clean'][0]:.3f}, {ours['clean + noise'][0]:.3f} with noise"),
+        ("textured <= 0.1 px", ours["textured"][0] <= 0.1, f"{ours['textured'][0]:.3f}"),
+        ("false rows <= 1 %", worst_false <= 1.0, f"worst set {worst_false:.2f} %"),
+        ("ratio < 1", a / b < 1.0, f"{a / b:.2f}"),
+        ("<= 1 ms per frame", a <= 1e-3, f"{1e3 * a:.2f} ms"),
+    ]  # fmt: skip
+    lines += [
+        "",
+        "Saturated, pale, without the flat-top centring (the same detector, its "
+        f"`_plateau_rows` pass left out, on the same frames): RMS {bare_rms:.4f} px, false rows "
+        f"{bare_false:.2f} %, missed {bare_missed:.2f} %: the score dips under the flat top and "
+        "the fit takes a shoulder.",
+        "",
+        f"Time per frame (median of {len(ours_t)}): `detect_peaks` {1e3 * a:.3f} ms, the "
+        f"paper's two steps {1e3 * b:.3f} ms, ratio {a / b:.2f}.",
+        "Goals: "
+        + "; ".join(f"{g} {'met' if ok else 'NOT met'} ({v})" for g, ok, v in goals)
+        + ".",
+    ]
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_write:
+        write_section(SECTION, text)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

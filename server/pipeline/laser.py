@@ -16,7 +16,12 @@ wrong colour or shape are dropped:
    fitted with a Gaussian (weighted least squares on its logarithm, over the contiguous,
    unimodal core above `_FIT_FRACTION` of the peak, saturated samples left out); the
    centroid of the core is the fallback when fewer than three samples remain.
-4. rows are dropped when the top-hat contrast is under `min_contrast`, when the light the
+4. a row whose laser channel tops out flat under 255 (a sensor's full well below the 8-bit
+   range, blooming into the neighbours, on a pale surface) is centred on the middle of that
+   channel's profile at half height instead (`_plateau_rows`): the other channels' share of
+   the laser's light still rises under the flat top, so the score dips at the centre and the
+   fit would take a shoulder.
+5. rows are dropped when the top-hat contrast is under `min_contrast`, when the light the
    stripe adds (peak pixel minus flank pixels) is further than `max_distance` from the
    reference colour once scaled to its brightness (where the laser channel clips, the
    laser channel must instead dominate the added light), or when the run is too wide for a
@@ -69,6 +74,28 @@ _FIT_FRACTION_CLIPPED = 0.05  # ... or of a clipped peak
 _FIT_FLOOR = 20.0  # ... but never below this [8-bit units], where floor texture rivals the stripe
 _CLIPPED_DOMINANCE = 1.5  # a clipped row's added light: laser channel / largest other channel
 _MAX_SIGMA_PX = 6.0  # wider profiles are not a stripe (blobs, glare)
+_FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
+# A stripe brighter than the sensor's full well flattens there, which may lie below 255 (a
+# sensor's full well, a camera's highlight knee), and spills into its neighbours (blooming):
+# the laser channel's top is flat and wider than the stripe, while the other channels' share
+# of the laser's light still rises under it, so the score (laser - others) dips at the centre
+# and the fit takes one of its two shoulders, a few pixels off either way from frame to
+# frame. Such a row's centre is the middle of the laser channel's profile at half its height
+# over the background, in a window of `_PLATEAU_HALF_WINDOW` each side.
+_PLATEAU_HALF_WINDOW = 16  # [px]
+_PLATEAU_LEVEL = 200.0  # the flat top is at least this bright, and under 255 [8-bit units]
+_PLATEAU_TOL = 8.0  # samples within this of the top belong to it (sensor noise, speckle) [8-bit]
+_PLATEAU_MIN_PX = 4  # a Gaussian's samples within `_PLATEAU_TOL` of its peak are fewer
+_PLATEAU_MAX_PX = 20  # a wider flat top is a lit surface, not a stripe
+_PLATEAU_MARGIN = 8.0  # the laser channel over the others on the flat top [8-bit units]
+# The score dips in a saturated stripe's middle third to under this share of its highest
+# value over the top and 2 px beyond (the sim's stripe on a pale box: 0.3-0.5); it peaks at
+# a bright, wide but unsaturated stripe's centre, which is left to the Gaussian fit.
+_PLATEAU_DIP = 0.8
+# ... or its flat top spans at least this share of its half-height width (the pale box's:
+# median 0.68; a Gaussian's samples within `_PLATEAU_TOL` of its peak span 0.85 sqrt(2 tol /
+# amplitude) of it, 0.3 for a 128-unit stripe, up to 0.58 on the benchmark's noisy floors).
+_PLATEAU_FLATNESS = 0.65
 _TOPHAT_KERNEL = np.ones((1, _TOPHAT_WIDTH), np.uint8)
 _ROW_NEIGHBOURS = np.ones((3, 1), np.uint8)
 # (5, 2hw + 1) powers x^k of the window offsets, for the fit's moment sums.
@@ -182,6 +209,9 @@ def detect_stripe(
         return StripePeaks(np.empty((0, 2)), np.empty(0), np.empty(0))
     cols = _better_of_pair(rows, pairs, scene)
     centre, ok, sigma, height = _fit_rows(rows, cols, scene)
+    flat = _plateau_rows(rows, cols, scene, min_contrast)
+    if flat is not None:
+        at, centre[at], ok[at], sigma[at], height[at] = flat
 
     # One more look at rows whose strongest run failed: their next strongest run.
     retry = np.flatnonzero(~ok)
@@ -386,6 +416,133 @@ def _fit_rows(
         & colour_ok
     )
     return cols + mu, ok, sigma.astype(np.float64), peak.astype(np.float64)
+
+
+def _plateau_rows(
+    rows: npt.NDArray[np.intp], cols: npt.NDArray[np.intp], scene: _Scene, min_contrast: float
+) -> (
+    tuple[
+        npt.NDArray[np.intp],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+    ]
+    | None
+):
+    """The rows whose stripe has a flat top under 255 (see `_PLATEAU_LEVEL`), as indices into
+    `rows`, with each one's sub-pixel column, acceptance, sigma [px] (the half-height width /
+    2.355) and height over the background [8-bit units]; None when no row has one.
+
+    The flat top is the contiguous run, through the brightest laser-channel sample within 4 px
+    of the candidate column, of samples within `_PLATEAU_TOL` of it (a single sample under it
+    between two on it does not end it). It is taken for one when the score dips in its middle
+    (`_PLATEAU_DIP`) or it is flat enough (`_PLATEAU_FLATNESS`); the other rows are left to
+    the Gaussian fit. The background is the
+    lower of the window's two end levels (3 samples each); the centre is the middle of the two
+    half-height crossings, interpolated. Accepted when the top stands `min_contrast` over the
+    background, the crossings lie inside the window, and the laser channel exceeds the other
+    two by `_PLATEAU_MARGIN` on the top (white glare clips in every channel).
+    """
+    hw = _PLATEAU_HALF_WINDOW
+    width = scene.width
+    n = rows.size
+    if n == 0 or width < 2 * hw + 1:
+        return None
+    c = np.clip(cols, hw, width - 1 - hw)
+    # The top first, near the candidate: most rows are not bright enough, and are left at once.
+    near = np.take(scene.rgb, 3 * (rows * width + c + np.arange(-4, 5)[:, None]) + scene.channel)
+    top_near = near.max(axis=0)
+    flat_near = (near >= top_near - _PLATEAU_TOL).sum(axis=0) >= _PLATEAU_MIN_PX - 1
+    bright = np.flatnonzero((top_near >= _PLATEAU_LEVEL) & (top_near < 255) & flat_near)
+    if bright.size == 0:
+        return None
+    rows, cols, c = rows[bright], cols[bright], c[bright]
+    n = bright.size
+    at = 3 * (rows * width + c + np.arange(-hw, hw + 1)[:, None])  # (2 hw + 1, n)
+    laser = np.take(scene.rgb, at + scene.channel).astype(np.float32)
+    k = laser[hw - 4 : hw + 5].argmax(axis=0) + hw - 4
+    i = np.arange(n)
+    top = laser[k, i]
+    on = laser >= top - _PLATEAU_TOL
+    # A single sample under it between two on it is the speckle's, not the top's end.
+    on[1:-1] |= on[:-2] & on[2:]
+    # The run through k: from after the last sample off the top at or before k to before the
+    # first one at or after it.
+    span = np.arange(2 * hw + 1)[:, None]
+    first = _last_at_or_before(~on, span, k) + 1
+    last = _first_at_or_after(~on, span, k) - 1
+    run = last - first + 1
+    flat = (run >= _PLATEAU_MIN_PX) & (run <= _PLATEAU_MAX_PX)
+    if not flat.any():
+        return None
+    sel = np.flatnonzero(flat)
+    laser, first, last, top = laser[:, sel], first[sel], last[sel], top[sel]
+    m = sel.size
+    j = np.arange(m)
+    background = np.minimum(laser[:_FLANK].mean(axis=0), laser[-_FLANK:].mean(axis=0))
+    half = 0.5 * (top + background)
+    # The half-height crossings: the nearest sample under `half` outside the top on each side.
+    under = laser < half
+    left = _last_at_or_before(under, span, first)
+    right = _first_at_or_after(under, span, last)
+    found_left, found_right = left >= 0, right <= 2 * hw
+    left, right = np.maximum(left, 0), np.minimum(right, 2 * hw)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo_l, hi_l = laser[left, j], laser[np.minimum(left + 1, 2 * hw), j]
+        x_left = left + (half - lo_l) / (hi_l - lo_l)
+        lo_r, hi_r = laser[right, j], laser[np.maximum(right - 1, 0), j]
+        x_right = right - (half - lo_r) / (hi_r - lo_r)
+    other = np.take(scene.other, at[:, sel]).astype(np.float32)
+    on_top = (span >= first) & (span <= last)
+    margin = ((laser - other) * on_top).sum(axis=0) / on_top.sum(axis=0)
+    centre = 0.5 * (x_left + x_right) - hw + c[sel]
+    sigma = (x_right - x_left) / _FWHM_PER_SIGMA
+    score = laser - other
+    third = (last - first + 1) // 3
+    middle = (span >= first + third) & (span <= last - third)
+    around = (span >= first - 2) & (span <= last + 2)
+    dip = (score * middle).sum(axis=0) / middle.sum(axis=0)
+    flatness = (last - first + 1) / (x_right - x_left)
+    plateau = (dip < _PLATEAU_DIP * np.where(around, score, -np.inf).max(axis=0)) | (
+        flatness >= _PLATEAU_FLATNESS
+    )
+    ok = (
+        found_left
+        & found_right
+        & np.isfinite(centre)
+        & (top - background >= min_contrast)
+        & (margin >= _PLATEAU_MARGIN)
+        & (c[sel] == cols[sel])  # the window lies inside the image
+    )
+    if not plateau.any():
+        return None
+    height = top - background
+    return (
+        bright[sel[plateau]],
+        centre[plateau].astype(np.float64),
+        ok[plateau],
+        sigma[plateau].astype(np.float64),
+        height[plateau].astype(np.float64),
+    )
+
+
+def _last_at_or_before(
+    mask: npt.NDArray[np.bool_], span: npt.NDArray[np.intp], at: npt.NDArray[np.intp]
+) -> npt.NDArray[np.intp]:
+    """Per column of `mask` (L, n): the last index <= `at` (n,) where it holds, -1 if none
+    (`span`: arange(L)[:, None])."""
+    latest = np.maximum.accumulate(np.where(mask, span, -1), axis=0)
+    return cast(npt.NDArray[np.intp], latest[at, np.arange(mask.shape[1])])
+
+
+def _first_at_or_after(
+    mask: npt.NDArray[np.bool_], span: npt.NDArray[np.intp], at: npt.NDArray[np.intp]
+) -> npt.NDArray[np.intp]:
+    """Per column of `mask` (L, n): the first index >= `at` (n,) where it holds, L if none."""
+    length = mask.shape[0]
+    soonest = np.minimum.accumulate(np.where(mask, span, length)[::-1], axis=0)[::-1]
+    return cast(npt.NDArray[np.intp], soonest[at, np.arange(mask.shape[1])])
 
 
 def laser_mask(

@@ -170,6 +170,54 @@ def stripe_scene(
     return StripeScene(to_uint8(img, rng, noise_sigma), truth)
 
 
+# A pale surface (a light-grey box top, a shell) seen through water (RGB, 8-bit units).
+PALE_RGB = np.array([130.0, 194.0, 187.0])
+
+
+def saturated_stripe_scene(
+    shape: tuple[int, int],
+    seed: int,
+    *,
+    peak: float = 200.0,
+    sigma_px: float = 2.0,
+    slope: float = 0.15,
+    full_well: float = 235.0,
+    rgb: npt.ArrayLike = LASER_RGB,
+    water_gain: float = 0.92,
+    blur_px: float = 1.0,
+    noise_sigma: float = 2.0,
+) -> StripeScene:
+    """A bright stripe on a pale, lightly textured surface, saturated as the dive sim renders
+    it: the light (a Gaussian cross-profile of `peak` times `rgb` / 255) past the sensor's
+    `full_well` spills into the neighbouring columns (`composite_saturating`, the sim's own),
+    then the water's gain, a blur and sensor noise. The laser channel's top flattens under 255
+    while the other channels' share of the light still rises under it.
+
+    The stripe spans rows 10 % to 90 % of the image, its centre column c0 + slope (r - rm).
+    """
+    from server.drivers.sim.stripe import composite_saturating  # the sim's own saturation
+
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    base = PALE_RGB + 6.0 * texture(shape, rng)[..., None]
+    img = np.clip(np.rint(base), 0, 255).astype(np.uint8)
+    rows = np.arange(h // 10, h - h // 10)
+    mid_row = (h - 1) / 2
+    c0 = rng.uniform(0.4, 0.6) * w
+    centre = c0 + slope * (rows - mid_row)
+    r, c = np.meshgrid(rows, np.arange(w), indexing="ij")
+    x = c - centre[:, None]
+    near = np.abs(x) <= 5.0 * sigma_px
+    light = (
+        peak
+        * np.exp(-0.5 * (x[near] / sigma_px) ** 2)[:, None]
+        * (np.asarray(rgb, np.float64) / 255.0)
+    )
+    composite_saturating(img, r[near], c[near], light, full_well)
+    seen = cv2.GaussianBlur(img.astype(np.float32) * water_gain, (0, 0), blur_px)
+    return StripeScene(to_uint8(seen, rng, noise_sigma), np.stack((rows, centre), axis=1))
+
+
 class Similarity(NamedTuple):
     """Pose of a template in an image: centre (x, y) [px], rotation theta [rad], scale."""
 

@@ -8,7 +8,14 @@ import pytest
 from server.errors import InvalidInputError
 from server.pipeline.laser import detect_peaks, laser_mask
 
-from .synthetic import add_stripe, dark_floor, stripe_scene, to_uint8, underwater_floor
+from .synthetic import (
+    add_stripe,
+    dark_floor,
+    saturated_stripe_scene,
+    stripe_scene,
+    to_uint8,
+    underwater_floor,
+)
 
 SHAPE = (120, 200)
 
@@ -56,6 +63,33 @@ def test_saturated_stripe_is_centred_on_its_clipped_core() -> None:
     errors, stray = _errors(detect_peaks(scene.image), scene.truth)
     assert len(errors) == SHAPE[0] and stray.size == 0
     assert np.max(np.abs(errors)) < 0.02
+
+
+def test_a_stripe_saturated_under_255_on_a_pale_surface_is_centred_on_its_flat_top() -> None:
+    # The dive sim's full well (235) and blooming, then the water's gain: the green channel
+    # tops out flat at about 230 over ~10 px while the blue one still rises under it, so the
+    # score dips in the middle: its shoulders, 3-5 px either side, are not the centre.
+    errors, found = [], 0
+    rows = 0
+    for seed in range(6):
+        scene = saturated_stripe_scene(SHAPE, seed)
+        green = scene.image[..., 1]
+        assert 225 <= green.max() < 255
+        e, stray = _errors(detect_peaks(scene.image), scene.truth)
+        assert stray.size == 0
+        errors.append(e)
+        found += e.size
+        rows += len(scene.truth)
+    err = np.abs(np.concatenate(errors))
+    assert found >= 0.97 * rows
+    assert np.percentile(err, 95) < 0.5
+    assert np.mean(err > 1.0) < 0.01
+
+
+def test_a_white_line_saturated_under_255_is_not_laser_light() -> None:
+    # Every channel tops out flat: glare on a pale surface, not the laser.
+    scene = saturated_stripe_scene(SHAPE, 2, peak=230.0, rgb=(255.0, 255.0, 255.0))
+    assert detect_peaks(scene.image).shape == (0, 2)
 
 
 def test_dim_stripe_on_dim_water_is_found() -> None:
