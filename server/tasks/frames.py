@@ -83,12 +83,25 @@ class FrameQueue:
     def empty(self) -> bool:
         return self._queue.empty()
 
-    def next(self, timeout_s: float, check_stop: Callable[[], None]) -> CameraFrame | None:
+    def next(
+        self,
+        timeout_s: float,
+        check_stop: Callable[[], None],
+        keep_waiting: Callable[[], bool] | None = None,
+    ) -> CameraFrame | None:
         """The oldest frame, calling `check_stop` (which raises to stop the task) every
-        `POLL_S` while waiting; None once `timeout_s` [s, wall time] passed without one."""
+        `POLL_S` while waiting; None once `timeout_s` [s, wall time] passed without one, or,
+        given `keep_waiting`, once it says False with nothing queued (it replaces the
+        deadline: a replay plays as fast as the machine decodes it, so it has no frame rate to
+        miss, only its end)."""
         deadline = time.monotonic() + timeout_s
         while True:
             check_stop()
             frame = self.get(POLL_S)
-            if frame is not None or time.monotonic() > deadline:
+            if frame is not None:
                 return frame
+            if keep_waiting is None:
+                if time.monotonic() > deadline:
+                    return None
+            elif not keep_waiting() and self.empty():
+                return None

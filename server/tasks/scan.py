@@ -72,7 +72,7 @@ from server.scans.store import (
 )
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 from server.tasks.config import ScanConfig
-from server.tasks.frames import POLL_S, FrameQueue
+from server.tasks.frames import FrameQueue
 from server.tasks.multi_sweep import (
     fuse_later_sweeps,
     later_planned_sweeps,
@@ -805,20 +805,19 @@ class ScanTask(RobotTask):
         the scan's frames came is."""
         if self._stepped:
             return self._step_frame()
-        deadline = time.monotonic() + self.cfg.frame_timeout_s
-        while True:
-            self._check_stop()
-            frame = self._frames.get(POLL_S)
-            if frame is not None:
-                return frame
-            if isinstance(self.driver, Playback):
-                if self.driver.playback.ended and self._frames.empty():
-                    raise TaskStopped("failed", "the recording ended before the scan's frames did")
-            elif time.monotonic() > deadline:
-                raise TaskStopped(
-                    "failed",
-                    f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot",
-                )
+        replay = self.driver if isinstance(self.driver, Playback) else None
+        frame = self._frames.next(
+            self.cfg.frame_timeout_s,
+            self._check_stop,
+            keep_waiting=None if replay is None else (lambda: not replay.playback.ended),
+        )
+        if frame is not None:
+            return frame
+        if replay is not None:
+            raise TaskStopped("failed", "the recording ended before the scan's frames did")
+        raise TaskStopped(
+            "failed", f"no camera frame for {self.cfg.frame_timeout_s:.1f} s: lost the robot"
+        )
 
     def _step_frame(self) -> CameraFrame:
         """A stepped sim's next frame: it steps on to it only now, so none is missed."""
