@@ -438,11 +438,11 @@ def _plateau_rows(
     of the candidate column, of samples within `_PLATEAU_TOL` of it (a single sample under it
     between two on it does not end it). It is taken for one when the score dips in its middle
     (`_PLATEAU_DIP`) or it is flat enough (`_PLATEAU_FLATNESS`); the other rows are left to
-    the Gaussian fit. The background is the
-    lower of the window's two end levels (3 samples each); the centre is the middle of the two
-    half-height crossings, interpolated. Accepted when the top stands `min_contrast` over the
-    background, the crossings lie inside the window, and the laser channel exceeds the other
-    two by `_PLATEAU_MARGIN` on the top (white glare clips in every channel).
+    the Gaussian fit. The background is the lower of the window's two end levels (3 samples
+    each); the centre is the middle of the two half-height crossings, interpolated. Accepted
+    when the top stands `min_contrast` over the background, the crossings and the window lie
+    inside the image's row, and the laser channel exceeds the other two by `_PLATEAU_MARGIN`
+    on the top (white glare tops out in every channel).
     """
     hw = _PLATEAU_HALF_WINDOW
     width = scene.width
