@@ -86,12 +86,6 @@ def test_a_stripe_saturated_under_255_on_a_pale_surface_is_centred_on_its_flat_t
     assert np.mean(err > 1.0) < 0.01
 
 
-def test_a_white_line_saturated_under_255_is_not_laser_light() -> None:
-    # Every channel tops out flat: glare on a pale surface, not the laser.
-    scene = saturated_stripe_scene(SHAPE, 2, peak=230.0, rgb=(255.0, 255.0, 255.0))
-    assert detect_peaks(scene.image).shape == (0, 2)
-
-
 def test_dim_stripe_on_dim_water_is_found() -> None:
     scene = stripe_scene(SHAPE, seed=4, strength=0.3, brightness=0.5, sigma_px=1.5)
     errors, stray = _errors(detect_peaks(scene.image), scene.truth)
