@@ -68,6 +68,7 @@ from tests.evaluation import (  # noqa: E402
     GRASPABLE_SCENES,
     clicks_from_truth,
     grasped_point_rise,
+    navigation_to_truth,
     object_box_px,
     part_in_world,
 )
@@ -130,6 +131,30 @@ def hand_at_close(
     return (truth.T_world_camera @ T_camera_hand)[:3, 3], truth
 
 
+class CloseWatch:
+    """Polled while an execution runs: keeps the recent frames' stamps and, once the close
+    step has begun, `hand_at_close` of its first frame (`closed`, None until then)."""
+
+    def __init__(self, driver: SimDriver, kinematics: RobotKinematics) -> None:
+        self.driver, self.kinematics = driver, kinematics
+        self.frame_stamps: list[float] = []
+        self.closed: tuple[np.ndarray, Any] | None = None
+
+    def poll(self, steps: list[Any]) -> bool:
+        """Look at the latest frame and the execution's `steps`; True on the poll that first
+        found where the jaw closed."""
+        frame = self.driver.latest_frame()
+        stamps = self.frame_stamps
+        if frame is not None and (not stamps or frame.stamp_s != stamps[-1]):
+            self.frame_stamps = [*stamps[-200:], frame.stamp_s]
+        if self.closed is not None:
+            return False
+        close = [s.robot_time_s for s in steps if s.step == "close" and s.robot_time_s is not None]
+        if close:
+            self.closed = hand_at_close(self.driver, self.kinematics, close[0], self.frame_stamps)
+        return self.closed is not None
+
+
 def trial(
     robot: str, scene: str, seed: int, width: int, data_dir: str, realism: str, cache_dir: Path
 ) -> dict[str, Any]:
@@ -180,7 +205,7 @@ def trial(
             start = driver.frame_truth(scan.started_robot_s)
             out["nav_error_scan_start"] = _pose_error_mm(start)
             # The true world from the console's (navigation's) one, at the scan's first frame.
-            T_true_nav = start.T_world_camera @ np.linalg.inv(np.asarray(scan.T_world_camera))
+            T_true_nav = navigation_to_truth(start.T_world_camera, scan.T_world_camera)
             out["stage"] = "plan"
             for part in range(len(parts)):
                 # The view is the first frame undistorted to K: clicks are pinhole pixels of K.
@@ -207,31 +232,17 @@ def trial(
         out["stage"] = "execution"
         kinematics = RobotKinematics.from_robot(config.robot)
         console.approve(plan.id, "bench")
-        frame_stamps: list[float] = []
-        closed: tuple[np.ndarray, Any] | None = None
+        watch = CloseWatch(driver, kinematics)
         while console.phase == "executing":
-            frame = driver.latest_frame()
-            if frame is not None and (not frame_stamps or frame.stamp_s != frame_stamps[-1]):
-                frame_stamps = [*frame_stamps[-200:], frame.stamp_s]
-            record = console.grasps.get(plan.id)
-            close = [
-                s.robot_time_s
-                for s in record.steps
-                if s.step == "close" and s.robot_time_s is not None
-            ]
-            if close and closed is None:
-                closed = hand_at_close(driver, kinematics, close[0], frame_stamps)
-                if closed is not None:
-                    # Whether the object was where the plan saw it when the jaw closed (an arm
-                    # that brushes it on the way moves it).
-                    moved = np.asarray(driver.truth().objects[0].position) - np.asarray(
-                        obj.position
-                    )
-                    out["object_moved_at_close_mm"] = [round(float(v), 1) for v in 1e3 * moved]
+            if watch.poll(console.grasps.get(plan.id).steps):
+                # Whether the object was where the plan saw it when the jaw closed (an arm
+                # that brushes it on the way moves it).
+                moved = np.asarray(driver.truth().objects[0].position) - np.asarray(obj.position)
+                out["object_moved_at_close_mm"] = [round(float(v), 1) for v in 1e3 * moved]
             time.sleep(0.02)
         plan = console.grasps.get(plan.id)
-        if closed is not None:
-            hand_true, truth_close = closed
+        if watch.closed is not None:
+            hand_true, truth_close = watch.closed
             out["hand_vs_G_mm"] = [round(float(v), 1) for v in 1e3 * (hand_true - G_true)]
             out["nav_error_close"] = _pose_error_mm(truth_close)
         rise = grasped_point_rise(before, driver.truth(), part, parts=parts)

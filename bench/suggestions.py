@@ -53,7 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from missions import MESH_CACHE_DIR, MESH_PREFIX, hand_at_close, scene_object  # noqa: E402  (bench/ is on sys.path)
+from missions import MESH_CACHE_DIR, MESH_PREFIX, CloseWatch, scene_object  # noqa: E402  (bench/ is on sys.path)
 from results import code_version, machine, start_console, write_section  # noqa: E402
 
 from server.config import load_config  # noqa: E402
@@ -65,7 +65,7 @@ from server.pipeline.kinematics import RobotKinematics  # noqa: E402
 from server.pipeline.suggest import TERMS, WEIGHTS  # noqa: E402
 from server.pipeline.transforms import quat_wxyz_to_matrix  # noqa: E402
 from server.tasks import ScanParams  # noqa: E402
-from tests.evaluation import TruthSurfaces, clicks_from_truth  # noqa: E402
+from tests.evaluation import TruthSurfaces, clicks_from_truth, navigation_to_truth  # noqa: E402
 from tests.objects import MESHES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,11 +122,11 @@ def trial(
                 "wall_s": time.perf_counter() - t0,
             }
         before = driver.truth()
+        assert scan.started_robot_s is not None and scan.T_world_camera is not None
+        camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
         plan = None
         try:
             if method == "truth":
-                assert scan.started_robot_s is not None
-                camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
                 info = driver.camera_info
                 reasons = []
                 for part in range(len(parts)):
@@ -186,33 +186,20 @@ def trial(
         assert plan.grasp is not None
         # Where the plan put G in truth (through the true camera at the scan's first frame):
         # its distance to the object's true surface and its height over the true floor.
-        assert scan.started_robot_s is not None
-        T_true_nav = driver.frame_truth(scan.started_robot_s).T_world_camera @ np.linalg.inv(
-            np.asarray(scan.T_world_camera)
-        )
+        T_true_nav = navigation_to_truth(camera0, scan.T_world_camera)
         G_true = (T_true_nav @ np.r_[plan.grasp.position_m, 1.0])[:3]
         surfaces = TruthSurfaces(before)
         out["G_surface_mm"] = round(1e3 * float(surfaces.object_distance(G_true[None])[0]), 1)
         out["G_floor_mm"] = round(1e3 * float(surfaces.floor_distance(G_true[None])[0]), 1)
         kinematics = RobotKinematics.from_robot(config.robot)
         console.approve(plan.id, "bench")
-        frame_stamps: list[float] = []
-        closed = None
+        watch = CloseWatch(driver, kinematics)
         while console.phase == "executing":
-            frame = driver.latest_frame()
-            if frame is not None and (not frame_stamps or frame.stamp_s != frame_stamps[-1]):
-                frame_stamps = [*frame_stamps[-200:], frame.stamp_s]
-            close = [
-                s.robot_time_s
-                for s in console.grasps.get(plan.id).steps
-                if s.step == "close" and s.robot_time_s is not None
-            ]
-            if close and closed is None:
-                closed = hand_at_close(driver, kinematics, close[0], frame_stamps)
+            watch.poll(console.grasps.get(plan.id).steps)
             time.sleep(0.02)
         plan = console.grasps.get(plan.id)
-        if closed is not None:
-            out["hand_vs_G_mm"] = [round(float(v), 1) for v in 1e3 * (closed[0] - G_true)]
+        if watch.closed is not None:
+            out["hand_vs_G_mm"] = [round(float(v), 1) for v in 1e3 * (watch.closed[0] - G_true)]
         rise = _rise(before, driver.truth(), G_true)
         return out | {
             "ok": plan.status == "succeeded",
