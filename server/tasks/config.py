@@ -101,6 +101,10 @@ class ExecutionConfig(Settings):
     pregrasp_offset_m: float = setting(0.12, unit="m", gt=0.0)
     # Approach waypoints from pre-grasp to G, each re-solved for the vehicle's drift.
     approach_steps: int = setting(8, ge=1, le=100)
+    # The approach's setpoint moves down the line at this speed [m/s, robot time]: a vehicle
+    # sent a waypoint at a time heaves at 6-8 cm/s and overshoots G by millimetres, and
+    # fingers that brush the object at that speed kick it off the floor where the scan saw it.
+    approach_speed_mps: float = setting(0.02, unit="m/s", gt=0.0)
     # The arm moves at this fraction of each joint's speed limit (the package's max_speed).
     arm_speed_fraction: float = setting(0.6, gt=0.0, le=1.0)
     # Drift of the vehicle from the planned pose beyond which the execution stops [m, rad].

@@ -91,6 +91,9 @@ RESEND_RAD = 0.001
 HAND_STALL_S = 1.0
 HAND_STALL_M = 0.01
 HAND_STEER_GAIN_PER_S = 0.5
+# A setpoint moving down a line (the approach) moves on by at most this much robot time per
+# frame [s]: after a hold, or a frame the console lagged on, it does not jump ahead.
+MAX_RAMP_STEP_S = 0.2
 
 PutDownMode = Literal["place", "release"]
 PUT_DOWN_MODES: tuple[str, ...] = ("place", "release")
@@ -620,18 +623,63 @@ class GraspTask(RobotTask):
         planned = _shifted(self._pose("vehicle_pose"), -shift)
         pre = _shifted(self._pose("pregrasp_vehicle_pose"), -shift)
         self._approach_line = (pre, planned)
-        steps = self.cfg.approach_steps
-        for i in range(1, steps + 1):
-            s = i / steps
-            goal = Pose(
-                pre.x + s * (planned.x - pre.x),
-                pre.y + s * (planned.y - pre.y),
-                pre.z + s * (planned.z - pre.z),
-                planned.yaw,
-            )
-            self._check_drift(planned)
-            self._vehicle_to(goal, "the vehicle on the approach", settle=(i == steps))
+        self._check_drift(planned)
+        self._vehicle_along(pre, planned, "the vehicle on the approach")
         self._correct_arm(planned)
+
+    def _vehicle_along(self, start: Pose, goal: Pose, what: str) -> None:
+        """Station keeping along the line `start` -> `goal` (at `goal`'s heading), the
+        setpoint moving down it at `approach_speed_mps` of robot time, then settled at `goal`
+        (`_vehicle_to`'s tolerance and frames). The drift from the approach is checked at
+        each of `approach_steps` points on the way. Time the robot held for a lost visual
+        estimate does not move the setpoint on (a frame's step is at most `MAX_RAMP_STEP_S`)."""
+        a = np.array([start.x, start.y, start.z])
+        b = np.array([goal.x, goal.y, goal.z])
+        length = float(np.linalg.norm(b - a))
+        steps = self.cfg.approach_steps
+        visual = self._visual and self._relocalisation is not None
+        travelled = 0.0
+        checked = 0
+        last_s = self.driver.read_state().stamp_s
+        sent: Pose | None = None
+
+        def at(fraction: float) -> Pose:
+            p = a + fraction * (b - a)
+            return Pose(float(p[0]), float(p[1]), float(p[2]), goal.yaw)
+
+        def fraction() -> float:
+            return 1.0 if length <= 0.0 else min(1.0, travelled / length)
+
+        def aim(pose: Pose) -> None:
+            nonlocal sent
+            if visual:
+                self._goal = pose  # `_keep_on_target` sends it, corrected, on the next frame
+            elif sent is None or pose.distance_to(sent)[0] > RESEND_M:
+                sent = self.driver.send_vehicle_setpoint(pose)
+
+        def advance() -> None:
+            nonlocal travelled, checked, last_s
+            now = self.driver.read_state().stamp_s
+            dt = min(max(0.0, now - last_s), MAX_RAMP_STEP_S)
+            last_s = now
+            travelled += self.cfg.approach_speed_mps * dt
+            reached = int(fraction() * steps)
+            if reached > checked:
+                checked = reached
+                self._check_drift(goal)
+            aim(at(fraction()))
+
+        def there() -> bool:
+            if fraction() < 1.0:
+                return False
+            d, dyaw = self._vehicle_error(self._sent if visual and self._sent else goal)
+            return d < self.cfg.vehicle_tolerance_m and dyaw < self.cfg.vehicle_yaw_tolerance_rad
+
+        aim(at(0.0))
+        if visual:
+            self._sent = None
+            self._keep_on_target()
+        self._wait(there, what, settle_s=self.cfg.settle_s, each_frame=advance)
 
     def _vehicle_now(self) -> Pose:
         """The vehicle's pose now: in the steps that need the visual estimate the scan's

@@ -29,6 +29,10 @@ IMAGE = (320, 240)
 PICKABLE = re.compile(r"\bpickable\b")
 # The amphora's lip band, where the clicks go (object frame, m).
 LIP_BAND = np.array([0.215, 0.0, 0.11])
+# How far the approach may move the amphora before the jaw closes [m]: a vehicle sent down the
+# approach a waypoint at a time reached the lip at 6-8 cm/s, and its fingers lifted the
+# amphora by 2.4-4.7 mm on every run.
+KICK_M = 0.0015
 
 
 def _scan(page: Page, speed: float | None = None) -> None:
@@ -67,6 +71,31 @@ def _lip_z(api: httpx.Client) -> float:
     )
 
 
+def _amphora_position(api: httpx.Client) -> np.ndarray:
+    """The amphora's true position [m] (sim truth: tests only)."""
+    return np.asarray(api.get("/api/sim/truth").json()["objects"][0]["position"])
+
+
+def _object_moved_before_the_close(api: httpx.Client, grasp_id: str, origin: np.ndarray) -> float:
+    """How far [m] the amphora came from `origin` while grasp `grasp_id` executed, up to the
+    jaw's close (sampled on the robot's clock until the record reaches that step or ends)."""
+    farthest = 0.0
+
+    def closing() -> bool:
+        nonlocal farthest
+        record = api.get(f"/api/grasps/{grasp_id}").json()
+        if record["status"] not in ("planned", "executing") or any(
+            s["step"] == "close" for s in record["steps"]
+        ):
+            return True
+        moved = float(np.linalg.norm(_amphora_position(api) - origin))
+        farthest = max(farthest, moved)
+        return False
+
+    wait_on_robot_clock(api, closing, "the execution's close")
+    return farthest
+
+
 def _pick_and_plan(page: Page, api: httpx.Client) -> dict:
     scan = _latest_scan(api)
     p1, p2 = click_points_from_truth(api, scan["id"])
@@ -82,6 +111,14 @@ def _pick_and_plan(page: Page, api: httpx.Client) -> dict:
     return grasp
 
 
+def _reset_from_the_page(page: Page, scene: str, seed: int) -> None:
+    """The sim's Reset scene, from the page that holds control."""
+    page.get_by_label("Scene", exact=True).select_option(scene)
+    page.get_by_label("Seed", exact=True).fill(str(seed))
+    page.get_by_role("button", name="Reset scene").click()
+    expect(page.locator("#scene-msg")).to_have_text(f"Reset: {scene}, seed {seed}.")
+
+
 def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     reset_sim(api, "amphora", seed=0)
     page = open_page()
@@ -89,8 +126,13 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect(page.get_by_text("You have control")).to_be_visible()
     shot(page, "01-idle")
 
-    # Scan, slowly enough for a dense cloud at 320x240.
-    _scan(page, speed=0.1)
+    # Scan, slowly enough for a dense cloud at 320x240, right after a reset: the vehicle
+    # wanders by centimetres about its station after one, and a scan begun seconds of robot
+    # time later (the page's loading, at whatever pace the sim keeps) sweeps the amphora
+    # from elsewhere (once, 29 points across the lip band instead of 70-80, all on one side).
+    page.get_by_label("Sweep speed (rad/s)").fill("0.1")
+    _reset_from_the_page(page, "amphora", 0)
+    _scan(page)
     viewer = console.app.state.viewer
     growing = _cloud_part_way(api, viewer)
     shot(page, "02-scanning")
@@ -123,11 +165,15 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect(dialog).to_contain_text("IK")
     shot(page, "05-confirm")
     lip_z = _lip_z(api)
+    amphora_at = _amphora_position(api)
     page.get_by_role("button", name="Confirm").click()
     expect_phase(page, "executing", 15_000)
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Executing|Grasp succeeded"))
     shot(page, "06-executing")
+    moved_m = _object_moved_before_the_close(api, grasp["id"], amphora_at)
     expect_execution_succeeded(page, api, grasp["id"])
+    # The fingers reached the lip without knocking the amphora off where the scan saw it.
+    assert moved_m < KICK_M, f"the amphora moved {1e3 * moved_m:.1f} mm before the jaw closed"
     expect(page.locator("#exec-msg")).to_have_text(re.compile("Grasp succeeded"))
     shot(page, "07-succeeded")
     assert api.get(f"/api/grasps/{grasp['id']}").json()["status"] == "succeeded"
