@@ -51,6 +51,7 @@ from server.settings import Settings, setting
 __all__ = [
     "DEFAULT_MAX_DISTANCE",
     "DEFAULT_MIN_CONTRAST",
+    "FWHM_PER_SIGMA",
     "StripePeaks",
     "detect_peaks",
     "detect_stripe",
@@ -74,7 +75,8 @@ _FIT_FRACTION_CLIPPED = 0.05  # ... or of a clipped peak
 _FIT_FLOOR = 20.0  # ... but never below this [8-bit units], where floor texture rivals the stripe
 _CLIPPED_DOMINANCE = 1.5  # a clipped row's added light: laser channel / largest other channel
 _MAX_SIGMA_PX = 6.0  # wider profiles are not a stripe (blobs, glare)
-_FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
+# A Gaussian's full width at half maximum per sigma (`server.pipeline.stripe_filter` too).
+FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
 # A stripe brighter than the sensor's full well flattens there, which may lie below 255 (a
 # sensor's full well, a camera's highlight knee), and spills into its neighbours (blooming):
 # the laser channel's top is flat and wider than the stripe, while the other channels' share
@@ -497,7 +499,7 @@ def _plateau_rows(
     on_top = (span >= first) & (span <= last)
     margin = ((laser - other) * on_top).sum(axis=0) / on_top.sum(axis=0)
     centre = 0.5 * (x_left + x_right) - hw + c[sel]
-    sigma = (x_right - x_left) / _FWHM_PER_SIGMA
+    sigma = (x_right - x_left) / FWHM_PER_SIGMA
     score = laser - other
     third = (last - first + 1) // 3
     middle = (span >= first + third) & (span <= last - third)

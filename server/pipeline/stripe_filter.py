@@ -47,7 +47,7 @@ from typing import cast
 import numpy as np
 import numpy.typing as npt
 
-from server.pipeline.laser import StripePeaks
+from server.pipeline.laser import FWHM_PER_SIGMA, StripePeaks
 
 __all__ = ["StripeFilter"]
 
@@ -76,7 +76,6 @@ MIN_SHIFT_ROWS = 5
 # them for its light at a peak's pixel to say the pixel is lit whatever the laser does [px at 640].
 STATIC_FRAMES = 12
 STATIC_BASELINE_PX = 3.0 * FRAME_TOL_PX
-_FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
 _LOG_WIDTH_RATIO = np.float32(np.log(WIDTH_RATIO))
 # Pointer-jumping rounds that find each chain's first peak: 2^k >= any chain's length.
 _JUMPS = 10
@@ -173,7 +172,7 @@ class StripeFilter:
         bottom = np.zeros(n, dtype=np.intp)
         np.maximum.at(bottom, parent, rows)
         sigma = np.maximum(sigma_px, MIN_SIGMA_PX)
-        fwhm = np.bincount(parent, weights=sigma, minlength=n) * _FWHM_PER_SIGMA
+        fwhm = np.bincount(parent, weights=sigma, minlength=n) * FWHM_PER_SIGMA
         fwhm /= np.maximum(count, 1)
         piece = (count >= self.min_support) & (bottom - top + 1 >= ELONGATION * fwhm)
         return piece[parent]
