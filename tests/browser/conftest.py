@@ -173,6 +173,17 @@ def reset_sim(api: httpx.Client, scene: str = "amphora", seed: int = 0) -> None:
     assert r.status_code == 200, r.text
 
 
+def reset_from_the_page(page: Page, scene: str, seed: int) -> None:
+    """The sim's Reset scene, from the page that holds control: a mission's scan follows it at
+    once. The vehicle wanders by centimetres about its station after a reset, so a scan begun
+    seconds of robot time later (the page's loading, at whatever pace the sim keeps) sweeps the
+    object from elsewhere, and its plan differs from run to run."""
+    page.get_by_label("Scene", exact=True).select_option(scene)
+    page.get_by_label("Seed", exact=True).fill(str(seed))
+    page.get_by_role("button", name="Reset scene").click()
+    expect(page.locator("#scene-msg")).to_have_text(f"Reset: {scene}, seed {seed}.")
+
+
 def expect_phase(page: Page, phase: str, timeout_ms: float = MISSION_TIMEOUT_MS) -> None:
     expect(page.get_by_label("Phase")).to_have_text(phase, timeout=timeout_ms)
 

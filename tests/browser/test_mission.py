@@ -19,6 +19,7 @@ from .conftest import (
     expect_execution_succeeded,
     expect_phase,
     expect_phase_on_robot_clock,
+    reset_from_the_page,
     reset_sim,
     shot,
     wait_on_robot_clock,
@@ -111,14 +112,6 @@ def _pick_and_plan(page: Page, api: httpx.Client) -> dict:
     return grasp
 
 
-def _reset_from_the_page(page: Page, scene: str, seed: int) -> None:
-    """The sim's Reset scene, from the page that holds control."""
-    page.get_by_label("Scene", exact=True).select_option(scene)
-    page.get_by_label("Seed", exact=True).fill(str(seed))
-    page.get_by_role("button", name="Reset scene").click()
-    expect(page.locator("#scene-msg")).to_have_text(f"Reset: {scene}, seed {seed}.")
-
-
 def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     reset_sim(api, "amphora", seed=0)
     page = open_page()
@@ -126,12 +119,10 @@ def test_a_full_mission_by_clicking(open_page, api, console) -> None:
     expect(page.get_by_text("You have control")).to_be_visible()
     shot(page, "01-idle")
 
-    # Scan, slowly enough for a dense cloud at 320x240, right after a reset: the vehicle
-    # wanders by centimetres about its station after one, and a scan begun seconds of robot
-    # time later (the page's loading, at whatever pace the sim keeps) sweeps the amphora
-    # from elsewhere (once, 29 points across the lip band instead of 70-80, all on one side).
+    # Scan, slowly enough for a dense cloud at 320x240, right after a reset (see
+    # `reset_from_the_page`: once 29 points across the lip band instead of 70-80, one-sided).
     page.get_by_label("Sweep speed (rad/s)").fill("0.1")
-    _reset_from_the_page(page, "amphora", 0)
+    reset_from_the_page(page, "amphora", 0)
     _scan(page)
     viewer = console.app.state.viewer
     growing = _cloud_part_way(api, viewer)

@@ -22,6 +22,7 @@ from .conftest import (
     expect_execution_succeeded,
     expect_phase,
     expect_phase_on_robot_clock,
+    reset_from_the_page,
     reset_sim,
     shot,
 )
@@ -92,6 +93,7 @@ def test_a_full_mission_on_the_second_robot_by_clicking(open_page, api, console)
     page = open_page()
     page.get_by_role("button", name="Take control").click()
     expect(page.get_by_text("You have control")).to_be_visible()
+    reset_from_the_page(page, SCENE, 1)
     page.get_by_role("button", name="Scan", exact=True).click()
     expect_phase(page, "scanning")
     expect_phase_on_robot_clock(page, api, "scanned")

@@ -15,6 +15,7 @@ from .conftest import (
     expect_execution_succeeded,
     expect_phase,
     expect_phase_on_robot_clock,
+    reset_from_the_page,
     reset_sim,
     shot,
 )
@@ -30,6 +31,7 @@ def test_a_mission_on_a_suggested_grasp(open_page, api) -> None:
         expect(suggest).to_be_disabled()  # no scan yet
 
     page.get_by_label("Sweep speed (rad/s)").fill("0.1")
+    reset_from_the_page(page, "urchin", 0)
     page.get_by_role("button", name="Scan", exact=True).click()
     expect_phase_on_robot_clock(page, api, "scanned")
     expect(suggest).to_be_enabled()
