@@ -632,10 +632,15 @@ class GraspTask(RobotTask):
         setpoint moving down it at `approach_speed_mps` of robot time, then settled at `goal`
         (`_vehicle_to`'s tolerance and frames). The drift from the approach is checked at
         each of `approach_steps` points on the way. Time the robot held for a lost visual
-        estimate does not move the setpoint on (a frame's step is at most `MAX_RAMP_STEP_S`)."""
+        estimate does not move the setpoint on (a frame's step is at most `MAX_RAMP_STEP_S`).
+        The setpoint keeps at most three `vehicle_tolerance_m` ahead of the vehicle along the
+        line (the lead a waypoint-by-waypoint approach allowed): a vehicle that something
+        holds back (the hand on an object the scan did not see) is not pulled on harder."""
         a = np.array([start.x, start.y, start.z])
         b = np.array([goal.x, goal.y, goal.z])
         length = float(np.linalg.norm(b - a))
+        along = (b - a) / max(length, 1e-12)
+        lead_m = 3.0 * self.cfg.vehicle_tolerance_m
         steps = self.cfg.approach_steps
         visual = self._visual and self._relocalisation is not None
         travelled = 0.0
@@ -662,7 +667,10 @@ class GraspTask(RobotTask):
             now = self.driver.read_state().stamp_s
             dt = min(max(0.0, now - last_s), MAX_RAMP_STEP_S)
             last_s = now
-            travelled += self.cfg.approach_speed_mps * dt
+            v = self._vehicle_now()
+            progress_m = float((np.array([v.x, v.y, v.z]) - a) @ along)
+            ahead = min(travelled + self.cfg.approach_speed_mps * dt, progress_m + lead_m)
+            travelled = max(travelled, ahead)
             reached = int(fraction() * steps)
             if reached > checked:
                 checked = reached
