@@ -99,7 +99,7 @@ class ExecutionConfig(Settings):
     move_timeout_s: float = setting(120.0, unit="s", gt=0.0)
     # Pre-grasp: this far back from G along its Z (above the object) [m].
     pregrasp_offset_m: float = setting(0.12, unit="m", gt=0.0)
-    # Approach waypoints from pre-grasp to G, each re-solved for the vehicle's drift.
+    # Points on the approach from pre-grasp to G where the vehicle's drift off it is checked.
     approach_steps: int = setting(8, ge=1, le=100)
     # The approach's setpoint moves down the line at this speed [m/s, robot time]: a vehicle
     # sent a waypoint at a time heaves at 6-8 cm/s and overshoots G by millimetres, and
