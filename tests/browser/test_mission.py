@@ -32,7 +32,7 @@ PICKABLE = re.compile(r"\bpickable\b")
 LIP_BAND = np.array([0.215, 0.0, 0.11])
 # How far the approach may move the amphora before the jaw closes [m]: a vehicle sent down the
 # approach a waypoint at a time reached the lip at 6-8 cm/s, and its fingers lifted the
-# amphora by 2.4-4.7 mm on every run.
+# amphora by 2.4-5.3 mm on every run.
 KICK_M = 0.0015
 
 
