@@ -94,6 +94,14 @@ HAND_STEER_GAIN_PER_S = 0.5
 # A setpoint moving down a line (the approach) moves on by at most this much robot time per
 # frame [s]: after a hold, or a frame the console lagged on, it does not jump ahead.
 MAX_RAMP_STEP_S = 0.2
+# The approach has stalled when the vehicle stands more than APPROACH_STALL_LAG tolerances
+# (`vehicle_tolerance_m`) behind its moving setpoint and moved less than APPROACH_STALL_M [m]
+# along the line over the last APPROACH_STALL_S [s, robot time]: something the scan did not
+# see holds the hand back. A free approach at `approach_speed_mps` lags by at most about
+# 1.2 tolerances while it moves on by centimetres per second.
+APPROACH_STALL_LAG = 1.5
+APPROACH_STALL_M = 0.003
+APPROACH_STALL_S = 3.0
 
 PutDownMode = Literal["place", "release"]
 PUT_DOWN_MODES: tuple[str, ...] = ("place", "release")
@@ -647,6 +655,9 @@ class GraspTask(RobotTask):
         checked = 0
         last_s = self.driver.read_state().stamp_s
         sent: Pose | None = None
+        # (robot time [s], the vehicle's progress along the line [m]) over the last
+        # APPROACH_STALL_S: the stall check's window.
+        progress: deque[tuple[float, float]] = deque()
 
         def at(fraction: float) -> Pose:
             p = a + fraction * (b - a)
@@ -665,10 +676,13 @@ class GraspTask(RobotTask):
         def advance() -> None:
             nonlocal travelled, checked, last_s
             now = self.driver.read_state().stamp_s
+            if now - last_s > MAX_RAMP_STEP_S:
+                progress.clear()  # a hold or a gap in the frames: no stall measured across it
             dt = min(max(0.0, now - last_s), MAX_RAMP_STEP_S)
             last_s = now
             v = self._vehicle_now()
             progress_m = float((np.array([v.x, v.y, v.z]) - a) @ along)
+            self._check_stall(progress, now, progress_m, min(travelled, length), length)
             ahead = min(travelled + self.cfg.approach_speed_mps * dt, progress_m + lead_m)
             travelled = max(travelled, ahead)
             reached = int(fraction() * steps)
@@ -688,6 +702,36 @@ class GraspTask(RobotTask):
             self._sent = None
             self._keep_on_target()
         self._wait(there, what, settle_s=self.cfg.settle_s, each_frame=advance)
+
+    def _check_stall(
+        self,
+        window: deque[tuple[float, float]],
+        now_s: float,
+        progress_m: float,
+        setpoint_m: float,
+        length_m: float,
+    ) -> None:
+        """Fail when the approach has stalled (`APPROACH_STALL_LAG`): the vehicle at
+        `progress_m` along the line of `length_m` [m], its setpoint at `setpoint_m`, at robot
+        time `now_s`; `window` holds the last `APPROACH_STALL_S` of (time, progress). Pressing
+        on would push the object away or wedge it between the fingers; the task's hold then
+        keeps the vehicle where it stopped."""
+        window.append((now_s, progress_m))
+        while window and window[0][0] < now_s - APPROACH_STALL_S:
+            window.popleft()
+        lag_m = setpoint_m - progress_m
+        if lag_m <= APPROACH_STALL_LAG * self.cfg.vehicle_tolerance_m:
+            return
+        t0, p0 = window[0]
+        if now_s - t0 < APPROACH_STALL_S - MAX_RAMP_STEP_S or progress_m - p0 >= APPROACH_STALL_M:
+            return
+        raise TaskStopped(
+            "failed",
+            f"the approach stalled {1e3 * (length_m - progress_m):.0f} mm short of the grasp "
+            f"pose: the vehicle stands {1e3 * lag_m:.0f} mm behind its setpoint and moved "
+            f"{1e3 * (progress_m - p0):.1f} mm in {now_s - t0:.1f} s; something the scan did "
+            "not see holds the hand back (it holds here rather than pushing on): scan again",
+        )
 
     def _vehicle_now(self) -> Pose:
         """The vehicle's pose now: in the steps that need the visual estimate the scan's

@@ -10,6 +10,7 @@ import json
 import re
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 
 import httpx
 import numpy as np
@@ -27,6 +28,7 @@ from tests.evaluation import clicks_from_truth
 from .live import AUTH, TOKEN, Console, after_robot_time, running_console
 
 LOST_TIMEOUT_S = 3.0
+LOWERED_M = 0.12
 
 
 @pytest.fixture(scope="module")
@@ -191,3 +193,30 @@ def test_a_lost_visual_estimate_holds_the_robot_then_fails(
     steps = [s["step"] for s in failed["steps"]]
     assert steps.count(HOLDING_STEP) == 2 and held["steps"][-1]["step"] == HOLDING_STEP
     assert client.get("/api/state").json()["phase"] == "failed"
+
+
+def test_an_approach_held_back_fails_and_holds_short_of_g(
+    client: httpx.Client, reloc_console: Console
+) -> None:
+    """A plan lowered into the amphora (as a scan that missed part of the object would plan
+    it): the hand meets the object on the approach and the vehicle stops short of its goal.
+    The execution fails, naming the stall, and leaves the vehicle holding where it stopped
+    rather than pressing on."""
+    _, plan = _scan_and_plan(client, 5)
+    record = reloc_console.app.state.console.grasps.get(plan["id"])
+    assert record.grasp is not None and record.vehicle_pose is not None
+    record.vehicle_pose = replace(record.vehicle_pose, z=record.vehicle_pose.z - LOWERED_M)
+    x, y, z = record.grasp.position_m
+    record.grasp = replace(record.grasp, position_m=(x, y, z - LOWERED_M))
+    goal = record.vehicle_pose
+    path = f"/api/grasps/{plan['id']}"
+    assert client.post(f"{path}/approve").status_code == 202
+    failed = _wait(client, path, lambda b: b["status"] != "executing")
+    assert failed["status"] == "failed" and "approach stalled" in failed["error"], failed
+    short_mm = float(re.search(r"stalled (\d+) mm short", failed["error"]).group(1))  # type: ignore[union-attr]
+    assert short_mm >= 10.0, failed["error"]
+    # It holds where it stopped: no step of the descent after the failure.
+    stopped = client.get("/api/state").json()["vehicle"]
+    held = after_robot_time(client, 3.0)["vehicle"]
+    assert held["z"] - goal.z > 0.01 and abs(held["z"] - stopped["z"]) < 0.005, (held, stopped)
+    assert np.hypot(held["x"] - stopped["x"], held["y"] - stopped["y"]) < 0.01, (held, stopped)
