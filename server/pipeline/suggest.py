@@ -19,8 +19,9 @@ How, in two stages:
    since its clicks could cut the object. Each run is a candidate grasp: the planner's G (top
    band, depth, floor limit), its width at the fingertips, the two contacts (its extreme
    points along the closing direction) and the ranking terms below, for every run together.
-2. The best candidates by that score (their IK's term counted 1), once their fingers pass
-   the planner's approach check on the model's G (`_Fingers`), are planned for real
+2. The best candidates by that score (their IK's term counted 1; none on a patch without
+   `prominence`), once their fingers pass the planner's approach check on the model's G
+   (`_Fingers`), are planned for real
    (`plan_grasp_motion`, the route's function, on a `PreparedCloud`: the same numbers,
    faster), one per distinct grasp, until `k` of them plan; those are scored again with what
    the plan found (its width, G and IK) and returned best first.
@@ -109,6 +110,9 @@ FLOOR_RAYS = 10000
 FLOOR_SEEN_M = 0.01
 # An object's end along a slab is seen when the floor is seen this far beyond it [m].
 END_SEEN_M = 0.015
+# A click the image's edge cuts short keeps at least this share of its margin: down to the
+# floor seen `END_SEEN_M` beyond the object's end.
+EDGE_MARGIN_FRACTION = END_SEEN_M / CLICK_MARGIN_M
 # A patch of object points whose lowest is higher than this over the floor, and with fewer
 # points than `FLOATING_MAX_POINTS`, floats: it is no object [m].
 FLOATING_M = 0.12
@@ -141,6 +145,8 @@ BULK_SCALE_M = 0.3
 # at the lower fraction or less (see `prominence`).
 PROMINENT_FRACTION = 0.8
 LOW_FRACTION = 0.4
+# Why a candidate without prominence is not suggested (`suggest_grasps`).
+BESIDE = "they are on something lower and off-centre beside the scan's main object"
 # Landing error tried, and the width and top-height changes that lose all marks [m].
 LANDING_ERROR_M = LINE_SPACING_M
 LANDING_TOLERANCE_M = 0.02
@@ -315,7 +321,10 @@ def prominence(peak_m: Array, off_axis: Array) -> Array:
     of the seabed), but lower and nearer the edge. A patch's salience is its highest point over
     the floor times (1 - r)^2, r its centroid's angle off the camera axis against the scanned
     field's (tangents); the term is its salience against the most salient patch's: full marks
-    from `PROMINENT_FRACTION` of it, none at `LOW_FRACTION` or less, linear between.
+    from `PROMINENT_FRACTION` of it, none at `LOW_FRACTION` or less, linear between. The
+    ranking offers no candidate on a patch without marks (`suggest_grasps`): when the main
+    object's own candidates all fail, the list is empty and says so, rather than topped by a
+    stone beside it.
 
     Args:
         peak_m: (P,) each patch's highest point over the floor [m].
@@ -847,19 +856,33 @@ def _clicks(
     runs: _Runs, r: int, K: Array, image_size: tuple[int, int]
 ) -> tuple[list[float], list[float]] | None:
     """The two clicks [u, v] of run `r`, p1 on its -u side: on the slab's image line, the run's
-    ends plus the margin; None when they fall outside the image."""
+    ends plus the margin. A click beyond the image's edge comes in to the edge, as an
+    operator's would, while it keeps `EDGE_MARGIN_FRACTION` of its margin (the floor seen just
+    beyond the object's end stays in the slab); None when it cannot."""
     u = runs.u[r]
-    # The image line in normalised coordinates: q = t v + s u, v the normal of u.
+    # The image line in normalised coordinates, q = t v + s u (v the normal of u), and in
+    # pixels, a + s b.
     foot = runs.t_line[r] * np.array([-u[1], u[0]])
-    out = []
-    for s in (runs.s_lo[r] - runs.margin_lo[r], runs.s_hi[r] + runs.margin_hi[r]):
-        qn = foot + s * u
-        uvw = K @ np.array([qn[0], qn[1], 1.0])
-        px = [float(uvw[0] / uvw[2]), float(uvw[1] / uvw[2])]
-        if not (-0.5 <= px[0] <= image_size[0] - 0.5 and -0.5 <= px[1] <= image_size[1] - 0.5):
-            return None
-        out.append(px)
-    return out[0], out[1]
+    a = K[:2, :2] @ foot + K[:2, 2]
+    b = K[:2, :2] @ u
+    s_min, s_max = -np.inf, np.inf
+    for axis, size in enumerate(image_size):
+        if abs(b[axis]) < 1e-12:
+            if not -0.5 <= a[axis] <= size - 0.5:
+                return None
+            continue
+        ends = sorted(((-0.5 - a[axis]) / b[axis], (size - 0.5 - a[axis]) / b[axis]))
+        s_min, s_max = max(s_min, ends[0]), min(s_max, ends[1])
+    # The edge itself, less a rounding's worth, is in the image.
+    s_min, s_max = s_min + 1e-9, s_max - 1e-9
+    lo = max(runs.s_lo[r] - runs.margin_lo[r], s_min)
+    hi = min(runs.s_hi[r] + runs.margin_hi[r], s_max)
+    if (
+        runs.s_lo[r] - lo < EDGE_MARGIN_FRACTION * runs.margin_lo[r]
+        or hi - runs.s_hi[r] < EDGE_MARGIN_FRACTION * runs.margin_hi[r]
+    ):
+        return None
+    return [float(v) for v in a + lo * b], [float(v) for v in a + hi * b]
 
 
 @dataclass
@@ -1008,7 +1031,12 @@ def suggest_grasps(
     else:
         order = shuffle.permutation(idx)
     fingers = _Fingers(kinematics, grasp, approach)
+    # A candidate without any prominence is not offered at all (the ranking's gate, not the
+    # baseline's): a stone or a ripple crest beside the object the vehicle hovers over, once
+    # the object's own candidates fail, would otherwise top the list however it grips.
+    gated = shuffle is None and w.get("prominence", 0.0) > 0.0
     skipped = {
+        BESIDE: 0,
         "their clicks fall outside the image": 0,
         "the fingers would come down on another surface": 0,
     }
@@ -1022,6 +1050,9 @@ def suggest_grasps(
         r = int(sel[i])
         # One plan per grasp: the model's near-duplicates of one tried already are skipped.
         if tried and _near(runs, r, np.asarray(tried)):
+            continue
+        if gated and terms["prominence"][i] <= 0.0:
+            skipped[BESIDE] += 1
             continue
         clicks = _clicks(runs, r, Km, image_size)
         if clicks is None:

@@ -6,6 +6,7 @@ what the route's own plan makes of its clicks."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -23,6 +24,7 @@ from server.pipeline.suggest import (
     Suggestions,
     antipodality,
     bulk_proximity,
+    find_candidates,
     jaw_fit,
     landing_robustness,
     prominence,
@@ -69,14 +71,17 @@ def _scan(T_wc: npt.NDArray[np.float64], hit: object) -> npt.NDArray[np.float64]
     return o + t[ok, None] * d[ok]
 
 
-def _box_hit(size: tuple[float, float, float], yaw_rad: float):  # noqa: ANN202
-    """Ray parameter of a box (lx, ly, h) standing on the floor at CENTRE, turned by yaw."""
+def _box_hit(  # noqa: ANN202
+    size: tuple[float, float, float], yaw_rad: float, centre: npt.NDArray = CENTRE
+):
+    """Ray parameter of a box (lx, ly, h) standing on the floor at `centre` (world x, y),
+    turned by yaw."""
     R = rot_z(yaw_rad)
     lo = np.array([-size[0] / 2, -size[1] / 2, 0.0])
     hi = -lo + np.array([0.0, 0.0, size[2]])
 
     def hit(o: npt.NDArray, d: npt.NDArray) -> npt.NDArray:
-        ol = R.T @ (o - np.append(CENTRE, 0.0))
+        ol = R.T @ (o - np.append(centre, 0.0))
         dl = d @ R
         with np.errstate(divide="ignore", invalid="ignore"):
             t1, t2 = (lo - ol) / dl, (hi - ol) / dl
@@ -239,6 +244,86 @@ def test_a_stone_near_the_edge_of_the_view_is_not_suggested(robot, config) -> No
     blind = _suggest(points, T_wc, robot, config, weights={**WEIGHTS, "prominence": 0.0})
     stone_ones = [s for s, on in zip(blind.suggestions, on_stone(blind), strict=True) if on]
     assert stone_ones and all(s.terms["prominence"] == 0.0 for s in stone_ones)
+
+
+def test_a_stone_is_not_offered_when_the_object_s_own_candidates_fail(robot, config) -> None:
+    # The box and the stone near the view's edge, with the box's candidates left out (as when
+    # all of them fail to plan, or the scan missed the box's top): the list is empty, and
+    # says why, rather than topped by the stone.
+    stone_xy = np.array([1.10, 0.40])
+    box, stone = _box_hit((0.16, 0.06, 0.06), 0.0), _cylinder_hit(0.03, 0.03, stone_xy)
+    T_wc = robot[2]
+    points = _scan(T_wc, lambda o, d: np.minimum(box(o, d), stone(o, d)))
+    ik, kinematics, _ = robot
+    prepared = PreparedCloud.of(points, T_wc, config.grasp.floor_percentile)
+    found = find_candidates(
+        prepared, kinematics=kinematics, grasp=config.grasp, approach=config.execution
+    )
+    assert found.runs is not None
+    g_world = found.runs.g[found.sel] @ T_wc[:3, :3].T + T_wc[:3, 3]
+    on_stone = np.linalg.norm(g_world[:, :2] - stone_xy, axis=1) < 0.05
+    stone_only = replace(found, pool=found.pool[on_stone[found.pool]])
+    assert len(stone_only.pool) and np.all(found.terms["prominence"][stone_only.pool] == 0.0)
+
+    def suggest(weights: dict[str, float] | None) -> Suggestions:
+        return suggest_grasps(
+            prepared,
+            K,
+            IMAGE,
+            START,
+            k=5,
+            ik=ik,
+            kinematics=kinematics,
+            grasp=config.grasp,
+            approach=config.execution,
+            weights=weights,
+            candidates=stone_only,
+        )
+
+    result = suggest(None)
+    assert result.suggestions == []
+    assert result.reason is not None and "beside the scan's main object" in result.reason
+    # Without the term, the stone is what is offered.
+    blind = suggest({**WEIGHTS, "prominence": 0.0})
+    assert blind.suggestions and all(
+        np.linalg.norm(np.asarray(s.grasp.position_m)[:2] - stone_xy) < 0.05
+        for s in blind.suggestions
+    )
+
+
+def _on_image_row(T_wc: npt.NDArray, u: float, v: float, z_m: float) -> npt.NDArray:
+    """The world point (x, y) at height `z_m` seen at pixel (u, v)."""
+    d = T_wc[:3, :3] @ (np.linalg.inv(K) @ np.array([u, v, 1.0]))
+    o = T_wc[:3, 3]
+    return (o + (z_m - o[2]) / d[2] * d)[:2]
+
+
+@pytest.mark.parametrize("edge_v", [-0.5, IMAGE[1] - 0.5])
+def test_a_box_at_the_views_edge_is_taken_with_a_click_on_the_edge(robot, config, edge_v) -> None:
+    """A box whose far side is 2 cm inside the view's edge (over its top): the clicks 2.5 cm
+    beyond the contacts would fall outside the image, so the one there comes in to the edge,
+    as an operator's would, and the box is still taken across its short side."""
+    T_wc = robot[2]
+    size = (0.16, 0.06, 0.06)
+    u_mid = float(K[0, 2])
+    edge = _on_image_row(T_wc, u_mid, edge_v, size[2])
+    inward = _on_image_row(T_wc, u_mid, K[1, 2], size[2]) - edge
+    inward /= np.linalg.norm(inward)
+    centre = edge + (0.5 * size[1] + 0.02) * inward
+    yaw = math.atan2(-inward[0], inward[1])  # the box's short side (its y) along `inward`
+    points = _scan(T_wc, _box_hit(size, yaw, centre))
+    result = _suggest(points, T_wc, robot, config)
+    assert result.reason is None and result.suggestions, result.reason
+    best = result.suggestions[0]
+    assert abs(_closing_world(best.grasp.quaternion_wxyz) @ inward) > math.cos(math.radians(8.0))
+    assert abs(best.object_width_m - size[1]) < 0.01
+    g = np.asarray(best.grasp.position_m)
+    assert abs((g[:2] - centre) @ inward) < 0.01
+    # One click on the edge (within a pixel), both in the image.
+    v = [best.p1_uv[1], best.p2_uv[1]]
+    assert min(abs(x - edge_v) for x in v) < 1.0
+    assert all(-0.5 <= x <= IMAGE[1] - 0.5 for x in v)
+    _check_round_trip(result, points, T_wc, robot, config)
 
 
 def test_a_bare_floor_has_nothing_to_grasp_and_says_so(robot, config) -> None:
