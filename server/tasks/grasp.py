@@ -95,7 +95,7 @@ HAND_STEER_GAIN_PER_S = 0.5
 # frame [s]: after a hold, or a frame the console lagged on, it does not jump ahead.
 MAX_RAMP_STEP_S = 0.2
 # The approach has stalled when the vehicle stands more than APPROACH_STALL_LAG tolerances
-# (`vehicle_tolerance_m`) behind its moving setpoint and moved less than APPROACH_STALL_M [m]
+# (`vehicle_tolerance_m`) behind its setpoint on the line and moved less than APPROACH_STALL_M [m]
 # along the line over the last APPROACH_STALL_S [s, robot time]: something the scan did not
 # see holds the hand back. A free approach at `approach_speed_mps` lags by at most about
 # 1.2 tolerances while it moves on by centimetres per second.
@@ -682,9 +682,9 @@ class GraspTask(RobotTask):
             last_s = now
             v = self._vehicle_now()
             progress_m = float((np.array([v.x, v.y, v.z]) - a) @ along)
-            self._check_stall(progress, now, progress_m, min(travelled, length), length)
+            self._check_stall(progress, now, progress_m, travelled, length)
             ahead = min(travelled + self.cfg.approach_speed_mps * dt, progress_m + lead_m)
-            travelled = max(travelled, ahead)
+            travelled = min(length, max(travelled, ahead))
             reached = int(fraction() * steps)
             if reached > checked:
                 checked = reached
