@@ -100,8 +100,15 @@ def _plan(client: httpx.Client, scan: dict, scene: str) -> tuple[dict, int]:
             return r.json(), part
         assert r.status_code == 422, r.text
         reasons.append(r.json()["error"]["message"])
-    raise AssertionError(f"no part of the {scene} could be planned: {reasons}")
+    raise AssertionError(
+        f"no part of the {scene} could be planned on a scan of {scan.get('frames')} frames and "
+        f"{scan.get('points')} points: {reasons}"
+    )
 
+
+# The sweep speed of the scans these tests plan on the urchin with [rad/s]: at 0.15 rad/s its
+# parts kept 21-29 points of the 20 a plan needs in the slab, and in one run none at all.
+URCHIN_SCAN_SPEED = 0.1
 
 # The lift's 0.15 m at the setpoint's 0.1 m/s, a stall or two under the load, the 1 s settle and
 # the 2 s hold up [s, robot time]; waiting out the vehicle's own integral took 30 s and more.
@@ -186,7 +193,7 @@ def _full_mission(client: httpx.Client, config: Config, scene: str) -> None:
 
 def test_stale_plans_are_refused(client: httpx.Client) -> None:
     client.post("/api/sim/reset", json={"seed": 6, "scene": "urchin"})
-    scan = _scan(client, speed=0.15)
+    scan = _scan(client, speed=URCHIN_SCAN_SPEED)
     plan, part = _plan(client, scan, "urchin")
     # The vehicle drifting away after planning makes the plan stale.
     client.post("/api/sim/station_keeping", json={"enabled": False})
@@ -342,7 +349,7 @@ def test_the_mission_example_runs_end_to_end(
 
 def test_abort_during_an_execution_stops_the_robot(client: httpx.Client) -> None:
     client.post("/api/sim/reset", json={"seed": 9, "scene": "urchin"})
-    scan = _scan(client, speed=0.15)
+    scan = _scan(client, speed=URCHIN_SCAN_SPEED)
     plan, _ = _plan(client, scan, "urchin")
     assert client.post(f"/api/grasps/{plan['id']}/approve").status_code == 202
     # A second approval while it runs is refused.
@@ -374,7 +381,7 @@ def test_a_reset_returns_to_idle_and_makes_earlier_plans_stale(
     client: httpx.Client, mission_console: Console
 ) -> None:
     assert client.post("/api/sim/reset", json={"seed": 4, "scene": "urchin"}).status_code == 200
-    scan = _scan(client, speed=0.15)
+    scan = _scan(client, speed=URCHIN_SCAN_SPEED)
     assert scan["status"] == "done", scan["error"]
     plan, _ = _plan(client, scan, "urchin")
     assert client.get("/api/state").json()["phase"] == "planned"
