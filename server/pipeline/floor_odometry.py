@@ -66,6 +66,10 @@ MIN_FLOOR_POINTS = 30
 RETRY_FRAMES = 3
 # A chained template's side relative to the scan's [1].
 TEMPLATE_FRACTION = 0.75
+# When no patch of that side is free (the arm across the middle of the view, the object and
+# the laser's light beside it), a smaller one of this fraction of it is taken [1]: the
+# smaller template tracks less finely, but the pose goes on.
+SMALL_TEMPLATE_FRACTION = 0.6
 # Not-floor points are kept out of a new template by this margin [px at 640 px width]: wide,
 # since the scan sees an object's top, not its flanks, and a template that takes in some of
 # the object measures the object's scale, not the floor's, as the camera heaves.
@@ -177,7 +181,9 @@ class FloorOdometry:
     `update` takes each raw frame with the IMU's (roll, pitch) at its stamp, and optional
     masks in the pinhole view: `ignore` (light to leave out of the fit: the laser),
     `occluded` (what hides the floor: the arm; left out of the fit, and no template is taken
-    on it), and `not_floor_cam0` (N, 3) points in cam0 [m] that are not floor (no template on
+    on it), `occluded_soon` (where the occluder is about to be: the arm's sweep ahead; a
+    template it is about to cover is replaced while it is still seen, and no new one is taken
+    there), and `not_floor_cam0` (N, 3) points in cam0 [m] that are not floor (no template on
     them). `floor_points_cam0` (N, 3): the scan's floor points in cam0 [m], which give a
     chained template its depth (None: the floor plane does).
     """
@@ -255,6 +261,7 @@ class FloorOdometry:
         *,
         ignore: npt.NDArray[np.bool_] | None = None,
         occluded: npt.NDArray[np.bool_] | None = None,
+        occluded_soon: npt.NDArray[np.bool_] | None = None,
         not_floor_cam0: npt.NDArray[np.float64] | None = None,
     ) -> OdometryStep:
         """The camera's pose in cam0 at this frame (see the class docstring)."""
@@ -288,9 +295,13 @@ class FloorOdometry:
         reanchored = False
         if self._retry_in > 0:
             self._retry_in -= 1
-        elif self._wants_new_template(track, kf, hidden):
-            reanchored = self._reanchor(frame, rgb, R_g_camt, occluded, ignore, not_floor_cam0)
-            if not reanchored:
+        else:
+            wanted = self._wants_new_template(track, kf, hidden, occluded_soon)
+            if wanted is not None:
+                reanchored = self._reanchor(
+                    frame, rgb, R_g_camt, occluded, ignore, not_floor_cam0, occluded_soon, wanted
+                )
+            if wanted is not None and not reanchored:
                 self._retry_in = RETRY_FRAMES
         return OdometryStep(
             stamp_s,
@@ -305,9 +316,15 @@ class FloorOdometry:
     # -- re-anchoring ----------------------------------------------------------------------
 
     def _wants_new_template(
-        self, track: TrackResult, kf: _Keyframe, hidden: npt.NDArray[np.bool_] | None
-    ) -> bool:
-        """The template nears the border, is partly hidden, correlates less, or has scaled."""
+        self,
+        track: TrackResult,
+        kf: _Keyframe,
+        hidden: npt.NDArray[np.bool_] | None,
+        occluded_soon: npt.NDArray[np.bool_] | None,
+    ) -> str | None:
+        """Whether the template must go: "now" when it nears the border, is partly hidden,
+        correlates less, or has scaled; "soon" when only the occluder's sweep ahead is about
+        to hide it; None to keep it."""
         w, h = self.size
         tw, th = kf.size
         corners = np.array(
@@ -326,12 +343,21 @@ class FloorOdometry:
             or (uv[:, 1] < b).any()
             or (uv[:, 1] > h - 1 - b).any()
         )
-        return (
+        if (
             near_border
             or track.visible < REANCHOR_VISIBLE
             or track.correlation < REANCHOR_CORRELATION
             or not (REANCHOR_SCALE[0] <= track.scale <= REANCHOR_SCALE[1])
-        )
+        ):
+            return "now"
+        if occluded_soon is not None and occluded_soon.any():
+            footprint = np.zeros((h, w), np.uint8)
+            cv2.fillConvexPoly(footprint, np.rint(uv[:, :2]).astype(np.int32), 1)
+            inside = footprint.astype(bool)
+            covered = float(occluded_soon[inside].mean()) if inside.any() else 0.0
+            if covered > 1.0 - REANCHOR_VISIBLE:
+                return "soon"
+        return None
 
     def _reanchor(
         self,
@@ -341,16 +367,33 @@ class FloorOdometry:
         occluded: npt.NDArray[np.bool_] | None,
         ignore: npt.NDArray[np.bool_] | None,
         not_floor_cam0: npt.NDArray[np.float64] | None,
+        occluded_soon: npt.NDArray[np.bool_] | None = None,
+        wanted: str = "now",
     ) -> bool:
         """A new template on this frame, its keyframe the current pose; False (the current one
-        goes on) when no patch is free or textured enough."""
+        goes on) when no patch is free or textured enough.
+
+        The patch keeps clear of the occluder's sweep ahead (`occluded_soon`), of the
+        template's side or else a smaller one (`SMALL_TEMPLATE_FRACTION`); a template that
+        must go `now` takes a patch in that sweep rather than none."""
         view = self.lens.undistort_image(rgb)
         gray = cast(npt.NDArray[np.uint8], cv2.cvtColor(view, cv2.COLOR_RGB2GRAY))
         exclude = _union(occluded, ignore)
         if not_floor_cam0 is not None and len(not_floor_cam0):
             exclude = _union(exclude, self._not_floor_mask(not_floor_cam0))
-        margin = int(math.ceil(self.border_px)) + max(2, self.template_px // 8)
-        roi = choose_floor_template(gray, self.template_px, exclude, margin)
+        excludes = [_union(exclude, occluded_soon)]
+        if wanted == "now" and occluded_soon is not None:
+            excludes.append(exclude)
+        small_px = max(16, int(round(self.template_px * SMALL_TEMPLATE_FRACTION)))
+        roi = None
+        for excluded in excludes:
+            for size_px in (self.template_px, small_px):
+                margin = int(math.ceil(self.border_px)) + max(2, size_px // 8)
+                roi = choose_floor_template(gray, size_px, excluded, margin)
+                if roi is not None:
+                    break
+            if roi is not None:
+                break
         if roi is None:
             return False
         T = self.T_cam0_camt

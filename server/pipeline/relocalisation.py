@@ -44,6 +44,15 @@ log = logging.getLogger(__name__)
 ARM_MARGIN_PX = 10.0
 # The arm's links are drawn from this far in front of the camera on [m].
 NEAR_M = 0.02
+# Where the arm is about to be: its silhouette at the joints it reaches at its present speeds
+# in this much robot time, drawn at ARM_LOOKAHEAD_STEPS postures along the way [s]. A
+# template taken in its path was covered within 2 s as the arm swung to its pre-grasp
+# posture, too fast to replace while it was still seen, and the pose was lost with the arm
+# held over it.
+ARM_LOOKAHEAD_S = 1.5
+ARM_LOOKAHEAD_STEPS = 3
+# Joints slower than this are taken as still for the look-ahead [rad/s or m/s].
+ARM_STILL_SPEED = 0.01
 # The laser's light is masked this far either side [px at 640].
 STRIPE_HALF_WIDTH_PX = 10.0
 # A pixel is the laser's where the laser colour's channel leads the others by this [8-bit].
@@ -257,6 +266,9 @@ class Relocaliser:
         self.last_step: OdometryStep | None = None
         # The arm's silhouette for the joints it was last drawn at (the arm is often still).
         self._arm: tuple[tuple[float, ...], npt.NDArray[np.bool_]] | None = None
+        self._limits = {
+            name: kinematics.joint_limits(name) for name in kinematics.robot.joint_names
+        }
         self._laser_channel = int(np.argmax(laser_rgb))
         self._stripe_kernel = cv2.getStructuringElement(
             cv2.MORPH_RECT, (2 * max(1, round(self._stripe_px)) + 1, 3)
@@ -274,6 +286,33 @@ class Relocaliser:
             )
             self._arm = (key, mask)
         return self._arm[1]
+
+    def _arm_ahead(
+        self, joints: Mapping[str, float], velocities: Mapping[str, float] | None
+    ) -> npt.NDArray[np.bool_] | None:
+        """The arm's silhouettes along its motion over the next `ARM_LOOKAHEAD_S` at its present
+        joint speeds (each joint held within its limits), None while it is still."""
+        if not velocities:
+            return None
+        moving = {
+            n: float(v)
+            for n, v in velocities.items()
+            if n in joints and abs(float(v)) > ARM_STILL_SPEED
+        }
+        if not moving:
+            return None
+        ahead: npt.NDArray[np.bool_] | None = None
+        for k in range(1, ARM_LOOKAHEAD_STEPS + 1):
+            t = ARM_LOOKAHEAD_S * k / ARM_LOOKAHEAD_STEPS
+            posture = dict(joints)
+            for n, v in moving.items():
+                lo, hi = self._limits.get(n, (-math.inf, math.inf))
+                posture[n] = min(hi, max(lo, float(joints[n]) + v * t))
+            mask = arm_silhouette(
+                self.kinematics, self.K, self.image_size, posture, self._arm_margin_px
+            )
+            ahead = mask if ahead is None else ahead | mask
+        return ahead
 
     def _laser_light(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
         """Pixels the laser lights (its colour's channel well above the others: the stripe
@@ -314,10 +353,13 @@ class Relocaliser:
         navigation: Pose,
         joints: Mapping[str, float],
         attitude_samples: AttitudeSamples | None = None,
+        joint_velocities: Mapping[str, float] | None = None,
     ) -> Relocalisation:
         """One raw frame stamped `stamp_s` [s], with the navigation's estimate (x, y, z, yaw
-        and the IMU's roll and pitch) and the joints at that stamp, and the IMU's samples since
-        the last frame (`attitude_samples`; without, the navigation's roll and pitch alone)."""
+        and the IMU's roll and pitch) and the joints at that stamp, the IMU's samples since
+        the last frame (`attitude_samples`; without, the navigation's roll and pitch alone),
+        and the joints' speeds then [rad/s or m/s] (`joint_velocities`: no new template is
+        taken where the arm is about to be; without, only where it is)."""
         if attitude_samples is not None:
             self.attitude.add(*attitude_samples)
         self.attitude.add([stamp_s], [[navigation.roll, navigation.pitch]])
@@ -330,6 +372,7 @@ class Relocaliser:
             roll_pitch,
             ignore=ignore,
             occluded=occluded,
+            occluded_soon=self._arm_ahead(joints, joint_velocities),
             not_floor_cam0=self.not_floor_cam0,
         )
         self.last_step = step

@@ -111,6 +111,7 @@ class FloorWatch:
                     state.vehicle,
                     state.joints,
                     self._attitude_until(frame.stamp_s),
+                    state.joint_velocities,
                 )
             except Exception:  # the estimate is lost, the console goes on
                 log.exception("scan %s: the floor watch failed on a frame", self.scan_id)

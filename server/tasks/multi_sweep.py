@@ -206,7 +206,12 @@ class _Sweeps:
         )
         joints, _, _ = self.task._state_at(frame.stamp_s)
         self.reloc.update(
-            frame.rgb, frame.stamp_s, state.vehicle, joints, self._attitude(frame.stamp_s)
+            frame.rgb,
+            frame.stamp_s,
+            state.vehicle,
+            joints,
+            self._attitude(frame.stamp_s),
+            state.joint_velocities,
         )
         assert self.reloc.last_step is not None
         self.step = self.reloc.last_step

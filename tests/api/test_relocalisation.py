@@ -162,7 +162,7 @@ def test_a_lost_visual_estimate_holds_the_robot_then_fails(
     assert watch is not None
     real_update = watch.relocaliser.update
 
-    def lost(rgb, stamp_s, navigation, joints, attitude_samples=None):  # type: ignore[no-untyped-def]
+    def lost(rgb, stamp_s, navigation, joints, attitude_samples=None, joint_velocities=None):  # type: ignore[no-untyped-def]
         return Relocalisation(False, 0.0, 0.0, 0.0, 0.0, 0.0, stamp_s)
 
     monkeypatch.setattr(watch.relocaliser, "update", lost)

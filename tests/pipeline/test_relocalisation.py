@@ -146,6 +146,71 @@ def test_a_hidden_template_is_replaced_by_one_off_the_occluder(
     assert keyframes[:13] == [0] * 13 and keyframes[-1] >= 1
 
 
+def _band(edge_px: int) -> npt.NDArray[np.bool_]:
+    """An occluder (the arm) over the columns left of `edge_px`."""
+    mask = np.zeros((H, W), bool)
+    mask[:, :edge_px] = True
+    return mask
+
+
+@pytest.mark.parametrize("look_ahead", [False, True])
+def test_a_template_in_the_occluders_way_is_replaced_before_it_is_covered(
+    floor: npt.NDArray[np.uint8], look_ahead: bool
+) -> None:
+    """The camera holds still while the occluder sweeps in from the left at 60 px a frame and
+    stops at column 250 (the arm swinging to its pre-grasp posture). Told where it will be two
+    frames on (`occluded_soon`), the odometry replaces the scan's template before it is
+    covered and keeps every frame, each new one clear of the sweep, 0Mt the identity. Without,
+    the template is covered before it could be replaced, and the pose is lost."""
+    T0 = camera(0.3, -0.2, 0.9, 0.5)
+    odo = FloorOdometry(anchor_at(floor, T0, (110, 70, 100, 100)))
+    image = render(floor, T0)
+    lost = 0
+    for k in range(1, 16):
+        occluded = _band(min(60 * k, 250))
+        shown = image.copy()
+        shown[occluded] = (200, 120, 40)
+        soon = _band(min(60 * (k + 2), 250)) if look_ahead else None
+        step = odo.update(shown, 0.1 * k, (0.0, 0.0), occluded=occluded, occluded_soon=soon)
+        if not step.ok:
+            lost += 1
+            continue
+        err_m, err_deg = pose_error(step.T_cam0_camt, np.eye(4))
+        assert err_m < 5e-4 and err_deg < 0.02, (k, err_m, err_deg)
+    if look_ahead:
+        assert lost == 0 and odo.keyframes >= 2
+    else:
+        assert lost >= 10
+
+
+def test_a_smaller_template_is_taken_where_no_full_one_fits(
+    floor: npt.NDArray[np.uint8],
+) -> None:
+    """The occluder sweeps in slowly and stops at column 255: the 65 columns it leaves hold no
+    chained template of full side (75 px and the border's margin) but one of
+    `SMALL_TEMPLATE_FRACTION` of it, and the pose goes on through it."""
+    from server.pipeline.floor_odometry import SMALL_TEMPLATE_FRACTION
+
+    T0 = camera(0.3, -0.2, 0.9, 0.5)
+    odo = FloorOdometry(anchor_at(floor, T0, (110, 70, 100, 100)))
+    image = render(floor, T0)
+    # The last frame's free strip (columns 255-319, inside the border's margin) holds a
+    # patch of the small side but none of the full one.
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    small = round(odo.template_px * SMALL_TEMPLATE_FRACTION)
+    assert choose_floor_template(gray, odo.template_px, _band(255), 10 + 75 // 8) is None
+    assert choose_floor_template(gray, small, _band(255), 10 + small // 8) is not None
+    for k in range(1, 21):
+        occluded = _band(min(16 * k, 255))
+        shown = image.copy()
+        shown[occluded] = (200, 120, 40)
+        step = odo.update(shown, 0.1 * k, (0.0, 0.0), occluded=occluded)
+        assert step.ok, f"lost at frame {k}"
+        err_m, err_deg = pose_error(step.T_cam0_camt, np.eye(4))
+        assert err_m < 5e-4 and err_deg < 0.02, (k, err_m, err_deg)
+    assert step.visible == 1.0  # the last template is clear of the occluder
+
+
 def test_a_blank_view_is_lost_until_the_floor_comes_back(floor: npt.NDArray[np.uint8]) -> None:
     """Frames without texture (the view blocked) are lost, keeping the last pose; once the
     floor shows again the template is found and 0Mt is right."""
@@ -363,3 +428,44 @@ def test_the_arm_silhouette_covers_the_upper_arm_beside_the_lens() -> None:
                 shown += 1
                 assert mask[int(v), int(u)], (u, v, p)
     assert shown >= 5, "the upper arm shows in this view"
+
+
+def test_the_arms_sweep_ahead_covers_where_its_joints_are_heading() -> None:
+    """The arm's look-ahead at a slewing joint's speed holds its silhouette where the slew
+    takes it in `ARM_LOOKAHEAD_S` (and its present one's neighbourhood), stops at the joint's
+    limit, and is nothing while the arm is still."""
+    from server.config import load_config
+    from server.pipeline.kinematics import RobotKinematics
+    from server.pipeline.relocalisation import ARM_LOOKAHEAD_S, Relocaliser, arm_silhouette
+
+    robot = load_config().robot
+    kin = RobotKinematics.from_robot(robot)
+    T0 = camera(0.0, 0.0, 1.0, 0.0)
+    T_vc = np.eye(4)
+    T_vc[:3, :3] = R_VC
+    rng = np.random.default_rng(3)
+    lum = 110.0 + 32.0 * texture((FLOOR_PX, FLOOR_PX), rng, (3.0, 9.0, 27.0))
+    reloc = Relocaliser(
+        anchor_at(
+            np.repeat(np.clip(lum, 0, 255).astype(np.uint8)[:, :, None], 3, axis=2),
+            T0,
+            (110, 70, 100, 100),
+        ),
+        T0,
+        T_vc,
+        kin,
+    )
+    joints = dict(robot.postures.equilibrium)
+    assert reloc._arm_ahead(joints, {n: 0.0 for n in joints}) is None
+    assert reloc._arm_ahead(joints, None) is None
+    slew = robot.joint_names[0]
+    speed = 0.4
+    ahead = reloc._arm_ahead(joints, {slew: speed})
+    assert ahead is not None
+    there = dict(joints)
+    lo, hi = kin.joint_limits(slew)
+    there[slew] = min(hi, joints[slew] + speed * ARM_LOOKAHEAD_S)
+    target = arm_silhouette(kin, reloc.K, reloc.image_size, there, reloc._arm_margin_px)
+    now = arm_silhouette(kin, reloc.K, reloc.image_size, joints, reloc._arm_margin_px)
+    assert target.any() and not (target & ~ahead).any()
+    assert (ahead & ~now).sum() > 0.2 * now.sum()  # it reaches beyond where the arm is
