@@ -28,6 +28,13 @@ points given as not floor (`not_floor_cam0`, e.g. the scanned object). A lost tr
 tracker does not lock) leaves the estimate lost (`OdometryStep.ok` False) until the current
 template is found again.
 
+Each template in the chain adds its own error (a millimetre or so), so the chain drifts. While
+a chained template is tracked, or the track is lost, the scan's own template is looked for
+every `RETURN_EVERY_FRAMES` frames where the pose puts it (`template_pose`): when it shows
+whole, unhidden and at a scale the tracker bears, locks with a high correlation, and gives a
+pose within `RETURN_MAX_M` and `RETURN_MAX_RAD` of the chain's (a drift, not another place),
+the odometry goes back to it and the chain's drift is gone (`OdometryStep.returned`).
+
 Frames: `cam0` the scan's first camera frame, `camk` a keyframe's camera, `camt` the camera
 at the frame (OpenCV optical frames, m); `g` a heading-free gravity frame, z up
 (`server.pipeline.attitude`). Pixels are pinhole pixels of K (`server.pipeline.lens`).
@@ -48,9 +55,16 @@ from server.errors import InvalidInputError, SeagraspError
 from server.pipeline.attitude import tilt_rotation
 from server.pipeline.lens import Lens
 from server.pipeline.motion import TiltedFloor
+from server.pipeline.sweep_fusion import template_pose
 from server.pipeline.tracking import TemplateTracker, TrackResult
 
-__all__ = ["FloorAnchor", "FloorOdometry", "OdometryStep", "choose_floor_template"]
+__all__ = [
+    "FloorAnchor",
+    "FloorOdometry",
+    "OdometryStep",
+    "choose_floor_template",
+    "texture_integral",
+]
 
 _DOWN_G = np.array([0.0, 0.0, -1.0])
 # Re-anchor when the template's corners come this close to the image border [fraction of the
@@ -70,6 +84,14 @@ TEMPLATE_FRACTION = 0.75
 # the laser's light beside it), a smaller one of this fraction of it is taken [1]: the
 # smaller template tracks less finely, but the pose goes on.
 SMALL_TEMPLATE_FRACTION = 0.6
+# The scan's own template is looked for this often while another is tracked or the track is
+# lost [frames]; it is taken back when it locks at this correlation and puts the camera
+# within these of the chain's pose [m, rad] (a chain drifts by millimetres; a lock further
+# off is on some other patch of floor).
+RETURN_EVERY_FRAMES = 5
+RETURN_CORRELATION = 0.9
+RETURN_MAX_M = 0.03
+RETURN_MAX_RAD = math.radians(2.0)
 # Not-floor points are kept out of a new template by this margin [px at 640 px width]: wide,
 # since the scan sees an object's top, not its flanks, and a template that takes in some of
 # the object measures the object's scale, not the floor's, as the camera heaves.
@@ -116,7 +138,8 @@ class FloorAnchor:
 class OdometryStep:
     """One frame's estimate: `ok` when the current template is tracked; `T_cam0_camt` (4, 4)
     the camera in cam0 [m] (the last good one when not `ok`); `keyframe` the index of the
-    template tracked (0: the scan's), `reanchored` whether this frame started a new one."""
+    template tracked (0: the scan's), `reanchored` whether this frame started a new one,
+    `returned` whether it went back to the scan's own template (the chain's drift dropped)."""
 
     stamp_s: float
     ok: bool
@@ -125,6 +148,7 @@ class OdometryStep:
     reanchored: bool
     correlation: float
     visible: float
+    returned: bool = False
 
 
 @dataclass
@@ -137,34 +161,53 @@ class _Keyframe:
     size: tuple[int, int]
 
 
+def texture_integral(gray: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
+    """The integral image of a gray view's texture (the structure tensor's minimum
+    eigenvalue), (H + 1, W + 1): what `choose_floor_template` ranks patches by."""
+    eig = cast(npt.NDArray[np.float32], cv2.cornerMinEigenVal(gray, blockSize=5, ksize=3))
+    return cast(npt.NDArray[np.float64], cv2.integral(eig.astype(np.float64)))
+
+
 def choose_floor_template(
     gray: npt.NDArray[np.uint8],
     size_px: int,
     exclude: npt.NDArray[np.bool_] | None,
     margin_px: int,
+    *,
+    texture: npt.NDArray[np.float64] | None = None,
+    support: npt.NDArray[np.int32] | None = None,
+    min_support: int = 0,
 ) -> tuple[int, int, int, int] | None:
     """A textured square patch (x, y, w, h) [px] of a gray pinhole view for a new template:
     inside the image by `margin_px`, clear of `exclude` (bool (H, W)), with the strongest
     texture (mean minimum eigenvalue of the structure tensor) weighed by its distance from the
-    border (a patch far from it lasts longer). None when no candidate is free."""
+    border (a patch far from it lasts longer). With `support` (the integral image (H + 1,
+    W + 1) of a count per pixel, e.g. of the scan's floor points), only a patch whose middle
+    half holds at least `min_support` of them. `texture`: `texture_integral(gray)`, when the
+    caller has it. None when no candidate is free."""
     h, w = gray.shape[:2]
     size = int(size_px)
     lo = int(margin_px)
     if size < 16 or w - 2 * lo < size or h - 2 * lo < size:
         return None
-    eig = cast(npt.NDArray[np.float32], cv2.cornerMinEigenVal(gray, blockSize=5, ksize=3))
     # Sums over any rectangle from the integral images.
-    eig_sum = cv2.integral(eig.astype(np.float64))
+    eig_sum = texture_integral(gray) if texture is None else texture
     bad = (
         cv2.integral(exclude.astype(np.uint8)) if exclude is not None else None
     )  # counts of excluded pixels
     step = max(4, size // 6)
+    quarter = size // 4
     best, best_score = None, 0.0
     for y in range(lo, h - lo - size + 1, step):
         for x in range(lo, w - lo - size + 1, step):
             if bad is not None:
                 n_bad = bad[y + size, x + size] - bad[y, x + size] - bad[y + size, x] + bad[y, x]
                 if n_bad > 0:
+                    continue
+            if support is not None and min_support > 0:
+                y0, y1, x0, x1 = y + quarter, y + size - quarter, x + quarter, x + size - quarter
+                n = support[y1, x1] - support[y0, x1] - support[y1, x0] + support[y0, x0]
+                if n < min_support:
                     continue
             s = eig_sum[y + size, x + size] - eig_sum[y, x + size] - eig_sum[y + size, x]
             s += eig_sum[y, x]
@@ -223,6 +266,10 @@ class FloorOdometry:
             tracker.size,
         )
         self._keyframes = 1
+        # The scan's own template: the chain's root, looked for again (module docstring).
+        self._scan_keyframe = self._keyframe
+        self._scan_roi = anchor.roi
+        self._return_in = RETURN_EVERY_FRAMES
         self.floor_points_cam0 = (
             None if floor_points_cam0 is None else np.asarray(floor_points_cam0, np.float64)
         )
@@ -274,23 +321,43 @@ class FloorOdometry:
             track = kf.tracker.track(frame, ignore=hidden, start=start)
         except SeagraspError:
             track = None
-        if track is None or not track.converged:
-            self.ok = False
-            return OdometryStep(
-                stamp_s,
-                False,
-                self.T_cam0_camt.copy(),
-                kf.index,
-                False,
-                track.correlation if track is not None else 0.0,
-                track.visible if track is not None else 0.0,
-            )
-        try:
-            motion = kf.floor.motion(track, R_g_camt)
-        except SeagraspError:
-            self.ok = False
-            return OdometryStep(stamp_s, False, self.T_cam0_camt.copy(), kf.index, False, 0.0, 0.0)
-        self.T_cam0_camt = kf.T_cam0_camk @ motion.transform(kf.depth_m)
+        motion = None
+        if track is not None and track.converged:
+            try:
+                motion = kf.floor.motion(track, R_g_camt)
+            except SeagraspError:
+                motion = None
+        returned = False
+        if kf.index != 0:
+            self._return_in -= 1
+            if self._return_in <= 0:
+                self._return_in = RETURN_EVERY_FRAMES
+                chain = (
+                    kf.T_cam0_camk @ motion.transform(kf.depth_m)
+                    if motion is not None
+                    else self.T_cam0_camt
+                )
+                back = self._refind_scan_template(frame, hidden, R_g_camt, chain)
+                if back is not None:
+                    track, self.T_cam0_camt = back
+                    kf = self._keyframe = self._scan_keyframe
+                    returned = True
+        if not returned:
+            if track is None or not track.converged or motion is None:
+                self.ok = False
+                # A lock the floor's motion refused reports nothing of it.
+                shown = track is not None and not (track.converged and motion is None)
+                return OdometryStep(
+                    stamp_s,
+                    False,
+                    self.T_cam0_camt.copy(),
+                    kf.index,
+                    False,
+                    track.correlation if shown and track is not None else 0.0,
+                    track.visible if shown and track is not None else 0.0,
+                )
+            self.T_cam0_camt = kf.T_cam0_camk @ motion.transform(kf.depth_m)
+        assert track is not None
         self.ok = True
         reanchored = False
         if self._retry_in > 0:
@@ -311,7 +378,51 @@ class FloorOdometry:
             reanchored,
             track.correlation,
             track.visible,
+            returned,
         )
+
+    # -- back to the scan's template ---------------------------------------------------------
+
+    def _refind_scan_template(
+        self,
+        frame: npt.NDArray[np.uint8],
+        hidden: npt.NDArray[np.bool_] | None,
+        R_g_camt: npt.NDArray[np.float64],  # noqa: N803
+        chain: npt.NDArray[np.float64],
+    ) -> tuple[TrackResult, npt.NDArray[np.float64]] | None:
+        """The scan's template tracked in this frame from where the chain's pose `chain`
+        (0Mt (4, 4)) puts it, and the pose it gives; None when it does not show whole and
+        unhidden, does not lock well, or puts the camera too far from `chain` (module
+        docstring)."""
+        kf0 = self._scan_keyframe
+        predicted = template_pose(self._scan_roi, self.K, self.n0, self.h0, chain)
+        if predicted is None:
+            return None
+        x, y, theta, scale = predicted
+        if not (REANCHOR_SCALE[0] <= scale / kf0.floor.track0.scale <= REANCHOR_SCALE[1]):
+            return None
+        tw, th = kf0.size
+        c, s = math.cos(theta) * scale, math.sin(theta) * scale
+        half = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * [(tw - 1) / 2, (th - 1) / 2]
+        uv = half @ np.array([[c, s], [-s, c]]) + (x, y)
+        w, h = self.size
+        b = self.border_px
+        if (uv < b).any() or (uv[:, 0] > w - 1 - b).any() or (uv[:, 1] > h - 1 - b).any():
+            return None
+        if hidden is not None and _covered(hidden, uv) > 1.0 - REANCHOR_VISIBLE:
+            return None
+        try:
+            track = kf0.tracker.track(frame, ignore=hidden, start=predicted)
+            if not track.converged or track.correlation < RETURN_CORRELATION:
+                return None
+            T = kf0.floor.motion(track, R_g_camt).transform(kf0.depth_m)
+        except SeagraspError:
+            return None
+        moved = float(np.linalg.norm(T[:3, 3] - chain[:3, 3]))
+        cos_turn = (float(np.trace(T[:3, :3].T @ chain[:3, :3])) - 1.0) / 2.0
+        if moved > RETURN_MAX_M or math.acos(max(-1.0, min(1.0, cos_turn))) > RETURN_MAX_RAD:
+            return None
+        return track, T
 
     # -- re-anchoring ----------------------------------------------------------------------
 
@@ -351,11 +462,7 @@ class FloorOdometry:
         ):
             return "now"
         if occluded_soon is not None and occluded_soon.any():
-            footprint = np.zeros((h, w), np.uint8)
-            cv2.fillConvexPoly(footprint, np.rint(uv[:, :2]).astype(np.int32), 1)
-            inside = footprint.astype(bool)
-            covered = float(occluded_soon[inside].mean()) if inside.any() else 0.0
-            if covered > 1.0 - REANCHOR_VISIBLE:
+            if _covered(occluded_soon, uv[:, :2]) > 1.0 - REANCHOR_VISIBLE:
                 return "soon"
         return None
 
@@ -385,11 +492,28 @@ class FloorOdometry:
         if wanted == "now" and occluded_soon is not None:
             excludes.append(exclude)
         small_px = max(16, int(round(self.template_px * SMALL_TEMPLATE_FRACTION)))
+        texture = texture_integral(gray)
+        # Floor the scan measured first: a patch the scan has no points on may be the
+        # object's unlit side (a template on the amphora's foot, 5 cm over the floor, put
+        # the camera 8 cm off within two seconds).
+        support = self._floor_support()
+        needs = (MIN_FLOOR_POINTS, 0) if support is not None else (0,)
         roi = None
-        for excluded in excludes:
-            for size_px in (self.template_px, small_px):
-                margin = int(math.ceil(self.border_px)) + max(2, size_px // 8)
-                roi = choose_floor_template(gray, size_px, excluded, margin)
+        for need in needs:
+            for excluded in excludes:
+                for size_px in (self.template_px, small_px):
+                    margin = int(math.ceil(self.border_px)) + max(2, size_px // 8)
+                    roi = choose_floor_template(
+                        gray,
+                        size_px,
+                        excluded,
+                        margin,
+                        texture=texture,
+                        support=support,
+                        min_support=need,
+                    )
+                    if roi is not None:
+                        break
                 if roi is not None:
                     break
             if roi is not None:
@@ -439,6 +563,24 @@ class FloorOdometry:
             return None
         return float(np.median(p[inside, 2]))
 
+    def _floor_support(self) -> npt.NDArray[np.int32] | None:
+        """The integral image (H + 1, W + 1) of how many of the scan's floor points show at
+        each pixel at the current pose; None without them."""
+        if self.floor_points_cam0 is None or not len(self.floor_points_cam0):
+            return None
+        w, h = self.size
+        T_t0 = np.linalg.inv(self.T_cam0_camt)
+        p = self.floor_points_cam0 @ T_t0[:3, :3].T + T_t0[:3, 3]
+        p = p[p[:, 2] > 0.05]
+        counts = np.zeros((h, w), np.int32)
+        if len(p):
+            uv = np.rint((p[:, :2] / p[:, 2:3]) @ self.K[:2, :2].T + self.K[:2, 2]).astype(np.intp)
+            inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            np.add.at(counts, (uv[inside, 1], uv[inside, 0]), 1)
+        integral = np.zeros((h + 1, w + 1), np.int32)
+        integral[1:, 1:] = counts.cumsum(axis=0).cumsum(axis=1)
+        return integral
+
     def _not_floor_mask(self, points_cam0: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
         """Pixels where the points (N, 3) in cam0 show at the current pose, grown by a margin."""
         w, h = self.size
@@ -458,6 +600,14 @@ class FloorOdometry:
                 cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)),
             )
         return mask.astype(bool)
+
+
+def _covered(mask: npt.NDArray[np.bool_], corners_uv: npt.NDArray[np.float64]) -> float:
+    """The fraction of the quadrilateral `corners_uv` (4, 2) [px] that `mask` (H, W) holds."""
+    footprint = np.zeros(mask.shape, np.uint8)
+    cv2.fillConvexPoly(footprint, np.rint(corners_uv).astype(np.int32), 1)
+    inside = footprint.astype(bool)
+    return float(mask[inside].mean()) if inside.any() else 0.0
 
 
 def _union(*masks: npt.NDArray[np.bool_] | None) -> npt.NDArray[np.bool_] | None:

@@ -151,6 +151,8 @@ class _Sweeps:
         self.step: OdometryStep | None = None
         self.reloc: Relocaliser | None = None
         self._attitude_s: float | None = None
+        # The joints at the last frame tracked (its stamp [s], positions), for their speeds.
+        self._last_joints: tuple[float, dict[str, float]] | None = None
         joints = read_description(task.robot.description_path).joints
         self._revolute = {n: joints[n].type == "revolute" for n in task.robot.arm_joints}
 
@@ -205,13 +207,21 @@ class _Sweeps:
             else self.driver.read_state()
         )
         joints, _, _ = self.task._state_at(frame.stamp_s)
+        # The joints' speeds from the frames' own interpolated joints, not the states': a
+        # replay, whose recording holds other state samples, must track the same templates.
+        velocities = None
+        if self._last_joints is not None and frame.stamp_s > self._last_joints[0]:
+            t0, q0 = self._last_joints
+            dt = frame.stamp_s - t0
+            velocities = {n: (q - q0[n]) / dt for n, q in joints.items() if n in q0}
+        self._last_joints = (frame.stamp_s, dict(joints))
         self.reloc.update(
             frame.rgb,
             frame.stamp_s,
             state.vehicle,
             joints,
             self._attitude(frame.stamp_s),
-            state.joint_velocities,
+            velocities,
         )
         assert self.reloc.last_step is not None
         self.step = self.reloc.last_step

@@ -211,6 +211,42 @@ def test_a_smaller_template_is_taken_where_no_full_one_fits(
     assert step.visible == 1.0  # the last template is clear of the occluder
 
 
+@pytest.mark.parametrize(("drift_m", "returns"), [(0.01, True), (0.05, False)])
+def test_the_scan_template_seen_again_takes_the_chains_drift_away(
+    floor: npt.NDArray[np.uint8], drift_m: float, returns: bool
+) -> None:
+    """The camera moves 60 cm and turns 30 deg, so the scan's template leaves the view and a
+    chained one follows, then comes back. The chain is given a drift of `drift_m` along x at
+    the far end. Back where the scan's template shows, the odometry takes it again and 0Mt is
+    on the truth within half a millimetre: a 1 cm drift is gone. A 5 cm one is more than a
+    chain drifts (`RETURN_MAX_M`): that lock is refused and the chain goes on."""
+    from server.pipeline.floor_odometry import RETURN_MAX_M
+
+    assert (drift_m < RETURN_MAX_M) == returns
+    T0 = camera(0.0, 0.0, 1.0, 0.0)
+    odo = FloorOdometry(anchor_at(floor, T0, (110, 70, 100, 100)))
+    n = 30
+    path = [k / n for k in range(1, n + 1)] + [1 - k / n for k in range(1, n + 1)]
+    returned_at = None
+    for i, s in enumerate(path):
+        Tt = camera(0.6 * s, 0.1 * s, 1.0, math.radians(30.0) * s)
+        step = odo.update(render(floor, Tt), 0.1 * (i + 1), (0.0, 0.0))
+        assert step.ok, f"lost at frame {i}"
+        if i == n - 1:
+            assert step.keyframe >= 1  # the scan's template is out of view
+            odo._keyframe.T_cam0_camk[0, 3] += drift_m  # the chain's drift
+        if step.returned and returned_at is None:
+            returned_at = i
+            assert step.keyframe == 0
+    err_m, err_deg = pose_error(step.T_cam0_camt, np.linalg.inv(T0) @ Tt)
+    if returns:
+        assert returned_at is not None and returned_at > n
+        assert err_m < 5e-4 and err_deg < 0.02, (err_m, err_deg)
+    else:
+        assert returned_at is None
+        assert err_m == pytest.approx(drift_m, abs=1e-3)
+
+
 def test_a_blank_view_is_lost_until_the_floor_comes_back(floor: npt.NDArray[np.uint8]) -> None:
     """Frames without texture (the view blocked) are lost, keeping the last pose; once the
     floor shows again the template is found and 0Mt is right."""
@@ -239,6 +275,36 @@ def test_a_new_template_keeps_clear_of_what_is_excluded(floor: npt.NDArray[np.ui
     assert x >= 10 and y >= 10 and x + w <= 100 and y + h <= H - 10 and w == h == 75
     exclude[:] = True
     assert choose_floor_template(gray, 75, exclude, 10) is None
+
+
+def test_a_new_template_goes_on_floor_the_scan_measured(floor: npt.NDArray[np.uint8]) -> None:
+    """The scan measured the floor only left of column 100 (a point per pixel there): when
+    the occluder hides part of the scan's template, the new template is taken there (its
+    middle on the scan's points), where without the points the best free patch is right of
+    the occluder."""
+    T0 = camera(0.3, -0.2, 0.9, 0.5)
+    anchor = anchor_at(floor, T0, (110, 70, 100, 100))
+    # Floor points in cam0 under the view's left part (columns 0-99).
+    us, vs = np.meshgrid(np.arange(0, 100, 1.0), np.arange(0, H, 1.0))
+    rays = np.column_stack([us.ravel(), vs.ravel(), np.ones(us.size)]) @ np.linalg.inv(K).T
+    R0, c0 = T0[:3, :3], T0[:3, 3]
+    scale = -c0[2] / (rays @ R0.T)[:, 2]  # to the plane z = 0 of the world
+    points_cam0 = rays * scale[:, None]
+    chosen = {}
+    for given in (True, False):
+        odo = FloorOdometry(anchor, floor_points_cam0=points_cam0 if given else None)
+        image = render(floor, T0)
+        occluded = np.zeros((H, W), bool)
+        occluded[:, 100:150] = True  # over the scan's template's left 40 %
+        shown = image.copy()
+        shown[occluded] = (200, 120, 40)
+        step = odo.update(shown, 0.1, (0.0, 0.0), occluded=occluded)
+        assert step.ok and step.reanchored
+        chosen[given] = odo._keyframe.floor.track0.x  # the new template's centre [px]
+        err_m, _ = pose_error(step.T_cam0_camt, np.eye(4))
+        assert err_m < 5e-4
+    assert chosen[True] + odo.template_px / 4 <= 100, chosen
+    assert chosen[False] > 150, chosen  # the free choice is elsewhere: the test means it
 
 
 def test_the_offset_maps_scan_targets_to_navigation_setpoints() -> None:
