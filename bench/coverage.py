@@ -303,6 +303,9 @@ def trial(
         cloud = points_nav @ T_true_nav[:3, :3].T + T_true_nav[:3, 3]
         upper = true_object_upper_surface(truth, SAMPLE_SPACING_M)
         hit = covered(upper, cloud)
+        # Beside it, within INLIER_M: where the scan has points but they are off by more than
+        # COVERED_WITHIN_M (the reconstruction's error, not a shadow).
+        hit_loose = covered(upper, cloud, INLIER_M)
         surfaces = TruthSurfaces(truth)
         d_object = surfaces.object_distance(cloud)
         d_floor = surfaces.floor_distance(cloud)
@@ -326,6 +329,7 @@ def trial(
         "upper_area_cm2": round(1e4 * upper.area_m2, 2),
         "upper_samples": len(upper.points),
         "coverage": float(hit.mean()) if len(hit) else None,
+        "coverage_loose": float(hit_loose.mean()) if len(hit_loose) else None,
         "object_points": int(on_object.sum()),
         "object_rms_mm": _rms_mm(d[on_object]),
         "object_median_mm": 1e3 * float(np.median(d[on_object])) if on_object.any() else None,
@@ -498,7 +502,9 @@ def report(
         "it). Coverage: the share of the object's upper surface (true mesh "
         f"faces with normal z > {UPPER_NORMAL_Z} in the world, above the true floor, "
         f"sampled 1 per mm^2) with a cloud point within {1e3 * COVERED_WITHIN_M:.0f} mm, the "
-        "cloud mapped through the true camera at the scan's first frame. Registration: per "
+        "cloud mapped through the true camera at the scan's first frame; beside it, the share "
+        f"with a point within {1e3 * INLIER_M:.0f} mm (the difference is surface the scan saw "
+        "but placed too far off, not shadow). Registration: per "
         "later sweep, the RMS displacement its camera poses' error (the scan's trajectory in "
         "cam0 against the true camera) gives the object's surface points, over its frames "
         "(sweep 1 = the first: its own motion estimate's error); a sweep without poses in the "
@@ -506,11 +512,12 @@ def report(
         "within 10 mm, adds in quadrature to the first sweep's). Object RMS: distance of the "
         "cloud's object points (nearer the object's mesh than the floor) to the true surfaces.",
         "",
-        "| scene | mode | trials done | sweeps | coverage, mean (min) | object points | "
+        "| scene | mode | trials done | sweeps | coverage, mean (min) | within "
+        f"{1e3 * INLIER_M:.0f} mm, mean | object points | "
         "object RMS [mm] | object median [mm] | object points > 10 mm off [%] | object RMS "
         "within 10 mm [mm] | floor RMS [mm] | registration RMS per sweep [mm], worst trial | "
         "scan wall [s] | not done |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     reported: list[dict[str, Any]] = []
     by: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -531,7 +538,7 @@ def report(
             )
             if not ok:
                 lines.append(f"| {scene} | {mode} | 0 of {len(rs)} | - | - | - | - | - | - | - "
-                             f"| - | - | - | {fails} |")  # fmt: skip
+                             f"| - | - | - | - | {fails} |")  # fmt: skip
                 continue
             cov = [float(r["coverage"]) for r in ok]
             nsweeps = [len(r["sweeps"]) or 1 for r in ok]
@@ -543,7 +550,8 @@ def report(
             lines.append(
                 f"| {scene} | {mode} | {len(ok)} of {len(rs)} | "
                 f"{min(nsweeps)}-{max(nsweeps)} | {100 * statistics.fmean(cov):.1f} % "
-                f"({100 * min(cov):.1f} %) | "
+                f"({100 * min(cov):.1f} %) | {_fmt(_mean(ok, 'coverage_loose'), '.1f', 100)}"
+                f"{' %' if _mean(ok, 'coverage_loose') is not None else ''} | "
                 f"{statistics.median(r['object_points'] for r in ok):.0f} | "
                 f"{_fmt(_mean(ok, 'object_rms_mm'))} | {_fmt(_mean(ok, 'object_median_mm'))} | "
                 f"{_fmt(_mean(ok, 'object_over_10mm_pct'), '.1f')} | "
