@@ -200,6 +200,11 @@ def trial(
         plan = console.grasps.get(plan.id)
         if watch.closed is not None:
             out["hand_vs_G_mm"] = [round(float(v), 1) for v in 1e3 * (watch.closed[0] - G_true)]
+        # How far the arm's drift correction left the hand from G (the console's own figure):
+        # a miss it accepted shows here before the jaw closes on nothing.
+        correction = [s.residual_m for s in plan.steps if s.step == "correction"]
+        if correction and correction[-1] is not None:
+            out["correction_residual_mm"] = round(1e3 * float(correction[-1]), 1)
         rise = _rise(before, driver.truth(), G_true)
         return out | {
             "ok": plan.status == "succeeded",
