@@ -42,6 +42,7 @@ at the frame (OpenCV optical frames, m); `g` a heading-free gravity frame, z up
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -343,18 +344,18 @@ class FloorOdometry:
                     kf = self._keyframe = self._scan_keyframe
                     returned = True
         if not returned:
-            if track is None or not track.converged or motion is None:
+            if track is None or motion is None:
                 self.ok = False
-                # A lock the floor's motion refused reports nothing of it.
-                shown = track is not None and not (track.converged and motion is None)
+                # A lock the floor's motion refused reports nothing of it; a lost one its fit.
+                lost = track is not None and not track.converged
                 return OdometryStep(
                     stamp_s,
                     False,
                     self.T_cam0_camt.copy(),
                     kf.index,
                     False,
-                    track.correlation if shown and track is not None else 0.0,
-                    track.visible if shown and track is not None else 0.0,
+                    track.correlation if lost and track is not None else 0.0,
+                    track.visible if lost and track is not None else 0.0,
                 )
             self.T_cam0_camt = kf.T_cam0_camk @ motion.transform(kf.depth_m)
         assert track is not None
@@ -398,13 +399,10 @@ class FloorOdometry:
         predicted = template_pose(self._scan_roi, self.K, self.n0, self.h0, chain)
         if predicted is None:
             return None
-        x, y, theta, scale = predicted
+        scale = predicted[3]
         if not (REANCHOR_SCALE[0] <= scale / kf0.floor.track0.scale <= REANCHOR_SCALE[1]):
             return None
-        tw, th = kf0.size
-        c, s = math.cos(theta) * scale, math.sin(theta) * scale
-        half = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * [(tw - 1) / 2, (th - 1) / 2]
-        uv = half @ np.array([[c, s], [-s, c]]) + (x, y)
+        uv = _corners(predicted, kf0.size)
         w, h = self.size
         b = self.border_px
         if (uv < b).any() or (uv[:, 0] > w - 1 - b).any() or (uv[:, 1] > h - 1 - b).any():
@@ -437,16 +435,7 @@ class FloorOdometry:
         correlates less, or has scaled; "soon" when only the occluder's sweep ahead is about
         to hide it; None to keep it."""
         w, h = self.size
-        tw, th = kf.size
-        corners = np.array(
-            [
-                [-(tw - 1) / 2, -(th - 1) / 2, 1.0],
-                [(tw - 1) / 2, -(th - 1) / 2, 1.0],
-                [(tw - 1) / 2, (th - 1) / 2, 1.0],
-                [-(tw - 1) / 2, (th - 1) / 2, 1.0],
-            ]
-        )
-        uv = corners @ track.matrix().T
+        uv = _corners((track.x, track.y, track.theta, track.scale), kf.size)
         b = self.border_px
         near_border = bool(
             (uv[:, 0] < b).any()
@@ -462,7 +451,7 @@ class FloorOdometry:
         ):
             return "now"
         if occluded_soon is not None and occluded_soon.any():
-            if _covered(occluded_soon, uv[:, :2]) > 1.0 - REANCHOR_VISIBLE:
+            if _covered(occluded_soon, uv) > 1.0 - REANCHOR_VISIBLE:
                 return "soon"
         return None
 
@@ -498,26 +487,22 @@ class FloorOdometry:
         # the camera 8 cm off within two seconds).
         support = self._floor_support()
         needs = (MIN_FLOOR_POINTS, 0) if support is not None else (0,)
-        roi = None
-        for need in needs:
-            for excluded in excludes:
-                for size_px in (self.template_px, small_px):
-                    margin = int(math.ceil(self.border_px)) + max(2, size_px // 8)
-                    roi = choose_floor_template(
-                        gray,
-                        size_px,
-                        excluded,
-                        margin,
-                        texture=texture,
-                        support=support,
-                        min_support=need,
-                    )
-                    if roi is not None:
-                        break
-                if roi is not None:
-                    break
-            if roi is not None:
-                break
+        # In that order of preference: measured floor, clear of the sweep ahead, full side.
+        tries = (
+            choose_floor_template(
+                gray,
+                size_px,
+                excluded,
+                int(math.ceil(self.border_px)) + max(2, size_px // 8),
+                texture=texture,
+                support=support,
+                min_support=need,
+            )
+            for need, excluded, size_px in itertools.product(
+                needs, excludes, (self.template_px, small_px)
+            )
+        )
+        roi = next((r for r in tries if r is not None), None)
         if roi is None:
             return False
         T = self.T_cam0_camt
@@ -544,24 +529,37 @@ class FloorOdometry:
         self._keyframes += 1
         return True
 
+    def _shown(
+        self, points_cam0: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Where points (N, 3) in cam0 show at the current pose: pinhole pixels (M, 2) and
+        depths [m] (M,) of those in front of the camera."""
+        T_t0 = np.linalg.inv(self.T_cam0_camt)
+        p = np.asarray(points_cam0, dtype=np.float64) @ T_t0[:3, :3].T + T_t0[:3, 3]
+        p = p[p[:, 2] > 0.05]
+        uv = (p[:, :2] / p[:, 2:3]) @ self.K[:2, :2].T + self.K[:2, 2]
+        return uv, p[:, 2]
+
+    def _pixels(self, uv: npt.NDArray[np.float64]) -> npt.NDArray[np.intp]:
+        """The image pixels (M, 2) (column, row) that pinhole points `uv` (N, 2) fall on."""
+        w, h = self.size
+        inside = (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5)
+        inside &= uv[:, 1] < h - 0.5
+        return np.rint(uv[inside]).astype(np.intp)
+
     def _floor_depth(self, roi: tuple[int, int, int, int]) -> float | None:
         """The median depth [m] at the current pose of the floor points that show in `roi`
         (the middle half of it), None with fewer than `MIN_FLOOR_POINTS`."""
         if self.floor_points_cam0 is None or not len(self.floor_points_cam0):
             return None
-        T_t0 = np.linalg.inv(self.T_cam0_camt)
-        p = self.floor_points_cam0 @ T_t0[:3, :3].T + T_t0[:3, 3]
-        p = p[p[:, 2] > 0.05]
-        if not len(p):
-            return None
-        uv = (p[:, :2] / p[:, 2:3]) @ self.K[:2, :2].T + self.K[:2, 2]
+        uv, depth = self._shown(self.floor_points_cam0)
         x, y, w, h = roi
         inside = (np.abs(uv[:, 0] - (x + (w - 1) / 2)) <= w / 4) & (
             np.abs(uv[:, 1] - (y + (h - 1) / 2)) <= h / 4
         )
         if int(inside.sum()) < MIN_FLOOR_POINTS:
             return None
-        return float(np.median(p[inside, 2]))
+        return float(np.median(depth[inside]))
 
     def _floor_support(self) -> npt.NDArray[np.int32] | None:
         """The integral image (H + 1, W + 1) of how many of the scan's floor points show at
@@ -569,14 +567,9 @@ class FloorOdometry:
         if self.floor_points_cam0 is None or not len(self.floor_points_cam0):
             return None
         w, h = self.size
-        T_t0 = np.linalg.inv(self.T_cam0_camt)
-        p = self.floor_points_cam0 @ T_t0[:3, :3].T + T_t0[:3, 3]
-        p = p[p[:, 2] > 0.05]
         counts = np.zeros((h, w), np.int32)
-        if len(p):
-            uv = np.rint((p[:, :2] / p[:, 2:3]) @ self.K[:2, :2].T + self.K[:2, 2]).astype(np.intp)
-            inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-            np.add.at(counts, (uv[inside, 1], uv[inside, 0]), 1)
+        ij = self._pixels(self._shown(self.floor_points_cam0)[0])
+        np.add.at(counts, (ij[:, 1], ij[:, 0]), 1)
         integral = np.zeros((h + 1, w + 1), np.int32)
         integral[1:, 1:] = counts.cumsum(axis=0).cumsum(axis=1)
         return integral
@@ -584,15 +577,9 @@ class FloorOdometry:
     def _not_floor_mask(self, points_cam0: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
         """Pixels where the points (N, 3) in cam0 show at the current pose, grown by a margin."""
         w, h = self.size
-        T_t0 = np.linalg.inv(self.T_cam0_camt)
-        p = np.asarray(points_cam0, dtype=np.float64) @ T_t0[:3, :3].T + T_t0[:3, 3]
-        p = p[p[:, 2] > 0.05]
         mask = np.zeros((h, w), np.uint8)
-        if len(p):
-            uv = (p[:, :2] / p[:, 2:3]) @ self.K[:2, :2].T + self.K[:2, 2]
-            inside = (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5)
-            inside &= uv[:, 1] < h - 0.5
-            ij = np.rint(uv[inside]).astype(np.intp)
+        ij = self._pixels(self._shown(points_cam0)[0])
+        if len(ij):
             mask[ij[:, 1], ij[:, 0]] = 1
             r = max(1, int(round(NOT_FLOOR_MARGIN_PX * w / 640)))
             mask = cast(
@@ -602,12 +589,31 @@ class FloorOdometry:
         return mask.astype(bool)
 
 
+def _corners(
+    pose: tuple[float, float, float, float], size: tuple[int, int]
+) -> npt.NDArray[np.float64]:
+    """The frame pixels (4, 2) of the corners of a template of `size` (w, h) [px] at `pose`
+    (x, y [px], theta [rad], scale), as `TrackResult` gives one."""
+    x, y, theta, scale = pose
+    c, s = scale * math.cos(theta), scale * math.sin(theta)
+    half = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    half *= ((size[0] - 1) / 2.0, (size[1] - 1) / 2.0)
+    return cast(npt.NDArray[np.float64], half @ np.array([[c, s], [-s, c]]) + (x, y))
+
+
 def _covered(mask: npt.NDArray[np.bool_], corners_uv: npt.NDArray[np.float64]) -> float:
-    """The fraction of the quadrilateral `corners_uv` (4, 2) [px] that `mask` (H, W) holds."""
-    footprint = np.zeros(mask.shape, np.uint8)
-    cv2.fillConvexPoly(footprint, np.rint(corners_uv).astype(np.int32), 1)
+    """The fraction of the quadrilateral `corners_uv` (4, 2) [px] that `mask` (H, W) holds
+    (drawn within its bounding box only: this runs on every frame while the arm moves)."""
+    h, w = mask.shape
+    pts = np.rint(corners_uv).astype(np.int32)
+    x0, y0 = np.clip(pts.min(axis=0), 0, (w, h))
+    x1, y1 = np.clip(pts.max(axis=0) + 1, 0, (w, h))
+    if x1 <= x0 or y1 <= y0:
+        return 0.0
+    footprint = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillConvexPoly(footprint, pts - (x0, y0), 1)
     inside = footprint.astype(bool)
-    return float(mask[inside].mean()) if inside.any() else 0.0
+    return float(mask[y0:y1, x0:x1][inside].mean()) if inside.any() else 0.0
 
 
 def _union(*masks: npt.NDArray[np.bool_] | None) -> npt.NDArray[np.bool_] | None:

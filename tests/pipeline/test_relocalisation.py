@@ -122,6 +122,13 @@ def test_a_tilting_camera_is_followed_with_its_attitude(floor: npt.NDArray[np.ui
     assert err_m < 1.5e-3 and err_deg < 0.05, (err_m, err_deg)
 
 
+def _hidden(image: npt.NDArray[np.uint8], occluded: npt.NDArray[np.bool_]) -> npt.NDArray[np.uint8]:
+    """`image` with an orange occluder (the arm) painted over `occluded`."""
+    shown = image.copy()
+    shown[occluded] = (200, 120, 40)
+    return shown
+
+
 def test_a_hidden_template_is_replaced_by_one_off_the_occluder(
     floor: npt.NDArray[np.uint8],
 ) -> None:
@@ -134,8 +141,7 @@ def test_a_hidden_template_is_replaced_by_one_off_the_occluder(
     for k in range(1, 21):
         occluded = np.zeros((H, W), bool)
         occluded[:, : 8 * k] = True  # its edge sweeps from the left to mid-image
-        shown = image.copy()
-        shown[occluded] = (200, 120, 40)
+        shown = _hidden(image, occluded)
         step = odo.update(shown, 0.1 * k, (0.0, 0.0), occluded=occluded)
         assert step.ok, f"lost at frame {k}"
         err_m, err_deg = pose_error(step.T_cam0_camt, np.eye(4))
@@ -168,8 +174,7 @@ def test_a_template_in_the_occluders_way_is_replaced_before_it_is_covered(
     lost = 0
     for k in range(1, 16):
         occluded = _band(min(60 * k, 250))
-        shown = image.copy()
-        shown[occluded] = (200, 120, 40)
+        shown = _hidden(image, occluded)
         soon = _band(min(60 * (k + 2), 250)) if look_ahead else None
         step = odo.update(shown, 0.1 * k, (0.0, 0.0), occluded=occluded, occluded_soon=soon)
         if not step.ok:
@@ -202,8 +207,7 @@ def test_a_smaller_template_is_taken_where_no_full_one_fits(
     assert choose_floor_template(gray, small, _band(255), 10 + small // 8) is not None
     for k in range(1, 21):
         occluded = _band(min(16 * k, 255))
-        shown = image.copy()
-        shown[occluded] = (200, 120, 40)
+        shown = _hidden(image, occluded)
         step = odo.update(shown, 0.1 * k, (0.0, 0.0), occluded=occluded)
         assert step.ok, f"lost at frame {k}"
         err_m, err_deg = pose_error(step.T_cam0_camt, np.eye(4))
@@ -296,8 +300,7 @@ def test_a_new_template_goes_on_floor_the_scan_measured(floor: npt.NDArray[np.ui
         image = render(floor, T0)
         occluded = np.zeros((H, W), bool)
         occluded[:, 100:150] = True  # over the scan's template's left 40 %
-        shown = image.copy()
-        shown[occluded] = (200, 120, 40)
+        shown = _hidden(image, occluded)
         step = odo.update(shown, 0.1, (0.0, 0.0), occluded=occluded)
         assert step.ok and step.reanchored
         chosen[given] = odo._keyframe.floor.track0.x  # the new template's centre [px]
