@@ -426,6 +426,7 @@ class VehicleArmIK:
         q_vehicle: npt.ArrayLike,
         *,
         arm_seed_rad: Mapping[str, float] | None = None,
+        rotation_weight: float = 1.0,
     ) -> IKResult:
         """Arm joints that put H on the target with the vehicle held at `q_vehicle`.
 
@@ -439,10 +440,17 @@ class VehicleArmIK:
             T_world_target: (4, 4) pose of G in the world [m].
             q_vehicle: (x, y, z [m], yaw [rad]) of the vehicle, held.
             arm_seed_rad: arm joints [rad] to start from (default: the equilibrium).
+            rotation_weight: the orientation error's weight against the position's [m/rad]
+                where the arm cannot zero both (1: a milliradian counts as a millimetre);
+                below 1 the best the arm can do puts H nearer G's origin at the cost of
+                its orientation (a drift correction, which the jaw's tolerance of a few
+                degrees absorbs).
 
         Returns:
             IKResult with `q_vehicle` as given (yaw wrapped).
         """
+        if not rotation_weight > 0.0:
+            raise InvalidInputError(f"rotation_weight must be > 0, got {rotation_weight}")
         T = self._target(T_world_target)
         qv = np.asarray(q_vehicle, dtype=np.float64).reshape(-1)
         if qv.shape != (4,) or not np.all(np.isfinite(qv)):
@@ -474,7 +482,7 @@ class VehicleArmIK:
                 start[_NV:] = self._seeds[i]
                 yield start
 
-        return self._iterate(oMG, starts(), lo, hi, False, self._arm)
+        return self._iterate(oMG, starts(), lo, hi, False, self._arm, rotation_weight)
 
     def _target(self, T_world_target: npt.ArrayLike) -> npt.NDArray[np.float64]:
         T = np.asarray(T_world_target, dtype=np.float64)
@@ -495,9 +503,11 @@ class VehicleArmIK:
         hi: npt.NDArray[np.float64],
         flipped: bool,
         cols: slice | None = None,
+        rotation_weight: float = 1.0,
     ) -> IKResult:
         """Eq. 6 from each start in turn until converged; `cols` are the joints that move
-        (default: the vehicle and the arm)."""
+        (default: the vehicle and the arm); the task's rotation rows (and their share of the
+        cost the best unconverged iterate is kept by) weighted by `rotation_weight`."""
         if cols is None:
             cols = self._all
         cfg = self.config
@@ -522,6 +532,9 @@ class VehicleArmIK:
             pin.getFrameJacobian,
         )
         oMf = data.oMf
+        weighted = rotation_weight != 1.0
+        wr2 = rotation_weight**2
+        row_weight = np.array([1.0, 1.0, 1.0] + [rotation_weight] * 3)
 
         q = self._q0.copy()
         q8 = q[: self._n]  # view: the task joints
@@ -541,7 +554,7 @@ class VehicleArmIK:
                 if ep2 < tol_p2 and er2 < tol_r2:
                     converged = True
                     break
-                cost = ep2 + er2
+                cost = ep2 + wr2 * er2
                 if cost < best_cost:
                     best_cost, best_q = cost, q8.copy()
                 # Newton steps at least halve |e|^2 once they work; a start that has not for a
@@ -552,6 +565,8 @@ class VehicleArmIK:
                     stalled += 1
                     if stalled > stall_iterations:
                         break
+                if weighted:
+                    J, e = J * row_weight[:, None], e * row_weight
                 if not all_rows:
                     J, e = J[rows], e[rows]
                 # e_j: posture towards q_e, plus the push out of the limit zones; it fades out

@@ -48,6 +48,20 @@ log = logging.getLogger(__name__)
 
 # Joints within this of their targets count as arrived [rad; m for a prismatic joint].
 ARRIVED_RAD = 0.01
+# The arm's drift correction (`GraspTask._correct_arm`) keeps H on G frame by frame until the
+# jaw has closed: a floating vehicle's station keeping on a noisy navigation wanders by a
+# centimetre over seconds, which the arm, not the vehicle, is quick enough to follow. The arm
+# is re-solved when the joints it holds leave H farther than `CORRECTION_RESOLVE_M` from G
+# (the camera's estimate); the jaw closes once H has been within `CORRECTION_SETTLED_M` with
+# the arm arrived for `CORRECTION_SETTLE_S`, or after `CORRECTION_WITHIN_S` as near as it got
+# [m, s of robot time].
+CORRECTION_RESOLVE_M = 0.002
+CORRECTION_SETTLED_M = 0.003
+CORRECTION_SETTLE_S = 0.3
+CORRECTION_WITHIN_S = 5.0
+# Where four joints cannot hold both, the correction puts H on G's origin before its orientation
+# (the jaw takes a few degrees): a milliradian weighs a tenth of a millimetre [m/rad].
+CORRECTION_ROTATION_WEIGHT = 0.1
 # The window of navigation samples whose mean says where the vehicle is when waiting for it
 # to reach a pose [s, robot time].
 NAV_MEAN_S = 0.5
@@ -212,6 +226,10 @@ class GraspTask(RobotTask):
         self._goal: Pose | None = None
         self._sent: Pose | None = None
         self._arm_sent: tuple[dict[str, float], dict[str, float]] | None = None
+        # The arm joints the drift correction holds (None before it), and H's distance from G
+        # with them at its last frame [m].
+        self._arm_held: dict[str, float] | None = None
+        self._arm_error_m = math.inf
         # The visual fixes of the last `NAV_MEAN_S`, whose mean offset the targets take.
         self._fixes: deque[Relocalisation] = deque()
         # The approach's (pre-grasp, planned) vehicle poses, shifted for the vehicle's tilt.
@@ -773,32 +791,67 @@ class GraspTask(RobotTask):
             )
 
     def _correct_arm(self, planned: Pose) -> None:
-        """Re-solve the arm for the same G from where the vehicle really is, tilt included:
-        the plan's vehicle is level, but a floating one trims under the arm's weight (a
-        degree or two of pitch swings H by centimetres at the arm's reach)."""
+        """Re-solve the arm for the same G from where the vehicle really is, tilt included,
+        and keep it there (`_follow_with_arm`) until H has settled on G. The plan's vehicle
+        is level, but a floating one trims under the arm's weight (a degree or two of pitch
+        swings H by centimetres at the arm's reach), the correction's own move shifts that
+        trim, and station keeping wanders by a centimetre meanwhile: one re-solve from the
+        pose before it leaves H off by as much again."""
         self._check_drift(planned)
-        v = self._vehicle_now()
-        target = level_equivalent_target(self.T_G, v)
-        r = self.ik.solve_arm(target, (v.x, v.y, v.z, v.yaw), arm_seed_rad=self.record.arm_joints)
-        # Four joints cannot always hold G's full pose from a drifted vehicle: the arm's best
-        # is taken when it puts H nearer G than the plan's joints do (within the orientation
-        # the jaw tolerates), rather than closing where the drift left the hand.
-        q = self._kinematics.configuration((v.x, v.y, v.z, v.yaw), self.record.arm_joints)
-        uncorrected_m = float(
-            np.linalg.norm(self._kinematics.frame_poses(q)[HAND_FRAME][:3, 3] - target[:3, 3])
-        )
-        if r.converged or (
-            r.position_error_m < max(0.005, uncorrected_m) and r.orientation_error_rad < 0.05
-        ):
-            sent = self._arm_targets(r.arm_joints)
-            self._wait(lambda: self._arm_arrived(sent), "the arm's drift correction", settle_s=0.3)
-            self.record.steps.append(
-                ExecutionStep("correction", self._robot_time(), residual_m=r.position_error_m)
+        self._arm_held = {n: float(self.record.arm_joints[n]) for n in self.robot.arm_joints}
+        self._follow_with_arm()
+
+        def settled() -> bool:
+            held = self._arm_held
+            return (
+                held is not None
+                and self._arm_error_m < CORRECTION_SETTLED_M
+                and (self._arm_arrived(held))
             )
 
+        self._wait(
+            settled,
+            "the arm's drift correction",
+            settle_s=CORRECTION_SETTLE_S,
+            within_s=CORRECTION_WITHIN_S,
+            each_frame=self._follow_with_arm,
+        )
+        self._check_drift(planned)
+        self.record.steps.append(
+            ExecutionStep("correction", self._robot_time(), residual_m=self._arm_error_m)
+        )
+
+    def _follow_with_arm(self) -> None:
+        """One frame of the arm's drift correction: H's distance from G with the joints the
+        arm holds, from the vehicle's pose now (`_arm_error_m` [m]), and when it is over
+        `CORRECTION_RESOLVE_M` the arm re-solved and sent there. Four joints cannot always
+        hold G's full pose from a drifted vehicle: the arm's best is taken when it puts H
+        nearer G than the joints it holds do (within the orientation the jaw tolerates),
+        rather than closing where the drift left the hand."""
+        held = self._arm_held
+        if held is None:
+            return
+        v = self._vehicle_now()
+        target = level_equivalent_target(self.T_G, v)
+        base = (v.x, v.y, v.z, v.yaw)
+        q = self._kinematics.configuration(base, held)
+        held_m = float(
+            np.linalg.norm(self._kinematics.frame_poses(q)[HAND_FRAME][:3, 3] - target[:3, 3])
+        )
+        self._arm_error_m = held_m
+        if held_m < CORRECTION_RESOLVE_M:
+            return
+        r = self.ik.solve_arm(
+            target, base, arm_seed_rad=held, rotation_weight=CORRECTION_ROTATION_WEIGHT
+        )
+        if r.converged or (
+            r.position_error_m < max(0.005, held_m) and r.orientation_error_rad < 0.05
+        ):
+            sent = self._arm_targets(r.arm_joints)
+            self._arm_held = {n: float(sent[n]) for n in self.robot.arm_joints}
+            self._arm_error_m = r.position_error_m
+
     def _close(self) -> None:
-        # From here on every move is relative to where the jaw closed: the navigation's.
-        self._visual = False
         self._step("close")
         jaw, effort = self.jaw, grip_effort(self.robot, self.cfg)
         self.driver.send_joint_targets(
@@ -809,7 +862,15 @@ class GraspTask(RobotTask):
         def still() -> bool:
             return abs(self.driver.read_state().joint_velocities.get(jaw, 0.0)) < still_below
 
-        self._wait(still, "the jaw to close")
+        # The arm keeps H on G by the camera while the fingers close (`_follow_with_arm`),
+        # when it corrected; from then on every move is relative to where the jaw closed: the
+        # navigation's.
+        following = self._visual and self._arm_held is not None
+        self._visual = following
+        self._wait(
+            still, "the jaw to close", each_frame=self._follow_with_arm if following else None
+        )
+        self._visual = False
         self._check_holding("the jaw closed on nothing")
 
     def _lift(self) -> str:

@@ -323,6 +323,28 @@ def test_solve_arm_reaches_poses_of_the_held_vehicle(fk: MujocoFK, ik: VehicleAr
     assert reached >= 97
 
 
+def test_a_low_rotation_weight_trades_the_hand_s_orientation_for_its_position(
+    fk: MujocoFK, ik: VehicleArmIK
+) -> None:
+    G = make_transform(rot_z(0.3) @ R_DOWN, [0.8, 0.1, 0.1])
+    grasp = ik.solve(G, FLOOR_Z_M)
+    # The vehicle drifted 8 mm sideways and 5 mm up: four joints cannot hold G's full pose.
+    x, y, z, yaw = grasp.q_vehicle
+    drifted = (x + 0.006, y - 0.005, z + 0.005, yaw + 0.004)
+    even = ik.solve_arm(G, drifted, arm_seed_rad=grasp.arm_joints)
+    position_first = ik.solve_arm(G, drifted, arm_seed_rad=grasp.arm_joints, rotation_weight=0.1)
+    assert not even.converged and not position_first.converged
+    # A milliradian weighing a tenth of a millimetre: H nearer G's origin, turned further.
+    assert position_first.position_error_m < 0.5 * even.position_error_m
+    assert position_first.orientation_error_rad > even.orientation_error_rad
+    assert position_first.orientation_error_rad < 0.05  # what the jaw tolerates
+    for result in (even, position_first):
+        dp, dr = _pose_error(fk.hand_of(result), G)
+        assert dp == pytest.approx(result.position_error_m, abs=1e-6)
+    with pytest.raises(InvalidInputError, match="rotation_weight"):
+        ik.solve_arm(G, drifted, rotation_weight=0.0)
+
+
 def test_a_straight_approach_moves_the_vehicle_not_the_arm(fk: MujocoFK, ik: VehicleArmIK) -> None:
     G = make_transform(rot_z(0.3) @ R_DOWN, [0.8, 0.1, 0.1])
     grasp = ik.solve(G, FLOOR_Z_M)
