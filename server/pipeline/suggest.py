@@ -1130,7 +1130,43 @@ def suggest_grasps(
             if parts
             else f"no candidate grasp plans: of the {len(idx)} candidates, none was distinct"
         )
+        if gated and skipped[BESIDE]:
+            reason += main_object_story(found)
     return Suggestions(accepted[:k], reason, len(idx), plans, refusals)
+
+
+def main_object_story(found: Candidates) -> str:
+    """Why the scan's main object (its most prominent patch, `prominence`) has no candidate in
+    the antipodal pool, for a reason that tells the operator what to do: its cuts counted by
+    the rule each failed (`_RULES`), and those that fit the jaw but grip badly or have no
+    clear way down. "" when it has a candidate (its failures are the planner's, said apart).
+    When more of its cuts were seen too thinly, or had their far side in shadow, than fit the
+    jaw, the story asks for another scan of the object, marked and from more sides."""
+    obj, runs = found.obj, found.runs
+    if obj is None or runs is None or not len(obj.patch_prominence):
+        return ""
+    top = int(np.argmax(obj.patch_prominence))
+    on = obj.patch_under(runs.g[:, :2]) == top
+    if np.isin(found.sel[found.pool], np.flatnonzero(on)).any():
+        return ""
+    if not on.any():
+        return "; the scan's main object itself has no cut the jaw could close across"
+    counts = np.bincount(runs.why_not[on], minlength=len(_RULES))
+    said = [
+        f"{counts[i]} {_RULES[i]}" for i in np.argsort(-counts[1:], kind="stable") + 1 if counts[i]
+    ]
+    if counts[0]:
+        said.append(f"{counts[0]} without two facing contacts and a clear way down for the fingers")
+    story = f"; the scan's main object itself has none: of its {int(on.sum())} cuts, " + ", ".join(
+        said
+    )
+    # The cuts the scan left open outnumber those that fit the jaw: more of it must be seen.
+    if counts[1] + counts[4] > counts[0]:
+        story += (
+            ": scan it again, marked on the live view (`roi_object`) and from more sides "
+            '(`coverage: "auto"`)'
+        )
+    return story
 
 
 class _Fingers:

@@ -19,6 +19,7 @@ from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import RobotKinematics
 from server.pipeline.planning import plan_grasp_motion
 from server.pipeline.suggest import (
+    _RULES,
     TERMS,
     WEIGHTS,
     Suggestions,
@@ -283,11 +284,49 @@ def test_a_stone_is_not_offered_when_the_object_s_own_candidates_fail(robot, con
     result = suggest(None)
     assert result.suggestions == []
     assert result.reason is not None and "beside the scan's main object" in result.reason
+    # And what became of the box, cut by cut: its cuts (the model's runs whose G is on it),
+    # by the first rule each failed, and those that fit the jaw but are out of the pool.
+    runs = found.runs
+    g_runs = runs.g @ T_wc[:3, :3].T + T_wc[:3, 3]
+    on_box = np.linalg.norm(g_runs[:, :2] - CENTRE, axis=1) < 0.12
+    story = result.reason.split("; the scan's main object itself has none: of its ")[1]
+    assert story.startswith(f"{int(on_box.sum())} cuts, ")
+    assert f"{int((runs.valid & on_box).sum())} without two facing contacts" in story
+    counts = np.bincount(runs.why_not[on_box], minlength=len(_RULES))
+    for rule, n in zip(_RULES[1:], counts[1:], strict=True):
+        assert (f"{n} {rule}" in story) == (n > 0), rule
+    # Most of the box's cuts fit the jaw: the scan saw enough of it, no rescan is asked for.
+    assert counts[1] + counts[4] < counts[0] and "scan it again" not in story
     # Without the term, the stone is what is offered.
     blind = suggest({**WEIGHTS, "prominence": 0.0})
     assert blind.suggestions and all(
         np.linalg.norm(np.asarray(s.grasp.position_m)[:2] - stone_xy) < 0.05
         for s in blind.suggestions
+    )
+
+
+def test_a_main_object_whose_far_side_is_in_shadow_asks_for_another_scan(robot, config) -> None:
+    # A 16 x 6 x 10 cm box (the jaw takes it across its 6 cm side, or a corner) with the floor
+    # around it in shadow but on its -y side, and the stone near the view's edge: no cut
+    # across the box is seen to end on both sides, the stone is refused as beside it, and the
+    # reason asks to scan the box again.
+    stone_xy = np.array([1.10, 0.40])
+    box, stone = _box_hit((0.16, 0.06, 0.10), 0.0), _cylinder_hit(0.03, 0.03, stone_xy)
+    T_wc = robot[2]
+    points = _scan(T_wc, lambda o, d: np.minimum(box(o, d), stone(o, d)))
+    dx, dy = points[:, 0] - CENTRE[0], points[:, 1] - CENTRE[1]
+    shadow = (points[:, 2] < 0.01) & (np.hypot(dx, dy) < 0.3) & (dy > -0.03)
+    result = _suggest(points[~shadow], T_wc, robot, config)
+    assert result.suggestions == [] and result.reason is not None
+    assert "beside the scan's main object" in result.reason
+    story = result.reason.split("; the scan's main object itself has none: of its ")[1]
+    assert "not seen to end (the scan missed the floor beyond)" in story
+    assert story.endswith('scan it again, marked on the live view (`roi_object`) and from more '
+                          'sides (`coverage: "auto"`)')  # fmt: skip
+    # With the floor there, the box is taken.
+    lit = _suggest(points, T_wc, robot, config)
+    assert lit.suggestions and all(
+        np.linalg.norm(np.asarray(s.grasp.position_m)[:2] - CENTRE) < 0.1 for s in lit.suggestions
     )
 
 
