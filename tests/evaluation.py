@@ -195,12 +195,16 @@ def clicks_from_truth(
     centre, half = part_in_world(obj, part, parts)
     R = quat_wxyz_to_matrix(obj.quaternion_wxyz)
     # Across the part as the operator sees it from above: the object's y made horizontal. An
-    # object that rolled on a sloping floor (a bottle on its side) has its y tilted by the
-    # roll, which would put both clicks near the part's middle; one that fell over (a can
-    # lying on its side) may have it upright, and then its x is the horizontal across it.
+    # object that rolled (a bottle on its side rolls freely about its axis, most seeds by
+    # over 60 deg) or fell over (a can lying on its side) may have its y near upright, which
+    # would put both clicks near the part's middle: then the clicks go across its body, the
+    # horizontal perpendicular to the longer of its x and z (the bottle's x, the can's z).
     across = np.array([R[0, 1], R[1, 1], 0.0])
     if np.linalg.norm(across) < 0.5:
-        across = np.array([R[0, 0], R[1, 0], 0.0])
+        local = (obj.vertices_world - np.asarray(obj.position)) @ R
+        extent = local.max(axis=0) - local.min(axis=0)
+        axis = R[:, 0] if extent[0] >= extent[2] else R[:, 2]
+        across = np.cross([0.0, 0.0, 1.0], axis)
     across /= np.linalg.norm(across)
     out = []
     for sign in (1.0, -1.0):
