@@ -505,7 +505,9 @@ def _plateau_rows(
     middle = (span >= first + third) & (span <= last - third)
     around = (span >= first - 2) & (span <= last + 2)
     dip = (score * middle).sum(axis=0) / middle.sum(axis=0)
-    flatness = (last - first + 1) / (x_right - x_left)
+    # Crossings that meet (a top only as wide as the half-height band) are a flat top too.
+    with np.errstate(divide="ignore"):
+        flatness = (last - first + 1) / (x_right - x_left)
     plateau = (dip < _PLATEAU_DIP * np.where(around, score, -np.inf).max(axis=0)) | (
         flatness >= _PLATEAU_FLATNESS
     )
