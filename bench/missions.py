@@ -216,7 +216,7 @@ def trial(
                     break
                 except SeagraspError as exc:
                     reasons.append(exc.message)
-            if plan is not None or not all(_unscanned(r) for r in reasons):
+            if plan is not None or not all(unscanned(r) for r in reasons):
                 break
         out["retries"] = len(reasons)
         if plan is None or plan.grasp is None:
@@ -259,7 +259,7 @@ def trial(
         }
 
 
-def _unscanned(reason: str) -> bool:
+def unscanned(reason: str) -> bool:
     """Whether a plan's refusal says the clicked part was not scanned (too few points in the
     slab, or only the floor's: the fingertips would go below it), not that it cannot be
     grasped."""

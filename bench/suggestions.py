@@ -15,6 +15,11 @@ scan at `--width`, then one method picks the two clicks, the console plans them
   the view's edge when beyond it, the next graspable part after a refusal);
 - `no-<term>`: the suggestion ranked with that term left out (weight 0), for the ablation.
 
+When the console says the object was not scanned well enough (the suggestions' reason asks
+for another scan; for `truth`, every part refused for want of points, as `bench/missions.py`
+has it), the operator marks the object on the live view and scans it again from more sides
+(`roi_object`, `coverage` "auto"), once, whatever the method (`rescanned`).
+
 Success is the console's (the jaw holds after the lift), cross-checked against the truth:
 the grasped point of the object (G in truth, in the object's frame at the grasp) rose 10 cm
 or more. Each trial also says where the plan put G in truth (`G_surface_mm`: its distance to
@@ -53,7 +58,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from missions import MESH_CACHE_DIR, MESH_PREFIX, CloseWatch, scene_object  # noqa: E402  (bench/ is on sys.path)
+from missions import MESH_CACHE_DIR, MESH_PREFIX, CloseWatch, scene_object, unscanned  # noqa: E402  (bench/ is on sys.path)
 from results import code_version, machine, start_console, write_section  # noqa: E402
 
 from server.config import load_config  # noqa: E402
@@ -65,7 +70,12 @@ from server.pipeline.kinematics import RobotKinematics  # noqa: E402
 from server.pipeline.suggest import TERMS, WEIGHTS  # noqa: E402
 from server.pipeline.transforms import quat_wxyz_to_matrix  # noqa: E402
 from server.tasks import ScanParams  # noqa: E402
-from tests.evaluation import TruthSurfaces, clicks_from_truth, navigation_to_truth  # noqa: E402
+from tests.evaluation import (  # noqa: E402
+    TruthSurfaces,
+    clicks_from_truth,
+    navigation_to_truth,
+    object_box_px,
+)
 from tests.objects import MESHES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,6 +87,9 @@ SCENES = BUILTIN + tuple(MESH_PREFIX + m for m in MESHES)
 METHODS = ("suggest", "random", "truth")
 GOAL_SUCCESS = 0.95
 GOAL_ROUTE_MS = 300.0
+# What the suggestions' reason says when the console asks for the object to be scanned again
+# (`server.pipeline.suggest.main_object_story`).
+ASKS_RESCAN = "scan it again, marked on the live view"
 # The grasped point must rise this much for the truth to agree [m].
 RISE_M = 0.10
 
@@ -111,78 +124,101 @@ def trial(
     with SimDriver(config) as driver:
         driver.reset(seed, sim_scene, mesh=mesh)
         console = Console(config, driver)
-        scan = console.start_scan(ScanParams())
-        while console.running_scan() is not None:
-            time.sleep(0.1)
-        scan = console.scans.get(scan.id)
-        out["points"] = scan.points
-        if scan.status != "done":
+        info = driver.camera_info
+        plan = None
+        # The operator scans with the default sweep and picks; when the console says the
+        # object was not scanned well enough (the suggestions' reason asks for another scan;
+        # for the truth clicks, every part refused for want of points, as `bench/missions.py`
+        # has it), they mark the object on the live view and scan it again from more sides
+        # (`roi_object`, `coverage` "auto"), once, whatever the method.
+        for marked in (False, True):
+            params = ScanParams()
+            if marked:
+                box = object_box_px(driver.truth(), info.K, (info.width, info.height))
+                if box is None:
+                    break
+                params = ScanParams(roi_object=box, coverage="auto")
+            scan = console.start_scan(params)
+            while console.running_scan() is not None:
+                time.sleep(0.1)
+            scan = console.scans.get(scan.id)
+            out["points"] = scan.points
+            out["rescanned"] = marked
+            if scan.status != "done":
+                return out | {
+                    "why": f"scan {scan.status}: {scan.error}",
+                    "wall_s": time.perf_counter() - t0,
+                }
+            before = driver.truth()
+            assert scan.started_robot_s is not None and scan.T_world_camera is not None
+            camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
+            try:
+                if method == "truth":
+                    reasons = []
+                    for part in range(len(parts)):
+                        # The view is undistorted to K: its clicks are pinhole pixels.
+                        p1, p2 = clicks_from_truth(
+                            before,
+                            camera0,
+                            info.K,
+                            3.0,
+                            rng,
+                            part,
+                            parts=parts,
+                            image_size=(info.width, info.height),
+                        )
+                        try:
+                            plan = console.plan_grasp(scan.id, p1, p2, None)
+                            break
+                        except SeagraspError as exc:
+                            reasons.append(exc.message)
+                    out["retries"] = len(reasons)
+                    if plan is None:
+                        if not marked and all(unscanned(r) for r in reasons):
+                            continue
+                        return out | {
+                            "why": f"no plan: {reasons[-1]}",
+                            "wall_s": time.perf_counter() - t0,
+                        }
+                else:
+                    weights = None
+                    if method.startswith("no-"):
+                        weights = {t: (0.0 if t == method[3:] else w) for t, w in WEIGHTS.items()}
+                    t1 = time.perf_counter()
+                    got = console.suggest_grasps(
+                        scan.id,
+                        1 if method == "random" else 5,
+                        weights=weights,
+                        shuffle=np.random.default_rng([seed, 99]) if method == "random" else None,
+                    )
+                    out["suggest_ms"] = 1e3 * (time.perf_counter() - t1)
+                    out["candidates"] = got.candidates
+                    if not got.suggestions:
+                        if not marked and got.reason is not None and ASKS_RESCAN in got.reason:
+                            continue
+                        return out | {
+                            "why": f"no suggestion: {got.reason}",
+                            "wall_s": time.perf_counter() - t0,
+                        }
+                    best = got.suggestions[0]
+                    out["score"] = best.score
+                    out["terms"] = best.terms
+                    plan = console.plan_grasp(
+                        scan.id, list(best.p1_uv), list(best.p2_uv), best.slab_width_m
+                    )
+                    # The route's promise: the plan of its clicks is its grasp.
+                    assert plan.grasp is not None
+                    out["dG_mm"] = 1e3 * float(
+                        np.linalg.norm(np.subtract(plan.grasp.position_m, best.grasp.position_m))
+                    )
+            except SeagraspError as exc:
+                return out | {"why": f"no plan: {exc.message}", "wall_s": time.perf_counter() - t0}
+            break
+        if plan is None:
             return out | {
-                "why": f"scan {scan.status}: {scan.error}",
+                "why": "the object is not in view to mark",
                 "wall_s": time.perf_counter() - t0,
             }
-        before = driver.truth()
-        assert scan.started_robot_s is not None and scan.T_world_camera is not None
-        camera0 = driver.frame_truth(scan.started_robot_s).T_world_camera
-        plan = None
-        try:
-            if method == "truth":
-                info = driver.camera_info
-                reasons = []
-                for part in range(len(parts)):
-                    # The view is undistorted to K: its clicks are pinhole pixels.
-                    p1, p2 = clicks_from_truth(
-                        before,
-                        camera0,
-                        info.K,
-                        3.0,
-                        rng,
-                        part,
-                        parts=parts,
-                        image_size=(info.width, info.height),
-                    )
-                    try:
-                        plan = console.plan_grasp(scan.id, p1, p2, None)
-                        break
-                    except SeagraspError as exc:
-                        reasons.append(exc.message)
-                out["retries"] = len(reasons)
-                if plan is None:
-                    return out | {
-                        "why": f"no plan: {reasons[-1]}",
-                        "wall_s": time.perf_counter() - t0,
-                    }
-            else:
-                weights = None
-                if method.startswith("no-"):
-                    weights = {t: (0.0 if t == method[3:] else w) for t, w in WEIGHTS.items()}
-                t1 = time.perf_counter()
-                got = console.suggest_grasps(
-                    scan.id,
-                    1 if method == "random" else 5,
-                    weights=weights,
-                    shuffle=np.random.default_rng([seed, 99]) if method == "random" else None,
-                )
-                out["suggest_ms"] = 1e3 * (time.perf_counter() - t1)
-                out["candidates"] = got.candidates
-                if not got.suggestions:
-                    return out | {
-                        "why": f"no suggestion: {got.reason}",
-                        "wall_s": time.perf_counter() - t0,
-                    }
-                best = got.suggestions[0]
-                out["score"] = best.score
-                out["terms"] = best.terms
-                plan = console.plan_grasp(
-                    scan.id, list(best.p1_uv), list(best.p2_uv), best.slab_width_m
-                )
-                # The route's promise: the plan of its clicks is its grasp.
-                assert plan.grasp is not None
-                out["dG_mm"] = 1e3 * float(
-                    np.linalg.norm(np.subtract(plan.grasp.position_m, best.grasp.position_m))
-                )
-        except SeagraspError as exc:
-            return out | {"why": f"no plan: {exc.message}", "wall_s": time.perf_counter() - t0}
         assert plan.grasp is not None
         # Where the plan put G in truth (through the true camera at the scan's first frame):
         # its distance to the object's true surface and its height over the true floor.
@@ -370,7 +406,12 @@ def main() -> int:
         f"(the jaw holds after the lift); truth: the grasped point rose >= {100 * RISE_M:.0f} cm. "
         "`suggest`: the best suggestion; `random`: a random antipodal candidate of the same "
         "model, the first that plans; `truth`: the mission bench's clicks from the truth "
-        "(+/-3 px, on the view's edge when beyond it, the next part after a refusal). G off the "
+        "(+/-3 px, on the view's edge when beyond it, the next part after a refusal). Scanned "
+        "again: when the console says the object was not scanned well enough (the suggestions' "
+        "reason asks for another scan; for the truth clicks, every part refused for want of "
+        "points), the operator marks the object on the live view (its true meshes through the "
+        "true camera, +8 px) and scans it again from more sides (`roi_object`, `coverage` "
+        '"auto"), once, whatever the method. G off the '
         "true surface: the planned G in truth (through the true camera at the scan's first "
         "frame), its distance to the object's true surface; jaw vs G: the hand frame H in truth "
         "as the jaw starts closing, against that G (trials measured since both were recorded). "
@@ -385,8 +426,8 @@ def main() -> int:
         ]
     lines += [
         "",
-        "| scene | method | trials | succeeded (console) | lifted (truth) | median suggest in the trial [ms] | G off the true surface, median [mm] | jaw vs G at closing, median [mm] | failures |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| scene | method | trials | succeeded (console) | lifted (truth) | scanned again | median suggest in the trial [ms] | G off the true surface, median [mm] | jaw vs G at closing, median [mm] | failures |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     goals = []
     for scene in scenes:
@@ -396,6 +437,7 @@ def main() -> int:
             fails = "; ".join(sorted({str(r.get("why"))[:70] for r in rs if not r["ok"]})) or "-"
             lines.append(
                 f"| {scene} | {method} | {len(rs)} | {_rate(rs, 'ok')} | {_rate(rs, 'truth_ok')} | "
+                f"{sum(bool(r.get('rescanned')) for r in rs)} | "
                 f"{statistics.median(ms) if ms else float('nan'):.0f} | "
                 f"{_median(rs, 'G_surface_mm')} | {_median(rs, 'hand_vs_G_mm')} | {fails} |"
             )
