@@ -12,10 +12,13 @@ is `TiltedFloor`'s (the IMU's roll and pitch, the floor plane). So
 
 with a chained template's depth at its keyframe from the scan's own floor points where the
 scan has them (`floor_points_cam0`: the median depth of those that show in the template's
-middle), else from the scan's floor plane (level, through the scan template's floor point at
-the depth d0 the scan measured). A wrong depth costs only a fraction of itself: it scales
-kMt, which is a small motion (the camera's position errs by the depth's error times the
-change of its distance to the floor since the keyframe, relative to that distance).
+middle), else from the scan's floor plane (through the scan template's floor point at the
+depth d0 the scan measured). The plane's normal n is the one fitted to the scan's floor
+points where given (`floor_normal_cam0`), else level: a seabed slopes by degrees, and a
+level plane over a 5 deg slope put the camera 1 cm off in height after a 35 cm move. A wrong
+depth costs only a fraction of itself: it scales kMt, which is a small motion (the camera's
+position errs by the depth's error times the change of its distance to the floor since the
+keyframe, relative to that distance).
 
 A later sweep over the same floor (a multi-sweep scan) gets its camera poses in the first
 sweep's cam0 from the same odometry, fed that sweep's frames.
@@ -75,6 +78,9 @@ BORDER_FRACTION = 0.03
 REANCHOR_VISIBLE = 0.8
 REANCHOR_CORRELATION = 0.85
 REANCHOR_SCALE = (0.85, 1.18)
+# A floor normal given that tilts more than this from level is not taken (the level one is):
+# a seabed slopes by a few degrees, a fit that says more saw something else [rad].
+MAX_FLOOR_TILT_RAD = math.radians(15.0)
 # A chained template's depth comes from the scan's floor points when this many show in it.
 MIN_FLOOR_POINTS = 30
 # After a frame where no new template could be taken, the next try waits this many frames.
@@ -229,11 +235,16 @@ class FloorOdometry:
     template it is about to cover is replaced while it is still seen, and no new one is taken
     there), and `not_floor_cam0` (N, 3) points in cam0 [m] that are not floor (no template on
     them). `floor_points_cam0` (N, 3): the scan's floor points in cam0 [m], which give a
-    chained template its depth (None: the floor plane does).
+    chained template its depth (None: the floor plane does); `floor_normal_cam0` (3,): their
+    plane's normal in cam0, toward the floor (None: level, from the IMU's attitude).
     """
 
     def __init__(
-        self, anchor: FloorAnchor, floor_points_cam0: npt.NDArray[np.float64] | None = None
+        self,
+        anchor: FloorAnchor,
+        floor_points_cam0: npt.NDArray[np.float64] | None = None,
+        *,
+        floor_normal_cam0: npt.ArrayLike | None = None,
     ) -> None:
         self.K = np.asarray(anchor.K, dtype=np.float64)
         self.K_inv = np.linalg.inv(self.K)
@@ -250,8 +261,15 @@ class FloorOdometry:
             raise InvalidInputError("the scan's template does not track in its own first frame")
         # The first live frame's search starts where the scan last saw the template.
         self._start = anchor.last_track
-        # The floor plane in cam0, n0 . P = h0: level, through the template's floor point.
+        # The floor plane in cam0, n0 . P = h0, through the template's floor point: its normal
+        # the one given (the scan's floor points'), level without one or when it tilts more
+        # than a seabed does.
         self.n0 = R_g0.T @ _DOWN_G
+        if floor_normal_cam0 is not None:
+            n = np.asarray(floor_normal_cam0, dtype=np.float64).reshape(3)
+            n = n / max(float(np.linalg.norm(n)), 1e-12)
+            if np.all(np.isfinite(n)) and float(n @ self.n0) >= math.cos(MAX_FLOOR_TILT_RAD):
+                self.n0 = n
         m0 = self.K_inv @ (track0.x, track0.y, 1.0)
         self.h0 = float(anchor.depth0_m) * float(self.n0 @ m0)
         if not (math.isfinite(self.h0) and self.h0 > 0.0):

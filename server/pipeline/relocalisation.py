@@ -183,12 +183,17 @@ def arm_silhouette(
     return mask.astype(bool)
 
 
-def floor_heights(
+def fit_floor_plane(
     points: npt.NDArray[np.float64], down: npt.NDArray[np.float64], iterations: int = 4
-) -> npt.NDArray[np.float64]:
-    """Each point's height [m] above the floor under it: a plane fitted to the points (N, 3)
-    (`down` (3,) the gravity's direction in their frame), refitted to those within
-    `NOT_FLOOR_HEIGHT_M` of it, so that the object above and a sloping floor do not bias it."""
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The floor plane under points (N, 3) and each point's height over it: a plane fitted to
+    the points (`down` (3,) the gravity's direction in their frame), refitted to those within
+    `NOT_FLOOR_HEIGHT_M` of it, so that the object above and a sloping floor do not bias it.
+
+    Returns:
+        The plane's unit normal toward the floor (n . P = h > 0 on it, for points in front of
+        a camera above it; `down` itself with fewer than 3 points), and the heights (N,) [m].
+    """
     d = np.asarray(down, dtype=np.float64) / float(np.linalg.norm(down))
     a = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
     a /= np.linalg.norm(a)
@@ -196,14 +201,26 @@ def floor_heights(
     up = -(points @ d)  # height along the vertical, up
     A = np.column_stack([points @ a, points @ b, np.ones(len(points))])
     keep = np.ones(len(points), dtype=bool)
-    residual = up - float(np.median(up))
+    residual = up - float(np.median(up)) if len(points) else up
+    normal = d
     for _ in range(iterations):
         if int(keep.sum()) < 3:
             break
         coef, *_ = np.linalg.lstsq(A[keep], up[keep], rcond=None)
         residual = up - A @ coef
         keep = np.abs(residual) <= NOT_FLOOR_HEIGHT_M
-    return residual
+        # up = ca (P . a) + cb (P . b) + c0 on the plane: P . (d + ca a + cb b) = -c0.
+        n = d + coef[0] * a + coef[1] * b
+        normal = n / float(np.linalg.norm(n))
+    # Heights along the vertical over the plane (what `NOT_FLOOR_HEIGHT_M` is measured in).
+    return normal, residual
+
+
+def floor_heights(
+    points: npt.NDArray[np.float64], down: npt.NDArray[np.float64], iterations: int = 4
+) -> npt.NDArray[np.float64]:
+    """Each point's height [m] above the floor under it (`fit_floor_plane`'s)."""
+    return fit_floor_plane(points, down, iterations)[1]
 
 
 class Relocaliser:
@@ -234,7 +251,20 @@ class Relocaliser:
         drift_m: float = DRIFT_M,
         drift_rate_mps: float = DRIFT_RATE_MPS,
     ) -> None:
-        self.odometry = FloorOdometry(anchor)
+        self.T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
+        self.not_floor_cam0: npt.NDArray[np.float64] | None = None
+        floor_cam0: npt.NDArray[np.float64] | None = None
+        normal_cam0: npt.NDArray[np.float64] | None = None
+        if points_world is not None and len(points_world):
+            T_0w = np.linalg.inv(self.T_world_cam0)
+            p = np.asarray(points_world, dtype=np.float64) @ T_0w[:3, :3].T + T_0w[:3, 3]
+            down = np.asarray(anchor.R_g_cam0, dtype=np.float64).T @ (0.0, 0.0, -1.0)
+            normal_cam0, height = fit_floor_plane(p, down)
+            self.not_floor_cam0 = p[height > NOT_FLOOR_HEIGHT_M]
+            # The floor's own points give a chained template its depth, their plane the
+            # odometry's floor (a seabed slopes by degrees: a level one bends long moves).
+            floor_cam0 = p[np.abs(height) <= NOT_FLOOR_HEIGHT_M]
+        self.odometry = FloorOdometry(anchor, floor_cam0, floor_normal_cam0=normal_cam0)
         self.drift_m = float(drift_m)
         self.drift_rate_mps = float(drift_rate_mps)
         # The first fix (stamp, offset (dx, dy, dz, dyaw)) and the recent accepted ones.
@@ -245,7 +275,6 @@ class Relocaliser:
         self.refused_reason: str | None = None
         # The last warning of a refusal: (its stamp [s], `refused` then).
         self._logged: tuple[float, int] | None = None
-        self.T_world_cam0 = np.asarray(T_world_cam0, dtype=np.float64)
         self.T_camera_vehicle = np.linalg.inv(np.asarray(T_vehicle_camera, dtype=np.float64))
         self.kinematics = kinematics
         self.K = np.asarray(anchor.K, dtype=np.float64)
@@ -254,14 +283,6 @@ class Relocaliser:
         scale = anchor.image_size[0] / 640.0
         self._arm_margin_px = ARM_MARGIN_PX * scale
         self._stripe_px = STRIPE_HALF_WIDTH_PX * scale
-        self.not_floor_cam0: npt.NDArray[np.float64] | None = None
-        if points_world is not None and len(points_world):
-            T_0w = np.linalg.inv(self.T_world_cam0)
-            p = np.asarray(points_world, dtype=np.float64) @ T_0w[:3, :3].T + T_0w[:3, 3]
-            height = floor_heights(p, self.odometry.n0)
-            self.not_floor_cam0 = p[height > NOT_FLOOR_HEIGHT_M]
-            # The floor's own points give a chained template its depth.
-            self.odometry.floor_points_cam0 = p[np.abs(height) <= NOT_FLOOR_HEIGHT_M]
         self.latest: Relocalisation | None = None
         self.last_step: OdometryStep | None = None
         # The arm's silhouette for the joints it was last drawn at (the arm is often still).
