@@ -67,7 +67,7 @@ from server.drivers.sim import SimDriver  # noqa: E402
 from server.drivers.sim.driver import SimTruth  # noqa: E402
 from server.errors import SeagraspError  # noqa: E402
 from server.pipeline.kinematics import RobotKinematics  # noqa: E402
-from server.pipeline.suggest import TERMS, WEIGHTS  # noqa: E402
+from server.pipeline.suggest import ASKS_RESCAN, TERMS, WEIGHTS  # noqa: E402
 from server.pipeline.transforms import quat_wxyz_to_matrix  # noqa: E402
 from server.tasks import ScanParams  # noqa: E402
 from tests.evaluation import (  # noqa: E402
@@ -87,9 +87,6 @@ SCENES = BUILTIN + tuple(MESH_PREFIX + m for m in MESHES)
 METHODS = ("suggest", "random", "truth")
 GOAL_SUCCESS = 0.95
 GOAL_ROUTE_MS = 300.0
-# What the suggestions' reason says when the console asks for the object to be scanned again
-# (`server.pipeline.suggest.main_object_story`).
-ASKS_RESCAN = "scan it again, marked on the live view"
 # The grasped point must rise this much for the truth to agree [m].
 RISE_M = 0.10
 

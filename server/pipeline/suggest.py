@@ -147,6 +147,10 @@ PROMINENT_FRACTION = 0.8
 LOW_FRACTION = 0.4
 # Why a candidate without prominence is not suggested (`suggest_grasps`).
 BESIDE = "they are on something lower and off-centre beside the scan's main object"
+# What the reason asks for when the main object was seen too thinly (`main_object_story`).
+ASKS_RESCAN = (
+    'scan it again, marked on the live view (`roi_object`) and from more sides (`coverage: "auto"`)'
+)
 # Landing error tried, and the width and top-height changes that lose all marks [m].
 LANDING_ERROR_M = LINE_SPACING_M
 LANDING_TOLERANCE_M = 0.02
@@ -1162,10 +1166,7 @@ def main_object_story(found: Candidates) -> str:
     )
     # The cuts the scan left open outnumber those that fit the jaw: more of it must be seen.
     if counts[1] + counts[4] > counts[0]:
-        story += (
-            ": scan it again, marked on the live view (`roi_object`) and from more sides "
-            '(`coverage: "auto"`)'
-        )
+        story += ": " + ASKS_RESCAN
     return story
 
 

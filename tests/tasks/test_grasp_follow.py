@@ -7,6 +7,7 @@ wander and H is measured where the joints the correction holds put it."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from types import SimpleNamespace
 
 import numpy as np
@@ -63,19 +64,31 @@ def _hand_error_m(
     return float(np.linalg.norm(hand_in_world(kinematics, state) - T_G[:3, 3]))  # type: ignore[arg-type]
 
 
-def test_the_arm_follows_the_wandering_vehicle_and_holds_h_on_g(setup: Setup) -> None:
+def _task(
+    setup: Setup,
+    vehicle_now: Callable[[], Pose],
+    send: Callable[[dict[str, float]], dict[str, float]],
+) -> SimpleNamespace:
+    """What `GraspTask._follow_with_arm` reads of a task, at the plan's joints."""
     kinematics, ik, arm, T_G = setup
-    now = [START]
-    task = SimpleNamespace(
+    return SimpleNamespace(
         _arm_held=dict(arm),
         _arm_error_m=math.inf,
         T_G=T_G,
         _kinematics=kinematics.copy(),
         ik=ik,
         robot=ROBOT,
-        _vehicle_now=lambda: now[0],
-        # The arm is quick beside the vehicle: each frame it reaches what it was sent.
-        _arm_targets=lambda joints: {n: float(joints[n]) for n in ROBOT.arm_joints},
+        _vehicle_now=vehicle_now,
+        _arm_targets=send,
+    )
+
+
+def test_the_arm_follows_the_wandering_vehicle_and_holds_h_on_g(setup: Setup) -> None:
+    kinematics, ik, arm, T_G = setup
+    now = [START]
+    # The arm is quick beside the vehicle: each frame it reaches what it was sent.
+    task = _task(
+        setup, lambda: now[0], lambda joints: {n: float(joints[n]) for n in ROBOT.arm_joints}
     )
     # The joints START's plan gave put H on G there exactly.
     assert _hand_error_m(kinematics, START, arm, T_G) < 1e-9
@@ -96,23 +109,14 @@ def test_the_arm_follows_the_wandering_vehicle_and_holds_h_on_g(setup: Setup) ->
 
 
 def test_a_hand_already_on_g_is_not_moved(setup: Setup) -> None:
-    kinematics, ik, arm, T_G = setup
+    arm = setup[2]
     sent: list[dict[str, float]] = []
 
     def send(joints: dict[str, float]) -> dict[str, float]:
         sent.append(dict(joints))
         return dict(joints)
 
-    task = SimpleNamespace(
-        _arm_held=dict(arm),
-        _arm_error_m=math.inf,
-        T_G=T_G,
-        _kinematics=kinematics.copy(),
-        ik=ik,
-        robot=ROBOT,
-        _vehicle_now=lambda: START,
-        _arm_targets=send,
-    )
+    task = _task(setup, lambda: START, send)
     GraspTask._follow_with_arm(task)  # type: ignore[arg-type]
     assert sent == [] and task._arm_held == arm
     assert task._arm_error_m < 1e-9
