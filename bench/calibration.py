@@ -94,6 +94,10 @@ def trial(seed: int, width: int, drifting: bool = False) -> dict[str, Any]:
             task.start()
             task.join(3600)
             K = driver.camera_info.K
+            # Where the camera ended up against where it began, in truth.
+            moved_m = float(
+                np.linalg.norm(driver.truth().T_world_camera[:3, 3] - truth.T_world_camera[:3, 3])
+            )
     finally:
         cv2.setNumThreads(threads)
     E = lc.correction_transform(
@@ -107,6 +111,12 @@ def trial(seed: int, width: int, drifting: bool = False) -> dict[str, Any]:
         "tilt_before_deg": tilt0,
         "offset_before_mm": off0,
         "wall_s": time.monotonic() - t0,
+        "camera_moved_mm": 1e3 * moved_m,
+        "tracked_motion_mm": 1e3
+        * max(
+            (float(np.linalg.norm(f.T_cam0_camt[:3, 3])) for f in task.sweep_frames), default=0.0
+        ),
+        "hold_setpoints": task.hold.setpoints if task.hold is not None else 0,
         "time_utc": datetime.datetime.now(datetime.UTC).isoformat(),
     }
     cal = task.result

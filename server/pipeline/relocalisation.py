@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import cast
 
 import cv2
@@ -131,6 +132,36 @@ class Relocalisation:
             wrap_angle(navigation.yaw + self.dyaw_rad),
             roll=navigation.roll,
             pitch=navigation.pitch,
+        )
+
+
+class FixMean:
+    """The mean of the fixes of the last `window_s` of robot time [s]. Each fix is the camera's
+    pose minus one navigation sample, so it carries that sample's white noise (a dive's 5 mm
+    per axis): a setpoint following single fixes, and a check of the navigation's mean against
+    it, would chase that noise frame by frame and never settle within a tolerance."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = float(window_s)
+        self._fixes: deque[Relocalisation] = deque()
+
+    def add(self, estimate: Relocalisation) -> Relocalisation:
+        """`estimate` with the mean offsets of its fix and those of the window before it (a
+        fix already held, the latest one again, is not counted twice)."""
+        fixes = self._fixes
+        if not fixes or estimate.fix_stamp_s > fixes[-1].fix_stamp_s:
+            fixes.append(estimate)
+        while fixes[0].fix_stamp_s < estimate.fix_stamp_s - self.window_s:
+            fixes.popleft()
+        yaw = math.atan2(
+            sum(math.sin(f.dyaw_rad) for f in fixes), sum(math.cos(f.dyaw_rad) for f in fixes)
+        )
+        return replace(
+            estimate,
+            dx_m=float(np.mean([f.dx_m for f in fixes])),
+            dy_m=float(np.mean([f.dy_m for f in fixes])),
+            dz_m=float(np.mean([f.dz_m for f in fixes])),
+            dyaw_rad=yaw,
         )
 
 

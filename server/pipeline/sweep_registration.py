@@ -110,6 +110,11 @@ class SweepRegistration:
         self._kept.append(_Kept(sweep, stamp_s, peaks[keep], T_model, result.T_cam0_camt))
         return True
 
+    @property
+    def latest_T_cam0_camt(self) -> npt.NDArray[np.float64] | None:  # noqa: N802
+        """(4, 4) 0Mt of the latest tracked frame, the live estimate (None before any)."""
+        return self._kept[-1].T_cam0_camt if self._kept else None
+
     def _lit(
         self,
         peaks: npt.NDArray[np.float64],

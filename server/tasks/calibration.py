@@ -34,13 +34,16 @@ from server.pipeline.laser_calibration import (
     correction_transform,
 )
 from server.pipeline.lens import Lens
+from server.pipeline.pose import Pose
 from server.pipeline.scan import interpolate_at, interpolate_joints
 from server.pipeline.sweep import SweepMonitor, arm_exclusion_mask, choose_template_roi
 from server.pipeline.sweep_registration import SweepRegistration
+from server.pipeline.transforms import wrap_angle
 from server.robot.model import read_description
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 from server.tasks.frames import FrameQueue
 from server.tasks.scan import FRAME_QUEUE, STILL_M_S, STILL_RAD_S, wait_at_posture
+from server.tasks.visual_hold import VisualHold
 
 log = logging.getLogger(__name__)
 
@@ -212,6 +215,9 @@ class CalibrationTask(RobotTask):
         self.frames_processed = 0
         # The registered frames the fit was given (once the sweeps are over).
         self.sweep_frames: list[SweepFrame] = []
+        # The vehicle's hold on the floor tracker (`calibration.hold_vehicle`), from the first
+        # sweep's first frame on.
+        self.hold: VisualHold | None = None
 
     @property
     def id(self) -> str:
@@ -226,18 +232,23 @@ class CalibrationTask(RobotTask):
             frames = self._sweep_frames()
             try:
                 frame = frames.next(None)
-                joints, altitude, _ = self._state_at(frame.stamp_s)
+                joints, altitude, nav = self._state_at(frame.stamp_s)
                 if registration is None:
                     registration = self._registration(frame, joints, altitude)
+                    if self.config.calibration.hold_vehicle:
+                        T_vc = self.kinematics.T_world_camera(np.zeros(4), joints)
+                        self.hold = VisualHold(self.driver, T_vc, nav)
                 else:
-                    registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
+                    tracked = registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
+                    self._hold_on(registration, tracked, frame.stamp_s, nav)
                 speed = self.config.calibration.speed
                 self.driver.send_joint_targets({sweep: cfg.sweep_to}, {sweep: speed})
                 monitor = SweepMonitor(cfg.sweep_from, cfg.sweep_to, cfg.max_lost_frames)
                 while True:
                     frame = frames.next(frame)
-                    joints, altitude, _ = self._state_at(frame.stamp_s)
+                    joints, altitude, nav = self._state_at(frame.stamp_s)
                     tracked = registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
+                    self._hold_on(registration, tracked, frame.stamp_s, nav)
                     self.frames_processed += 1
                     end = monitor.update(joints[sweep], tracked, 1)
                     if end is not None and end.status == "failed":
@@ -257,6 +268,15 @@ class CalibrationTask(RobotTask):
         self.result = cal
         self.record.done(cal)
         return "done"
+
+    def _hold_on(
+        self, registration: SweepRegistration, tracked: bool, stamp_s: float, nav: Pose
+    ) -> None:
+        """The vehicle held by the frame just registered, when it was tracked. Between sweeps
+        (the arm moving to the next posture) the last setpoint stays."""
+        T = registration.latest_T_cam0_camt
+        if self.hold is not None and tracked and T is not None:
+            self.hold.update(T, stamp_s, nav)
 
     def _registration(
         self, frame: CameraFrame, joints: dict[str, float], altitude: float | None
@@ -345,11 +365,9 @@ class CalibrationTask(RobotTask):
             "the calibration posture",
         )
 
-    def _state_at(
-        self, stamp_s: float
-    ) -> tuple[dict[str, float], float | None, npt.NDArray[np.float64]]:
-        """Joints [rad], the camera's range to the floor [m] and the vehicle (x, y, z, yaw) at
-        `stamp_s`, interpolated (as `ScanTask` does)."""
+    def _state_at(self, stamp_s: float) -> tuple[dict[str, float], float | None, Pose]:
+        """Joints [rad], the camera's range to the floor [m] and the navigation's vehicle pose
+        (with the IMU's roll and pitch) at `stamp_s`, interpolated (as `ScanTask` does)."""
         states = self.driver.states_between(stamp_s - 0.05, stamp_s + 0.05) or [
             self.driver.read_state()
         ]
@@ -365,10 +383,30 @@ class CalibrationTask(RobotTask):
             if len(known) == len(alts) and known
             else None
         )
-        nav = interpolate_at(
+        v = states[0].vehicle
+        # Unwrapped about the first sample's, so that a heading across +-pi interpolates.
+        x, y, z, dyaw, roll, pitch = interpolate_at(
             stamps,
-            [[s.vehicle.x, s.vehicle.y, s.vehicle.z, s.vehicle.yaw] for s in states],
+            [
+                [
+                    s.vehicle.x,
+                    s.vehicle.y,
+                    s.vehicle.z,
+                    wrap_angle(s.vehicle.yaw - v.yaw),
+                    s.vehicle.roll,
+                    s.vehicle.pitch,
+                ]
+                for s in states
+            ],
             stamp_s,
+        )
+        nav = Pose(
+            float(x),
+            float(y),
+            float(z),
+            float(wrap_angle(v.yaw + dyaw)),
+            roll=float(roll),
+            pitch=float(pitch),
         )
         return joints, altitude, nav
 

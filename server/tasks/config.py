@@ -80,6 +80,9 @@ class CalibrationConfig(Settings):
     max_offset_m: float = setting(0.005, unit="m", gt=0.0, le=0.05)
     # The farthest the camera may move over the sweeps: the fit needs a still vehicle [m].
     max_motion_m: float = setting(0.01, unit="m", gt=0.0, le=1.0)
+    # Hold the vehicle on the floor tracker over the sweeps (`server.tasks.visual_hold`), not
+    # on the navigation, which drifts by centimetres over them; false for a landed vehicle.
+    hold_vehicle: bool = setting(True)
     # A parameter whose standard deviation is over these is unobservable [deg, m].
     max_sigma_deg: float = setting(0.05, unit="deg", gt=0.0)
     max_sigma_m: float = setting(0.0005, unit="m", gt=0.0)

@@ -34,7 +34,7 @@ from server.grasps.store import ExecutionStep, GraspRecord, GraspStore, Point3
 from server.pipeline.ik import VehicleArmIK
 from server.pipeline.kinematics import HAND_FRAME, RobotKinematics
 from server.pipeline.pose import Pose
-from server.pipeline.relocalisation import Relocalisation
+from server.pipeline.relocalisation import FixMean, Relocalisation
 from server.pipeline.transforms import wrap_angle
 from server.robot.model import JointType, read_description
 from server.robot.package import RobotConfig
@@ -231,7 +231,7 @@ class GraspTask(RobotTask):
         self._arm_held: dict[str, float] | None = None
         self._arm_error_m = math.inf
         # The visual fixes of the last `NAV_MEAN_S`, whose mean offset the targets take.
-        self._fixes: deque[Relocalisation] = deque()
+        self._fixes = FixMean(NAV_MEAN_S)
         # The approach's (pre-grasp, planned) vehicle poses, shifted for the vehicle's tilt.
         self._approach_line: tuple[Pose, Pose] | None = None
         self.ik = ik
@@ -507,29 +507,7 @@ class GraspTask(RobotTask):
             return None
         if self.driver.read_state().stamp_s - estimate.stamp_s > VISUAL_STALL_S:
             return None
-        return self._smoothed(estimate)
-
-    def _smoothed(self, estimate: Relocalisation) -> Relocalisation:
-        """`estimate` with the mean offsets of the fixes of the last `NAV_MEAN_S` of robot
-        time. Each fix is the camera's pose minus one navigation sample, so it carries that
-        sample's white noise (a dive's 5 mm per axis): a setpoint following single fixes, and
-        the check of the navigation's mean against it, would chase that noise frame by frame
-        and never settle within the tolerance."""
-        fixes = self._fixes
-        if not fixes or estimate.fix_stamp_s > fixes[-1].fix_stamp_s:
-            fixes.append(estimate)
-        while fixes[0].fix_stamp_s < estimate.fix_stamp_s - NAV_MEAN_S:
-            fixes.popleft()
-        yaw = math.atan2(
-            sum(math.sin(f.dyaw_rad) for f in fixes), sum(math.cos(f.dyaw_rad) for f in fixes)
-        )
-        return replace(
-            estimate,
-            dx_m=float(np.mean([f.dx_m for f in fixes])),
-            dy_m=float(np.mean([f.dy_m for f in fixes])),
-            dz_m=float(np.mean([f.dz_m for f in fixes])),
-            dyaw_rad=yaw,
-        )
+        return self._fixes.add(estimate)
 
     def _follow(self, estimate: Relocalisation) -> None:
         """Send the vehicle's target corrected by `estimate` when it moved the setpoint."""
@@ -757,8 +735,8 @@ class GraspTask(RobotTask):
         v = self.driver.read_state().vehicle
         estimate = self._relocalisation() if self._relocalisation is not None else None
         if self._visual and estimate is not None:
-            # The navigation's mean and the fixes' (`_smoothed`): single samples are noisy.
-            return self._smoothed(estimate).to_scan(self._navigation_mean())
+            # The navigation's mean and the fixes' (`FixMean`): single samples are noisy.
+            return self._fixes.add(estimate).to_scan(self._navigation_mean())
         return v
 
     def _tilt_shift(self, arm_joints: Mapping[str, float]) -> npt.NDArray[np.float64]:
