@@ -19,7 +19,7 @@ console calibrates on a dive, the calibration sweeps of `CalibrationTask` (the c
 Trials go to a log, one JSON line each (`--log`); a trial already in it is not run again, so
 the bench resumes where it stopped.
 
-    MUJOCO_GL=egl .venv/bin/python bench/calibration.py [--seeds 10] [--width 640]
+    MUJOCO_GL=egl .venv/bin/python bench/calibration.py [--seeds 10] [--first-seed 0] [--width 640]
         [--drifting] [--log bench/calibration.jsonl] [--report-only] [--no-write]
 
 Figures go to bench/RESULTS.md, section "## Laser self-calibration (bench/calibration.py)"
@@ -164,6 +164,14 @@ def _height(r: dict[str, Any], key: str) -> str:
     return f"{r[key]:+.2f}" if key in r else "-"
 
 
+def _moved(r: dict[str, Any]) -> str:
+    """How far the camera moved over the task [mm]: in truth (start to end) and the farthest
+    the floor tracker put it from its first frame; '-' for trials that did not record it."""
+    if "camera_moved_mm" not in r:
+        return "-"
+    return f"{r['camera_moved_mm']:.0f}, {r['tracked_motion_mm']:.0f}"
+
+
 def report(
     done: dict[tuple[int, int, bool], dict[str, Any]],
     seeds: list[int],
@@ -183,8 +191,9 @@ def report(
         f"{len(rows)} of {len(seeds)} seeds; {machine()}. Code: {code_versions(rows)}.",
         "",
         "| seed | status | tilt before [deg] | tilt after [deg] | offset before [mm] | "
-        "offset after [mm] | floor before [mm] | floor after [mm] | sigma ry, rz [deg], dx [mm] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "offset after [mm] | floor before [mm] | floor after [mm] | sigma ry, rz [deg], dx [mm] | "
+        "camera moved: truth start to end, tracker farthest [mm] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if r["status"] == "done":
@@ -193,12 +202,13 @@ def report(
                 f"| {r['seed']} | done | {r['tilt_before_deg']:.3f} | {r['tilt_after_deg']:.3f} | "
                 f"{r['offset_before_mm']:.2f} | {r['offset_after_mm']:.3f} | "
                 f"{_height(r, 'floor_before_mm')} | {_height(r, 'floor_after_mm')} | "
-                f"{sig['ry_deg']:.3f}, {sig['rz_deg']:.3f}, {sig['dx_m'] * 1e3:.3f} |"
+                f"{sig['ry_deg']:.3f}, {sig['rz_deg']:.3f}, {sig['dx_m'] * 1e3:.3f} | "
+                f"{_moved(r)} |"
             )
         else:
             lines.append(
                 f"| {r['seed']} | {r['status']}: {r['error']} | {r['tilt_before_deg']:.3f} | - | "
-                f"{r['offset_before_mm']:.2f} | - | - | - | - |"
+                f"{r['offset_before_mm']:.2f} | - | - | - | - | {_moved(r)} |"
             )
     ok = [r for r in rows if r["status"] == "done"]
     if rows:
@@ -230,7 +240,8 @@ def report(
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--seeds", type=int, default=10, help="how many seeds")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first of them")
     parser.add_argument("--width", type=int, default=640, help="camera width (height = 3/4)")
     parser.add_argument("--log", type=Path, default=ROOT / "bench" / "calibration.jsonl")
     parser.add_argument(
@@ -241,7 +252,7 @@ def main() -> int:
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
-    seeds = list(range(args.seeds))
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     done = _load(args.log)
     mode = bool(args.drifting)
     section = DRIFTING_SECTION if mode else SECTION

@@ -2,6 +2,9 @@
 under it from the shoulder angles `calibration.shoulder_offsets_rad` (offsets from the scan
 posture's), registered to the first sweep's first frame by the floor tracker
 (`server.pipeline.sweep_registration`), then the fit (`server.pipeline.laser_calibration`).
+The fit needs a still camera: with `calibration.hold_vehicle` the vehicle is held where the
+first sweep began by that same tracker (`server.tasks.visual_hold`), as a dive's navigation
+drifts by centimetres over the sweeps.
 
 Calibration sweeps are not scans: nothing is stored as a scan and no plan goes stale. A stop,
 a lost link or a fit that refuses ends the task "failed" (or "aborted") with the reason, and

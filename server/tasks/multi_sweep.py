@@ -364,7 +364,7 @@ class _Sweeps:
                 executor=pool,
                 motion_compensation=cfg.motion_compensation,
                 # A tilting vehicle's sweep gets the 6-DOF motion, as the first sweep does.
-                attitude_samples=task._attitude_before(frame0.stamp_s),
+                attitude_samples=task.attitude.before(frame0.stamp_s),
                 distortion=info.distortion,
                 stripe_filter=cfg.stripe_filter,
                 fan_deg=task.config.laser.fan_deg,
@@ -403,7 +403,7 @@ class _Sweeps:
                 frame = task._next_frame()
                 self.track(frame)
                 joints, altitude, _ = task._state_at(frame.stamp_s)
-                samples = task._attitude_since(frame.stamp_s) if recon.six_dof else None
+                samples = task.attitude.since_last(frame.stamp_s) if recon.six_dof else None
                 t = time.perf_counter()
                 result = recon.process(
                     frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
@@ -778,7 +778,7 @@ def replay_later_sweeps(task: ScanTask) -> None:
                 reference_rgb=task._reference_rgb(),
                 executor=pool,
                 motion_compensation=cfg.motion_compensation,
-                attitude_samples=task._attitude_before(frame0.stamp_s),
+                attitude_samples=task.attitude.before(frame0.stamp_s),
                 distortion=info.distortion,
                 stripe_filter=cfg.stripe_filter,
                 fan_deg=task.config.laser.fan_deg,
@@ -794,7 +794,7 @@ def replay_later_sweeps(task: ScanTask) -> None:
             while True:
                 frame = task._next_frame()
                 joints, altitude, _ = task._state_at(frame.stamp_s)
-                samples = task._attitude_since(frame.stamp_s) if recon.six_dof else None
+                samples = task.attitude.since_last(frame.stamp_s) if recon.six_dof else None
                 result = recon.process(
                     frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
                 )

@@ -40,8 +40,6 @@ from server.drivers.base import (
 )
 from server.errors import InvalidInputError
 from server.pipeline.attitude import (
-    ATTITUDE_WINDOW_S,
-    AttitudeSamples,
     AttitudeSeries,
     camera_in_world,
     tilt_rotation,
@@ -70,6 +68,7 @@ from server.scans.store import (
     matrix4x4,
     new_scan_id,
 )
+from server.tasks.attitude_feed import AttitudeFeed
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 from server.tasks.config import ScanConfig
 from server.tasks.frames import FrameQueue
@@ -105,9 +104,6 @@ SPEED_RANGE = (0.005, 1.0)
 # A multi-sweep scan: at most this many sweeps; the coverage modes.
 MAX_SWEEPS = 4
 COVERAGES = ("single", "auto")
-# A vehicle whose roll and pitch stay within this at the first frame is level (a 4-DOF
-# vehicle, the ideal sim): its scan keeps the 4-DOF motion [rad].
-LEVEL_RAD = 1e-9
 
 
 @dataclass(frozen=True)
@@ -424,10 +420,10 @@ class ScanTask(RobotTask):
         # Wall time spent in the per-frame pipeline [s] (for benchmarks).
         self.pipeline_s = 0.0
         # The reconstructor, and the stamps of the frames the cloud took (the final pass of a
-        # 6-DOF motion redoes those), and the newest IMU sample handed to it [s].
+        # 6-DOF motion redoes those), and the IMU's samples it is handed.
         self._recon: ScanReconstructor | None = None
         self._taken_s: list[float] = []
-        self._attitude_until_s = -math.inf
+        self.attitude = AttitudeFeed(driver)
         # The navigation (x, y, z, yaw) at the first frame and the camera's mount VMC.
         self._camera0: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None
         # What the floor odometry goes on from once the scan is over (`floor_anchor`): the
@@ -606,34 +602,6 @@ class ScanTask(RobotTask):
         )
         return joints, altitude, nav
 
-    def _attitude_samples(self, stamp_s: float, since_s: float) -> AttitudeSamples:
-        """The IMU's roll and pitch in the driver's states stamped in (since_s, stamp_s]."""
-        states = [
-            s
-            for s in self.driver.states_between(since_s, stamp_s)
-            if since_s < s.stamp_s <= stamp_s
-        ]
-        if states:
-            self._attitude_until_s = max(self._attitude_until_s, states[-1].stamp_s)
-        return AttitudeSamples(
-            np.array([s.stamp_s for s in states], dtype=np.float64),
-            np.array([[s.vehicle.roll, s.vehicle.pitch] for s in states], dtype=np.float64).reshape(
-                -1, 2
-            ),
-        )
-
-    def _attitude_before(self, stamp_s: float) -> AttitudeSamples | None:
-        """The IMU's record over the window before a sweep's first frame at `stamp_s`, for its
-        reconstructor: None for a level vehicle (a 4-DOF motion), or with no record."""
-        samples = self._attitude_samples(stamp_s, stamp_s - ATTITUDE_WINDOW_S)
-        if len(samples.stamps_s) == 0 or np.abs(samples.roll_pitch_rad).max() <= LEVEL_RAD:
-            return None
-        return samples
-
-    def _attitude_since(self, stamp_s: float) -> AttitudeSamples:
-        """The IMU's samples after the newest one a reconstructor has had, up to `stamp_s`."""
-        return self._attitude_samples(stamp_s, self._attitude_until_s)
-
     def _first_frame(self) -> tuple[CameraFrame, RobotState]:
         frame = self.driver.latest_frame()
         frame = self.driver.wait_frame(frame.seq if frame else 0, self.cfg.frame_timeout_s)
@@ -689,7 +657,7 @@ class ScanTask(RobotTask):
         T_world_cam0 = self.kinematics.T_world_camera(nav0, joints0)
         # The IMU's record up to the first frame: a vehicle that rolls or pitches gets the
         # 6-DOF motion, and the world sees its camera tilted.
-        samples0 = self._attitude_before(frame0.stamp_s)
+        samples0 = self.attitude.before(frame0.stamp_s)
         self._camera0 = (nav0, self.kinematics.T_world_camera(np.zeros(4), joints0))
         if samples0 is not None:
             series = AttitudeSeries()
@@ -756,11 +724,7 @@ class ScanTask(RobotTask):
             while True:
                 frame = self._next_frame()
                 joints, altitude, _ = self._state_at(frame.stamp_s)
-                samples = (
-                    self._attitude_samples(frame.stamp_s, self._attitude_until_s)
-                    if recon.six_dof
-                    else None
-                )
+                samples = self.attitude.since_last(frame.stamp_s) if recon.six_dof else None
                 t0 = time.perf_counter()
                 result = recon.process(
                     frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
