@@ -222,7 +222,9 @@ class SimConfig(Settings):
     timestep_s: float = setting(0.002, unit="s", ge=1e-4, le=0.01)
     # Run the physics at wall-clock speed (serve) or as fast as possible (headless tools).
     realtime: bool = True
-    # Hold the vehicle exactly at its setpoint (no drift): for benchmarks of the scan alone.
+    # Hold the vehicle exactly at its setpoint in truth (no drift, no tilt): for benchmarks of
+    # the scan alone. Setpoints still move it: a console holding the vehicle by its camera
+    # (`calibration.hold_vehicle`) would move it by the navigation's error.
     lock_vehicle: bool = False
     # Vehicle start pose in the world (z up, yaw from +x about +z) [m, rad].
     # Each robot package sets its own, at its hover altitude.
