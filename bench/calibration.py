@@ -81,7 +81,7 @@ def trial(seed: int, width: int, drifting: bool = False) -> dict[str, Any]:
             "sim.lock_vehicle": not drifting,
             # Still: clamped, as a landed vehicle (the lock puts the vehicle at its setpoint,
             # which a hold would move); drifting: held by the floor tracker.
-            "calibration.hold_vehicle": drifting,
+            "calibration.vehicle": "hovering" if drifting else "landed",
             "scan.frame_timeout_s": 60.0,
         }
     )

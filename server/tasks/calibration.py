@@ -2,9 +2,10 @@
 under it from the shoulder angles `calibration.shoulder_offsets_rad` (offsets from the scan
 posture's), registered to the first sweep's first frame by the floor tracker
 (`server.pipeline.sweep_registration`), then the fit (`server.pipeline.laser_calibration`).
-The fit needs a still camera: with `calibration.hold_vehicle` the vehicle is held where the
+The fit needs a still camera: a hovering vehicle (`calibration.vehicle`) is held where the
 first sweep began by that same tracker (`server.tasks.visual_hold`), as a dive's navigation
-drifts by centimetres over the sweeps.
+drifts by centimetres over the sweeps, and its sweeps are registered in 6 DOF with the IMU's
+roll and pitch.
 
 Calibration sweeps are not scans: nothing is stored as a scan and no plan goes stale. A stop,
 a lost link or a fit that refuses ends the task "failed" (or "aborted") with the reason, and
@@ -43,6 +44,7 @@ from server.pipeline.sweep import SweepMonitor, arm_exclusion_mask, choose_templ
 from server.pipeline.sweep_registration import SweepRegistration
 from server.pipeline.transforms import wrap_angle
 from server.robot.model import read_description
+from server.tasks.attitude_feed import AttitudeFeed
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 from server.tasks.frames import FrameQueue
 from server.tasks.scan import FRAME_QUEUE, STILL_M_S, STILL_RAD_S, wait_at_posture
@@ -218,9 +220,11 @@ class CalibrationTask(RobotTask):
         self.frames_processed = 0
         # The registered frames the fit was given (once the sweeps are over).
         self.sweep_frames: list[SweepFrame] = []
-        # The vehicle's hold on the floor tracker (`calibration.hold_vehicle`), from the first
-        # sweep's first frame on.
+        # A hovering vehicle's hold on the floor tracker, from the first sweep's first frame
+        # on, and the IMU's samples its registration takes.
+        self.hovering = config.calibration.vehicle == "hovering"
         self.hold: VisualHold | None = None
+        self.attitude = AttitudeFeed(driver)
 
     @property
     def id(self) -> str:
@@ -238,11 +242,11 @@ class CalibrationTask(RobotTask):
                 joints, altitude, nav = self._state_at(frame.stamp_s)
                 if registration is None:
                     registration = self._registration(frame, joints, altitude)
-                    if self.config.calibration.hold_vehicle:
+                    if self.hovering:
                         T_vc = self.kinematics.T_world_camera(np.zeros(4), joints)
                         self.hold = VisualHold(self.driver, T_vc, nav)
                 else:
-                    tracked = registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
+                    tracked = self._add(registration, s, frame, joints, altitude)
                     self._hold_on(registration, tracked, frame.stamp_s, nav)
                 speed = self.config.calibration.speed
                 self.driver.send_joint_targets({sweep: cfg.sweep_to}, {sweep: speed})
@@ -250,7 +254,7 @@ class CalibrationTask(RobotTask):
                 while True:
                     frame = frames.next(frame)
                     joints, altitude, nav = self._state_at(frame.stamp_s)
-                    tracked = registration.add(s, frame.rgb, frame.stamp_s, joints, altitude)
+                    tracked = self._add(registration, s, frame, joints, altitude)
                     self._hold_on(registration, tracked, frame.stamp_s, nav)
                     self.frames_processed += 1
                     end = monitor.update(joints[sweep], tracked, 1)
@@ -271,6 +275,21 @@ class CalibrationTask(RobotTask):
         self.result = cal
         self.record.done(cal)
         return "done"
+
+    def _add(
+        self,
+        registration: SweepRegistration,
+        sweep: int,
+        frame: CameraFrame,
+        joints: dict[str, float],
+        altitude: float | None,
+    ) -> bool:
+        """One frame of sweep `sweep` registered, with the IMU's new samples for a tilting
+        vehicle; whether it was tracked."""
+        samples = self.attitude.since_last(frame.stamp_s) if registration.recon.six_dof else None
+        return registration.add(
+            sweep, frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
+        )
 
     def _hold_on(
         self, registration: SweepRegistration, tracked: bool, stamp_s: float, nav: Pose
@@ -308,6 +327,8 @@ class CalibrationTask(RobotTask):
             self.kinematics,
             altitude,
             reference_rgb=(int(r), int(g), int(b)),
+            # A hovering vehicle tilts: its sweeps get the 6-DOF motion, as a scan's do.
+            attitude_samples=self.attitude.before(frame.stamp_s) if self.hovering else None,
             distortion=info.distortion,
             stripe_filter=self.config.scan.stripe_filter,
             fan_deg=self.config.laser.fan_deg,

@@ -4,8 +4,13 @@ of an approved grasp (`[execution]`, server/tasks/grasp.py)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 from server.settings import Settings, setting
+
+# How the vehicle sits over the calibration sweeps (`CalibrationConfig.vehicle`).
+CalibrationVehicle = Literal["hovering", "landed"]
+CALIBRATION_VEHICLES: tuple[str, ...] = get_args(CalibrationVehicle)
 
 
 @dataclass(frozen=True)
@@ -80,9 +85,12 @@ class CalibrationConfig(Settings):
     max_offset_m: float = setting(0.005, unit="m", gt=0.0, le=0.05)
     # The farthest the camera may move over the sweeps: the fit needs a still vehicle [m].
     max_motion_m: float = setting(0.01, unit="m", gt=0.0, le=1.0)
-    # Hold the vehicle on the floor tracker over the sweeps (`server.tasks.visual_hold`), not
-    # on the navigation, which drifts by centimetres over them; false for a landed vehicle.
-    hold_vehicle: bool = setting(True)
+    # "hovering": the vehicle is held over the sweeps by the floor tracker
+    # (`server.tasks.visual_hold`), not by the navigation, which drifts by centimetres over
+    # them, and the sweeps are registered in 6 DOF with the IMU's roll and pitch (a tilt of
+    # 0.5 deg moves the floor 13 mm at 1.5 m); "landed": no hold, and the 4-DOF registration,
+    # which the IMU's noise would only blur.
+    vehicle: CalibrationVehicle = setting("hovering", choices=CALIBRATION_VEHICLES)
     # A parameter whose standard deviation is over these is unobservable [deg, m].
     max_sigma_deg: float = setting(0.05, unit="deg", gt=0.0)
     max_sigma_m: float = setting(0.0005, unit="m", gt=0.0)

@@ -139,8 +139,8 @@ def dive(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
             "camera.height": 240,
             "sim.realism": "dive",
             "sim.lock_vehicle": True,
-            # Clamped, as a landed vehicle: held by setpoints, the lock would move it with them.
-            "calibration.hold_vehicle": False,
+            # The lock is a landed vehicle: a hold's setpoints would move it.
+            "calibration.vehicle": "landed",
             "sim.seed": 3,
             # Unpaced: the sim waits for the console, so the sweeps' frames do not depend on
             # how busy the machine is.

@@ -317,8 +317,8 @@ def test_the_calibration_sweeps_recover_the_dive_sims_mount_error() -> None:
             "sim.realtime": False,
             "sim.realism": "dive",
             "sim.lock_vehicle": True,
-            # Clamped, as a landed vehicle: held by setpoints, the lock would move it with them.
-            "calibration.hold_vehicle": False,
+            # The lock is a landed vehicle: a hold's setpoints would move it.
+            "calibration.vehicle": "landed",
             # The default configurations, twice as fast: a shorter test (at 0.15 rad/s the
             # sweeps hold too few points to observe dx, and the fit says so).
             "calibration.speed": 0.1,

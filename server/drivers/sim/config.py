@@ -224,7 +224,7 @@ class SimConfig(Settings):
     realtime: bool = True
     # Hold the vehicle exactly at its setpoint in truth (no drift, no tilt): for benchmarks of
     # the scan alone. Setpoints still move it: a console holding the vehicle by its camera
-    # (`calibration.hold_vehicle`) would move it by the navigation's error.
+    # (`calibration.vehicle = "hovering"`) would move it by the navigation's error.
     lock_vehicle: bool = False
     # Vehicle start pose in the world (z up, yaw from +x about +z) [m, rad].
     # Each robot package sets its own, at its hover altitude.
