@@ -82,6 +82,7 @@ class SweepRegistration:
             math.radians(fan_deg / 2.0 + FAN_MARGIN_DEG) if fan_deg is not None else None
         )
         self._kept: list[_Kept] = []
+        self._latest_T: npt.NDArray[np.float64] | None = None
         self.frames_lost = 0
 
     def add(
@@ -93,9 +94,12 @@ class SweepRegistration:
         altitude_m: float | None = None,
         *,
         attitude_samples: AttitudeSamples | None = None,
+        keep: bool = True,
     ) -> bool:
         """One frame of sweep `sweep` (frames of all sweeps in time order, the first one
-        first). Returns whether the floor patch was tracked in it."""
+        first). Returns whether the floor patch was tracked in it. `keep=False`: tracked only,
+        its peaks not kept (a frame between sweeps, the arm on its way to the next posture:
+        the tracker follows the floor through it, and a hold goes on)."""
         # The depth change comes from the template's scale, not from each frame's altitude:
         # over a still vehicle the DVL's centimetre noise would be all the motion there is.
         result = self.recon.process(
@@ -104,16 +108,19 @@ class SweepRegistration:
         if not result.converged:
             self.frames_lost += 1
             return False
+        self._latest_T = result.T_cam0_camt
+        if not keep:
+            return True
         T_model = self.kinematics.T_camera_laser_model(joints_rad)
         peaks = self.recon.lens.undistort_peaks(smooth_stripe(reject_isolated_peaks(result.peaks)))
-        keep = self._lit(peaks, T_model, joints_rad, altitude_m)
-        self._kept.append(_Kept(sweep, stamp_s, peaks[keep], T_model, result.T_cam0_camt))
+        lit = self._lit(peaks, T_model, joints_rad, altitude_m)
+        self._kept.append(_Kept(sweep, stamp_s, peaks[lit], T_model, result.T_cam0_camt))
         return True
 
     @property
     def latest_T_cam0_camt(self) -> npt.NDArray[np.float64] | None:  # noqa: N802
         """(4, 4) 0Mt of the latest tracked frame, the live estimate (None before any)."""
-        return self._kept[-1].T_cam0_camt if self._kept else None
+        return self._latest_T
 
     def _lit(
         self,

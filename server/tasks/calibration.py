@@ -235,7 +235,7 @@ class CalibrationTask(RobotTask):
         registration: SweepRegistration | None = None
         sweep = robot.sweep_joint
         for s, posture in enumerate(self.postures):
-            self._move_to(posture)
+            self._move_to(posture, registration if self.hold is not None else None)
             frames = self._sweep_frames()
             try:
                 frame = frames.next(None)
@@ -244,7 +244,7 @@ class CalibrationTask(RobotTask):
                     registration = self._registration(frame, joints, altitude)
                     if self.hovering:
                         T_vc = self.kinematics.T_world_camera(np.zeros(4), joints)
-                        self.hold = VisualHold(self.driver, T_vc, nav)
+                        self.hold = VisualHold(self.driver, T_vc, nav, frame.stamp_s)
                 else:
                     tracked = self._add(registration, s, frame, joints, altitude)
                     self._hold_on(registration, tracked, frame.stamp_s, nav)
@@ -283,19 +283,20 @@ class CalibrationTask(RobotTask):
         frame: CameraFrame,
         joints: dict[str, float],
         altitude: float | None,
+        *,
+        keep: bool = True,
     ) -> bool:
-        """One frame of sweep `sweep` registered, with the IMU's new samples for a tilting
-        vehicle; whether it was tracked."""
+        """One frame of sweep `sweep` registered (`keep=False`: tracked only), with the IMU's
+        new samples for a tilting vehicle; whether it was tracked."""
         samples = self.attitude.since_last(frame.stamp_s) if registration.recon.six_dof else None
         return registration.add(
-            sweep, frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples
+            sweep, frame.rgb, frame.stamp_s, joints, altitude, attitude_samples=samples, keep=keep
         )
 
     def _hold_on(
         self, registration: SweepRegistration, tracked: bool, stamp_s: float, nav: Pose
     ) -> None:
-        """The vehicle held by the frame just registered, when it was tracked. Between sweeps
-        (the arm moving to the next posture) the last setpoint stays."""
+        """The vehicle held by the frame just registered, when it was tracked."""
         T = registration.latest_T_cam0_camt
         if self.hold is not None and tracked and T is not None:
             self.hold.update(T, stamp_s, nav)
@@ -366,8 +367,12 @@ class CalibrationTask(RobotTask):
             raise TaskStopped("failed", f"no camera frame for {timeout:.1f} s: lost the robot")
         return frame
 
-    def _move_to(self, posture: Mapping[str, float]) -> None:
-        """The arm to `posture`, each joint at its speed limit; returns once there and still."""
+    def _move_to(
+        self, posture: Mapping[str, float], registration: SweepRegistration | None
+    ) -> None:
+        """The arm to `posture`, each joint at its speed limit; returns once there and still.
+        With `registration` (a held vehicle's, once the sweeps have begun) the floor is tracked
+        on meanwhile and the hold goes on: the navigation drifts while the arm moves too."""
         robot = self.config.robot
         speeds = {n: robot.max_speed[n] for n in posture}
         sent = self.driver.send_joint_targets(dict(posture), speeds)
@@ -378,6 +383,10 @@ class CalibrationTask(RobotTask):
         def next_frame() -> CameraFrame:
             nonlocal frame
             frame = self._frame(frame)
+            if registration is not None:
+                joints, altitude, nav = self._state_at(frame.stamp_s)
+                tracked = self._add(registration, -1, frame, joints, altitude, keep=False)
+                self._hold_on(registration, tracked, frame.stamp_s, nav)
             return frame
 
         wait_at_posture(

@@ -29,6 +29,7 @@ class VisualHold:
         driver: the robot, whose vehicle setpoint this sends.
         T_vehicle_camera: (4, 4) VMC, the camera's mount on the hull.
         navigation0: the navigation's pose at the reference frame (world [m, rad]).
+        reference_stamp_s: the reference frame's robot time [s].
     """
 
     def __init__(
@@ -36,8 +37,10 @@ class VisualHold:
         driver: RobotDriver,
         T_vehicle_camera: npt.ArrayLike,  # noqa: N803
         navigation0: Pose,
+        reference_stamp_s: float,
     ) -> None:
         self.driver = driver
+        self.reference_stamp_s = float(reference_stamp_s)
         T_vc = np.asarray(T_vehicle_camera, dtype=np.float64)
         self.T_world_cam0 = navigation0.as_matrix() @ T_vc
         self.T_camera_vehicle = np.linalg.inv(T_vc)

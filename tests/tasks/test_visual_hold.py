@@ -49,7 +49,7 @@ def _camera_moved(dx: float, dy: float, dyaw: float = 0.0) -> np.ndarray:
 
 def _hold() -> tuple[VisualHold, _Driver]:
     driver = _Driver()
-    return VisualHold(driver, _camera_mount(), NAV0), driver  # type: ignore[arg-type]
+    return VisualHold(driver, _camera_mount(), NAV0, 0.0), driver  # type: ignore[arg-type]
 
 
 def test_a_still_camera_holds_the_vehicle_where_the_drifted_navigation_says_it_is() -> None:
