@@ -183,9 +183,10 @@ def report(
 ) -> str:
     rows = [done[(width, s, drifting)] for s in seeds if (width, s, drifting) in done]
     vehicle = (
-        "the vehicle drifting under the current, where the console calibrates on a dive"
+        "the vehicle hovering under the current, held by the floor tracker: "
+        '`calibration.vehicle = "hovering"`, the default'
         if drifting
-        else "the vehicle held still"
+        else 'the vehicle locked still by the sim, calibrated as `"landed"`'
     )
     lines = [
         DRIFTING_SECTION if drifting else SECTION,

@@ -2,11 +2,13 @@
 floor tracker's camera pose relative to that frame, not by the navigation.
 
 A dive's navigation drifts by centimetres a minute, and station keeping on it carries the
-vehicle along: over the laser calibration's sweeps (about 80 s) the dive sim's vehicle moved
-5-16 cm, which the fit cannot take (`calibration.max_motion_m`). Each tracked frame gives the
-vehicle's pose in the reference frame's world (the navigation's pose at that frame); its
-offset from the navigation at the same instant, averaged over `NAV_MEAN_S`, is how far the
-navigation has drifted since, and the setpoint is the reference pose moved by it.
+vehicle along, over the laser calibration's sweeps (about 100 s of robot time) further than
+the fit can take (`calibration.max_motion_m`). Each tracked frame gives the vehicle's pose in
+the reference frame's world (the navigation's pose at that frame); its offset from the
+navigation at the same instant, averaged over `NAV_MEAN_S`, is how far the navigation has
+drifted since, and the setpoint is the reference pose moved by it. What the hold cannot take
+out is the station keeping's own: its lag behind a moving setpoint, the current's gusts, the
+arm's reaction on the hull.
 """
 
 from __future__ import annotations
