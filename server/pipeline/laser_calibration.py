@@ -446,15 +446,20 @@ def calibrate_laser(
         raise CalibrationError(
             f"calibration needs at least 2 sweeps of the same floor, got {len(sweeps)}"
         )
-    # The fit is sound from a still vehicle only: on the dive sim, sweeps whose camera the
+    # The fit is sound from a still camera only: on the dive sim, sweeps whose camera the
     # current moved by centimetres (station keeping) gave fits 4-5.5 mm off along the plane's
-    # normal, worse than the kinematic model, with standard deviations that did not say so.
+    # normal, worse than the kinematic model, with standard deviations that did not say so;
+    # registered in 6 DOF and held by the floor tracker, fits over 2-7 cm of motion came out
+    # 7.5 mm off or with a tilt left unobservable (a sweep's depth error of the registration
+    # comes back about threefold in the offset).
     motion_m = max(float(np.linalg.norm(fr.T_cam0_camt[:3, 3])) for fr in frames)
     if motion_m > limits.max_motion_m:
         raise CalibrationError(
             f"the camera moved {1e3 * motion_m:.0f} mm over the calibration sweeps (the floor "
             f"tracker's), over calibration.max_motion_m = {1e3 * limits.max_motion_m:g} mm: "
-            "calibrate with the vehicle still (landed, or held), as a drifting one biases the fit"
+            "the fit needs a still camera, as a moving one biases it: calibrate landed "
+            '(calibration.vehicle = "landed"), or where station keeping holds the vehicle '
+            "within it"
         )
     problem = _Problem(frames, np.asarray(K, dtype=np.float64))
     # The residuals of an even subset of the points (every k-th), all of them spanning the

@@ -191,7 +191,8 @@ def test_sweeps_from_a_moving_camera_are_refused(kin: RobotKinematics) -> None:
     moved[:3, 3] = (0.012, 0.0, 0.0)
     frames = [replace(f, T_cam0_camt=moved) if f.sweep == last else f for f in frames]
     with pytest.raises(
-        CalibrationError, match=r"camera moved 12 mm .*calibration\.max_motion_m = 10 mm"
+        CalibrationError,
+        match=r"camera moved 12 mm .*calibration\.max_motion_m = 10 mm.*calibrate landed",
     ):
         calibrate_laser(frames, K, max_points=FIT_POINTS)
 
