@@ -11,14 +11,14 @@ worker fails on leaves the estimate lost, never the console broken.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Callable
-
-import numpy as np
 
 from server.drivers.base import RobotDriver, RobotState
 from server.pipeline.attitude import AttitudeSamples
 from server.pipeline.relocalisation import Relocalisation, Relocaliser
+from server.tasks.attitude_feed import AttitudeFeed
 from server.tasks.frames import FrameQueue
 
 log = logging.getLogger(__name__)
@@ -54,8 +54,8 @@ class FloorWatch:
         self._latest: Relocalisation | None = None
         self._remove: Callable[[], None] | None = None
         self._thread = threading.Thread(target=self._run, name="floor-watch", daemon=True)
-        # The newest IMU sample handed to the relocaliser [s].
-        self._attitude_s: float | None = None
+        # The IMU samples handed to the relocaliser.
+        self._attitude = AttitudeFeed(driver)
         # Frames processed.
         self.frames = 0
 
@@ -84,19 +84,11 @@ class FloorWatch:
         return min(states, key=lambda s: abs(s.stamp_s - stamp_s))
 
     def _attitude_until(self, stamp_s: float) -> AttitudeSamples:
-        """The IMU's (roll, pitch) in the states since the last frame's, up to `stamp_s`."""
-        since = self._attitude_s if self._attitude_s is not None else stamp_s - 1.0
-        states = [
-            s for s in self.driver.states_between(since, stamp_s) if since < s.stamp_s <= stamp_s
-        ]
-        if states:
-            self._attitude_s = states[-1].stamp_s
-        return AttitudeSamples(
-            np.array([s.stamp_s for s in states], dtype=np.float64),
-            np.array([[s.vehicle.roll, s.vehicle.pitch] for s in states], dtype=np.float64).reshape(
-                -1, 2
-            ),
-        )
+        """The IMU's (roll, pitch) in the states since the last frame's (the first frame: the
+        second before it), up to `stamp_s`."""
+        if math.isinf(self._attitude.until_s):
+            return self._attitude.between(stamp_s - 1.0, stamp_s)
+        return self._attitude.since_last(stamp_s)
 
     def _run(self) -> None:
         while not self._stop.is_set():
