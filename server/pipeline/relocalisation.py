@@ -97,6 +97,20 @@ class Relocalisation:
     fix_stamp_s: float
     stamp_s: float
 
+    @classmethod
+    def fix(cls, visual: Pose, navigation: Pose, stamp_s: float) -> Relocalisation:
+        """A good fix at robot time `stamp_s` [s]: the vehicle at `visual` by the camera and
+        at `navigation` by the navigation then (world)."""
+        return cls(
+            True,
+            visual.x - navigation.x,
+            visual.y - navigation.y,
+            visual.z - navigation.z,
+            float(wrap_angle(visual.yaw - navigation.yaw)),
+            float(stamp_s),
+            float(stamp_s),
+        )
+
     def age_s(self, now_s: float) -> float:
         """Robot seconds since the last good fix."""
         return max(0.0, float(now_s) - self.fix_stamp_s)
@@ -431,15 +445,8 @@ class Relocaliser:
         previous = self.latest
         offset: npt.NDArray[np.float64] | None = None
         if step.ok:
-            visual = self.vehicle_pose(step.T_cam0_camt)
-            offset = np.array(
-                [
-                    visual.x - navigation.x,
-                    visual.y - navigation.y,
-                    visual.z - navigation.z,
-                    float(wrap_angle(visual.yaw - navigation.yaw)),
-                ]
-            )
+            fix = Relocalisation.fix(self.vehicle_pose(step.T_cam0_camt), navigation, stamp_s)
+            offset = np.array([fix.dx_m, fix.dy_m, fix.dz_m, fix.dyaw_rad])
             reason = self._implausible(float(stamp_s), offset)
             if reason is not None:
                 self.refused += 1

@@ -14,6 +14,7 @@ the result is then None: nothing changes.
 
 from __future__ import annotations
 
+import bisect
 import json
 import logging
 import uuid
@@ -38,11 +39,10 @@ from server.pipeline.laser_calibration import (
     correction_transform,
 )
 from server.pipeline.lens import Lens
-from server.pipeline.pose import Pose
+from server.pipeline.pose import Pose, interpolate_pose
 from server.pipeline.scan import interpolate_at, interpolate_joints
 from server.pipeline.sweep import SweepMonitor, arm_exclusion_mask, choose_template_roi
 from server.pipeline.sweep_registration import SweepRegistration
-from server.pipeline.transforms import wrap_angle
 from server.robot.model import read_description
 from server.tasks.attitude_feed import AttitudeFeed
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
@@ -416,31 +416,11 @@ class CalibrationTask(RobotTask):
             if len(known) == len(alts) and known
             else None
         )
-        v = states[0].vehicle
-        # Unwrapped about the first sample's, so that a heading across +-pi interpolates.
-        x, y, z, dyaw, roll, pitch = interpolate_at(
-            stamps,
-            [
-                [
-                    s.vehicle.x,
-                    s.vehicle.y,
-                    s.vehicle.z,
-                    wrap_angle(s.vehicle.yaw - v.yaw),
-                    s.vehicle.roll,
-                    s.vehicle.pitch,
-                ]
-                for s in states
-            ],
-            stamp_s,
-        )
-        nav = Pose(
-            float(x),
-            float(y),
-            float(z),
-            float(wrap_angle(v.yaw + dyaw)),
-            roll=float(roll),
-            pitch=float(pitch),
-        )
+        i = bisect.bisect_left(stamps, stamp_s)
+        before, after = states[max(i - 1, 0)], states[min(i, len(states) - 1)]
+        span = after.stamp_s - before.stamp_s
+        s = (stamp_s - before.stamp_s) / span if span > 0.0 else 0.0
+        nav = interpolate_pose(before.vehicle, after.vehicle, s)
         return joints, altitude, nav
 
     def _hold(self, status: str) -> None:

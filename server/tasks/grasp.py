@@ -40,6 +40,7 @@ from server.robot.model import JointType, read_description
 from server.robot.package import RobotConfig
 from server.tasks.base import EndCallback, RobotTask, TaskStopped
 from server.tasks.config import ExecutionConfig
+from server.tasks.station_keeping import NAV_MEAN_S, RESEND_M, send_if_moved
 
 if TYPE_CHECKING:
     from server.recording import ExecutionRecorder
@@ -62,9 +63,6 @@ CORRECTION_WITHIN_S = 5.0
 # Where four joints cannot hold both, the correction puts H on G's origin before its orientation
 # (the jaw takes a few degrees): a milliradian weighs a tenth of a millimetre [m/rad].
 CORRECTION_ROTATION_WEIGHT = 0.1
-# The window of navigation samples whose mean says where the vehicle is when waiting for it
-# to reach a pose [s, robot time].
-NAV_MEAN_S = 0.5
 ARRIVED_M = 0.002
 ARRIVED: Mapping[JointType, float] = {"revolute": ARRIVED_RAD, "prismatic": ARRIVED_M}
 # A placed object is let go this far above where it was grasped [m]: one that settled a little
@@ -95,10 +93,6 @@ HOLDING_STEP = "holding: visual estimate lost"
 # merely behind the camera is not).
 VISUAL_FIX_MAX_AGE_S = 0.5
 VISUAL_STALL_S = 2.0
-# The vehicle's setpoint follows the visual estimate once it moves it by more than these
-# [m, rad].
-RESEND_M = 0.001
-RESEND_RAD = 0.001
 # A heave of the hand with a load (the lift) has stalled when the hand moved less than
 # HAND_STALL_M [m] along it over the last HAND_STALL_S [s, robot time]; then the vehicle's
 # setpoint moves on by the integral of what the hand lacks, at HAND_STEER_GAIN_PER_S [1/s].
@@ -513,12 +507,9 @@ class GraspTask(RobotTask):
         """Send the vehicle's target corrected by `estimate` when it moved the setpoint."""
         if self._goal is None:
             return
-        target = estimate.to_navigation(self._goal)
-        if self._sent is not None:
-            d, dyaw = target.distance_to(self._sent)
-            if d <= RESEND_M and dyaw <= RESEND_RAD:
-                return
-        self._sent = self.driver.send_vehicle_setpoint(target)
+        sent = send_if_moved(self.driver, estimate.to_navigation(self._goal), self._sent)
+        if sent is not None:
+            self._sent = sent
 
     def _hand_world(self) -> npt.NDArray[np.float64]:
         return hand_in_world(self._kinematics, self.driver.read_state())

@@ -56,6 +56,7 @@ from server.pipeline.sweep_plan import PlannedSweep, VehicleOffset
 from server.pipeline.transforms import wrap_angle
 from server.robot.model import read_description
 from server.tasks.base import TaskStopped
+from server.tasks.station_keeping import NAV_MEAN_S
 
 if TYPE_CHECKING:
     from server.tasks.config import ScanConfig
@@ -70,9 +71,6 @@ MOVE_WEIGHT = 0.5
 WAYPOINT_PASSED_M = 0.05
 WAYPOINT_PASSED_STEP = 0.5
 ARC_STEP_RAD = math.radians(10.0)
-# The navigation's mean over this much robot time is what counts as the vehicle's pose (a real
-# INS's white noise would keep single samples from settling) [s].
-NAV_MEAN_S = 0.5
 # The arm at a sweep's start: within these [rad, m], the sweep joint slower than these.
 AT_START_RAD = 0.004
 AT_START_M = 0.001

@@ -19,8 +19,7 @@ import numpy.typing as npt
 from server.drivers.base import RobotDriver
 from server.pipeline.pose import Pose
 from server.pipeline.relocalisation import FixMean, Relocalisation
-from server.pipeline.transforms import wrap_angle, yaw_from_rotation
-from server.tasks.grasp import NAV_MEAN_S, RESEND_M, RESEND_RAD
+from server.tasks.station_keeping import NAV_MEAN_S, send_if_moved
 
 
 class VisualHold:
@@ -64,22 +63,10 @@ class VisualHold:
         `stamp_s` [s], the navigation's pose then. Sends the setpoint when the hold moved it by
         more than `RESEND_M` / `RESEND_RAD`; returns the setpoint sent, None when none was."""
         T = self.T_world_cam0 @ np.asarray(T_cam0_camt, dtype=np.float64) @ self.T_camera_vehicle
-        yaw = float(yaw_from_rotation(T[:3, :3]))
-        fix = Relocalisation(
-            True,
-            float(T[0, 3]) - navigation.x,
-            float(T[1, 3]) - navigation.y,
-            float(T[2, 3]) - navigation.z,
-            float(wrap_angle(yaw - navigation.yaw)),
-            float(stamp_s),
-            float(stamp_s),
-        )
-        self.offset = self._mean.add(fix)
-        target = self.offset.to_navigation(self.goal)
-        if self.sent is not None:
-            d, dyaw = target.distance_to(self.sent)
-            if d <= RESEND_M and dyaw <= RESEND_RAD:
-                return None
-        self.sent = self.driver.send_vehicle_setpoint(target)
+        self.offset = self._mean.add(Relocalisation.fix(Pose.from_matrix(T), navigation, stamp_s))
+        sent = send_if_moved(self.driver, self.offset.to_navigation(self.goal), self.sent)
+        if sent is None:
+            return None
+        self.sent = sent
         self.setpoints += 1
-        return self.sent
+        return sent

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from server.pipeline.relocalisation import FixMean, Relocalisation
-from server.tasks.grasp import NAV_MEAN_S
+from server.tasks.station_keeping import NAV_MEAN_S
 
 TRUE_OFFSET_M = (0.012, -0.007, 0.004)
 TRUE_DYAW_RAD = 0.006

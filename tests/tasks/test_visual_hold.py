@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from server.pipeline.pose import Pose
-from server.tasks.grasp import NAV_MEAN_S, RESEND_M
+from server.tasks.station_keeping import NAV_MEAN_S, RESEND_M
 from server.tasks.visual_hold import VisualHold
 
 FRAME_S = 1.0 / 15.0
